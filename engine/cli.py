@@ -7,6 +7,7 @@ results; the terminal gets a readable table.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import os
@@ -713,7 +714,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("interior", cmd_interior, "fiducial-mark interior orientation")
     p.add_argument("fiducials", help="CSV: name, measured_x, measured_y, calibrated_x_mm, calibrated_y_mm")
     p.add_argument("--model", default="affine", choices=["similarity", "affine", "projective"])
+    # commands of the surface / orthophoto / report modules: each engine/cli_<area>.py defines
+    # add_commands(add), where add(name, fn, help) -> argparse parser (as above)
+    for name in _EXTENSION_MODULES:
+        try:
+            mod = importlib.import_module(f"{__package__}.{name}")
+        except ModuleNotFoundError as e:  # not written yet
+            if e.name == f"{__package__}.{name}":
+                continue
+            raise
+        mod.add_commands(add)
     return ap
+
+
+_EXTENSION_MODULES = ("cli_dense", "cli_mesh", "cli_ortho", "cli_report")
 
 
 def main(argv=None) -> int:
