@@ -1420,6 +1420,8 @@ def _check_points(project, prob):
 def _write_back(project, prob):
     for n, iid in enumerate(prob.image_ids):
         img = project.images[iid]
+        if img.sigma_X0 is not None and getattr(img, "X0_gnss", None) is None and img.X0 is not None:
+            img.X0_gnss = np.array(img.X0, float)  # keep the GNSS observation apart from the adjusted X0
         img.X0 = prob.X0[n].copy()
         img.opk = np.array(opk_from_matrix(prob.R[n]))
     for c, cid in enumerate(prob.camera_ids):

@@ -444,3 +444,25 @@ def test_lm_model_decrease_identity():
     for lam in (0.0, 1e-4, 1e-1):
         dx, dy = N.solve(lam)
         assert np.isclose(N.predicted_decrease(dx, dy), N.predicted_decrease_lm(dx, dy, lam), rtol=1e-8)
+
+
+def test_gnss_observation_survives_write_back_and_readjustment(tmp_path):
+    """After an adjustment X0 holds the adjusted centre and X0_gnss the GNSS observation; the
+    project written and read back re-adjusts to the same solution (the GNSS positions are still
+    the observations, not the adjusted centres)."""
+    from engine.io.project_csv import read_project, write_project
+
+    p, _, _ = aerial_block(seed=5, n_gcp=0, gnss_sigma=0.02)
+    gnss = {k: np.array(im.X0, float) for k, im in p.images.items()}
+    r1 = bundle_adjust(p, BundleOptions())
+    for k, im in p.images.items():
+        assert np.array_equal(im.X0_gnss, gnss[k])
+        assert np.abs(im.X0 - gnss[k]).max() > 1e-5
+    write_project(p, str(tmp_path / "adj"))
+    q = read_project(str(tmp_path / "adj"))
+    for k, im in q.images.items():
+        assert np.abs(im.X0_gnss - gnss[k]).max() < 1e-9
+    r2 = bundle_adjust(q, BundleOptions())
+    assert abs(r2.sigma0 - r1.sigma0) < 1e-6
+    for k in p.images:
+        assert np.abs(q.images[k].X0 - p.images[k].X0).max() < 1e-5

@@ -84,7 +84,7 @@ def assert_projects_equal(p: Project, q: Project):
     for k, a in p.images.items():
         b = q.images[k]
         assert (a.id, a.camera, a.file) == (b.id, b.camera, b.file)
-        for attr in ("X0", "opk", "sigma_X0", "sigma_opk"):
+        for attr in ("X0", "opk", "sigma_X0", "sigma_opk", "X0_gnss"):
             _same(getattr(a, attr), getattr(b, attr))
     assert list(p.points) == list(q.points)
     for k, a in p.points.items():
@@ -287,7 +287,7 @@ def test_write_invalid_project_writes_nothing(tmp_path):
     ({"images": "image,camera,X0,Y0,Z0,sX0,sY0,sZ0\nI1,C1,1,2,3,0.1,-0.1,0.1\n"},
      ("images.csv", 2, "sY0", "a standard deviation must not be negative (got -0.1)")),
     ({"images": "image,camera,X0,Y0,Z0,sX0,sY0,sZ0\nI1,C1,,,,1,1,1\n"},
-     ("images.csv", 2, "sX0", "sigma of the position given but X0, Y0, Z0 are blank")),
+     ("images.csv", 2, "sX0", "sigma of the position given but X0, Y0, Z0 (and Xg, Yg, Zg) are blank")),
     ({"points": "point,X,Y,Z,role\nP1,1,2,3,contrl\n"},
      ("points.csv", 2, "role", "unknown role 'contrl' (expected control, check or tie)")),
     ({"points": "point,X,Y,Z,role\nP1,1,2,3,check\nP1,1,2,3,check\n"},
@@ -408,3 +408,27 @@ def test_bom_quotes_and_role_case(tmp_path):
     prj = read_project(folder)
     assert "C1" in prj.cameras
     assert prj.points["#1"].role == "check" and prj.points["a,b"].XYZ is None
+
+
+def test_gnss_observation_columns_round_trip(tmp_path):
+    """Xg, Yg, Zg keep the GNSS observation apart from the (adjusted) X0 through write → read."""
+    cam = Camera("C1", 100, 80, 90.0, 50.0, 40.0)
+    imgs = {
+        "I1": Image("I1", "C1", X0=np.array([10.0, 20.0, 30.0]), opk=np.zeros(3),
+                    sigma_X0=np.array([0.05, 0.05, 0.1]), X0_gnss=np.array([10.031, 19.987, 30.12])),
+        "I2": Image("I2", "C1", X0=np.array([11.0, 20.0, 30.0]), opk=np.zeros(3),
+                    sigma_X0=np.array([0.05, 0.05, 0.1])),  # X0 itself is the observation
+        "I3": Image("I3", "C1"),
+    }
+    prj = Project(cameras={"C1": cam}, images=imgs)
+    write_project(prj, str(tmp_path / "p"))
+    text = (tmp_path / "p" / "images.csv").read_text()
+    assert text.splitlines()[0].endswith("Xg,Yg,Zg")
+    back = read_project(str(tmp_path / "p"))
+    assert_projects_equal(prj, back)
+    assert back.images["I2"].X0_gnss is None
+
+
+def test_gnss_position_needs_sigma(tmp_path):
+    folder = make_project(tmp_path / "p", images="image,camera,Xg,Yg,Zg\nI1,C1,1,2,3\n")
+    assert_error(read_error(folder), "images.csv", 2, "Xg", "a GNSS position needs its sigma sX0, sY0, sZ0")

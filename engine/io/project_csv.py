@@ -62,9 +62,9 @@ _LAYOUTS = {
                      DISTORTION_PARAMS + ("pixel_size_mm",)),
     IMAGES: _Layout(("image", "camera"),
                     ("file", "X0", "Y0", "Z0", "omega", "phi", "kappa",
-                     "sX0", "sY0", "sZ0", "somega", "sphi", "skappa"),
+                     "sX0", "sY0", "sZ0", "somega", "sphi", "skappa", "Xg", "Yg", "Zg"),
                     (("X0", "Y0", "Z0"), ("omega", "phi", "kappa"),
-                     ("sX0", "sY0", "sZ0"), ("somega", "sphi", "skappa"))),
+                     ("sX0", "sY0", "sZ0"), ("somega", "sphi", "skappa"), ("Xg", "Yg", "Zg"))),
     POINTS: _Layout(("point", "X", "Y", "Z"), ("sX", "sY", "sZ", "role"), (("sX", "sY", "sZ"),)),
     OBSERVATIONS: _Layout(("image", "point", "x", "y"), ("sx", "sy"), (("sx", "sy"),)),
     DISTANCES: _Layout(("point1", "point2", "distance"), ("sigma",)),
@@ -270,14 +270,18 @@ def _parse_project(folder: str, texts: dict[str, str | None]) -> Project:
         opk = _angles(row, ("omega", "phi", "kappa"))
         sX0 = row.group(("sX0", "sY0", "sZ0"), check="sigma")
         sopk = _angles(row, ("somega", "sphi", "skappa"), check="sigma")
-        if sX0 is not None and X0 is None:
-            raise row.error("sX0", "sigma of the position given but X0, Y0, Z0 are blank")
+        Xg = row.group(("Xg", "Yg", "Zg"))
+        if sX0 is not None and X0 is None and Xg is None:
+            raise row.error("sX0", "sigma of the position given but X0, Y0, Z0 (and Xg, Yg, Zg) are blank")
+        if Xg is not None and sX0 is None:
+            raise row.error("Xg", "a GNSS position needs its sigma sX0, sY0, sZ0")
         if sopk is not None and opk is None:
             raise row.error("somega", "sigma of the attitude given but omega, phi, kappa are blank")
         project.images[iid] = Image(
             iid, cam, row.text("file"),
             X0=None if X0 is None else np.array(X0, dtype=float), opk=opk,
-            sigma_X0=None if sX0 is None else np.array(sX0, dtype=float), sigma_opk=sopk)
+            sigma_X0=None if sX0 is None else np.array(sX0, dtype=float), sigma_opk=sopk,
+            X0_gnss=None if Xg is None else np.array(Xg, dtype=float))
 
     # -------------------------------------------------------------- points.csv
     lines = {}
@@ -472,14 +476,17 @@ def _render_project(project: Project) -> dict[str, str]:
     imgs = list(project.images.values())
     with_sX0 = any(i.sigma_X0 is not None for i in imgs)
     with_sopk = any(i.sigma_opk is not None for i in imgs)
+    with_gnss = any(getattr(i, "X0_gnss", None) is not None for i in imgs)
     header = ["image", "camera", "file", "X0", "Y0", "Z0", "omega", "phi", "kappa"]
     header += ["sX0", "sY0", "sZ0"] if with_sX0 else []
     header += ["somega", "sphi", "skappa"] if with_sopk else []
+    header += ["Xg", "Yg", "Zg"] if with_gnss else []
     rows = []
     for i in imgs:
         row = [i.id, i.camera, i.file or "", *_triple(i.X0), *_triple(i.opk, _fmt_deg)]
         row += _triple(i.sigma_X0) if with_sX0 else []
         row += _triple(i.sigma_opk, _fmt_deg) if with_sopk else []
+        row += _triple(getattr(i, "X0_gnss", None) if i.sigma_X0 is not None else None) if with_gnss else []
         rows.append(row)
     out[IMAGES] = _render(header, rows)
 
