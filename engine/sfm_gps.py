@@ -27,18 +27,25 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .bundle import BundleOptions, BundleResult, bundle_adjust
-from .errors import DegenerateGeometryError, InputError, TooFewPointsError
+from .errors import DatumError, DegenerateGeometryError, InputError, TooFewPointsError
 from .project import Project
 from .rotation import opk_from_matrix
 from .transform3d import Transform3D, fit_similarity3d, similarity_closed_form
 
-__all__ = ["georeference_with_gps", "GpsGeoreferenceResult", "REJECT_FACTOR", "COLLINEAR_RATIO"]
+__all__ = ["georeference_with_gps", "GpsGeoreferenceResult", "REJECT_FACTOR", "COLLINEAR_RATIO",
+           "WEAK_ROTATION_RAD"]
 
 #: positions with a similarity residual > REJECT_FACTOR × median residual are rejected
 REJECT_FACTOR = 3.0
 #: second / first singular value of the centred SfM projection centres below which the camera
 #: path is called collinear (the roll about the line would be undetermined)
 COLLINEAR_RATIO = 0.01
+#: a-priori σ of the similarity's rotation, ≈ σ_GPS / (spread · √n), above which the GPS
+#: positions are too weak to be the datum of the bundle ("weak GPS": e.g. phone GPS of ±5–16 m
+#: around a statue photographed from a 3 m circle).  0.25 rad ≈ 14°: beyond it the linearised
+#: GNSS datum is meaningless (and typically numerically singular); below it the GNSS bundle is
+#: rigorous and its reported precisions include the weak datum.
+WEAK_ROTATION_RAD = 0.25
 
 
 @dataclass
@@ -84,6 +91,14 @@ class GpsGeoreferenceResult:
     gps_rms_xyz: list
     bundle_gps_residuals: dict = field(default_factory=dict)
     bundle_gps_rms: float | None = None
+    #: "datum" (GNSS positions are weighted observations and the datum of the bundle) or "weak"
+    #: (the positions only place the block by the similarity; the bundle is a free network)
+    mode: str = "datum"
+    #: a-priori σ of the similarity's rotation [rad] and relative σ of its scale, from the spread
+    #: of the positions: σ_GPS / (spread_rms · √n)
+    rotation_sigma_rad: float | None = None
+    scale_sigma_rel: float | None = None
+    warnings: list = field(default_factory=list)
 
     @property
     def sigma0(self):
@@ -95,7 +110,9 @@ class GpsGeoreferenceResult:
                 "gps_residuals": {k: [float(a) for a in v] for k, v in self.gps_residuals.items()},
                 "gps_rms": self.gps_rms, "gps_rms_xyz": self.gps_rms_xyz,
                 "bundle_gps_residuals": {k: [float(a) for a in v] for k, v in self.bundle_gps_residuals.items()},
-                "bundle_gps_rms": self.bundle_gps_rms,
+                "bundle_gps_rms": self.bundle_gps_rms, "mode": self.mode,
+                "rotation_sigma_deg": None if self.rotation_sigma_rad is None else float(np.degrees(self.rotation_sigma_rad)),
+                "scale_sigma_rel": self.scale_sigma_rel, "warnings": list(self.warnings),
                 "bundle": None if self.bundle is None else self.bundle.to_dict()}
 
 
@@ -154,7 +171,7 @@ def _check_not_collinear(pts: np.ndarray, label: str) -> None:
 def georeference_with_gps(sfm_result_or_project, gps_project_or_exif_folder, frame: str = "enu", sigma=None,
                           self_calibrate=("f", "k1"), *, image_sigma_px: float = 1.0, robust: str = "none",
                           reject_factor: float = REJECT_FACTOR, run_bundle: bool = True,
-                          progress=None) -> GpsGeoreferenceResult:
+                          gps_mode: str = "auto", progress=None) -> GpsGeoreferenceResult:
     """Bring an SfM block into the GPS frame of its photos and adjust it with GNSS positions.
 
     Parameters
@@ -178,6 +195,13 @@ def georeference_with_gps(sfm_result_or_project, gps_project_or_exif_folder, fra
         Rejection threshold in units of the median 3D residual of the similarity.
     run_bundle : bool
         False: stop after the similarity (no GNSS bundle).
+    gps_mode : {"auto", "datum", "weak"}
+        ``"datum"``: the GPS positions are weighted observations and the datum of the bundle.
+        ``"weak"``: they only place the block through the similarity; the bundle is a free
+        network (inner constraints, no GNSS observations), so precisions are those of the
+        shape.  ``"auto"`` picks "weak" when the a-priori σ of the similarity's rotation,
+        σ_GPS / (spread_rms · √n), exceeds :data:`WEAK_ROTATION_RAD`, or when the GNSS datum
+        turns out singular (:class:`DatumError`), and says so in ``warnings``.
     progress : callable or None
         Forwarded to the bundle.
 
@@ -266,15 +290,74 @@ def georeference_with_gps(sfm_result_or_project, gps_project_or_exif_folder, fra
         im.X0_gnss = pairs[i][0].copy()
         im.sigma_X0 = pairs[i][1].copy()
     out = GpsGeoreferenceResult(project, None, T, frame_info, used, rejected, no_gps, res, gps_rms, gps_rms_xyz)
+    # a-priori strength of the GPS datum: rotation/scale σ ≈ σ_GPS / (spread · √n)
+    P = dst_all[keep]
+    spread = float(np.sqrt(np.mean(np.sum((P - P.mean(axis=0)) ** 2, axis=1))))
+    s_gps = float(np.sqrt(np.mean(1.0 / w)))
+    out.rotation_sigma_rad = out.scale_sigma_rel = s_gps / (max(spread, 1e-12) * np.sqrt(len(P)))
+    if gps_mode not in ("auto", "datum", "weak"):
+        raise InputError("<input>", None, "gps_mode", f"expected auto, datum or weak, got {gps_mode!r}")
+    weak_msg = (f"GPS positions span {spread:.3g} m (RMS about their mean) against σ ≈ {s_gps:.3g} m: "
+                f"the georeference's rotation is uncertain to ~{np.degrees(out.rotation_sigma_rad):.2g}° and "
+                f"its scale to ~{100 * out.scale_sigma_rel:.2g} %")
+    mode = gps_mode
+    if mode == "auto":
+        mode = "weak" if out.rotation_sigma_rad > WEAK_ROTATION_RAD else "datum"
+    if mode == "weak":
+        out.warnings.append(weak_msg + "; the GPS only places the block (similarity), the bundle is a free "
+                            "network — add ground control or scale bars for a metric result")
+    out.mode = mode
     if not run_bundle:
         return out
     oriented = {k: im for k, im in project.images.items() if im.oriented}
     sub = Project(cameras=project.cameras, images=oriented, points=project.points,
                   observations=[o for o in project.observations if o.image in oriented])
-    out.bundle = bundle_adjust(sub, BundleOptions(self_calibrate=tuple(self_calibrate), datum="gnss",
-                                                  image_sigma_px=image_sigma_px, robust=robust, progress=progress))
+
+    def adjust(m):
+        opts = BundleOptions(self_calibrate=tuple(self_calibrate), datum="gnss" if m == "datum" else "free",
+                             use_gnss=(m == "datum"), image_sigma_px=image_sigma_px, robust=robust,
+                             progress=progress)
+        return bundle_adjust(sub, opts)
+
+    if mode == "datum" and gps_mode == "auto":
+        saved = _snapshot(sub)
+        try:
+            out.bundle = adjust("datum")
+        except DatumError as e:
+            _restore(sub, saved)
+            out.mode = "weak"
+            out.warnings.append(f"the GNSS datum is singular ({e}); {weak_msg}; adjusted as a free network")
+            out.bundle = adjust("weak")
+    else:
+        out.bundle = adjust(mode)
     project.cameras = sub.cameras
     out.bundle_gps_residuals = {i: np.asarray(project.images[i].X0, float) - pairs[i][0] for i in used}
     vb = np.array(list(out.bundle_gps_residuals.values()))
     out.bundle_gps_rms = float(np.sqrt(np.mean(np.sum(vb ** 2, axis=1))))
     return out
+
+
+def _snapshot(project: Project):
+    """Copy of the mutable orientation state (a failed adjustment must leave nothing changed)."""
+    import copy
+
+    return (copy.deepcopy(project.cameras),
+            {k: (None if im.X0 is None else im.X0.copy(), None if im.opk is None else im.opk.copy())
+             for k, im in project.images.items()},
+            {k: (None if p.XYZ is None else np.array(p.XYZ, float), getattr(p, "XYZ_approx", None))
+             for k, p in project.points.items()}, set(project.points))
+
+
+def _restore(project: Project, saved) -> None:
+    cams, eo, pts, ids = saved
+    project.cameras.clear()
+    project.cameras.update(cams)
+    for k, (X0, opk) in eo.items():
+        project.images[k].X0, project.images[k].opk = X0, opk
+    for k in list(project.points):
+        if k not in ids:
+            del project.points[k]
+    for k, (XYZ, approx) in pts.items():
+        project.points[k].XYZ = XYZ
+        if approx is not None:
+            project.points[k].XYZ_approx = approx

@@ -64,9 +64,28 @@ def test_gps_georeference_synthetic_with_outlier():
     assert r.rejected == ["img05.jpg"]
     assert r.gps_rms < 2.0
     assert abs(r.similarity.m - 20.0) < 1.0  # 0.5 m GPS noise on a 24 m block
-    assert r.bundle.datum == "gnss" and np.isfinite(r.bundle.sigma0)
+    assert r.mode == "datum" and r.bundle.datum == "gnss" and np.isfinite(r.bundle.sigma0)
     assert r.bundle_gps_rms < 2.0
     assert sfm.images["img05.jpg"].sigma_X0 is None
+
+
+def test_gps_georeference_weak_gps_small_object():
+    """Phone GPS (σ 3 m / 6 m) around a ~4 m camera circle: too weak to be the datum.
+
+    The a-priori rotation σ is ≈ 4.2 m / (2 m · √8) ≈ 0.75 rad > WEAK_ROTATION_RAD, so "auto"
+    runs a free-network bundle in the GPS frame and warns; "datum" is still available on request.
+    """
+    ang = np.arange(8) * 2 * np.pi / 8
+    centres = np.stack([2.0 * np.cos(ang), 2.0 * np.sin(ang), np.full(8, 40.0)], axis=1)
+    sfm, gps = _block(centres, seed=3, noise_gps=0.0)
+    r = georeference_with_gps(sfm, gps, self_calibrate=())
+    assert r.mode == "weak" and r.rotation_sigma_rad > 0.5
+    assert r.warnings and "free network" in r.warnings[0]
+    assert r.bundle.datum == "free" and r.bundle.converged and r.sigma0 < 1e-3  # noise-free block
+    assert r.gps_rms < 1e-6 and r.bundle_gps_rms < 1e-3  # exact GPS: similarity and bundle stay put
+    d = r.to_dict()
+    assert d["mode"] == "weak" and d["rotation_sigma_deg"] > 28
+    assert georeference_with_gps(*_block(centres, seed=3), self_calibrate=(), gps_mode="datum").mode == "datum"
 
 
 def test_gps_georeference_degenerate():
@@ -99,13 +118,18 @@ def test_monstree_subset(data_dir):
     assert frac >= MONSTREE_MIN_FRACTION
     assert np.isfinite(res.stats["mean_reprojection_error_px"])
     # the iPhone writes GPS with GPSHPositioningError (16 m here).  The GPS positions span only
-    # ~3 m, far less than their σ: the similarity is fine (RMS 0.8 m measured) but a bundle with
-    # the GPS as its only datum is numerically singular (weak rotation), so stop after it.
-    g = georeference_with_gps(res, images, frame="enu", run_bundle=False)
+    # ~3 m, far less than their σ: the similarity places the block (RMS 0.8 m measured) but the
+    # GPS cannot be the bundle's datum (rotation σ ≈ 16 m / (1.5 m · √10) ≈ 3 rad) → weak mode:
+    # a free-network bundle in the GPS frame, with a warning.
+    g = georeference_with_gps(res, images, frame="enu")
     print(f"GPS: rms {g.gps_rms:.2f} m {np.round(g.gps_rms_xyz, 2)}, rejected {g.rejected}, "
-          f"scale {g.similarity.m:.4g}")
+          f"scale {g.similarity.m:.4g}, mode {g.mode}, σ0 {g.sigma0:.3f}")
     assert g.gps_rms < MONSTREE_MAX_GPS_RMS
     assert len(g.used) >= 8
+    assert g.mode == "weak" and g.warnings and np.degrees(g.rotation_sigma_rad) > 10
+    assert g.bundle.datum == "free" and g.bundle.converged and 0.2 < g.sigma0 < 3.0
+    # the free network keeps the block where the similarity put it (inner constraints)
+    assert g.bundle_gps_rms < MONSTREE_MAX_GPS_RMS
 
 
 def test_lund_with_gps(data_dir):
