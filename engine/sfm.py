@@ -122,7 +122,7 @@ class SfMOptions:
     robust: str = "none"
     run_bundle: bool = True
     seed: int = 0
-    mapping_attempts: int = 4
+    mapping_attempts: int = 8
     progress: object = None
     work_dir: str | None = None
     output_dir: str | None = None
