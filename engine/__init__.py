@@ -27,5 +27,7 @@ from .flight_plan import *  # noqa: F401,F403
 from .bal_adjust import solve_bal  # noqa: F401
 from .measure import measure_point, predict_point, MeasureResult  # noqa: F401
 from .io.project_csv import read_project, write_project, read_point_list  # noqa: F401
+from .report_html import write_html_report, write_pdf_report  # noqa: F401
+from .pointcloud import PointCloud  # noqa: F401
 
 __version__ = "0.1.0"
