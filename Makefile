@@ -27,3 +27,7 @@ bench: venv
 
 clean:
 	rm -rf out .pytest_cache
+
+.PHONY: addon
+addon: venv   # the installable extension dist/photogrammetry_lab-<version>.zip (engine + platform wheels)
+	$(PY) tools/build_addon.py

@@ -1,11 +1,17 @@
 """Make the pure-Python engine importable from inside Blender (no bpy import here).
 
-During development the add-on package ``addon`` sits next to ``engine`` in the repository,
-and the repository root is normally already on ``sys.path`` (tests, ``--python`` scripts).
-When the add-on is instead linked/copied into a Blender add-on folder, the engine may not be
-importable; if an ``engine`` package is found beside the add-on folder (repository layout)
-or inside it (bundled layout), that folder is added to ``sys.path``.  The packaging step of
-the extension decides the final layout.
+Two layouts:
+
+* **developer mode** — the add-on package ``addon`` sits next to ``engine`` in the
+  repository and the repository root is on ``sys.path`` (tests, ``--python`` scripts, the
+  editable install): ``import engine`` already works and nothing is changed;
+* **installed extension** — ``tools/build_addon.py`` vendors the engine *inside* the
+  extension (``<extension>/engine/``); the extension folder is appended to ``sys.path`` so
+  that the engine is the same top-level package ``engine`` in both layouts (its modules use
+  relative imports, and one package name means one copy of every class, e.g.
+  ``engine.bundle.Cancelled``).
+
+``engine/blender_frame.py`` identifies *our* engine, not some unrelated package named engine.
 """
 from __future__ import annotations
 

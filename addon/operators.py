@@ -1,158 +1,160 @@
-"""Operators: import a project folder into the scene, clear what was imported.
+"""Project-level operators (import / export a project folder, clear) and the shared error handling.
 
 Engine modules are imported lazily inside ``execute()`` so that registering the add-on
 never imports numpy/scipy code paths it does not need, and so that a broken engine shows
 up as an operator error instead of a failed add-on registration.
+
+Error contract of every operator (:func:`guarded`): the work is done on an engine
+:class:`~engine.project.Project` copy first; only a successful result is written to the scene
+(:func:`addon.scene_project.store_project`).  Engine errors (``InputError`` with
+``file:line: field: problem``, ``DegenerateGeometryError``, ``Cancelled``), ``OSError`` and
+``ValueError`` go to the report area as ``{'ERROR'}`` and the operator returns
+``{'CANCELLED'}`` with the scene unchanged.
 """
 from __future__ import annotations
 
+import os
+
 import bpy
-from bpy.props import BoolProperty, StringProperty
+from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy.types import Operator
 
 from . import scene_origin
-from .camera_params import blender_camera_params
 
-__all__ = ["PGLAB_OT_import_project", "PGLAB_OT_clear", "CLASSES",
-           "CAMERAS_COLLECTION", "POINTS_COLLECTION", "find_collection", "clear_imported"]
+__all__ = ["PGLAB_OT_import_project", "PGLAB_OT_export_project", "PGLAB_OT_clear", "CLASSES",
+           "CAMERAS_COLLECTION", "POINTS_COLLECTION", "find_collection", "clear_imported",
+           "guarded", "user_errors", "DataSnapshot"]
 
 CAMERAS_COLLECTION = "PGLab Cameras"
-POINTS_COLLECTION = "PGLab Points"
-# custom property on the collections, so that renamed collections are still found
-_COLLECTION_TAG = "pglab_collection"
+POINTS_COLLECTION = "Control"
 
 
 def find_collection(kind: str):
-    """The imported collection of ``kind`` ('cameras' / 'points') or None."""
-    name = CAMERAS_COLLECTION if kind == "cameras" else POINTS_COLLECTION
-    for coll in bpy.data.collections:
-        if coll.get(_COLLECTION_TAG) == kind:
-            return coll
-    coll = bpy.data.collections.get(name)
-    return coll
-
-
-def _new_collection(scene, kind: str):
-    name = CAMERAS_COLLECTION if kind == "cameras" else POINTS_COLLECTION
-    coll = bpy.data.collections.new(name)
-    coll[_COLLECTION_TAG] = kind
-    scene.collection.children.link(coll)
-    return coll
-
-
-def _remove_collection(coll) -> int:
-    """Delete a collection, its objects and their (now unused) object data; returns #objects."""
-    n = 0
-    for obj in list(coll.all_objects):
-        data = obj.data
-        bpy.data.objects.remove(obj, do_unlink=True)
-        n += 1
-        if data is not None and data.users == 0:
-            if isinstance(data, bpy.types.Camera):
-                bpy.data.cameras.remove(data)
-    for child in list(coll.children):
-        _remove_collection(child)
-    bpy.data.collections.remove(coll)
-    return n
+    """The PGLab collection of ``kind`` ('cameras', 'control'/'points', 'tie') or None."""
+    from .scene_project import find_collection as _find
+    return _find(kind)
 
 
 def clear_imported() -> int:
-    """Remove both PGLab collections with their objects and data; returns #objects removed."""
-    n = 0
-    for kind in ("cameras", "points"):
-        coll = find_collection(kind)
-        if coll is not None:
-            n += _remove_collection(coll)
-    return n
+    """Remove the PGLab collections with their objects and data; returns #objects removed."""
+    from .scene_project import clear_objects
+    return clear_objects()
 
 
-def _matrix(M):
-    from mathutils import Matrix
-    return Matrix([[float(v) for v in row] for row in M])
+def user_errors() -> tuple:
+    """Exception classes that are user mistakes / expected failures (no traceback)."""
+    from .engine_access import ensure_engine
+    ensure_engine()
+    from engine.bundle import Cancelled
+    from engine.errors import PglabError
+    return (PglabError, Cancelled, OSError, ValueError, KeyError)
 
 
-def _project_extent(xyz) -> float:
-    """Largest side of the bounding box of the finite rows of ``xyz`` (0 when < 2 points)."""
-    import numpy as np
-    P = np.asarray(xyz, dtype=float).reshape(-1, 3)
-    P = P[np.all(np.isfinite(P), axis=1)]
-    if len(P) < 2:
-        return 0.0
-    return float(np.max(P.max(axis=0) - P.min(axis=0)))
+class DataSnapshot:
+    """Names of the data blocks that exist now; :meth:`remove_new` deletes everything created since.
 
-
-def build_scene(context, project) -> dict:
-    """Create cameras and point empties for an already validated ``engine.project.Project``.
-
-    Returns counts ``{"cameras", "points", "unoriented", "origin"}``.
+    Used to leave no stray data blocks behind when an operator fails after creating some.
     """
-    import numpy as np
-    from engine.blender_frame import blender_matrix_world, choose_origin, world_to_blender
 
+    KINDS = ("objects", "cameras", "meshes", "materials", "images", "collections")
+
+    def __init__(self):
+        self.before = {k: {x.as_pointer() for x in getattr(bpy.data, k)} for k in self.KINDS}
+
+    def new(self, kind):
+        return [x for x in getattr(bpy.data, kind) if x.as_pointer() not in self.before[kind]]
+
+    def remove_new(self) -> None:
+        for kind in ("objects", "collections", "cameras", "meshes", "materials", "images"):
+            coll = getattr(bpy.data, kind)
+            for x in self.new(kind):
+                try:
+                    coll.remove(x)
+                except (ReferenceError, RuntimeError):
+                    pass
+
+
+def guarded(op, context, fn):
+    """Run ``fn()`` (which returns a message or a set); errors → report + ``{'CANCELLED'}``.
+
+    If ``fn`` fails after creating data blocks they are removed and the scene's project is
+    restored from a snapshot taken before, so a failing operator leaves the scene unchanged.
+    """
+    try:
+        errors = user_errors()
+    except ImportError as err:
+        op.report({'ERROR'}, f"Photogrammetry engine not available: {err}")
+        return {'CANCELLED'}
+    snap = DataSnapshot()
     scene = context.scene
+    saved = _save_pg(scene)
+    try:
+        out = fn()
+    except errors as err:
+        _restore(scene, saved, snap)
+        msg = str(err) or type(err).__name__
+        if type(err).__name__ == "Cancelled":
+            msg = f"Cancelled: {msg}" if msg != "Cancelled" else "Cancelled"
+        op.report({'ERROR'}, msg)
+        scene.pglab.status = f"Failed: {msg}"
+        return {'CANCELLED'}
+    except ImportError as err:
+        _restore(scene, saved, snap)
+        op.report({'ERROR'}, f"missing dependency: {err}")
+        return {'CANCELLED'}
+    if isinstance(out, set):
+        return out
+    if out:
+        scene.pglab.status = str(out)
+        op.report({'INFO'}, str(out))
+    return {'FINISHED'}
 
-    oriented = [im for im in project.images.values()
-                if im.oriented and im.camera in project.cameras]
-    unoriented = len(project.images) - len(oriented)
-    points = [p for p in project.points.values() if p.XYZ is not None]
 
-    world_xyz = [np.asarray(p.XYZ, dtype=float) for p in points]
-    world_xyz += [np.asarray(im.X0, dtype=float) for im in project.images.values() if im.X0 is not None]
-    world_xyz = np.array(world_xyz, dtype=float).reshape(-1, 3)
+def _save_pg(scene):
+    """Everything of ``scene.pglab`` as plain Python (to restore after a failure)."""
+    from .scene_project import project_from_scene
+    pg = scene.pglab
+    try:
+        project = project_from_scene(scene)
+    except Exception:  # noqa: BLE001 - an unreadable state is restored as is
+        project = None
+    from . import scene_project
+    return {"project": project, "origin": pg.origin_repr, "status": pg.status,
+            "paths": {im.name: im.filepath for im in pg.images}, "n": _pg_sizes(scene),
+            "stores": scene_project.STORE_COUNT}
 
-    if not scene_origin.has_origin(scene):
-        scene_origin.set_origin(scene, choose_origin(world_xyz))
-    origin = scene_origin.get_origin(scene)
 
-    extent = _project_extent(world_xyz)
-    size = extent if extent > 0 else 10.0
+def _pg_sizes(scene):
+    pg = scene.pglab
+    return (len(pg.cameras), len(pg.images), len(pg.points), len(pg.observations), pg.origin_repr)
 
-    # a re-import replaces the previous one
-    clear_imported()
 
-    cam_coll = _new_collection(scene, "cameras")
-    for im in oriented:
-        cam = project.cameras[im.camera]
-        data = bpy.data.cameras.new(im.id)
-        for attr, value in blender_camera_params(cam.width, cam.height, cam.f, cam.cx, cam.cy).items():
-            setattr(data, attr, value)
-        data.display_size = max(size / 50.0, 0.01)
-        data.clip_end = max(10.0 * size, 1000.0)
-        obj = bpy.data.objects.new(im.id, data)
-        obj.matrix_world = _matrix(blender_matrix_world(im.R(), im.X0, origin))
-        obj["pglab_image"] = im.id
-        obj["pglab_camera"] = cam.id
-        cam_coll.objects.link(obj)
+def _restore(scene, saved, snap):
+    from . import scene_project
+    snap.remove_new()
+    started = scene_project.STORE_COUNT != saved["stores"]
+    if (started or _pg_sizes(scene) != saved["n"]) and saved["project"] is not None:
+        scene.pglab.origin_repr = saved["origin"]
+        scene_project._write_pg(scene, saved["project"], saved["paths"])
+        if started:  # objects may have been half updated: rebuild them from the old project
+            try:
+                scene_project.update_objects(scene, saved["project"], scene.pglab.settings.image_planes)
+            except Exception as err:  # noqa: BLE001 - keep the original error for the user
+                print(f"Photogrammetry Lab: could not rebuild the objects: {err}")
+    scene.pglab.origin_repr = saved["origin"]
 
-    first = project.cameras[oriented[0].camera] if oriented else next(iter(project.cameras.values()), None)
-    if first is not None:
-        scene.render.resolution_x = int(first.width)
-        scene.render.resolution_y = int(first.height)
-        scene.render.resolution_percentage = 100
-        scene.render.pixel_aspect_x = 1.0
-        scene.render.pixel_aspect_y = 1.0
-    if oriented and scene.camera is None:
-        scene.camera = cam_coll.objects[0]
 
-    pts_coll = _new_collection(scene, "points")
-    empty_size = max(size / 200.0, 0.01)
-    if points:
-        local = world_to_blender(np.array([p.XYZ for p in points], dtype=float), origin)
-        for p, loc in zip(points, local):
-            obj = bpy.data.objects.new(p.id, None)
-            obj.empty_display_type = 'PLAIN_AXES'
-            obj.empty_display_size = empty_size
-            obj.location = [float(v) for v in loc]
-            obj["role"] = p.role
-            obj["pglab_point"] = p.id
-            pts_coll.objects.link(obj)
-
-    return {"cameras": len(oriented), "points": len(points), "unoriented": unoriented,
-            "origin": origin}
+def _report_store(counts) -> str:
+    msg = f"{counts['cameras']} cameras, {counts['control']} control/check points"
+    if counts.get("tie"):
+        msg += f", {counts['tie']} tie points"
+    if counts.get("tie_hidden"):
+        msg += f" ({counts['tie_hidden']} tie points not shown as empties)"
+    return msg
 
 
 class PGLAB_OT_import_project(Operator):
-    """Import a project folder: oriented images as cameras, known points as empties"""
+    """Import a project folder (cameras.csv, images.csv, points.csv, observations.csv) or a COLMAP text model"""
 
     bl_idname = "pglab.import_project"
     bl_label = "Import Project"
@@ -160,10 +162,13 @@ class PGLAB_OT_import_project(Operator):
 
     directory: StringProperty(
         name="Project Folder",
-        description="Folder with cameras.csv, images.csv, points.csv and observations.csv",
+        description="Folder with cameras.csv, images.csv, points.csv and observations.csv "
+                    "(or cameras.txt, images.txt, points3D.txt of COLMAP)",
         subtype='DIR_PATH',
         default="",
     )
+    image_dir: StringProperty(name="Photos", subtype='DIR_PATH', default="",
+                              description="Folder of the photos (default <project>/images)")
 
     def invoke(self, context, event):
         if not self.directory:
@@ -180,38 +185,87 @@ class PGLAB_OT_import_project(Operator):
             self.report({'ERROR'}, "No project folder given")
             return {'CANCELLED'}
 
-        from .engine_access import ensure_engine
-        ensure_engine()
-        try:
-            from engine.errors import PglabError
+        def work():
             from engine.io.project_csv import read_project
-        except ImportError as err:
-            self.report({'ERROR'}, f"Photogrammetry engine not available: {err}")
+            from .scene_project import clear_objects, clear_result, store_project
+
+            if os.path.isfile(os.path.join(folder, "images.txt")) and not os.path.isfile(
+                    os.path.join(folder, "images.csv")):
+                from engine.io.colmap_text import read_colmap_text
+                project = read_colmap_text(folder)
+            else:
+                project = read_project(folder)
+            photo_dir = bpy.path.abspath(self.image_dir) if self.image_dir else os.path.join(folder, "images")
+            paths = {}
+            for im in project.images.values():
+                for cand in (os.path.join(photo_dir, im.file or im.id), os.path.join(folder, im.file or im.id)):
+                    if im.file and os.path.isfile(cand):
+                        paths[im.id] = cand
+                        break
+            # a re-import replaces the previous project (the origin is kept)
+            clear_objects()
+            pg.images.clear()
+            clear_result(context.scene)
+            pg.project_path = self.directory or pg.project_path
+            counts = store_project(context.scene, project, filepaths=paths)
+            n_un = sum(1 for im in project.images.values() if not im.oriented)
+            msg = (f"Imported {counts['cameras']} cameras and {counts['control'] + counts['tie']} points "
+                   f"({len(project.images)} images, {len(project.observations)} observations)")
+            if n_un:
+                msg += f"; {n_un} images without orientation"
+            return msg
+
+        return guarded(self, context, work)
+
+
+class PGLAB_OT_export_project(Operator):
+    """Write the scene's project as a project folder or as a COLMAP text model"""
+
+    bl_idname = "pglab.export_project"
+    bl_label = "Export Project"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    directory: StringProperty(name="Folder", subtype='DIR_PATH', default="")
+    format: EnumProperty(name="Format", default="project", items=[
+        ("project", "Project Folder", "cameras.csv, images.csv, points.csv, observations.csv"),
+        ("colmap", "COLMAP Text", "cameras.txt, images.txt, points3D.txt (oriented images only)")])
+
+    def invoke(self, context, event):
+        if self.directory:
+            return self.execute(context)
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def execute(self, context):
+        folder = bpy.path.abspath(self.directory)
+        if not folder:
+            self.report({'ERROR'}, "No output folder given")
             return {'CANCELLED'}
 
-        try:
-            project = read_project(folder)
-        except PglabError as err:  # InputError: "file:line: field: problem"
-            self.report({'ERROR'}, str(err))
-            pg.status = f"Import failed: {err}"
-            return {'CANCELLED'}
-        except OSError as err:
-            self.report({'ERROR'}, f"{folder}: {err}")
-            pg.status = f"Import failed: {err}"
-            return {'CANCELLED'}
+        def work():
+            from .scene_project import project_from_scene
+            project = project_from_scene(context.scene)
+            if not project.cameras:
+                raise ValueError("the scene holds no project to export")
+            if self.format == "colmap":
+                from engine.io.colmap_text import write_colmap_text
+                from engine.project import Project
+                oriented = {k: v for k, v in project.images.items() if v.oriented}
+                if not oriented:
+                    raise ValueError("COLMAP export needs oriented images; the project has none")
+                sub = Project(cameras=project.cameras, images=oriented, points=project.points,
+                              observations=[o for o in project.observations if o.image in oriented])
+                files = write_colmap_text(sub, folder)
+            else:
+                from engine.io.project_csv import write_project
+                files = write_project(project, folder)
+            return f"Wrote {len(files)} files to {folder}"
 
-        counts = build_scene(context, project)
-        pg.project_path = self.directory or pg.project_path
-        msg = f"Imported {counts['cameras']} cameras and {counts['points']} points"
-        if counts["unoriented"]:
-            msg += f" ({counts['unoriented']} images without orientation skipped)"
-        pg.status = msg
-        self.report({'INFO'}, msg)
-        return {'FINISHED'}
+        return guarded(self, context, work)
 
 
 class PGLAB_OT_clear(Operator):
-    """Remove the imported cameras and points (collections, objects and camera data)"""
+    """Remove the project from the scene (collections, objects, camera data and the stored project)"""
 
     bl_idname = "pglab.clear"
     bl_label = "Clear Project"
@@ -222,15 +276,29 @@ class PGLAB_OT_clear(Operator):
         description="Also forget the scene origin offset (the next import chooses a new one)",
         default=False,
     )
+    keep_data: BoolProperty(name="Keep Project Data", default=False,
+                            description="Only remove the objects, keep the project on the scene")
 
     def execute(self, context):
-        n = clear_imported()
+        from .scene_project import clear_objects, clear_result
+        pg = context.scene.pglab
+        n = clear_objects()
+        for coll in list(bpy.data.collections):  # empty PGLab collections of other modules
+            if coll.get("pglab_collection") and not coll.all_objects and not coll.children:
+                bpy.data.collections.remove(coll)
+        if not self.keep_data:
+            for coll in (pg.cameras, pg.images, pg.points, pg.observations, pg.distances):
+                coll.clear()
+            try:
+                clear_result(context.scene)
+            except ImportError:
+                pass
         if self.reset_origin:
             scene_origin.clear_origin(context.scene)
         msg = f"Removed {n} objects"
-        context.scene.pglab.status = msg
+        pg.status = msg
         self.report({'INFO'}, msg)
         return {'FINISHED'}
 
 
-CLASSES = (PGLAB_OT_import_project, PGLAB_OT_clear)
+CLASSES = (PGLAB_OT_import_project, PGLAB_OT_export_project, PGLAB_OT_clear)

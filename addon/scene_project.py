@@ -1,0 +1,528 @@
+"""The project on the scene: ``scene.pglab`` ↔ :class:`engine.project.Project`, and its objects.
+
+``project_from_scene(scene)`` rebuilds the engine project (full float64) from the property
+groups of :mod:`.properties`; ``store_project(scene, project, result=None)`` writes a project
+(and optionally the last orientation result) back and brings the scene objects up to date:
+
+* ``PGLab Cameras`` collection: one camera object per image (``obj["pglab_image"]`` = image
+  id; ``matrix_world`` from the single conversion
+  :func:`engine.blender_frame.blender_matrix_world`, minus the scene origin; images with a
+  position but no attitude look straight down, images without a position sit at the origin
+  hidden, both flagged ``obj["pglab_oriented"] = False``); the photo as camera background
+  image (from ``scene.pglab.images[id].filepath`` or ``<project>/images/<file>``); optionally an
+  image plane (a textured quad parented to the camera, in its field of view);
+* ``Control`` collection: one labelled empty per control/check point with coordinates
+  (``obj["pglab_point"]`` = point id, role editable as ``obj.pglab.role``);
+* ``PGLab Tie Points`` collection: empties of tie points with coordinates, at most
+  :data:`MAX_TIE_EMPTIES` of them (large SfM clouds are shown by ``pglab.show_sparse_cloud``).
+
+The property groups are the one source of truth; objects are views that ``store_project``
+rebuilds (camera objects are updated in place so that user settings on them survive).
+
+The result of an orientation is normalised by :func:`normalize_result` into
+``{"method", "sigma0", "redundancy", "control_rmse", "check_rmse", "image_residuals":
+[{image, point, vx, vy}], "point_residuals": [{point, kind, vX, vY, vZ}], "warnings",
+"details"}`` (image residuals in pixels, ``v = computed − observed``, u right / v down; point
+residuals in metres: adjusted − given for control, intersected − surveyed for check points).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import bpy
+
+from . import scene_origin
+from .camera_params import blender_camera_params
+from .properties import decode_floats, encode_floats, set_sigma0
+
+__all__ = ["project_from_scene", "store_project", "normalize_result", "store_result", "clear_result",
+           "update_objects", "photo_path", "find_collection", "clear_objects", "scene_counts",
+           "CAMERAS_COLLECTION", "CONTROL_COLLECTION", "TIE_COLLECTION", "MAX_TIE_EMPTIES"]
+
+CAMERAS_COLLECTION = "PGLab Cameras"
+CONTROL_COLLECTION = "Control"
+TIE_COLLECTION = "PGLab Tie Points"
+MAX_TIE_EMPTIES = 500
+_NAMES = {"cameras": CAMERAS_COLLECTION, "control": CONTROL_COLLECTION, "tie": TIE_COLLECTION}
+# custom property on the collections, so that renamed collections are still found
+_COLLECTION_TAG = "pglab_collection"
+#: incremented by every store_project call (lets the error handler see a started store)
+STORE_COUNT = 0
+
+
+# ============================================================================ PG ↔ Project
+def project_from_scene(scene):
+    """The scene's project as an :class:`engine.project.Project` (float64, radians)."""
+    from .engine_access import ensure_engine
+    ensure_engine()
+    from engine.camera import Camera
+    from engine.project import Distance, Image, ObjectPoint, Observation, Project
+
+    pg = scene.pglab
+    p = Project(path=bpy.path.abspath(pg.project_path) if pg.project_path else None)
+    for c in pg.cameras:
+        io = decode_floats(c.io_repr, 10)
+        px = decode_floats(c.pixel_size_repr, 1)
+        p.cameras[c.name] = Camera(c.name, int(c.width), int(c.height), *[float(v) for v in io],
+                                   pixel_size_mm=None if px is None else float(px[0]))
+    for im in pg.images:
+        p.images[im.name] = Image(im.name, im.camera, im.file,
+                                  X0=decode_floats(im.x0_repr, 3), opk=decode_floats(im.opk_repr, 3),
+                                  sigma_X0=decode_floats(im.sigma_x0_repr, 3),
+                                  sigma_opk=decode_floats(im.sigma_opk_repr, 3),
+                                  X0_gnss=decode_floats(im.x0_gnss_repr, 3))
+    for pt in pg.points:
+        p.points[pt.name] = ObjectPoint(pt.name, decode_floats(pt.xyz_repr, 3), decode_floats(pt.sigma_repr, 3),
+                                        pt.role, XYZ_approx=decode_floats(pt.xyz_approx_repr, 3))
+    for o in pg.observations:
+        p.observations.append(Observation(o.image, o.point, decode_floats(o.uv_repr, 2),
+                                          decode_floats(o.sigma_repr, 2)))
+        if o.point not in p.points:
+            p.points[o.point] = ObjectPoint(o.point)
+    for d in pg.distances:
+        s = decode_floats(d.sigma_repr, 1)
+        p.distances.append(Distance(d.point1, d.point2, float(decode_floats(d.value_repr, 1)[0]),
+                                    None if s is None else float(s[0])))
+    return p
+
+
+def _write_pg(scene, project, filepaths: dict | None = None) -> None:
+    pg = scene.pglab
+    old_paths = {im.name: im.filepath for im in pg.images}
+    if filepaths:
+        old_paths.update(filepaths)
+    for coll in (pg.cameras, pg.images, pg.points, pg.observations, pg.distances):
+        coll.clear()
+    for c in project.cameras.values():
+        item = pg.cameras.add()
+        item.name = c.id
+        item.width, item.height = int(c.width), int(c.height)
+        item.io_repr = encode_floats(c.params())
+        item.pixel_size_repr = encode_floats(None if c.pixel_size_mm is None else [c.pixel_size_mm])
+    for im in project.images.values():
+        item = pg.images.add()
+        item.name = im.id
+        item.camera = im.camera
+        item.file = im.file or ""
+        item.filepath = old_paths.get(im.id, "")
+        item.x0_repr = encode_floats(im.X0)
+        item.opk_repr = encode_floats(im.opk)
+        item.sigma_x0_repr = encode_floats(im.sigma_X0)
+        item.sigma_opk_repr = encode_floats(im.sigma_opk)
+        item.x0_gnss_repr = encode_floats(getattr(im, "X0_gnss", None))
+    for pt in project.points.values():
+        item = pg.points.add()
+        item.name = pt.id
+        item.xyz_repr = encode_floats(pt.XYZ)
+        item.sigma_repr = encode_floats(pt.sigma)
+        item.xyz_approx_repr = encode_floats(getattr(pt, "XYZ_approx", None))
+        item.role = pt.role if pt.role in ("control", "check", "tie") else "tie"
+    for o in project.observations:
+        item = pg.observations.add()
+        item.image, item.point = o.image, o.point
+        item.uv_repr = encode_floats(o.uv)
+        item.sigma_repr = encode_floats(o.sigma)
+    for d in project.distances:
+        item = pg.distances.add()
+        item.point1, item.point2 = d.point1, d.point2
+        item.value_repr = encode_floats([d.distance])
+        item.sigma_repr = encode_floats(None if d.sigma is None else [d.sigma])
+
+
+def store_project(scene, project, result=None, *, method: str = "", image_planes: bool | None = None,
+                  filepaths: dict | None = None, build_objects: bool = True) -> dict:
+    """Write ``project`` to ``scene.pglab`` and update the camera / point objects.
+
+    Parameters
+    ----------
+    scene : bpy.types.Scene
+    project : engine.project.Project
+    result : optional
+        An orientation result (engine result object or the dict of :func:`normalize_result`)
+        stored as the scene's last result; None keeps the previous result.
+    method : str
+        Name of the method that produced ``result``.
+    image_planes : bool, optional
+        Build image planes (default: the scene setting ``settings.image_planes``).
+    filepaths : dict, optional
+        Image id → photo path on disk (kept from the previous state otherwise).
+
+    Returns
+    -------
+    dict
+        Object counts ``{"cameras", "control", "tie", "tie_hidden", "origin"}``.
+    """
+    import numpy as np
+    from engine.blender_frame import choose_origin
+
+    global STORE_COUNT
+    STORE_COUNT += 1
+    if not scene_origin.has_origin(scene):
+        xyz = [np.asarray(p.XYZ, float) for p in project.points.values() if p.XYZ is not None]
+        xyz += [np.asarray(im.X0, float) for im in project.images.values() if im.X0 is not None]
+        if xyz:
+            scene_origin.set_origin(scene, choose_origin(np.array(xyz).reshape(-1, 3)))
+    _write_pg(scene, project, filepaths)
+    if result is not None:
+        store_result(scene, normalize_result(method, result))
+    counts = {"cameras": 0, "control": 0, "tie": 0, "tie_hidden": 0}
+    if build_objects:
+        planes = scene.pglab.settings.image_planes if image_planes is None else bool(image_planes)
+        counts = update_objects(scene, project, image_planes=planes)
+    counts["origin"] = scene_origin.get_origin(scene)
+    return counts
+
+
+def scene_counts(scene) -> dict:
+    """Counts for the panel, without building the engine project."""
+    pg = scene.pglab
+    roles = {"control": 0, "check": 0, "tie": 0}
+    for p in pg.points:
+        roles[p.role] = roles.get(p.role, 0) + 1
+    return {"cameras": len(pg.cameras), "images": len(pg.images),
+            "oriented": sum(1 for im in pg.images if im.x0_repr and im.opk_repr),
+            "points": len(pg.points), "observations": len(pg.observations), **roles}
+
+
+# ============================================================================ results
+def _rmse_list(v):
+    if v is None:
+        return None
+    return [None if (x is None or not math.isfinite(float(x))) else float(x) for x in v]
+
+
+def normalize_result(method: str, result) -> dict:
+    """An engine orientation result → the dict stored on the scene (see the module docstring)."""
+    if isinstance(result, dict) and "image_residuals" in result:
+        out = dict(result)
+        out.setdefault("method", method)
+        return out
+    out = {"method": method, "sigma0": None, "redundancy": 0, "control_rmse": None, "check_rmse": None,
+           "image_residuals": [], "point_residuals": [], "warnings": [], "details": None}
+    if hasattr(result, "check_rmse") and hasattr(result, "residuals"):  # engine.bundle.BundleResult
+        out["sigma0"] = result.sigma0
+        out["redundancy"] = int(result.redundancy)
+        out["control_rmse"] = _rmse_list(result.control_rmse)
+        out["check_rmse"] = _rmse_list(result.check_rmse)
+        out["image_residuals"] = [{"image": r["image"], "point": r["point"], "vx": r["vx"], "vy": r["vy"]}
+                                  for r in result.residuals]
+        pres = [{"point": c["point"], "kind": "control", "vX": c["vX"], "vY": c["vY"], "vZ": c["vZ"]}
+                for c in result.control]
+        pres += [{"point": c["point"], "kind": "check", "vX": c["dX"], "vY": c["dY"], "vZ": c["dZ"]}
+                 for c in result.check]
+        out["point_residuals"] = pres
+        out["warnings"] = list(result.warnings)
+    if hasattr(result, "to_dict"):
+        out["details"] = result.to_dict()
+    elif isinstance(result, dict):
+        out["details"] = result
+    return out
+
+
+def _json_default(o):
+    import numpy as np
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if hasattr(o, "to_dict"):
+        return o.to_dict()
+    return str(o)
+
+
+def _clean_json(o):
+    """Replace non-finite floats by None (strict JSON)."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {str(k): _clean_json(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean_json(v) for v in o]
+    return o
+
+
+def _f32(v) -> float:
+    return 0.0 if v is None or not math.isfinite(float(v)) else float(v)
+
+
+def store_result(scene, res: dict) -> None:
+    """Write a normalised result (:func:`normalize_result`) to ``scene.pglab.result``."""
+    r = scene.pglab.result
+    r.method = str(res.get("method") or "")
+    s0 = res.get("sigma0")
+    r.has_sigma0 = s0 is not None
+    r.sigma0 = _f32(s0)
+    set_sigma0(scene, float(s0) if s0 is not None else 0.0)
+    r.redundancy = int(res.get("redundancy") or 0)
+    for attr, key in (("control_rmse_repr", "control_rmse"), ("check_rmse_repr", "check_rmse")):
+        v = res.get(key)
+        setattr(r, attr, "" if v is None else encode_floats([math.nan if x is None else x for x in v]))
+    r.image_residuals.clear()
+    for row in res.get("image_residuals") or ():
+        it = r.image_residuals.add()
+        it.image, it.point = str(row["image"]), str(row["point"])
+        it.vx, it.vy = _f32(row["vx"]), _f32(row["vy"])
+    r.point_residuals.clear()
+    for row in res.get("point_residuals") or ():
+        it = r.point_residuals.add()
+        it.point, it.kind = str(row["point"]), str(row.get("kind", ""))
+        it.vX, it.vY, it.vZ = _f32(row["vX"]), _f32(row["vY"]), _f32(row["vZ"])
+    r.warnings = "\n".join(str(w) for w in res.get("warnings") or ())
+    details = res.get("details")
+    r.details_json = "" if details is None else json.dumps(
+        _clean_json(json.loads(json.dumps(details, default=_json_default, allow_nan=True))))
+
+
+def clear_result(scene) -> None:
+    store_result(scene, {"method": "", "sigma0": None})
+
+
+def result_rmse(scene, kind: str = "check"):
+    """``[X, Y, Z]`` RMSE (NaN for unknown axes) of the last result, or None."""
+    text = scene.pglab.result.check_rmse_repr if kind == "check" else scene.pglab.result.control_rmse_repr
+    return decode_floats(text, 3)
+
+
+# ============================================================================ objects
+def find_collection(kind: str):
+    """The PGLab collection of ``kind`` ('cameras', 'control', 'tie'; 'points' = 'control')."""
+    kind = "control" if kind == "points" else kind
+    for coll in bpy.data.collections:
+        if coll.get(_COLLECTION_TAG) == kind:
+            return coll
+    return None
+
+
+def _ensure_collection(scene, kind: str):
+    coll = find_collection(kind)
+    if coll is None:
+        coll = bpy.data.collections.new(_NAMES[kind])
+        coll[_COLLECTION_TAG] = kind
+    if coll.name not in scene.collection.children:
+        scene.collection.children.link(coll)
+    return coll
+
+
+def _remove_object(obj) -> None:
+    data = obj.data
+    mats = [s.material for s in getattr(obj, "material_slots", ()) if s.material is not None]
+    bpy.data.objects.remove(obj, do_unlink=True)
+    if data is not None and data.users == 0:
+        if isinstance(data, bpy.types.Camera):
+            bpy.data.cameras.remove(data)
+        elif isinstance(data, bpy.types.Mesh):
+            mats += [m for m in data.materials if m is not None]
+            bpy.data.meshes.remove(data)
+    for m in set(mats):
+        if m.users == 0:
+            bpy.data.materials.remove(m)
+
+
+def _remove_collection(coll) -> int:
+    n = 0
+    for obj in list(coll.all_objects):
+        _remove_object(obj)
+        n += 1
+    for child in list(coll.children):
+        n += _remove_collection(child)
+    bpy.data.collections.remove(coll)
+    return n
+
+
+def clear_objects(kinds=("cameras", "control", "tie")) -> int:
+    """Remove the PGLab collections with their objects and object data; returns #objects."""
+    n = 0
+    for kind in kinds:
+        coll = find_collection(kind)
+        if coll is not None:
+            n += _remove_collection(coll)
+    return n
+
+
+def photo_path(scene, image_item) -> str | None:
+    """The photo file of an image item: its ``filepath``, else ``<project>/images/<file>``."""
+    cands = []
+    if image_item.filepath:
+        cands.append(bpy.path.abspath(image_item.filepath))
+    base = bpy.path.abspath(scene.pglab.project_path) if scene.pglab.project_path else ""
+    name = image_item.file or image_item.name
+    if base:
+        cands += [os.path.join(base, "images", name), os.path.join(base, name)]
+    for c in cands:
+        if os.path.isfile(c):
+            return c
+    return None
+
+
+def _load_photo(path: str, image_id: str):
+    img = bpy.data.images.load(path, check_existing=True)
+    img["pglab_image"] = image_id
+    return img
+
+
+def _matrix(M):
+    from mathutils import Matrix
+    return Matrix([[float(v) for v in row] for row in M])
+
+
+def _extent(project) -> float:
+    import numpy as np
+    P = [p.XYZ for p in project.points.values() if p.XYZ is not None]
+    P += [im.X0 for im in project.images.values() if im.X0 is not None]
+    if len(P) < 2:
+        return 10.0
+    P = np.array(P, float).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if len(P) < 2:
+        return 10.0
+    e = float(np.max(P.max(axis=0) - P.min(axis=0)))
+    return e if e > 0 else 10.0
+
+
+def _image_plane(cam_obj, cam, photo, distance: float, image_id: str):
+    """A quad in the camera's field of view at ``distance`` (camera frame), textured with the photo."""
+    d = float(distance)
+    W, H, f = float(cam.width), float(cam.height), float(cam.f)
+    # photo frame: x' = u − cx, y' = cy − v; a pixel (u, v) is the ray (x', y', −f)
+    corners = [(0.0, H), (W, H), (W, 0.0), (0.0, 0.0)]  # bottom-left, bottom-right, top-right, top-left
+    verts = [((u - cam.cx) * d / f, (cam.cy - v) * d / f, -d) for u, v in corners]
+    mesh = bpy.data.meshes.new(f"{image_id} plane")
+    mesh.from_pydata(verts, [], [(0, 1, 2, 3)])
+    uv = mesh.uv_layers.new(name="UVMap")
+    for loop, (s, t) in zip(uv.data, ((0, 0), (1, 0), (1, 1), (0, 1))):
+        loop.uv = (s, t)
+    obj = bpy.data.objects.new(f"{image_id} plane", mesh)
+    obj["pglab_plane"] = image_id
+    obj.parent = cam_obj
+    if photo is not None:
+        mat = bpy.data.materials.new(f"{image_id} photo")
+        if mat.node_tree is None:
+            mat.use_nodes = True
+        nt = mat.node_tree
+        for n in list(nt.nodes):
+            nt.nodes.remove(n)
+        out = nt.nodes.new("ShaderNodeOutputMaterial")
+        emit = nt.nodes.new("ShaderNodeEmission")
+        tex = nt.nodes.new("ShaderNodeTexImage")
+        tex.image = photo
+        nt.links.new(tex.outputs["Color"], emit.inputs["Color"])
+        nt.links.new(emit.outputs["Emission"], out.inputs["Surface"])
+        mesh.materials.append(mat)
+    return obj
+
+
+def update_objects(scene, project, image_planes: bool = False) -> dict:
+    """Bring the camera and point objects in line with ``project`` (see the module docstring)."""
+    import numpy as np
+    from engine.blender_frame import blender_matrix_world, world_to_blender
+
+    origin = scene_origin.get_origin(scene)
+    size = _extent(project)
+    pg = scene.pglab
+    items = {im.name: im for im in pg.images}
+
+    # ---------------------------------------------------------------- cameras
+    shown = [im for im in project.images.values() if im.camera in project.cameras]
+    cam_coll = find_collection("cameras")
+    if cam_coll is None and shown:
+        cam_coll = _ensure_collection(scene, "cameras")
+    existing = {}
+    if cam_coll is not None:
+        for obj in list(cam_coll.all_objects):
+            if obj.get("pglab_plane") is not None:
+                _remove_object(obj)  # rebuilt below
+            elif obj.type == 'CAMERA' and obj.get("pglab_image") is not None:
+                existing[obj["pglab_image"]] = obj
+    keep = {im.id for im in shown}
+    for iid, obj in list(existing.items()):
+        if iid not in keep:
+            _remove_object(obj)
+            del existing[iid]
+    first = None
+    for im in shown:
+        cam = project.cameras[im.camera]
+        obj = existing.get(im.id)
+        if obj is None:
+            data = bpy.data.cameras.new(im.id)
+            obj = bpy.data.objects.new(im.id, data)
+            obj["pglab_image"] = im.id
+            cam_coll.objects.link(obj)
+        data = obj.data
+        for attr, value in blender_camera_params(cam.width, cam.height, cam.f, cam.cx, cam.cy).items():
+            setattr(data, attr, value)
+        data.display_size = max(size / 50.0, 0.01)
+        data.clip_end = max(10.0 * size, 1000.0)
+        obj["pglab_camera"] = cam.id
+        obj["pglab_oriented"] = bool(im.oriented)
+        R = im.R() if im.oriented else np.eye(3)
+        X0 = origin if im.X0 is None else im.X0
+        obj.matrix_world = _matrix(blender_matrix_world(R, X0, origin))
+        obj.hide_viewport = obj.hide_render = im.X0 is None  # no pose known yet
+        # the photo as background image
+        item = items.get(im.id)
+        path = photo_path(scene, item) if item is not None else None
+        photo = None
+        if path is not None:
+            try:
+                photo = _load_photo(path, im.id)
+            except RuntimeError:
+                photo = None
+        if photo is not None:
+            data.show_background_images = True
+            if not any(bg.image == photo for bg in data.background_images):
+                data.background_images.clear()
+                bg = data.background_images.new()
+                bg.image = photo
+        if image_planes:
+            plane = _image_plane(obj, cam, photo, max(size / 20.0, 0.05), im.id)
+            cam_coll.objects.link(plane)
+        if first is None and im.oriented:
+            first = (obj, cam)
+    if first is None and shown:
+        first = (existing.get(shown[0].id) or cam_coll.objects.get(shown[0].id), project.cameras[shown[0].camera])
+    if first is not None:
+        obj, cam = first
+        scene.render.resolution_x = int(cam.width)
+        scene.render.resolution_y = int(cam.height)
+        scene.render.resolution_percentage = 100
+        scene.render.pixel_aspect_x = scene.render.pixel_aspect_y = 1.0
+        if scene.camera is None and obj is not None:
+            scene.camera = obj
+    if cam_coll is not None and not shown and not cam_coll.all_objects:
+        _remove_collection(cam_coll)
+
+    # ---------------------------------------------------------------- points
+    clear_objects(("control", "tie"))
+    counts = {"cameras": len(shown), "control": 0, "tie": 0, "tie_hidden": 0}
+    groups = {"control": [], "tie": []}
+    for p in project.points.values():
+        xyz = p.XYZ
+        if xyz is None:
+            continue
+        xyz = np.asarray(xyz, float)
+        if not np.all(np.isfinite(xyz)):  # XY- or Z-only control: the adjusted axes if known
+            approx = getattr(p, "XYZ_approx", None)
+            xyz = np.where(np.isfinite(xyz), xyz, 0.0 if approx is None else np.asarray(approx, float))
+        groups["tie" if p.role == "tie" else "control"].append((p, xyz))
+    if len(groups["tie"]) > MAX_TIE_EMPTIES:
+        counts["tie_hidden"] = len(groups["tie"])
+        groups["tie"] = []
+    empty_size = max(size / 200.0, 0.01)
+    for kind, rows in groups.items():
+        if not rows:
+            continue
+        coll = _ensure_collection(scene, kind)
+        local = world_to_blender(np.array([xyz for _, xyz in rows]), origin)
+        for (p, _), loc in zip(rows, local):
+            obj = bpy.data.objects.new(p.id, None)
+            obj.empty_display_type = 'PLAIN_AXES' if kind == "control" else 'SPHERE'
+            obj.empty_display_size = empty_size if kind == "control" else empty_size / 2
+            obj.location = [float(v) for v in loc]
+            obj.show_name = kind == "control"
+            obj["pglab_point"] = p.id
+            obj["role"] = p.role
+            coll.objects.link(obj)
+        counts[kind] = len(rows)
+    return counts
