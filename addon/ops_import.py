@@ -163,12 +163,12 @@ def read_control_file(path, sigma_m: float | None = None, frame: dict | None = N
     """
     import numpy as np
     if is_gcp_list(path):
-        from engine.io.odm import _convert, read_gcp_list
+        from engine.io.odm import convert_to_frame, read_gcp_list
         gl = read_gcp_list(path)
         if frame and frame.get("type") in ("enu", "utm") and gl.gcps:
             ids = list(gl.gcps)
             raw = np.array([gl.gcps[k] for k in ids], float).reshape(-1, 3)
-            xyz = _convert(raw, gl.crs, frame, path, gl.gcp_lines[ids[0]])
+            xyz = convert_to_frame(raw, gl.crs, frame, path, gl.gcp_lines[ids[0]])
         else:
             gcps, _ = metric_gcps(gl)
             ids = list(gcps)
@@ -286,15 +286,8 @@ def merge_gcp_observations(project, gl) -> int:
 
 def _read_observations_file(project, path):
     """Observations of a project-format ``observations.csv`` checked against ``project``."""
-    from engine.io import project_csv as pc
-    folder = os.path.dirname(os.path.abspath(path))
-    texts = pc._render_project(project)  # the engine's own reader validates against these
-    texts = {name: texts.get(name) for name in pc.PROJECT_FILES}
-    texts[pc.POINTS] = None
-    texts[pc.DISTANCES] = None
-    texts[pc.OBSERVATIONS] = pc._load_text(path, required=True)
-    parsed = pc._parse_project(folder, texts)
-    return parsed.observations
+    from engine.io.project_csv import read_observations
+    return read_observations(path, project)
 
 
 class PGLAB_OT_import_observations(Operator):

@@ -432,3 +432,17 @@ def test_gnss_observation_columns_round_trip(tmp_path):
 def test_gnss_position_needs_sigma(tmp_path):
     folder = make_project(tmp_path / "p", images="image,camera,Xg,Yg,Zg\nI1,C1,1,2,3\n")
     assert_error(read_error(folder), "images.csv", 2, "Xg", "a GNSS position needs its sigma sX0, sY0, sZ0")
+
+
+def test_read_observations_names_its_own_file(tmp_path):
+    from engine.io.project_csv import read_observations
+
+    prj = read_project(make_project(tmp_path / "p"))
+    f = tmp_path / "measured_today.txt"
+    f.write_text("image,point,x,y\nI1,NEW1,10.5,20.25\n")
+    obs = read_observations(f, prj)
+    assert len(obs) == 1 and obs[0].point == "NEW1" and np.array_equal(obs[0].uv, [10.5, 20.25])
+    f.write_text("image,point,x,y\nI1,NEW1,10.5,abc\n")
+    with pytest.raises(InputError) as e:
+        read_observations(f, prj)
+    assert str(e.value).startswith(f"{f}:2: y:")

@@ -40,7 +40,7 @@ from .project_csv import read_point_list, _load_text
 from ..errors import InputError
 from ..project import ObjectPoint, Observation, Project
 
-__all__ = ["GcpList", "GcpObservation", "GeoEntry", "GeoTxt", "parse_projection",
+__all__ = ["GcpList", "GcpObservation", "GeoEntry", "GeoTxt", "parse_projection", "convert_to_frame",
            "read_gcp_list", "write_gcp_list", "read_geo_txt", "read_point_csv",
            "gcps_to_project", "ODM_PIXEL_OFFSET"]
 
@@ -397,8 +397,10 @@ def read_point_csv(path):
 
 
 # ============================================================================ into a project
-def _convert(xyz: np.ndarray, crs: dict, frame: dict | None, file: str, line: int | None) -> np.ndarray:
-    """GCP coordinates ``(N, 3)`` in ``crs`` → the project's object frame ``frame``."""
+def convert_to_frame(xyz: np.ndarray, crs: dict, frame: dict | None, file: str, line: int | None) -> np.ndarray:
+    """GCP coordinates ``(N, 3)`` in ``crs`` (``GcpList.crs``) → the project's object frame
+    ``frame`` (``info["frame"]`` of :func:`engine.io.exif.images_from_exif`); errors name
+    ``file:line``."""
     if frame is None or frame.get("type") is None:
         return xyz
     ftype = frame["type"]
@@ -470,7 +472,7 @@ def gcps_to_project(project: Project, gcp_list: GcpList, roles=None, frame=None,
     names = list(gcp_list.gcps)
     if names:
         xyz = np.array([gcp_list.gcps[n] for n in names], dtype=float).reshape(-1, 3)
-        conv = _convert(xyz, gcp_list.crs, frame, file, gcp_list.gcp_lines[names[0]])
+        conv = convert_to_frame(xyz, gcp_list.crs, frame, file, gcp_list.gcp_lines[names[0]])
         for n, X in zip(names, conv):
             if n in new.points:
                 raise InputError(file, gcp_list.gcp_lines[n], "gcp_name", f"point {n!r} already in the project")

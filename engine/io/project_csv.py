@@ -32,7 +32,7 @@ from ..camera import Camera, DISTORTION_PARAMS
 from ..errors import InputError
 from ..project import Distance, Image, ObjectPoint, Observation, Project, ROLES
 
-__all__ = ["read_project", "write_project", "read_point_list", "PROJECT_FILES"]
+__all__ = ["read_project", "write_project", "read_point_list", "read_observations", "PROJECT_FILES"]
 
 CAMERAS, IMAGES, POINTS, OBSERVATIONS, DISTANCES = (
     "cameras.csv", "images.csv", "points.csv", "observations.csv", "distances.csv")
@@ -241,9 +241,13 @@ def _angles(row: _Row, cols: tuple[str, ...], check: str | None = None) -> np.nd
 
 
 # =============================================================================== project reader
-def _parse_project(folder: str, texts: dict[str, str | None]) -> Project:
-    """Build a :class:`Project` from file texts (None = file absent); raises InputError."""
+def _parse_project(folder: str, texts: dict[str, str | None], paths: dict | None = None) -> Project:
+    """Build a :class:`Project` from file texts (None = file absent); raises InputError.
+
+    ``paths`` overrides the file name reported in errors for some of the files.
+    """
     path = {name: os.path.join(folder, name) for name in PROJECT_FILES}
+    path.update(paths or {})
     project = Project(path=folder)
 
     # -------------------------------------------------------------- cameras.csv
@@ -562,6 +566,17 @@ def write_project(project: Project, folder) -> list[str]:
 
 
 # =============================================================================== point lists
+def read_observations(path, project: Project) -> list[Observation]:
+    """Image measurements from an ``observations.csv``-format file (any name) checked against
+    ``project``'s images; errors name ``path`` and its line.  Points not in ``project`` are
+    allowed (new tie points)."""
+    path = os.fspath(path)
+    texts = {name: text for name, text in _render_project(project).items() if name in (CAMERAS, IMAGES)}
+    texts = {name: texts.get(name) for name in PROJECT_FILES}
+    texts[OBSERVATIONS] = _load_text(path, required=True)
+    return _parse_project(os.path.dirname(os.path.abspath(path)), texts, paths={OBSERVATIONS: path}).observations
+
+
 def read_point_list(path, dims: int) -> tuple[list[str], np.ndarray, np.ndarray | None]:
     """Read a plain point list: rows ``id,x,y[,sigma]`` (dims=2) or ``id,X,Y,Z[,sigma]`` (dims=3).
 
