@@ -1,0 +1,248 @@
+"""Scripting API of Photogrammetry Lab: thin functions over the ``pglab.*`` operators.
+
+Everything here calls the same operators as the sidebar panel (``bpy.ops.pglab.*``), so a
+script, ``blender --background --python script.py`` and plain ``python`` with the pip ``bpy``
+module behave exactly like the UI.  A failing operator raises :class:`OperatorError` with the
+operator's report text (the engine's ``file:line: field: problem`` for bad files).
+
+Example (see ``blend_samples/headless_pipeline.py`` for the full pipeline)::
+
+    import addon.api as pglab          # or <extension package>.api
+    pglab.new_scene()
+    pglab.import_project("blend_samples/tombstone_targets")
+    pglab.orient("resection"); pglab.orient("bundle", snoop=True)
+    mesh = pglab.build_mesh(target_faces=50000)
+    pglab.uv_unwrap(mesh, texture_size=4096); pglab.texture(mesh, texture_size=4096)
+    meta = pglab.render_ortho("out/front", plane="FRONT", scale=50, dpi=300, objects=[mesh])
+    pglab.export_model("out/model.obj", objects=[mesh], coordinates="WORLD")
+    pglab.save("out/project.blend")
+
+Lengths in metres, angles in degrees (UI convention); coordinates passed to / returned by
+these functions are *world* coordinates unless a name says ``blender``.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import bpy
+
+__all__ = ["OperatorError", "enable", "new_scene", "call", "import_project", "import_images",
+           "import_control_points", "import_observations", "orient", "show_rays", "show_residuals",
+           "show_ellipsoids", "show_sparse_cloud", "build_mesh", "uv_unwrap", "texture", "render_ortho",
+           "export_model", "export_report", "save", "open", "result", "scene_origin", "mesh_objects",
+           "select"]
+
+_PACKAGE = __package__ or "addon"
+
+
+class OperatorError(RuntimeError):
+    """An operator reported an error or was cancelled."""
+
+
+# =============================================================================== plumbing
+def enable() -> None:
+    """Enable the add-on in the running Blender / bpy module (no-op when it is enabled)."""
+    if hasattr(bpy.types, "PGLAB_OT_import_project") and hasattr(bpy.types.Scene, "pglab"):
+        return
+    import addon_utils
+    mod = addon_utils.enable(_PACKAGE, default_set=True)
+    if mod is None:
+        raise OperatorError(f"could not enable the add-on {_PACKAGE!r}")
+
+
+def new_scene() -> None:
+    """An empty factory-fresh file with the add-on enabled (preferences are never saved)."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.context.preferences.use_preferences_save = False
+    enable()
+
+
+def call(idname: str, **props) -> set:
+    """Run ``bpy.ops.<idname>(**props)``; raise :class:`OperatorError` unless it FINISHED."""
+    mod, _, name = idname.partition(".")
+    op = getattr(getattr(bpy.ops, mod), name)
+    try:
+        res = op(**props)
+    except RuntimeError as err:  # operator reports of type ERROR
+        msg = str(err).strip()
+        if msg.startswith("Error: "):
+            msg = msg[len("Error: "):]
+        raise OperatorError(msg) from None
+    if 'FINISHED' not in res:
+        status = bpy.context.scene.pglab.status if hasattr(bpy.context.scene, "pglab") else ""
+        raise OperatorError(f"{idname} was cancelled" + (f": {status}" if status else ""))
+    return res
+
+
+def select(objects) -> None:
+    """Select exactly ``objects`` (the first becomes active)."""
+    objs = [o for o in (objects or ()) if o is not None]
+    vl = bpy.context.view_layer
+    for o in vl.objects:
+        if o.select_get():
+            o.select_set(False)
+    for o in objs:
+        o.select_set(True)
+    if objs:
+        vl.objects.active = objs[0]
+
+
+def mesh_objects(kind: str = "mesh") -> list:
+    """Objects made by the Surface section (``kind`` "mesh" or "dense_cloud")."""
+    return [o for o in bpy.data.objects if o.get("pglab_surface") == kind]
+
+
+def result() -> dict | None:
+    """The scene's last bundle result (``engine.bundle.BundleResult.to_dict()``) or None."""
+    from .ops_inspect import stored_result
+    return stored_result(bpy.context.scene)
+
+
+def scene_origin():
+    """The float64 scene origin offset ``(3,)`` (Blender = world − origin)."""
+    from . import scene_origin as so
+    return so.get_origin(bpy.context.scene)
+
+
+# =============================================================================== import / orient
+def import_project(path, image_dir: str | None = None) -> None:
+    """Import a project folder (or COLMAP text model); photos in ``PROJECT/images`` by default."""
+    props = {"directory": os.path.abspath(os.fspath(path))}
+    if image_dir:
+        props["image_dir"] = os.path.abspath(os.fspath(image_dir))
+    call("pglab.import_project", **props)
+
+
+def import_images(directory, **props) -> None:
+    call("pglab.import_images", directory=os.path.abspath(os.fspath(directory)), **props)
+
+
+def import_control_points(filepath, **props) -> None:
+    call("pglab.import_control_points", filepath=os.path.abspath(os.fspath(filepath)), **props)
+
+
+def import_observations(filepath, **props) -> None:
+    call("pglab.import_observations", filepath=os.path.abspath(os.fspath(filepath)), **props)
+
+
+def orient(method: str = "bundle", **props) -> dict:
+    """Run ``pglab.orient`` (method resection | dlt | stepwise | sfm | bundle, options as the
+    operator's properties, e.g. ``snoop=True, self_calibrate="f,k1,k2"``) synchronously; returns
+    the stored bundle result (or the scene's normalised result summary for other methods)."""
+    props.setdefault("modal", False)
+    call("pglab.orient", method=method, **props)
+    res = result()
+    if res is not None:
+        return res
+    r = bpy.context.scene.pglab.result
+    return {"method": r.method, "sigma0": r.sigma0 if r.has_sigma0 else None}
+
+
+# =============================================================================== inspect
+def show_rays(**props) -> None:
+    call("pglab.show_rays", **props)
+
+
+def show_residuals(**props) -> None:
+    call("pglab.show_residuals", **props)
+
+
+def show_ellipsoids(**props) -> None:
+    call("pglab.show_ellipsoids", **props)
+
+
+def show_sparse_cloud(**props) -> None:
+    call("pglab.show_sparse_cloud", **props)
+
+
+# =============================================================================== surface
+def build_mesh(target_faces: int = 50000, **props):
+    """Dense cloud → mesh (synchronously); returns the new mesh object."""
+    call("pglab.build_mesh", target_faces=int(target_faces), **props)
+    objs = mesh_objects("mesh")
+    return objs[0] if objs else None
+
+
+def _active(obj):
+    if obj is None:
+        objs = mesh_objects("mesh")
+        if len(objs) != 1:
+            raise OperatorError("pass the mesh object (no single PGLab mesh in the scene)")
+        obj = objs[0]
+    select([obj])
+    return obj
+
+
+def uv_unwrap(obj=None, texture_size: int = 2048, **props):
+    """UV atlas of ``obj`` (default: the PGLab mesh); returns the object."""
+    obj = _active(obj)
+    call("pglab.uv_unwrap", texture_size=int(texture_size), **props)
+    return obj
+
+
+def texture(obj=None, texture_size: int = 2048, **props):
+    """Bake the texture of ``obj`` from the photos (UV atlas first if it has none)."""
+    obj = _active(obj)
+    if obj.data.uv_layers.active is None:
+        call("pglab.uv_unwrap", texture_size=int(texture_size))
+    call("pglab.texture", texture_size=int(texture_size), **props)
+    return obj
+
+
+# =============================================================================== ortho / export
+def render_ortho(filepath, plane: str = "TOP", gsd: float | None = None, scale: float | None = None,
+                 dpi: float = 300.0, objects=None, png: bool = True, tiff: bool = False, **props) -> dict:
+    """Render an ortho of ``objects`` (default: the current selection) and return its metadata
+    (the JSON side-car: plane frame, world file numbers, size).  Give ``gsd`` (m) or
+    ``scale`` (1:scale at ``dpi``)."""
+    if objects is not None:
+        select(objects)
+    if scale is not None:
+        props.update(resolution_mode='SCALE', scale=float(scale), dpi=float(dpi))
+    else:
+        props.update(resolution_mode='GSD', gsd=float(gsd if gsd is not None else 0.005))
+    base = os.path.splitext(os.path.abspath(os.fspath(filepath)))[0]
+    call("pglab.render_ortho", filepath=base, plane=plane, png=png, tiff=tiff, **props)
+    with _open(base + ".json") as fh:
+        return json.load(fh)
+
+
+def _open(path):
+    import builtins  # this module defines its own open()
+    return builtins.open(path, encoding="utf-8")
+
+
+def export_model(filepath, objects=None, format: str | None = None, coordinates: str = "SCENE",
+                 write_report: bool = True, **props) -> dict:
+    """Export ``objects`` (default: the selection) as OBJ / PLY / glTF (from the extension when
+    ``format`` is None); returns the side-car metadata."""
+    path = os.path.abspath(os.fspath(filepath))
+    ext = os.path.splitext(path)[1].lower()
+    fmt = format or {".obj": "OBJ", ".ply": "PLY", ".glb": "GLTF", ".gltf": "GLTF"}.get(ext, "OBJ")
+    if objects is not None:
+        select(objects)
+    call("pglab.export_model", filepath=path, format=fmt, coordinates=coordinates,
+         write_report=write_report, **props)
+    from .ops_export import model_path
+    with _open(model_path(path, fmt) + ".json") as fh:
+        return json.load(fh)
+
+
+def export_report(filepath) -> None:
+    """``<filepath>_adjustment.json`` and ``.html`` of the last bundle adjustment."""
+    call("pglab.export_report", filepath=os.path.abspath(os.fspath(filepath)))
+
+
+def save(filepath) -> str:
+    """Save the .blend (photos and textures packed when ``pack`` images exist)."""
+    path = os.path.abspath(os.fspath(filepath))
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
+    return path
+
+
+def open(filepath) -> None:  # noqa: A001 — mirrors bpy.ops.wm.open_mainfile
+    """Open a .blend and make sure the add-on is enabled."""
+    bpy.ops.wm.open_mainfile(filepath=os.path.abspath(os.fspath(filepath)))
+    enable()

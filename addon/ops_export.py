@@ -1,0 +1,443 @@
+"""Export section: the textured model (OBJ / PLY / glTF) and the adjustment report.
+
+``pglab.export_model`` writes the selected mesh objects with Blender's own exporters
+(``wm.obj_export``, ``wm.ply_export``, ``export_scene.gltf``) and ``pglab.export_report``
+(also run by ``export_model`` with ``report=True``) the last adjustment result as JSON and the
+engine's HTML report (:func:`engine.report_html.write_html_report`).
+
+Coordinates
+-----------
+Blender holds every location as ``world − scene origin`` (float32, see
+:mod:`engine.blender_frame`).  Two choices:
+
+* ``SCENE`` (default): the file holds Blender scene coordinates, i.e. world minus the scene
+  origin; the origin (float64) is written to the JSON side-car ``<file>.json`` (e.g.
+  ``model.obj.json``)
+  (``"scene_origin"``): ``world = file + scene_origin``.  This is what viewers and other DCC
+  tools handle best (small numbers, float32-safe).
+* ``WORLD``: the scene origin is added back in float64 while the file is written — OBJ vertex
+  lines (recomputed from the float32 mesh data with the float64 object matrix, ~1e-7 m) and an
+  ASCII PLY with ``double`` coordinates (exporter's float32 world transform + origin: ~3e-5 m
+  at 300 m from the scene origin) carry the full survey coordinates.  glTF
+  stores float32 positions only and is always exported in scene coordinates (its side-car
+  holds the origin).
+
+Axes: OBJ and PLY are written Z-up as in the scene (``forward_axis='Y', up_axis='Z'``: file
+axes = scene axes).  glTF is Y-up by specification: the exporter maps scene (X, Y, Z) to glTF
+(X, Z, −Y).
+
+Textures: OBJ copies the texture images next to the ``.mtl`` (``path_mode='COPY'``; packed
+or generated images, which the exporter cannot copy, are saved under the name the ``.mtl``
+references), glTF embeds them (``.glb``); PLY carries UVs and vertex colours,
+no texture reference.  Every file is first written into a temporary folder beside the target and
+moved into place only when the export succeeded (a failed export leaves no partial files).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, PointerProperty, StringProperty
+from bpy.types import Operator, Panel, PropertyGroup
+
+from . import scene_origin
+from .ops_inspect import UserError, output_path, register_panels, scene_project, stored_result, unregister_panels
+
+__all__ = ["CLASSES", "PANELS", "PGLAB_OT_export_model", "PGLAB_OT_export_report", "export_report", "model_path",
+           "offset_obj_text", "offset_ply_ascii"]
+
+_EXT = {"OBJ": ".obj", "PLY": ".ply", "GLTF": ".glb"}
+
+
+# =============================================================================== text rewriting
+def offset_obj_text(text: str, origin) -> str:
+    """Add ``origin (3,)`` to every ``v x y z`` line of an OBJ file (float64, 6 decimals)."""
+    ox, oy, oz = (float(v) for v in origin)
+    out = []
+    for line in text.splitlines(keepends=True):
+        if line.startswith("v "):
+            parts = line.split()
+            x, y, z = (float(p) for p in parts[1:4])
+            rest = " ".join(parts[4:])
+            line = f"v {x + ox:.6f} {y + oy:.6f} {z + oz:.6f}{' ' + rest if rest else ''}\n"
+        out.append(line)
+    return "".join(out)
+
+
+def offset_ply_ascii(text: str, origin) -> str:
+    """Add ``origin`` to the x, y, z of the vertex element of an ASCII PLY; coordinates become
+    ``double`` (float64)."""
+    lines = text.splitlines()
+    ox = [float(v) for v in origin]
+    end = lines.index("end_header")
+    n_vert, order, in_vertex = 0, [], False
+    for k in range(end):
+        parts = lines[k].split()
+        if parts[:1] == ["element"]:
+            in_vertex = parts[1] == "vertex"
+            if in_vertex:
+                n_vert = int(parts[2])
+                vertex_first = not any(l.startswith("element") for l in lines[:k])
+                if not vertex_first:
+                    raise UserError("PLY: the vertex element is not the first element")
+        elif parts[:1] == ["property"] and in_vertex:
+            order.append(parts[-1])
+            if parts[-1] in ("x", "y", "z"):
+                lines[k] = f"property double {parts[-1]}"
+    idx = [order.index(a) for a in ("x", "y", "z")]
+    for k in range(end + 1, end + 1 + n_vert):
+        vals = lines[k].split()
+        for axis, col in enumerate(idx):
+            vals[col] = f"{float(vals[col]) + ox[axis]:.6f}"
+        lines[k] = " ".join(vals)
+    return "\n".join(lines) + "\n"
+
+
+# =============================================================================== report
+def export_report(context, base: str) -> list[str]:
+    """Write ``<base>_adjustment.json`` (+ ``.html`` through engine.report_html) of the scene's
+    last bundle result; returns the written paths (raises UserError without a result)."""
+    from engine.io.atomic import write_files_atomically
+    scene = context.scene
+    res = stored_result(scene)
+    if res is None:
+        raise UserError("No adjustment result in the scene: run Orient (bundle adjustment) first")
+    try:
+        project = scene_project(context)
+    except UserError:
+        project = None
+    doc = {"scene_origin": [float(v) for v in scene_origin.get_origin(scene)],
+           "project": project.summary() if project is not None else None, "result": res}
+    written = write_files_atomically({base + "_adjustment.json": json.dumps(doc, indent=1, allow_nan=False)})
+    try:
+        from engine.report_html import write_html_report
+    except ImportError:
+        return written
+    written.append(write_html_report(base + "_adjustment.html", project, res))
+    return written
+
+
+# =============================================================================== export
+def _selected_meshes(context, selected_only: bool):
+    objs = [o for o in (context.selected_objects if selected_only else context.scene.objects) if o.type == 'MESH']
+    if not objs and context.active_object is not None and context.active_object.type == 'MESH':
+        objs = [context.active_object]
+    return objs
+
+
+class _Selection:
+    """Select exactly ``objs`` for an exporter, restore the user's selection afterwards."""
+
+    def __init__(self, context, objs):
+        self.context = context
+        self.objs = objs
+
+    def __enter__(self):
+        vl = self.context.view_layer
+        self.before = [o for o in self.context.scene.objects if o.select_get()]
+        self.active = vl.objects.active
+        for o in self.before:
+            o.select_set(False)
+        for o in self.objs:
+            o.select_set(True)
+        vl.objects.active = self.objs[0]
+        return self
+
+    def __exit__(self, *exc):
+        for o in self.context.scene.objects:
+            o.select_set(o in self.before)
+        self.context.view_layer.objects.active = self.active
+        return False
+
+
+def _texture_images(objs):
+    """``{file name → image}`` candidates of the images used by the objects' materials."""
+    out = {}
+    for o in objs:
+        for slot in o.material_slots:
+            m = slot.material
+            if m is None or m.node_tree is None:
+                continue
+            for node in m.node_tree.nodes:
+                img = getattr(node, "image", None)
+                if img is None:
+                    continue
+                names = {img.name, img.name + ".png", bpy.path.clean_name(img.name) + ".png"}
+                if img.filepath_raw:
+                    names.add(bpy.path.basename(img.filepath_raw))
+                for n in names:
+                    out.setdefault(n, img)
+    return out
+
+
+def _name_unsaved_images(images):
+    """Give images without a file path (generated / packed) a file name for the OBJ exporter,
+    which only writes ``map_Kd`` for images with a path; returns ``[(image, old path)]``."""
+    done = []
+    for img in set(images.values()):
+        if not img.filepath_raw:
+            done.append((img, img.filepath_raw))
+            img.filepath_raw = "//" + bpy.path.clean_name(img.name) + ".png"
+    return done
+
+
+def _fill_missing_textures(folder, mtl_path, images) -> list[str]:
+    """Write the texture files an exported .mtl references but the exporter could not copy
+    (packed / generated images): the image pixels are saved under the referenced name."""
+    written = []
+    if not os.path.isfile(mtl_path):
+        return written
+    with open(mtl_path, encoding="utf-8", errors="replace") as fh:
+        refs = [line.split(None, 1)[1].strip() for line in fh
+                if line.strip().startswith(("map_", "bump", "disp", "norm")) and len(line.split(None, 1)) == 2]
+    for ref in refs:
+        name = ref.split()[-1]  # options such as "-bm 1.0 file.png" come first
+        target = os.path.join(folder, name)
+        if os.path.exists(target):
+            continue
+        img = images.get(name) or images.get(os.path.splitext(name)[0])
+        if img is None:
+            continue
+        os.makedirs(os.path.dirname(target), exist_ok=True)
+        img.save(filepath=target)  # the image keeps its own path / packed data
+        written.append(target)
+    return written
+
+
+def _world_obj_vertices(text: str, objs, origin):
+    """OBJ text with every object's ``v`` lines recomputed in float64 from the mesh data
+    (local float32 coordinates × float64 matrix_world + origin), which is more precise than the
+    exporter's float32 world transform; None when the vertex counts do not match."""
+    import numpy as np
+    by_name = {o.name.replace(" ", "_"): o for o in objs}  # the exporter writes spaces as _
+    lines = text.splitlines(keepends=True)
+    sections, current = {}, None
+    for k, line in enumerate(lines):
+        if line.startswith("o "):
+            current = line[2:].strip().replace(" ", "_")
+            sections.setdefault(current, [])
+        elif line.startswith("v ") and current is not None:
+            sections[current].append(k)
+    if set(sections) != set(by_name):
+        return None
+    for name, idx in sections.items():
+        obj = by_name[name]
+        if obj.modifiers or len(idx) != len(obj.data.vertices):
+            return None
+        co = np.zeros(3 * len(obj.data.vertices), np.float32)
+        obj.data.vertices.foreach_get("co", co)
+        M = np.array(obj.matrix_world, float)
+        W = co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3] + np.asarray(origin, float)
+        for k, (x, y, z) in zip(idx, W):
+            rest = lines[k].split()[4:]
+            lines[k] = f"v {x:.6f} {y:.6f} {z:.6f}{' ' + ' '.join(rest) if rest else ''}\n"
+    return "".join(lines)
+
+
+def model_path(filepath: str, fmt: str) -> str:
+    """The model file written for ``filepath`` (the format's extension added when missing)."""
+    base, ext = os.path.splitext(filepath)
+    return base + (ext.lower() if ext.lower() in (".obj", ".ply", ".glb", ".gltf") else _EXT[fmt])
+
+
+def export_model(context, objs, filepath: str, fmt: str, coordinates: str = "SCENE") -> dict:
+    """Export ``objs`` to ``filepath`` (see the module docstring); returns a summary dict."""
+    scene = context.scene
+    origin = scene_origin.get_origin(scene)
+    if not filepath or filepath.rstrip().endswith(("/", os.sep)):
+        raise UserError("give an output file for the model")
+    path = output_path(filepath)
+    base, ext = os.path.splitext(path)
+    ext = _EXT[fmt] if ext.lower() not in (".obj", ".ply", ".glb", ".gltf") else ext.lower()
+    if fmt == "GLTF" and coordinates == "WORLD":
+        coordinates = "SCENE"  # glTF positions are float32: full coordinates would lose mm
+    folder = os.path.dirname(base) or "."
+    os.makedirs(folder, exist_ok=True)
+    tmp = tempfile.mkdtemp(prefix=".pglab_export_", dir=folder)
+    target_name = os.path.basename(base) + ext
+    renamed = []
+    try:
+        out = os.path.join(tmp, target_name)
+        with _Selection(context, objs):
+            if fmt == "OBJ":
+                images = _texture_images(objs)
+                renamed = _name_unsaved_images(images)
+                res = bpy.ops.wm.obj_export(filepath=out, export_selected_objects=True, forward_axis='Y',
+                                            up_axis='Z', export_uv=True, export_normals=True,
+                                            export_materials=True, path_mode='COPY', apply_modifiers=True,
+                                            export_triangulated_mesh=False)
+                for img, old in renamed:
+                    img.filepath_raw = old
+                renamed = []
+            elif fmt == "PLY":
+                res = bpy.ops.wm.ply_export(filepath=out, export_selected_objects=True, forward_axis='Y',
+                                            up_axis='Z', export_uv=True, export_normals=True,
+                                            export_colors='SRGB', apply_modifiers=True,
+                                            ascii_format=coordinates == "WORLD")
+            else:
+                res = bpy.ops.export_scene.gltf(filepath=out, export_format='GLB' if ext == ".glb" else 'GLTF_SEPARATE',
+                                                use_selection=True, export_yup=True, export_apply=True)
+        if res != {'FINISHED'} or not os.path.isfile(out):
+            raise UserError(f"the {fmt} exporter did not write {target_name}")
+        if coordinates == "WORLD":
+            with open(out, encoding="utf-8", errors="surrogateescape") as fh:
+                text = fh.read()
+            if fmt == "OBJ":
+                text = _world_obj_vertices(text, objs, origin) or offset_obj_text(text, origin)
+            else:
+                text = offset_ply_ascii(text, origin)
+            with open(out, "w", encoding="utf-8", errors="surrogateescape") as fh:
+                fh.write(text)
+        if fmt == "OBJ":
+            _fill_missing_textures(tmp, os.path.splitext(out)[0] + ".mtl", _texture_images(objs))
+
+        meta = {"format": fmt, "file": target_name, "coordinates": coordinates,
+                "scene_origin": [float(v) for v in origin],
+                "world_from_file": ("world = file + scene_origin" if coordinates == "SCENE" else "world = file"),
+                "axes": ("glTF Y-up: glTF (x, y, z) = scene (X, Z, −Y)" if fmt == "GLTF"
+                         else "file axes = scene axes (Z up)"),
+                "objects": [o.name for o in objs],
+                "faces": int(sum(len(o.data.polygons) for o in objs))}
+        files = sorted(os.listdir(tmp))
+        meta["files"] = files
+        with open(os.path.join(tmp, target_name + ".json"), "w") as fh:
+            json.dump(meta, fh, indent=1)
+        written = []
+        for name in sorted(os.listdir(tmp)):
+            dst = os.path.join(folder, name)
+            os.replace(os.path.join(tmp, name), dst)
+            written.append(dst)
+        meta["written"] = written
+        return meta
+    finally:
+        for img, old in renamed:
+            img.filepath_raw = old
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+_FORMATS = [('OBJ', "OBJ", "Wavefront OBJ + MTL + texture images"),
+            ('PLY', "PLY", "Stanford PLY (UVs, vertex colours; no texture reference)"),
+            ('GLTF', "glTF (.glb)", "Binary glTF with embedded textures (Y-up, scene coordinates)")]
+_COORDS = [('SCENE', "Scene", "Blender scene coordinates (world − scene origin; origin in the side-car)"),
+           ('WORLD', "World", "Full world coordinates (float64 text; OBJ and PLY only)")]
+
+
+def _export_props():
+    return dict(
+        filepath=StringProperty(name="File", subtype='FILE_PATH', default="//model"),
+        format=EnumProperty(name="Format", items=_FORMATS, default='OBJ'),
+        coordinates=EnumProperty(name="Coordinates", items=_COORDS, default='SCENE'),
+        selected_only=BoolProperty(name="Selected Only", default=True),
+        write_report=BoolProperty(name="Adjustment Report", description="Also write the adjustment report "
+                            "(<name>_adjustment.json / .html) when the scene has a bundle result", default=True),
+    )
+
+
+PGLAB_PG_export = type("PGLAB_PG_export", (PropertyGroup,), {
+    "__annotations__": _export_props(), "__doc__": "Settings of the Export section (scene.pglab_export)"})
+
+
+class PGLAB_OT_export_model(Operator):
+    """Export the selected mesh (with its texture) as OBJ, PLY or glTF, and the adjustment report"""
+
+    bl_idname = "pglab.export_model"
+    bl_label = "Export Model"
+    bl_options = {'REGISTER', 'UNDO'}
+    __annotations__ = dict(_export_props(), use_scene_settings=BoolProperty(
+        name="Use Panel Settings", default=False, options={'SKIP_SAVE'}))
+
+    def invoke(self, context, event):
+        self.use_scene_settings = True
+        return self.execute(context)
+
+    def execute(self, context):
+        from .engine_access import ensure_engine
+        ensure_engine()
+        from engine.errors import PglabError
+        src = getattr(context.scene, "pglab_export", None) if self.use_scene_settings else None
+        o = {k: getattr(src if src is not None else self, k) for k in _export_props()}
+        try:
+            objs = _selected_meshes(context, o["selected_only"])
+            if not objs:
+                raise UserError("select the mesh object(s) to export")
+            meta = export_model(context, objs, o["filepath"], o["format"], o["coordinates"])
+            msg = f"Exported {', '.join(meta['objects'])} as {meta['file']} ({meta['coordinates'].lower()} coordinates)"
+            if o["write_report"]:
+                base = os.path.splitext(output_path(o["filepath"]))[0]
+                try:
+                    rep = export_report(context, base)
+                    msg += f"; report {', '.join(os.path.basename(p) for p in rep)}"
+                except UserError as err:
+                    msg += f"; no report ({err})"
+        except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
+            self.report({'ERROR'}, str(err))
+            context.scene.pglab.status = f"Export failed: {err}"
+            return {'CANCELLED'}
+        context.scene.pglab.status = msg
+        self.report({'INFO'}, msg)
+        return {'FINISHED'}
+
+
+class PGLAB_OT_export_report(Operator):
+    """Write the adjustment report of the last bundle adjustment (JSON + HTML)"""
+
+    bl_idname = "pglab.export_report"
+    bl_label = "Export Report"
+    bl_options = {'REGISTER'}
+
+    filepath: StringProperty(name="File", subtype='FILE_PATH', default="//report",
+                             description="Base path: <base>_adjustment.json / .html are written")
+
+    def execute(self, context):
+        from .engine_access import ensure_engine
+        ensure_engine()
+        from engine.errors import PglabError
+        try:
+            base = os.path.splitext(output_path(self.filepath))[0]
+            written = export_report(context, base)
+        except (UserError, PglabError, OSError, ValueError) as err:
+            self.report({'ERROR'}, str(err))
+            return {'CANCELLED'}
+        msg = "Wrote " + ", ".join(os.path.basename(p) for p in written)
+        context.scene.pglab.status = msg
+        self.report({'INFO'}, msg)
+        return {'FINISHED'}
+
+
+class PGLAB_PT_export(Panel):
+    bl_idname = "PGLAB_PT_export"
+    bl_label = "Export"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "PGLab"
+    bl_parent_id = "PGLAB_PT_main"
+    bl_order = 70
+
+    def draw(self, context):
+        layout = self.layout
+        s = getattr(context.scene, "pglab_export", None)
+        if s is not None:
+            layout.prop(s, "format")
+            layout.prop(s, "coordinates")
+            layout.prop(s, "filepath")
+            layout.prop(s, "write_report")
+        layout.operator("pglab.export_model", icon='EXPORT')
+        layout.operator("pglab.export_report", icon='TEXT')
+
+
+CLASSES = (PGLAB_PG_export, PGLAB_OT_export_model, PGLAB_OT_export_report)
+PANELS = (PGLAB_PT_export,)
+
+
+def register():
+    bpy.types.Scene.pglab_export = PointerProperty(type=PGLAB_PG_export)
+    register_panels(PANELS)
+
+
+def unregister():
+    unregister_panels(PANELS)
+    if hasattr(bpy.types.Scene, "pglab_export"):
+        del bpy.types.Scene.pglab_export

@@ -1,0 +1,832 @@
+"""Inspect section: rays, residual vectors, error ellipsoids and the sparse cloud in 3D.
+
+Operators ``pglab.show_rays``, ``pglab.show_residuals``, ``pglab.show_ellipsoids`` and
+``pglab.show_sparse_cloud`` draw what the last adjustment says about the block as mesh objects
+in the "PGLab Inspect" collection.  Every number comes from the engine: the scene project
+(:func:`scene_project`) and the bundle adjustment result (:func:`bundle_result`, the
+``engine.bundle.BundleResult.to_dict()`` of the last ``pglab.orient``; if the scene holds none,
+the bundle is run on a copy of the scene project and its result cached on the scene).  The
+add-on only converts world coordinates to Blender coordinates (``world − scene origin``,
+:mod:`engine.blender_frame`) and builds meshes.
+
+This module also holds the helpers shared by the other surface-side modules
+(:mod:`.ops_surface`, :mod:`.ops_render`, :mod:`.ops_export`): finding the project, the bundle
+result, photo files, building mesh data blocks from numpy arrays and tagged collections.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import bpy
+from bpy.props import BoolProperty, FloatProperty, IntProperty
+from bpy.types import Operator, Panel
+
+from . import scene_origin
+
+__all__ = ["CLASSES", "INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result",
+           "world_points", "image_file", "mesh_from_arrays", "local_mesh", "tagged_collection",
+           "replace_tagged_object", "remove_object", "PGLAB_OT_show_rays",
+           "PGLAB_OT_show_residuals", "PGLAB_OT_show_ellipsoids", "PGLAB_OT_show_sparse_cloud",
+           "PGLAB_PT_inspect"]
+
+INSPECT_COLLECTION = "PGLab Inspect"
+_COLLECTION_TAG = "pglab_collection"
+#: scene ID property holding the JSON text of the cached bundle result
+RESULT_KEY = "pglab_bundle_result_json"
+
+
+class UserError(Exception):
+    """A user-facing problem (reported in the report area, no traceback)."""
+
+
+# =============================================================================== project
+def _scene_project_module():
+    try:
+        from . import scene_project  # written by the add-on core helper
+    except ImportError:
+        return None
+    return scene_project
+
+
+def scene_project(context):
+    """The scene's ``engine.project.Project`` (full float64 coordinates).
+
+    Uses ``addon.scene_project.project_from_scene`` when the scene stores a project; otherwise
+    reads the project folder ``scene.pglab.project_path``.  Raises :class:`UserError` when
+    there is neither.
+    """
+    from .engine_access import ensure_engine
+    ensure_engine()
+    scene = context.scene
+    mod = _scene_project_module()
+    if mod is not None and hasattr(mod, "project_from_scene"):
+        try:
+            project = mod.project_from_scene(scene)
+        except Exception as err:  # noqa: BLE001 — no stored project / engine error
+            project = None
+            first_error = err
+        else:
+            first_error = None
+        if project is not None and (project.images or project.points):
+            if not getattr(project, "path", None):
+                project.path = bpy.path.abspath(scene.pglab.project_path) or None
+            return project
+    else:
+        first_error = None
+    folder = bpy.path.abspath(scene.pglab.project_path) if scene.pglab.project_path else ""
+    if not folder:
+        raise UserError("No project in the scene: import a project first"
+                        + (f" ({first_error})" if first_error else ""))
+    from engine.io.project_csv import read_project
+    return read_project(folder)
+
+
+def _copy_project(project):
+    import copy
+    return copy.deepcopy(project)
+
+
+def project_fingerprint(project) -> str:
+    """Hash of what a bundle result depends on (orientations, points, observations)."""
+    import hashlib
+    h = hashlib.sha1()
+    for iid, im in project.images.items():
+        h.update(repr((iid, im.camera, None if im.X0 is None else [float(v) for v in im.X0],
+                       None if im.opk is None else [float(v) for v in im.opk])).encode())
+    for pid, p in project.points.items():
+        h.update(repr((pid, p.role, None if p.XYZ is None else [float(v) for v in p.XYZ])).encode())
+    for o in project.observations:
+        h.update(repr((o.image, o.point, [float(v) for v in o.uv])).encode())
+    for c in project.cameras.values():
+        h.update(repr(c.to_dict()).encode())
+    return h.hexdigest()
+
+
+def store_result(scene, result_dict: dict, project=None) -> None:
+    """Cache a ``BundleResult.to_dict()`` on the scene (JSON text, survives save/reload),
+    tagged with the fingerprint of the project it was computed from."""
+    doc = dict(result_dict)
+    if project is not None:
+        doc["_pglab_fingerprint"] = project_fingerprint(project)
+    scene[RESULT_KEY] = json.dumps(doc, allow_nan=False, default=_json_default)
+
+
+def _json_default(o):
+    import numpy as np
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def stored_result(scene, project=None) -> dict | None:
+    """The bundle result stored on the scene, or None.
+
+    First the last orientation result of ``pglab.orient`` (``scene.pglab.result.details_json``,
+    written by ``addon.scene_project.store_result``) when it is a bundle result (has per-point
+    entries), then the result cached by :func:`bundle_result` (ignored when ``project`` is
+    given and has changed since the cache was made).
+    """
+    texts = []
+    res_pg = getattr(getattr(scene, "pglab", None), "result", None)
+    if res_pg is not None and getattr(res_pg, "details_json", ""):
+        texts.append(res_pg.details_json)
+    texts.append(scene.get(RESULT_KEY))
+    for text in texts:
+        if isinstance(text, str) and text.strip():
+            try:
+                res = json.loads(text)
+            except ValueError:
+                continue
+            if isinstance(res, dict) and isinstance(res.get("points"), dict) and "residuals" in res:
+                fp = res.pop("_pglab_fingerprint", None)
+                if fp is not None and project is not None and fp != project_fingerprint(project):
+                    continue  # cached for a project that has changed since
+                return res
+    return None
+
+
+def bundle_result(context, project=None, run: bool = True) -> dict:
+    """The bundle adjustment result of the scene as ``BundleResult.to_dict()``.
+
+    When none is stored and ``run`` is true, ``engine.bundle.bundle_adjust`` is run on a copy of
+    the scene project (default options) and the result cached on the scene.
+    """
+    project = project if project is not None else scene_project(context)
+    res = stored_result(context.scene, project)
+    if res is not None:
+        return res
+    if not run:
+        raise UserError("No adjustment result in the scene: run Orient (bundle adjustment) first")
+    if not project.observations:
+        raise UserError("The project has no image observations: orient the images first")
+    from engine.bundle import bundle_adjust
+    from engine.errors import PglabError
+    try:
+        res = bundle_adjust(_copy_project(project)).to_dict()
+    except PglabError as err:
+        raise UserError(f"Bundle adjustment failed ({err}): orient the images first") from err
+    store_result(context.scene, res, project)
+    return res
+
+
+def world_points(project, result: dict | None):
+    """``{point id: (3,) world XYZ}``: adjusted coordinates from ``result`` where present,
+    else the project's coordinates (unknown tie points are left out)."""
+    import numpy as np
+    out = {}
+    for pid, p in project.points.items():
+        if p.XYZ is not None and np.all(np.isfinite(p.XYZ)):
+            out[pid] = np.asarray(p.XYZ, float)
+    if result:
+        for pid, d in result.get("points", {}).items():
+            xyz = np.array([d.get("X"), d.get("Y"), d.get("Z")], dtype=float)
+            if np.all(np.isfinite(xyz)):
+                out[pid] = xyz
+    return out
+
+
+def image_orientations(project, result: dict | None):
+    """``{image id: (R (3, 3) world_from_photo, X0 (3,))}`` of the oriented images (adjusted
+    values of ``result`` where present)."""
+    import numpy as np
+    from engine.rotation import matrix_from_opk
+    out = {}
+    for iid, im in project.images.items():
+        if im.oriented:
+            out[iid] = (im.R(), np.asarray(im.X0, float))
+    if result:
+        for iid, d in result.get("images", {}).items():
+            try:
+                X0 = np.array([d["X0"], d["Y0"], d["Z0"]], float)
+                R = matrix_from_opk(*np.radians([d["omega"], d["phi"], d["kappa"]]))
+            except (KeyError, TypeError):
+                continue
+            out[iid] = (R, X0)
+    return out
+
+
+def camera_of(project, result: dict | None, image_id: str):
+    """The (adjusted) ``engine.camera.Camera`` of an image."""
+    from dataclasses import replace
+    cam = project.camera_of(image_id)
+    if result and cam.id in result.get("cameras", {}):
+        d = result["cameras"][cam.id]
+        from engine.camera import IO_PARAMS
+        cam = replace(cam, **{k: float(d[k]) for k in IO_PARAMS if k in d})
+    return cam
+
+
+def image_file(project, scene, image) -> str | None:
+    """Path of an image's photo (``PROJECT/images/<file>`` or next to the project), or None."""
+    name = image.file or ""
+    if not name:
+        return None
+    roots = []
+    if getattr(project, "path", None):
+        roots.append(os.fspath(project.path))
+    if scene is not None and scene.pglab.project_path:
+        roots.append(bpy.path.abspath(scene.pglab.project_path))
+    cands = [name] if os.path.isabs(name) else []
+    for r in roots:
+        cands += [os.path.join(r, "images", name), os.path.join(r, name)]
+    for c in cands:
+        if os.path.isfile(c):
+            return c
+    return None
+
+
+def output_path(path: str) -> str:
+    """Absolute output path; ``//`` (relative to the .blend) needs a saved file."""
+    path = (path or "").strip()
+    if not path:
+        raise UserError("give an output path")
+    if path.startswith("//") and not bpy.data.filepath:
+        raise UserError(f"{path} is relative to the .blend file: save the .blend first or choose an absolute path")
+    return os.path.abspath(bpy.path.abspath(path))
+
+
+# =============================================================================== Blender data
+def mesh_from_arrays(name: str, verts, edges=None, faces=None):
+    """A new mesh data block from numpy arrays (Blender coordinates, float).
+
+    ``verts (V, 3)``, ``edges (E, 2)`` int, ``faces (F, 3)`` int triangles (or None).
+    """
+    import numpy as np
+    V = np.ascontiguousarray(np.asarray(verts, dtype=np.float32).reshape(-1, 3))
+    me = bpy.data.meshes.new(name)
+    try:
+        me.vertices.add(len(V))
+        me.vertices.foreach_set("co", V.ravel())
+        if faces is not None and len(faces):
+            F = np.ascontiguousarray(np.asarray(faces, dtype=np.int32).reshape(-1, 3))
+            me.loops.add(F.size)
+            me.loops.foreach_set("vertex_index", F.ravel())
+            me.polygons.add(len(F))
+            me.polygons.foreach_set("loop_start", np.arange(0, F.size, 3, dtype=np.int32))
+        if edges is not None and len(edges):
+            E = np.ascontiguousarray(np.asarray(edges, dtype=np.int32).reshape(-1, 2))
+            n0 = len(me.edges)
+            me.edges.add(len(E))
+            flat = np.zeros(2 * len(me.edges), dtype=np.int32)
+            me.edges.foreach_get("vertices", flat)
+            flat[2 * n0:] = E.ravel()
+            me.edges.foreach_set("vertices", flat)
+        me.update(calc_edges=faces is not None and len(faces) > 0)
+        me.validate(clean_customdata=False)
+    except Exception:
+        bpy.data.meshes.remove(me)
+        raise
+    return me
+
+
+def local_mesh(name: str, verts, edges=None, faces=None):
+    """Like :func:`mesh_from_arrays` but with the vertices relative to their bounding-box centre
+    (kept small so float32 storage keeps sub-millimetre detail); returns ``(mesh, centre (3,))``
+    — put the object at ``centre``."""
+    import numpy as np
+    V = np.asarray(verts, dtype=float).reshape(-1, 3)
+    centre = 0.5 * (V.min(axis=0) + V.max(axis=0)) if len(V) else np.zeros(3)
+    centre = np.asarray(np.float32(centre), dtype=float)  # exactly representable location
+    return mesh_from_arrays(name, V - centre, edges, faces), centre
+
+
+def tagged_collection(scene, name: str, tag: str, create: bool = True):
+    """The collection tagged ``pglab_collection = tag`` (created and linked to the scene)."""
+    for coll in bpy.data.collections:
+        if coll.get(_COLLECTION_TAG) == tag:
+            if coll.name not in scene.collection.children:
+                try:
+                    scene.collection.children.link(coll)
+                except RuntimeError:
+                    pass
+            return coll
+    if not create:
+        return None
+    coll = bpy.data.collections.new(name)
+    coll[_COLLECTION_TAG] = tag
+    scene.collection.children.link(coll)
+    return coll
+
+
+def remove_object(obj) -> None:
+    """Remove an object and its (then unused) data block."""
+    data = obj.data
+    mats = [m for m in getattr(data, "materials", ()) if m is not None]
+    bpy.data.objects.remove(obj, do_unlink=True)
+    if data is not None and data.users == 0:
+        bpy.data.batch_remove([data])
+    for m in set(mats):  # textures made by pglab.texture go with their mesh
+        if m.users == 0 and m.get("pglab_texture"):
+            imgs = [n.image for n in (m.node_tree.nodes if m.node_tree else ()) if getattr(n, "image", None)]
+            bpy.data.materials.remove(m)
+            for im in imgs:
+                if im.users == 0 and im.get("pglab_texture"):
+                    bpy.data.images.remove(im)
+
+
+def replace_tagged_object(context, coll_name: str, coll_tag: str, kind: str, obj_name: str, data,
+                          key: str = "pglab_inspect", location=None):
+    """Link a new object holding ``data`` into the tagged collection, replacing (removing) the
+    previous object whose ``obj[key] == kind``.  Returns the new object."""
+    scene = context.scene
+    obj = bpy.data.objects.new(obj_name, data)
+    obj[key] = kind
+    if location is not None:
+        obj.location = [float(v) for v in location]
+    try:
+        coll = tagged_collection(scene, coll_name, coll_tag)
+    except Exception:
+        bpy.data.objects.remove(obj)
+        raise
+    for old in [o for o in bpy.data.objects if o.get(key) == kind and o is not obj]:
+        remove_object(old)
+    coll.objects.link(obj)
+    obj.name = obj_name
+    return obj
+
+
+def _link_inspect(context, kind, name, data, location=None):
+    return replace_tagged_object(context, INSPECT_COLLECTION, "inspect", kind, name, data,
+                                 location=location)
+
+
+def _camera_object(image_id):
+    for obj in bpy.data.objects:
+        if obj.type == 'CAMERA' and obj.get("pglab_image") == image_id:
+            return obj
+    return None
+
+
+def _unit_sphere(segments: int = 12, rings: int = 6):
+    """Vertices ``(V, 3)`` and triangles ``(F, 3)`` of a UV unit sphere."""
+    import numpy as np
+    th = np.linspace(0, np.pi, rings + 1)[1:-1]
+    ph = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    T, P = np.meshgrid(th, ph, indexing="ij")
+    ring = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
+    V = np.vstack([[0, 0, 1], ring, [0, 0, -1]])
+    F = []
+    s = segments
+    for j in range(s):  # top cap
+        F.append([0, 1 + j, 1 + (j + 1) % s])
+    for r in range(rings - 2):
+        for j in range(s):
+            a = 1 + r * s + j
+            b = 1 + r * s + (j + 1) % s
+            c = a + s
+            d = b + s
+            F += [[a, c, d], [a, d, b]]
+    last = len(V) - 1
+    base = 1 + (rings - 2) * s
+    for j in range(s):
+        F.append([base + j, last, base + (j + 1) % s])
+    return V, np.array(F, dtype=np.int64)
+
+
+def _run(op, context, fn):
+    """Run ``fn()`` → message; map user errors to the report area and CANCELLED."""
+    from .engine_access import ensure_engine
+    ensure_engine()
+    try:
+        from engine.errors import PglabError
+    except ImportError as err:
+        op.report({'ERROR'}, f"Photogrammetry engine not available: {err}")
+        return {'CANCELLED'}
+    try:
+        msg = fn()
+    except (UserError, PglabError, OSError, ValueError) as err:
+        op.report({'ERROR'}, str(err))
+        context.scene.pglab.status = f"{op.bl_label} failed: {err}"
+        return {'CANCELLED'}
+    context.scene.pglab.status = msg
+    op.report({'INFO'}, msg)
+    return {'FINISHED'}
+
+
+# =============================================================================== operators
+class PGLAB_OT_show_rays(Operator):
+    """Draw the image rays: from each camera centre through its measured image points towards
+    the object points (one mesh object with edges)"""
+
+    bl_idname = "pglab.show_rays"
+    bl_label = "Show Rays"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    extend: FloatProperty(
+        name="Extend", description="Ray length as a multiple of the distance to the object point",
+        default=1.0, min=0.01, max=100.0)
+    length: FloatProperty(
+        name="Length (unknown points)", description="Ray length in metres for points without coordinates "
+        "(0 = median distance of the known points)", default=0.0, min=0.0, unit='LENGTH')
+    use_result: BoolProperty(
+        name="Use Adjusted Values", description="Take orientations and points from the adjustment result "
+        "(runs the bundle when the scene has none)", default=True)
+
+    def execute(self, context):
+        return _run(self, context, lambda: self._do(context))
+
+    def _do(self, context):
+        import numpy as np
+        project = scene_project(context)
+        result = bundle_result(context, project) if self.use_result else None
+        ori = image_orientations(project, result)
+        pts = world_points(project, result)
+        origin = scene_origin.get_origin(context.scene)
+        starts, dirs, t = [], [], []
+        by_image = {}
+        for k, o in enumerate(project.observations):
+            if o.image in ori:
+                by_image.setdefault(o.image, []).append(k)
+        order = []
+        for iid, ks in by_image.items():  # vectorised per image (SfM blocks: 10⁵ observations)
+            R, X0 = ori[iid]
+            cam = camera_of(project, result, iid)
+            obs = [project.observations[k] for k in ks]
+            xy = cam.pixel_to_photo_corrected(np.array([o.uv for o in obs], float).reshape(-1, 2))
+            d = np.column_stack([xy, np.full(len(xy), -cam.f)]) @ R.T
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            X = np.array([pts.get(o.point, np.full(3, np.nan)) for o in obs], float).reshape(-1, 3)
+            starts.append(np.broadcast_to(X0, d.shape))
+            dirs.append(d)
+            t.append(np.einsum("ij,ij->i", X - X0, d))
+            order += ks
+        if not order:
+            raise UserError("No observation in an oriented image: nothing to draw")
+        back = np.argsort(np.array(order), kind="stable")  # keep the observation order
+        starts, dirs, t = np.vstack(starts)[back], np.vstack(dirs)[back], np.concatenate(t)[back]
+        known = np.isfinite(t) & (t > 0)
+        default_len = self.length or (float(np.median(t[known])) if known.any() else 1.0)
+        t = np.where(known, t * self.extend, default_len)
+        ends = starts + dirs * t[:, None]
+        # shared vertex per camera centre
+        centres, inv = np.unique(np.round(starts, 9), axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        V = np.vstack([centres, ends]) - origin
+        E = np.column_stack([inv, len(centres) + np.arange(len(ends))])
+        me, c = local_mesh("PGLab Rays", V, edges=E)
+        try:
+            _link_inspect(context, "rays", "PGLab Rays", me, c)
+        except Exception:
+            bpy.data.meshes.remove(me)
+            raise
+        return f"Drew {len(E)} rays from {len(centres)} cameras"
+
+
+class PGLAB_OT_show_residuals(Operator):
+    """Draw scaled residual vectors: image residuals in each camera's image plane (on the camera
+    frame drawn by Blender) and object residuals at the control and check points"""
+
+    bl_idname = "pglab.show_residuals"
+    bl_label = "Show Residuals"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    scale_image: FloatProperty(
+        name="Image Scale", description="Exaggeration of the image residuals (pixels drawn per pixel)",
+        default=50.0, min=0.0, soft_max=10000.0)
+    scale_object: FloatProperty(
+        name="Object Scale", description="Exaggeration of the control/check point residual vectors",
+        default=100.0, min=0.0, soft_max=1e6)
+    plane_distance: FloatProperty(
+        name="Image Plane Distance", description="Distance of the drawn image plane from the camera centre "
+        "(0 = the camera frame Blender draws: display size × f / width)", default=0.0, min=0.0, unit='LENGTH')
+    image: BoolProperty(name="Image Residuals", default=True)
+    points: BoolProperty(name="Point Residuals", default=True)
+
+    def execute(self, context):
+        return _run(self, context, lambda: self._do(context))
+
+    def _do(self, context):
+        import numpy as np
+        project = scene_project(context)
+        result = bundle_result(context, project)
+        origin = scene_origin.get_origin(context.scene)
+        ori = image_orientations(project, result)
+        made = []
+        msg = []
+        try:
+            if self.image:
+                obs = {(o.image, o.point): o for o in project.observations}
+                by_image = {}
+                for r in result.get("residuals", []):
+                    o = obs.get((r["image"], r["point"]))
+                    if o is not None and r["image"] in ori:
+                        by_image.setdefault(r["image"], []).append((o.uv, r["vx"], r["vy"]))
+                V, E, mag = [], [], []
+                for iid, rows in by_image.items():  # vectorised per image
+                    R, X0 = ori[iid]
+                    cam = camera_of(project, result, iid)
+                    cam_obj = _camera_object(iid)
+                    if self.plane_distance > 0:
+                        dist = self.plane_distance
+                    elif cam_obj is not None:
+                        dist = cam_obj.data.display_size * cam.f / cam.width
+                    else:
+                        dist = 1.0
+                    k = dist / cam.f  # metres per photo pixel on the drawn plane
+                    uv = np.array([r[0] for r in rows], float).reshape(-1, 2)
+                    v = np.array([[r[1], r[2]] for r in rows], float).reshape(-1, 2)
+                    xy = cam.pixel_to_photo_corrected(uv)
+                    P = X0 + k * (np.column_stack([xy, np.full(len(xy), -cam.f)]) @ R.T)
+                    dv = np.column_stack([v[:, 0], -v[:, 1], np.zeros(len(v))])  # pixel (v down) → photo
+                    Q = P + k * self.scale_image * (dv @ R.T)
+                    n0 = 2 * len(E)
+                    E += [[n0 + 2 * j, n0 + 2 * j + 1] for j in range(len(P))]
+                    V += list(np.stack([P, Q], axis=1).reshape(-1, 3))
+                    mag += list(np.hypot(v[:, 0], v[:, 1]))
+                if V:
+                    me, c = local_mesh("PGLab Image Residuals", np.array(V) - origin, edges=E)
+                    made.append(me)
+                    _add_edge_attribute(me, "residual_px", mag)
+                    made.append(_link_inspect(context, "image_residuals", "PGLab Image Residuals", me, c))
+                    msg.append(f"{len(E)} image residuals (×{self.scale_image:g})")
+            if self.points:
+                V, E, mag = [], [], []
+                for row in result.get("control", {}).get("residuals", []):
+                    p = project.points.get(row["point"])
+                    if p is None or p.XYZ is None:
+                        continue
+                    v = np.array([row.get(k) or 0.0 for k in ("vX", "vY", "vZ")], float)
+                    E.append([len(V), len(V) + 1])
+                    V += [p.XYZ, p.XYZ + self.scale_object * v]
+                    mag.append(float(np.linalg.norm(v)))
+                for row in result.get("check", {}).get("residuals", []):
+                    p = project.points.get(row["point"])
+                    if p is None or p.XYZ is None:
+                        continue
+                    v = np.array([row.get(k) or 0.0 for k in ("dX", "dY", "dZ")], float)
+                    E.append([len(V), len(V) + 1])
+                    V += [p.XYZ, p.XYZ + self.scale_object * v]
+                    mag.append(float(np.linalg.norm(v)))
+                if V:
+                    me, c = local_mesh("PGLab Point Residuals", np.array(V, float) - origin, edges=E)
+                    made.append(me)
+                    _add_edge_attribute(me, "residual_m", mag)
+                    made.append(_link_inspect(context, "point_residuals", "PGLab Point Residuals", me, c))
+                    msg.append(f"{len(E)} point residuals (×{self.scale_object:g})")
+        except Exception:
+            for d in reversed(made):
+                if isinstance(d, bpy.types.Object):
+                    bpy.data.objects.remove(d, do_unlink=True)
+                elif d.users == 0:
+                    bpy.data.meshes.remove(d)
+            raise
+        if not msg:
+            raise UserError("The adjustment result has no residuals to draw")
+        return "Drew " + ", ".join(msg)
+
+
+def _add_edge_attribute(me, name, values):
+    import numpy as np
+    attr = me.attributes.new(name, 'FLOAT', 'EDGE')
+    attr.data.foreach_set("value", np.asarray(values, dtype=np.float32))
+
+
+def point_covariance(d: dict):
+    """3×3 covariance (m²) of a result point entry: the full ``cov`` when the bundle provides it,
+    else the diagonal from ``sX, sY, sZ``; None for fixed points / no precision."""
+    import numpy as np
+    if d.get("fixed"):
+        return None
+    cov = d.get("cov")
+    if cov is not None:
+        C = np.asarray(cov, float)
+        if C.shape == (6,):  # upper triangle xx xy xz yy yz zz
+            xx, xy, xz, yy, yz, zz = C
+            C = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+        if C.shape == (3, 3) and np.all(np.isfinite(C)):
+            return C
+    s = [d.get(k) for k in ("sX", "sY", "sZ")]
+    if any(v is None for v in s):
+        return None
+    s = np.asarray(s, float)
+    if not np.all(np.isfinite(s)):
+        return None
+    return np.diag(s ** 2)
+
+
+class PGLAB_OT_show_ellipsoids(Operator):
+    """Draw the error ellipsoids of the adjusted points (eigen decomposition of each point's
+    covariance matrix from the bundle adjustment), exaggerated"""
+
+    bl_idname = "pglab.show_ellipsoids"
+    bl_label = "Show Error Ellipsoids"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    exaggeration: FloatProperty(
+        name="Exaggeration", description="Scale factor applied to the 1σ semi-axes",
+        default=100.0, min=0.0, soft_max=1e6)
+    sigma_level: FloatProperty(
+        name="σ Level", description="Semi-axes in multiples of σ (1 = standard ellipsoid)",
+        default=1.0, min=0.01, max=10.0)
+    segments: IntProperty(name="Segments", default=12, min=4, max=64)
+
+    def execute(self, context):
+        return _run(self, context, lambda: self._do(context))
+
+    def _do(self, context):
+        import numpy as np
+        project = scene_project(context)
+        result = bundle_result(context, project)
+        origin = scene_origin.get_origin(context.scene)
+        Vs, Fs = _unit_sphere(self.segments, max(3, self.segments // 2))
+        verts, faces, axes = [], [], []
+        for pid, d in result.get("points", {}).items():
+            C = point_covariance(d)
+            if C is None:
+                continue
+            w, U = np.linalg.eigh(0.5 * (C + C.T))
+            semi = np.sqrt(np.maximum(w, 0.0)) * self.sigma_level * self.exaggeration
+            A = U * semi  # columns = semi-axis vectors
+            centre = np.array([d["X"], d["Y"], d["Z"]], float) - origin
+            faces.append(Fs + len(verts) * len(Vs))
+            verts.append(Vs @ A.T + centre)
+            axes.append(semi[::-1])
+        if not verts:
+            raise UserError("The adjustment result has no point precision (σ) to draw; "
+                            "adjust with covariance computation and a datum")
+        V = np.vstack(verts)
+        F = np.vstack(faces)
+        me, c = local_mesh("PGLab Ellipsoids", V, faces=F)
+        try:
+            attr = me.attributes.new("semi_axis_max_m", 'FLOAT', 'POINT')
+            per_vertex = np.repeat([a[0] / max(self.exaggeration, 1e-300) for a in axes], len(Vs))
+            attr.data.foreach_set("value", per_vertex.astype(np.float32))
+            for poly in me.polygons:
+                poly.use_smooth = True
+            _link_inspect(context, "ellipsoids", "PGLab Ellipsoids", me, c)
+        except Exception:
+            bpy.data.meshes.remove(me)
+            raise
+        return f"Drew {len(verts)} error ellipsoids (×{self.exaggeration:g}, {self.sigma_level:g}σ)"
+
+
+_ROLE_RGB = {"control": (230, 40, 40), "check": (40, 110, 230), "tie": (200, 200, 200)}
+
+
+def _observation_colours(project, scene, pids):
+    """RGB (uint8) per point id sampled from the first photo that sees it, or None."""
+    import numpy as np
+    first = {}
+    for o in project.observations:
+        if o.point in pids and o.point not in first:
+            first[o.point] = o
+    by_image = {}
+    for pid, o in first.items():
+        by_image.setdefault(o.image, []).append((pid, o.uv))
+    out = {}
+    try:
+        from PIL import Image as PILImage
+    except ImportError:
+        return out
+    for iid, rows in by_image.items():
+        im = project.images.get(iid)
+        path = image_file(project, scene, im) if im is not None else None
+        if path is None:
+            continue
+        try:
+            with PILImage.open(path) as pil:
+                a = np.asarray(pil.convert("RGB"))
+        except OSError:
+            continue
+        H, W = a.shape[:2]
+        for pid, uv in rows:
+            c = int(np.clip(np.floor(uv[0]), 0, W - 1))
+            r = int(np.clip(np.floor(uv[1]), 0, H - 1))
+            out[pid] = a[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2].reshape(-1, 3).mean(axis=0)
+    return out
+
+
+class PGLAB_OT_show_sparse_cloud(Operator):
+    """Show the adjusted object points as a point mesh with a colour attribute (sampled from the
+    photos, or by role when the photos are not found)"""
+
+    bl_idname = "pglab.show_sparse_cloud"
+    bl_label = "Show Sparse Cloud"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    colour_from_photos: BoolProperty(
+        name="Colours from Photos", description="Sample each point's colour in the first photo that sees it "
+        "(else colour by role: control red, check blue, tie grey)", default=True)
+    use_result: BoolProperty(
+        name="Use Adjusted Values", description="Use the adjusted points of the last adjustment "
+        "(runs the bundle when the scene has none)", default=True)
+
+    def execute(self, context):
+        return _run(self, context, lambda: self._do(context))
+
+    def _do(self, context):
+        import numpy as np
+        project = scene_project(context)
+        result = bundle_result(context, project) if self.use_result else None
+        pts = world_points(project, result)
+        if not pts:
+            raise UserError("No object point with coordinates: orient the images first")
+        origin = scene_origin.get_origin(context.scene)
+        ids = list(pts)
+        roles = {}
+        for pid in ids:
+            p = project.points.get(pid)
+            role = p.role if p is not None else (result or {}).get("points", {}).get(pid, {}).get("role", "tie")
+            roles[pid] = role
+        sampled = _observation_colours(project, context.scene, set(ids)) if self.colour_from_photos else {}
+        rgb = np.array([sampled.get(pid, _ROLE_RGB.get(roles[pid], _ROLE_RGB["tie"])) for pid in ids], float)
+        V = np.array([pts[pid] for pid in ids]) - origin
+        me, c = local_mesh("PGLab Sparse Cloud", V)
+        try:
+            col = me.color_attributes.new("Col", 'FLOAT_COLOR', 'POINT')
+            rgba = np.column_stack([_srgb_to_linear(rgb / 255.0), np.ones(len(ids))])
+            col.data.foreach_set("color", rgba.astype(np.float32).ravel())
+            me.color_attributes.active_color = col
+            obj = _link_inspect(context, "sparse_cloud", "PGLab Sparse Cloud", me, c)
+            obj["pglab_point_ids"] = json.dumps(ids)
+        except Exception:
+            bpy.data.meshes.remove(me)
+            raise
+        return f"Sparse cloud: {len(ids)} points ({len(sampled)} coloured from photos)"
+
+
+def _srgb_to_linear(c):
+    import numpy as np
+    c = np.asarray(c, float)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+class PGLAB_OT_clear_inspect(Operator):
+    """Remove everything the Inspect section drew"""
+
+    bl_idname = "pglab.clear_inspect"
+    bl_label = "Clear Inspect"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        objs = [o for o in bpy.data.objects if o.get("pglab_inspect")]
+        for o in objs:
+            remove_object(o)
+        coll = tagged_collection(context.scene, INSPECT_COLLECTION, "inspect", create=False)
+        if coll is not None and not coll.all_objects:
+            bpy.data.collections.remove(coll)
+        self.report({'INFO'}, f"Removed {len(objs)} objects")
+        return {'FINISHED'}
+
+
+# =============================================================================== panel
+class PGLAB_PT_inspect(Panel):
+    bl_idname = "PGLAB_PT_inspect"
+    bl_label = "Inspect"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "PGLab"
+    bl_parent_id = "PGLAB_PT_main"
+    bl_order = 40
+
+    def draw(self, context):
+        layout = self.layout
+        res = stored_result(context.scene)
+        if res is not None:
+            box = layout.box()
+            s0 = res.get("sigma0")
+            box.label(text=f"σ0 = {s0:.3f}" if s0 is not None else "σ0: –")
+            rm = (res.get("check") or {}).get("rmse")
+            if rm:
+                box.label(text="check RMSE " + " ".join("–" if v is None else f"{v * 1000:.1f}" for v in rm) + " mm")
+            box.label(text=f"{len(res.get('points', {}))} points, {len(res.get('residuals', []))} image obs.")
+        else:
+            layout.label(text="No adjustment result yet", icon='INFO')
+        col = layout.column(align=True)
+        col.operator("pglab.show_rays", icon='LIGHT_SUN')
+        col.operator("pglab.show_residuals", icon='FORWARD')
+        col.operator("pglab.show_ellipsoids", icon='MESH_UVSPHERE')
+        col.operator("pglab.show_sparse_cloud", icon='POINTCLOUD_DATA')
+        col.operator("pglab.clear_inspect", icon='TRASH')
+
+
+CLASSES = (PGLAB_OT_show_rays, PGLAB_OT_show_residuals, PGLAB_OT_show_ellipsoids,
+           PGLAB_OT_show_sparse_cloud, PGLAB_OT_clear_inspect)
+#: sub-panels are registered by :func:`register` (after every module's CLASSES, so after the
+#: parent ``PGLAB_PT_main`` of ui.py whatever the module order) and removed first
+PANELS = (PGLAB_PT_inspect,)
+
+
+def register_panels(panels) -> None:
+    """Register sub-panels of ``PGLAB_PT_main`` (idempotent)."""
+    for cls in panels:
+        if getattr(cls, "is_registered", False):
+            bpy.utils.unregister_class(cls)
+        bpy.utils.register_class(cls)
+
+
+def unregister_panels(panels) -> None:
+    for cls in reversed(panels):
+        if getattr(cls, "is_registered", False):
+            bpy.utils.unregister_class(cls)
+
+
+def register():
+    register_panels(PANELS)
+
+
+def unregister():
+    unregister_panels(PANELS)

@@ -1,0 +1,716 @@
+"""Ortho section: measurable orthographic renders at drawing scale (``pglab.render_ortho``).
+
+An orthographic camera is put on a *plane frame* and the scene is rendered with Cycles; the
+image is written as PNG and/or TIFF (GeoTIFF tags) with a world file and a JSON side-car.
+
+Plane frame
+-----------
+A right-handed frame ``(o, e1, e2, n)`` in **world** coordinates (float64, scene origin offset
+added back): ``e1`` = image right, ``e2`` = image up, ``n = e1 × e2`` points towards the viewer
+(the camera looks along −n).  A world point X has plane coordinates
+``a = (X − o)·e1, b = (X − o)·e2, c = (X − o)·n``.  The world file (``.pgw`` / ``.tfw``, ESRI
+six lines ``gsd, 0, 0, −gsd, a, b`` of the centre of the upper-left pixel) holds **(a, b)**:
+
+=============  ===========  ===========  ====  ==============================================
+plane          e1 (right)   e2 (up)      n     o (so that a, b are …)
+=============  ===========  ===========  ====  ==============================================
+TOP            +X           +Y           +Z    0 → a = X, b = Y (world, a normal north-up map)
+FRONT          +X           +Z           −Y    0 → a = X, b = Z (seen from −Y)
+BACK           −X           +Z           +Y    0 → a = −X, b = Z (seen from +Y)
+RIGHT          +Y           +Z           +X    0 → a = Y, b = Z (seen from +X)
+LEFT           −Y           +Z           −X    0 → a = −Y, b = Z (seen from −X)
+THREE_POINTS   see below                       the first point (by name)
+FACE           see below                       the centre of the active face
+=============  ===========  ===========  ====  ==============================================
+
+For THREE_POINTS (three selected objects, sorted by name: p1, p2, p3) n ∥ (p2 − p1) × (p3 − p1),
+flipped to face the PGLab cameras when there are any (else upwards); for FACE n is the active
+face's normal.  The frame is :class:`engine.ortho.OrthoPlane` (``from_points`` /
+``from_normal``): ``e2`` is world +Z projected into the plane (drawing up = world up; for a
+tilted floor the uphill direction), for an exactly horizontal plane world +Y (north up; −Y for
+a ceiling seen from below); ``e1 = e2 × n``.  Only for TOP are (a, b) map coordinates; for every
+other plane they are coordinates *in that plane* — the JSON side-car (``<name>.json``) holds the
+full frame (``o``, ``e1``, ``e2``, ``n`` in world coordinates, gsd, size, the corners in 3D and
+the pixel → world formula) so that any pixel can be put back into 3D:
+``X = o + a·e1 + b·e2`` with ``a = a_ul + (col + ½)·gsd``, ``b = b_ul − (row + ½)·gsd``.
+The TIFF carries the same numbers as GeoTIFF tags (pixel scale + tie point, no CRS).
+
+Resolution: ``gsd`` directly, or from a drawing scale and printer resolution,
+``gsd = 0.0254 m · scale / dpi`` (1:50 at 300 dpi → 4.233 mm).  With ``snap`` the upper-left
+corner is moved outwards to a multiple of the gsd so that renders of neighbouring areas share
+one pixel grid.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, \
+    PointerProperty, StringProperty
+from bpy.types import Operator, Panel, PropertyGroup
+
+from . import scene_origin
+from .ops_inspect import UserError, output_path, register_panels, tagged_collection, unregister_panels
+
+__all__ = ["PlaneFrame", "gsd_from_scale", "plane_frame", "view_window", "CLASSES", "PANELS",
+           "PGLAB_OT_render_ortho", "PGLAB_PG_ortho", "ORTHO_COLLECTION"]
+
+ORTHO_COLLECTION = "PGLab Ortho"
+MAX_PIXELS = 20000
+_AXES = {  # plane → (e1, e2)
+    "TOP": ((1, 0, 0), (0, 1, 0)),
+    "FRONT": ((1, 0, 0), (0, 0, 1)),
+    "BACK": ((-1, 0, 0), (0, 0, 1)),
+    "RIGHT": ((0, 1, 0), (0, 0, 1)),
+    "LEFT": ((0, -1, 0), (0, 0, 1)),
+}
+
+
+# =============================================================================== geometry (engine)
+def gsd_from_scale(scale: float, dpi: float) -> float:
+    """Ground sampling distance (m/px) of a print at ``1:scale`` with ``dpi`` dots per inch
+    (:func:`engine.ortho.gsd_from_scale`)."""
+    from engine.ortho import gsd_from_scale as _gsd
+    try:
+        return _gsd(scale, dpi)
+    except ValueError as err:
+        raise UserError(str(err)) from err
+
+
+@dataclass
+class PlaneFrame:
+    """A named :class:`engine.ortho.OrthoPlane` (world coordinates, see the module docstring)."""
+
+    name: str
+    plane: object  # engine.ortho.OrthoPlane
+
+    def arrays(self):
+        p = self.plane
+        return p.origin, p.e1, p.e2, p.normal
+
+    def to_plane(self, X):
+        """World ``(N, 3)`` → plane coordinates ``(N, 3)`` = (a, b, c)."""
+        return self.plane.to_map(X)
+
+    def to_world(self, abc):
+        return self.plane.to_world(abc)
+
+
+def plane_frame(kind: str, points=None, normal=None, centre=None, towards=None) -> PlaneFrame:
+    """The plane frame of ``kind`` (TOP, FRONT, BACK, RIGHT, LEFT, THREE_POINTS, FACE).
+
+    ``points (3, 3)`` world points for THREE_POINTS; ``normal``/``centre`` for FACE;
+    ``towards (3,)`` a world point on the viewer's side (mean camera centre) or None.
+    Built by :class:`engine.ortho.OrthoPlane` (``from_points`` / ``from_normal``, up = +Z).
+    """
+    import numpy as np
+    from engine.ortho import OrthoPlane
+    if kind in _AXES:
+        e1, e2 = _AXES[kind]
+        return PlaneFrame(kind, OrthoPlane(origin=np.zeros(3), e1=e1, e2=e2))
+    if kind == "THREE_POINTS":
+        P = np.asarray(points, float).reshape(-1, 3)
+        if len(P) != 3:
+            raise UserError(f"select exactly three points (objects) for the plane, got {len(P)}")
+        if towards is None:  # no cameras: the upper side of the plane
+            n = np.cross(P[1] - P[0], P[2] - P[0])
+            towards = P[0] + (n if n[2] >= 0 else -n)
+        return PlaneFrame(kind, OrthoPlane.from_points(P[0], P[1], P[2], toward=towards))
+    if kind == "FACE":
+        return PlaneFrame(kind, OrthoPlane.from_normal(centre, normal))
+    raise UserError(f"unknown plane {kind!r}")
+
+
+def view_window(frame: PlaneFrame, world_points, gsd: float, margin: float = 0.0, snap: bool = True):
+    """Image window on ``frame`` covering ``world_points (N, 3)``.
+
+    Returns ``dict(a_ul, b_ul, width, height, c_min, c_max)``: the upper-left corner (plane
+    coordinates), the size in pixels and the depth range of the points along n.
+    """
+    import numpy as np
+    if not gsd > 0:
+        raise UserError(f"the ground sampling distance must be positive, got {gsd}")
+    abc = frame.to_plane(world_points)
+    abc = abc[np.all(np.isfinite(abc), axis=1)]
+    if len(abc) == 0:
+        raise UserError("nothing to render: the view limits are empty")
+    a0, b0, c0 = abc.min(axis=0) - margin
+    a1, b1, c1 = abc.max(axis=0) + margin
+    if snap:
+        a0 = math.floor(a0 / gsd + 1e-9) * gsd
+        b1 = math.ceil(b1 / gsd - 1e-9) * gsd
+    width = max(1, int(math.ceil((a1 - a0) / gsd - 1e-6)))
+    height = max(1, int(math.ceil((b1 - b0) / gsd - 1e-6)))
+    if width > MAX_PIXELS or height > MAX_PIXELS:
+        raise UserError(f"the ortho would be {width} × {height} px (limit {MAX_PIXELS}): "
+                        "increase the gsd / scale or reduce the view limits")
+    return {"a_ul": float(a0), "b_ul": float(b1), "width": width, "height": height,
+            "c_min": float(c0), "c_max": float(c1)}
+
+
+def ortho_metadata(frame: PlaneFrame, window: dict, gsd: float, origin) -> dict:
+    """JSON side-car content: frame, window, world file numbers and the corner in 3D."""
+    import numpy as np
+    a, b = window["a_ul"], window["b_ul"]
+    W, H = window["width"], window["height"]
+    corners = frame.to_world([[a, b, 0], [a + W * gsd, b, 0], [a + W * gsd, b - H * gsd, 0],
+                              [a, b - H * gsd, 0]])
+    return {
+        "plane": frame.name,
+        "frame": {"o": frame.plane.origin.tolist(), "e1": frame.plane.e1.tolist(),
+                  "e2": frame.plane.e2.tolist(), "n": frame.plane.normal.tolist()},
+        "gsd_m": float(gsd),
+        "width_px": int(W), "height_px": int(H),
+        "upper_left_ab": [a, b],
+        "world_file": [gsd, 0.0, 0.0, -gsd, a + 0.5 * gsd, b - 0.5 * gsd],
+        "corners_world": corners.tolist(),  # UL, UR, LR, LL at c = 0
+        "depth_range_c": [window["c_min"], window["c_max"]],
+        "scene_origin": [float(v) for v in np.asarray(origin, float)],
+        "pixel_to_world": "X = o + a·e1 + b·e2, a = a_ul + (col + 0.5)·gsd, b = b_ul − (row + 0.5)·gsd "
+                          "(col right, row down, pixel corners at integers); Blender = world − scene_origin",
+    }
+
+
+# =============================================================================== Blender side
+def _world_vertices(context, objs):
+    """World coordinates (float64, origin added) of the vertices / bounding boxes of ``objs``."""
+    import numpy as np
+    origin = scene_origin.get_origin(context.scene)
+    depsgraph = context.evaluated_depsgraph_get()
+    out = []
+    for obj in objs:
+        M = np.array(obj.matrix_world, dtype=float)
+        if obj.type == 'MESH':
+            ev = obj.evaluated_get(depsgraph)
+            me = ev.to_mesh()
+            try:
+                co = np.zeros(3 * len(me.vertices), np.float32)
+                me.vertices.foreach_get("co", co)
+            finally:
+                ev.to_mesh_clear()
+            P = co.reshape(-1, 3).astype(float)
+        elif obj.type in ('EMPTY', 'CAMERA', 'LIGHT'):
+            P = np.zeros((1, 3))
+        else:
+            P = np.array([list(c) for c in obj.bound_box], dtype=float)
+        if len(P):
+            out.append(P @ M[:3, :3].T + M[:3, 3] + origin)
+    return np.vstack(out) if out else np.zeros((0, 3))
+
+
+def _camera_centre(context):
+    import numpy as np
+    origin = scene_origin.get_origin(context.scene)
+    C = [np.array(o.matrix_world.translation, float) for o in context.scene.objects
+         if o.type == 'CAMERA' and o.get("pglab_image") is not None]
+    return np.mean(C, axis=0) + origin if C else None
+
+
+class _Saved:
+    """Remember attributes of Blender structs and put them back (scene left unchanged)."""
+
+    def __init__(self):
+        self.items = []
+
+    def set(self, struct, attr, value):
+        self.items.append((struct, attr, getattr(struct, attr)))
+        setattr(struct, attr, value)
+
+    def restore(self):
+        for struct, attr, value in reversed(self.items):
+            try:
+                setattr(struct, attr, value)
+            except (AttributeError, TypeError, ReferenceError):
+                pass
+        self.items.clear()
+
+
+def _setup_render(scene, cam_obj, width, height, samples, transparent):
+    saved = _Saved()
+    r = scene.render
+    saved.set(scene, "camera", cam_obj)
+    saved.set(r, "engine", 'CYCLES')
+    saved.set(r, "resolution_x", int(width))
+    saved.set(r, "resolution_y", int(height))
+    saved.set(r, "resolution_percentage", 100)
+    saved.set(r, "pixel_aspect_x", 1.0)
+    saved.set(r, "pixel_aspect_y", 1.0)
+    saved.set(r, "use_border", False)
+    saved.set(r, "film_transparent", bool(transparent))
+    saved.set(r, "use_compositing", False)
+    saved.set(r, "use_sequencer", False)
+    saved.set(scene.cycles, "device", 'CPU')
+    saved.set(scene.cycles, "samples", int(samples))
+    saved.set(scene.cycles, "use_denoising", False)
+    saved.set(scene.cycles, "use_adaptive_sampling", False)
+    saved.set(scene.cycles, "pixel_filter_type", 'BOX')
+    saved.set(scene.cycles, "filter_width", 1.0)
+    saved.set(scene.view_settings, "view_transform", 'Standard')
+    saved.set(scene.view_settings, "look", 'None')
+    saved.set(scene.view_settings, "exposure", 0.0)
+    saved.set(scene.view_settings, "gamma", 1.0)
+    s = r.image_settings
+    saved.set(s, "file_format", 'PNG')
+    saved.set(s, "color_mode", 'RGBA')
+    saved.set(s, "color_depth", '8')
+    saved.set(s, "compression", 15)
+    return saved
+
+
+def _make_camera(context, frame: PlaneFrame, window: dict, gsd: float):
+    """A new (unlinked) orthographic camera object on ``frame`` framing ``window``."""
+    import numpy as np
+    from mathutils import Matrix
+    origin = scene_origin.get_origin(context.scene)
+    o, e1, e2, n = frame.arrays()
+    W, H = window["width"], window["height"]
+    depth = window["c_max"] - window["c_min"]
+    m = max(0.01 * depth, 0.01 * max(W, H) * gsd, 1e-3)
+    a_c = window["a_ul"] + 0.5 * W * gsd
+    b_c = window["b_ul"] - 0.5 * H * gsd
+    loc = o - origin + a_c * e1 + b_c * e2 + (window["c_max"] + m) * n
+    data = bpy.data.cameras.new(f"Ortho {frame.name}")
+    data.type = 'ORTHO'
+    data.sensor_fit = 'AUTO'
+    data.ortho_scale = float(max(W, H) * gsd)
+    data.shift_x = data.shift_y = 0.0
+    data.clip_start = float(0.5 * m)
+    data.clip_end = float(depth + 2.0 * m)
+    obj = bpy.data.objects.new(f"Ortho {frame.name}", data)
+    M = np.eye(4)
+    M[:3, 0], M[:3, 1], M[:3, 2], M[:3, 3] = e1, e2, n, loc
+    obj.matrix_world = Matrix([[float(v) for v in row] for row in M])
+    return obj
+
+
+class OrthoRender:
+    """One ortho render: :meth:`begin` (camera + render settings), Blender renders,
+    :meth:`write` (files), :meth:`end` (settings restored; camera kept or removed).
+
+    Split so that the operator can render synchronously (scripts, background mode) or as a
+    render job with Blender's progress bar and Esc (``render.render('INVOKE_DEFAULT')``).
+    """
+
+    def __init__(self, context, frame: PlaneFrame, window: dict, gsd: float, filepath: str, formats,
+                 samples: int = 4, transparent: bool = True, keep_camera: bool = True):
+        self.scene = context.scene
+        self.context = context
+        self.frame, self.window, self.gsd = frame, window, float(gsd)
+        if not filepath or filepath.rstrip().endswith(("/", os.sep)):
+            raise UserError("give an output file path for the ortho (e.g. //ortho/front)")
+        path = output_path(filepath)
+        base, ext = os.path.splitext(path)
+        self.base = base if ext.lower() in (".png", ".tif", ".tiff", ".json") else path
+        self.formats = set(formats) or {"PNG"}
+        self.samples, self.transparent, self.keep_camera = int(samples), bool(transparent), bool(keep_camera)
+        self.meta = ortho_metadata(frame, window, gsd, scene_origin.get_origin(self.scene))
+        self.cam = None
+        self.temp_world = None
+        self.saved = None
+
+    def begin(self):
+        scene = self.scene
+        self.cam = _make_camera(self.context, self.frame, self.window, self.gsd)
+        scene.collection.objects.link(self.cam)
+        try:
+            if scene.world is None:  # uniform white light, removed afterwards
+                w = self.temp_world = bpy.data.worlds.new("PGLab Ortho Light")
+                w.color = (1.0, 1.0, 1.0)
+                if w.node_tree is not None:  # Blender 5: worlds come with a node tree
+                    for node in w.node_tree.nodes:
+                        if node.type == 'BACKGROUND':
+                            node.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+                            node.inputs["Strength"].default_value = 1.0
+            self.saved = _setup_render(scene, self.cam, self.window["width"], self.window["height"],
+                                       self.samples, self.transparent)
+            if self.temp_world is not None:
+                self.saved.set(scene, "world", self.temp_world)
+        except Exception:
+            self.end(ok=False)
+            raise
+
+    def write(self) -> dict:
+        """Save the Render Result as the requested files (atomically); returns the metadata."""
+        import io
+        import numpy as np
+        from PIL import Image as PILImage
+        from engine.io.atomic import write_files_atomically
+        from engine.io.raster import world_file_text, write_geotiff
+        img = bpy.data.images.get("Render Result")
+        if img is None:
+            raise UserError("Cycles produced no image")
+        with tempfile.TemporaryDirectory(prefix="pglab_ortho_") as tmp:
+            png_tmp = os.path.join(tmp, "render.png")
+            img.save_render(png_tmp, scene=self.scene)
+            with open(png_tmp, "rb") as fh:
+                png_bytes = fh.read()
+        arr = np.asarray(PILImage.open(io.BytesIO(png_bytes)))
+        W, H = self.window["width"], self.window["height"]
+        if arr.shape[:2] != (H, W):
+            raise UserError(f"render size {arr.shape[1]} × {arr.shape[0]} differs from the requested {W} × {H}")
+        base, meta, gsd = self.base, self.meta, self.gsd
+        x_min, y_max = self.window["a_ul"], self.window["b_ul"]
+        files = {}
+        if "PNG" in self.formats:
+            files[base + ".png"] = png_bytes
+            files[base + ".pgw"] = world_file_text(x_min, y_max, gsd, gsd)
+        meta["files"] = sorted(os.path.basename(p) for p in files)
+        if "TIFF" in self.formats:
+            meta["files"] += [os.path.basename(base + ".tif"), os.path.basename(base + ".tfw")]
+        meta["files"].append(os.path.basename(base + ".json"))
+        meta["camera"] = self.cam.name if self.keep_camera else None
+        meta["samples"] = self.samples
+        files[base + ".json"] = json.dumps(meta, indent=2) + "\n"
+        written = []
+        try:
+            if "TIFF" in self.formats:
+                written += write_geotiff(base + ".tif", arr, x_min, y_max, gsd, gsd, world_file=True, prj=False)
+            written += write_files_atomically(files)
+        except Exception:
+            for p in written:
+                if os.path.exists(p):
+                    os.remove(p)
+            raise
+        meta["written"] = written
+        return meta
+
+    def end(self, ok: bool) -> None:
+        """Restore the render settings; keep (ok and keep_camera) or remove the camera."""
+        if self.saved is not None:
+            self.saved.restore()
+            self.saved = None
+        if self.temp_world is not None:
+            bpy.data.worlds.remove(self.temp_world)
+            self.temp_world = None
+        cam, self.cam = self.cam, None
+        if cam is None:
+            return
+        if ok and self.keep_camera:
+            self.scene.collection.objects.unlink(cam)
+            tagged_collection(self.scene, ORTHO_COLLECTION, "ortho").objects.link(cam)
+            cam["pglab_ortho"] = json.dumps({k: self.meta[k] for k in (
+                "plane", "frame", "gsd_m", "width_px", "height_px", "upper_left_ab", "world_file")})
+        else:
+            data = cam.data
+            bpy.data.objects.remove(cam, do_unlink=True)
+            if data is not None and data.users == 0:
+                bpy.data.cameras.remove(data)
+
+
+def render_ortho(context, frame: PlaneFrame, window: dict, gsd: float, filepath: str, formats,
+                 samples: int = 4, transparent: bool = True, keep_camera: bool = True) -> dict:
+    """Render ``window`` of ``frame`` synchronously and write the files; returns the metadata.
+
+    Nothing is left in the scene except (with ``keep_camera``) the ortho camera in the
+    "PGLab Ortho" collection; render settings and the active camera are restored.
+    """
+    job = OrthoRender(context, frame, window, gsd, filepath, formats, samples, transparent, keep_camera)
+    job.begin()
+    try:
+        bpy.ops.render.render(write_still=False)
+        meta = job.write()
+    except Exception:
+        job.end(ok=False)
+        raise
+    job.end(ok=True)
+    return meta
+
+
+# =============================================================================== settings
+_PLANES = [
+    ('TOP', "Top", "Horizontal plane seen from above (a = X, b = Y: a north-up map)"),
+    ('FRONT', "Front", "Vertical XZ plane seen from −Y (a = X, b = Z)"),
+    ('BACK', "Back", "Vertical XZ plane seen from +Y (a = −X, b = Z)"),
+    ('RIGHT', "Right", "Vertical YZ plane seen from +X (a = Y, b = Z)"),
+    ('LEFT', "Left", "Vertical YZ plane seen from −X (a = −Y, b = Z)"),
+    ('THREE_POINTS', "Three Points", "Plane through three selected objects (sorted by name)"),
+    ('FACE', "Active Face", "Plane of the active face of the active mesh object"),
+]
+_LIMITS = [
+    ('SELECTION', "Selection", "Bounding box of the selected objects (mesh vertices)"),
+    ('VISIBLE', "Visible Meshes", "All visible mesh objects of the scene"),
+    ('BOX', "Box", "A box given in Blender scene coordinates (world − scene origin)"),
+]
+
+
+def _settings_props():
+    return dict(
+        plane=EnumProperty(name="Plane", items=_PLANES, default='TOP'),
+        resolution_mode=EnumProperty(name="Resolution", items=[
+            ('GSD', "GSD", "Ground sampling distance in metres per pixel"),
+            ('SCALE', "Scale + dpi", "Drawing scale 1:N printed at the given dpi: gsd = 0.0254·N/dpi")],
+            default='GSD'),
+        gsd=FloatProperty(name="GSD", description="Pixel size on the plane", default=0.005, min=1e-6,
+                          precision=5, unit='LENGTH'),
+        scale=FloatProperty(name="Scale 1:", default=50.0, min=1.0),
+        dpi=FloatProperty(name="dpi", default=300.0, min=1.0),
+        limits=EnumProperty(name="Limits", items=_LIMITS, default='SELECTION'),
+        box_min=FloatVectorProperty(name="Box Min", size=3, default=(-1.0, -1.0, -1.0), unit='LENGTH'),
+        box_max=FloatVectorProperty(name="Box Max", size=3, default=(1.0, 1.0, 1.0), unit='LENGTH'),
+        margin=FloatProperty(name="Margin", default=0.0, min=0.0, unit='LENGTH'),
+        snap=BoolProperty(name="Snap to Grid", description="Upper-left corner on a multiple of the gsd",
+                          default=True),
+        samples=IntProperty(name="Samples", description="Cycles samples (CPU)", default=16, min=1, max=4096),
+        transparent=BoolProperty(name="Transparent Background", default=True),
+        png=BoolProperty(name="PNG", default=True),
+        tiff=BoolProperty(name="TIFF", default=False),
+        keep_camera=BoolProperty(name="Keep Camera", description="Keep the ortho camera in the scene",
+                                 default=True),
+        filepath=StringProperty(name="Output", description="Output path without extension",
+                                default="//ortho", subtype='FILE_PATH'),
+    )
+
+
+PGLAB_PG_ortho = type("PGLAB_PG_ortho", (PropertyGroup,), {
+    "__annotations__": _settings_props(),
+    "__doc__": "Settings of the Ortho section (scene.pglab_ortho)"})
+
+
+def _typed(v) -> float:
+    """The decimal value a user typed into a float32 property (shortest float32 repr)."""
+    import numpy as np
+    return float(str(np.float32(v)))
+
+
+class PGLAB_OT_render_ortho(Operator):
+    """Render an orthographic view on a plane at a given GSD or drawing scale with Cycles and
+    write it as PNG/TIFF with a world file and a JSON side-car (plane frame)"""
+
+    bl_idname = "pglab.render_ortho"
+    bl_label = "Render Ortho"
+    bl_options = {'REGISTER', 'UNDO'}
+    __annotations__ = dict(_settings_props(), use_scene_settings=BoolProperty(
+        name="Use Panel Settings", description="Take the settings from the Ortho panel (scene.pglab_ortho)",
+        default=False, options={'SKIP_SAVE'}))
+
+    _timer = None
+    _job = None
+    _state = None
+
+    def invoke(self, context, event):
+        """From the panel: a render job with Blender's progress bar; Esc cancels it."""
+        self.use_scene_settings = True
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        from .engine_access import ensure_engine
+        ensure_engine()
+        from engine.errors import PglabError
+        try:
+            job = self._make_job(context, self._opts(context))
+            job.begin()
+        except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
+            return self._fail(context, err)
+        state = {"done": False, "cancelled": False}
+
+        def on_complete(*_a):
+            state["done"] = True
+
+        def on_cancel(*_a):
+            state["cancelled"] = True
+
+        self._handlers = (on_complete, on_cancel)
+        bpy.app.handlers.render_complete.append(on_complete)
+        bpy.app.handlers.render_cancel.append(on_cancel)
+        self._job, self._state = job, state
+        try:
+            res = bpy.ops.render.render('INVOKE_DEFAULT', write_still=False)
+        except RuntimeError as err:
+            self._remove_handlers()
+            job.end(ok=False)
+            return self._fail(context, err)
+        if 'RUNNING_MODAL' not in res:
+            self._remove_handlers()
+            job.end(ok=False)
+            return self._fail(context, UserError("the render could not start"))
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        st = self._state
+        if not (st["done"] or st["cancelled"]):
+            return {'PASS_THROUGH'}
+        self._cleanup(context)
+        if st["cancelled"]:
+            self._job.end(ok=False)
+            self.report({'WARNING'}, "Ortho render cancelled")
+            context.scene.pglab.status = "Ortho render cancelled"
+            return {'CANCELLED'}
+        from engine.errors import PglabError
+        try:
+            meta = self._job.write()
+        except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
+            self._job.end(ok=False)
+            return self._fail(context, err)
+        self._job.end(ok=True)
+        return self._done(context, meta)
+
+    def cancel(self, context):
+        self._cleanup(context)
+        if self._job is not None:
+            self._job.end(ok=False)
+
+    def _remove_handlers(self):
+        for lst, fn in zip((bpy.app.handlers.render_complete, bpy.app.handlers.render_cancel),
+                           getattr(self, "_handlers", ())):
+            if fn in lst:
+                lst.remove(fn)
+
+    def _cleanup(self, context):
+        self._remove_handlers()
+        if self._timer is not None:
+            context.window_manager.event_timer_remove(self._timer)
+            self._timer = None
+
+    def _fail(self, context, err):
+        self.report({'ERROR'}, str(err))
+        context.scene.pglab.status = f"Ortho failed: {err}"
+        return {'CANCELLED'}
+
+    def _done(self, context, meta):
+        msg = (f"Ortho {meta['plane']}: {meta['width_px']} × {meta['height_px']} px at "
+               f"{meta['gsd_m'] * 1000:.3f} mm → {', '.join(meta['files'])}")
+        context.scene.pglab.status = msg
+        self.report({'INFO'}, msg)
+        return {'FINISHED'}
+
+    def _opts(self, context):
+        src = getattr(context.scene, "pglab_ortho", None) if self.use_scene_settings else None
+        src = src if src is not None else self
+        o = {k: getattr(src, k) for k in _settings_props()}
+        # Blender float properties are float32: 0.005 comes back as 0.0049999999; take the
+        # shortest decimal that round-trips in float32 (what the user typed)
+        for k in ("gsd", "scale", "dpi", "margin"):
+            o[k] = _typed(o[k])
+        for k in ("box_min", "box_max"):
+            o[k] = [_typed(v) for v in o[k]]
+        return o
+
+    def execute(self, context):
+        from .engine_access import ensure_engine
+        ensure_engine()
+        from engine.errors import PglabError
+        try:
+            job = self._make_job(context, self._opts(context))
+            job.begin()
+            try:
+                bpy.ops.render.render(write_still=False)
+                meta = job.write()
+            except Exception:
+                job.end(ok=False)
+                raise
+            job.end(ok=True)
+        except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
+            return self._fail(context, err)
+        return self._done(context, meta)
+
+    def _make_job(self, context, o) -> "OrthoRender":
+        import numpy as np
+        scene = context.scene
+        context.view_layer.update()  # matrix_world of objects moved by a script
+        origin = scene_origin.get_origin(scene)
+        gsd = o["gsd"] if o["resolution_mode"] == 'GSD' else gsd_from_scale(o["scale"], o["dpi"])
+        selected = [ob for ob in context.selected_objects] if hasattr(context, "selected_objects") else []
+        plane = o["plane"]
+        if plane == "THREE_POINTS":
+            objs = sorted(selected, key=lambda ob: ob.name)
+            P = np.array([np.array(ob.matrix_world.translation, float) for ob in objs]) + origin \
+                if objs else np.zeros((0, 3))
+            frame = plane_frame(plane, points=P, towards=_camera_centre(context))
+        elif plane == "FACE":
+            ob = context.active_object
+            if ob is None or ob.type != 'MESH':
+                raise UserError("make a mesh object active (with an active face) for the FACE plane")
+            if ob.mode == 'EDIT':
+                ob.update_from_editmode()
+            me = ob.data
+            idx = me.polygons.active
+            if idx < 0 or idx >= len(me.polygons):
+                raise UserError(f"{ob.name} has no active face")
+            poly = me.polygons[idx]
+            M = np.array(ob.matrix_world, float)
+            normal = np.linalg.inv(M[:3, :3]).T @ np.array(poly.normal, float)
+            centre = M[:3, :3] @ np.array(poly.center, float) + M[:3, 3] + origin
+            frame = plane_frame(plane, normal=normal, centre=centre)
+        else:
+            frame = plane_frame(plane)
+        if o["limits"] == 'BOX':
+            lo = np.minimum(o["box_min"], o["box_max"])
+            hi = np.maximum(o["box_min"], o["box_max"])
+            corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])],
+                               float) + origin
+        else:
+            if o["limits"] == 'SELECTION':
+                objs = [ob for ob in selected if ob.type == 'MESH'] or selected
+                if not objs:
+                    raise UserError("select the objects to render (view limits = selection)")
+            else:
+                objs = [ob for ob in scene.objects if ob.type == 'MESH' and ob.visible_get()]
+                if not objs:
+                    raise UserError("no visible mesh object to render")
+            corners = _world_vertices(context, objs)
+        window = view_window(frame, corners, gsd, margin=o["margin"], snap=o["snap"])
+        formats = {f for f, on in (("PNG", o["png"]), ("TIFF", o["tiff"])) if on}
+        if not formats:
+            raise UserError("choose PNG and/or TIFF output")
+        return OrthoRender(context, frame, window, gsd, o["filepath"], formats, samples=o["samples"],
+                           transparent=o["transparent"], keep_camera=o["keep_camera"])
+
+
+class PGLAB_PT_ortho(Panel):
+    bl_idname = "PGLAB_PT_ortho"
+    bl_label = "Ortho"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "PGLab"
+    bl_parent_id = "PGLAB_PT_main"
+    bl_order = 60
+
+    def draw(self, context):
+        layout = self.layout
+        s = getattr(context.scene, "pglab_ortho", None)
+        if s is None:
+            layout.operator("pglab.render_ortho", icon='RENDER_STILL')
+            return
+        layout.prop(s, "plane")
+        layout.prop(s, "resolution_mode")
+        if s.resolution_mode == 'GSD':
+            layout.prop(s, "gsd")
+        else:
+            row = layout.row(align=True)
+            row.prop(s, "scale")
+            row.prop(s, "dpi")
+            layout.label(text=f"gsd = {gsd_from_scale(s.scale, s.dpi) * 1000:.3f} mm")
+        layout.prop(s, "limits")
+        if s.limits == 'BOX':
+            layout.prop(s, "box_min")
+            layout.prop(s, "box_max")
+        layout.prop(s, "margin")
+        row = layout.row(align=True)
+        row.prop(s, "png")
+        row.prop(s, "tiff")
+        layout.prop(s, "samples")
+        layout.prop(s, "filepath")
+        layout.operator("pglab.render_ortho", icon='RENDER_STILL')
+
+
+CLASSES = (PGLAB_PG_ortho, PGLAB_OT_render_ortho)
+PANELS = (PGLAB_PT_ortho,)
+
+
+def register():
+    bpy.types.Scene.pglab_ortho = PointerProperty(type=PGLAB_PG_ortho)
+    register_panels(PANELS)
+
+
+def unregister():
+    unregister_panels(PANELS)
+    if hasattr(bpy.types.Scene, "pglab_ortho"):
+        del bpy.types.Scene.pglab_ortho

@@ -1,0 +1,622 @@
+"""Surface section: dense cloud → mesh, UV atlas, texture from the photos.
+
+Thin wrappers over the engine (no photogrammetry here):
+
+* ``pglab.build_mesh``: :func:`engine.dense.dense_reconstruct` (oriented photos → fused dense
+  cloud) then :func:`engine.mesh.mesh_from_cloud` (Poisson, trim, decimation to the target
+  face count, vertex colours) → a mesh object "PGLab Mesh" in the "PGLab Surface" collection;
+  optionally the dense cloud as a point mesh "PGLab Dense Cloud".
+* ``pglab.uv_unwrap``: :func:`engine.texture.uv_atlas` (xatlas) on the active mesh: the mesh
+  data is replaced by the atlas mesh (vertices split along seams) with a UV layer "UVMap".
+* ``pglab.texture``: :func:`engine.texture.bake_texture` from the oriented photos into an
+  ``S × S`` image (packed into the .blend) + a material "PGLab Texture" on the object.
+
+``build_mesh`` and ``texture`` are long: invoked from the panel they run as modal operators
+(the engine in a worker thread that never touches ``bpy``, a timer updating the progress bar
+and the status text, ESC cancels through the engine's progress callback → ``Cancelled``); from
+``bpy.ops`` in a script (EXEC) and in background mode they run synchronously.  Blender data
+is created only at the very end on the main thread, so a failed or cancelled run leaves the
+scene unchanged.
+
+Coordinates: the engine works in world coordinates (float64); Blender meshes get
+``world − scene origin`` with the object placed at its bounding-box centre (vertices stay small
+in float32, see :func:`addon.ops_inspect.local_mesh`).
+"""
+from __future__ import annotations
+
+import threading
+
+import bpy
+from bpy.props import BoolProperty, FloatProperty, IntProperty, PointerProperty
+from bpy.types import Operator, Panel, PropertyGroup
+
+from . import scene_origin
+from .ops_inspect import (UserError, image_file, local_mesh, register_panels, remove_object, replace_tagged_object,
+                          scene_project, tagged_collection, unregister_panels)
+
+__all__ = ["CLASSES", "PANELS", "SURFACE_COLLECTION", "PGLAB_OT_build_mesh", "PGLAB_OT_uv_unwrap",
+           "PGLAB_OT_texture", "trimesh_from_object", "photo_loader"]
+
+SURFACE_COLLECTION = "PGLab Surface"
+
+
+# =============================================================================== helpers
+def photo_loader(context, project):
+    """``image id → (H, W, 3) array`` for the project's photos (raises UserError when missing).
+
+    Paths: the scene's stored photo path (``addon.scene_project.photo_path``) when available,
+    else ``PROJECT/images/<file>``.  The lookup is done now (main thread); reading happens
+    lazily in the worker.
+    """
+    paths = {}
+    try:
+        from .scene_project import photo_path
+    except ImportError:
+        photo_path = None
+    items = {im.name: im for im in context.scene.pglab.images} if hasattr(context.scene.pglab, "images") else {}
+    for iid, im in project.images.items():
+        if not im.oriented:
+            continue
+        p = None
+        if photo_path is not None and iid in items:
+            p = photo_path(context.scene, items[iid])
+        if p is None:
+            p = image_file(project, context.scene, im)
+        if p is not None:
+            paths[iid] = bpy.path.abspath(p)
+    if not paths:
+        raise UserError("No photo found for the oriented images (expected in PROJECT/images/)")
+
+    def load(iid):
+        from engine.io.raster import read_image
+        if iid not in paths:
+            raise UserError(f"photo of image {iid} not found")
+        a = read_image(paths[iid])
+        if a.ndim == 3 and a.shape[2] == 4:
+            a = a[..., :3]
+        return a
+    return load, paths
+
+
+def _oriented_project(project):
+    n = sum(1 for im in project.images.values() if im.oriented)
+    if n < 2:
+        raise UserError(f"{n} oriented image(s): orient at least two images first")
+    return project
+
+
+def trimesh_from_object(context, obj):
+    """The object's mesh as a ``trimesh.Trimesh`` in world coordinates (float64, triangulated),
+    per-vertex UVs ``(V, 2)`` or None (vertices are split where UVs differ) and the Blender
+    vertex index of every trimesh vertex ``(V,)``."""
+    import numpy as np
+    import trimesh
+    origin = scene_origin.get_origin(context.scene)
+    me = obj.data
+    me.calc_loop_triangles()
+    nv, nt = len(me.vertices), len(me.loop_triangles)
+    if nt == 0:
+        raise UserError(f"{obj.name} has no faces")
+    co = np.zeros(3 * nv, np.float32)
+    me.vertices.foreach_get("co", co)
+    tri_v = np.zeros(3 * nt, np.int32)
+    me.loop_triangles.foreach_get("vertices", tri_v)
+    tri_l = np.zeros(3 * nt, np.int32)
+    me.loop_triangles.foreach_get("loops", tri_l)
+    M = np.array(obj.matrix_world, float)
+    V = co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3] + origin
+    F = tri_v.reshape(-1, 3)
+    uv = None
+    vert_index = np.arange(nv)
+    if me.uv_layers.active is not None:
+        luv = np.zeros(2 * len(me.loops), np.float32)
+        me.uv_layers.active.data.foreach_get("uv", luv)
+        luv = luv.reshape(-1, 2).astype(float)
+        # one vertex per distinct (vertex, uv) pair
+        key = np.column_stack([tri_v, np.round(luv[tri_l] * 2 ** 20)])
+        uniq, inv = np.unique(key, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        vert_index = uniq[:, 0].astype(np.int64)
+        V = V[vert_index]
+        uv = np.zeros((len(uniq), 2))
+        uv[inv] = luv[tri_l]
+        F = inv.reshape(-1, 3)
+    mesh = trimesh.Trimesh(V, F, process=False)
+    if uv is not None:
+        mesh.visual = trimesh.visual.TextureVisuals(uv=uv)
+    return mesh, uv, vert_index
+
+
+def _mesh_data(name, vertices_world, faces, origin, uv=None, colors=None):
+    """Blender mesh (local to its bbox centre) from world vertices; returns ``(mesh, centre)``."""
+    import numpy as np
+    me, centre = local_mesh(name, np.asarray(vertices_world, float) - origin, faces=faces)
+    try:
+        F = np.asarray(faces, np.int64).reshape(-1, 3)
+        if uv is not None:
+            layer = me.uv_layers.new(name="UVMap")
+            layer.data.foreach_set("uv", np.asarray(uv, np.float32)[F.ravel()].ravel())
+        if colors is not None:
+            col = me.color_attributes.new("Col", 'BYTE_COLOR', 'POINT')
+            rgba = np.column_stack([np.asarray(colors)[:, :3] / 255.0, np.ones(len(colors))])
+            col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
+        for poly in me.polygons:
+            poly.use_smooth = False
+    except Exception:
+        bpy.data.meshes.remove(me)
+        raise
+    return me, centre
+
+
+class _State:
+    """Shared between the worker thread and the modal timer (no bpy access in the worker)."""
+
+    def __init__(self):
+        self.fraction = 0.0
+        self.message = ""
+        self.cancel = False
+        self.done = False
+        self.payload = None
+        self.error = None
+        self.lock = threading.Lock()
+
+    def progress(self, fraction, message):
+        with self.lock:
+            self.fraction = float(fraction)
+            self.message = str(message)
+        return not self.cancel
+
+
+class _JobOperator:
+    """Mix-in: ``prepare(context) → job(progress) → payload`` (job runs without bpy) and
+    ``finish(context, payload) → message``; modal with progress when invoked from the UI."""
+
+    _timer = None
+    _thread = None
+    _state = None
+
+    # -- synchronous (scripts, background mode)
+    def execute(self, context):
+        from .engine_access import ensure_engine
+        ensure_engine()
+        from engine.bundle import Cancelled
+        from engine.errors import PglabError
+        try:
+            job = self.prepare(context)
+            payload = job(lambda f, m: None)
+            msg = self.finish(context, payload)
+        except Cancelled:
+            self.report({'WARNING'}, f"{self.bl_label} cancelled")
+            return {'CANCELLED'}
+        except (UserError, PglabError, OSError, ValueError, ImportError, MemoryError) as err:
+            return self._fail(context, err)
+        return self._done(context, msg)
+
+    # -- modal (UI)
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        from .engine_access import ensure_engine
+        ensure_engine()
+        from engine.errors import PglabError
+        try:
+            job = self.prepare(context)
+        except (UserError, PglabError, OSError, ValueError, ImportError) as err:
+            return self._fail(context, err)
+        state = _State()
+        self._state = state
+
+        def work():
+            try:
+                state.payload = job(state.progress)
+            except BaseException as err:  # noqa: BLE001 — handed to the main thread
+                state.error = err
+            finally:
+                state.done = True
+
+        self._thread = threading.Thread(target=work, name=f"pglab-{self.bl_idname}", daemon=True)
+        self._thread.start()
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.25, window=context.window)
+        wm.progress_begin(0.0, 1.0)
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        state = self._state
+        if event.type == 'ESC' and event.value == 'PRESS':
+            state.cancel = True
+        if event.type != 'TIMER':
+            return {'PASS_THROUGH'}
+        wm = context.window_manager
+        with state.lock:
+            frac, msg = state.fraction, state.message
+        wm.progress_update(frac)
+        if context.workspace is not None:
+            context.workspace.status_text_set(f"{self.bl_label}: {msg}  ({frac * 100:.0f} %, Esc cancels)"
+                                              if not state.cancel else f"{self.bl_label}: cancelling…")
+        if not state.done:
+            return {'PASS_THROUGH'}
+        self._end(context)
+        from engine.bundle import Cancelled
+        from engine.errors import PglabError
+        if isinstance(state.error, Cancelled) or (state.cancel and state.error is not None):
+            self.report({'WARNING'}, f"{self.bl_label} cancelled")
+            context.scene.pglab.status = f"{self.bl_label} cancelled"
+            return {'CANCELLED'}
+        if state.error is not None:
+            if isinstance(state.error, (UserError, PglabError, OSError, ValueError, MemoryError)):
+                return self._fail(context, state.error)
+            raise state.error
+        try:
+            msg = self.finish(context, state.payload)
+        except (UserError, PglabError, ValueError) as err:
+            return self._fail(context, err)
+        return self._done(context, msg)
+
+    def cancel(self, context):
+        if self._state is not None:
+            self._state.cancel = True
+        self._end(context)
+
+    def _end(self, context):
+        wm = context.window_manager
+        if self._timer is not None:
+            wm.event_timer_remove(self._timer)
+            self._timer = None
+        wm.progress_end()
+        if context.workspace is not None:
+            context.workspace.status_text_set(None)
+
+    def _fail(self, context, err):
+        self.report({'ERROR'}, str(err))
+        context.scene.pglab.status = f"{self.bl_label} failed: {err}"
+        return {'CANCELLED'}
+
+    def _done(self, context, msg):
+        context.scene.pglab.status = msg
+        self.report({'INFO'}, msg)
+        return {'FINISHED'}
+
+
+def _link_surface(context, kind, name, me, centre, replace: bool = True):
+    if replace:
+        return replace_tagged_object(context, SURFACE_COLLECTION, "surface", kind, name, me,
+                                     key="pglab_surface", location=centre)
+    obj = bpy.data.objects.new(name, me)
+    obj["pglab_surface"] = kind
+    obj.location = [float(v) for v in centre]
+    tagged_collection(context.scene, SURFACE_COLLECTION, "surface").objects.link(obj)
+    return obj
+
+
+def _set_active(context, obj):
+    for o in context.view_layer.objects:
+        if o.select_get():
+            o.select_set(False)
+    if obj.name in context.view_layer.objects:
+        obj.select_set(True)
+        context.view_layer.objects.active = obj
+
+
+# =============================================================================== settings
+_BUILD_KEYS = ("target_faces", "max_image_size", "octree_depth", "voxel_size", "show_cloud")
+
+
+def _surface_props(keys=None):
+    d = dict(
+        target_faces=IntProperty(name="Target Faces", description="Decimate the mesh to this many faces",
+                                 default=50000, min=100, soft_max=2_000_000),
+        max_image_size=IntProperty(name="Max Image Size", description="Longest photo side used for dense "
+                                   "matching (photos are downscaled, never upscaled)", default=1600, min=32),
+        octree_depth=IntProperty(name="Octree Depth", description="Poisson octree depth (0 = automatic "
+                                 "from the point spacing)", default=0, min=0, max=14),
+        voxel_size=FloatProperty(name="Voxel Size", description="Down-sample the dense cloud to this voxel "
+                                 "size before meshing (0 = off)", default=0.0, min=0.0, unit='LENGTH'),
+        show_cloud=BoolProperty(name="Show Dense Cloud", description="Also add the dense cloud as a point mesh",
+                                default=False),
+        texture_size=IntProperty(name="Texture Size", description="Texture (and UV atlas) side in texels",
+                                 default=2048, min=8, max=16384),
+        padding=IntProperty(name="Padding", description="Texels between UV charts", default=2, min=0, max=64),
+    )
+    return d if keys is None else {k: d[k] for k in keys}
+
+
+PGLAB_PG_surface = type("PGLAB_PG_surface", (PropertyGroup,), {
+    "__annotations__": _surface_props(), "__doc__": "Settings of the Surface section (scene.pglab_surface)"})
+
+
+def _use_scene(op, context, keys):
+    src = getattr(context.scene, "pglab_surface", None) if op.use_scene_settings else None
+    src = src if src is not None else op
+    return {k: getattr(src, k) for k in keys}
+
+
+_USE_SCENE = BoolProperty(name="Use Panel Settings", description="Take the settings from the Surface panel",
+                          default=False, options={'SKIP_SAVE'})
+
+
+# =============================================================================== operators
+class PGLAB_OT_build_mesh(_JobOperator, Operator):
+    """Dense matching of the oriented photos and Poisson meshing to a target face count
+    (runs in the background with a progress bar; Esc cancels)"""
+
+    bl_idname = "pglab.build_mesh"
+    bl_label = "Build Mesh"
+    bl_options = {'REGISTER', 'UNDO'}
+    _KEYS = _BUILD_KEYS
+    __annotations__ = dict(_surface_props(_BUILD_KEYS), use_scene_settings=_USE_SCENE)
+
+    def invoke(self, context, event):
+        self.use_scene_settings = True
+        return _JobOperator.invoke(self, context, event)
+
+    def prepare(self, context):
+        from engine.dense import DenseOptions, dense_reconstruct
+        from engine.mesh import MeshOptions, mesh_from_cloud
+        o = _use_scene(self, context, self._KEYS)
+        self._opts = o
+        project = _oriented_project(scene_project(context))
+        load, _ = photo_loader(context, project)
+        dopt = DenseOptions(max_image_size=int(o["max_image_size"]),
+                            voxel_size=float(o["voxel_size"]) if o["voxel_size"] > 0 else None)
+        mopt = MeshOptions(target_faces=int(o["target_faces"]),
+                           depth=int(o["octree_depth"]) if o["octree_depth"] > 0 else None)
+
+        def job(progress):
+            def sub(lo, hi):
+                return lambda f, m: progress(lo + (hi - lo) * float(f), m)
+            dense = dense_reconstruct(project, load, dopt, progress=sub(0.0, 0.6))
+            mesh = mesh_from_cloud(dense.cloud, mopt, progress=sub(0.6, 1.0))
+            return dense, mesh
+        return job
+
+    def finish(self, context, payload):
+        import numpy as np
+        dense, res = payload
+        origin = scene_origin.get_origin(context.scene)
+        made = []
+        try:
+            me, centre = _mesh_data("PGLab Mesh", res.vertices, res.faces, origin, colors=res.vertex_colors)
+            made.append(me)
+            obj = _link_surface(context, "mesh", "PGLab Mesh", me, centre)
+            made.append(obj)
+            obj["pglab_mesh_stats"] = _json(res.to_dict())
+            if self._opts["show_cloud"]:
+                c = dense.cloud
+                cm, cc = local_mesh("PGLab Dense Cloud", c.xyz - origin)
+                made.append(cm)
+                if c.rgb is not None:
+                    col = cm.color_attributes.new("Col", 'BYTE_COLOR', 'POINT')
+                    rgba = np.column_stack([c.rgb / 255.0, np.ones(len(c))])
+                    col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
+                made.append(_link_surface(context, "dense_cloud", "PGLab Dense Cloud", cm, cc))
+        except Exception:
+            for d in reversed(made):
+                if isinstance(d, bpy.types.Object):
+                    remove_object(d)
+                elif d.users == 0:
+                    bpy.data.meshes.remove(d)
+            raise
+        _set_active(context, obj)
+        return (f"Mesh: {len(res.faces)} faces, {len(res.vertices)} vertices from {len(dense.cloud)} dense points "
+                f"({len(dense.pairs)} pairs)")
+
+
+def _json(d):
+    import json
+    from .ops_inspect import _json_default
+    return json.dumps(d, default=_json_default)
+
+
+def _active_mesh(context):
+    obj = context.active_object
+    if obj is None or obj.type != 'MESH':
+        meshes = [o for o in bpy.data.objects if o.get("pglab_surface") == "mesh"]
+        if len(meshes) == 1:
+            return meshes[0]
+        raise UserError("make the mesh object active (build a mesh first)")
+    return obj
+
+
+class PGLAB_OT_uv_unwrap(Operator):
+    """UV-unwrap the active mesh into a texture atlas (xatlas; vertices split along seams)"""
+
+    bl_idname = "pglab.uv_unwrap"
+    bl_label = "UV Unwrap"
+    bl_options = {'REGISTER', 'UNDO'}
+    __annotations__ = dict(_surface_props(("texture_size", "padding")), use_scene_settings=_USE_SCENE)
+
+    def invoke(self, context, event):
+        self.use_scene_settings = True
+        return self.execute(context)
+
+    def execute(self, context):
+        from .engine_access import ensure_engine
+        ensure_engine()
+        from engine.errors import PglabError
+        try:
+            msg = self._do(context)
+        except (UserError, PglabError, ValueError, ImportError) as err:
+            self.report({'ERROR'}, str(err))
+            context.scene.pglab.status = f"UV unwrap failed: {err}"
+            return {'CANCELLED'}
+        context.scene.pglab.status = msg
+        self.report({'INFO'}, msg)
+        return {'FINISHED'}
+
+    def _do(self, context):
+        import numpy as np
+        from engine.texture import uv_atlas
+        o = _use_scene(self, context, ("texture_size", "padding"))
+        obj = _active_mesh(context)
+        if obj.mode != 'OBJECT':
+            raise UserError("switch to Object Mode first")
+        mesh, _, vert_index = trimesh_from_object(context, obj)
+        out, _vmap = uv_atlas(mesh, resolution=int(o["texture_size"]), padding=int(o["padding"]))
+        origin = scene_origin.get_origin(context.scene)
+        colors = None
+        old = obj.data
+        src_col = old.color_attributes.get("Col")
+        if src_col is not None and src_col.domain == 'POINT' and len(src_col.data) == len(old.vertices):
+            # vertex colours follow the vertices through the seam split
+            rgba = np.zeros(4 * len(old.vertices), np.float32)
+            src_col.data.foreach_get("color_srgb", rgba)
+            colors = (rgba.reshape(-1, 4)[vert_index[_vmap], :3] * 255.0).round().astype(np.uint8)
+        me, centre = _mesh_data(old.name, out.vertices, out.faces, origin, uv=out.visual.uv, colors=colors)
+        M = np.array(obj.matrix_world, float)
+        for m in old.materials:
+            me.materials.append(m)
+        # keep the object where it is: put the data in its local frame
+        if not np.allclose(M[:3, :3], np.eye(3)) or not np.allclose(M[:3, 3], centre, atol=0):
+            Minv = np.linalg.inv(M)
+            co = np.zeros(3 * len(me.vertices), np.float32)
+            me.vertices.foreach_get("co", co)
+            P = co.reshape(-1, 3).astype(float) + centre
+            local = P @ Minv[:3, :3].T + Minv[:3, 3]
+            me.vertices.foreach_set("co", local.astype(np.float32).ravel())
+            me.update()
+        obj.data = me
+        if old.users == 0:
+            bpy.data.meshes.remove(old)
+        me.name = "PGLab Mesh" if obj.get("pglab_surface") == "mesh" else me.name
+        obj["pglab_uv_atlas"] = _json({"size": int(o["texture_size"]),
+                                       "utilization": out.metadata.get("atlas_utilization"),
+                                       "vertices": len(out.vertices), "faces": len(out.faces)})
+        return f"UV atlas: {len(out.faces)} faces, {len(out.vertices)} vertices ({o['texture_size']} px)"
+
+
+class PGLAB_OT_texture(_JobOperator, Operator):
+    """Bake a texture for the active UV-mapped mesh from the oriented photos (image texture +
+    material); runs in the background with a progress bar, Esc cancels"""
+
+    bl_idname = "pglab.texture"
+    bl_label = "Texture"
+    bl_options = {'REGISTER', 'UNDO'}
+    __annotations__ = dict(_surface_props(("texture_size",)), use_scene_settings=_USE_SCENE)
+
+    def invoke(self, context, event):
+        self.use_scene_settings = True
+        return _JobOperator.invoke(self, context, event)
+
+    def prepare(self, context):
+        from engine.texture import bake_texture
+        o = _use_scene(self, context, ("texture_size",))
+        obj = _active_mesh(context)
+        if obj.mode != 'OBJECT':
+            raise UserError("switch to Object Mode first")
+        if obj.data.uv_layers.active is None:
+            raise UserError(f"{obj.name} has no UV map: run UV Unwrap first")
+        mesh, _uv, _ = trimesh_from_object(context, obj)
+        project = _oriented_project(scene_project(context))
+        load, paths = photo_loader(context, project)
+        size = int(o["texture_size"])
+        self._obj_name = obj.name
+
+        def job(progress):
+            images = {iid: load(iid) for iid in paths}
+            progress(0.1, f"{len(images)} photos loaded")
+            return bake_texture(mesh, project, images, size=size,
+                                progress=lambda f, m: progress(0.1 + 0.9 * float(f), m))
+        return job
+
+    def finish(self, context, tex):
+        import numpy as np
+        obj = bpy.data.objects.get(self._obj_name)
+        if obj is None:
+            raise UserError(f"object {self._obj_name} was removed during texturing")
+        S = int(tex.texture.shape[0])
+        img = bpy.data.images.new(f"{obj.name} Texture", S, S, alpha=False)
+        mat = None
+        try:
+            rgba = np.ones((S, S, 4), np.float32)
+            rgba[..., :3] = tex.texture[::-1].astype(np.float32) / 255.0  # Blender rows go up
+            img.pixels.foreach_set(rgba.ravel())
+            img.pack()
+            img["pglab_texture"] = _json(tex.to_dict())
+            mat = bpy.data.materials.new(f"{obj.name} Texture")
+            if mat.node_tree is None:  # Blender < 5: node trees are opt-in
+                mat.use_nodes = True
+            nt = mat.node_tree
+            bsdf = next((n for n in nt.nodes if n.type == 'BSDF_PRINCIPLED'), None)
+            if bsdf is None:
+                bsdf = nt.nodes.new("ShaderNodeBsdfPrincipled")
+            node = nt.nodes.new("ShaderNodeTexImage")
+            node.image = img
+            node.interpolation = 'Linear'
+            node.location = (bsdf.location.x - 400, bsdf.location.y)
+            nt.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
+            if "Roughness" in bsdf.inputs:
+                bsdf.inputs["Roughness"].default_value = 1.0
+            for name in ("Specular IOR Level", "Specular"):
+                if name in bsdf.inputs:
+                    bsdf.inputs[name].default_value = 0.0
+            mat["pglab_texture"] = True
+        except Exception:
+            if mat is not None:
+                bpy.data.materials.remove(mat)
+            bpy.data.images.remove(img)
+            raise
+        old = [m for m in obj.data.materials if m is not None]
+        obj.data.materials.clear()
+        obj.data.materials.append(mat)
+        for m in old:
+            if m.users == 0 and m.get("pglab_texture"):
+                for n in m.node_tree.nodes if m.node_tree else ():
+                    im = getattr(n, "image", None)
+                    if im is not None and im.users <= 1 and im.get("pglab_texture"):
+                        bpy.data.images.remove(im)
+                bpy.data.materials.remove(m)
+        cov = float(np.mean(tex.coverage)) if tex.coverage is not None else 0.0
+        seen = int(np.sum(tex.face_view >= 0))
+        return (f"Texture {S} × {S}: {seen}/{len(tex.face_view)} faces from {len(tex.view_ids)} photos "
+                f"({cov * 100:.0f} % of the atlas covered)")
+
+
+# =============================================================================== panel
+class PGLAB_PT_surface(Panel):
+    bl_idname = "PGLAB_PT_surface"
+    bl_label = "Surface"
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "PGLab"
+    bl_parent_id = "PGLAB_PT_main"
+    bl_order = 50
+
+    def draw(self, context):
+        layout = self.layout
+        s = getattr(context.scene, "pglab_surface", None)
+        if s is not None:
+            col = layout.column(align=True)
+            col.prop(s, "target_faces")
+            col.prop(s, "max_image_size")
+            col.prop(s, "octree_depth")
+            col.prop(s, "voxel_size")
+            col.prop(s, "show_cloud")
+        layout.operator("pglab.build_mesh", icon='MESH_DATA')
+        if s is not None:
+            row = layout.row(align=True)
+            row.prop(s, "texture_size")
+            row.prop(s, "padding")
+        layout.operator("pglab.uv_unwrap", icon='UV')
+        layout.operator("pglab.texture", icon='TEXTURE')
+        meshes = [o for o in bpy.data.objects if o.get("pglab_surface") == "mesh"]
+        for o in meshes[:1]:
+            layout.label(text=f"{o.name}: {len(o.data.polygons)} faces, "
+                              f"{'UV' if o.data.uv_layers else 'no UV'}, "
+                              f"{'textured' if any(m and m.get('pglab_texture') for m in o.data.materials) else 'untextured'}")
+
+
+CLASSES = (PGLAB_PG_surface, PGLAB_OT_build_mesh, PGLAB_OT_uv_unwrap, PGLAB_OT_texture)
+PANELS = (PGLAB_PT_surface,)
+
+
+def register():
+    bpy.types.Scene.pglab_surface = PointerProperty(type=PGLAB_PG_surface)
+    register_panels(PANELS)
+
+
+def unregister():
+    unregister_panels(PANELS)
+    if hasattr(bpy.types.Scene, "pglab_surface"):
+        del bpy.types.Scene.pglab_surface
