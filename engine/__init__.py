@@ -29,5 +29,9 @@ from .measure import measure_point, predict_point, MeasureResult  # noqa: F401
 from .io.project_csv import read_project, write_project, read_point_list  # noqa: F401
 from .report_html import write_html_report, write_pdf_report  # noqa: F401
 from .pointcloud import PointCloud  # noqa: F401
+from .mesh import MeshOptions, MeshResult, mesh_from_cloud, mesh_from_dem, EmptyMeshError  # noqa: F401
+from .texture import TextureOptions, TextureResult, uv_atlas, bake_texture, NoTextureViewsError  # noqa: F401
+from .io.ply import read_ply, write_ply, read_mesh_ply, write_mesh_ply  # noqa: F401
+from .io.mesh_export import export_model, export_obj, export_glb, export_ply  # noqa: F401
 
 __version__ = "0.1.0"
