@@ -29,6 +29,9 @@ from .measure import measure_point, predict_point, MeasureResult  # noqa: F401
 from .io.project_csv import read_project, write_project, read_point_list  # noqa: F401
 from .report_html import write_html_report, write_pdf_report  # noqa: F401
 from .pointcloud import PointCloud  # noqa: F401
+from .dense import (DenseOptions, DenseResult, DepthMap, PairCandidate, PairMatch, NoStereoPairsError,  # noqa: F401
+                    dense_reconstruct, select_pairs, match_pair, fuse_depth_maps, voxel_downsample)
+from .dsm import dsm_from_cloud, dtm_from_dsm, fill_holes, GroundFilterOptions, GroundFilterResult  # noqa: F401
 from .mesh import MeshOptions, MeshResult, mesh_from_cloud, mesh_from_dem, EmptyMeshError  # noqa: F401
 from .texture import TextureOptions, TextureResult, uv_atlas, bake_texture, NoTextureViewsError  # noqa: F401
 from .io.ply import read_ply, write_ply, read_mesh_ply, write_mesh_ply  # noqa: F401
