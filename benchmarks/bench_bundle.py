@@ -42,7 +42,13 @@ Times: ours = ``build_problem`` + ``solve``; pycolmap = ``create_default_ceres_b
 Iterations: LM iterations including rejected steps on both sides (Ceres:
 ``num_successful_steps + num_unsuccessful_steps − 1``, its iteration 0 is the start).
 
-Run: ``.venv/bin/python benchmarks/bench_bundle.py [--quick] [--scale]``.
+Shared machines: ``--repeat N`` runs ours and Ceres alternately N times (each on a fresh copy of
+the problem) and keeps the fastest run of each; the summary gives the wall-time ratio and the
+process-time (cpu) ratio of those runs.  ``--stages`` also times our stages on the BAL problem
+(process time per LM iteration: residuals, Jacobian, normal equations, reduced system, Schur
+blocks, solve, state update, and the one-time problem/layout set-up).
+
+Run: ``.venv/bin/python benchmarks/bench_bundle.py [--quick] [--scale] [--repeat N] [--stages]``.
 """
 from __future__ import annotations
 
@@ -91,6 +97,15 @@ def rss_mb() -> float:
 
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def best(runs: list) -> dict:
+    """The run with the least wall time, with ``cpu_min`` (least process time of all runs) and
+    ``runs_s`` (all wall times): on a shared machine the minimum is the least disturbed run."""
+    out = dict(min(runs, key=lambda r: r["seconds"]))
+    out["cpu_min"] = min(r["cpu"] for r in runs)
+    out["runs_s"] = [r["seconds"] for r in runs]
+    return out
 
 
 def rel(a: float, b: float) -> float:
@@ -163,6 +178,7 @@ def run_ceres(pycolmap, rec, max_iterations: int, tol: float, gauge: str) -> dic
             "rejected": cs.num_unsuccessful_steps, "message": cs.message,
             "termination": cs.termination_type.name, "linear_solver": cs.linear_solver_type_used.name,
             "threads": cs.num_threads_used, "ceres_total": cs.total_time_in_seconds,
+            "solves": cs.num_linear_solves,
             "residuals": cs.num_residuals, "parameters": cs.num_effective_parameters_reduced}
 
 
@@ -216,7 +232,7 @@ def bal_to_reconstruction(pycolmap, bal: BALProblem):
 
 
 # ====================================================================== problem 1: BAL
-def bench_bal(pycolmap, path: str, max_iterations: int, tol: float) -> dict:
+def bench_bal(pycolmap, path: str, max_iterations: int, tol: float, repeat: int = 1) -> dict:
     bal = read_bal(path)
     front = bal_points_in_front(bal)
     n_seen = np.bincount(bal.pt_idx[front], minlength=bal.n_points)
@@ -235,19 +251,25 @@ def bench_bal(pycolmap, path: str, max_iterations: int, tol: float) -> dict:
           f"{int(np.sum(front & ~keep))} of points then seen once dropped -> {prob.n_observations}")
     print(f"    conversion check: bal_cost {c_bal:.10g}, pycolmap model {c_rec:.10g} "
           f"(rel {rel(c_rec, c_bal):+.1e}); Reconstruction built in {t_conv:.2f} s")
-    c0 = time.process_time()
-    ours = solve_bal(prob, max_iterations=max_iterations, drop_behind=False, tol=tol)
-    ours["cpu"] = time.process_time() - c0
-    cer = run_ceres(pycolmap, rec, max_iterations, tol, "UNSPECIFIED")
+    runs_o, runs_c = [], []
+    for rep in range(repeat):  # alternating, each on a fresh copy of the problem
+        if rep:
+            rec = bal_to_reconstruction(pycolmap, prob)
+        ours = solve_bal(prob, max_iterations=max_iterations, drop_behind=False, tol=tol)
+        ours["cpu"] = ours["cpu_seconds"]
+        runs_o.append(ours)
+        runs_c.append(run_ceres(pycolmap, rec, max_iterations, tol, "UNSPECIFIED"))
+    ours, cer = best(runs_o), best(runs_c)
     for name, c in (("ours", ours["initial_cost_adjusted"]), ("Ceres", cer["initial_cost"])):
         if abs(rel(c, c_bal)) > 1e-6:
             raise AssertionError(f"{name} initial cost {c!r} != bal_cost {c_bal!r}")
     c_after, _ = reconstruction_cost(rec)
     out = {"name": "BAL ladybug-49", "images": bal.n_cameras, "points": ours["points_adjusted"],
            "observations": prob.n_observations, "gauge": "none / UNSPECIFIED", "initial_cost": c_bal,
-           "ours_s": ours["seconds"], "ours_cpu": ours["cpu"], "ours_cost": ours["final_cost"],
-           "ours_it": ours["iterations"], "ours_reason": ours["reason"],
-           "ceres_s": cer["seconds"], "ceres_cpu": cer["cpu"], "ceres_cost": cer["final_cost"],
+           "ours_s": ours["seconds"], "ours_cpu": ours["cpu_min"], "ours_cost": ours["final_cost"],
+           "ours_it": ours["iterations"], "ours_reason": ours["reason"], "repeat": repeat,
+           "ours_runs_s": ours["runs_s"],
+           "ceres_s": cer["seconds"], "ceres_cpu": cer["cpu_min"], "ceres_cost": cer["final_cost"],
            "ceres_it": cer["iterations"], "ceres": cer, "ceres_cost_recomputed": c_after}
     report(out)
     return out
@@ -276,31 +298,38 @@ def make_synthetic(pycolmap, n_images: int, n_points: int, seed: int = 0):
 
 
 def bench_synthetic(pycolmap, n_images: int, n_points: int, max_iterations: int, tol: float,
-                    gauge: str) -> dict:
+                    gauge: str, repeat: int = 1) -> dict:
     from engine.io.colmap_text import read_colmap_text
 
-    rec = make_synthetic(pycolmap, n_images, n_points)
-    folder = tempfile.mkdtemp(prefix="bench_bundle_")
-    try:
-        rec.write_text(folder)
-        prj = read_colmap_text(folder)
-    finally:
-        shutil.rmtree(folder, ignore_errors=True)
-    ids = sorted(rec.reg_image_ids())
-    model = next(iter(rec.cameras.values())).model.name
-    if gauge == "TWO_CAMS_FROM_WORLD":
-        bo_gauge = dict(datum="fixed_image", fixed_image=rec.images[ids[0]].name, scale_image=rec.images[ids[1]].name)
-        label = "TWO_CAMS_FROM_WORLD / fixed_image"
-    else:
-        bo_gauge = dict(datum="none")
-        label = "none / UNSPECIFIED"
-    bo = BundleOptions(self_calibrate={cid: ("f", "k1") for cid in prj.cameras}, compute_covariance=False,
-                       max_iterations=max_iterations, tol=tol, **bo_gauge)
-    t0, c0 = time.perf_counter(), time.process_time()
-    prob = build_problem(prj, bo)
-    info, _ = solve(prob, bo)
-    ours_s, ours_cpu = time.perf_counter() - t0, time.process_time() - c0
-    cer = run_ceres(pycolmap, rec, max_iterations, tol, gauge)
+    runs_o, runs_c = [], []
+    for rep in range(repeat):  # alternating, each on a fresh copy of the scene
+        rec = make_synthetic(pycolmap, n_images, n_points)
+        folder = tempfile.mkdtemp(prefix="bench_bundle_")
+        try:
+            rec.write_text(folder)
+            prj = read_colmap_text(folder)
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        ids = sorted(rec.reg_image_ids())
+        model = next(iter(rec.cameras.values())).model.name
+        if gauge == "TWO_CAMS_FROM_WORLD":
+            bo_gauge = dict(datum="fixed_image", fixed_image=rec.images[ids[0]].name,
+                            scale_image=rec.images[ids[1]].name)
+            label = "TWO_CAMS_FROM_WORLD / fixed_image"
+        else:
+            bo_gauge = dict(datum="none")
+            label = "none / UNSPECIFIED"
+        bo = BundleOptions(self_calibrate={cid: ("f", "k1") for cid in prj.cameras}, compute_covariance=False,
+                           max_iterations=max_iterations, tol=tol, **bo_gauge)
+        t0, c0 = time.perf_counter(), time.process_time()
+        prob = build_problem(prj, bo)
+        info, _ = solve(prob, bo)
+        runs_o.append({"seconds": time.perf_counter() - t0, "cpu": time.process_time() - c0, "info": info,
+                       "prob": prob})
+        runs_c.append(run_ceres(pycolmap, rec, max_iterations, tol, gauge))
+    bo_ = best(runs_o)
+    info, prob, ours_s, ours_cpu = bo_["info"], bo_["prob"], bo_["seconds"], bo_["cpu_min"]
+    cer = best(runs_c)
     if abs(rel(info.initial_cost, cer["initial_cost"])) > 1e-6:
         raise AssertionError(f"initial costs differ: ours {info.initial_cost!r}, Ceres {cer['initial_cost']!r}")
     c_after, n_obs = reconstruction_cost(rec)
@@ -313,8 +342,9 @@ def bench_synthetic(pycolmap, n_images: int, n_points: int, max_iterations: int,
            "images": len(ids), "points": rec.num_points3D(), "observations": n_obs, "gauge": label,
            "initial_cost": info.initial_cost, "ours_s": ours_s, "ours_cpu": ours_cpu,
            "ours_cost": info.final_cost, "ours_it": info.iterations, "ours_reason": info.reason,
-           "ceres_s": cer["seconds"], "ceres_cpu": cer["cpu"], "ceres_cost": cer["final_cost"],
-           "ceres_it": cer["iterations"], "ceres": cer, "ceres_cost_recomputed": c_after}
+           "ceres_s": cer["seconds"], "ceres_cpu": cer["cpu_min"], "ceres_cost": cer["final_cost"],
+           "ceres_it": cer["iterations"], "ceres": cer, "ceres_cost_recomputed": c_after, "repeat": repeat,
+           "ours_runs_s": bo_["runs_s"]}
     report(out)
     return out
 
@@ -329,8 +359,14 @@ def report(r: dict) -> None:
           f"iterations ({c['rejected']} rejected; {c['termination']}: {c['message']}); "
           f"{c['linear_solver']}, {c['threads']} thread(s)")
     print(f"    Ceres final cost recomputed from the reconstruction: {r['ceres_cost_recomputed']:.10g}")
-    print(f"    ratio ours/pycolmap {r['ours_s'] / r['ceres_s']:.2f}; relative cost difference "
-          f"(ours − Ceres)/Ceres {rel(r['ours_cost'], r['ceres_cost']):+.2e}")
+    if r.get("repeat", 1) > 1:
+        print(f"    best of {r['repeat']} alternating runs; wall times ours "
+              f"{', '.join(f'{s:.3f}' for s in r['ours_runs_s'])} s, Ceres "
+              f"{', '.join(f'{s:.3f}' for s in r['ceres']['runs_s'])} s")
+    print(f"    ratio ours/pycolmap {r['ours_s'] / r['ceres_s']:.2f} (wall), {r['ours_cpu'] / r['ceres_cpu']:.2f} "
+          f"(cpu); per iteration {r['ours_s'] / r['ours_it'] * 1e3:.1f} ms vs "
+          f"{r['ceres_s'] / max(r['ceres']['solves'], 1) * 1e3:.1f} ms per Ceres linear solve; relative cost "
+          f"difference (ours − Ceres)/Ceres {rel(r['ours_cost'], r['ceres_cost']):+.2e}")
 
 
 # ====================================================================== problem 3: scale
@@ -516,6 +552,75 @@ def run_scale(args, forward: float) -> dict:
     return out
 
 
+# ====================================================================== stages
+def stage_profile(path: str, max_iterations: int) -> dict:
+    """Process time of our stages on the BAL problem, per LM iteration (engine internals wrapped
+    with timers; nested stages are subtracted from their callers)."""
+    import engine.bundle as B
+    from engine.io.bal import bal_to_project
+
+    bal = read_bal(path)
+    front = bal_points_in_front(bal)
+    prob_bal = BALProblem(bal.cameras, bal.points, bal.cam_idx[front], bal.pt_idx[front], bal.observations[front],
+                          bal.path)
+    project, _ = bal_to_project(prob_bal)
+    acc = {}
+    wrapped = [(B, "build_problem"), (B, "_layout"), (B, "_eval_residuals"), (B, "_eval_jacobian"),
+               (B._Normals, "__init__"), (B._Normals, "_system"), (B._Normals, "_schur"), (B._Normals, "solve"),
+               (B, "_apply"), (B, "_cost")]
+    saved = []
+
+    def wrap(obj, name):
+        orig = getattr(obj, name)
+        saved.append((obj, name, orig))
+
+        def timed(*a, **k):
+            t0 = time.process_time()
+            try:
+                return orig(*a, **k)
+            finally:
+                acc[name] = acc.get(name, 0.0) + time.process_time() - t0
+        setattr(obj, name, timed)
+
+    for obj, name in wrapped:
+        wrap(obj, name)
+    try:
+        opt = BundleOptions(datum="none", self_calibrate={c: ("f", "k1", "k2") for c in project.cameras},
+                            max_iterations=max_iterations, tol=1e-10, compute_covariance=False)
+        t0 = time.process_time()
+        prob = B.build_problem(project, opt)
+        info, _ = B.solve(prob, opt)
+        total = time.process_time() - t0
+    finally:
+        for obj, name, orig in saved:
+            setattr(obj, name, orig)
+    g = acc.get
+    it = max(info.iterations, 1)
+    res_all = g("_eval_residuals", 0.0)  # once inside the first _Normals.__init__, then inside every _cost
+    res_first = res_all / (it + 1)
+    layout_s = g("_layout", 0.0)  # the first call builds the layout, later ones are cache look-ups
+    stages = {
+        "one-time: build_problem": g("build_problem", 0.0),
+        "one-time: layout (index arrays, pairs, scatter targets)": layout_s,
+        "residuals (model evaluation at the trial points)": res_all,
+        "Jacobian": g("_eval_jacobian", 0.0),
+        "normal equations N11, N22, gradients": g("__init__", 0.0) - g("_eval_jacobian", 0.0) - layout_s - res_first,
+        "reduced system: point Cholesky, W̃, rhs": g("_system", 0.0) - g("_schur", 0.0),
+        "Schur blocks S = N11 − W̃W̃ᵀ": g("_schur", 0.0),
+        "solve: Cholesky of S + back-substitution": g("solve", 0.0) - g("_system", 0.0),
+        "cost sums of the trial points": g("_cost", 0.0) - (res_all - res_first),
+        "state update": g("_apply", 0.0),
+    }
+    print(f"\n    our stages on {os.path.basename(path)} ({info.iterations} iterations, process time, "
+          f"total {total:.3f} s):")
+    for k, v in stages.items():
+        per = "" if k.startswith("one-time") else f"  {v / it * 1e3:7.2f} ms/iteration"
+        print(f"      {k:<58} {v:7.3f} s{per}")
+    other = total - sum(stages.values())
+    print(f"      {'other (LM bookkeeping, timers)':<58} {other:7.3f} s  {other / it * 1e3:7.2f} ms/iteration")
+    return stages
+
+
 # ====================================================================== main
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -524,6 +629,9 @@ def main(argv=None):
     ap.add_argument("--scale", action="store_true", help="also run the large aerial block (ours only)")
     ap.add_argument("--scale-only", action="store_true", help="run only the large aerial block")
     ap.add_argument("--bal", default=BAL_FILE)
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run ours and Ceres alternately N times and keep the fastest run of each (shared machines)")
+    ap.add_argument("--stages", action="store_true", help="also time our stages per iteration on the BAL problem")
     ap.add_argument("--strips", type=int, default=20)
     ap.add_argument("--per-strip", type=int, default=50)
     ap.add_argument("--points", type=int, default=300_000)
@@ -545,23 +653,29 @@ def main(argv=None):
     rows, scale = [], []
     if not args.scale_only:
         it = 10 if args.quick else 100
-        rows.append(bench_bal(pycolmap, args.bal, it, 1e-10))
+        rep = args.repeat
+        rows.append(bench_bal(pycolmap, args.bal, it, 1e-10, rep))
+        if args.stages:
+            stage_profile(args.bal, it)
         n_img, n_pt = (20, 1000) if args.quick else (50, 5000)
-        rows.append(bench_synthetic(pycolmap, n_img, n_pt, 100, 1e-10, "TWO_CAMS_FROM_WORLD"))
+        rows.append(bench_synthetic(pycolmap, n_img, n_pt, 100, 1e-10, "TWO_CAMS_FROM_WORLD", rep))
         if not args.quick:
-            rows.append(bench_synthetic(pycolmap, n_img, n_pt, 100, 1e-10, "UNSPECIFIED"))
+            rows.append(bench_synthetic(pycolmap, n_img, n_pt, 100, 1e-10, "UNSPECIFIED", rep))
     if (args.scale and not args.quick) or args.scale_only:
         scale = [run_scale(args, float(fw)) for fw in args.forward.split(",")]
 
-    print("\nsummary (one run, one thread; cost = ½Σr² px²; it = LM iterations incl. rejected steps)")
+    print(f"\nsummary ({'best of %d alternating runs' % args.repeat if args.repeat > 1 else 'one run'}, one thread; "
+          f"ratio = wall ours/Ceres, cpu = process-time ratio; cost = ½Σr² px²; it = LM iterations incl. "
+          f"rejected steps)")
     if rows:
         hdr = (f"{'problem':<24} {'imgs':>5} {'points':>7} {'obs':>7} {'ours s':>8} {'Ceres s':>8} {'ratio':>6} "
-               f"{'ours cost':>16} {'Ceres cost':>16} {'rel diff':>9} {'it ours/Ceres':>13}")
+               f"{'cpu':>5} {'ours cost':>16} {'Ceres cost':>16} {'rel diff':>9} {'it ours/Ceres':>13}")
         print(hdr)
         print("-" * len(hdr))
         for r in rows:
             print(f"{r['name']:<24} {r['images']:>5} {r['points']:>7} {r['observations']:>7} {r['ours_s']:>8.2f} "
-                  f"{r['ceres_s']:>8.2f} {r['ours_s'] / r['ceres_s']:>6.2f} {r['ours_cost']:>16.8f} "
+                  f"{r['ceres_s']:>8.2f} {r['ours_s'] / r['ceres_s']:>6.2f} {r['ours_cpu'] / r['ceres_cpu']:>5.2f} "
+                  f"{r['ours_cost']:>16.8f} "
                   f"{r['ceres_cost']:>16.8f} {rel(r['ours_cost'], r['ceres_cost']):>+9.1e} "
                   f"{str(r['ours_it']) + '/' + str(r['ceres_it']):>13}")
     for s in scale:

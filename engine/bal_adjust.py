@@ -20,7 +20,8 @@ __all__ = ["solve_bal"]
 
 def solve_bal(path_or_problem, max_iterations: int = 100, drop_behind: bool = True, tol: float = 1e-10,
               progress=None, return_problem: bool = False) -> dict:
-    """Solve a BAL file; returns a dict with initial/final cost (½Σr²), iterations, seconds.
+    """Solve a BAL file; returns a dict with initial/final cost (½Σr²), iterations, seconds
+    (wall) and cpu_seconds (process time) of ``build_problem`` + ``solve``.
 
     ``drop_behind`` removes the observations whose point lies behind its camera in the
     initial BAL solution (the usual preprocessing, so that all solvers see the same problem).
@@ -40,16 +41,16 @@ def solve_bal(path_or_problem, max_iterations: int = 100, drop_behind: bool = Tr
     read_s = time.perf_counter() - t_read
     opt = BundleOptions(datum="none", self_calibrate={c: ("f", "k1", "k2") for c in project.cameras},
                         max_iterations=max_iterations, tol=tol, compute_covariance=False, progress=progress)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     prob = build_problem(project, opt)
     info, N = solve(prob, opt)
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     out = {"file": str(bal.path), "cameras": bal.n_cameras, "points": bal.n_points,
            "observations_in_file": int(K0), "observations": int(len(bal.observations)),
            "observations_adjusted": int(np.sum(prob.obs_active)), "points_adjusted": len(prob.point_ids),
            "initial_cost": float(initial_cost_all), "initial_cost_adjusted": float(info.initial_cost),
            "final_cost": float(info.final_cost), "iterations": info.iterations, "converged": info.converged,
-           "reason": info.reason, "seconds": seconds, "read_seconds": read_s}
+           "reason": info.reason, "seconds": seconds, "cpu_seconds": cpu, "read_seconds": read_s}
     if return_problem:
         out["_problem"] = prob
     return out

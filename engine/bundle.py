@@ -25,6 +25,14 @@ are eliminated with their 3×3 blocks (the reduced system of the seed, lines 720
 distances), ``N22`` is block diagonal.  The reduced system is solved by dense Cholesky when
 small and with scipy.sparse (SuperLU) when large; memory grows like the reduced system.
 
+Speed: everything that depends only on the structure (working order of the observations,
+per-image row ranges, the observation pairs of every image pair and the flat targets of every
+block in the reduced matrix) is built once per problem (:class:`_Layout`); an iteration only
+evaluates numbers on planar per-observation arrays: one BLAS product per image for ``N11`` and
+the gradient, the Schur blocks ``Σ_p W̃_ip W̃_jpᵀ`` as batched products of gathered rows (or one
+symmetric rank-k product of a dense ``W̃`` when most points are seen in most images), and the
+residuals of an accepted trial point are reused for the next linearisation.
+
 Statistics: σ0 = √(vᵀPv / r), standard deviations of all parameters (point covariances from the
 Schur structure, never inverting the full normal matrix), IO correlations, residuals per
 observation, RMS per image, control/check-point tables, Baarda's data snooping (w-test on
@@ -32,6 +40,8 @@ normalised residuals, optional iterative removal of the worst blunder).
 """
 from __future__ import annotations
 
+import collections
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -155,16 +165,10 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
     cam_index = {k: n for n, k in enumerate(camera_ids)}
     # points: everything observed in an adjusted image, except check points
     obs = [o for o in project.observations if o.image in img_index]
-    pids = []
-    for o in obs:
-        pt = project.points.get(o.point)
-        if pt is not None and pt.role == "check":
-            continue
-        pids.append(o.point)
+    check_ids = {q for q, pt in project.points.items() if pt is not None and pt.role == "check"}
+    pids = [o.point for o in obs if o.point not in check_ids]
     # tie points without coordinates seen in a single image cannot be determined: left out
-    n_seen = {}
-    for q in pids:
-        n_seen[q] = n_seen.get(q, 0) + 1
+    n_seen = collections.Counter(pids)
     dropped = [q for q, c in n_seen.items() if c < 2 and (project.points.get(q) is None or project.points[q].role == "tie")]
     dropped_set = set(dropped)
     point_ids = [q for q in dict.fromkeys(pids) if q not in dropped_set]
@@ -197,20 +201,22 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
                     s = sig[a] if sig[a] > 0 else FIXED_SIGMA_M
                     ctrl_w[n, a] = 1.0 / s ** 2
                     ctrl_xyz[n, a] = pt.XYZ[a]
-    missing = [point_ids[n] for n in range(P) if not pt_fixed[n] and not np.all(np.isfinite(XYZ[n]))]
+    missing = [point_ids[n] for n in np.flatnonzero(~pt_fixed & ~np.all(np.isfinite(XYZ), axis=1))]
     if missing:
         raise TooFewPointsError(f"{len(missing)} point(s) have no approximate coordinates "
                                 f"(e.g. {missing[:5]}): run the initialisation first")
 
+    obs = [o for o in obs if o.point in pt_index]
     K = len(obs)
-    keep = np.array([o.point in pt_index for o in obs], dtype=bool)
-    obs = [o for o, k in zip(obs, keep) if k]
-    K = len(obs)
-    obs_img = np.array([img_index[o.image] for o in obs], dtype=np.int64)
-    obs_pt = np.array([pt_index[o.point] for o in obs], dtype=np.int64)
+    obs_img = np.fromiter((img_index[o.image] for o in obs), dtype=np.int64, count=K)
+    obs_pt = np.fromiter((pt_index[o.point] for o in obs), dtype=np.int64, count=K)
     obs_uv = np.array([o.uv for o in obs], dtype=float).reshape(K, 2)
-    obs_sigma = np.array([o.sigma if o.sigma is not None else [options.image_sigma_px] * 2 for o in obs],
-                         dtype=float).reshape(K, 2)
+    sig_list = [o.sigma for o in obs]
+    if all(s is None for s in sig_list):
+        obs_sigma = np.full((K, 2), float(options.image_sigma_px))
+    else:
+        obs_sigma = np.array([s if s is not None else [options.image_sigma_px] * 2 for s in sig_list],
+                             dtype=float).reshape(K, 2)
     img_cam = np.array([cam_index[project.images[i].camera] for i in image_ids], dtype=np.int64)
     I, C = len(image_ids), len(camera_ids)
     X0 = np.array([project.images[i].X0 for i in image_ids], dtype=float)
@@ -569,30 +575,463 @@ def _bincount_blocks(idx, vals, n):
     return out.reshape((n,) + shp)
 
 
+#: bytes of W̃ rows gathered at once per side in the Schur complement (the copies stay in the cache)
+_PAIR_CHUNK_BYTES = 1 << 19
+#: largest dense (3·points × images·slots) matrix of the "syrk" Schur complement [bytes]
+_SYRK_MAX_BYTES = 160e6
+#: force the Schur strategy ("pairs" or "syrk"; None = by the cost model) — for tests
+_SCHUR_MODE = None
+
+
+class _Layout:
+    """Structure of the active image observations, fixed while the active set and the point
+    elimination do not change; built once and cached on the problem (``prob._layout``).
+
+    *Working order*: the observations of eliminated and fixed points first, sorted by image and
+    point (each image one contiguous row range), then those of points carried in the reduced
+    system.  ``ow`` maps the active (original) order to it.  The camera-side columns of an
+    observation are its image's *slots* (EO and estimated IO, the same for every observation of
+    an image: ``imgcols`` (I, m_img), −1 = fixed), followed, when points are carried in the
+    reduced system, by their 3 point columns.  For the Schur complement either the
+    off-diagonal observation pairs (two observations of one eliminated point, sorted by image
+    pair) or, for dense blocks, the layout of a dense ``W̃`` are precomputed, with the flat
+    targets of every block in the reduced matrix.
+    """
+
+    def __init__(self, prob: BundleProblem, dense_limit: int):
+        act = np.flatnonzero(prob.obs_active)
+        ii0, pp0 = prob.obs_img[act], prob.obs_pt[act]
+        generic0 = ~prob.pt_elim[pp0] & ~prob.pt_fixed[pp0]
+        wo = np.lexsort((pp0, ii0, generic0))
+        ow = np.empty_like(wo)
+        ow[wo] = np.arange(len(wo))
+        self.wo, self.ow = wo, ow
+        obs = act[wo]
+        self.ii, self.pp = ii0[wo], pp0[wo]
+        self.cc = prob.img_cam[self.ii]
+        self.K = K = len(obs)
+        self.Kng = Kng = int(K - np.count_nonzero(generic0))
+        self.uvT = np.ascontiguousarray(prob.obs_uv[obs].T)  # (2, K)
+        s = prob.obs_sigma[obs]
+        self.unit_sigma = bool(np.all(s == 1.0))
+        self.sig = np.ascontiguousarray(s.T)  # (2, K)
+        self.isig = 1.0 / self.sig
+        self.I = I = len(prob.image_ids)
+        self.n = n = prob.n_red
+        self.P = P = len(prob.point_ids)
+        self.obs_el_pub = np.flatnonzero(prob.pt_elim[pp0])  # active positions (original order)
+        self.pidx_pub = pp0
+        # ---- camera-side slots, in the order of _image_residuals (unused ones dropped)
+        use_eo = bool(np.any(prob.eo_col >= 0))
+        io_used = np.flatnonzero(np.any(prob.io_col >= 0, axis=0))
+        use_pt = bool(np.any(prob.pt_col >= 0))
+        parts, iparts = [], []
+        if use_eo:
+            parts.append(prob.eo_col[self.ii])
+            iparts.append(prob.eo_col)
+        if len(io_used):
+            parts.append(prob.io_col[self.cc][:, io_used])
+            iparts.append(prob.io_col[prob.img_cam][:, io_used])
+        nimg = 6 * use_eo + len(io_used)
+        if use_pt:
+            parts.append(prob.pt_col[self.pp])
+        cols_full = np.concatenate(parts, axis=1) if parts else np.zeros((K, 0), dtype=np.int64)
+        used = np.any(cols_full >= 0, axis=0)
+        kinds = ([("x0", a) for a in range(3)] + [("rot", a) for a in range(3)] if use_eo else []) + \
+            [("io", int(j)) for j in io_used]
+        self.slots = [kd for kd, u in zip(kinds, used[:nimg]) if u]
+        self.m_img = mi = len(self.slots)
+        self.pt_used = bool(use_pt and used[nimg:].all() and len(used) > nimg)
+        self.cols = np.ascontiguousarray(cols_full[:, used])  # (K, m) working order
+        self.m = self.cols.shape[1]
+        imgcols = (np.concatenate(iparts, axis=1)[:, used[:nimg]] if iparts else np.zeros((I, 0), dtype=np.int64))
+        self.imgcols = np.ascontiguousarray(imgcols, dtype=np.int64)
+        iv = self.imgcols >= 0
+        self.img_valid = iv
+        self.img_fold_src = np.flatnonzero(iv.ravel())
+        self.img_fold_dst = self.imgcols.ravel()[self.img_fold_src]
+        self.imgcols_pad = np.where(iv, self.imgcols, n)  # index into dx padded with one 0
+        # ---- image row ranges (eliminated and fixed points)
+        starts = np.searchsorted(self.ii[:Kng], np.arange(I + 1))
+        self.img_ranges = [(i, int(starts[i]), int(starts[i + 1])) for i in range(I) if starts[i + 1] > starts[i]]
+        # ---- eliminated-point observations
+        el = prob.pt_elim[self.pp[:Kng]]
+        self.all_el = bool(np.all(el))
+        self.el = np.flatnonzero(el)
+        pe = self.pp[self.el]
+        cnt = np.bincount(pe, minlength=P)
+        n_off = int(np.sum(cnt * (cnt - 1) // 2))
+        # ---- Schur strategy: observation pairs (sparse blocks) or one dense W̃ (syrk)
+        pts_e = np.flatnonzero(cnt > 0)
+        Pe = len(pts_e)
+        syrk_bytes = 3.0 * Pe * I * mi * 8
+        t_pairs = n_off * (3 * mi * 16 / 2.5e9 + 6 * mi * mi / 5e9) + 4e-6 * min(n_off, I * I)
+        t_syrk = (I * mi) ** 2 * 3.0 * Pe / 10e9 + (I * mi) ** 2 * 1e-8
+        self.dense = n <= dense_limit
+        syrk_ok = self.dense and mi > 0 and syrk_bytes <= _SYRK_MAX_BYTES and \
+            len(np.unique(pe * I + self.ii[self.el])) == len(pe)  # (an image seeing a point twice: pairs)
+        self.mode = "syrk" if (syrk_ok and t_syrk < t_pairs) else "pairs"
+        if _SCHUR_MODE is not None:
+            self.mode = "syrk" if (_SCHUR_MODE == "syrk" and syrk_ok) else "pairs"
+        if self.mode == "syrk":
+            loc = -np.ones(P, dtype=np.int64)
+            loc[pts_e] = np.arange(Pe)
+            # row (of mi entries) of D viewed as (3·Pe·I, mi) for component a of observation k
+            self.syrk_rows = (((loc[pe] * 3)[:, None] + np.arange(3)[None, :]) * I
+                              + self.ii[self.el][:, None]).ravel()
+            self.Dbuf = np.zeros((3 * Pe, I * mi))  # nonzero pattern fixed: stays zero elsewhere
+            e = self.imgcols.ravel()
+            ev = e >= 0
+            tg = e[:, None] * n + e[None, :]
+            vv = ev[:, None] & ev[None, :]
+            self.syrk_src = np.flatnonzero(vv.ravel())
+            self.syrk_tgt = tg.ravel()[self.syrk_src]
+            self._diag_targets(n)
+            return
+        # off-diagonal pairs: positions grouped by point (increasing image), all u < v of a track
+        order = self.el[np.argsort(pe, kind="stable")]
+        sp_ = self.pp[order]
+        bstart = np.flatnonzero(np.concatenate([[True], sp_[1:] != sp_[:-1]])) if len(sp_) else np.zeros(0, int)
+        tl = np.diff(np.concatenate([bstart, [len(sp_)]]))
+        As, Bs = [], []
+        for L in np.unique(tl):
+            if L < 2:
+                continue
+            st = bstart[tl == L]
+            iu, ju = np.triu_indices(int(L), 1)
+            As.append((st[:, None] + iu[None, :]).ravel())
+            Bs.append((st[:, None] + ju[None, :]).ravel())
+        A = order[np.concatenate(As)] if As else np.zeros(0, dtype=np.int64)
+        B = order[np.concatenate(Bs)] if Bs else np.zeros(0, dtype=np.int64)
+        key = self.ii[A] * I + self.ii[B]
+        o = np.lexsort((A, key))
+        self.A, self.B, key = A[o], B[o], key[o]
+        seg = (np.concatenate([[0], np.flatnonzero(np.diff(key)) + 1, [len(key)]]).astype(np.int64)
+               if len(key) else np.zeros(1, dtype=np.int64))
+        self.seg = seg
+        bi, bj = key[seg[:-1]] // I, key[seg[:-1]] % I
+        nseg = len(seg) - 1
+        chunk_pairs = max(1, _PAIR_CHUNK_BYTES // (24 * max(mi, 1)))
+        # image-pair segments padded (with a zero row of W̃, index Kng) to lengths of a 1.25× ladder:
+        # one batched product per (ladder length, cache-sized batch of segments)
+        lens = np.diff(seg)
+        ladder = np.unique(np.ceil(1.25 ** np.arange(120)).astype(np.int64))
+        padl = ladder[np.searchsorted(ladder, lens)] if nseg else np.zeros(0, dtype=np.int64)
+        self.batches = []
+        blen = 0
+        for Lp in np.unique(padl):
+            qs_all = np.flatnonzero(padl == Lp)
+            per = max(1, chunk_pairs // int(Lp))
+            for b0 in range(0, len(qs_all), per):
+                qs = qs_all[b0:b0 + per]
+                pos = seg[qs][:, None] + np.arange(Lp)[None, :]
+                ok = np.arange(Lp)[None, :] < lens[qs][:, None]
+                pos = np.where(ok, pos, 0)
+                ia = np.where(ok, self.A[pos], Kng).ravel()
+                ib = np.where(ok, self.B[pos], Kng).ravel()
+                self.batches.append((qs, ia, ib, int(Lp)))
+                blen = max(blen, len(ia))
+        self.batch_len = blen
+        self.n_pairs = len(self.A)
+        self.n_padded = int(sum(len(b[1]) for b in self.batches))
+        self.A = self.B = None  # only the padded batches are used
+        # flat targets of the blocks: diagonal (I, mi, mi) then off-diagonal (nseg, mi, mi) twice
+        ci, cj = self.imgcols[bi], self.imgcols[bj]
+        vd = iv[:, :, None] & iv[:, None, :]
+        vo = (ci[:, :, None] >= 0) & (cj[:, None, :] >= 0)
+        td = (self.imgcols[:, :, None] * n + self.imgcols[:, None, :])[vd]
+        to = (ci[:, :, None] * n + cj[:, None, :])[vo]
+        toT = (cj[:, None, :] * n + ci[:, :, None])[vo]
+        sd = np.flatnonzero(vd.ravel())
+        so = I * mi * mi + np.flatnonzero(vo.ravel())
+        self.blk_src = np.concatenate([sd, so, so])
+        self.blk_tgt = np.concatenate([td, to, toT])
+        self.nseg = nseg
+        self._diag_targets(n)
+        if not self.dense:  # fixed sparsity pattern of S (CSC; S is symmetric), with its diagonal
+            r_, c_ = self.blk_tgt // n, self.blk_tgt % n
+            keys = np.concatenate([c_ * n + r_, np.arange(n) * (n + 1)])
+            uniq, inv = np.unique(keys, return_inverse=True)
+            self.sp_inv = inv.astype(np.int64)
+            self.sp_nnz = len(uniq)
+            self.sp_indices = (uniq % n).astype(np.int32)
+            self.sp_indptr = np.searchsorted(uniq // n, np.arange(n + 1)).astype(np.int32)
+            self.sp_diagpos = inv[len(self.blk_tgt):]
+
+    def _diag_targets(self, n):
+        d = np.arange(self.m_img)
+        c = self.imgcols[:, d]  # diagonal entries of the per-image blocks
+        v = c >= 0
+        self.udiag_src = (np.arange(self.I)[:, None] * self.m_img * self.m_img + d * (self.m_img + 1))[v]
+        self.udiag_dst = c[v]
+
+
+def _layout(prob: BundleProblem, dense_limit: int) -> _Layout:
+    key = (prob.obs_active.tobytes(), prob.pt_elim.tobytes(), prob.pt_fixed.tobytes(), int(dense_limit),
+           prob.n_red, len(prob.point_ids), _SCHUR_MODE)
+    cache = getattr(prob, "_layout", None)
+    if cache is not None and cache[0] == key:
+        return cache[1]
+    lay = _Layout(prob, dense_limit)
+    prob._layout = (key, lay)
+    return lay
+
+
+class _Eval:
+    """Intermediate values of one evaluation of the image observations (working order)."""
+
+
+def _terms(*ts):
+    """Left-to-right sum of the terms that are not None (None = an exactly zero term)."""
+    out = None
+    for t in ts:
+        if t is None:
+            continue
+        out = t if out is None else out + t
+    return out
+
+
+def _mul(*fs):
+    """Product (left to right) or None when a factor is None (exactly zero)."""
+    out = 1.0
+    for f in fs:
+        if f is None:
+            return None
+        out = out * f
+    return out
+
+
+def _eval_residuals(prob: BundleProblem, lay: _Layout) -> _Eval:
+    """Whitened image residuals in working order (the model of :func:`_image_residuals`;
+    parameters that are exactly zero are skipped, which changes no value).  Arrays are planar
+    (one contiguous vector per component): ``c`` (3, K), ``r`` (K, 2) is a view of ``rT`` (2, K)."""
+    ev = _Eval()
+    ii, pp = lay.ii, lay.pp
+    XT, X0T = prob.XYZ.T, prob.X0.T
+    DT = np.empty((3, lay.K))
+    for a in range(3):
+        np.subtract(XT[a][pp], X0T[a][ii], out=DT[a])
+    c = np.empty_like(DT)
+    R = prob.R
+    for i, s, e in lay.img_ranges:  # Rᵀ(X − X0) per image: one small BLAS product each
+        np.matmul(R[i].T, DT[:, s:e], out=c[:, s:e])
+    if lay.Kng < lay.K:
+        g = slice(lay.Kng, None)
+        c[:, g] = np.einsum("kji,jk->ik", R[ii[g]], DT[:, g])
+    io = prob.io
+    nz = np.any(io != 0, axis=0)
+    if io.shape[0] == 1:
+        par = [io[0, j] if nz[j] else None for j in range(10)]
+    else:
+        par = [io[lay.cc, j] if nz[j] else None for j in range(10)]
+    f, cx, cy, k1, k2, k3, p1, p2, b1, b2 = par
+    if f is None:
+        f = 0.0
+    iz = 1.0 / c[2]
+    xn = -c[0] * iz
+    yn = c[1] * iz
+    r2 = xn * xn + yn * yn
+    inner = _terms(k2, _mul(r2, k3))
+    mid = _terms(k1, _mul(r2, inner))
+    rad = 1.0 + r2 * mid if mid is not None else None
+    xd = _terms(xn * rad if rad is not None else xn, _mul(2 * p1, xn, yn) if p1 is not None else None,
+                _mul(p2, r2 + 2 * xn * xn) if p2 is not None else None)
+    yd = _terms(yn * rad if rad is not None else yn, _mul(p1, r2 + 2 * yn * yn) if p1 is not None else None,
+                _mul(2 * p2, xn, yn) if p2 is not None else None)
+    fb = f + b1 if b1 is not None else f
+    u = _terms(cx, fb * xd, _mul(b2, yd))
+    v = _terms(cy, f * yd)
+    rT = np.empty((2, lay.K))
+    if lay.unit_sigma:
+        np.subtract(u, lay.uvT[0], out=rT[0])
+        np.subtract(v, lay.uvT[1], out=rT[1])
+    else:
+        np.divide(u - lay.uvT[0], lay.sig[0], out=rT[0])
+        np.divide(v - lay.uvT[1], lay.sig[1], out=rT[1])
+    ev.rT, ev.r, ev.c, ev.cz = rT, rT.T, c, c[2]
+    ev.iz, ev.xn, ev.yn, ev.r2, ev.rad, ev.xd, ev.yd, ev.fb = iz, xn, yn, r2, rad, xd, yd, fb
+    ev.par = par
+    ev.f = f
+    return ev
+
+
+def _eval_jacobian(prob: BundleProblem, lay: _Layout, ev: _Eval):
+    """Jacobian of the whitened residuals in working order, planar: ``Jt`` (m_img + 1, 2, K) —
+    the image slots, the last row left for the residual — and ``Jx`` = d/dX (3, 2, K) (the
+    formulas of :func:`_image_residuals`)."""
+    K, mi = lay.K, lay.m_img
+    f, cx, cy, k1, k2, k3, p1, p2, b1, b2 = ev.par
+    f = ev.f
+    c, iz, xn, yn, r2, rad, xd, yd, fb = ev.c, ev.iz, ev.xn, ev.yn, ev.r2, ev.rad, ev.xd, ev.yd, ev.fb
+    radv = rad if rad is not None else 1.0
+    drad = _terms(k1, _mul(r2, _terms(_mul(2, k2), _mul(3, k3, r2))))
+    B00 = _terms(radv, _mul(2 * xn * xn, drad), _mul(2, p1, yn), _mul(6, p2, xn))
+    B01 = _terms(_mul(2 * xn * yn, drad), _mul(2, p1, xn), _mul(2, p2, yn))
+    B11 = _terms(radv, _mul(2 * yn * yn, drad), _mul(6, p1, yn), _mul(2, p2, xn))
+    AB00 = _terms(fb * B00, _mul(b2, B01))
+    AB01 = _terms(_mul(fb, B01), _mul(b2, B11))
+    AB10 = _mul(f, B01)
+    AB11 = f * B11
+    if lay.unit_sigma:
+        s0 = s1 = None
+    else:
+        s0, s1 = lay.isig[0], lay.isig[1]
+    iz2 = iz * iz
+    M = np.empty((3, 2, K))  # M[j, t] = d(u, v)_t / dc_j (photo frame), whitened
+
+    def put(t, j, val):
+        M[j, t] = 0.0 if val is None else val
+
+    def sc(x, s):
+        return x if (s is None or x is None) else x * s
+
+    put(0, 0, sc(-AB00 * iz, s0))
+    put(0, 1, sc(_mul(AB01, iz), s0))
+    put(0, 2, sc(_terms(AB00 * c[0], None if AB01 is None else -(AB01 * c[1])) * iz2, s0))
+    put(1, 0, sc(None if AB10 is None else -AB10 * iz, s1))
+    put(1, 1, sc(AB11 * iz, s1))
+    put(1, 2, sc(_terms(None if AB10 is None else AB10 * c[0], -(AB11 * c[1])) * iz2, s1))
+    # d/dX = M Rᵀ (Jx[a, t] = Σ_j R[a, j] M[j, t]), one BLAS product per image
+    Jx = np.empty((3, 2, K))
+    R = prob.R
+    for i, s, e in lay.img_ranges:
+        for t in range(2):
+            np.matmul(R[i], M[:, t, s:e], out=Jx[:, t, s:e])
+    if lay.Kng < K:
+        g = slice(lay.Kng, None)
+        Jx[:, :, g] = np.einsum("kaj,jtk->atk", R[lay.ii[g]], M[:, :, g])
+    Jt = np.empty((mi + 1, 2, K))
+    M0, M1, M2 = M[0], M[1], M[2]
+    dk = None
+    for q, (kind, a) in enumerate(lay.slots):
+        if kind == "x0":
+            np.negative(Jx[a], out=Jt[q])
+        elif kind == "rot":
+            if a == 0:
+                np.subtract(M1 * c[2], M2 * c[1], out=Jt[q])
+            elif a == 1:
+                np.subtract(M2 * c[0], M0 * c[2], out=Jt[q])
+            else:
+                np.subtract(M0 * c[1], M1 * c[0], out=Jt[q])
+        else:
+            j = a
+            if j == 0:
+                du, dv = xd, yd
+            elif j == 1:
+                du, dv = 1.0, 0.0
+            elif j == 2:
+                du, dv = 0.0, 1.0
+            else:
+                if j <= 7:
+                    if j <= 5:
+                        if dk is None:
+                            dk = (r2, r2 * r2, r2 * r2 * r2)
+                        ex, ey = xn * dk[j - 3], yn * dk[j - 3]
+                    elif j == 6:
+                        ex, ey = 2 * xn * yn, r2 + 2 * yn * yn
+                    else:
+                        ex, ey = r2 + 2 * xn * xn, 2 * xn * yn
+                    du, dv = _terms(fb * ex, _mul(b2, ey)), f * ey
+                elif j == 8:
+                    du, dv = xd, 0.0
+                else:
+                    du, dv = yd, 0.0
+            Jt[q, 0] = du if s0 is None else du * s0
+            Jt[q, 1] = dv if s1 is None else dv * s1
+    return Jt, Jx
+
+
+def _chol3_inv6(V6):
+    """Inverse Cholesky factors of symmetric 3×3 matrices given planar by their 6 entries
+    (v00, v01, v02, v11, v12, v22) (6, P): L⁻¹ entries (l00, l10, l11, l20, l21, l22) (6, P)
+    and ok (P,), False where V is not (numerically) positive definite relative to its scale."""
+    v00, v01, v02, v11, v12, v22 = V6
+    tiny = 1e-13 * np.maximum(v00 + v11 + v22, 1e-300)
+    out = np.zeros_like(V6)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = np.sqrt(v00)
+        b = v01 / a
+        d = v02 / a
+        c2 = v11 - b * b
+        c = np.sqrt(c2)
+        e = (v12 - d * b) / c
+        f2 = v22 - d * d - e * e
+        f = np.sqrt(f2)
+        ok = (v00 > tiny) & (c2 > tiny) & (f2 > tiny)
+        out[0] = 1.0 / a
+        out[1] = -b / (a * c)
+        out[2] = 1.0 / c
+        out[3] = (b * e - c * d) / (a * c * f)
+        out[4] = -e / (c * f)
+        out[5] = 1.0 / f
+    out[:, ~ok] = 0.0
+    return out, ok
+
+
+def _L6_full(L6):
+    """(P, 3, 3) lower-triangular matrices from their planar entries (6, P)."""
+    L = np.zeros((L6.shape[1], 3, 3))
+    L[:, 0, 0], L[:, 1, 0], L[:, 1, 1] = L6[0], L6[1], L6[2]
+    L[:, 2, 0], L[:, 2, 1], L[:, 2, 2] = L6[3], L6[4], L6[5]
+    return L
+
+
+def _L6_apply(L6, x):
+    """L⁻¹ x per point (planar: L6 (6, P), x (3, P))."""
+    y = np.empty_like(x)
+    y[0] = L6[0] * x[0]
+    y[1] = L6[1] * x[0] + L6[2] * x[1]
+    y[2] = L6[3] * x[0] + L6[4] * x[1] + L6[5] * x[2]
+    return y
+
+
+def _L6_apply_T(L6, y):
+    """L⁻ᵀ y per point (planar)."""
+    x = np.empty_like(y)
+    x[0] = L6[0] * y[0] + L6[1] * y[1] + L6[3] * y[2]
+    x[1] = L6[2] * y[1] + L6[4] * y[2]
+    x[2] = L6[5] * y[2]
+    return x
+
+
 class _Normals:
     """Reduced (Schur) normal equations of one linearisation (seed 720-731).
 
-    The camera-side Jacobian ``Ac`` (image rows and the extra observation rows) is a sparse
-    matrix; ``N11 = Acᵀ Ac``.  With ``N22 = blockdiag(V_p)``, ``V_p = L_p L_pᵀ`` (Cholesky), the
-    scaled coupling ``W̃ = N12 · blockdiag(L_p⁻ᵀ)`` gives the reduced matrix
-    ``S = N11 − W̃ W̃ᵀ`` as one sparse product (compiled, cost ∝ Σ_p (track length)²).
+    ``N11 = Acᵀ Ac`` (camera-side unknowns: image observations, one BLAS product per image, and
+    the extra observation rows), ``N22 = blockdiag(V_p)``, ``V_p = L_p L_pᵀ`` (Cholesky).  With
+    the scaled coupling ``W̃ = N12 · blockdiag(L_p⁻ᵀ)`` the reduced matrix is
+    ``S = N11 − W̃ W̃ᵀ``; its blocks per image pair are BLAS products over the common points
+    (index arrays precomputed once, :class:`_Layout`), or, when most points are seen in most
+    images, one symmetric rank-k product of a dense ``W̃``.  Per-observation arrays are planar
+    (one contiguous vector per component) in the layout's working order; the attributes
+    ``r, Jc, cols, Jp, Jcw, Jpw, w, pidx, obs_el`` give them as (K, …) arrays in the order of
+    the active observations.
     """
 
-    def __init__(self, prob: BundleProblem, robust: str, robust_scale: float, dense_limit: int):
+    def __init__(self, prob: BundleProblem, robust: str, robust_scale: float, dense_limit: int, _ev=None):
         import scipy.sparse as sp
 
         self.prob = prob
-        r, Jc, cols, Jp, cam = _image_residuals(prob)
-        self.behind = int(np.sum(cam[:, 2] >= 0))
-        # keep only the camera-side columns that are used by some observation
-        used = np.any(cols >= 0, axis=0)
-        Jc, cols = Jc[:, :, used], cols[:, used]
+        lay = _layout(prob, dense_limit)
+        self.lay = lay
+        ev = _eval_residuals(prob, lay) if _ev is None else _ev
+        Jt, Jx = _eval_jacobian(prob, lay, ev)
+        r = ev.r
+        self.behind = int(np.sum(ev.cz >= 0))
         wr, rho = _robust_weights(r, robust, robust_scale)
-        self.r, self.Jc, self.cols, self.Jp, self.w = r, Jc, cols, Jp, wr
-        sw = np.sqrt(wr)[:, None, None]
-        Jcw = Jc * sw
-        Jpw = Jp * sw
-        rw = r * np.sqrt(wr)[:, None]
+        self._r, self._w = r, wr
+        self._robust = robust != "none"
+        K, Kng, mi, n, P = lay.K, lay.Kng, lay.m_img, lay.n, lay.P
+        if self._robust:
+            sw = np.sqrt(wr)
+            self._Jt_unw = Jt[:mi].copy()
+            Jt[:mi] *= sw
+            Jt[mi] = ev.rT * sw
+        else:
+            sw = None
+            Jt[mi] = ev.rT
+        rw = Jt[mi]  # (2, K)
+        self._Jt, self._Jx, self._sw = Jt, Jx, sw
         self.cost_img = float(np.sum(rho))
         er, erows, ecols, evals = _extra_rows(prob)
         self.extra = (er, erows, ecols, evals)
@@ -600,251 +1039,305 @@ class _Normals:
         pr, pw = _point_priors(prob)
         self.cost_prior = 0.5 * float(np.sum(pr ** 2))
         self.cost = self.cost_img + self.cost_extra + self.cost_prior
-        n = prob.n_red
-        P = len(prob.point_ids)
-        K = len(r)
-        act = prob.obs_active
-        pidx = prob.obs_pt[act]
-        self.pidx = pidx
-        elim = prob.pt_elim
         self.n, self.P, self.K = n, P, K
-        # ---- N22 blocks and n2 (points)
-        VV = (Jpw[:, 0, :, None] * Jpw[:, 0, None, :] + Jpw[:, 1, :, None] * Jpw[:, 1, None, :])
-        V = _bincount_blocks(pidx, VV, P)
-        V[:, [0, 1, 2], [0, 1, 2]] += pw
-        gp = _bincount_blocks(pidx, np.einsum("kai,ka->ki", Jpw, rw), P) + pr * np.sqrt(pw)
-        self.V, self.gp = V, gp
-        # ---- N11 and n1: image observations grouped by image (one BLAS product per image),
-        # observations of points carried in the reduced system and the extra rows sparsely
-        m = cols.shape[1]
-        self.dense = n <= dense_limit
-        valid = cols >= 0
-        t = Jcw[:, 0, :] * rw[:, 0, None] + Jcw[:, 1, :] * rw[:, 1, None]
-        gc = np.bincount(cols[valid], weights=t[valid], minlength=n) if n else np.zeros(0)
-        img = prob.obs_img[act]
-        generic = ~elim[pidx] & ~prob.pt_fixed[pidx]  # points in the reduced system
-        grp_order, grp_seg = self._image_groups(img, generic)
+        self.dense = lay.dense
+        # ---- N22 blocks and n2 (points): observations of eliminated points (fixed ones: zero)
+        fac = None
+        if not lay.all_el:
+            fac = prob.pt_elim[lay.pp[:Kng]].astype(float)
+        if sw is not None:
+            fac = sw[:Kng] if fac is None else fac * sw[:Kng]
+        J = Jx[:, :, :Kng] if fac is None else Jx[:, :, :Kng] * fac
+        self._Jpw = J  # (3, 2, Kng)
+        pk = lay.pp[:Kng]
+        rk = rw[:, :Kng]
+        V6 = np.empty((6, P))
+        for q, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
+            V6[q] = np.bincount(pk, weights=J[a, 0] * J[b, 0] + J[a, 1] * J[b, 1], minlength=P)
+        gT = np.empty((3, P))
+        for a in range(3):
+            gT[a] = np.bincount(pk, weights=J[a, 0] * rk[0] + J[a, 1] * rk[1], minlength=P)
+        V6[0] += pw[:, 0]
+        V6[3] += pw[:, 1]
+        V6[5] += pw[:, 2]
+        gT += (pr * np.sqrt(pw)).T
+        self._V6, self._gT = V6, gT
+        self.gp = gT.T
+        # ---- N11 and n1: per image (Jaᵢ Jaᵢᵀ over its rows gives the block and the gradient)
+        Ub = np.zeros((lay.I, mi, mi))
+        gi = np.zeros((lay.I, mi))
+        for i, s, e in lay.img_ranges:
+            G0, G1 = Jt[:, 0, s:e], Jt[:, 1, s:e]
+            Bq = G0 @ G0.T
+            Bq += G1 @ G1.T
+            Ub[i] = Bq[:mi, :mi]
+            gi[i] = Bq[:mi, mi]
+        self._Ub = Ub
+        gc = np.bincount(lay.img_fold_dst, weights=gi.reshape(-1)[lay.img_fold_src], minlength=n) if n \
+            else np.zeros(0)
+        Udiag = np.bincount(lay.udiag_dst, weights=Ub.reshape(-1)[lay.udiag_src], minlength=n) if n \
+            else np.zeros(0)
+        # observations of points in the reduced system and the extra rows: per-observation products
         rows_u, cols_u, vals_u = [], [], []
-        if n and len(grp_order):
-            G = Jcw[grp_order].reshape(-1, m)  # rows of one image are contiguous
-            firsts = grp_order[grp_seg[:-1]]
-            blocks = np.empty((len(grp_seg) - 1, m, m))
-            for q in range(len(grp_seg) - 1):
-                g = G[2 * grp_seg[q]:2 * grp_seg[q + 1]]
-                blocks[q] = g.T @ g
-            ci = cols[firsts]
-            rr = np.broadcast_to(ci[:, :, None], blocks.shape)
-            cc = np.broadcast_to(ci[:, None, :], blocks.shape)
-            vb = (rr >= 0) & (cc >= 0)
-            rows_u.append(rr[vb]); cols_u.append(cc[vb]); vals_u.append(blocks[vb])
-        gk = np.flatnonzero(generic)
-        if n and len(gk):  # per-observation m×m products for the few reduced-point observations
-            Jg = Jcw[gk]
+        if n and Kng < K:
+            g = slice(Kng, None)
+            Jg = self._jc_work(True, g)
+            cg = lay.cols[g]
+            rwg = rw[:, g].T
             bl = Jg[:, 0, :, None] * Jg[:, 0, None, :] + Jg[:, 1, :, None] * Jg[:, 1, None, :]
-            rr = np.broadcast_to(cols[gk][:, :, None], bl.shape)
-            cc = np.broadcast_to(cols[gk][:, None, :], bl.shape)
+            rr = np.broadcast_to(cg[:, :, None], bl.shape)
+            cc = np.broadcast_to(cg[:, None, :], bl.shape)
             vb = (rr >= 0) & (cc >= 0)
             rows_u.append(rr[vb]); cols_u.append(cc[vb]); vals_u.append(bl[vb])
+            t = Jg[:, 0, :] * rwg[:, 0, None] + Jg[:, 1, :] * rwg[:, 1, None]
+            v = cg >= 0
+            gc = gc + np.bincount(cg[v], weights=t[v], minlength=n)
         if n and len(er):
             Ae = sp.csr_matrix((evals, (erows, ecols)), shape=(len(er), n))
             gc = gc + Ae.T @ er
             Ue = (Ae.T @ Ae).tocoo()
             rows_u.append(Ue.row); cols_u.append(Ue.col); vals_u.append(Ue.data)
-        self.gc = gc
-        if n:
-            ru, cu, vu = np.concatenate(rows_u) if rows_u else np.zeros(0, int), \
-                np.concatenate(cols_u) if cols_u else np.zeros(0, int), np.concatenate(vals_u) if vals_u else np.zeros(0)
-            self.Udiag = np.bincount(ru[ru == cu], weights=vu[ru == cu], minlength=n)
+        self._Urest = None
+        if rows_u:
+            ru, cu, vu = np.concatenate(rows_u), np.concatenate(cols_u), np.concatenate(vals_u)
+            Udiag = Udiag + np.bincount(ru[ru == cu], weights=vu[ru == cu], minlength=n)
             if self.dense:
-                self._Ud = np.bincount(ru * n + cu, weights=vu, minlength=n * n).reshape(n, n)
-                self.U = None
+                self._Urest = np.bincount(ru * n + cu, weights=vu, minlength=n * n).reshape(n, n)
             else:
-                self.U = sp.coo_matrix((vu, (ru, cu)), shape=(n, n)).tocsr()
-        else:
-            self.Udiag = np.zeros(0)
-            self.U = sp.csr_matrix((0, 0))
-            self._Ud = np.zeros((0, 0))
-        # ---- N12 per observation: Y_k = Jcᵀ Jp (m × 3), eliminated points only
-        el = elim[pidx]
-        self.obs_el = np.where(el)[0]
-        # N12 is used through its per-observation factors Jcᵀ·Jp (never stored whole)
-        self.Jcw, self.Jpw = Jcw, Jpw
-        self._cache = {}
+                self._Urest = sp.coo_matrix((vu, (ru, cu)), shape=(n, n)).tocsc()
+        self.gc, self.Udiag = gc, Udiag
+        self._Jc_om = None
+        self._sys = None
+        self._Dp = np.zeros((P, 3))
 
-    def reduced(self, lam: float):
-        """Reduced system for damping λ: ``(S, rhs, V⁻¹ (P,3,3), L⁻¹ (P,3,3), W̃ (sparse))``.
+    # ---------------------------------------------------------------- original-order views
+    @functools.cached_property
+    def r(self):
+        return self._r[self.lay.ow]
 
-        Marquardt damping of the full normal matrix (``+ λ·diag``, floored) — the point
-        blocks are damped before elimination, so the reduced system is exactly the damped one.
-        """
-        if lam in self._cache:
-            return self._cache[lam]
-        prob = self.prob
-        n, P = self.n, self.P
+    @functools.cached_property
+    def w(self):
+        return self._w[self.lay.ow]
+
+    @property
+    def pidx(self):
+        return self.lay.pidx_pub
+
+    @property
+    def obs_el(self):
+        return self.lay.obs_el_pub
+
+    @functools.cached_property
+    def cols(self):
+        return self.lay.cols[self.lay.ow]
+
+    def _jc_work(self, weighted, sel=slice(None)):
+        """(k, 2, m) camera-side Jacobian of the observations ``sel`` (working order)."""
+        lay = self.lay
+        mi = lay.m_img
+        base = self._Jt[:mi, :, sel] if (weighted or not self._robust) else self._Jt_unw[:, :, sel]
+        out = base.transpose(2, 1, 0)
+        if lay.pt_used:
+            Jxp = self._Jx[:, :, sel]
+            if weighted and self._sw is not None:
+                Jxp = Jxp * self._sw[sel]
+            out = np.concatenate([out, Jxp.transpose(2, 1, 0)], axis=2)
+        return np.ascontiguousarray(out)
+
+    def _jp_work(self, weighted):
+        lay = self.lay
+        Jp = np.zeros((lay.K, 2, 3))
+        el = self.prob.pt_elim[lay.pp]
+        Jp[el] = self._Jx.transpose(2, 1, 0)[el]
+        if weighted and self._sw is not None:
+            Jp *= self._sw[:, None, None]
+        return Jp
+
+    @functools.cached_property
+    def Jc(self):
+        return self._jc_work(False)[self.lay.ow]
+
+    @functools.cached_property
+    def Jcw(self):
+        return self._jc_work(True)[self.lay.ow]
+
+    @functools.cached_property
+    def Jp(self):
+        return self._jp_work(False)[self.lay.ow]
+
+    @functools.cached_property
+    def Jpw(self):
+        return self._jp_work(True)[self.lay.ow]
+
+    @functools.cached_property
+    def V(self):
+        V6 = self._V6
+        V = np.empty((self.P, 3, 3))
+        V[:, 0, 0], V[:, 0, 1], V[:, 0, 2] = V6[0], V6[1], V6[2]
+        V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = V6[1], V6[3], V6[4]
+        V[:, 2, 0], V[:, 2, 1], V[:, 2, 2] = V6[2], V6[4], V6[5]
+        return V
+
+    @property
+    def Udense(self):
+        n = self.n
+        lay = self.lay
+        e = lay.imgcols
+        v = lay.img_valid
+        vv = v[:, :, None] & v[:, None, :]
+        tg = (e[:, :, None] * n + e[:, None, :])[vv]
+        Ud = np.bincount(tg, weights=self._Ub[vv], minlength=n * n).reshape(n, n)
+        if self._Urest is not None:
+            Ud = Ud + (self._Urest if self.dense else self._Urest.toarray())
+        return Ud
+
+    @property
+    def U(self):
+        import scipy.sparse as sp
+
+        return None if self.dense else sp.csr_matrix(self.Udense)
+
+    # ---------------------------------------------------------------- damped reduced system
+    def _system(self, lam: float):
+        """(S, rhs, L⁻¹ entries (6, P), W̃ᵀ per observation (Kng, 3, m_img) or None, V⁻¹n2 (3, P)),
+        cached for the last λ."""
+        if self._sys is not None and self._sys[0] == lam:
+            return self._sys[1]
+        prob, lay = self.prob, self.lay
+        n, P, Kng, mi = self.n, self.P, lay.Kng, lay.m_img
         elim = prob.pt_elim
-        V = self.V.copy()
+        V6 = self._V6
         self._Dp = np.zeros((P, 3))
         if lam > 0:
-            d = V[:, [0, 1, 2], [0, 1, 2]]
-            floor = 1e-6  # absolute, in whitened units (as Ceres' min_lm_diagonal)
-            self._Dp = np.maximum(d, floor)
-            V[:, [0, 1, 2], [0, 1, 2]] += lam * self._Dp
-        Linv = np.zeros_like(V)
-        Vinv = np.zeros_like(V)
+            V6 = V6.copy()
+            Dp = np.maximum(V6[[0, 3, 5]], 1e-6)  # absolute floor, as Ceres' min_lm_diagonal
+            V6[[0, 3, 5]] += lam * Dp
+            self._Dp = Dp.T
+        L6 = np.zeros((6, P))
         if np.any(elim):
-            Li, ok = _chol3_inv(V[elim])
+            all_pe = bool(np.all(elim))
+            Li, ok = _chol3_inv6(V6 if all_pe else V6[:, elim])
             if not np.all(ok):
                 ids = [prob.point_ids[p] for p in np.where(elim)[0][~ok]][:5]
                 raise DegenerateGeometryError(f"object point(s) {ids} are not determined (seen in < 2 images "
                                               "or with (nearly) parallel rays)")
-            Linv[elim] = Li
-            Vinv[elim] = np.einsum("pji,pjk->pik", Li, Li)  # L⁻ᵀ L⁻¹
-        cols = self.cols
-        oe = self.obs_el
-        Wk = None
+            if all_pe:
+                L6 = Li
+            else:
+                L6[:, elim] = Li
+        y = _L6_apply_T(L6, _L6_apply(L6, self._gT))  # V⁻¹ n2  (3, P)
+        WT = None
         if n:
-            alle = len(oe) == self.K  # the usual case: no copies needed
-            Li = Linv[self.pidx] if alle else Linv[self.pidx[oe]]
-            Jp_ = self.Jpw if alle else self.Jpw[oe]
-            # W̃_k = Jcᵀ (Jp L⁻ᵀ)  (K', m, 3), written out
-            JpL = (Jp_[:, :, 0, None] * Li[:, None, :, 0] + Jp_[:, :, 1, None] * Li[:, None, :, 1]
-                   + Jp_[:, :, 2, None] * Li[:, None, :, 2])  # (K', 2, 3)
-            Jc_ = self.Jcw if alle else self.Jcw[oe]
-            Wk = Jc_[:, 0, :, None] * JpL[:, 0, None, :] + Jc_[:, 1, :, None] * JpL[:, 1, None, :]
-            S = self._schur(Wk, lam)
-            lg = np.einsum("pij,pj->pi", Linv, self.gp)  # L⁻¹ n2  (P, 3)
-            t = np.einsum("kij,kj->ki", Wk, lg[self.pidx[oe]])  # W̃ L⁻¹ n2 per observation
-            c = cols[oe]
-            v = c >= 0
-            rhs = self.gc - np.bincount(c[v], weights=t[v], minlength=n)
+            pk = lay.pp[:Kng]
+            l00, l10, l11, l20, l21, l22 = (L6[q][pk] for q in range(6))
+            J = self._Jpw
+            JpL = np.empty((3, 2, Kng))  # (Jp L⁻ᵀ)ᵀ per observation
+            np.multiply(J[0], l00, out=JpL[0])
+            np.multiply(J[0], l10, out=JpL[1])
+            JpL[1] += J[1] * l11
+            np.multiply(J[0], l20, out=JpL[2])
+            JpL[2] += J[1] * l21
+            JpL[2] += J[2] * l22
+            Jt = self._Jt
+            # W̃ᵀ = (Jp L⁻ᵀ)ᵀ Jc per observation, observation-major (Kng, 3, mi), C-contiguous
+            if self._Jc_om is None:
+                self._Jc_om = np.ascontiguousarray(Jt[:mi, :, :Kng].transpose(2, 1, 0))  # (Kng, 2, mi)
+            WTz = np.empty((Kng + 1, 3, mi))  # one zero row more: the padding of batched pair products
+            WTz[Kng] = 0.0
+            WT = np.matmul(np.ascontiguousarray(JpL.transpose(2, 0, 1)), self._Jc_om, out=WTz[:Kng])
+            self._WTz = WTz
+            # rhs = n1 − W̃ L⁻¹ n2 = n1 − Jcᵀ Jp V⁻¹ n2 (matrix-vector products per image)
+            yk0, yk1, yk2 = y[0][pk], y[1][pk], y[2][pk]
+            z = J[0] * yk0
+            z += J[1] * yk1
+            z += J[2] * yk2
+            ti = np.zeros((lay.I, mi))
+            for i, s, e in lay.img_ranges:
+                ti[i] = Jt[:mi, 0, s:e] @ z[0, s:e] + Jt[:mi, 1, s:e] @ z[1, s:e]
+            rhs = self.gc - np.bincount(lay.img_fold_dst, weights=ti.reshape(-1)[lay.img_fold_src], minlength=n)
+            S = self._schur(WT, lam)
         else:
             S, rhs = np.zeros((0, 0)), np.zeros(0)
-        out = (S, rhs, Vinv, Linv, Wk)
-        self._cache = {lam: out}
+        out = (S, rhs, L6, WT, y)
+        self._sys = (lam, out)
         return out
 
-    def _pairs(self):
-        """Observation pairs of the same point grouped by image pair (cached on the problem).
-
-        Only unordered image pairs i < j and the pairs (a, a) are kept; the reduced matrix is
-        symmetric.  Returns positions into ``obs_el``: A, B (sorted by image pair), segment
-        starts and, per segment, the image pair.
-        """
-        prob = self.prob
-        key = (prob.obs_active.tobytes(), prob.pt_elim.tobytes())
-        cache = getattr(prob, "_pair_cache", None)
-        if cache is not None and cache[0] == key:
-            return cache[1]
-        oe = self.obs_el
-        img = prob.obs_img[prob.obs_active][oe]
-        pts = self.pidx[oe]
-        # observations sorted by point, then image: the unordered pairs u ≤ v of positions
-        # within a point are exactly the pairs with image(u) ≤ image(v) (an image sees a point
-        # once); generated per track length from triangular index tables (no n² temporaries)
-        order = np.lexsort((img, pts))
-        sp_ = pts[order]
-        bounds = np.flatnonzero(np.diff(sp_)) + 1
-        starts = np.concatenate([[0], bounds]).astype(np.int64)
-        cnt = np.diff(np.concatenate([starts, [len(sp_)]]))
-        As, Bs = [], []
-        for nlen in np.unique(cnt):
-            st = starts[cnt == nlen]
-            iu, ju = np.triu_indices(int(nlen))
-            As.append((st[:, None] + iu[None, :]).ravel())
-            Bs.append((st[:, None] + ju[None, :]).ravel())
-        A = order[np.concatenate(As)] if As else np.zeros(0, dtype=np.int64)
-        B = order[np.concatenate(Bs)] if Bs else np.zeros(0, dtype=np.int64)
-        # memory locality: observations in (image, point) order, pairs sorted by image pair and
-        # then by point, so that both gathers of a segment stream through memory
-        perm = np.lexsort((pts, img))
-        inv = np.empty_like(perm)
-        inv[perm] = np.arange(len(perm))
-        A, B = inv[A], inv[B]
-        I = len(prob.image_ids)
-        imgp = img[perm]
-        pk = imgp[A].astype(np.int64) * I + imgp[B]
-        o = np.lexsort((A, pk))
-        A, B, pk = A[o], B[o], pk[o]
-        seg = (np.concatenate([[0], np.flatnonzero(np.diff(pk)) + 1, [len(pk)]]).astype(np.int64)
-               if len(pk) else np.zeros(1, dtype=np.int64))
-        out = (A, B, seg, perm)
-        prob._pair_cache = (key, out)
-        return out
-
-    def _schur(self, Wk, lam):
-        """S = N11 − W̃W̃ᵀ (+ damping), from per-image-pair blocks computed with BLAS.
-
-        For the image pair (i, j) the block is Σ_p W̃_ip W̃_jpᵀ over their common points:
-        one (m × 3n)·(3n × m) product per pair.
-        """
+    def _schur(self, WT, lam):
+        """S = N11 − W̃W̃ᵀ + damping, from per-image-pair BLAS blocks (or one dense syrk)."""
         import scipy.sparse as sp
 
-        n = self.n
-        A, B, seg, perm = self._pairs()
-        cols = self.cols[self.obs_el][perm]
-        m = cols.shape[1]
-        WkT = np.ascontiguousarray(Wk[perm].transpose(0, 2, 1))  # (K', 3, m) in (image, point) order
-        blocks = np.empty((len(seg) - 1, m, m))
-        nseg = len(seg) - 1
-        q0 = 0
-        max_pairs = 1_000_000  # bounds the gathered copies to ~3·m·8 MB per million pairs
-        while q0 < nseg:
-            q1 = int(np.searchsorted(seg, seg[q0] + max_pairs, side="right")) - 1
-            q1 = min(max(q1, q0 + 1), nseg)
-            p0, p1 = seg[q0], seg[q1]
-            GA = WkT[A[p0:p1]].reshape(-1, m)  # rows = (pair, j): a segment is a contiguous row range
-            GB = WkT[B[p0:p1]].reshape(-1, m)
-            for q in range(q0, q1):
-                s0, s1 = 3 * (seg[q] - p0), 3 * (seg[q + 1] - p0)
-                blocks[q] = GA[s0:s1].T @ GB[s0:s1]
-            q0 = q1
-        first = seg[:-1]
-        ci = cols[A[first]] if len(first) else np.zeros((0, m), dtype=np.int64)  # (nblk, m) of image i
-        cj = cols[B[first]] if len(first) else np.zeros((0, m), dtype=np.int64)
-        diag = A[first] == B[first] if len(first) else np.zeros(0, dtype=bool)
-        rr = np.broadcast_to(ci[:, :, None], blocks.shape)
-        cc = np.broadcast_to(cj[:, None, :], blocks.shape)
-        v = (rr >= 0) & (cc >= 0)
-        off = v & ~diag[:, None, None]
-        rows = np.concatenate([rr[v], cc[off]])
-        colsS = np.concatenate([cc[v], rr[off]])
-        vals = -np.concatenate([blocks[v], blocks[off]])
-        if lam > 0:
-            idx = np.arange(n)
-            rows = np.concatenate([rows, idx])
-            colsS = np.concatenate([colsS, idx])
-            vals = np.concatenate([vals, lam * np.maximum(self.Udiag, 1e-12)])
-        if self.dense:
-            S = self.Udense.copy()
-            S += np.bincount(rows * n + colsS, weights=vals, minlength=n * n).reshape(n, n)
-            return S
-        S = self.U + sp.coo_matrix((vals, (rows, colsS)), shape=(n, n))
-        return S.tocsc()
+        lay, n, mi = self.lay, self.n, self.lay.m_img
+        damp = lam * np.maximum(self.Udiag, 1e-12) if lam > 0 else None
+        if lay.mode == "syrk":
+            D = lay.Dbuf
+            D.reshape(-1, mi)[lay.syrk_rows] = (WT[lay.el] if not lay.all_el else WT).reshape(-1, mi)
+            E = np.dot(D.T, D)  # symmetric rank-k update (BLAS syrk)
+            np.negative(E, out=E)
+            E4 = E.reshape(lay.I, mi, lay.I, mi)
+            ar = np.arange(lay.I)
+            E4[ar, :, ar, :] += self._Ub
+            S = np.bincount(lay.syrk_tgt, weights=E.reshape(-1)[lay.syrk_src], minlength=n * n).reshape(n, n)
+        else:
+            WT2 = WT.reshape(len(WT), 3 * mi)
+            Dg = np.empty((lay.I, mi, mi))
+            Dg[:] = self._Ub
+            for i, s, e in lay.img_ranges:
+                g = WT2[s:e].reshape(-1, mi)
+                Dg[i] -= g.T @ g
+            off = np.empty((lay.nseg, mi, mi))
+            if lay.nseg:  # Σ over the common points of W̃_i W̃_jᵀ: batched products of gathered rows
+                if getattr(lay, "bbufA", None) is None:  # kept: no fresh pages per iteration
+                    lay.bbufA = np.empty((lay.batch_len, 3 * mi))
+                    lay.bbufB = np.empty((lay.batch_len, 3 * mi))
+                WZ = self._WTz.reshape(-1, 3 * mi)
+                for qs, ia, ib, Lp in lay.batches:
+                    nb = len(qs)
+                    GA = np.take(WZ, ia, axis=0, out=lay.bbufA[:len(ia)], mode="clip").reshape(nb, 3 * Lp, mi)
+                    GB = np.take(WZ, ib, axis=0, out=lay.bbufB[:len(ib)], mode="clip").reshape(nb, 3 * Lp, mi)
+                    off[qs] = np.matmul(GA.transpose(0, 2, 1), GB)
+                np.negative(off, out=off)
+            vals = np.concatenate([Dg.reshape(-1), off.reshape(-1)])[lay.blk_src]
+            if not self.dense:
+                data = np.bincount(lay.sp_inv, weights=np.concatenate([vals, damp if damp is not None else np.zeros(n)]),
+                                   minlength=lay.sp_nnz)
+                S = sp.csc_matrix((data, lay.sp_indices, lay.sp_indptr), shape=(n, n))
+                if self._Urest is not None:
+                    S = (S + self._Urest).tocsc()
+                return S
+            S = np.bincount(lay.blk_tgt, weights=vals, minlength=n * n).reshape(n, n)
+        if self._Urest is not None:
+            S += self._Urest
+        if damp is not None:
+            S[np.diag_indices(n)] += damp
+        return S
 
-    def _image_groups(self, img, generic):
-        """Observations (not of reduced points) sorted by image and the image segments (cached)."""
-        prob = self.prob
-        key = (prob.obs_active.tobytes(), prob.pt_elim.tobytes(), "img")
-        cache = getattr(prob, "_img_cache", None)
-        if cache is not None and cache[0] == key:
-            return cache[1]
-        sel = np.flatnonzero(~generic)
-        order = sel[np.argsort(img[sel], kind="stable")]
-        im = img[order]
-        seg = (np.concatenate([[0], np.flatnonzero(np.diff(im)) + 1, [len(im)]]).astype(np.int64)
-               if len(im) else np.zeros(1, dtype=np.int64))
-        prob._img_cache = (key, (order, seg))
-        return order, seg
+    def reduced(self, lam: float):
+        """Reduced system for damping λ: ``(S, rhs, V⁻¹ (P,3,3), L⁻¹ (P,3,3), W̃ (K', m, 3))``.
 
-    @property
-    def Udense(self):
-        if getattr(self, "_Ud", None) is None:
-            self._Ud = self.U.toarray()
-        return self._Ud
+        Marquardt damping of the full normal matrix (``+ λ·diag``, floored) — the point
+        blocks are damped before elimination, so the reduced system is exactly the damped one.
+        ``W̃`` is given for the observations ``obs_el`` (active order).
+        """
+        S, rhs, L6, WT, _ = self._system(lam)
+        Linv = _L6_full(L6)
+        Vinv = np.einsum("pji,pjk->pik", Linv, Linv)  # L⁻ᵀ L⁻¹
+        Wk = None
+        if self.n:
+            lay = self.lay
+            pos = lay.ow[lay.obs_el_pub]  # working positions (all < Kng)
+            Wk = np.zeros((len(pos), lay.m, 3))
+            Wk[:, :lay.m_img, :] = WT[pos].transpose(0, 2, 1)
+            if lay.pt_used:
+                Li = Linv[lay.pp[pos]]
+                Jp_ = self._Jpw[:, :, pos].transpose(2, 1, 0)
+                JpL = np.einsum("kab,kcb->kac", Jp_, Li)
+                Jxw = self._Jx[:, :, pos].transpose(2, 1, 0) * (self._sw[pos, None, None] if self._sw is not None else 1.0)
+                Wk[:, lay.m_img:, :] = np.einsum("kai,kab->kib", Jxw, JpL)
+        return S, rhs, Vinv, Linv, Wk
 
     @property
     def S(self):
-        return self.reduced(0.0)[0]
+        return self._system(0.0)[0]
 
     @property
     def Vinv(self):
@@ -856,7 +1349,7 @@ class _Normals:
         elim = self.prob.pt_elim
         gh = float(self.gc @ dx) + float(np.sum(self.gp[elim] * dy[elim]))
         if lam > 0:
-            self.reduced(lam)  # sets the damping diagonals used
+            self._system(lam)  # sets the damping diagonals used
             Dc = lam * np.maximum(self.Udiag, 1e-12) if self.n else np.zeros(0)
             hDh = float(np.sum(Dc * dx * dx)) + lam * float(np.sum(self._Dp[elim] * dy[elim] ** 2))
         else:
@@ -882,10 +1375,10 @@ class _Normals:
 
     def solve(self, lam: float, constraints=None):
         """Damped step (dx (n_red,), dy (P, 3)) of the linearised problem."""
-        prob = self.prob
+        prob, lay = self.prob, self.lay
         n = prob.n_red
         elim = prob.pt_elim
-        S, rhs, Vinv, _, _ = self.reduced(lam)
+        S, rhs, L6, _, y = self._system(lam)
         if n:
             if self.dense:
                 if constraints is not None:
@@ -897,9 +1390,11 @@ class _Normals:
                     Ab[n:, :n] = G.T
                     dx = np.linalg.solve(Ab, np.concatenate([-rhs, np.zeros(k)]))[:n]
                 else:
+                    import scipy.linalg as sl
+
                     try:
-                        L = np.linalg.cholesky(S)
-                        dx = -_chol_solve(L, rhs)
+                        cf = sl.cho_factor(S, lower=True, check_finite=False)
+                        dx = -sl.cho_solve(cf, rhs, check_finite=False)
                     except np.linalg.LinAlgError:
                         dx = -np.linalg.lstsq(S, rhs, rcond=None)[0]
             else:
@@ -916,19 +1411,23 @@ class _Normals:
         else:
             dx = np.zeros(0)
         # back-substitution for the eliminated points: dy = −V⁻¹ (n2 + N12ᵀ dx)
-        P = self.P
-        cols = self.cols
-        oe = self.obs_el
-        Wdx = np.zeros((P, 3))
-        if n and len(oe):
-            c = cols[oe]
-            dxk = np.where(c >= 0, dx[np.where(c >= 0, c, 0)], 0.0)  # (K', m)
-            Jc_, Jp_ = self.Jcw[oe], self.Jpw[oe]
-            jd = np.einsum("kaj,kj->ka", Jc_, dxk)  # Jc·dx (K', 2)
-            Wdx = _bincount_blocks(self.pidx[oe], Jp_[:, 0, :] * jd[:, 0, None] + Jp_[:, 1, :] * jd[:, 1, None], P)
+        P, Kng, mi = self.P, lay.Kng, lay.m_img
         dy = np.zeros((P, 3))
         if np.any(elim):
-            dy[elim] = -np.einsum("pij,pj->pi", Vinv[elim], self.gp[elim] + Wdx[elim])
+            u = self._gT
+            if n and Kng:
+                dxe = np.concatenate([dx, [0.0]])[lay.imgcols_pad]  # (I, mi)
+                Jt = self._Jt
+                jd = np.empty((2, Kng))  # Jc·dx, matrix-vector products per image
+                for i, s, e in lay.img_ranges:
+                    for t in range(2):
+                        np.matmul(dxe[i], Jt[:mi, t, s:e], out=jd[t, s:e])
+                J = self._Jpw
+                pk = lay.pp[:Kng]
+                u = u + np.stack([np.bincount(pk, weights=J[a, 0] * jd[0] + J[a, 1] * jd[1], minlength=P)
+                                  for a in range(3)])
+            v = -_L6_apply_T(L6, _L6_apply(L6, u))
+            dy[elim] = v.T[elim]
         return dx, dy
 
 
@@ -970,16 +1469,30 @@ def _chol_solve(L, b):
 
 
 # ============================================================================ state updates
+def _rotvec_matrices(v):
+    """Rodrigues' formula for many rotation vectors (n, 3) → (n, 3, 3) (as matrix_from_rotvec)."""
+    th = np.sqrt(np.sum(v * v, axis=1))
+    K = np.zeros((len(v), 3, 3))
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 0] = -z, y, z
+    K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = -x, -y, x
+    small = th < 1e-8  # second-order series, exact to float precision
+    ts = np.where(small, 1.0, th)
+    a = np.where(small, 1.0, np.sin(ts) / ts)
+    b = np.where(small, 0.5, (1 - np.cos(ts)) / ts ** 2)
+    return np.eye(3) + a[:, None, None] * K + np.matmul(b[:, None, None] * K, K)
+
+
 def _apply(prob: BundleProblem, dx, dy):
     """Apply a step to a copy of the state; returns the old state for rollback."""
     old = (prob.X0.copy(), prob.R.copy(), prob.io.copy(), prob.XYZ.copy(), prob.lever.copy())
-    I = len(prob.image_ids)
-    for n in range(I):
-        cols = prob.eo_col[n]
+    cols = prob.eo_col
+    if len(dx) and len(cols):
         d = np.where(cols >= 0, dx[np.where(cols >= 0, cols, 0)], 0.0)
-        prob.X0[n] += d[:3]
-        if np.any(d[3:]):
-            prob.R[n] = prob.R[n] @ matrix_from_rotvec(d[3:])
+        prob.X0 += d[:, :3]
+        rot = np.any(d[:, 3:] != 0, axis=1)
+        if np.any(rot):
+            prob.R[rot] = np.matmul(prob.R[rot], _rotvec_matrices(d[rot, 3:]))
     m = prob.io_col >= 0
     prob.io[m] += dx[prob.io_col[m]]
     m = prob.lever_col >= 0
@@ -1005,15 +1518,36 @@ class _SolveInfo:
     seconds: float
 
 
-def _cost(prob: BundleProblem, options: BundleOptions) -> float:
-    """Objective (½ Σ ρ) at the current state, without Jacobians; inf if a point is behind."""
-    r, _, _, _, c = _image_residuals(prob, need_jac=False)
-    if np.any(c[:, 2] >= 0) or not np.all(np.isfinite(r)):
-        return np.inf
-    _, rho = _robust_weights(r, options.robust, options.robust_scale)
-    er = _extra_rows(prob)[0]
-    pr, _ = _point_priors(prob)
-    return float(np.sum(rho) + 0.5 * np.sum(er ** 2) + 0.5 * np.sum(pr ** 2))
+def _cost(prob: BundleProblem, options: BundleOptions, _return_eval: bool = False):
+    """Objective (½ Σ ρ) at the current state, without Jacobians; inf if a point is behind.
+    With ``_return_eval`` also the residual evaluation (reused by the next linearisation)."""
+    ev = _eval_residuals(prob, _layout(prob, options.dense_limit))
+    r = ev.r
+    if np.any(ev.cz >= 0) or not np.all(np.isfinite(r)):
+        cost = np.inf
+    else:
+        _, rho = _robust_weights(r, options.robust, options.robust_scale)
+        er = _extra_rows(prob)[0]
+        pr, _ = _point_priors(prob)
+        cost = float(np.sum(rho)) + 0.5 * float(np.sum(er ** 2)) + 0.5 * float(np.sum(pr ** 2))  # as _Normals.cost
+    return (cost, ev) if _return_eval else cost
+
+
+class _LazyNormals:
+    """The linearisation at the final state, built on first attribute access (the LM loop does
+    not need it after its last step; :func:`bundle_adjust`'s statistics do)."""
+
+    def __init__(self, prob, options, ev, cost):
+        self.__dict__.update(_args=(prob, options, ev), _N=None, cost=cost)
+
+    def __getattr__(self, name):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        if self._N is None:
+            prob, options, ev = self._args
+            self.__dict__["_N"] = _Normals(prob, options.robust, options.robust_scale, options.dense_limit, _ev=ev)
+            self.__dict__["_args"] = None
+        return getattr(self._N, name)
 
 
 def solve(prob: BundleProblem, options: BundleOptions) -> tuple[_SolveInfo, _Normals]:
@@ -1039,7 +1573,7 @@ def solve(prob: BundleProblem, options: BundleOptions) -> tuple[_SolveInfo, _Nor
                              "geometry is degenerate")
         pred = N.predicted_decrease_lm(dx, dy, lam)
         old = _apply(prob, dx, dy)
-        c_new = _cost(prob, options)
+        c_new, ev = _cost(prob, options, _return_eval=True)
         if c_new <= N.cost and pred > 0:
             rel = (N.cost - c_new) / max(N.cost, 1e-300)
             rho = (N.cost - c_new) / pred  # gain ratio (Nielsen's update of the damping)
@@ -1047,7 +1581,10 @@ def solve(prob: BundleProblem, options: BundleOptions) -> tuple[_SolveInfo, _Nor
             nu = 2.0
             step_small = np.max(np.abs(dx), initial=0.0) < options.tol * 1e3 and \
                 np.max(np.abs(dy), initial=0.0) < options.tol * 1e3 * max(1.0, float(np.max(np.abs(prob.XYZ), initial=1.0)))
-            N = _Normals(prob, options.robust, options.robust_scale, options.dense_limit)
+            if rel < options.tol or step_small or it == options.max_iterations:
+                N = _LazyNormals(prob, options, ev, c_new)  # the loop ends here
+            else:
+                N = _Normals(prob, options.robust, options.robust_scale, options.dense_limit, _ev=ev)
             if rel < options.tol or step_small:
                 converged, reason = True, ("relative cost change below tolerance" if rel < options.tol
                                            else "step below tolerance")
