@@ -1845,7 +1845,8 @@ def _statistics(project, prob, N, info, options, removed):
             else:
                 Cp = s2 * Qpp[p]
             sd = np.sqrt(np.maximum(np.diag(Cp), 0))
-            d.update({"sX": float(sd[0]), "sY": float(sd[1]), "sZ": float(sd[2])})
+            d.update({"sX": float(sd[0]), "sY": float(sd[1]), "sZ": float(sd[2]),
+                      "cov": [[float(v) for v in row] for row in 0.5 * (Cp + Cp.T)]})  # m², 3×3
         points[pid] = d
     # ---- control residuals
     control = []

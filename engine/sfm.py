@@ -52,7 +52,7 @@ from .rotation import opk_from_matrix
 from .transform3d import Transform3D, fit_similarity3d
 
 __all__ = ["SfMOptions", "SfMResult", "run_sfm", "reconstruction_to_project", "GeoreferenceResult",
-           "georeference", "IMAGE_EXTENSIONS"]
+           "georeference", "IMAGE_EXTENSIONS", "drop_weak_tie_points"]
 
 #: file name endings treated as images when a folder is given
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm")
@@ -95,6 +95,9 @@ class SfMOptions:
         Run our bundle after mapping (False: keep COLMAP's values).
     seed : int
         Random seed for COLMAP's RANSAC / mapper (reproducible runs).
+    min_ray_angle_deg : float
+        Tie points whose rays all lie within this angle of each other (distant points, tiny
+        bases) are dropped before our bundle: their 3×3 normal blocks are near-singular.
     mapping_attempts : int
         Incremental mapping is repeated unseeded (up to this many runs in all) while the largest
         model holds less than half of the images; the largest model is kept.
@@ -123,6 +126,7 @@ class SfMOptions:
     run_bundle: bool = True
     seed: int = 0
     mapping_attempts: int = 8
+    min_ray_angle_deg: float = 0.5
     progress: object = None
     work_dir: str | None = None
     output_dir: str | None = None
@@ -361,6 +365,49 @@ def reconstruction_to_project(rec, *, image_ids: dict | None = None, return_info
     return prj
 
 
+def drop_weak_tie_points(project: Project, min_angle_deg: float = 0.5) -> list[str]:
+    """Remove tie points (and their observations) whose rays are nearly parallel.
+
+    The spread of a point's rays is measured as twice the largest angle between a ray
+    (projection centre → point) and the mean ray direction, which lies between the largest
+    pairwise intersection angle and twice it.  Tie points with a spread below ``min_angle_deg``
+    or seen in fewer than 2 oriented images are removed (control/check points are kept).
+    Returns the removed ids.
+    """
+    ids, dirs, pidx = [], [], []
+    index = {}
+    for o in project.observations:
+        p = project.points.get(o.point)
+        im = project.images.get(o.image)
+        if p is None or p.role != "tie" or p.XYZ is None or im is None or not im.oriented:
+            continue
+        k = index.setdefault(o.point, len(index))
+        d = np.asarray(p.XYZ, float) - np.asarray(im.X0, float)
+        dirs.append(d)
+        pidx.append(k)
+    if not index:
+        return []
+    ids = list(index)
+    D = np.array(dirs)
+    D /= np.maximum(np.linalg.norm(D, axis=1, keepdims=True), 1e-300)
+    k = np.array(pidx)
+    P = len(ids)
+    m = np.zeros((P, 3))
+    np.add.at(m, k, D)
+    cnt = np.bincount(k, minlength=P)
+    m /= np.maximum(np.linalg.norm(m, axis=1, keepdims=True), 1e-300)
+    ang = np.arccos(np.clip(np.sum(D * m[k], axis=1), -1.0, 1.0))
+    spread = np.zeros(P)
+    np.maximum.at(spread, k, ang)
+    weak = (2.0 * spread < np.radians(min_angle_deg)) | (cnt < 2)
+    drop = {ids[i] for i in np.nonzero(weak)[0]}
+    if drop:
+        project.observations = [o for o in project.observations if o.point not in drop]
+        for pid in drop:
+            del project.points[pid]
+    return sorted(drop)
+
+
 def _reprojection_errors(project: Project) -> np.ndarray:
     """|projected − observed| (px) of every observation of an oriented image with a known point."""
     out = []
@@ -570,6 +617,7 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         # ------------------------------------------------------------ 5. bundle
         t0 = time.perf_counter()
         bres = None
+        stats["weak_points_dropped"] = len(drop_weak_tie_points(project, opt.min_ray_angle_deg))
         if opt.run_bundle:
             def bprog(frac, msg):
                 return report("bundle", frac, msg)

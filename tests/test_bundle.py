@@ -466,3 +466,19 @@ def test_gnss_observation_survives_write_back_and_readjustment(tmp_path):
     assert abs(r2.sigma0 - r1.sigma0) < 1e-6
     for k in p.images:
         assert np.abs(q.images[k].X0 - p.images[k].X0).max() < 1e-5
+
+
+def test_point_covariance_in_result():
+    """Every adjusted point carries its full 3×3 covariance (symmetric, PSD, diag = s²)."""
+    p, _, _ = aerial_block(seed=2)
+    d = bundle_adjust(p, BundleOptions()).to_dict()
+    n = 0
+    for pt in d["points"].values():
+        if "sX" not in pt:
+            continue
+        C = np.array(pt["cov"])
+        assert C.shape == (3, 3) and np.allclose(C, C.T)
+        assert np.allclose(np.sqrt(np.diag(C)), [pt["sX"], pt["sY"], pt["sZ"]], rtol=1e-9)
+        assert np.linalg.eigvalsh(C).min() > 0
+        n += 1
+    assert n > 50

@@ -220,3 +220,25 @@ def test_cli_sfm_berlin_with_gcps(data_dir, tmp_path, capsys):
     # UTM 33N coordinates of Berlin: easting ~390 km, northing ~5820 km
     X0 = next(iter(p.images.values())).X0
     assert 3.0e5 < X0[0] < 5.0e5 and 5.7e6 < X0[1] < 5.9e6
+
+
+def test_drop_weak_tie_points():
+    """Distant tie points with (nearly) parallel rays are removed before the bundle; control stays."""
+    from engine.camera import Camera
+    from engine.project import Image, ObjectPoint, Observation, Project
+    from engine.sfm import drop_weak_tie_points
+
+    cam = Camera("c", 100, 100, 100.0, 50.0, 50.0)
+    p = Project(cameras={"c": cam})
+    for n, x in enumerate((0.0, 1.0)):
+        p.images[f"I{n}"] = Image(f"I{n}", "c", X0=np.array([x, 0.0, 0.0]), opk=np.zeros(3))
+    pts = {"near": [0.5, 0.0, -5.0],       # rays 11.4° apart: kept
+           "far": [0.5, 0.0, -500.0],      # 0.11°: dropped
+           "gcp": [0.5, 0.0, -500.0],      # same geometry but control: kept
+           "once": [0.5, 0.0, -5.0]}       # seen in one image: dropped
+    for k, X in pts.items():
+        p.points[k] = ObjectPoint(k, np.array(X), role="control" if k == "gcp" else "tie")
+        for i in (("I0",) if k == "once" else ("I0", "I1")):
+            p.observations.append(Observation(i, k, np.array([50.0, 50.0])))
+    assert drop_weak_tie_points(p, 0.5) == ["far", "once"]
+    assert set(p.points) == {"near", "gcp"} and len(p.observations) == 4
