@@ -32,6 +32,10 @@ from .pointcloud import PointCloud  # noqa: F401
 from .dense import (DenseOptions, DenseResult, DepthMap, PairCandidate, PairMatch, NoStereoPairsError,  # noqa: F401
                     dense_reconstruct, select_pairs, match_pair, fuse_depth_maps, voxel_downsample)
 from .dsm import dsm_from_cloud, dtm_from_dsm, fill_holes, GroundFilterOptions, GroundFilterResult  # noqa: F401
+from .ortho import (OrthoPlane, OrthoView, OrthoGrid, OrthoResult, orthorectify, orthomosaic,  # noqa: F401
+                    write_orthophoto, visible_from, gsd_from_scale)
+from .rectify import rectify, RectifyResult  # noqa: F401
+from .io.raster import GeoRef, read_geotiff, write_geotiff, write_png_preview  # noqa: F401
 from .mesh import MeshOptions, MeshResult, mesh_from_cloud, mesh_from_dem, EmptyMeshError  # noqa: F401
 from .texture import TextureOptions, TextureResult, uv_atlas, bake_texture, NoTextureViewsError  # noqa: F401
 from .io.ply import read_ply, write_ply, read_mesh_ply, write_mesh_ply  # noqa: F401

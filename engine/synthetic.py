@@ -169,7 +169,7 @@ def relief_surface(seed: int = 7, width: float = 1.0, height: float = 1.4, relie
     extent = (0.0, width, 0.0, height)
     A, B = np.meshgrid(np.linspace(0, width, 401), np.linspace(0, height, 401))
     hs = h(A, B)
-    margin = 0.1 * relief
+    margin = max(0.1 * relief, 1e-4 * max(width, height))  # > 0 also for a flat slab
     return HeightSurface(origin=origin, e1=(1, 0, 0), e2=(0, 0, 1), extent=extent, height=h,
                          texture=noise_texture(seed + 1, extent),
                          h_range=(float(hs.min()) - margin, float(hs.max()) + margin))
