@@ -422,6 +422,10 @@ def write_geotiff(path, array, x_min, y_max, dx, dy, epsg=None, nodata=None, geo
     photometric = "rgb" if (len(shape) == 3 and shape[2] in (3, 4) and dtype in (np.uint8, np.uint16)) else \
         "minisblack"
     kw = dict(shape=shape, dtype=dtype, photometric=photometric, extratags=tags, compression=compression)
+    if compression:
+        # zlib releases the GIL: tiles/strips are compressed in worker threads while the next
+        # tile is computed (tifffile uses one thread unless imagecodecs is installed)
+        kw["maxworkers"] = max(1, min(4, os.cpu_count() or 1))
     if len(shape) == 3 and photometric == "minisblack":
         kw["planarconfig"] = "contig"
     if photometric == "rgb" and shape[2] == 4:
