@@ -366,7 +366,8 @@ def test_embedded_sample_inspect(blender):
 
 def test_rc30_aerial_pair_residuals_and_ellipsoids(blender, rc30):
     """RC-30 aerial pair (../shared/data): after stepwise + bundle, the residual vectors are drawn
-    for every image observation and the ellipsoid of each adjusted point spans ±σ·k per axis."""
+    for every image observation and the ellipsoid of each adjusted point is that of its covariance
+    (vertices on xᵀ(k²C)⁻¹x = 1, bounding box within ±k·σ per axis)."""
     from test_bundle import _rc30_project
     from addon.scene_project import store_project
     from addon.scene_origin import get_origin
@@ -385,9 +386,12 @@ def test_rc30_aerial_pair_residuals_and_ellipsoids(blender, rc30):
     origin = get_origin(bpy.context.scene)
     for n, (pid, d) in enumerate(pts):
         blk = V[n * nv:(n + 1) * nv] - (np.array([d["X"], d["Y"], d["Z"]]) - origin)
+        C = point_covariance(d)  # the bundle's full 3×3 covariance: a rotated ellipsoid
+        q = np.einsum("ij,jk,ik->i", blk, np.linalg.inv(ex ** 2 * C), blk)
+        assert np.allclose(q, 1.0, rtol=1e-3, atol=1e-3), pid  # every vertex on xᵀ(k²C)⁻¹x = 1
         half = 0.5 * (blk.max(axis=0) - blk.min(axis=0))
-        sig = np.sqrt(np.diag(point_covariance(d)))
-        assert np.allclose(half, ex * sig, rtol=0.02, atol=1e-4), pid  # poles/equator of the sphere
+        sig = np.sqrt(np.diag(C))  # the bounding box of the true ellipsoid is ±k·σ per axis
+        assert np.all(half <= ex * sig * (1 + 1e-3) + 1e-4) and np.all(half >= 0.7 * ex * sig), pid
 
 
 def test_ellipsoids_use_a_full_covariance_when_given(blender, block_dir, block_result):
