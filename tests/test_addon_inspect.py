@@ -407,6 +407,7 @@ def test_ellipsoids_use_a_full_covariance_when_given(blender, block_dir, block_r
     for q in list(res["points"]):
         if q != pid:
             res["points"][q].pop("sX", None)  # only this point has a precision
+            res["points"][q].pop("cov", None)
     store_result(bpy.context.scene, res, scene_project(bpy.context))
     ex = 200.0
     assert bpy.ops.pglab.show_ellipsoids(exaggeration=ex) == {'FINISHED'}
