@@ -151,7 +151,13 @@ def test_cancel_on_first_call_writes_nothing(tmp_path, data_dir):
     assert not (work / "database.db").exists()
 
 
-def test_cancel_during_matching(tmp_path, data_dir):
+def test_cancel_during_matching(tmp_path, data_dir, monkeypatch):
+    import tempfile
+
+    # a private temporary root: other processes running SfM at the same time must not count
+    tmp_root = tmp_path / "tmp"
+    tmp_root.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_root))
     images = data_dir / "sceaux_castle" / "images"
     if not images.is_dir():
         pytest.skip("sceaux_castle not present")
@@ -163,12 +169,12 @@ def test_cancel_during_matching(tmp_path, data_dir):
         return not msg.startswith("matching")
 
     out = tmp_path / "out"
-    before = set(os.listdir(os.environ.get("TMPDIR", "/tmp")))
+    before = set(os.listdir(tmp_root))
     with pytest.raises(Cancelled):
         run_sfm(files, SfMOptions(max_image_size=500, num_threads=2, progress=stop_in_matching, output_dir=str(out)))
     assert "features" in stages and stages[-1] == "matching"
     assert not out.exists()
-    after = set(os.listdir(os.environ.get("TMPDIR", "/tmp")))
+    after = set(os.listdir(tmp_root))
     assert not [d for d in after - before if d.startswith("pglab_sfm_")]  # temporary work folder removed
 
 
