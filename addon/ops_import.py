@@ -17,12 +17,27 @@ from bpy.types import Operator, OperatorFileListElement
 from .operators import guarded
 
 __all__ = ["PGLAB_OT_import_images", "PGLAB_OT_import_control_points", "PGLAB_OT_import_observations",
-           "CLASSES", "is_gcp_list", "read_control_file", "metric_gcps"]
+           "CLASSES", "is_gcp_list", "read_control_file", "metric_gcps", "add_observations"]
 
 
 def _store(context, project, **kw):
     from .scene_project import store_project
     return store_project(context.scene, project, **kw)
+
+
+class _FileInput:
+    """Mixin of the single-file import operators (a ``filepath`` property): the file browser on
+    invoke, and the absolute input path (or an error report) in execute."""
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _input_path(self, what: str) -> str:
+        path = bpy.path.abspath(self.filepath)
+        if not path:
+            self.report({'ERROR'}, f"No {what} file given")
+        return path
 
 
 # ============================================================================ images
@@ -136,19 +151,9 @@ def is_gcp_list(path) -> bool:
 
 
 def metric_gcps(gl) -> tuple[dict, str]:
-    """GCPs of an ODM gcp list in a metric frame: projected as given; WGS84 lon/lat → UTM."""
-    import numpy as np
-    from engine.io.exif import utm_forward, utm_zone
-    if gl.crs.get("type") == "wgs84" and gl.gcps:
-        lon0 = float(np.mean([v[0] for v in gl.gcps.values()]))
-        lat0 = float(np.mean([v[1] for v in gl.gcps.values()]))
-        zone, north = utm_zone(lon0), lat0 >= 0
-        out = {}
-        for k, v in gl.gcps.items():
-            e, n = utm_forward(v[1], v[0], zone, north)
-            out[k] = np.array([float(e), float(n), float(v[2])])
-        return out, f"WGS84 UTM {zone}{'N' if north else 'S'}"
-    return {k: np.asarray(v, float) for k, v in gl.gcps.items()}, gl.projection
+    """GCPs of an ODM gcp list in a metric frame (see :func:`engine.io.odm.metric_gcps`)."""
+    from engine.io.odm import metric_gcps as _metric
+    return _metric(gl)
 
 
 def read_control_file(path, sigma_m: float | None = None, frame: dict | None = None):
@@ -185,7 +190,7 @@ def read_control_file(path, sigma_m: float | None = None, frame: dict | None = N
     return ids, xyz, sig, gcp_list
 
 
-class PGLAB_OT_import_control_points(Operator):
+class PGLAB_OT_import_control_points(_FileInput, Operator):
     """Import control points (id,X,Y,Z[,sigma] list or ODM gcp_list.txt) as labelled empties in 'Control'"""
 
     bl_idname = "pglab.import_control_points"
@@ -203,14 +208,9 @@ class PGLAB_OT_import_control_points(Operator):
     with_observations: BoolProperty(name="Image Measurements", default=True,
                                     description="gcp_list.txt: also import the image measurements of the GCPs")
 
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
-
     def execute(self, context):
-        path = bpy.path.abspath(self.filepath)
+        path = self._input_path("control point")
         if not path:
-            self.report({'ERROR'}, "No control point file given")
             return {'CANCELLED'}
 
         def work():
@@ -256,7 +256,7 @@ def merge_gcp_observations(project, gl) -> int:
     """
     from engine.errors import InputError
     from engine.io.odm import ODM_PIXEL_OFFSET
-    from engine.project import ObjectPoint, Observation
+    from engine.project import Observation
     import numpy as np
 
     by_file = {}
@@ -276,12 +276,20 @@ def merge_gcp_observations(project, gl) -> int:
                              f"pixel ({u - ODM_PIXEL_OFFSET:g}, {v - ODM_PIXEL_OFFSET:g}) outside the "
                              f"{cam.width}x{cam.height} image {o.image!r}")
         new.append(Observation(iid, o.gcp, np.array(o.uv, float)))
-    keys = {(o.image, o.point) for o in new}
-    project.observations = [o for o in project.observations if (o.image, o.point) not in keys] + new
-    for o in new:
+    add_observations(project, new)
+    return len(new)
+
+
+def add_observations(project, obs) -> None:
+    """Add observations to ``project``: each replaces a measurement of the same (image, point)
+    pair; points not yet in the project are added as unknown tie points."""
+    from engine.project import ObjectPoint
+    obs = list(obs)
+    keys = {(o.image, o.point) for o in obs}
+    project.observations = [o for o in project.observations if (o.image, o.point) not in keys] + obs
+    for o in obs:
         if o.point not in project.points:
             project.points[o.point] = ObjectPoint(o.point)
-    return len(new)
 
 
 def _read_observations_file(project, path):
@@ -290,7 +298,7 @@ def _read_observations_file(project, path):
     return read_observations(path, project)
 
 
-class PGLAB_OT_import_observations(Operator):
+class PGLAB_OT_import_observations(_FileInput, Operator):
     """Import image measurements: a project folder / observations.csv, or the measurements of a gcp_list.txt"""
 
     bl_idname = "pglab.import_observations"
@@ -301,19 +309,13 @@ class PGLAB_OT_import_observations(Operator):
                              description="observations.csv, a project folder, or an ODM gcp_list.txt")
     replace: BoolProperty(name="Replace", default=False, description="Replace all existing observations")
 
-    def invoke(self, context, event):
-        context.window_manager.fileselect_add(self)
-        return {'RUNNING_MODAL'}
-
     def execute(self, context):
-        path = bpy.path.abspath(self.filepath)
+        path = self._input_path("observation")
         if not path:
-            self.report({'ERROR'}, "No observation file given")
             return {'CANCELLED'}
 
         def work():
             from engine.errors import InputError
-            from engine.project import ObjectPoint
             from .scene_project import project_from_scene
 
             project = project_from_scene(context.scene)
@@ -331,11 +333,7 @@ class PGLAB_OT_import_observations(Operator):
                 return f"Imported {n} GCP image measurements"
             else:
                 obs = _read_observations_file(project, path)
-            keys = {(o.image, o.point) for o in obs}
-            project.observations = [o for o in project.observations if (o.image, o.point) not in keys] + list(obs)
-            for o in obs:
-                if o.point not in project.points:
-                    project.points[o.point] = ObjectPoint(o.point)
+            add_observations(project, obs)
             _store(context, project)
             return f"Imported {len(obs)} image measurements"
 

@@ -407,7 +407,15 @@ def _run(op, context, fn):
 
 
 # =============================================================================== operators
-class PGLAB_OT_show_rays(Operator):
+class _InspectOperator:
+    """Mixin of the drawing operators: ``execute`` runs ``self._do(context)`` (→ message) through
+    :func:`_run` (user errors → report area, CANCELLED)."""
+
+    def execute(self, context):
+        return _run(self, context, lambda: self._do(context))
+
+
+class PGLAB_OT_show_rays(_InspectOperator, Operator):
     """Draw the image rays: from each camera centre through its measured image points towards
     the object points (one mesh object with edges)"""
 
@@ -424,9 +432,6 @@ class PGLAB_OT_show_rays(Operator):
     use_result: BoolProperty(
         name="Use Adjusted Values", description="Take orientations and points from the adjustment result "
         "(runs the bundle when the scene has none)", default=True)
-
-    def execute(self, context):
-        return _run(self, context, lambda: self._do(context))
 
     def _do(self, context):
         import numpy as np
@@ -475,7 +480,7 @@ class PGLAB_OT_show_rays(Operator):
         return f"Drew {len(E)} rays from {len(centres)} cameras"
 
 
-class PGLAB_OT_show_residuals(Operator):
+class PGLAB_OT_show_residuals(_InspectOperator, Operator):
     """Draw scaled residual vectors: image residuals in each camera's image plane (on the camera
     frame drawn by Blender) and object residuals at the control and check points"""
 
@@ -494,9 +499,6 @@ class PGLAB_OT_show_residuals(Operator):
         "(0 = the camera frame Blender draws: display size × f / width)", default=0.0, min=0.0, unit='LENGTH')
     image: BoolProperty(name="Image Residuals", default=True)
     points: BoolProperty(name="Point Residuals", default=True)
-
-    def execute(self, context):
-        return _run(self, context, lambda: self._do(context))
 
     def _do(self, context):
         import numpy as np
@@ -607,7 +609,7 @@ def point_covariance(d: dict):
     return np.diag(s ** 2)
 
 
-class PGLAB_OT_show_ellipsoids(Operator):
+class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
     """Draw the error ellipsoids of the adjusted points (eigen decomposition of each point's
     covariance matrix from the bundle adjustment), exaggerated"""
 
@@ -622,9 +624,6 @@ class PGLAB_OT_show_ellipsoids(Operator):
         name="σ Level", description="Semi-axes in multiples of σ (1 = standard ellipsoid)",
         default=1.0, min=0.01, max=10.0)
     segments: IntProperty(name="Segments", default=12, min=4, max=64)
-
-    def execute(self, context):
-        return _run(self, context, lambda: self._do(context))
 
     def _do(self, context):
         import numpy as np
@@ -699,7 +698,7 @@ def _observation_colours(project, scene, pids):
     return out
 
 
-class PGLAB_OT_show_sparse_cloud(Operator):
+class PGLAB_OT_show_sparse_cloud(_InspectOperator, Operator):
     """Show the adjusted object points as a point mesh with a colour attribute (sampled from the
     photos, or by role when the photos are not found)"""
 
@@ -713,9 +712,6 @@ class PGLAB_OT_show_sparse_cloud(Operator):
     use_result: BoolProperty(
         name="Use Adjusted Values", description="Use the adjusted points of the last adjustment "
         "(runs the bundle when the scene has none)", default=True)
-
-    def execute(self, context):
-        return _run(self, context, lambda: self._do(context))
 
     def _do(self, context):
         import numpy as np

@@ -192,25 +192,17 @@ def _orient_stepwise(project, left, right):
     from engine.absolute_orientation import absolute_orientation, orient_model
     from engine.errors import DegenerateGeometryError, InputError
     from engine.model import form_model
-    from engine.relative_orientation import relative_orientation
+    from engine.relative_orientation import pair_photo_coords, relative_orientation
 
     for iid in (left, right):
         if iid not in project.images:
             raise InputError("stepwise", None, "image", f"unknown image {iid!r} (choose Left and Right photos)")
     if left == right:
         raise InputError("stepwise", None, "right", "left and right photo are the same")
-    obs_l = {o.point: o for o in project.observations_of_image(left)}
-    obs_r = {o.point: o for o in project.observations_of_image(right)}
-    ids = [k for k in obs_l if k in obs_r]
-    if len(ids) < 5:
-        raise DegenerateGeometryError(f"images {left} and {right} share {len(ids)} measured points; "
-                                      "relative orientation needs at least 5")
-    cl, cr = project.camera_of(left), project.camera_of(right)
-    xl = cl.pixel_to_photo_corrected(np.array([obs_l[k].uv for k in ids]))
-    xr = cr.pixel_to_photo_corrected(np.array([obs_r[k].uv for k in ids]))
-    ro = relative_orientation(xl, xr, cl.f, cr.f, method="dependent", ids=ids)
+    ids, xl, xr, fl, fr = pair_photo_coords(project, left, right)
+    ro = relative_orientation(xl, xr, fl, fr, method="dependent", ids=ids)
     cam_l, cam_r = ro.model_cameras()
-    m = form_model(xl, xr, cam_l, cam_r, cl.f, cr.f, ids=ids, names=(left, right), orientation_dof=5)
+    m = form_model(xl, xr, cam_l, cam_r, fl, fr, ids=ids, names=(left, right), orientation_dof=5)
     known = [i for i in m.ids if i in project.points and project.points[i].XYZ is not None
              and project.points[i].role in ("control", "check")]
     if not known:

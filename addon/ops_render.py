@@ -378,6 +378,19 @@ class OrthoRender:
         meta["written"] = written
         return meta
 
+    def run(self) -> dict:
+        """Begin, render synchronously, write the files and end; returns the metadata
+        (on any failure the scene and render settings are restored and the error re-raised)."""
+        self.begin()
+        try:
+            bpy.ops.render.render(write_still=False)
+            meta = self.write()
+        except Exception:
+            self.end(ok=False)
+            raise
+        self.end(ok=True)
+        return meta
+
     def end(self, ok: bool) -> None:
         """Restore the render settings; keep (ok and keep_camera) or remove the camera."""
         if self.saved is not None:
@@ -408,16 +421,7 @@ def render_ortho(context, frame: PlaneFrame, window: dict, gsd: float, filepath:
     Nothing is left in the scene except (with ``keep_camera``) the ortho camera in the
     "PGLab Ortho" collection; render settings and the active camera are restored.
     """
-    job = OrthoRender(context, frame, window, gsd, filepath, formats, samples, transparent, keep_camera)
-    job.begin()
-    try:
-        bpy.ops.render.render(write_still=False)
-        meta = job.write()
-    except Exception:
-        job.end(ok=False)
-        raise
-    job.end(ok=True)
-    return meta
+    return OrthoRender(context, frame, window, gsd, filepath, formats, samples, transparent, keep_camera).run()
 
 
 # =============================================================================== settings
@@ -598,15 +602,7 @@ class PGLAB_OT_render_ortho(Operator):
         ensure_engine()
         from engine.errors import PglabError
         try:
-            job = self._make_job(context, self._opts(context))
-            job.begin()
-            try:
-                bpy.ops.render.render(write_still=False)
-                meta = job.write()
-            except Exception:
-                job.end(ok=False)
-                raise
-            job.end(ok=True)
+            meta = self._make_job(context, self._opts(context)).run()
         except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
             return self._fail(context, err)
         return self._done(context, meta)

@@ -1431,36 +1431,6 @@ class _Normals:
         return dx, dy
 
 
-def _chol3_inv(V):
-    """Inverse Cholesky factors L⁻¹ of many symmetric 3×3 matrices (V = L Lᵀ), vectorised.
-
-    Returns ``(Linv (P, 3, 3), ok (P,))``; ``ok`` is False where V is not (numerically)
-    positive definite relative to its own scale.
-    """
-    v00, v01, v02 = V[:, 0, 0], V[:, 0, 1], V[:, 0, 2]
-    v11, v12, v22 = V[:, 1, 1], V[:, 1, 2], V[:, 2, 2]
-    tiny = 1e-13 * np.maximum(v00 + v11 + v22, 1e-300)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        a = np.sqrt(v00)
-        b = v01 / a
-        d = v02 / a
-        c2 = v11 - b * b
-        c = np.sqrt(c2)
-        e = (v12 - d * b) / c
-        f2 = v22 - d * d - e * e
-        f = np.sqrt(f2)
-        ok = (v00 > tiny) & (c2 > tiny) & (f2 > tiny)
-        out = np.zeros_like(V)
-        out[:, 0, 0] = 1.0 / a
-        out[:, 1, 0] = -b / (a * c)
-        out[:, 1, 1] = 1.0 / c
-        out[:, 2, 0] = (b * e - c * d) / (a * c * f)
-        out[:, 2, 1] = -e / (c * f)
-        out[:, 2, 2] = 1.0 / f
-    out[~ok] = 0.0
-    return out, ok
-
-
 def _chol_solve(L, b):
     import scipy.linalg as sl
 

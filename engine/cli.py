@@ -231,14 +231,31 @@ def _progress_printer(enabled):
     return cb
 
 
+def _add_bundle_arguments(p) -> None:
+    """The bundle adjustment options of ``adjust`` and ``report`` (read by :func:`_bundle_options`)."""
+    p.add_argument("--self-calibrate", default="", metavar="f,cx,cy,k1,...", help="IO parameters to estimate")
+    p.add_argument("--robust", default="none", choices=["none", "huber", "cauchy"])
+    p.add_argument("--snoop", action="store_true", help="Baarda data snooping (w-test) report")
+    p.add_argument("--remove-blunders", action="store_true", help="remove the worst |w| > 3.29 and re-adjust")
+    p.add_argument("--datum", default="auto", choices=["auto", "control", "gnss", "free", "fixed_image"])
+    p.add_argument("--fixed-image", default=None, help="image held fixed for --datum fixed_image")
+    p.add_argument("--sigma-px", type=float, default=1.0, help="σ of image points without their own σ")
+
+
+def _bundle_options(a):
+    """``BundleOptions`` from the arguments of :func:`_add_bundle_arguments` (and ``--progress``)."""
+    from .bundle import BundleOptions
+    return BundleOptions(self_calibrate=_parse_selfcal(a.self_calibrate), robust=a.robust,
+                         snoop=a.snoop or a.remove_blunders, remove_blunders=a.remove_blunders, datum=a.datum,
+                         fixed_image=a.fixed_image, image_sigma_px=a.sigma_px,
+                         progress=_progress_printer(a.progress))
+
+
 def cmd_adjust(a):
-    from .bundle import BundleOptions, bundle_adjust
+    from .bundle import bundle_adjust
     from .report import bundle_report_text
     p = _load_project(a.project)
-    opt = BundleOptions(self_calibrate=_parse_selfcal(a.self_calibrate), robust=a.robust, snoop=a.snoop or a.remove_blunders,
-                        remove_blunders=a.remove_blunders, datum=a.datum, fixed_image=a.fixed_image,
-                        image_sigma_px=a.sigma_px, progress=_progress_printer(a.progress))
-    r = bundle_adjust(p, opt)
+    r = bundle_adjust(p, _bundle_options(a))
     d = r.to_dict()
     print(bundle_report_text(d))
     if a.out:
@@ -262,18 +279,10 @@ def cmd_bal(a):
 
 def _pair_photo_coords(p, left, right, path):
     """Common points of two images: ids and distortion-free photo coordinates (px) of both."""
+    from .relative_orientation import pair_photo_coords
     for iid in (left, right):
         _require_image(p, iid, path)
-    obs_l = {o.point: o for o in p.observations_of_image(left)}
-    obs_r = {o.point: o for o in p.observations_of_image(right)}
-    ids = [k for k in obs_l if k in obs_r]
-    if len(ids) < 5:
-        raise DegenerateGeometryError(f"images {left} and {right} share {len(ids)} measured points; "
-                                      "relative orientation needs at least 5")
-    cl, cr = p.camera_of(left), p.camera_of(right)
-    xl = cl.pixel_to_photo_corrected(np.array([obs_l[k].uv for k in ids]))
-    xr = cr.pixel_to_photo_corrected(np.array([obs_r[k].uv for k in ids]))
-    return ids, xl, xr, cl.f, cr.f
+    return pair_photo_coords(p, left, right)
 
 
 def _print_ro(ro, left, right):
@@ -481,22 +490,6 @@ def cmd_measure(a):
     return r.to_dict()
 
 
-def _metric_gcps(gl):
-    """GCPs of an ODM gcp list in a metric frame: UTM as given; WGS84 lon/lat → UTM."""
-    from .io.exif import utm_forward, utm_zone
-    kind = gl.crs.get("type")
-    if kind == "wgs84":
-        lon0 = float(np.mean([v[0] for v in gl.gcps.values()]))
-        lat0 = float(np.mean([v[1] for v in gl.gcps.values()]))
-        zone, north = utm_zone(lon0), lat0 >= 0
-        out = {}
-        for k, v in gl.gcps.items():
-            e, n = utm_forward(v[1], v[0], zone, north)
-            out[k] = np.array([float(e), float(n), float(v[2])])
-        return out, f"WGS84 UTM {zone}{'N' if north else 'S'}"
-    return {k: np.asarray(v, float) for k, v in gl.gcps.items()}, gl.projection
-
-
 def cmd_sfm(a):
     from .sfm import SfMOptions, run_sfm, georeference
     from .io.project_csv import write_project
@@ -515,9 +508,9 @@ def cmd_sfm(a):
     if r.unregistered:
         print(f"  not oriented: {', '.join(r.unregistered)}")
     if a.gcp:
-        from .io.odm import read_gcp_list
+        from .io.odm import metric_gcps, read_gcp_list
         gl = read_gcp_list(a.gcp)
-        gcps, crs = _metric_gcps(gl)
+        gcps, crs = metric_gcps(gl)
         obs = [(o.image, o.gcp, float(o.uv[0]), float(o.uv[1])) for o in gl.observations if o.image in r.project.images]
         check = tuple(a.check.split(",")) if a.check else ()
         g = georeference(r.project, gcps, obs, check_ids=check, sigma=a.gcp_sigma,
@@ -627,13 +620,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--type", default="similarity", choices=["similarity", "affine9", "affine12"])
     p = add("adjust", cmd_adjust, "bundle block adjustment of a project folder")
     p.add_argument("project")
-    p.add_argument("--self-calibrate", default="", metavar="f,cx,cy,k1,...", help="IO parameters to estimate")
-    p.add_argument("--robust", default="none", choices=["none", "huber", "cauchy"])
-    p.add_argument("--snoop", action="store_true", help="Baarda data snooping (w-test) report")
-    p.add_argument("--remove-blunders", action="store_true", help="remove the worst |w| > 3.29 and re-adjust")
-    p.add_argument("--datum", default="auto", choices=["auto", "control", "gnss", "free", "fixed_image"])
-    p.add_argument("--fixed-image", default=None, help="image held fixed for --datum fixed_image")
-    p.add_argument("--sigma-px", type=float, default=1.0, help="σ of image points without their own σ")
+    _add_bundle_arguments(p)
     p.add_argument("--out", help="write the adjusted project folder here")
     p.add_argument("--colmap", help="write the adjusted model as COLMAP text (cameras/images/points3D.txt) here")
     p.add_argument("--progress", action="store_true", help="print progress lines on stderr")

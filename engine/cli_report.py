@@ -52,7 +52,7 @@ def _load_truth(path):
 
 
 def cmd_report(a):
-    from .cli import _load_project, _parse_selfcal, _progress_printer
+    from .cli import _bundle_options, _load_project
     from .report_html import FMT_SIGMA0, rmse_3d, write_html_report, write_pdf_report
 
     p = _load_project(a.project)
@@ -60,13 +60,9 @@ def cmd_report(a):
         d = load_result_json(a.result)
         print(f"reporting the result {a.result}")
     else:
-        from .bundle import BundleOptions, bundle_adjust
+        from .bundle import bundle_adjust
 
-        opt = BundleOptions(self_calibrate=_parse_selfcal(a.self_calibrate), robust=a.robust,
-                            snoop=a.snoop or a.remove_blunders, remove_blunders=a.remove_blunders, datum=a.datum,
-                            fixed_image=a.fixed_image, image_sigma_px=a.sigma_px,
-                            progress=_progress_printer(a.progress))
-        d = bundle_adjust(p, opt).to_dict()
+        d = bundle_adjust(p, _bundle_options(a)).to_dict()
     truth = _load_truth(a.truth)
     kw = dict(title=a.title, truth=truth, angle_std_unit=a.angle_unit, plots=not a.no_plots)
     html_path = write_html_report(a.out, p, d, **kw)
@@ -89,6 +85,7 @@ def cmd_report(a):
 
 def add_commands(add):
     """Register ``report`` (see :mod:`engine.cli`)."""
+    from .cli import _add_bundle_arguments
     p = add("report", cmd_report, "adjustment report (self-contained HTML, optional PDF) of a project")
     p.add_argument("project")
     p.add_argument("--out", required=True, metavar="REPORT.html", help="HTML file to write")
@@ -99,12 +96,6 @@ def add_commands(add):
     p.add_argument("--title", help="report title")
     p.add_argument("--angle-unit", default="arcsec", choices=["arcsec", "mgon"], help="unit of the σ of ω φ κ")
     p.add_argument("--no-plots", action="store_true", help="tables only (faster)")
-    p.add_argument("--self-calibrate", default="", metavar="f,cx,cy,k1,...", help="IO parameters to estimate")
-    p.add_argument("--robust", default="none", choices=["none", "huber", "cauchy"])
-    p.add_argument("--snoop", action="store_true", help="Baarda data snooping (w-test)")
-    p.add_argument("--remove-blunders", action="store_true", help="remove the worst |w| > 3.29 and re-adjust")
-    p.add_argument("--datum", default="auto", choices=["auto", "control", "gnss", "free", "fixed_image"])
-    p.add_argument("--fixed-image", default=None, help="image held fixed for --datum fixed_image")
-    p.add_argument("--sigma-px", type=float, default=1.0, help="σ of image points without their own σ")
+    _add_bundle_arguments(p)
     p.add_argument("--progress", action="store_true", help="print progress lines on stderr")
     return p

@@ -281,18 +281,27 @@ class _Surface:
         return None if self.relief is None else _dem_extent(self.relief)
 
 
+def _axis_cells(q, n: int):
+    """Bilinear cell along one grid axis of ``n`` samples at fractional index ``q``.
+
+    Returns ``inside`` (q within [0, n − 1]), the lower and upper sample indices ``i0, i1``
+    (clipped into the grid) and the fraction ``t`` in [0, 1] between them; all shaped as ``q``.
+    """
+    inside = (q >= 0) & (q <= n - 1)
+    i0 = np.clip(np.floor(q).astype(np.int64), 0, max(n - 2, 0))
+    t = np.clip(q - i0, 0.0, 1.0)
+    i1 = np.minimum(i0 + 1, n - 1)
+    return inside, i0, i1, t
+
+
 def _bilinear(z: np.ndarray, dem: DEM, X, Y) -> np.ndarray:
     """Bilinear height (same result as :meth:`DEM.sample`) without converting the whole grid."""
     c = (np.asarray(X, float) - dem.x_min) / dem.dx - 0.5
     r = (dem.y_max - np.asarray(Y, float)) / dem.dy - 0.5
     H, W = z.shape
-    inside = (c >= 0) & (c <= W - 1) & (r >= 0) & (r <= H - 1)
-    c0 = np.clip(np.floor(c).astype(np.int64), 0, max(W - 2, 0))
-    r0 = np.clip(np.floor(r).astype(np.int64), 0, max(H - 2, 0))
-    tc = np.clip(c - c0, 0.0, 1.0)
-    tr = np.clip(r - r0, 0.0, 1.0)
-    c1 = np.minimum(c0 + 1, W - 1)
-    r1 = np.minimum(r0 + 1, H - 1)
+    cin, c0, c1, tc = _axis_cells(c, W)
+    rin, r0, r1, tr = _axis_cells(r, H)
+    inside = cin & rin
     z00, z01, z10, z11 = z[r0, c0], z[r0, c1], z[r1, c0], z[r1, c1]
     val = (1 - tr) * ((1 - tc) * z00 + tc * z01) + tr * ((1 - tc) * z10 + tc * z11)
     return np.where(inside, val, np.nan)
@@ -307,14 +316,8 @@ def _bilinear_grid(z: np.ndarray, dem: DEM, a, b) -> np.ndarray:
     H, W = z.shape
     c = (np.asarray(a, float) - dem.x_min) / dem.dx - 0.5
     r = (dem.y_max - np.asarray(b, float)) / dem.dy - 0.5
-    cin = (c >= 0) & (c <= W - 1)
-    rin = (r >= 0) & (r <= H - 1)
-    c0 = np.clip(np.floor(c).astype(np.int64), 0, max(W - 2, 0))
-    r0 = np.clip(np.floor(r).astype(np.int64), 0, max(H - 2, 0))
-    tc = np.clip(c - c0, 0.0, 1.0)
-    tr = np.clip(r - r0, 0.0, 1.0)
-    c1 = np.minimum(c0 + 1, W - 1)
-    r1 = np.minimum(r0 + 1, H - 1)
+    cin, c0, c1, tc = _axis_cells(c, W)
+    rin, r0, r1, tr = _axis_cells(r, H)
     lo, hi = int(r0.min()), int(r1.max()) + 1
     sub = np.asarray(z[lo:hi], dtype=float)
     Zc = sub[:, c0] * (1.0 - tc) + sub[:, c1] * tc           # (rows, w)

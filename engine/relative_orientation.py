@@ -91,7 +91,7 @@ from .errors import (ConvergenceError, CriticalSurfaceError, DegenerateGeometryE
                      TooFewPointsError)
 from .rotation import matrix_from_opk, opk_derivatives, opk_from_matrix, rot_x
 
-__all__ = ["RelativeOrientationResult", "relative_orientation", "gruber_six_point",
+__all__ = ["RelativeOrientationResult", "relative_orientation", "pair_photo_coords", "gruber_six_point",
            "hallert_relative_orientation", "jerie_relative_orientation", "parameters_from_cameras",
            "cameras_from_parameters", "y_parallax", "danger_cylinder", "PARAMETER_NAMES",
            "CRITICAL_CONDITION", "NEAR_CRITICAL_CONDITION",
@@ -650,6 +650,43 @@ def _adjust(method, p, bx, xl, xr, fl, fr, Q, adjustment, max_iter, tol):
             break
         prev_step = step
     return p, v, it, converged, step
+
+
+def pair_photo_coords(project, left: str, right: str):
+    """The points measured in both images ``left`` and ``right`` of a project and their
+    distortion-free photo coordinates: the input of :func:`relative_orientation`.
+
+    Parameters
+    ----------
+    project : engine.project.Project
+        Both image ids must exist in it (the callers check and word that error themselves).
+    left, right : str
+        Image ids.
+
+    Returns
+    -------
+    ids : list of str
+        Common point ids, in the order of ``left``'s observations.
+    xy_left, xy_right : (N, 2) float ndarray
+        Photo coordinates (px, distortion removed) in the two images.
+    f_left, f_right : float
+        Principal distances (px) of the two cameras.
+
+    Raises
+    ------
+    DegenerateGeometryError
+        Fewer than 5 common points.
+    """
+    obs_l = {o.point: o for o in project.observations_of_image(left)}
+    obs_r = {o.point: o for o in project.observations_of_image(right)}
+    ids = [k for k in obs_l if k in obs_r]
+    if len(ids) < 5:
+        raise DegenerateGeometryError(f"images {left} and {right} share {len(ids)} measured points; "
+                                      "relative orientation needs at least 5")
+    cl, cr = project.camera_of(left), project.camera_of(right)
+    xl = cl.pixel_to_photo_corrected(np.array([obs_l[k].uv for k in ids]))
+    xr = cr.pixel_to_photo_corrected(np.array([obs_r[k].uv for k in ids]))
+    return ids, xl, xr, cl.f, cr.f
 
 
 def relative_orientation(xy_left, xy_right, f_left: float, f_right: float | None = None,

@@ -35,14 +35,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .atomic import write_files_atomically
-from .exif import utm_forward, utm_inverse, geodetic_to_ecef, ecef_to_enu
+from .exif import utm_forward, utm_inverse, utm_zone, geodetic_to_ecef, ecef_to_enu
 from .project_csv import read_point_list, _load_text
 from ..errors import InputError
 from ..project import ObjectPoint, Observation, Project
 
 __all__ = ["GcpList", "GcpObservation", "GeoEntry", "GeoTxt", "parse_projection", "convert_to_frame",
            "read_gcp_list", "write_gcp_list", "read_geo_txt", "read_point_csv",
-           "gcps_to_project", "ODM_PIXEL_OFFSET"]
+           "gcps_to_project", "metric_gcps", "ODM_PIXEL_OFFSET"]
 
 #: Added to ODM/OpenSfM pixel coordinates to get the engine's (pixel centre (0,0) → (0.5,0.5)).
 ODM_PIXEL_OFFSET = 0.5
@@ -302,6 +302,29 @@ def write_gcp_list(path, projection: str, gcps, observations) -> str:
 
 
 # ================================================================================== geo.txt
+def metric_gcps(gl: GcpList) -> tuple[dict[str, np.ndarray], str]:
+    """GCPs of a :class:`GcpList` in a metric frame: projected coordinates as given; WGS84
+    lon/lat → UTM in the zone (and hemisphere) of their mean longitude (latitude).
+
+    Returns
+    -------
+    gcps : dict
+        name → ``(3,)`` float64 ``(E, N, h)`` / projected ``(x, y, z)``.
+    crs : str
+        ``"WGS84 UTM <zone><N|S>"`` after the conversion, else the file's projection line.
+    """
+    if gl.crs.get("type") == "wgs84" and gl.gcps:
+        lon0 = float(np.mean([v[0] for v in gl.gcps.values()]))
+        lat0 = float(np.mean([v[1] for v in gl.gcps.values()]))
+        zone, north = utm_zone(lon0), lat0 >= 0
+        out = {}
+        for k, v in gl.gcps.items():
+            e, n = utm_forward(v[1], v[0], zone, north)
+            out[k] = np.array([float(e), float(n), float(v[2])])
+        return out, f"WGS84 UTM {zone}{'N' if north else 'S'}"
+    return {k: np.asarray(v, float) for k, v in gl.gcps.items()}, gl.projection
+
+
 def read_geo_txt(path) -> GeoTxt:
     """Read an ODM ``geo.txt`` (image positions, optional attitude and accuracies).
 
