@@ -29,3 +29,18 @@ def rc30(data_dir):
     if not d.is_dir():
         pytest.skip("aerial_rc30_pair_chula not present")
     return d
+
+
+@pytest.fixture
+def blender():
+    """Factory-fresh empty Blender file with the add-on enabled (pip ``bpy``); disabled afterwards."""
+    bpy = pytest.importorskip("bpy")
+    import addon_utils
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.context.preferences.use_preferences_save = False  # never write userpref.blend
+    mod = addon_utils.enable("addon", default_set=True)
+    assert mod is not None, "addon_utils.enable could not import the 'addon' package"
+    yield mod
+    if addon_utils.check("addon")[1]:
+        addon_utils.disable("addon", default_set=True)

@@ -56,16 +56,7 @@ def _reader():
 
 
 # --------------------------------------------------------------------------- fixtures
-@pytest.fixture
-def blender():
-    """Factory-fresh empty file with the add-on enabled; disabled again afterwards."""
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.context.preferences.use_preferences_save = False  # never write userpref.blend
-    mod = addon_utils.enable(ADDON, default_set=True)
-    assert mod is not None, "addon_utils.enable could not import the 'addon' package"
-    yield mod
-    if addon_utils.check(ADDON)[1]:
-        addon_utils.disable(ADDON, default_set=True)
+# the `blender` fixture (fresh file, add-on enabled) is in tests/conftest.py
 
 
 # ----------------------------------------------------------------- synthetic project

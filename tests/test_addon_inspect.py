@@ -29,15 +29,7 @@ from engine.synthetic import look_at  # noqa: E402
 ADDON = "addon"
 
 
-@pytest.fixture
-def blender():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    bpy.context.preferences.use_preferences_save = False
-    mod = addon_utils.enable(ADDON, default_set=True)
-    assert mod is not None
-    yield mod
-    if addon_utils.check(ADDON)[1]:
-        addon_utils.disable(ADDON, default_set=True)
+# the `blender` fixture (fresh file, add-on enabled) is in tests/conftest.py
 
 
 # ------------------------------------------------------------------ synthetic block
