@@ -18,7 +18,6 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 bpy = pytest.importorskip("bpy")
-import addon_utils  # noqa: E402
 
 from engine.camera import Camera  # noqa: E402
 from engine.collinearity import project_pixels  # noqa: E402
