@@ -17,7 +17,7 @@ $(VENV)/.installed: requirements.txt pyproject.toml
 	touch $@
 
 sample: venv
-	$(PY) blend_samples/run_sample.py --out $(OUT)
+	$(PY) blend_samples/pipeline.py --out $(OUT)
 
 test: venv
 	$(PY) -m pytest -q

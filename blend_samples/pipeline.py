@@ -1,0 +1,1026 @@
+"""The main job: photos + control → oriented cameras, textured mesh, orthophoto, report, .blend.
+
+``python blend_samples/pipeline.py [--data DIR] [--out out/sample]`` (``make sample``).
+``DIR`` (default: the embedded sample ``blend_samples/relief_sample``, docs/sample.md) holds the
+photos (``DIR/images/`` or ``DIR`` itself) and optionally
+
+* control: ``gcp_list.txt`` (ODM: coordinates + image measurements) and/or ``points.csv``
+  (engine format: coordinates, σ, role control/check) + ``observations_approx.csv`` /
+  ``observations.csv`` (image measurements, engine pixels);
+* ``truth.json`` (the generator's truth: camera poses, IO, targets) → accuracy against it;
+* ``dataset.json`` (pipeline hints: ``ortho_plane_points``, ``render_planes``,
+  ``object_size_m``, ``ortho_gsd_m``, ``target_diameter_m``).
+
+Without control (e.g. the Sceaux castle photos in ``/work/shared/data/sceaux_castle``) the
+result stays in the free SfM frame (arbitrary scale) and the summary says so.
+
+Stages (each timed, logged, and recorded in ``OUT/pipeline.json``; a stage whose engine module
+does not exist is reported as ``skipped (module missing)``):
+
+1. ``sfm`` — SIFT + matching + incremental mapping (pycolmap) + our bundle (engine.sfm.run_sfm);
+2. ``targets`` — approximate georeference (similarity to the control from the approximate
+   measurements, engine.sfm.georeference without bundle), prediction of every target in the
+   photos where it was measured (engine.measure.predict_point) and refinement by the circular
+   target-centre operator (engine.matching.circular_target_center, seed 1383-1386: centroid,
+   then ellipse fit to the edge points), radius range from the predicted depth;
+3. ``georeference`` — similarity to the control with the refined measurements, then the bundle
+   with the control as weighted observations and self-calibration of f, cx, cy, k1, k2, p1, p2
+   (engine.bundle.bundle_adjust, datum "control", seed 930-963); check points intersected;
+4. ``dense`` (engine.dense.dense_reconstruct) → ``mesh`` (engine.mesh.mesh_from_cloud, Poisson)
+   → ``uv`` (engine.texture.uv_atlas) → ``texture`` (engine.texture.bake_texture);
+5. ``ortho`` — orthophoto on the relief plane (engine.ortho.orthomosaic on an OrthoPlane with
+   the relief of the dense cloud in the plane frame, true ortho), GeoTIFF + world file + PNG;
+6. ``export`` — OBJ / GLB (texture) / PLY (engine.io.mesh_export), dense cloud PLY;
+7. ``report`` — HTML report (engine.report_html) with the pipeline and accuracy sections;
+8. ``blend`` — ``OUT/sample.blend`` with the oriented cameras and targets (add-on
+   ``pglab.import_project``), the textured mesh and orthographic renders (``pglab.render_ortho``)
+   through ``addon.api``;
+9. ``accuracy`` — against the truth: camera position RMSE (after a similarity to the truth when
+   the datum is free), check-point RMSE against 1/5000 of the object size, mesh-to-truth
+   distance percentiles (50/90/95 %) against the exact generator surface.
+
+Exit code 1 when an accuracy bound fails or a stage fails.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import json
+import os
+import sys
+import time
+import traceback
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+from engine.errors import InputError  # noqa: E402
+
+DEFAULT_DATA = os.path.join(HERE, "relief_sample")
+IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
+SELF_CALIBRATE = ("f", "cx", "cy", "k1", "k2", "p1", "p2")
+
+#: accuracy bounds (checked at the end; a failing bound gives exit code 1)
+BOUNDS = {
+    # check-point RMSE (3D) ≤ object size / 5000 (issue 8)
+    "check_rmse_3d_m": lambda size: size / 5000.0,
+    # camera projection centres vs the truth (3D RMSE)
+    "camera_position_rmse_m": lambda size: size / 1000.0,
+    # 90 % of the reconstructed mesh surface within this distance of the true surface
+    "mesh_distance_p90_m": lambda size: size / 500.0,
+}
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+class Stages:
+    """Runs named stages, times them and records ``ok`` / ``skipped (...)`` / ``failed: ...``."""
+
+    def __init__(self):
+        self.table = {}
+        self.failed = []
+
+    def run(self, name, fn, *args, **kw):
+        t0 = time.perf_counter()
+        log(f"stage {name}: start")
+        try:
+            out = fn(*args, **kw)
+            status = "ok"
+        except _Skip as e:
+            out, status = None, f"skipped ({e})"
+        except Exception as e:  # noqa: BLE001 - a failed stage is reported, later stages go on
+            out, status = None, f"failed: {type(e).__name__}: {e}"
+            self.failed.append(name)
+            traceback.print_exc()
+        dt = time.perf_counter() - t0
+        self.table[name] = {"status": status, "seconds": round(dt, 2)}
+        log(f"stage {name}: {status} ({dt:.1f} s)")
+        return out
+
+    def skip(self, name, why):
+        self.table[name] = {"status": f"skipped ({why})", "seconds": 0.0}
+        log(f"stage {name}: skipped ({why})")
+
+
+class _Skip(Exception):
+    pass
+
+
+def _need(module: str):
+    """Import an engine module or skip the stage ("module missing")."""
+    import importlib
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        if e.name and (e.name == module or module.startswith(e.name + ".") or e.name.startswith(module)):
+            raise _Skip(f"module missing: {module}") from None
+        raise
+
+
+def _progress(prefix):
+    last = [-1.0, 0.0]
+
+    def cb(frac, msg):
+        now = time.time()
+        if frac >= 1.0 or now - last[1] > 5.0:
+            log(f"  {prefix} {100 * frac:5.1f} % {msg}")
+            last[0], last[1] = frac, now
+        return True
+    return cb
+
+
+# ============================================================================ dataset
+class Dataset:
+    """Photos, control, measurements, truth and hints of a data folder."""
+
+    def __init__(self, folder: str):
+        self.folder = os.path.abspath(folder)
+        if not os.path.isdir(self.folder):
+            raise InputError(folder, None, "folder", "dataset folder does not exist")
+        imgdir = os.path.join(self.folder, "images")
+        self.image_dir = imgdir if os.path.isdir(imgdir) else self.folder
+        self.photos = sorted(f for f in os.listdir(self.image_dir) if f.lower().endswith(IMAGE_EXT))
+        if len(self.photos) < 2:
+            raise InputError(self.image_dir, None, "images", f"need at least 2 photos, found {len(self.photos)}")
+        self.hints = {}
+        p = os.path.join(self.folder, "dataset.json")
+        if os.path.exists(p):
+            with open(p, encoding="utf-8") as fh:
+                self.hints = json.load(fh)
+        self.truth = None
+        p = os.path.join(self.folder, "truth.json")
+        if os.path.exists(p):
+            with open(p, encoding="utf-8") as fh:
+                self.truth = json.load(fh)
+        self.points = {}     # id -> dict(XYZ, sigma (3,) or None, role)
+        self.measurements = []  # (image file, point id, (u, v))
+        self.projection = None
+        self._read_control()
+
+    def _read_control(self):
+        from engine.io.odm import read_gcp_list
+        pc = os.path.join(self.folder, "points.csv")
+        if os.path.exists(pc):
+            with open(pc, encoding="utf-8-sig", newline="") as fh:
+                rows = list(csv.reader(fh))
+            head = [h.strip() for h in rows[0]]
+            for col in ("point", "X", "Y", "Z"):
+                if col not in head:
+                    raise InputError(pc, 1, col, "missing column")
+            for n, r in enumerate(rows[1:], 2):
+                if not r or not "".join(r).strip() or r[0].lstrip().startswith("#"):
+                    continue
+                d = dict(zip(head, (c.strip() for c in r)))
+                try:
+                    XYZ = np.array([float(d["X"]), float(d["Y"]), float(d["Z"])])
+                except ValueError:
+                    raise InputError(pc, n, "X", "coordinates must be numbers") from None
+                sig = None
+                if d.get("sX"):
+                    sig = np.array([float(d["sX"]), float(d.get("sY") or d["sX"]), float(d.get("sZ") or d["sX"])])
+                role = d.get("role") or "control"
+                if role not in ("control", "check"):
+                    continue
+                self.points[d["point"]] = {"XYZ": XYZ, "sigma": sig, "role": role}
+        gl = os.path.join(self.folder, "gcp_list.txt")
+        if os.path.exists(gl):
+            g = read_gcp_list(gl)
+            self.projection = " ".join(open(gl, encoding="utf-8").readline().split())
+            for k, X in g.gcps.items():
+                if k not in self.points:
+                    self.points[k] = {"XYZ": np.asarray(X, float), "sigma": None, "role": "control"}
+            self.measurements = [(o.image, o.gcp, np.asarray(o.uv, float)) for o in g.observations]
+        if not self.measurements:
+            for name in ("observations_approx.csv", "observations.csv"):
+                p = os.path.join(self.folder, name)
+                if os.path.exists(p):
+                    with open(p, encoding="utf-8-sig", newline="") as fh:
+                        rd = csv.DictReader(fh)
+                        for n, r in enumerate(rd, 2):
+                            try:
+                                uv = np.array([float(r["x"]), float(r["y"])])
+                            except (KeyError, ValueError):
+                                raise InputError(p, n, "x", "pixel coordinates must be numbers") from None
+                            img = r["image"]
+                            if not img.lower().endswith(IMAGE_EXT):
+                                img = next((f for f in self.photos if os.path.splitext(f)[0] == img), img)
+                            self.measurements.append((img, r["point"], uv))
+                    break
+
+    @property
+    def has_control(self) -> bool:
+        return sum(p["role"] == "control" for p in self.points.values()) >= 3 and bool(self.measurements)
+
+    def object_size(self) -> float | None:
+        if "object_size_m" in self.hints:
+            return float(self.hints["object_size_m"])
+        if self.truth and "object_size_m" in self.truth:
+            return float(self.truth["object_size_m"])
+        return None
+
+    def truth_image(self, image_id):
+        """Truth entry of an image id (= photo file name), or None."""
+        if not self.truth:
+            return None
+        ims = self.truth.get("images", {})
+        base = os.path.splitext(os.path.basename(image_id))[0]
+        return ims.get(image_id) or ims.get(base)
+
+
+def prepare_photos(ds: Dataset, out: str, photos=None, downscale: float = 1.0):
+    """Subset and/or downscale the photos into ``OUT/work/images`` (reduced runs, tests).
+
+    Measurements and the truth camera are scaled with the photos (corner-origin pixels scale
+    exactly: ``u' = s·u``).
+    """
+    if not photos and downscale == 1.0:
+        return
+    import cv2
+    sel = [p for p in ds.photos if not photos or p in photos or os.path.splitext(p)[0] in photos]
+    if len(sel) < 2:
+        raise InputError("--photos", None, "photos", f"need at least 2 of the dataset's photos, got {sel}")
+    wd = os.path.join(out, "work", "images")
+    os.makedirs(wd, exist_ok=True)
+    for f in sel:
+        img = cv2.imread(os.path.join(ds.image_dir, f), cv2.IMREAD_COLOR)
+        if downscale != 1.0:
+            h, w = img.shape[:2]
+            img = cv2.resize(img, (int(round(w * downscale)), int(round(h * downscale))), interpolation=cv2.INTER_AREA)
+        cv2.imwrite(os.path.join(wd, f), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    ds.image_dir, ds.photos = wd, sel
+    ds.measurements = [(i, p, uv * downscale) for i, p, uv in ds.measurements if i in sel]
+    if ds.truth and downscale != 1.0:
+        c = ds.truth["camera"]
+        for k in ("f", "cx", "cy", "b1", "b2"):
+            c[k] = c[k] * downscale
+        c["width"], c["height"] = int(round(c["width"] * downscale)), int(round(c["height"] * downscale))
+
+
+class Photos:
+    """Cached loader of the photos (RGB uint8 / grey float32) by image id (= file name)."""
+
+    def __init__(self, folder):
+        self.folder = folder
+        self._rgb = {}
+
+    def rgb(self, iid):
+        if iid not in self._rgb:
+            from PIL import Image
+            with Image.open(os.path.join(self.folder, iid)) as im:
+                self._rgb[iid] = np.asarray(im.convert("RGB"))
+        return self._rgb[iid]
+
+    def grey(self, iid):
+        a = self.rgb(iid).astype(np.float32)
+        return 0.299 * a[..., 0] + 0.587 * a[..., 1] + 0.114 * a[..., 2]
+
+    def drop(self):
+        self._rgb.clear()
+
+
+# ============================================================================ geometry helpers
+def _closest_on_triangles(P, A, B, C):
+    """Closest points on triangles ``(A, B, C)`` (each ``(N, 3)``) to points ``P (N, 3)``.
+
+    Region tests of the barycentric parametrisation (vertex, edge, face regions), vectorised.
+    """
+    ab, ac, ap = B - A, C - A, P - A
+    d1 = np.einsum("ij,ij->i", ab, ap)
+    d2 = np.einsum("ij,ij->i", ac, ap)
+    bp = P - B
+    d3 = np.einsum("ij,ij->i", ab, bp)
+    d4 = np.einsum("ij,ij->i", ac, bp)
+    cp = P - C
+    d5 = np.einsum("ij,ij->i", ab, cp)
+    d6 = np.einsum("ij,ij->i", ac, cp)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    out = np.empty_like(P)
+    done = np.zeros(len(P), bool)
+
+    def put(mask, val):
+        m = mask & ~done
+        out[m] = val[m] if np.ndim(val) == 2 else val
+        done[m] = True
+
+    put((d1 <= 0) & (d2 <= 0), A)
+    put((d3 >= 0) & (d4 <= d3), B)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = d1 / (d1 - d3)
+        put((vc <= 0) & (d1 >= 0) & (d3 <= 0), A + v[:, None] * ab)
+        put((d6 >= 0) & (d5 <= d6), C)
+        w = d2 / (d2 - d6)
+        put((vb <= 0) & (d2 >= 0) & (d6 <= 0), A + w[:, None] * ac)
+        w2 = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        put((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), B + w2[:, None] * (C - B))
+        denom = 1.0 / (va + vb + vc)
+        v3 = vb * denom
+        w3 = vc * denom
+        put(np.ones(len(P), bool), A + v3[:, None] * ab + w3[:, None] * ac)
+    return out
+
+
+def point_mesh_distance(points, V, F, k_vertices: int = 8, k_faces: int = 16) -> np.ndarray:
+    """Unsigned distance ``(N,)`` of ``points (N, 3)`` to the triangle mesh ``(V, F)``.
+
+    Candidate triangles: those incident to the ``k_vertices`` nearest mesh vertices and the
+    ``k_faces`` triangles with the nearest centroids (scipy KD-trees); the exact point-triangle
+    distance is taken over the candidates.  Exact whenever the closest triangle is among them,
+    which holds for meshes whose triangles are not much larger than their neighbours.
+    """
+    from scipy.spatial import cKDTree
+    P = np.asarray(points, float).reshape(-1, 3)
+    V = np.asarray(V, float)
+    F = np.asarray(F, np.int64)
+    c0 = V.mean(axis=0)          # work relative to the centre: survey coordinates are large
+    P, V = P - c0, V - c0
+    # vertex → incident faces (CSR)
+    order = np.argsort(F.ravel(), kind="stable")
+    counts = np.bincount(F.ravel(), minlength=len(V))
+    start = np.concatenate([[0], np.cumsum(counts)])
+    face_of = order // 3
+    kv = min(k_vertices, len(V))
+    _, vi = cKDTree(V).query(P, k=kv)
+    vi = vi.reshape(len(P), -1)
+    cen = V[F].mean(axis=1)
+    kf = min(k_faces, len(F))
+    _, fi = cKDTree(cen).query(P, k=kf)
+    fi = fi.reshape(len(P), -1)
+    best = np.full(len(P), np.inf)
+    # faces of the nearest vertices, padded per point to the largest valence
+    maxval = int(counts.max()) if len(counts) else 0
+    cand = [fi]
+    for j in range(kv):
+        v = vi[:, j]
+        for t in range(maxval):
+            idx = np.minimum(start[v] + t, len(face_of) - 1)
+            valid = t < counts[v]
+            cand.append(np.where(valid, face_of[idx], fi[:, 0])[:, None])
+    cand = np.concatenate(cand, axis=1)
+    for j in range(cand.shape[1]):
+        f = F[cand[:, j]]
+        q = _closest_on_triangles(P, V[f[:, 0]], V[f[:, 1]], V[f[:, 2]])
+        best = np.minimum(best, np.linalg.norm(P - q, axis=1))
+    return best
+
+
+# ============================================================================ stages
+def stage_sfm(ds: Dataset, a):
+    from engine.sfm import SfMOptions, run_sfm
+    opt = SfMOptions(max_image_size=a.sfm_size, max_num_features=a.sfm_features, num_threads=a.threads,
+                     self_calibrate=("f", "k1"), seed=0, progress=_progress("sfm"))
+    res = run_sfm([os.path.join(ds.image_dir, f) for f in ds.photos], opt)
+    st = res.stats
+    log(f"  sfm: {st['n_registered']}/{st['n_images']} images, {st['n_points']} points, mean reprojection "
+        f"error {st.get('mean_reprojection_error_px', float('nan')):.3f} px")
+    if st["n_registered"] < 2:
+        raise RuntimeError("SfM oriented fewer than 2 images")
+    return res
+
+
+def _control_dict(ds):
+    return {k: p["XYZ"] for k, p in ds.points.items()}
+
+
+def _check_ids(ds):
+    return [k for k, p in ds.points.items() if p["role"] == "check"]
+
+
+def _sigma_dict(ds, default=0.001):
+    return {k: (p["sigma"] if p["sigma"] is not None else default) for k, p in ds.points.items()
+            if p["role"] == "control"}
+
+
+def stage_targets(ds: Dataset, sfm_project, photos: Photos, a):
+    """Approximate georeference → prediction → circle fit; returns the refined measurements."""
+    from engine.sfm import georeference
+    from engine.measure import predict_point
+    from engine.matching import circular_target_center, TargetNotFoundError
+    p = copy.deepcopy(sfm_project)
+    ids = set(p.images)
+    obs = [(i, k, uv[0], uv[1]) for i, k, uv in ds.measurements if i in ids and k in ds.points]
+    geo = georeference(p, _control_dict(ds), obs, _check_ids(ds), sigma=_sigma_dict(ds), run_bundle=False)
+    sim = geo.similarity
+    log(f"  approximate georeference: scale {float(sim.m or float('nan')):.6g}; "
+        f"check RMSE after the similarity [mm] "
+        f"{[round(1000 * v, 2) for v in (geo.similarity_check['rmse'] or [])]}")
+    diam = float(ds.hints.get("target_diameter_m", (ds.truth or {}).get("target_disc_diameter_m", 0.03)))
+    by_image = {}
+    for i, k, uv in ds.measurements:
+        if i in ids and k in ds.points:
+            by_image.setdefault(i, []).append((k, uv))
+    refined, rows = [], []
+    for iid, items in sorted(by_image.items()):
+        img = p.images[iid]
+        if not img.oriented:
+            continue
+        cam = p.camera_of(iid)
+        grey = photos.grey(iid)
+        for k, uv_approx in items:
+            XYZ = ds.points[k]["XYZ"]
+            pred = predict_point(p, XYZ).get(iid)
+            start = pred if pred is not None else uv_approx
+            depth = float(-(img.R().T @ (XYZ - img.X0))[2])
+            r = cam.f * diam / 2 / max(depth, 1e-9)
+            row = {"image": iid, "point": k, "approx_uv": uv_approx.tolist(),
+                   "predicted_uv": None if pred is None else pred.tolist(), "radius_px_expected": r}
+            try:
+                c, std, info = circular_target_center(grey, start, (0.55 * r, 1.35 * r),
+                                                     min_contrast=a.target_min_contrast)
+                move = float(np.linalg.norm(np.asarray(c) - start))
+                ok = move <= max(3.0 * a.approx_noise_px, 0.8 * r) and info["residual_rms"] <= 0.5
+                row.update(uv=np.asarray(c).tolist(), std_uv=np.asarray(std).tolist(), move_px=move,
+                           residual_rms=info["residual_rms"], ok=bool(ok),
+                           reason="" if ok else f"moved {move:.1f} px / edge rms {info['residual_rms']:.2f}")
+                if ok:
+                    refined.append((iid, k, np.asarray(c, float), np.asarray(std, float)))
+            except TargetNotFoundError as e:
+                row.update(ok=False, reason=str(e))
+            rows.append(row)
+    n_ok = len(refined)
+    log(f"  targets: {n_ok}/{len(rows)} measurements refined by the circle fit "
+        f"(median move {np.median([r['move_px'] for r in rows if 'move_px' in r] or [np.nan]):.2f} px)")
+    if sum(ds.points[k]["role"] == "control" for _, k, _, _ in refined) < 3:
+        raise RuntimeError("fewer than 3 control measurements survived the refinement")
+    return {"measurements": refined, "rows": rows, "approx_similarity_check_rmse_m": geo.similarity_check["rmse"]}
+
+
+def stage_georeference(ds: Dataset, sfm_project, refined, a):
+    """Similarity to the control + bundle with the control and self-calibration."""
+    from engine.sfm import georeference
+    from engine.bundle import BundleOptions, bundle_adjust
+    from engine.project import Project
+    p = copy.deepcopy(sfm_project)
+    obs = [(i, k, uv[0], uv[1]) for i, k, uv, _ in refined]
+    geo = georeference(p, _control_dict(ds), obs, _check_ids(ds), sigma=_sigma_dict(ds), run_bundle=False)
+    sig = {(i, k): np.maximum(2.0 * s, a.target_sigma_px) for i, k, _, s in refined}
+    for o in p.observations:
+        if (o.image, o.point) in sig:
+            o.sigma = sig[(o.image, o.point)]
+    oriented = {k: v for k, v in p.images.items() if v.oriented}
+    sub = Project(cameras=p.cameras, images=oriented, points=p.points,
+                  observations=[o for o in p.observations if o.image in oriented])
+    b = bundle_adjust(sub, BundleOptions(self_calibrate=SELF_CALIBRATE, datum="control",
+                                         image_sigma_px=a.tie_sigma_px, snoop=True, progress=_progress("bundle")))
+    p.cameras = sub.cameras
+    cr = b.check_rmse
+    log(f"  bundle: sigma0 {b.sigma0:.3f}, redundancy {b.redundancy}, {b.iterations} iterations, "
+        f"{len(b.blunders)} suspected blunders; check RMSE [mm] "
+        f"{[round(1000 * v, 3) for v in cr] if cr else None}")
+    return {"project": p, "bundle": b, "similarity": geo.similarity,
+            "similarity_check_rmse_m": geo.similarity_check["rmse"]}
+
+
+def stage_dense(project, photos: Photos, a):
+    dense = _need("engine.dense")
+    opt = dense.DenseOptions(max_image_size=a.dense_size, pairs_per_image=a.dense_pairs)
+    res = dense.dense_reconstruct(project, photos.rgb, opt, progress=_progress("dense"))
+    log(f"  dense: {len(res.cloud.xyz)} points from {len(res.pairs)} pair candidates")
+    return res
+
+
+def stage_mesh(cloud, a):
+    mesh = _need("engine.mesh")
+    from engine.dense import voxel_downsample
+    c = voxel_downsample(cloud, a.voxel) if a.voxel > 0 else cloud
+    res = mesh.mesh_from_cloud(c, mesh.MeshOptions(target_faces=a.target_faces, num_threads=a.threads),
+                               progress=_progress("mesh"))
+    log(f"  mesh: {len(res.faces)} faces, {len(res.vertices)} vertices (cloud {len(c.xyz)} points)")
+    return res
+
+
+def stage_uv(mesh_result, a):
+    tex = _need("engine.texture")
+    mesh_uv, _ = tex.uv_atlas(mesh_result.mesh, resolution=a.texture_size, progress=_progress("uv"))
+    return mesh_uv
+
+
+def stage_texture(mesh_uv, project, photos: Photos, a):
+    tex = _need("engine.texture")
+
+    ims = {k: photos.rgb(k) for k, v in project.images.items() if v.oriented}
+    res = tex.bake_texture(mesh_uv, project, ims, size=a.texture_size, progress=_progress("texture"))
+    return res
+
+
+def _relief_plane(ds: Dataset, project, cloud, georeferenced: bool = True):
+    """The ortho plane and the points that bound it: through the listed control points
+    (dataset.json ``ortho_plane_points``) or fitted to the dense cloud (trimmed least squares).
+
+    In a free SfM frame "up" is the mean photo y axis (world +Z means nothing there) and the
+    extent is the 2–98 % range of the plane points (stray points do not blow up the raster).
+    """
+    from engine.ortho import OrthoPlane
+    ims = [im for im in project.images.values() if im.oriented]
+    toward = np.mean([im.X0 for im in ims], axis=0)
+    up = np.array([0.0, 0.0, 1.0]) if georeferenced else np.mean([im.R()[:, 1] for im in ims], axis=0)
+    ids = [k for k in ds.hints.get("ortho_plane_points", []) if k in ds.points]
+    if len(ids) >= 3:
+        P = np.array([ds.points[k]["XYZ"] for k in ids])
+        return OrthoPlane.fit(P, up=up, toward=toward), P
+    X = cloud.xyz
+    keep = np.ones(len(X), bool)
+    plane = None
+    for _ in range(4):   # trimmed least squares: drop points far from the current plane
+        plane = OrthoPlane.fit(X[keep], up=up, toward=toward)
+        h = np.abs(plane.to_map(X)[:, 2])
+        keep = h <= max(2.5 * np.median(h[keep]), 1e-9)
+    ab = plane.to_map(X[keep])
+    lo, hi = np.percentile(ab, 2, axis=0), np.percentile(ab, 98, axis=0)
+    inner = np.all((ab >= lo) & (ab <= hi), axis=1)
+    return plane, X[keep][inner]
+
+
+def stage_ortho(ds: Dataset, project, cloud, photos: Photos, out, a, georeferenced=True):
+    ortho = _need("engine.ortho")
+    raster = _need("engine.io.raster")
+    from engine.dsm import dsm_from_cloud
+    plane, P = _relief_plane(ds, project, cloud, georeferenced)
+    abh_p = plane.to_map(P)
+    margin = float(ds.hints.get("ortho_margin_m", 0.05))
+    a0, b0 = abh_p[:, 0].min() - margin, abh_p[:, 1].min() - margin
+    a1, b1 = abh_p[:, 0].max() + margin, abh_p[:, 1].max() + margin
+    gsd = float(a.ortho_gsd or ds.hints.get("ortho_gsd_m") or (max(a1 - a0, b1 - b0) / 1500.0))
+    gsd_dem = 2.0 * gsd
+    abh = plane.to_map(cloud.xyz)
+    span = float(ds.hints.get("relief_depth_m", 0.25 * max(a1 - a0, b1 - b0)))
+    sel = (abh[:, 0] >= a0) & (abh[:, 0] <= a1) & (abh[:, 1] >= b0) & (abh[:, 1] <= b1) & (np.abs(abh[:, 2]) <= span)
+    if sel.sum() < 100:
+        raise RuntimeError(f"only {int(sel.sum())} dense points on the ortho plane")
+    relief = dsm_from_cloud(abh[sel], gsd_dem, stat="median", bounds=(a0, b0, a1, b1), fill_max_cells=6.0)
+    views = [ortho.OrthoView(photos.rgb(k), project.camera_of(k), im.R(), im.X0, id=k)
+             for k, im in project.images.items() if im.oriented]
+    # true ortho (occlusion test through the relief) where the relief is shallow and known to be
+    # metric; in a free frame the relief band is deep and the occlusion marching slow
+    true_ortho = bool(ds.hints.get("true_ortho", georeferenced))
+    res = ortho.orthomosaic(views, plane, gsd, bounds=(a0, b0, a1, b1), relief=relief, true_ortho=true_ortho,
+                            progress=_progress("ortho"))
+    g = res.grid
+    base = os.path.join(out, "ortho_relief_plane")
+    files = raster.write_geotiff(base + ".tif", res.image, g.x_min, g.y_max, g.gsd, g.gsd,
+                                 nodata=None, world_file=True, prj=False)
+    files += raster.write_png_preview(base + ".png", res.image, valid=res.valid, max_size=None,
+                                      x_min=g.x_min, y_max=g.y_max, dx=g.gsd, dy=g.gsd)
+    with open(base + ".json", "w", encoding="utf-8") as fh:
+        json.dump({"plane": plane.to_dict(), "true_ortho": true_ortho, "frame": "plane coordinates a (right), b (up), metres; "
+                   "world = origin + a·e1 + b·e2 + h·normal", "ortho": res.to_dict()}, fh, indent=1)
+    files.append(base + ".json")
+    log(f"  ortho: {g.width}×{g.height} px at {gsd:.5g} {'m' if georeferenced else 'SfM units'}, "
+        f"coverage {res.coverage:.1%}")
+    return {"plane": plane, "result": res, "files": files, "gsd_m": gsd}
+
+
+def stage_export(out, mesh_uv, texture, cloud):
+    me = _need("engine.io.mesh_export")
+    ply = _need("engine.io.ply")
+    # OBJ and PLY keep world coordinates (text / double); glTF is float32: shifted by a round
+    # origin recorded in model.json and the file's extras
+    files = {"obj": me.export_obj(os.path.join(out, "model.obj"), mesh_uv, texture, origin=None),
+             "glb": me.export_glb(os.path.join(out, "model.glb"), mesh_uv, texture, origin="auto"),
+             "ply": me.export_ply(os.path.join(out, "model.ply"), mesh_uv, texture, origin=None)}
+    files["dense_cloud"] = [ply.write_ply(os.path.join(out, "dense_cloud.ply"), cloud)]
+    return files
+
+
+# ============================================================================ truth
+def truth_surface(ds: Dataset):
+    """``distance(points (N, 3)) -> (N,)`` to the true surface and its extent, or None.
+
+    The embedded sample is regenerated exactly from ``generate_sample`` (full-resolution relief
+    mesh + the ground plane, distances to both, the smaller taken); another truth gives a
+    ``reference_mesh.ply``.
+    """
+    t = ds.truth or {}
+    origin = np.asarray(t.get("origin", (0.0, 0.0, 0.0)), float)
+    if t.get("generator") == "blend_samples/generate_sample.py":
+        if HERE not in sys.path:
+            sys.path.insert(0, HERE)
+        import generate_sample as gs
+        step = float(t.get("reference_mesh", {}).get("relief_step_m", 0.0025))
+        V, F_face, polys, _ = gs.slab_mesh(step)
+        tris = [F_face] + [np.array([[q[0], q[1], q[2]], [q[0], q[2], q[3]]]) for q in polys[:-1]]
+        F = np.vstack(tris)
+        Vw = V + origin
+        G = 1.6
+        lo, hi = origin + [-G, -G, -0.05], origin + [G, G, 1.6]
+
+        def dist(P):
+            P = np.asarray(P, float)
+            d = point_mesh_distance(P, Vw, F)
+            return np.minimum(d, np.abs(P[:, 2] - origin[2]))
+        return dist, (lo, hi)
+    p = os.path.join(ds.folder, (t.get("reference_mesh") or {}).get("file", "reference_mesh.ply"))
+    if not t or not os.path.exists(p):
+        return None
+    from engine.io.ply import read_mesh_ply
+    m = read_mesh_ply(p)
+    V = np.asarray(m.vertices, float)
+    if "local" in str((t.get("reference_mesh") or {}).get("frame", "")):
+        V = V + origin
+    F = np.asarray(m.faces, np.int64)
+    return (lambda P: point_mesh_distance(P, V, F)), (V.min(0) - 0.02, V.max(0) + 0.02)
+
+
+def accuracy(ds: Dataset, project, bundle, mesh, georeferenced: bool):
+    """Numbers against the truth (and the check points, which need no truth file)."""
+    from engine.rotation import matrix_from_opk, rotvec_from_matrix
+    acc = {}
+    if bundle is not None and bundle.check_rmse:
+        cr = np.asarray(bundle.check_rmse, float)
+        acc["check_rmse_m"] = cr.tolist()
+        acc["check_rmse_3d_m"] = float(np.sqrt(np.sum(cr ** 2)))
+        acc["n_check"] = len(bundle.check)
+        acc["check_points_mm"] = {c["point"]: {"rays": c["rays"], "dX": 1000 * c["dX"], "dY": 1000 * c["dY"],
+                                               "dZ": 1000 * c["dZ"]} for c in bundle.check}
+    if ds.truth:
+        ids, est, tru, dang = [], [], [], []
+        for iid, im in project.images.items():
+            t = ds.truth_image(iid)
+            if t is None or not im.oriented:
+                continue
+            ids.append(iid)
+            est.append(im.X0)
+            tru.append(t["X0"])
+            dang.append((im.R(), matrix_from_opk(*np.radians(t["opk_deg"]))))
+        if len(ids) >= 3:
+            est, tru = np.array(est), np.array(tru)
+            if georeferenced:
+                d = est - tru
+                acc["camera_frame"] = "control (no transformation)"
+                Rs = np.eye(3)
+            else:
+                from engine.transform3d import fit_similarity3d
+                T = fit_similarity3d(est, tru)
+                d = T.apply(est) - tru
+                acc["camera_frame"] = "after a 7-parameter similarity to the truth (free datum)"
+                Rs = T.rotation
+            acc["camera_position_rmse_m"] = float(np.sqrt(np.mean(np.sum(d ** 2, axis=1))))
+            acc["camera_position_rmse_xyz_m"] = np.sqrt(np.mean(d ** 2, axis=0)).tolist()
+            acc["camera_angle_max_deg"] = float(max(np.degrees(np.linalg.norm(rotvec_from_matrix((Rs @ Re).T @ Rt)))
+                                                    for Re, Rt in dang))
+            acc["n_cameras"] = len(ids)
+        tc = ds.truth.get("camera")
+        if tc and project.cameras:
+            c = next(iter(project.cameras.values()))
+            acc["io_minus_truth"] = {k: float(getattr(c, k) - tc[k]) for k in ("f", "cx", "cy", "k1", "k2", "p1", "p2")}
+    if mesh is not None and ds.truth and georeferenced:
+        ts = truth_surface(ds)
+        if ts is not None:
+            import trimesh
+            dist, (lo, hi) = ts
+            P, _ = trimesh.sample.sample_surface(mesh, 40000, seed=1)
+            inside = np.all((P >= lo) & (P <= hi), axis=1)
+            d = dist(P[inside])
+            P = P[inside]
+            acc["mesh_distance_m"] = {f"p{q}": float(np.percentile(d, q)) for q in (50, 90, 95)}
+            acc["mesh_samples"] = {"inside_truth_extent": int(inside.sum()), "outside": int((~inside).sum())}
+            roi = (ds.truth or {}).get("relief_face_box")
+            if roi:   # the carved face (the object of interest), world box
+                lo_f, hi_f = np.asarray(roi[0], float), np.asarray(roi[1], float)
+                face = np.all((P >= lo_f) & (P <= hi_f), axis=1)
+                if face.sum() > 100:
+                    acc["face_distance_m"] = {f"p{q}": float(np.percentile(d[face], q)) for q in (50, 90, 95)}
+                    acc["mesh_samples"]["relief_face"] = int(face.sum())
+            key = "face_distance_m" if "face_distance_m" in acc else "mesh_distance_m"
+            acc["mesh_distance_p90_m"] = acc[key]["p90"]
+            acc["mesh_distance_bound_on"] = "relief face" if key == "face_distance_m" else "whole mesh"
+    return acc
+
+
+def check_bounds(acc, size):
+    out = {}
+    if size is None:
+        return out
+    for k, f in BOUNDS.items():
+        if k in acc:
+            b = f(size)
+            out[k] = {"value": acc[k], "bound": b, "ok": bool(acc[k] <= b)}
+    return out
+
+
+# ============================================================================ report / blend
+def stage_report(out, project, bundle, ds, summary):
+    rh = _need("engine.report_html")
+    truth = None
+    if ds.truth:
+        truth = {"images": {}, "points": {k: {"XYZ": v["XYZ"]} for k, v in (ds.truth.get("targets") or {}).items()}}
+        for iid in project.images:
+            t = ds.truth_image(iid)
+            if t is not None:
+                truth["images"][iid] = t
+    extra = [("Pipeline stages", [{"stage": k, **v} for k, v in summary["stages"].items()])]
+    if summary.get("accuracy"):
+        flat = {}
+        for k, v in summary["accuracy"].items():
+            flat[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+        extra.append(("Pipeline accuracy summary (cameras, IO, check points, mesh)", flat))
+    if summary.get("bounds"):
+        extra.append(("Bounds", [{"quantity": k, **v} for k, v in summary["bounds"].items()]))
+    for name in ("ortho_relief_plane.png", "render_FRONT.png", "render_TOP.png"):
+        p = os.path.join(out, name)
+        if os.path.exists(p) and os.path.getsize(p) < 8e6:
+            extra.append((f"Image: {name}", open(p, "rb").read()))
+    path = rh.write_html_report(os.path.join(out, "report.html"), project, bundle,
+                                title=f"Photogrammetry Lab — {os.path.basename(ds.folder)}", truth=truth,
+                                extra_sections=extra)
+    return path
+
+
+def _targets_only(project):
+    from engine.project import Project
+    pts = {k: p for k, p in project.points.items() if p.role != "tie"}
+    return Project(cameras=project.cameras, images=project.images, points=pts,
+                   observations=[o for o in project.observations if o.point in pts])
+
+
+def stage_blend(out, project, mesh_uv, texture, ds, a, render_planes):
+    try:
+        import bpy
+    except ImportError:
+        raise _Skip("module missing: bpy") from None
+    from engine.io.project_csv import write_project
+    for k, im in project.images.items():
+        if not im.file:
+            im.file = k
+    pdir = os.path.join(out, "work", "project_blend")
+    write_project(_targets_only(project), pdir)
+    try:
+        import addon.api as api
+    except ModuleNotFoundError:
+        api = None
+    info = {}
+    if api is not None:
+        api.new_scene()
+        api.import_project(pdir, image_dir=ds.image_dir)
+        origin = np.asarray(api.scene_origin(), float)
+    else:
+        import addon_utils
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        bpy.context.preferences.use_preferences_save = False
+        addon_utils.enable("addon", default_set=True)
+        if bpy.ops.pglab.import_project(directory=pdir, image_dir=ds.image_dir) != {"FINISHED"}:
+            raise RuntimeError("pglab.import_project failed")
+        from addon import scene_origin as so
+        origin = np.asarray(so.get_origin(bpy.context.scene), float)
+    obj = None
+    if mesh_uv is not None:
+        V = np.asarray(mesh_uv.vertices, float) - origin
+        F = np.asarray(mesh_uv.faces, np.int64)
+        me = bpy.data.meshes.new("pglab_model")
+        me.from_pydata(V.tolist(), [], F.tolist())
+        me.update()
+        if texture is not None and getattr(mesh_uv.visual, "uv", None) is not None:
+            uv = np.asarray(mesh_uv.visual.uv, float)
+            layer = me.uv_layers.new(name="UVMap")
+            loops = np.zeros(len(me.loops), np.int64)
+            me.loops.foreach_get("vertex_index", loops)
+            layer.data.foreach_set("uv", uv[loops].astype(np.float32).ravel())
+            tex = np.asarray(texture)[..., :3]
+            h, w = tex.shape[:2]
+            img = bpy.data.images.new("pglab_texture", w, h, alpha=False)
+            rgba = np.concatenate([np.flipud(tex).astype(np.float32) / 255.0, np.ones((h, w, 1), np.float32)], axis=2)
+            img.pixels.foreach_set(rgba.ravel())
+            img.pack()
+            mat = bpy.data.materials.new("pglab_model")
+            mat.use_nodes = True
+            nt = mat.node_tree
+            bsdf = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
+            tn = nt.nodes.new("ShaderNodeTexImage")
+            tn.image = img
+            nt.links.new(tn.outputs["Color"], bsdf.inputs["Base Color"])
+            bsdf.inputs["Roughness"].default_value = 1.0
+            me.materials.append(mat)
+        obj = bpy.data.objects.new("pglab_model", me)
+        bpy.context.scene.collection.objects.link(obj)
+        info["mesh_object"] = obj.name
+    renders = {}
+    if api is not None and obj is not None and hasattr(bpy.ops.pglab, "render_ortho") and render_planes:
+        for pl in render_planes:
+            try:
+                meta = api.render_ortho(os.path.join(out, f"render_{pl}"), plane=pl, gsd=a.render_gsd, objects=[obj],
+                                        samples=a.render_samples)
+                renders[pl] = {k: meta.get(k) for k in ("width", "height", "gsd", "files") if k in meta} or True
+            except Exception as e:  # noqa: BLE001 - one failed render does not lose the .blend
+                renders[pl] = f"failed: {e}"
+                log(f"  render {pl} failed: {e}")
+    info["renders"] = renders
+    path = os.path.abspath(os.path.join(out, "sample.blend"))
+    if api is not None:
+        api.save(path)
+    else:
+        bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
+    info["blend"] = path
+    return info
+
+
+# ============================================================================ main
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(description="the main job: photos + control → oriented cameras, textured mesh, "
+                                             "orthophoto, report, .blend (docs/sample.md)")
+    ap.add_argument("--data", default=DEFAULT_DATA, help="dataset folder (photos + GCP file); default the embedded sample")
+    ap.add_argument("--out", default=os.path.join(ROOT, "out", "sample"))
+    ap.add_argument("--photos", default="", help="comma-separated subset of the photos (names with or without extension)")
+    ap.add_argument("--downscale", type=float, default=1.0, help="scale the photos (and measurements) by this factor")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--sfm-size", type=int, default=1200, help="SIFT image size (px)")
+    ap.add_argument("--sfm-features", type=int, default=4096)
+    ap.add_argument("--dense-size", type=int, default=900, help="dense matching image size (px)")
+    ap.add_argument("--dense-pairs", type=int, default=2, help="stereo partners per image")
+    ap.add_argument("--voxel", type=float, default=0.003, help="voxel size of the cloud before meshing (m; 0 = off)")
+    ap.add_argument("--target-faces", type=int, default=80000)
+    ap.add_argument("--texture-size", type=int, default=2048)
+    ap.add_argument("--ortho-gsd", type=float, default=0.0, help="orthophoto pixel (m; 0 = dataset hint or auto)")
+    ap.add_argument("--render-gsd", type=float, default=0.002, help="pixel of the Blender orthographic renders (m)")
+    ap.add_argument("--render-samples", type=int, default=8)
+    ap.add_argument("--approx-noise-px", type=float, default=2.0, help="σ of the approximate target measurements")
+    ap.add_argument("--target-min-contrast", type=float, default=40.0,
+                    help="smallest grey-value difference disc − background of a target (0-255)")
+    ap.add_argument("--target-sigma-px", type=float, default=0.05, help="smallest σ of a refined target measurement")
+    ap.add_argument("--tie-sigma-px", type=float, default=1.0, help="a-priori σ of the SfM tie points")
+    ap.add_argument("--skip", default="", help="comma-separated stages to skip: dense,mesh,uv,texture,ortho,export,"
+                                               "report,blend")
+    ap.add_argument("--no-blend", action="store_true")
+    return ap.parse_args(argv)
+
+
+def run(a) -> dict:
+    t_start = time.time()
+    out = os.path.abspath(a.out)
+    os.makedirs(out, exist_ok=True)
+    skip = {s.strip() for s in a.skip.split(",") if s.strip()}
+    if a.no_blend:
+        skip.add("blend")
+    ds = Dataset(a.data)
+    prepare_photos(ds, out, [p.strip() for p in a.photos.split(",") if p.strip()], a.downscale)
+    log(f"dataset {ds.folder}: {len(ds.photos)} photos in {ds.image_dir}; {len(ds.points)} control/check "
+        f"points, {len(ds.measurements)} image measurements; truth: {'yes' if ds.truth else 'no'}")
+    photos = Photos(ds.image_dir)
+    S = Stages()
+    notes = []
+    sfm = S.run("sfm", stage_sfm, ds, a)
+    if sfm is None:
+        return _finish(out, ds, S, {}, {}, notes, t_start, None, None)
+    project, bundle, georef = sfm.project, sfm.bundle, False
+    if ds.has_control:
+        tg = S.run("targets", stage_targets, ds, sfm.project, photos, a)
+        if tg is not None:
+            geo = S.run("georeference", stage_georeference, ds, sfm.project, tg["measurements"], a)
+            if geo is not None:
+                project, bundle, georef = geo["project"], geo["bundle"], True
+    else:
+        S.skip("targets", "no control in the dataset")
+        S.skip("georeference", "no control in the dataset")
+        notes.append("no ground control: the result is in the free SfM frame (arbitrary origin, orientation "
+                     "and scale); lengths are not metric")
+    if not georef:
+        a.voxel = 0.0 if not ds.has_control else a.voxel
+    # ---------------------------------------------------------------- surface
+    dense = mesh = mesh_uv = tex = orth = None
+    if "dense" in skip:
+        S.skip("dense", "--skip")
+    else:
+        dense = S.run("dense", stage_dense, project, photos, a)
+    cloud = dense.cloud if dense is not None else None
+    if cloud is not None and georef and "roi_margin_m" in ds.hints:
+        # region of interest = bounding box of the control and check points + margin
+        P = np.array([p["XYZ"] for p in ds.points.values()])
+        m = float(ds.hints["roi_margin_m"])
+        inside = np.all((cloud.xyz >= P.min(0) - m) & (cloud.xyz <= P.max(0) + m), axis=1)
+        log(f"  region of interest (control ± {m} m): {int(inside.sum())} of {len(cloud)} dense points")
+        cloud = cloud.subset(inside)
+    for name in ("mesh", "uv", "texture"):
+        if name in skip:
+            S.skip(name, "--skip")
+        elif name == "mesh" and cloud is not None:
+            mesh = S.run("mesh", stage_mesh, cloud, a)
+        elif name == "uv" and mesh is not None:
+            mesh_uv = S.run("uv", stage_uv, mesh, a)
+        elif name == "texture" and mesh_uv is not None:
+            tex = S.run("texture", stage_texture, mesh_uv, project, photos, a)
+        else:
+            S.skip(name, "no input (an earlier stage did not run)")
+    if "ortho" in skip or cloud is None:
+        S.skip("ortho", "--skip" if "ortho" in skip else "no dense cloud")
+    else:
+        orth = S.run("ortho", stage_ortho, ds, project, cloud, photos, out, a, georef)
+    if "export" in skip or mesh_uv is None or tex is None:
+        S.skip("export", "--skip" if "export" in skip else "no textured mesh")
+    else:
+        S.run("export", stage_export, out, mesh_uv, tex.texture, cloud)
+    photos.drop()
+    acc = accuracy(ds, project, bundle, mesh.mesh if mesh is not None else None, georef)
+    return _finish(out, ds, S, acc, {"orth": orth, "mesh_uv": mesh_uv, "tex": tex, "skip": skip, "a": a,
+                                     "dense": dense, "mesh": mesh},
+                   notes, t_start, project, bundle, georef=georef)
+
+
+def _finish(out, ds, S, acc, parts, notes, t_start, project, bundle, georef=False):
+    from engine.io.project_csv import write_project
+    size = ds.object_size()
+    bounds = check_bounds(acc, size) if georef else {}
+    summary = {"dataset": ds.folder, "out": out, "photos": len(ds.photos), "georeferenced": georef, "notes": notes,
+               "stages": S.table, "accuracy": acc, "bounds": bounds, "object_size_m": size}
+    if project is not None:
+        write_project(project, os.path.join(out, "project"))
+        if bundle is not None:
+            summary["bundle"] = {"sigma0": bundle.sigma0, "redundancy": bundle.redundancy,
+                                 "iterations": bundle.iterations, "datum": bundle.datum,
+                                 "cameras": bundle.cameras, "blunders": len(bundle.blunders)}
+        skip = parts.get("skip", set())
+        a = parts.get("a")
+        if parts.get("dense") is not None:
+            summary["dense"] = {"points": int(len(parts["dense"].cloud.xyz)), **{k: v for k, v in parts["dense"].stats.items()
+                                                                               if isinstance(v, (int, float, str))}}
+        if parts.get("mesh") is not None:
+            summary["mesh"] = {"faces": int(len(parts["mesh"].faces)), "vertices": int(len(parts["mesh"].vertices))}
+        if parts.get("orth") is not None:
+            summary["ortho"] = {"files": parts["orth"]["files"], "gsd_m": parts["orth"]["gsd_m"],
+                                "coverage": parts["orth"]["result"].coverage}
+        planes = (ds.hints.get("render_planes") or ["TOP"]) if georef else []
+        if a is not None and "blend" not in skip:
+            tex = parts.get("tex")
+            info = S.run("blend", stage_blend, out, project, parts.get("mesh_uv"),
+                         tex.texture if tex is not None else None, ds, a, planes)
+            if info:
+                summary["blend"] = info
+        else:
+            S.skip("blend", "--skip / --no-blend")
+        if a is not None and "report" not in skip:
+            summary["report"] = S.run("report", stage_report, out, project, bundle, ds, summary)
+        else:
+            S.skip("report", "--skip")
+    summary["seconds_total"] = round(time.time() - t_start, 1)
+    summary["ok"] = not S.failed and all(b["ok"] for b in bounds.values())
+    with open(os.path.join(out, "pipeline.json"), "w", encoding="utf-8") as fh:
+        json.dump(summary, fh, indent=1, default=_json_default)
+    text = summary_text(summary)
+    with open(os.path.join(out, "summary.txt"), "w", encoding="utf-8") as fh:
+        fh.write(text + "\n")
+    print(text, flush=True)
+    return summary
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if hasattr(o, "to_dict"):
+        return o.to_dict()
+    return str(o)
+
+
+def summary_text(s) -> str:
+    L = [f"Photogrammetry Lab — main job on {s['dataset']} ({s['photos']} photos)"]
+    for k, v in s["stages"].items():
+        L.append(f"  {k:<13} {v['status']:<40} {v['seconds']:7.1f} s")
+    for n in s["notes"]:
+        L.append(f"note: {n}")
+    b = s.get("bundle")
+    if b:
+        cam = next(iter(b["cameras"].values()), {}) if b.get("cameras") else {}
+        L.append(f"bundle: datum {b['datum']}, sigma0 {b['sigma0']:.3f}, redundancy {b['redundancy']}, "
+                 f"{b['iterations']} iterations, f {cam.get('f', float('nan')):.2f} px")
+    acc = s.get("accuracy") or {}
+    if "check_rmse_m" in acc:
+        L.append("check-point RMSE [mm]: X %.3f  Y %.3f  Z %.3f  3D %.3f  (%d points)" % (
+            *(1000 * np.asarray(acc["check_rmse_m"])), 1000 * acc["check_rmse_3d_m"], acc["n_check"]))
+    if "camera_position_rmse_m" in acc:
+        L.append(f"camera position RMSE vs truth [mm]: {1000 * acc['camera_position_rmse_m']:.3f} "
+                 f"({acc['camera_frame']}); largest attitude error {acc['camera_angle_max_deg']:.4f} deg")
+    if "io_minus_truth" in acc:
+        L.append("IO − truth: " + ", ".join(f"{k} {v:+.3g}" for k, v in acc["io_minus_truth"].items()))
+    for key, what in (("mesh_distance_m", "whole mesh"), ("face_distance_m", "relief face")):
+        if key in acc:
+            m = acc[key]
+            L.append(f"mesh-to-truth distance, {what} [mm]: 50 % {1000 * m['p50']:.2f}, 90 % {1000 * m['p90']:.2f}, "
+                     f"95 % {1000 * m['p95']:.2f}")
+    for k, v in (s.get("bounds") or {}).items():
+        L.append(f"  {'OK  ' if v['ok'] else 'FAIL'} {k} = {v['value']:.6g} (bound {v['bound']:.6g})")
+    L.append(f"{'OK' if s['ok'] else 'FAILED'} — outputs in {s['out']}"
+             f" ({s['seconds_total']:.0f} s)")
+    return "\n".join(L)
+
+
+def main(argv=None) -> int:
+    if argv is None and "--" in sys.argv:
+        argv = sys.argv[sys.argv.index("--") + 1:]
+    a = parse_args(argv)
+    try:
+        s = run(a)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    return 0 if s["ok"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
