@@ -606,10 +606,14 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     keep = owner[pix] == np.arange(len(pix))
     pix, fi, bary = pix[keep], fi[keep], bary[keep]
     del owner, keep
+    # texel points by barycentric interpolation about a local origin: the float32 barycentrics
+    # sum to 1 only to ~6e-8, which times survey-sized coordinates (5.5e6 m) would be 0.3 m
     X = np.empty((len(pix), 3))
+    c0 = V.mean(axis=0)
+    Vl = V - c0
     for s0 in range(0, len(pix), 1_000_000):
         sl = slice(s0, s0 + 1_000_000)
-        X[sl] = np.einsum("ij,ijk->ik", bary[sl].astype(np.float64), V[F[fi[sl]]])
+        X[sl] = np.einsum("ij,ijk->ik", bary[sl].astype(np.float64), Vl[F[fi[sl]]]) + c0
     t_raster = time.perf_counter() - t1
     # 5. gains
     t1 = time.perf_counter()

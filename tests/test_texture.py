@@ -107,6 +107,23 @@ def test_bake_matches_true_texture(scene):
     assert err2.mean() > 1.3 * err.mean(), (err2.mean(), err.mean())
 
 
+def test_bake_with_survey_sized_coordinates(scene):
+    """The same scene shifted to UTM-sized coordinates (E 468 215, N 5 552 350) bakes the same
+    texture: texel points are interpolated about a local origin (float32 barycentrics times
+    5.5e6 m would otherwise move them by decimetres — a radial smear in the photos)."""
+    surf, proj, images, _, mesh_uv, _ = scene
+    shift = np.array([468215.0, 5552350.0, 246.0])
+    p2 = copy.deepcopy(proj)
+    for im in p2.images.values():
+        im.X0 = im.X0 + shift
+    m2 = mesh_uv.copy()
+    m2.vertices = np.asarray(mesh_uv.vertices) + shift
+    ref = bake_texture(mesh_uv, proj, images, size=S)
+    got = bake_texture(m2, p2, images, size=S)
+    diff = np.abs(got.texture.astype(int) - ref.texture.astype(int))
+    assert diff.mean() < 0.05 and np.percentile(diff, 99.9) <= 2, (diff.mean(), diff.max())
+
+
 def test_gain_levelling_removes_an_exposure_difference(scene):
     surf, proj, images, _, mesh_uv, _ = scene
     imgs = dict(images)
