@@ -880,16 +880,24 @@ def write_orthophoto(path, image, camera: Camera, R, X0, dem, gsd_m: float, boun
     shape = (grid.height, grid.width) + ((C,) if len(image.shape) == 3 else ())
     post = None
     if compression == "zlib":
-        import zlib
-
         level = int(compression_level)
+        try:  # libdeflate (what tifffile itself uses when imagecodecs is installed): ~3× zlib
+            from imagecodecs import deflate_encode
+
+            def encode(buf):
+                return deflate_encode(buf, level=level)
+        except ImportError:  # pragma: no cover - imagecodecs is pinned in requirements.txt
+            import zlib
+
+            def encode(buf):
+                return zlib.compress(buf, level)
 
         def post(vals):  # Deflate each full-size (padded) tile in the worker thread
             if vals.shape[:2] != (T, T):
                 full = np.zeros((T, T) + vals.shape[2:], vals.dtype)
                 full[:vals.shape[0], :vals.shape[1]] = vals
                 vals = full
-            return zlib.compress(np.ascontiguousarray(vals).tobytes(), level)
+            return encode(np.ascontiguousarray(vals).tobytes())
     tiles = (vals for _, _, vals, _ in iter_ortho_tiles(image, camera, R, X0, dem, grid=grid,
                                                         resampling=resampling, nodata=nod, tile_px=T,
                                                         relief=relief, occlusion=occ, progress=progress,
