@@ -767,6 +767,14 @@ def iter_ortho_tiles(image, camera: Camera, R, X0, dem, gsd_m: float | None = No
 
     nw = _default_workers() if workers is None else max(1, int(workers))
     _check_progress(progress, 0.0, f"tile 1/{nt}")
+    cv2_threads = None
+    if nw > 1 and resampling != "keys":
+        import cv2
+
+        # our workers already keep the cores busy: OpenCV's own pool on every small remap
+        # block only oversubscribes them (restored when the generator ends)
+        cv2_threads = cv2.getNumThreads()
+        cv2.setNumThreads(1)
     with ThreadPoolExecutor(max_workers=nw) as ex:
         pending = []
         nxt = 0
@@ -785,6 +793,8 @@ def iter_ortho_tiles(image, camera: Camera, R, X0, dem, gsd_m: float | None = No
         finally:
             for f in pending:
                 f.cancel()
+            if cv2_threads is not None:
+                cv2.setNumThreads(cv2_threads)
     _check_progress(progress, 1.0, "done")
 
 
