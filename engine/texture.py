@@ -592,8 +592,11 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     t_vis = time.perf_counter() - t0
     if not (scores > 0).any():
         raise NoTextureViewsError("no image sees any face of the mesh (check orientation and normals)")
-    # 2. view selection
-    adj = _face_adjacency(F)
+    # 2. view selection.  The atlas splits vertices along chart cuts; neighbourhood (label
+    # smoothing, gain levelling, seam blending) must see across them: use welded vertices.
+    Vw, weld = np.unique(V, axis=0, return_inverse=True)
+    Fw = np.asarray(weld).reshape(-1)[F]
+    adj = _face_adjacency(Fw)
     label = _select_views(scores, adj, opt)
     _check_progress(progress, 0.45, "rasterising the UV atlas")
     # 3. texel rasterisation
@@ -617,14 +620,14 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     t_raster = time.perf_counter() - t1
     # 5. gains
     t1 = time.perf_counter()
-    gains = _level_gains(views, V, F, label, opt) if opt.level_gains else np.ones((nv, 3))
+    gains = _level_gains(views, Vw, Fw, label, opt) if opt.level_gains else np.ones((nv, 3))
     # 6. per-vertex view weights (fraction of incident faces per view)
     seen = label >= 0
     if opt.blend_seams:
         from scipy import sparse
-        rows = F[seen].ravel()
+        rows = Fw[seen].ravel()
         cols = np.repeat(label[seen], 3)
-        Wv = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(V), nv))
+        Wv = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(Vw), nv))
         rs = np.asarray(Wv.sum(axis=1)).ravel()
         Wv = sparse.diags(1.0 / np.where(rs > 0, rs, 1.0)) @ Wv
         Wv = Wv.tocsc()
@@ -638,9 +641,9 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
         _check_progress(progress, 0.5 + 0.45 * k / nv, f"sampling {view.id}")
         if opt.blend_seams:
             col = np.asarray(Wv[:, k].todense()).ravel()
-            face_k = (col[F] > 0).any(axis=1) & visible[:, k] & seen
+            face_k = (col[Fw] > 0).any(axis=1) & visible[:, k] & seen
             sel = np.nonzero(face_k[fi])[0]
-            wk = np.einsum("ij,ij->i", bary[sel], col[F[fi[sel]]])
+            wk = np.einsum("ij,ij->i", bary[sel], col[Fw[fi[sel]]])
             good_w = wk > 1e-6
             sel, wk = sel[good_w], wk[good_w]
         else:
