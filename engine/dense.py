@@ -911,8 +911,8 @@ def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.
 
 
 def voxel_downsample(cloud: PointCloud, voxel: float) -> PointCloud:
-    """One point per occupied voxel of edge ``voxel``: mean position, colour, σ; renormalised mean
-    normal; summed ``n_views`` capped by nothing (it counts the merged observations)."""
+    """One point per occupied voxel of edge ``voxel``: mean position, colour, σ (divided by
+    √count); renormalised mean normal; the largest ``n_views`` of the merged points."""
     if not voxel > 0:
         raise ValueError("voxel size must be > 0")
     if len(cloud) == 0:

@@ -199,7 +199,7 @@ def georeference_with_gps(sfm_result_or_project, gps_project_or_exif_folder, fra
         ``"datum"``: the GPS positions are weighted observations and the datum of the bundle.
         ``"weak"``: they only place the block through the similarity; the bundle is a free
         network (inner constraints, no GNSS observations), so precisions are those of the
-        shape.  ``"auto"`` picks "weak" when the a-priori σ of the similarity's rotation,
+        shape, and the positions are not left in the project as observations.  ``"auto"`` picks "weak" when the a-priori σ of the similarity's rotation,
         σ_GPS / (spread_rms · √n), exceeds :data:`WEAK_ROTATION_RAD`, or when the GNSS datum
         turns out singular (:class:`DatumError`), and says so in ``warnings``.
     progress : callable or None
@@ -330,6 +330,12 @@ def georeference_with_gps(sfm_result_or_project, gps_project_or_exif_folder, fra
             out.bundle = adjust("weak")
     else:
         out.bundle = adjust(mode)
+    if out.mode == "weak":
+        # the GPS was judged too weak to be a datum: do not leave it in the project as weighted
+        # observations (a later `pglab adjust` would otherwise take it as its datum)
+        for i in used:
+            project.images[i].X0_gnss = None
+            project.images[i].sigma_X0 = None
     project.cameras = sub.cameras
     out.bundle_gps_residuals = {i: np.asarray(project.images[i].X0, float) - pairs[i][0] for i in used}
     vb = np.array(list(out.bundle_gps_residuals.values()))

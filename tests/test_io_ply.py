@@ -154,3 +154,41 @@ def test_write_is_atomic(tmp_path):
         write_mesh_ply(p, np.zeros((3, 3)), [[0, 1, 5]])
     assert p.read_bytes() == before
     assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]
+
+
+def test_glb_shifts_survey_coordinates_without_an_origin(tmp_path):
+    """float32 glTF positions: survey-sized coordinates get an automatic origin (side-car)."""
+    import json
+
+    import trimesh
+
+    from engine.io.mesh_export import export_glb
+
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.2]]) * 0.1234 + [468215.0123, 5552350.0456, 246.789]
+    F = np.array([[0, 1, 2], [1, 3, 2]])
+    m = trimesh.Trimesh(V, F, process=False, visual=trimesh.visual.TextureVisuals(uv=np.array([[0, 0], [1, 0], [0, 1], [1, 1.0]])))
+    tex = np.full((8, 8, 3), 200, np.uint8)
+    files = export_glb(tmp_path / "m.glb", m, tex)
+    side = [f for f in files if f.endswith(".json")]
+    assert side, files
+    o = np.array(json.load(open(side[0]))["origin"])
+    back = trimesh.load(tmp_path / "m.glb", force="mesh", process=False)
+    got = np.asarray(back.vertices) + o
+    assert np.abs(np.sort(got, axis=0) - np.sort(V, axis=0)).max() < 1e-4  # float32 near the origin: ≪ 0.1 mm
+
+
+def test_fixed_length_float_lists_stay_float(tmp_path):
+    """`property list uchar float texcoord` (the usual per-face UVs) keeps its fractions."""
+    path = tmp_path / "uv.ply"
+    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+            "property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+            "property list uchar float texcoord\nend_header\n")
+    body = np.array([0, 0, 0, 1, 0, 0, 0, 1, 0], "<f4").tobytes()
+    body += np.array([3], "u1").tobytes() + np.array([0, 1, 2], "<i4").tobytes()
+    body += np.array([6], "u1").tobytes() + np.array([0.25, 0.5, 0.75, 0.125, 0.0, 1.0], "<f4").tobytes()
+    path.write_bytes(head.encode() + body)
+    from engine.io.ply import read_ply_elements
+
+    tc = read_ply_elements(path)["face"]["texcoord"]
+    assert tc is not None
+    assert np.allclose(np.asarray(tc, float).reshape(-1), [0.25, 0.5, 0.75, 0.125, 0.0, 1.0])

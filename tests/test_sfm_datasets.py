@@ -83,6 +83,7 @@ def test_gps_georeference_weak_gps_small_object():
     assert r.warnings and "free network" in r.warnings[0]
     assert r.bundle.datum == "free" and r.bundle.converged and r.sigma0 < 1e-3  # noise-free block
     assert r.gps_rms < 1e-6 and r.bundle_gps_rms < 1e-3  # exact GPS: similarity and bundle stay put
+    assert all(im.sigma_X0 is None and im.X0_gnss is None for im in sfm.images.values())  # not a datum later
     d = r.to_dict()
     assert d["mode"] == "weak" and d["rotation_sigma_deg"] > 28
     assert georeference_with_gps(*_block(centres, seed=3), self_calibrate=(), gps_mode="datum").mode == "datum"

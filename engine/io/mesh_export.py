@@ -130,8 +130,16 @@ def export_obj(path, mesh, texture, origin=None, digits: int = 6) -> list[str]:
     return write_files_atomically(files)
 
 
+#: largest |coordinate| written to a glTF without an origin shift (float32 keeps ~0.01 mm there)
+GLB_MAX_ABS_COORD = 1.0e5
+
+
 def export_glb(path, mesh, texture, origin=None) -> list[str]:
-    """Write a glTF binary with the texture embedded (PNG), positions as float32 (use ``origin``)."""
+    """Write a glTF binary with the texture embedded (PNG), positions as float32.
+
+    Without ``origin``, coordinates larger than :data:`GLB_MAX_ABS_COORD` are shifted by an
+    automatic round origin anyway (recorded in the side-car and the glTF metadata), since
+    float32 would round survey coordinates to decimetres."""
     import trimesh
     from trimesh.exchange.gltf import export_glb as _tm_export_glb
     from PIL import Image
@@ -140,6 +148,9 @@ def export_glb(path, mesh, texture, origin=None) -> list[str]:
     base = os.path.splitext(path)[0]
     uv = _uv_of(mesh)
     o = resolve_origin(mesh.vertices, origin)
+    if o is None and len(mesh.vertices) and float(np.abs(np.asarray(mesh.vertices, float)).max()) > GLB_MAX_ABS_COORD:
+        # float32 positions would round survey coordinates (5.5e6 m → 0.5 m steps): shift them
+        o = resolve_origin(mesh.vertices, "auto")
     mat = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(np.asarray(texture)[..., :3]),
                                               metallicFactor=0.0, roughnessFactor=1.0, doubleSided=False,
                                               name=os.path.basename(base))

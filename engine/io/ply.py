@@ -274,7 +274,8 @@ def _try_fixed_lists(buf, off, el, endian):
         if p.is_list:
             if not np.all(arr[f"n{k}"] == m):
                 return None
-            data[p.name] = (arr[f"p{k}"].astype(np.int64) if m else np.zeros((el.count, 0), np.int64))
+            ldt = np.int64 if np.issubdtype(np.dtype(p.dtype), np.integer) else np.float64
+            data[p.name] = (arr[f"p{k}"].astype(ldt) if m else np.zeros((el.count, 0), ldt))
         else:
             data[p.name] = arr[f"p{k}"].astype(p.dtype)
     return data, off + need

@@ -311,7 +311,7 @@ def read_geotiff(path, as_dem: bool | None = None, band: int = 0):
     z = arr if arr.ndim == 2 else arr[..., band]
     z = z.astype(np.float32 if z.dtype.itemsize <= 4 else np.float64)
     if nodata is not None and np.isfinite(nodata):
-        z[z == np.float32(nodata)] = np.nan
+        z[z == z.dtype.type(nodata)] = np.nan  # nodata as the raster's own type stores it
     return DEM(z=z, x_min=g.x_min, y_max=g.y_max, dx=g.dx, dy=g.dy), g
 
 
