@@ -51,14 +51,9 @@ def add_commands(add) -> None:
 
 
 def _read_photo(path):
-    try:
-        from .io.raster import read_image
-    except ImportError:  # pragma: no cover - raster module of another helper
-        read_image = None
-    if read_image is not None:
-        return read_image(path)
-    from PIL import Image as PILImage
-    return np.asarray(PILImage.open(path).convert("RGB"))
+    from .io.raster import read_image
+
+    return read_image(path)
 
 
 def cmd_dense(a):
@@ -106,17 +101,11 @@ def cmd_dense(a):
     files = {}
     cloud = res.cloud
     ply_path = os.path.join(out, "fused.ply")
-    try:
-        from .io.ply import write_ply
-    except ImportError:  # pragma: no cover - ply module of another helper
-        write_ply = None
+    from .io.ply import write_ply
+
     t_w = time.perf_counter()
-    if write_ply is not None:
-        write_ply(ply_path, cloud)
-        written = [ply_path]
-    else:  # pragma: no cover
-        np.savez(os.path.join(out, "fused.npz"), xyz=cloud.xyz, rgb=cloud.rgb, normals=cloud.normals)
-        written = [os.path.join(out, "fused.npz")]
+    write_ply(ply_path, cloud)
+    written = [ply_path]
     if not a.no_depth_maps:
         for iid, dm in res.depth_maps.items():
             buf = io.BytesIO()

@@ -327,12 +327,6 @@ def _bilinear_grid(z: np.ndarray, dem: DEM, a, b) -> np.ndarray:
     return out
 
 
-def _project(camera: Camera, R, X0, P):
-    """Measured pixels ``(N, 2)`` and in-front mask of world points ``(N, 3)`` (seed 19-20)."""
-    d = (P - X0) @ R  # rows = Rᵀ (X − X0): photo frame, camera looks along −z
-    u, v, front = _pixels_from_photo_frame(camera, d[:, 0], d[:, 1], d[:, 2])
-    return np.stack([u, v], axis=-1), front
-
 
 def _pixels_from_photo_frame(camera: Camera, dx, dy, dz):
     """Measured pixel coordinates ``u, v`` (shape of the inputs) and the in-front mask.
