@@ -678,8 +678,10 @@ def _map_points(surf: _Surface, grid: OrthoGrid, r0, r1, c0, c1) -> _Tile:
 
 
 def _view_tile(view: OrthoView, surf: _Surface, tile: _Tile, method, C, dtype, nodata, occlusion: DEM | None,
-               vis_kw=None):
-    """Values ``(N, C)``, valid ``(N,)`` and the occluded count of one photo on one tile."""
+               vis_kw=None, count=None):
+    """Values ``(N, C)``, valid ``(N,)`` and the occluded count of one photo on one tile
+    (counted over the cells of the boolean mask ``count`` (N,) when given, e.g. without the
+    overlapping margins of mosaic tiles)."""
     u, v, front = _project_grid(view.camera, view.R, view.X0, surf, tile.a, tile.b, tile.h)
     Hs, Ws = view.image.shape[:2]
     with np.errstate(invalid="ignore"):
@@ -689,7 +691,7 @@ def _view_tile(view: OrthoView, surf: _Surface, tile: _Tile, method, C, dtype, n
     if occlusion is not None and ok.any():
         X0m = surf.to_map(np.asarray(view.X0, float)[None])[0]
         vis = visible_from(tile.abh[ok], X0m, occlusion, **(vis_kw or {}))
-        n_occ = int((~vis).sum())
+        n_occ = int((~vis).sum()) if count is None else int((~vis & count[ok]).sum())
         idx = np.nonzero(ok)[0]
         ok[idx[~vis]] = False
     h, w = u.shape
@@ -984,7 +986,7 @@ def orthomosaic(views: Sequence[OrthoView], dem, gsd_m: float, bounds=None, resa
             inner[Fm:Fm + (r1 - r0), Fm:Fm + (c1 - c0)] = True
             inner = inner.ravel()
             for i, v in enumerate(views):
-                vals, ok, n_occ = _view_tile(v, surf, tile, resampling, C, dtype, nod, occ, vis_kw)
+                vals, ok, n_occ = _view_tile(v, surf, tile, resampling, C, dtype, nod, occ, vis_kw, count=inner)
                 n_occ_total += n_occ
                 sc = np.where(ok, _view_score(P, v.X0, normal), -np.inf)
                 vals_all.append(vals)

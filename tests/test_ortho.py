@@ -181,6 +181,10 @@ def test_true_ortho_and_mosaic_fill_occlusions():
     mos1 = orthomosaic(views, dsm, 1.0, bounds=(20, 20, 80, 80), resampling="bilinear", true_ortho=True,
                        feather_px=3, tile_px=1000)
     np.testing.assert_array_equal(mos.image, mos1.image)
+    assert mos.n_occluded == mos1.n_occluded  # counted once per cell, not again in tile margins
+    solo = orthomosaic(views[:1], dsm, 1.0, bounds=(20, 20, 80, 80), resampling="bilinear", true_ortho=True,
+                       feather_px=3, tile_px=16)
+    assert solo.n_occluded == one.n_occluded  # one photo: the single-image true ortho's count
     assert mos.coverage > one.coverage + 0.05 and mos.coverage > 0.97
     e = np.abs(mos.image - AA)[mos.valid]
     assert np.percentile(e, 99) < 1.0
