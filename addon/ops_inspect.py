@@ -435,6 +435,7 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
 
     def _do(self, context):
         import numpy as np
+        from engine.collinearity import rays_from_pixels
         project = scene_project(context)
         result = bundle_result(context, project) if self.use_result else None
         ori = image_orientations(project, result)
@@ -450,9 +451,7 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
             R, X0 = ori[iid]
             cam = camera_of(project, result, iid)
             obs = [project.observations[k] for k in ks]
-            xy = cam.pixel_to_photo_corrected(np.array([o.uv for o in obs], float).reshape(-1, 2))
-            d = np.column_stack([xy, np.full(len(xy), -cam.f)]) @ R.T
-            d /= np.linalg.norm(d, axis=1, keepdims=True)
+            d = rays_from_pixels(cam, R, np.array([o.uv for o in obs], float).reshape(-1, 2), unit=True)
             X = np.array([pts.get(o.point, np.full(3, np.nan)) for o in obs], float).reshape(-1, 3)
             starts.append(np.broadcast_to(X0, d.shape))
             dirs.append(d)

@@ -23,7 +23,7 @@ from .rotation import matrix_from_opk, opk_derivatives
 
 __all__ = [
     "project", "project_with_depth", "collinearity_jacobian", "project_pixels",
-    "rays_from_photo", "backproject_to_plane", "DEM", "backproject_to_dem",
+    "rays_from_photo", "rays_from_pixels", "backproject_to_plane", "DEM", "backproject_to_dem",
 ]
 
 
@@ -115,6 +115,21 @@ def rays_from_photo(xy, R, f, x0=0.0, y0=0.0) -> np.ndarray:
     v = np.column_stack([xy[:, 0] - x0, xy[:, 1] - y0, np.full(len(xy), -float(f))])
     w = v @ np.asarray(R, dtype=float).T
     return w / np.linalg.norm(w, axis=1, keepdims=True)
+
+
+def rays_from_pixels(camera, R, uv, unit: bool = False) -> np.ndarray:
+    """World-frame ray directions ``(N, 3)`` of measured pixels ``(N, 2)`` (distortion removed).
+
+    The photo-frame ray of a pixel is ``(x, −y, −1)`` with ``(x, y)`` its ideal normalised
+    coordinates (y down, :meth:`Camera.pixel_to_normalized`), i.e. ``(x', y', −f) / f``
+    (seed line 13); rotated by ``R`` (world_from_photo).  Scaled to unit depth along the
+    viewing axis (``X = X0 + depth · dir``), or to unit length with ``unit=True``.
+    """
+    n = camera.pixel_to_normalized(np.atleast_2d(np.asarray(uv, dtype=float)))
+    d = np.column_stack([n[:, 0], -n[:, 1], -np.ones(len(n))]) @ np.asarray(R, dtype=float).T
+    if unit:
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return d
 
 
 def backproject_to_plane(xy, R, X0, f, Z, x0=0.0, y0=0.0) -> np.ndarray:

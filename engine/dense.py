@@ -41,12 +41,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, asdict, replace
-from typing import Callable, Mapping
+from typing import Mapping
 
 import numpy as np
 
 from .bundle import Cancelled
 from .camera import Camera
+from .collinearity import rays_from_pixels
 from .epipolar import Rectification, normal_case_rectification, rectify_points, unrectify_points
 from .errors import DegenerateGeometryError, TooFewPointsError
 from .pointcloud import PointCloud
@@ -228,12 +229,6 @@ def _pixel_grid(cam: Camera) -> np.ndarray:
     return np.column_stack([u.ravel() + 0.5, v.ravel() + 0.5]).astype(float)
 
 
-def _ray_dirs(cam: Camera, R, uv) -> np.ndarray:
-    """Object-space ray vectors scaled to unit depth: ``X = X0 + D · dir``."""
-    n = cam.pixel_to_normalized(uv)
-    return np.column_stack([n[:, 0], -n[:, 1], -np.ones(len(n))]) @ np.asarray(R).T
-
-
 # =========================================================================== pair selection
 def sparse_visibility(project) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """Sparse object points and, per oriented image, the indices of the points it sees.
@@ -375,7 +370,7 @@ def _grid_overlap(project, i, j, D) -> float:
     Ii, Ij = project.images[i], project.images[j]
     g = np.linspace(0.05, 0.95, 9)
     uv = np.array([[a * ci.width, b * ci.height] for b in g for a in g])
-    X = Ii.X0 + D * _ray_dirs(ci, Ii.R(), uv)
+    X = Ii.X0 + D * rays_from_pixels(ci, Ii.R(), uv)
     uvj, Dj = _project(cj, Ij.R(), Ij.X0, X)
     return float(np.mean((Dj > 0) & cj.in_frame(np.nan_to_num(uvj, nan=-1.0))))
 
@@ -725,7 +720,7 @@ class DepthMap:
             mask &= sub
         idx = np.flatnonzero(mask)
         uv = np.column_stack([idx % W + 0.5, idx // W + 0.5]).astype(float)
-        X = self.X0 + self.depth.ravel()[idx, None].astype(float) * _ray_dirs(self.camera, self.R, uv)
+        X = self.X0 + self.depth.ravel()[idx, None].astype(float) * rays_from_pixels(self.camera, self.R, uv)
         return X, idx
 
     def to_npz_dict(self) -> dict:
@@ -774,7 +769,7 @@ def _point_normals(dm: DepthMap, half: int) -> np.ndarray:
     else:
         Ds = np.where(valid, Dz, np.nan)
     uv = _pixel_grid(dm.camera)
-    P = (dm.X0 + Ds.ravel()[:, None] * _ray_dirs(dm.camera, dm.R, uv)).reshape(H, W, 3)
+    P = (dm.X0 + Ds.ravel()[:, None] * rays_from_pixels(dm.camera, dm.R, uv)).reshape(H, W, 3)
     step = max(1, half)
     du = np.full_like(P, np.nan)
     dv = np.full_like(P, np.nan)

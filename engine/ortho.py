@@ -59,7 +59,7 @@ import numpy as np
 
 from .bundle import Cancelled
 from .camera import Camera
-from .collinearity import DEM
+from .collinearity import DEM, rays_from_pixels
 from .errors import CollinearPointsError, DegenerateGeometryError, TooFewPointsError
 
 __all__ = ["OrthoGrid", "OrthoResult", "OrthoPlane", "OrthoView", "orthorectify", "orthomosaic",
@@ -615,9 +615,7 @@ def footprint(camera: Camera, R, X0, surf: _Surface, n_side: int = 16):
     t = np.linspace(0.0, 1.0, n_side + 1)
     uv = np.concatenate([np.column_stack([t * W, np.zeros_like(t)]), np.column_stack([np.full_like(t, W), t * H]),
                          np.column_stack([t * W, np.full_like(t, H)]), np.column_stack([np.zeros_like(t), t * H])])
-    nrm = camera.pixel_to_normalized(uv)
-    d_photo = np.column_stack([nrm[:, 0], -nrm[:, 1], -np.ones(len(nrm))])
-    d_world = d_photo @ np.asarray(R, float).T
+    d_world = rays_from_pixels(camera, R, uv)
     Xm0 = surf.to_map(np.asarray(X0, float)[None])[0]
     dm = d_world if surf.plane is None else d_world @ surf.plane.world_from_map
     pts = []

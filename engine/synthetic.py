@@ -24,6 +24,7 @@ import numpy as np
 from scipy import ndimage
 
 from .camera import Camera
+from .collinearity import rays_from_pixels
 from .project import Image, Project
 
 __all__ = ["HeightSurface", "noise_texture", "relief_surface", "terrain_surface", "look_at",
@@ -274,14 +275,12 @@ def render(surface: HeightSurface, camera: Camera, R, X0, supersample: int = 2, 
         rgb = np.empty((uv.shape[0], 3))
         xyz = np.full((uv.shape[0], 3), np.nan)
         for s in range(0, uv.shape[0], chunk):
-            n = camera.pixel_to_normalized(uv[s:s + chunk])
-            d_photo = np.stack([n[:, 0], -n[:, 1], -np.ones(len(n))], axis=-1)
-            d = d_photo @ R.T
+            d = rays_from_pixels(camera, R, uv[s:s + chunk])
             t = _first_hit(surface, X0, d, steps)
             hit = ~np.isnan(t)
             P = X0 + t[:, None] * d
             abc = surface.local(P[hit])
-            c = np.empty((len(n), 3))
+            c = np.empty((len(d), 3))
             c[:] = surface.background
             c[hit] = surface.texture(abc[:, 0], abc[:, 1])
             rgb[s:s + chunk] = c
