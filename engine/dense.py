@@ -47,7 +47,7 @@ import numpy as np
 
 from .bundle import Cancelled
 from .camera import Camera
-from .collinearity import rays_from_pixels
+from .collinearity import project_with_depth, rays_from_pixels
 from .epipolar import Rectification, normal_case_rectification, rectify_points, unrectify_points
 from .errors import DegenerateGeometryError, TooFewPointsError
 from .pointcloud import PointCloud
@@ -215,10 +215,8 @@ def _gray(image: np.ndarray) -> np.ndarray:
 
 def _project(cam: Camera, R, X0, X):
     """Measured pixels ``(N, 2)`` and depth along the viewing axis ``(N,)`` (> 0 in front)."""
-    q = (np.asarray(X, float) - X0) @ R  # rows Rᵀ(X − X0)
-    D = -q[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = np.column_stack([cam.f * q[:, 0] / D, cam.f * q[:, 1] / D])
+    xy, dz = project_with_depth(X, R, X0, cam.f)
+    D = -dz
     uv = cam.photo_to_pixel_distorted(xy)
     uv[~(D > 0)] = np.nan
     return uv, D
