@@ -327,13 +327,18 @@ def _shaded_emission(nt, color_socket, out):
     nt.links.new(em.outputs["Emission"], out.inputs["Surface"])
 
 
-def _stone_material(bpy):
-    mat = bpy.data.materials.new("stone")
+def _node_material(bpy, name):
+    """A new material with an empty node tree but its output node: (material, tree, output)."""
+    mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nt = mat.node_tree
     for n in list(nt.nodes):
         nt.nodes.remove(n)
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    return mat, nt, nt.nodes.new("ShaderNodeOutputMaterial")
+
+
+def _stone_material(bpy):
+    mat, nt, out = _node_material(bpy, "stone")
     tc = nt.nodes.new("ShaderNodeTexCoord")
     noise = nt.nodes.new("ShaderNodeTexNoise")
     noise.inputs["Scale"].default_value = 40.0
@@ -365,12 +370,7 @@ def _stone_material(bpy):
 
 
 def _ground_material(bpy):
-    mat = bpy.data.materials.new("ground")
-    mat.use_nodes = True
-    nt = mat.node_tree
-    for n in list(nt.nodes):
-        nt.nodes.remove(n)
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    mat, nt, out = _node_material(bpy, "ground")
     tc = nt.nodes.new("ShaderNodeTexCoord")
     vor = nt.nodes.new("ShaderNodeTexVoronoi")
     vor.inputs["Scale"].default_value = 60.0
@@ -393,12 +393,7 @@ def _ground_material(bpy):
 
 
 def _emission_material(bpy, name, value):
-    mat = bpy.data.materials.new(name)
-    mat.use_nodes = True
-    nt = mat.node_tree
-    for n in list(nt.nodes):
-        nt.nodes.remove(n)
-    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    mat, nt, out = _node_material(bpy, name)
     em = nt.nodes.new("ShaderNodeEmission")
     em.inputs["Color"].default_value = (value, value, value, 1.0)
     em.inputs["Strength"].default_value = 1.0
