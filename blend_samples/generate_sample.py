@@ -568,8 +568,11 @@ def reference_mesh(step, target_faces=40000):
     for p in polys[:-1]:
         tris.append(np.array([[p[0], p[1], p[2]], [p[0], p[2], p[3]]]))
     F = np.vstack(tris)
-    Vd, Fd = fast_simplification.simplify(V.astype(np.float64), F.astype(np.int64),
-                                          target_reduction=1 - target_faces / len(F))
+    if len(F) > target_faces:
+        Vd, Fd = fast_simplification.simplify(V.astype(np.float64), F.astype(np.int64),
+                                              target_reduction=1 - target_faces / len(F))
+    else:  # a coarse --step already gives fewer faces than the target
+        Vd, Fd = V.astype(np.float64), F.astype(np.int64)
     # ground (a fine-enough grid, holes do not matter: distances are taken to the nearest face)
     G = 1.6
     g = np.linspace(-G, G, 9)
