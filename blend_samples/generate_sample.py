@@ -583,7 +583,7 @@ def reference_mesh(step, target_faces=40000):
                          np.stack([idx[:-1, :-1], idx[1:, 1:], idx[1:, :-1]], -1).reshape(-1, 3)])
     # decimation error on the relief face: distance of the full-resolution face vertices
     rng = np.random.default_rng(SEED + 9)
-    sample = V[rng.choice(len(V), 20000, replace=False)]
+    sample = V[rng.choice(len(V), min(len(V), 20000), replace=False)]
     dist = point_mesh_distance(sample, Vd, Fd)
     Vall = np.vstack([Vd, Vg])
     Fall = np.vstack([Fd, Fg + len(Vd)])
