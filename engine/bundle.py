@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camera import Camera, IO_PARAMS
-from .errors import DatumError, DegenerateGeometryError, TooFewPointsError
+from .errors import DatumError, DegenerateGeometryError, ParallelRaysError, TooFewPointsError
 from .rotation import opk_from_matrix, matrix_from_rotvec, skew
 
 __all__ = ["BundleOptions", "BundleResult", "bundle_adjust", "Cancelled", "BundleProblem",
@@ -1218,9 +1218,11 @@ class _Normals:
             all_pe = bool(np.all(elim))
             Li, ok = _chol3_inv6(V6 if all_pe else V6[:, elim])
             if not np.all(ok):
-                ids = [prob.point_ids[p] for p in np.where(elim)[0][~ok]][:5]
-                raise DegenerateGeometryError(f"object point(s) {ids} are not determined (seen in < 2 images "
-                                              "or with (nearly) parallel rays)")
+                ids = [prob.point_ids[p] for p in np.where(elim)[0][~ok]]
+                err = ParallelRaysError(f"object point(s) {ids[:5]}{' …' if len(ids) > 5 else ''} are not "
+                                        "determined (seen in < 2 images or with (nearly) parallel rays)")
+                err.point_ids = ids  # all of them, for callers that can drop tie points and retry
+                raise err
             if all_pe:
                 L6 = Li
             else:

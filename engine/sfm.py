@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bundle import BundleOptions, BundleResult, Cancelled, bundle_adjust
-from .errors import InputError, TooFewPointsError
+from .errors import InputError, ParallelRaysError, TooFewPointsError
 from .intersection import intersect_batch
 from .project import Image, ObjectPoint, Observation, Project
 from .rotation import opk_from_matrix
@@ -401,11 +401,17 @@ def drop_weak_tie_points(project: Project, min_angle_deg: float = 0.5) -> list[s
     np.maximum.at(spread, k, ang)
     weak = (2.0 * spread < np.radians(min_angle_deg)) | (cnt < 2)
     drop = {ids[i] for i in np.nonzero(weak)[0]}
-    if drop:
-        project.observations = [o for o in project.observations if o.point not in drop]
-        for pid in drop:
-            del project.points[pid]
+    _remove_points(project, drop)
     return sorted(drop)
+
+
+def _remove_points(project: Project, ids) -> None:
+    """Delete points ``ids`` and their observations from ``project``."""
+    ids = set(ids)
+    if ids:
+        project.observations = [o for o in project.observations if o.point not in ids]
+        for pid in ids:
+            del project.points[pid]
 
 
 def _reprojection_errors(project: Project) -> np.ndarray:
@@ -623,11 +629,23 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
                 return report("bundle", frac, msg)
 
             oriented = {k: v for k, v in project.images.items() if v.oriented}
-            sub = Project(cameras=project.cameras, images=oriented, points=project.points,
-                          observations=project.observations)
-            bres = bundle_adjust(sub, BundleOptions(self_calibrate=tuple(opt.self_calibrate), datum=opt.datum,
-                                                    image_sigma_px=opt.image_sigma_px, robust=opt.robust,
-                                                    progress=bprog))
+            for attempt in range(3):
+                sub = Project(cameras=project.cameras, images=oriented, points=project.points,
+                              observations=project.observations)
+                try:
+                    bres = bundle_adjust(sub, BundleOptions(self_calibrate=tuple(opt.self_calibrate),
+                                                            datum=opt.datum, image_sigma_px=opt.image_sigma_px,
+                                                            robust=opt.robust, progress=bprog))
+                    break
+                except ParallelRaysError as e:
+                    # tie points the adjustment drove to (nearly) parallel rays (distorted models):
+                    # drop them and adjust again; control/check points are never dropped
+                    drop = {i for i in getattr(e, "point_ids", ()) if project.points.get(i) is not None
+                            and project.points[i].role == "tie"}
+                    if not drop or attempt == 2:
+                        raise
+                    _remove_points(project, drop)
+                    stats["weak_points_dropped"] += len(drop)
             project.cameras = sub.cameras
         stats["seconds"]["bundle"] = time.perf_counter() - t0
         err = _reprojection_errors(project)

@@ -482,3 +482,22 @@ def test_point_covariance_in_result():
         assert np.linalg.eigvalsh(C).min() > 0
         n += 1
     assert n > 50
+
+
+def test_undetermined_point_raises_parallel_rays_with_all_ids():
+    """A tie point whose rays are parallel (here: measured twice in one photo) raises the named
+    ParallelRaysError carrying every such id (SfM drops those tie points and adjusts again)."""
+    from engine.errors import ParallelRaysError
+    from engine.project import ObjectPoint, Observation
+
+    p, _, _ = close_range(seed=4)
+    iid = next(iter(p.images))
+    known = next(o for o in p.observations if o.image == iid)
+    for k in range(7):
+        pid = f"dup{k}"
+        p.points[pid] = ObjectPoint(pid, np.array(p.points[known.point].XYZ, float) + 0.01 * k, role="tie")
+        p.observations += [Observation(iid, pid, known.uv + k), Observation(iid, pid, known.uv + k + 1e-3)]
+    with pytest.raises(ParallelRaysError) as e:
+        bundle_adjust(p, BundleOptions(datum="free"))
+    assert sorted(e.value.point_ids) == [f"dup{k}" for k in range(7)]
+    assert "…" in str(e.value)  # the message names the first five
