@@ -4,7 +4,7 @@ The add-on is a thin Blender front end over the pure numpy/scipy ``engine`` pack
 engine never imports ``bpy``; the add-on imports engine modules lazily inside operators.
 
 Every Blender location is ``world − origin`` with a float64 scene origin offset stored on
-the scene as exact text (:mod:`.scene_origin`, :mod:`engine.blender_frame`).
+the scene as exact text (:mod:`.scene_origin`, :mod:`engine.geometry.blender_frame`).
 
 Registration
 ------------

@@ -94,7 +94,7 @@ def mesh_objects(kind: str = "mesh") -> list:
 
 
 def result() -> dict | None:
-    """The scene's last bundle result (``engine.bundle.BundleResult.to_dict()``) or None."""
+    """The scene's last bundle result (``engine.adjustment.bundle.BundleResult.to_dict()``) or None."""
     from .ops_inspect import stored_result
     return stored_result(bpy.context.scene)
 

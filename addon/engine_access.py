@@ -9,9 +9,9 @@ Two layouts:
   extension (``<extension>/engine/``); the extension folder is appended to ``sys.path`` so
   that the engine is the same top-level package ``engine`` in both layouts (its modules use
   relative imports, and one package name means one copy of every class, e.g.
-  ``engine.bundle.Cancelled``).
+  ``engine.adjustment.bundle.Cancelled``).
 
-``engine/blender_frame.py`` identifies *our* engine, not some unrelated package named engine.
+``engine/geometry/blender_frame.py`` identifies *our* engine, not some unrelated package named engine.
 """
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def ensure_engine() -> None:
     here = os.path.dirname(os.path.realpath(__file__))
     for root in (here, os.path.dirname(here)):
         # blender_frame.py identifies *our* engine, not some unrelated package named engine
-        if os.path.isfile(os.path.join(root, "engine", "blender_frame.py")):
+        if os.path.isfile(os.path.join(root, "engine", "geometry", "blender_frame.py")):
             if root not in sys.path:
                 sys.path.append(root)
             return

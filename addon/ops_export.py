@@ -3,12 +3,12 @@
 ``pglab.export_model`` writes the selected mesh objects with Blender's own exporters
 (``wm.obj_export``, ``wm.ply_export``, ``export_scene.gltf``) and ``pglab.export_report``
 (also run by ``export_model`` with ``report=True``) the last adjustment result as JSON and the
-engine's HTML report (:func:`engine.report_html.write_html_report`).
+engine's HTML report (:func:`engine.report.html.write_html_report`).
 
 Coordinates
 -----------
 Blender holds every location as ``world − scene origin`` (float32, see
-:mod:`engine.blender_frame`).  Two choices:
+:mod:`engine.geometry.blender_frame`).  Two choices:
 
 * ``SCENE`` (default): the file holds Blender scene coordinates, i.e. world minus the scene
   origin; the origin (float64) is written to the JSON side-car ``<file>.json`` (e.g.
@@ -98,7 +98,7 @@ def offset_ply_ascii(text: str, origin) -> str:
 
 # =============================================================================== report
 def export_report(context, base: str) -> list[str]:
-    """Write ``<base>_adjustment.json`` (+ ``.html`` through engine.report_html) of the scene's
+    """Write ``<base>_adjustment.json`` (+ ``.html`` through engine.report.html) of the scene's
     last bundle result; returns the written paths (raises UserError without a result)."""
     from engine.io.atomic import write_files_atomically
     scene = context.scene
@@ -113,7 +113,7 @@ def export_report(context, base: str) -> list[str]:
            "project": project.summary() if project is not None else None, "result": res}
     written = write_files_atomically({base + "_adjustment.json": json.dumps(doc, indent=1, allow_nan=False)})
     try:
-        from engine.report_html import write_html_report
+        from engine.report.html import write_html_report
     except ImportError:
         return written
     written.append(write_html_report(base + "_adjustment.html", project, res))

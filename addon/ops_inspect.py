@@ -4,10 +4,10 @@ Operators ``pglab.show_rays``, ``pglab.show_residuals``, ``pglab.show_ellipsoids
 ``pglab.show_sparse_cloud`` draw what the last adjustment says about the block as mesh objects
 in the "PGLab Inspect" collection.  Every number comes from the engine: the scene project
 (:func:`scene_project`) and the bundle adjustment result (:func:`bundle_result`, the
-``engine.bundle.BundleResult.to_dict()`` of the last ``pglab.orient``; if the scene holds none,
+``engine.adjustment.bundle.BundleResult.to_dict()`` of the last ``pglab.orient``; if the scene holds none,
 the bundle is run on a copy of the scene project and its result cached on the scene).  The
 add-on only converts world coordinates to Blender coordinates (``world − scene origin``,
-:mod:`engine.blender_frame`) and builds meshes.
+:mod:`engine.geometry.blender_frame`) and builds meshes.
 
 This module also holds the helpers shared by the other surface-side modules
 (:mod:`.ops_surface`, :mod:`.ops_render`, :mod:`.ops_export`): finding the project, the bundle
@@ -151,7 +151,7 @@ def stored_result(scene, project=None) -> dict | None:
 def bundle_result(context, project=None, run: bool = True) -> dict:
     """The bundle adjustment result of the scene as ``BundleResult.to_dict()``.
 
-    When none is stored and ``run`` is true, ``engine.bundle.bundle_adjust`` is run on a copy of
+    When none is stored and ``run`` is true, ``engine.adjustment.bundle.bundle_adjust`` is run on a copy of
     the scene project (default options) and the result cached on the scene.
     """
     project = project if project is not None else scene_project(context)
@@ -162,7 +162,7 @@ def bundle_result(context, project=None, run: bool = True) -> dict:
         raise UserError("No adjustment result in the scene: run Orient (bundle adjustment) first")
     if not project.observations:
         raise UserError("The project has no image observations: orient the images first")
-    from engine.bundle import bundle_adjust
+    from engine.adjustment.bundle import bundle_adjust
     from engine.errors import PglabError
     try:
         res = bundle_adjust(_copy_project(project)).to_dict()
@@ -192,7 +192,7 @@ def image_orientations(project, result: dict | None):
     """``{image id: (R (3, 3) world_from_photo, X0 (3,))}`` of the oriented images (adjusted
     values of ``result`` where present)."""
     import numpy as np
-    from engine.rotation import matrix_from_opk
+    from engine.geometry.rotation import matrix_from_opk
     out = {}
     for iid, im in project.images.items():
         if im.oriented:
@@ -209,12 +209,12 @@ def image_orientations(project, result: dict | None):
 
 
 def camera_of(project, result: dict | None, image_id: str):
-    """The (adjusted) ``engine.camera.Camera`` of an image."""
+    """The (adjusted) ``engine.geometry.camera.Camera`` of an image."""
     from dataclasses import replace
     cam = project.camera_of(image_id)
     if result and cam.id in result.get("cameras", {}):
         d = result["cameras"][cam.id]
-        from engine.camera import IO_PARAMS
+        from engine.geometry.camera import IO_PARAMS
         cam = replace(cam, **{k: float(d[k]) for k in IO_PARAMS if k in d})
     return cam
 
@@ -435,7 +435,7 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
 
     def _do(self, context):
         import numpy as np
-        from engine.collinearity import rays_from_pixels
+        from engine.geometry.collinearity import rays_from_pixels
         project = scene_project(context)
         result = bundle_result(context, project) if self.use_result else None
         ori = image_orientations(project, result)

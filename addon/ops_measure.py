@@ -1,6 +1,6 @@
 """``pglab.measure_point``: measure a point on the active photo and predict/measure it in the others.
 
-Workflow (engine.measure, seed 1400-1423 for LSM):
+Workflow (engine.measurement.measure, seed 1400-1423 for LSM):
 
 1. the photo is the image shown in the Image Editor (``space_data.image`` with
    ``image["pglab_image"]``) or the ``image`` property; the position is a click on the photo
@@ -8,11 +8,11 @@ Workflow (engine.measure, seed 1400-1423 for LSM):
    there at once), the Image Editor's 2D cursor (``use_cursor``), or the ``u, v`` properties
    (pixels, u right, v down — our pixel convention, docs/conventions.md);
 2. with ``method="circle"`` the position is refined by the circular-target centre operator
-   (:func:`engine.matching.circular_target_center`); otherwise it is kept;
+   (:func:`engine.measurement.matching.circular_target_center`); otherwise it is kept;
 3. it is stored as an observation (replacing an earlier one of the same point in that photo);
 4. with ``predict`` the point's object coordinates (surveyed, or intersected from ≥ 2 oriented
    measurements) are projected into every other oriented photo and refined there by LSM
-   against this measurement (or the circle operator) — :func:`engine.measure.measure_point`;
+   against this measurement (or the circle operator) — :func:`engine.measurement.measure.measure_point`;
    accepted measurements are stored, every prediction is kept in
    ``scene.pglab["pglab_predictions"]`` (JSON) for the panel.
 
@@ -185,7 +185,7 @@ class PGLAB_OT_measure_point(Operator):
             load = photo_loader(scene)
             sigma = np.array([self.sigma_px, self.sigma_px])
             if self.method == "circle":
-                from engine.matching import circular_target_center
+                from engine.measurement.matching import circular_target_center
                 uv, std, _ = circular_target_center(load(iid), uv, (self.r_min, self.r_max))
                 uv = np.asarray(uv, float)
                 sigma = np.maximum(np.asarray(std, float), 0.05)
@@ -196,7 +196,7 @@ class PGLAB_OT_measure_point(Operator):
             msg = f"{pid} measured in {iid} at ({uv[0]:.2f}, {uv[1]:.2f})"
             rows = []
             if self.predict and project.images[iid].oriented:
-                from engine.measure import measure_point
+                from engine.measurement.measure import measure_point
                 try:
                     r = measure_point(project, pid, load, reference=iid,
                                       method="circle" if self.method == "circle" else "lsm",

@@ -4,17 +4,17 @@ All computation is the engine's; this module only picks the inputs from the scen
 calls the engine and turns its result into the stored form (:func:`orient_project`, no bpy,
 so it also runs in the worker thread of the modal operator):
 
-``resection``  :func:`engine.resection.resect_image` per photo (control points), then tie
-               points intersected (:func:`engine.intersection.intersect_project`).
-``dlt``        :func:`engine.dlt.dlt` per photo on raw pixels relative to the image centre
+``resection``  :func:`engine.orientation.resection.resect_image` per photo (control points), then tie
+               points intersected (:func:`engine.geometry.intersection.intersect_project`).
+``dlt``        :func:`engine.orientation.dlt.dlt` per photo on raw pixels relative to the image centre
                (as ``pglab dlt``); the exterior orientation of its decomposition is kept.
-``stepwise``   relative orientation (:func:`engine.relative_orientation.relative_orientation`)
-               → model (:func:`engine.model.form_model`) → absolute orientation
-               (:func:`engine.absolute_orientation.absolute_orientation`, ``orient_model``) of
+``stepwise``   relative orientation (:func:`engine.orientation.relative_orientation.relative_orientation`)
+               → model (:func:`engine.orientation.model.form_model`) → absolute orientation
+               (:func:`engine.orientation.absolute_orientation.absolute_orientation`, ``orient_model``) of
                the chosen pair, as ``pglab model --absolute``.
-``sfm``        :func:`engine.sfm.run_sfm` on the photos, then :func:`engine.sfm.georeference`
+``sfm``        :func:`engine.sfm.reconstruction.run_sfm` on the photos, then :func:`engine.sfm.reconstruction.georeference`
                to the control points measured in them (≥ 3), else the free SfM frame.
-``bundle``     :func:`engine.bundle.bundle_adjust` (self-calibration, robust loss, data
+``bundle``     :func:`engine.adjustment.bundle.bundle_adjust` (self-calibration, robust loss, data
                snooping, blunder removal; un-oriented photos initialised by the engine).
 
 Check-point RMSE: bundle/SfM from the bundle's check-point intersection; resection/DLT by
@@ -49,7 +49,7 @@ LONG_METHODS = ("sfm", "bundle")
 
 def parse_self_calibrate(text: str) -> tuple:
     """``"f, cx,cy"`` → ``("f", "cx", "cy")``; unknown names raise ``InputError``."""
-    from engine.camera import IO_PARAMS
+    from engine.geometry.camera import IO_PARAMS
     from engine.errors import InputError
     names = tuple(n.strip() for n in (text or "").split(",") if n.strip())
     bad = [n for n in names if n not in IO_PARAMS]
@@ -75,7 +75,7 @@ def _rmse3(rows):
 def _check_errors(project):
     """Check points intersected from the oriented photos: rows ``{point, kind, vX, vY, vZ}``."""
     import numpy as np
-    from engine.intersection import intersect_project
+    from engine.geometry.intersection import intersect_project
     ids = [k for k, p in project.points.items()
            if p.role == "check" and p.XYZ is not None and np.all(np.isfinite(p.XYZ))]
     if not ids:
@@ -91,7 +91,7 @@ def _check_errors(project):
 
 def _intersect_ties(project) -> int:
     """Coordinates of tie points seen in ≥ 2 oriented photos (in place); returns their number."""
-    from engine.intersection import intersect_project
+    from engine.geometry.intersection import intersect_project
     ties = {k for k, p in project.points.items() if p.role == "tie"}
     if not ties:
         return 0
@@ -132,7 +132,7 @@ def _per_image(project, images, solve, what):
 
 
 def _orient_resection(project, images):
-    from engine.resection import resect_image
+    from engine.orientation.resection import resect_image
 
     def solve(iid):
         r = resect_image(project, iid, use_initial=project.images[iid].oriented)
@@ -153,7 +153,7 @@ def _orient_resection(project, images):
 
 def _orient_dlt(project, images):
     import numpy as np
-    from engine.dlt import dlt
+    from engine.orientation.dlt import dlt
 
     def solve(iid):
         cam = project.camera_of(iid)
@@ -189,10 +189,10 @@ def _orient_dlt(project, images):
 
 def _orient_stepwise(project, left, right):
     import numpy as np
-    from engine.absolute_orientation import absolute_orientation, orient_model
+    from engine.orientation.absolute_orientation import absolute_orientation, orient_model
     from engine.errors import DegenerateGeometryError, InputError
-    from engine.model import form_model
-    from engine.relative_orientation import pair_photo_coords, relative_orientation
+    from engine.orientation.model import form_model
+    from engine.orientation.relative_orientation import pair_photo_coords, relative_orientation
 
     for iid in (left, right):
         if iid not in project.images:
@@ -236,7 +236,7 @@ def _orient_stepwise(project, left, right):
 
 
 def _bundle_options(opts, progress):
-    from engine.bundle import BundleOptions
+    from engine.adjustment.bundle import BundleOptions
     return BundleOptions(self_calibrate=parse_self_calibrate(opts.get("self_calibrate", "")),
                          robust=opts.get("robust", "none"),
                          snoop=bool(opts.get("snoop") or opts.get("remove_blunders")),
@@ -245,7 +245,7 @@ def _bundle_options(opts, progress):
 
 
 def _orient_bundle(project, opts, progress):
-    from engine.bundle import bundle_adjust
+    from engine.adjustment.bundle import bundle_adjust
     from .scene_project import normalize_result
     r = bundle_adjust(project, _bundle_options(opts, progress))
     out = normalize_result("bundle", r)
@@ -258,7 +258,7 @@ def _orient_bundle(project, opts, progress):
 def _orient_sfm(project, opts, progress):
     import numpy as np
     from engine.project import Project
-    from engine.sfm import SfMOptions, georeference, run_sfm
+    from engine.sfm.reconstruction import SfMOptions, georeference, run_sfm
     from .scene_project import normalize_result
 
     paths = opts.get("photo_paths") or {}
@@ -522,7 +522,7 @@ class PGLAB_OT_orient(Operator):
         self._cleanup(context)
 
 
-#: Test hook: a replacement for ``engine.sfm.run_sfm`` (same signature), None = the real one.
+#: Test hook: a replacement for ``engine.sfm.reconstruction.run_sfm`` (same signature), None = the real one.
 _SFM_OVERRIDE = None
 
 CLASSES = (PGLAB_OT_orient,)

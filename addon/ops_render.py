@@ -25,7 +25,7 @@ FACE           see below                       the centre of the active face
 
 For THREE_POINTS (three selected objects, sorted by name: p1, p2, p3) n ∥ (p2 − p1) × (p3 − p1),
 flipped to face the PGLab cameras when there are any (else upwards); for FACE n is the active
-face's normal.  The frame is :class:`engine.ortho.OrthoPlane` (``from_points`` /
+face's normal.  The frame is :class:`engine.ortho.orthophoto.OrthoPlane` (``from_points`` /
 ``from_normal``): ``e2`` is world +Z projected into the plane (drawing up = world up; for a
 tilted floor the uphill direction), for an exactly horizontal plane world +Y (north up; −Y for
 a ceiling seen from below); ``e1 = e2 × n``.  Only for TOP are (a, b) map coordinates; for every
@@ -73,8 +73,8 @@ _AXES = {  # plane → (e1, e2)
 # =============================================================================== geometry (engine)
 def gsd_from_scale(scale: float, dpi: float) -> float:
     """Ground sampling distance (m/px) of a print at ``1:scale`` with ``dpi`` dots per inch
-    (:func:`engine.ortho.gsd_from_scale`)."""
-    from engine.ortho import gsd_from_scale as _gsd
+    (:func:`engine.ortho.orthophoto.gsd_from_scale`)."""
+    from engine.ortho.orthophoto import gsd_from_scale as _gsd
     try:
         return _gsd(scale, dpi)
     except ValueError as err:
@@ -83,10 +83,10 @@ def gsd_from_scale(scale: float, dpi: float) -> float:
 
 @dataclass
 class PlaneFrame:
-    """A named :class:`engine.ortho.OrthoPlane` (world coordinates, see the module docstring)."""
+    """A named :class:`engine.ortho.orthophoto.OrthoPlane` (world coordinates, see the module docstring)."""
 
     name: str
-    plane: object  # engine.ortho.OrthoPlane
+    plane: object  # engine.ortho.orthophoto.OrthoPlane
 
     def arrays(self):
         p = self.plane
@@ -105,10 +105,10 @@ def plane_frame(kind: str, points=None, normal=None, centre=None, towards=None) 
 
     ``points (3, 3)`` world points for THREE_POINTS; ``normal``/``centre`` for FACE;
     ``towards (3,)`` a world point on the viewer's side (mean camera centre) or None.
-    Built by :class:`engine.ortho.OrthoPlane` (``from_points`` / ``from_normal``, up = +Z).
+    Built by :class:`engine.ortho.orthophoto.OrthoPlane` (``from_points`` / ``from_normal``, up = +Z).
     """
     import numpy as np
-    from engine.ortho import OrthoPlane
+    from engine.ortho.orthophoto import OrthoPlane
     if kind in _AXES:
         e1, e2 = _AXES[kind]
         return PlaneFrame(kind, OrthoPlane(origin=np.zeros(3), e1=e1, e2=e2))

@@ -2,13 +2,13 @@
 
 Thin wrappers over the engine (no photogrammetry here):
 
-* ``pglab.build_mesh``: :func:`engine.dense.dense_reconstruct` (oriented photos → fused dense
-  cloud) then :func:`engine.mesh.mesh_from_cloud` (Poisson, trim, decimation to the target
+* ``pglab.build_mesh``: :func:`engine.surface.dense.dense_reconstruct` (oriented photos → fused dense
+  cloud) then :func:`engine.surface.mesh.mesh_from_cloud` (Poisson, trim, decimation to the target
   face count, vertex colours) → a mesh object "PGLab Mesh" in the "PGLab Surface" collection;
   optionally the dense cloud as a point mesh "PGLab Dense Cloud".
-* ``pglab.uv_unwrap``: :func:`engine.texture.uv_atlas` (xatlas) on the active mesh: the mesh
+* ``pglab.uv_unwrap``: :func:`engine.surface.texture.uv_atlas` (xatlas) on the active mesh: the mesh
   data is replaced by the atlas mesh (vertices split along seams) with a UV layer "UVMap".
-* ``pglab.texture``: :func:`engine.texture.bake_texture` from the oriented photos into an
+* ``pglab.texture``: :func:`engine.surface.texture.bake_texture` from the oriented photos into an
   ``S × S`` image (packed into the .blend) + a material "PGLab Texture" on the object.
 
 ``build_mesh`` and ``texture`` are long: invoked from the panel they run as modal operators
@@ -179,7 +179,7 @@ class _JobOperator:
     def execute(self, context):
         from .engine_access import ensure_engine
         ensure_engine()
-        from engine.bundle import Cancelled
+        from engine.adjustment.bundle import Cancelled
         from engine.errors import PglabError
         try:
             job = self.prepare(context)
@@ -238,7 +238,7 @@ class _JobOperator:
         if not state.done:
             return {'PASS_THROUGH'}
         self._end(context)
-        from engine.bundle import Cancelled
+        from engine.adjustment.bundle import Cancelled
         from engine.errors import PglabError
         if isinstance(state.error, Cancelled) or (state.cancel and state.error is not None):
             self.report({'WARNING'}, f"{self.bl_label} cancelled")
@@ -352,8 +352,8 @@ class PGLAB_OT_build_mesh(_JobOperator, Operator):
         return _JobOperator.invoke(self, context, event)
 
     def prepare(self, context):
-        from engine.dense import DenseOptions, dense_reconstruct
-        from engine.mesh import MeshOptions, mesh_from_cloud
+        from engine.surface.dense import DenseOptions, dense_reconstruct
+        from engine.surface.mesh import MeshOptions, mesh_from_cloud
         o = _use_scene(self, context, self._KEYS)
         self._opts = o
         project = _oriented_project(scene_project(context))
@@ -447,7 +447,7 @@ class PGLAB_OT_uv_unwrap(Operator):
 
     def _do(self, context):
         import numpy as np
-        from engine.texture import uv_atlas
+        from engine.surface.texture import uv_atlas
         o = _use_scene(self, context, ("texture_size", "padding"))
         obj = _active_mesh(context)
         if obj.mode != 'OBJECT':
@@ -500,7 +500,7 @@ class PGLAB_OT_texture(_JobOperator, Operator):
         return _JobOperator.invoke(self, context, event)
 
     def prepare(self, context):
-        from engine.texture import bake_texture
+        from engine.surface.texture import bake_texture
         o = _use_scene(self, context, ("texture_size",))
         obj = _active_mesh(context)
         if obj.mode != 'OBJECT':

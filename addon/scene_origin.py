@@ -3,7 +3,7 @@
 Blender keeps object transforms and ``FloatProperty`` values in float32 (~7 significant
 digits), which would destroy millimetres of survey coordinates such as
 X = 4 213 013.123 m.  The add-on therefore keeps every Blender location relative to a
-float64 *scene origin* (``blender = world − origin``, see :mod:`engine.blender_frame`).
+float64 *scene origin* (``blender = world − origin``, see :mod:`engine.geometry.blender_frame`).
 
 The origin itself must survive a save/load cycle at full float64 precision, so it is stored
 as text: ``scene.pglab.origin_repr`` holds ``repr()`` of the three components separated by

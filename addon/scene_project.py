@@ -6,7 +6,7 @@ groups of :mod:`.properties`; ``store_project(scene, project, result=None)`` wri
 
 * ``PGLab Cameras`` collection: one camera object per image (``obj["pglab_image"]`` = image
   id; ``matrix_world`` from the single conversion
-  :func:`engine.blender_frame.blender_matrix_world`, minus the scene origin; images with a
+  :func:`engine.geometry.blender_frame.blender_matrix_world`, minus the scene origin; images with a
   position but no attitude look straight down, images without a position sit at the origin
   hidden, both flagged ``obj["pglab_oriented"] = False``); the photo as camera background
   image (from ``scene.pglab.images[id].filepath`` or ``<project>/images/<file>``); optionally an
@@ -57,7 +57,7 @@ def project_from_scene(scene):
     """The scene's project as an :class:`engine.project.Project` (float64, radians)."""
     from .engine_access import ensure_engine
     ensure_engine()
-    from engine.camera import Camera
+    from engine.geometry.camera import Camera
     from engine.project import Distance, Image, ObjectPoint, Observation, Project
 
     pg = scene.pglab
@@ -155,7 +155,7 @@ def store_project(scene, project, result=None, *, method: str = "", image_planes
         Object counts ``{"cameras", "control", "tie", "tie_hidden", "origin"}``.
     """
     import numpy as np
-    from engine.blender_frame import choose_origin
+    from engine.geometry.blender_frame import choose_origin
 
     global STORE_COUNT
     STORE_COUNT += 1
@@ -201,7 +201,7 @@ def normalize_result(method: str, result) -> dict:
         return out
     out = {"method": method, "sigma0": None, "redundancy": 0, "control_rmse": None, "check_rmse": None,
            "image_residuals": [], "point_residuals": [], "warnings": [], "details": None}
-    if hasattr(result, "check_rmse") and hasattr(result, "residuals"):  # engine.bundle.BundleResult
+    if hasattr(result, "check_rmse") and hasattr(result, "residuals"):  # engine.adjustment.bundle.BundleResult
         out["sigma0"] = result.sigma0
         out["redundancy"] = int(result.redundancy)
         out["control_rmse"] = _rmse_list(result.control_rmse)
@@ -416,7 +416,7 @@ def _image_plane(cam_obj, cam, photo, distance: float, image_id: str):
 def update_objects(scene, project, image_planes: bool = False) -> dict:
     """Bring the camera and point objects in line with ``project`` (see the module docstring)."""
     import numpy as np
-    from engine.blender_frame import blender_matrix_world, world_to_blender
+    from engine.geometry.blender_frame import blender_matrix_world, world_to_blender
 
     origin = scene_origin.get_origin(scene)
     size = _extent(project)

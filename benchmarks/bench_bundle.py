@@ -4,7 +4,7 @@ Problems
 --------
 1. **BAL ladybug-49** (``problem-49-7776-pre.txt``): observations behind their camera are
    dropped first (``bal_points_in_front``; points then seen once would be dropped too) so
-   both solvers see exactly the same problem.  Ours: ``engine.bal_adjust.solve_bal`` on the
+   both solvers see exactly the same problem.  Ours: ``engine.adjustment.bal_adjust.solve_bal`` on the
    filtered ``BALProblem``.  pycolmap: an in-memory ``pycolmap.Reconstruction`` with one
    ``RADIAL`` camera (``f, cx, cy, k1, k2``, ``cx = cy = 0``) per BAL camera.  The Snavely
    model is COLMAP's RADIAL model once the frames are flipped: ``P_col = diag(1, −1, −1)
@@ -74,8 +74,8 @@ sys.path.insert(0, ROOT)
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
-from engine.bal_adjust import solve_bal  # noqa: E402
-from engine.bundle import BundleOptions, Cancelled, build_problem, solve  # noqa: E402
+from engine.adjustment.bal_adjust import solve_bal  # noqa: E402
+from engine.adjustment.bundle import BundleOptions, Cancelled, build_problem, solve  # noqa: E402
 from engine.io.bal import BALProblem, bal_cost, bal_points_in_front, nominal_image_sizes, read_bal  # noqa: E402
 
 BAL_FILE = "/work/shared/data/bal_problems/ladybug/problem-49-7776-pre.txt"
@@ -123,7 +123,7 @@ def machine() -> str:
 
 
 def engine_version() -> str:
-    """Git commit of the engine and whether engine/bundle.py has uncommitted changes."""
+    """Git commit of the engine and whether engine/ has uncommitted changes."""
     import subprocess
 
     try:
@@ -381,8 +381,8 @@ def aerial_block(strips=20, per_strip=50, n_points=300_000, n_gcp=16, forward=0.
     Returns ``(project, stats)``.
     """
     from engine import Camera, Image, ObjectPoint, Observation, Project
-    from engine.collinearity import project_with_depth
-    from engine.rotation import matrix_from_opk
+    from engine.geometry.collinearity import project_with_depth
+    from engine.geometry.rotation import matrix_from_opk
 
     rng = np.random.default_rng(seed)
     cam = Camera("uc", 6000, 4000, f=8000.0, cx=3000.5, cy=1999.5)
@@ -556,7 +556,7 @@ def run_scale(args, forward: float) -> dict:
 def stage_profile(path: str, max_iterations: int) -> dict:
     """Process time of our stages on the BAL problem, per LM iteration (engine internals wrapped
     with timers; nested stages are subtracted from their callers)."""
-    import engine.bundle as B
+    import engine.adjustment.bundle as B
     from engine.io.bal import bal_to_project
 
     bal = read_bal(path)

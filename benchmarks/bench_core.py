@@ -1,9 +1,9 @@
 """Benchmark of the geometric core against OpenCV (the named anchor), one run, one thread.
 
-* resection: ``engine.resection.resection`` (automatic initial values + rigorous LSQ with
+* resection: ``engine.orientation.resection.resection`` (automatic initial values + rigorous LSQ with
   precision) vs ``cv2.solvePnP(..., SOLVEPNP_ITERATIVE)`` (LM, no precision) on the same
   200 images × 30 points (noise 0.3 px);
-* intersection: ``engine.intersection.intersect`` (n-ray LSQ with covariance) vs
+* intersection: ``engine.geometry.intersection.intersect`` (n-ray LSQ with covariance) vs
   ``cv2.triangulatePoints`` (linear two-view) on 2000 points seen in two images.
 
 Prints times, the ratio ours / anchor and the accuracy of both against the truth.
@@ -21,10 +21,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 
-from engine.collinearity import project  # noqa: E402
-from engine.intersection import intersect, intersect_batch  # noqa: E402
-from engine.resection import resection  # noqa: E402
-from engine.rotation import matrix_from_opk, opk_from_matrix  # noqa: E402
+from engine.geometry.collinearity import project  # noqa: E402
+from engine.geometry.intersection import intersect, intersect_batch  # noqa: E402
+from engine.orientation.resection import resection  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk, opk_from_matrix  # noqa: E402
 
 
 def cv_pose(R, X0):

@@ -2,7 +2,7 @@
 
 (a) memory — a 20000 × 20000 px orthophoto from a 10000 × 10000 px RGB photo (uncompressed
     TIFF opened as ``np.memmap``; DEM 1200 × 1200 cells) is streamed tile by tile into a tiled
-    GeoTIFF by :func:`engine.ortho.write_orthophoto`; the peak resident set size of that process
+    GeoTIFF by :func:`engine.ortho.orthophoto.write_orthophoto`; the peak resident set size of that process
     (``ru_maxrss``) is recorded.  Target < 2 GB.
 (b) orthority — the NGI aerial frames of ``../shared/data/orthority_ngi_odm_testdata`` (4 × 640 ×
     1152 px, DEM 24 m) are orthorectified at 5 m by orthority's ``oty frame`` (installed in a
@@ -47,9 +47,9 @@ def memory_child(out_dir: str) -> dict:
     """Build the 10000² source and stream the 20000² ortho (runs in its own process)."""
     import tifffile
 
-    from engine.camera import Camera
-    from engine.collinearity import DEM
-    from engine.ortho import write_orthophoto
+    from engine.geometry.camera import Camera
+    from engine.geometry.collinearity import DEM
+    from engine.ortho.orthophoto import write_orthophoto
     from engine.synthetic import look_at
 
     os.makedirs(out_dir, exist_ok=True)
@@ -97,8 +97,8 @@ def bench_memory() -> dict:
 
 # ---------------------------------------------------------------------------- orthority
 def _ngi_views(up: int = 1, frame_dir=None):
-    from engine.camera import Camera
-    from engine.rotation import matrix_from_opk
+    from engine.geometry.camera import Camera
+    from engine.geometry.rotation import matrix_from_opk
 
     W, H = 640 * up, 1152 * up
     # orthority: f_px = focal_len · im_size / sensor_size; cx = cy = 0 → centre (see tests)
@@ -117,7 +117,7 @@ def ours_child(args_json: str) -> dict:
     """Our whole job in one process: read DEM + photos, orthorectify, write GeoTIFF + world + prj."""
     a = json.loads(args_json)
     from engine.io.raster import read_geotiff, read_image
-    from engine.ortho import write_orthophoto
+    from engine.ortho.orthophoto import write_orthophoto
 
     t0 = time.perf_counter()
     dem, g = read_geotiff(os.path.join(DATA, "ngi", "dem.tif"))
@@ -165,7 +165,7 @@ def _upsampled_inputs(up: int) -> tuple[str, str]:
 def _compare(oty_dir: str, up: int, frame_dir, interp: str) -> dict:
     """Our ortho on orthority's grid vs orthority's: MAD over common valid pixels."""
     from engine.io.raster import read_geotiff, read_image
-    from engine.ortho import orthorectify
+    from engine.ortho.orthophoto import orthorectify
 
     dem, _ = read_geotiff(os.path.join(DATA, "ngi", "dem.tif"))
     mads, n_both, n_oty, n_ours = [], 0, 0, 0

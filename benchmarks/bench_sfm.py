@@ -1,6 +1,6 @@
 """SfM benchmark on Sceaux Castle (11 × 2832×2128 px): wall time per stage.
 
-Runs :func:`engine.sfm.run_sfm` with ``num_threads`` COLMAP threads (default 2) at the
+Runs :func:`engine.sfm.reconstruction.run_sfm` with ``num_threads`` COLMAP threads (default 2) at the
 given SIFT size (default 3000 px, i.e. the full 2832 px resolution) and prints the times
 from ``SfMResult.stats["seconds"]`` (features, matching, mapping, conversion, our bundle,
 total), the registration and the reprojection figures.
@@ -22,8 +22,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from engine.bundle import Cancelled  # noqa: E402
-from engine.sfm import SfMOptions, run_sfm  # noqa: E402
+from engine.adjustment.bundle import Cancelled  # noqa: E402
+from engine.sfm.reconstruction import SfMOptions, run_sfm  # noqa: E402
 
 
 def main(argv=None) -> int:

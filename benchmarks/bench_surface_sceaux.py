@@ -137,7 +137,7 @@ def sparse_to_dense(project, cloud_xyz) -> dict:
 
 def _depth_visible(dm, X, tol=0.01):
     """Points ``(N, 3)`` visible in depth map ``dm`` (in front, inside, |ΔD| ≤ tol·D); also pixels."""
-    from engine.collinearity import project_pixels
+    from engine.geometry.collinearity import project_pixels
 
     depth = -((X - dm.X0) @ dm.R[:, 2])
     with np.errstate(all="ignore"):
@@ -161,7 +161,7 @@ def colour_agreement(mesh_uv, tex_result, project, photos, depth_maps=None, view
     ----------
     mesh_uv : trimesh.Trimesh with UVs (the baked mesh); tex_result : TextureResult.
     photos : {image id: (H, W, 3) uint8}, any scale of the camera frame.
-    depth_maps : {image id: engine.dense.DepthMap} for the visibility in other views (None = skip).
+    depth_maps : {image id: engine.surface.dense.DepthMap} for the visibility in other views (None = skip).
     views : image ids to check "other views" in (default all ``photos`` with a depth map); views
         not used for baking may be given (a held-out photo).
     Returns mean absolute differences (grey levels, all channels) in the chosen view (raw and with
@@ -174,9 +174,9 @@ def colour_agreement(mesh_uv, tex_result, project, photos, depth_maps=None, view
     ``shuffled_mad``: the chosen-view comparison with randomly re-paired points (what "no
     agreement" looks like on this photo).
     """
-    from engine.collinearity import project_pixels
+    from engine.geometry.collinearity import project_pixels
     from engine.io.mesh_export import sample_texture
-    from engine.texture import _bilinear  # same sampler as the baker
+    from engine.surface.texture import _bilinear  # same sampler as the baker
 
     rng = np.random.default_rng(seed)
     V = np.asarray(mesh_uv.vertices, float)
@@ -291,13 +291,13 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
     """
     from scipy.spatial import cKDTree
 
-    from engine.dense import DenseOptions, dense_reconstruct
+    from engine.surface.dense import DenseOptions, dense_reconstruct
     from engine.io.mesh_export import export_model
     from engine.io.ply import write_mesh_ply, write_ply
     from engine.io.raster import read_image
-    from engine.mesh import MeshOptions, mesh_from_cloud
-    from engine.sfm import SfMOptions, run_sfm
-    from engine.texture import TextureOptions, bake_texture, uv_atlas
+    from engine.surface.mesh import MeshOptions, mesh_from_cloud
+    from engine.sfm.reconstruction import SfMOptions, run_sfm
+    from engine.surface.texture import TextureOptions, bake_texture, uv_atlas
 
     opt = options or ChainOptions()
     paths = [pathlib.Path(p) for p in paths]

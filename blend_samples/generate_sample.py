@@ -19,7 +19,7 @@ in numpy by inverse mapping: for every pixel centre ``(u, v)`` of the distorted 
 normalised coordinates are ``Camera.pixel_to_normalized`` (iterative undistortion, seed 62-71)
 and the ideal image is sampled there with ``cv2.remap``.  The truth interior orientation is
 therefore *exactly* the engine's camera model.  The Blender camera is placed with
-:func:`engine.blender_frame.blender_matrix_world` (the one engine → Blender conversion), and the
+:func:`engine.geometry.blender_frame.blender_matrix_world` (the one engine → Blender conversion), and the
 generator checks the chain on the rendered photos: every visible target is located by the
 engine's circular-target operator and compared with the projection of its truth coordinates.
 
@@ -58,10 +58,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from engine.blender_frame import blender_matrix_world  # noqa: E402
-from engine.camera import Camera  # noqa: E402
-from engine.collinearity import project_with_depth  # noqa: E402
-from engine.rotation import opk_from_matrix  # noqa: E402
+from engine.geometry.blender_frame import blender_matrix_world  # noqa: E402
+from engine.geometry.camera import Camera  # noqa: E402
+from engine.geometry.collinearity import project_with_depth  # noqa: E402
+from engine.geometry.rotation import opk_from_matrix  # noqa: E402
 from engine.synthetic import look_at  # noqa: E402
 
 #: world = local + ORIGIN (a UTM-like survey frame, so that float32 pitfalls show)
@@ -595,7 +595,7 @@ def target_check(out, poses, tg, cam: Camera) -> dict:
     and compare with the projection of its truth coordinates (checks the whole chain: Blender
     camera placement, principal point shift, distortion warp, pixel convention)."""
     import cv2
-    from engine.matching import circular_target_center, TargetNotFoundError
+    from engine.measurement.matching import circular_target_center, TargetNotFoundError
     d, failed = [], []
     for iid, R, X0 in poses:
         grey = cv2.imread(os.path.join(out, "images", iid + ".jpg"), cv2.IMREAD_GRAYSCALE).astype(float)

@@ -26,10 +26,10 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
-from engine.camera import Camera  # noqa: E402
-from engine.collinearity import project_with_depth  # noqa: E402
+from engine.geometry.camera import Camera  # noqa: E402
+from engine.geometry.collinearity import project_with_depth  # noqa: E402
 from engine.project import Project, Image, ObjectPoint, Observation  # noqa: E402
-from engine.rotation import matrix_from_opk, opk_from_matrix  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk, opk_from_matrix  # noqa: E402
 
 ORIGIN = np.array([468215.000, 5552350.000, 245.000])  # local survey origin (E, N, H)
 NOISE_PX = 0.25

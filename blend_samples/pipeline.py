@@ -17,21 +17,21 @@ result stays in the free SfM frame (arbitrary scale) and the summary says so.
 Stages (each timed, logged, and recorded in ``OUT/pipeline.json``; a stage whose engine module
 does not exist is reported as ``skipped (module missing)``):
 
-1. ``sfm`` — SIFT + matching + incremental mapping (pycolmap) + our bundle (engine.sfm.run_sfm);
+1. ``sfm`` — SIFT + matching + incremental mapping (pycolmap) + our bundle (engine.sfm.reconstruction.run_sfm);
 2. ``targets`` — approximate georeference (similarity to the control from the approximate
-   measurements, engine.sfm.georeference without bundle), prediction of every target in the
-   photos where it was measured (engine.measure.predict_point) and refinement by the circular
-   target-centre operator (engine.matching.circular_target_center, seed 1383-1386: centroid,
+   measurements, engine.sfm.reconstruction.georeference without bundle), prediction of every target in the
+   photos where it was measured (engine.measurement.measure.predict_point) and refinement by the circular
+   target-centre operator (engine.measurement.matching.circular_target_center, seed 1383-1386: centroid,
    then ellipse fit to the edge points), radius range from the predicted depth;
 3. ``georeference`` — similarity to the control with the refined measurements, then the bundle
    with the control as weighted observations and self-calibration of f, cx, cy, k1, k2, p1, p2
-   (engine.bundle.bundle_adjust, datum "control", seed 930-963); check points intersected;
-4. ``dense`` (engine.dense.dense_reconstruct) → ``mesh`` (engine.mesh.mesh_from_cloud, Poisson)
-   → ``uv`` (engine.texture.uv_atlas) → ``texture`` (engine.texture.bake_texture);
-5. ``ortho`` — orthophoto on the relief plane (engine.ortho.orthomosaic on an OrthoPlane with
+   (engine.adjustment.bundle.bundle_adjust, datum "control", seed 930-963); check points intersected;
+4. ``dense`` (engine.surface.dense.dense_reconstruct) → ``mesh`` (engine.surface.mesh.mesh_from_cloud, Poisson)
+   → ``uv`` (engine.surface.texture.uv_atlas) → ``texture`` (engine.surface.texture.bake_texture);
+5. ``ortho`` — orthophoto on the relief plane (engine.ortho.orthophoto.orthomosaic on an OrthoPlane with
    the relief of the dense cloud in the plane frame, true ortho), GeoTIFF + world file + PNG;
 6. ``export`` — OBJ / GLB (texture) / PLY (engine.io.mesh_export), dense cloud PLY;
-7. ``report`` — HTML report (engine.report_html) with the pipeline and accuracy sections;
+7. ``report`` — HTML report (engine.report.html) with the pipeline and accuracy sections;
 8. ``blend`` — ``OUT/sample.blend`` with the oriented cameras and targets (add-on
    ``pglab.import_project``), the textured mesh and orthographic renders (``pglab.render_ortho``)
    through ``addon.api``;
@@ -374,7 +374,7 @@ def point_mesh_distance(points, V, F, k_vertices: int = 8, k_faces: int = 16) ->
 
 # ============================================================================ stages
 def stage_sfm(ds: Dataset, a):
-    from engine.sfm import SfMOptions, run_sfm
+    from engine.sfm.reconstruction import SfMOptions, run_sfm
     opt = SfMOptions(max_image_size=a.sfm_size, max_num_features=a.sfm_features, num_threads=a.threads,
                      self_calibrate=("f", "k1"), seed=0, progress=_progress("sfm"))
     res = run_sfm([os.path.join(ds.image_dir, f) for f in ds.photos], opt)
@@ -401,9 +401,9 @@ def _sigma_dict(ds, default=0.001):
 
 def stage_targets(ds: Dataset, sfm_project, photos: Photos, a):
     """Approximate georeference → prediction → circle fit; returns the refined measurements."""
-    from engine.sfm import georeference
-    from engine.measure import predict_point
-    from engine.matching import circular_target_center, TargetNotFoundError
+    from engine.sfm.reconstruction import georeference
+    from engine.measurement.measure import predict_point
+    from engine.measurement.matching import circular_target_center, TargetNotFoundError
     p = copy.deepcopy(sfm_project)
     ids = set(p.images)
     obs = [(i, k, uv[0], uv[1]) for i, k, uv in ds.measurements if i in ids and k in ds.points]
@@ -455,8 +455,8 @@ def stage_targets(ds: Dataset, sfm_project, photos: Photos, a):
 
 def stage_georeference(ds: Dataset, sfm_project, refined, a):
     """Similarity to the control + bundle with the control and self-calibration."""
-    from engine.sfm import georeference
-    from engine.bundle import BundleOptions, bundle_adjust
+    from engine.sfm.reconstruction import georeference
+    from engine.adjustment.bundle import BundleOptions, bundle_adjust
     from engine.project import Project
     p = copy.deepcopy(sfm_project)
     obs = [(i, k, uv[0], uv[1]) for i, k, uv, _ in refined]
@@ -480,7 +480,7 @@ def stage_georeference(ds: Dataset, sfm_project, refined, a):
 
 
 def stage_dense(project, photos: Photos, a):
-    dense = _need("engine.dense")
+    dense = _need("engine.surface.dense")
     opt = dense.DenseOptions(max_image_size=a.dense_size, pairs_per_image=a.dense_pairs)
     res = dense.dense_reconstruct(project, photos.rgb, opt, progress=_progress("dense"))
     log(f"  dense: {len(res.cloud.xyz)} points from {len(res.pairs)} pair candidates")
@@ -488,8 +488,8 @@ def stage_dense(project, photos: Photos, a):
 
 
 def stage_mesh(cloud, a):
-    mesh = _need("engine.mesh")
-    from engine.dense import voxel_downsample
+    mesh = _need("engine.surface.mesh")
+    from engine.surface.dense import voxel_downsample
     c = voxel_downsample(cloud, a.voxel) if a.voxel > 0 else cloud
     res = mesh.mesh_from_cloud(c, mesh.MeshOptions(target_faces=a.target_faces, num_threads=a.threads),
                                progress=_progress("mesh"))
@@ -498,13 +498,13 @@ def stage_mesh(cloud, a):
 
 
 def stage_uv(mesh_result, a):
-    tex = _need("engine.texture")
+    tex = _need("engine.surface.texture")
     mesh_uv, _ = tex.uv_atlas(mesh_result.mesh, resolution=a.texture_size, progress=_progress("uv"))
     return mesh_uv
 
 
 def stage_texture(mesh_uv, project, photos: Photos, a):
-    tex = _need("engine.texture")
+    tex = _need("engine.surface.texture")
 
     ims = {k: photos.rgb(k) for k, v in project.images.items() if v.oriented}
     res = tex.bake_texture(mesh_uv, project, ims, size=a.texture_size, progress=_progress("texture"))
@@ -518,7 +518,7 @@ def _relief_plane(ds: Dataset, project, cloud, georeferenced: bool = True):
     In a free SfM frame "up" is the mean photo y axis (world +Z means nothing there) and the
     extent is the 2–98 % range of the plane points (stray points do not blow up the raster).
     """
-    from engine.ortho import OrthoPlane
+    from engine.ortho.orthophoto import OrthoPlane
     ims = [im for im in project.images.values() if im.oriented]
     toward = np.mean([im.X0 for im in ims], axis=0)
     up = np.array([0.0, 0.0, 1.0]) if georeferenced else np.mean([im.R()[:, 1] for im in ims], axis=0)
@@ -540,9 +540,9 @@ def _relief_plane(ds: Dataset, project, cloud, georeferenced: bool = True):
 
 
 def stage_ortho(ds: Dataset, project, cloud, photos: Photos, out, a, georeferenced=True):
-    ortho = _need("engine.ortho")
+    ortho = _need("engine.ortho.orthophoto")
     raster = _need("engine.io.raster")
-    from engine.dsm import dsm_from_cloud
+    from engine.surface.dsm import dsm_from_cloud
     plane, P = _relief_plane(ds, project, cloud, georeferenced)
     abh_p = plane.to_map(P)
     margin = float(ds.hints.get("ortho_margin_m", 0.05))
@@ -631,7 +631,7 @@ def truth_surface(ds: Dataset):
 
 def accuracy(ds: Dataset, project, bundle, mesh, georeferenced: bool):
     """Numbers against the truth (and the check points, which need no truth file)."""
-    from engine.rotation import matrix_from_opk, rotvec_from_matrix
+    from engine.geometry.rotation import matrix_from_opk, rotvec_from_matrix
     acc = {}
     if bundle is not None and bundle.check_rmse:
         cr = np.asarray(bundle.check_rmse, float)
@@ -657,7 +657,7 @@ def accuracy(ds: Dataset, project, bundle, mesh, georeferenced: bool):
                 acc["camera_frame"] = "control (no transformation)"
                 Rs = np.eye(3)
             else:
-                from engine.transform3d import fit_similarity3d
+                from engine.geometry.transform3d import fit_similarity3d
                 T = fit_similarity3d(est, tru)
                 d = T.apply(est) - tru
                 acc["camera_frame"] = "after a 7-parameter similarity to the truth (free datum)"
@@ -708,7 +708,7 @@ def check_bounds(acc, size):
 
 # ============================================================================ report / blend
 def stage_report(out, project, bundle, ds, summary):
-    rh = _need("engine.report_html")
+    rh = _need("engine.report.html")
     truth = None
     if ds.truth:
         truth = {"images": {}, "points": {k: {"XYZ": v["XYZ"]} for k, v in (ds.truth.get("targets") or {}).items()}}

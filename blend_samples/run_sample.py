@@ -30,14 +30,14 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from engine.cli import table, write_json  # noqa: E402
-from engine.bundle import BundleOptions, bundle_adjust  # noqa: E402
-from engine.dlt import dlt  # noqa: E402
+from engine.cli.main import table, write_json  # noqa: E402
+from engine.adjustment.bundle import BundleOptions, bundle_adjust  # noqa: E402
+from engine.orientation.dlt import dlt  # noqa: E402
 from engine.errors import DegenerateGeometryError  # noqa: E402
-from engine.intersection import intersect_project  # noqa: E402
+from engine.geometry.intersection import intersect_project  # noqa: E402
 from engine.io.project_csv import read_project, write_project  # noqa: E402
-from engine.resection import resect_image  # noqa: E402
-from engine.rotation import matrix_from_opk, rotvec_from_matrix  # noqa: E402
+from engine.orientation.resection import resect_image  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk, rotvec_from_matrix  # noqa: E402
 
 #: accuracy bounds the sample must meet (stated here, checked at the end and by the tests)
 BOUNDS = {"camera_position_rmse_m": 0.002, "camera_angle_max_deg": 0.05, "check_rmse_m": 0.0005}

@@ -1,6 +1,6 @@
 """Named errors of the engine.
 
-Two families, mapped to CLI exit codes by :mod:`engine.cli`:
+Two families, mapped to CLI exit codes by :mod:`engine.cli.main`:
 
 * :class:`InputError` (exit code 2): bad input.  Its message always has the form
   ``file:line: field: problem`` so that a user can go straight to the offending cell.

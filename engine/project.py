@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .camera import Camera
-from .rotation import matrix_from_opk
+from .geometry.camera import Camera
+from .geometry.rotation import matrix_from_opk
 
 __all__ = ["Image", "ObjectPoint", "Observation", "Distance", "Project", "ROLES"]
 

@@ -1,4 +1,4 @@
-"""Absolute orientation of a model (engine.absolute_orientation, seed 576-620) and the EO of its
+"""Absolute orientation of a model (engine.orientation.absolute_orientation, seed 576-620) and the EO of its
 photos in object space (orient_model)."""
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 
-from engine.absolute_orientation import absolute_orientation, orient_model
-from engine.collinearity import project
+from engine.orientation.absolute_orientation import absolute_orientation, orient_model
+from engine.geometry.collinearity import project
 from engine.errors import CollinearPointsError, InputError, TooFewPointsError
-from engine.model import form_model
-from engine.rotation import matrix_from_opk, opk_from_matrix
+from engine.orientation.model import form_model
+from engine.geometry.rotation import matrix_from_opk, opk_from_matrix
 
 OMEGA, PHI, KAPPA = 0.03, -0.02, 1.1
 X0 = np.array([-742100.0, -1043500.0, 310.0])  # S-JTSK-sized coordinates

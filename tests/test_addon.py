@@ -6,7 +6,7 @@ enabled.  Covered here: registration, the scene project storage (float64 through
 every core operator (import project / images / control points / observations, measure, orient
 with resection, DLT, stepwise, SfM (mocked and real pycolmap on 3 Sceaux photos), bundle;
 export project / COLMAP; clear), camera ``matrix_world`` against
-``engine.blender_frame.blender_matrix_world`` of the engine's orientation, the panels, the
+``engine.geometry.blender_frame.blender_matrix_world`` of the engine's orientation, the panels, the
 modal progress/cancel path, and failures that must leave the scene unchanged.  Real data (RC-30,
 Sceaux) is used when ``../shared/data`` is present.  Undo itself needs a window (not
 available with the background ``bpy`` module); every operator declares ``{'REGISTER', 'UNDO'}``.
@@ -42,8 +42,8 @@ import addon_utils  # noqa: E402  (only importable after bpy)
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
 from mathutils import Matrix, Vector  # noqa: E402
 
-from engine.blender_frame import blender_matrix_world  # noqa: E402
-from engine.rotation import matrix_from_opk  # noqa: E402
+from engine.geometry.blender_frame import blender_matrix_world  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk  # noqa: E402
 
 ADDON = "addon"
 READER_MISSING = ("engine.io.project_csv (read_project) is not in the engine yet; "
@@ -61,7 +61,7 @@ def _reader():
 
 # ----------------------------------------------------------------- synthetic project
 # World coordinates of a survey-sized project: its centre is ~13 m from the round origin
-# (4213000, 3182000, 0) that engine.blender_frame.choose_origin picks.
+# (4213000, 3182000, 0) that engine.geometry.blender_frame.choose_origin picks.
 CAMERAS = [
     # camera, width, height, f, cx, cy  (principal points off centre on purpose)
     ("land", 4000, 3000, 3500.0, 2123.5, 1422.25),
@@ -182,8 +182,8 @@ def _assert_cameras_match_engine(scene, project):
 def _synthetic(n_images=3, noise_px=0.0, seed=11, n_check=2, strip=False):
     """A survey-size block: 12 non-coplanar targets around (4213000, 3182000, 250), photos
     from ~60 m; observations by the engine's own projection (exact, or with noise)."""
-    from engine.camera import Camera
-    from engine.collinearity import project_pixels
+    from engine.geometry.camera import Camera
+    from engine.geometry.collinearity import project_pixels
     from engine.project import Image, ObjectPoint, Observation, Project
     from engine.synthetic import look_at
 
@@ -528,7 +528,7 @@ def test_project_save_reload_keeps_float64(blender, tmp_path):
     from addon.scene_project import project_from_scene
 
     p, truth = _synthetic()
-    from engine.rotation import opk_from_matrix
+    from engine.geometry.rotation import opk_from_matrix
     for iid, (R, X0) in truth.items():
         p.images[iid].X0 = X0 + 1e-4 * np.arange(3)  # sub-mm digits
         p.images[iid].opk = np.array(opk_from_matrix(R))
@@ -681,7 +681,7 @@ def test_export_project_folder_and_colmap_roundtrip(blender, tmp_path):
     from addon.scene_project import project_from_scene
 
     p, truth = _synthetic()
-    from engine.rotation import opk_from_matrix
+    from engine.geometry.rotation import opk_from_matrix
     for iid, (R, X0) in truth.items():
         p.images[iid].X0, p.images[iid].opk = X0.copy(), np.array(opk_from_matrix(R))
     _store(p)
@@ -701,7 +701,7 @@ def test_export_project_folder_and_colmap_roundtrip(blender, tmp_path):
 # ------------------------------------------------------------------------------ orient
 def test_orient_resection_equals_engine_and_truth(blender):
     import copy
-    from engine.resection import resect_image
+    from engine.orientation.resection import resect_image
 
     p, truth = _synthetic(noise_px=0.2)
     ref = copy.deepcopy(p)
@@ -745,7 +745,7 @@ def test_orient_dlt_recovers_exact_orientation(blender):
 
 def test_orient_bundle_equals_engine(blender):
     import copy
-    from engine.bundle import BundleOptions, bundle_adjust
+    from engine.adjustment.bundle import BundleOptions, bundle_adjust
     from addon.scene_project import project_from_scene
 
     p, truth = _synthetic(noise_px=0.3)
@@ -854,13 +854,13 @@ def _photos(folder, ids, size=(96, 64)):
 
 
 def _fake_sfm_factory(truth, ties, log):
-    """A stand-in for engine.sfm.run_sfm: the true block in an arbitrary similarity frame."""
-    from engine.bundle import Cancelled
-    from engine.collinearity import project_pixels
+    """A stand-in for engine.sfm.reconstruction.run_sfm: the true block in an arbitrary similarity frame."""
+    from engine.adjustment.bundle import Cancelled
+    from engine.geometry.collinearity import project_pixels
     from engine.project import ObjectPoint, Observation, Project
-    from engine.rotation import matrix_from_opk, opk_from_matrix
-    from engine.sfm import SfMResult
-    from engine.camera import Camera
+    from engine.geometry.rotation import matrix_from_opk, opk_from_matrix
+    from engine.sfm.reconstruction import SfMResult
+    from engine.geometry.camera import Camera
 
     Q = matrix_from_opk(0.3, -0.2, 1.1)
     s, t, c = 0.05, np.array([1.0, 2.0, 3.0]), np.array([4213012.5, 3182034.25, 250.0])
@@ -925,7 +925,7 @@ def test_sfm_job_reports_progress_and_cancels(blender, tmp_path, monkeypatch):
     """The modal path's worker: progress is recorded, cancel → engine Cancelled, scene unchanged."""
     import threading
     import addon.ops_orient as oo
-    from engine.bundle import Cancelled
+    from engine.adjustment.bundle import Cancelled
     from addon.scene_project import project_from_scene, store_project
 
     p, truth = _synthetic()
@@ -1128,7 +1128,7 @@ def test_import_images_cameras_background_and_planes(blender, tmp_path):
 @pytest.fixture(scope="module")
 def relief_pair():
     """Two 320×240 photos of the textured relief slab (engine.synthetic), rendered once."""
-    from engine.camera import Camera
+    from engine.geometry.camera import Camera
     from engine.synthetic import look_at, relief_surface, render
 
     surf = relief_surface(seed=5)
@@ -1147,9 +1147,9 @@ def relief_pair():
 def test_measure_point_lsm_in_other_photo(blender, tmp_path, relief_pair):
     import json
     from PIL import Image as PILImage
-    from engine.collinearity import project_pixels
+    from engine.geometry.collinearity import project_pixels
     from engine.project import Image, ObjectPoint, Project
-    from engine.rotation import opk_from_matrix
+    from engine.geometry.rotation import opk_from_matrix
     from addon.scene_project import project_from_scene, store_project
 
     surf, cam, poses, imgs = relief_pair
@@ -1171,7 +1171,7 @@ def test_measure_point_lsm_in_other_photo(blender, tmp_path, relief_pair):
     assert "S01" in obs and np.linalg.norm(obs["S01"] - uv1) < 0.5  # LSM on 320×240 renders
     # exactly what the engine's measure_point gives on the same input
     import copy
-    from engine.measure import measure_point
+    from engine.measurement.measure import measure_point
     from engine.project import Observation
     ref = copy.deepcopy(p)
     ref.observations.append(Observation("S00", "M1", uv0.copy(), np.array([0.5, 0.5])))
@@ -1273,7 +1273,7 @@ def test_modal_orient_progress_finish_and_escape(blender, tmp_path):
     import threading
     import time
     import addon.ops_orient as oo
-    from engine.bundle import Cancelled
+    from engine.adjustment.bundle import Cancelled
     from addon.scene_project import project_from_scene
 
     p, truth = _synthetic(noise_px=0.2)

@@ -19,10 +19,10 @@ if str(ROOT) not in sys.path:
 
 bpy = pytest.importorskip("bpy")
 
-from engine.camera import Camera  # noqa: E402
-from engine.collinearity import project_pixels  # noqa: E402
+from engine.geometry.camera import Camera  # noqa: E402
+from engine.geometry.collinearity import project_pixels  # noqa: E402
 from engine.project import Image, ObjectPoint, Observation, Project  # noqa: E402
-from engine.rotation import opk_from_matrix  # noqa: E402
+from engine.geometry.rotation import opk_from_matrix  # noqa: E402
 from engine.synthetic import look_at  # noqa: E402
 
 ADDON = "addon"
@@ -85,7 +85,7 @@ def block_dir(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def block_result(block_dir):
-    from engine.bundle import bundle_adjust
+    from engine.adjustment.bundle import bundle_adjust
     from engine.io.project_csv import read_project
     return bundle_adjust(read_project(block_dir)).to_dict()
 
@@ -159,7 +159,7 @@ def test_show_residuals_scaled_vectors(blender, block_dir, block_result):
     expect = k * scale * np.hypot([r["vx"] for r in res], [r["vy"] for r in res])
     assert np.allclose(lengths, expect, rtol=1e-4, atol=2e-7)
     # the measured image points lie on the drawn camera frame plane: depth = display_size·f/width
-    from engine.rotation import matrix_from_opk
+    from engine.geometry.rotation import matrix_from_opk
     d = block_result["images"]["P1"]
     R = matrix_from_opk(*np.radians([d["omega"], d["phi"], d["kappa"]]))
     X0 = np.array([d["X0"], d["Y0"], d["Z0"]]) - origin

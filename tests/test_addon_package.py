@@ -67,7 +67,7 @@ def test_zip_layout_and_manifest(package):
     assert package.name == f"photogrammetry_lab-{version}.zip"
     names = set(zipfile.ZipFile(package).namelist())
     assert {"blender_manifest.toml", "__init__.py", "operators.py", "scene_project.py", "ops_orient.py",
-            "engine/__init__.py", "engine/blender_frame.py", "engine/io/project_csv.py"} <= names
+            "engine/__init__.py", "engine/geometry/blender_frame.py", "engine/io/project_csv.py"} <= names
     assert not any("__pycache__" in n for n in names)
     m = tomllib.loads(zipfile.ZipFile(package).read("blender_manifest.toml").decode())
     assert m["id"] == "photogrammetry_lab" and "wheels" not in m

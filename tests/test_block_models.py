@@ -1,4 +1,4 @@
-"""Tests of engine.block_models (block adjustment by independent models, seed 868-929).
+"""Tests of engine.adjustment.block_models (block adjustment by independent models, seed 868-929).
 
 Synthetic blocks are generated from a known truth: object points, projection centres and per
 model a random 7-parameter similarity ``X = X0 + m R x`` (κ anywhere, ω, φ ≤ 1° "near vertical"
@@ -20,12 +20,12 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from engine.block_models import (  # noqa: E402
+from engine.adjustment.block_models import (  # noqa: E402
     BlockResult, ControlPoint, IteratedBlockResult, height_block_adjustment,
     iterate_planimetric_height, planimetric_block_adjustment, spatial_block_adjustment,
 )
 from engine.errors import DatumError, InputError, TooFewPointsError  # noqa: E402
-from engine.rotation import matrix_from_opk, rot_z  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk, rot_z  # noqa: E402
 
 NOISE = 0.05          # m, σ of a model coordinate in object units
 K_SIGMA = 4.5         # |error| / σ bound (see module docstring)

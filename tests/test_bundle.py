@@ -7,11 +7,11 @@ import pytest
 import yaml
 
 from engine import Camera, Image, ObjectPoint, Observation, Project
-from engine.bundle import (BundleOptions, bundle_adjust, build_problem, _image_residuals, _Normals, _apply,
+from engine.adjustment.bundle import (BundleOptions, bundle_adjust, build_problem, _image_residuals, _Normals, _apply,
                            _extra_rows, _point_priors, _reduced_covariance, _point_covariances,
                            _redundancy_numbers)
 from engine.errors import DatumError
-from engine.rotation import matrix_from_opk, opk_from_matrix, rotvec_from_matrix
+from engine.geometry.rotation import matrix_from_opk, opk_from_matrix, rotvec_from_matrix
 
 from bundle_synth import aerial_block, close_range
 
@@ -61,7 +61,7 @@ def _full_system(prob, N):
 def test_jacobians_against_finite_differences():
     p, _, _ = aerial_block(seed=3, strips=2, per_strip=3, n_tie=20, n_gcp=4,
                            camera_kw=dict(k1=-0.05, k2=0.02, p1=1e-4, p2=-2e-4, b1=0.5, b2=-0.3))
-    from engine.bundle_init import initialize
+    from engine.adjustment.bundle_init import initialize
     initialize(p)
     opt = BundleOptions(self_calibrate=("f", "cx", "cy", "k1", "k2", "k3", "p1", "p2", "b1", "b2"))
     prob = build_problem(p, opt)
@@ -100,7 +100,7 @@ def test_jacobians_against_finite_differences():
 
 def test_aerial_block_recovers_truth_and_schur_statistics_match_full_matrix():
     p, truth_eo, truth_pts = aerial_block(seed=0)
-    from engine.bundle_init import initialize
+    from engine.adjustment.bundle_init import initialize
     initialize(p)
     r = bundle_adjust(p, BundleOptions(snoop=True))
     assert r.converged
@@ -209,7 +209,7 @@ def test_self_calibration_recovers_camera():
 
 def test_data_snooping_finds_and_removes_a_blunder():
     p, _, _ = aerial_block(seed=7)
-    from engine.bundle_init import initialize
+    from engine.adjustment.bundle_init import initialize
     initialize(p)
     k = 100
     p.observations[k].uv = p.observations[k].uv + [6.0, -4.0]  # 14 σ blunder
@@ -226,7 +226,7 @@ def test_data_snooping_finds_and_removes_a_blunder():
 
 def test_robust_loss_downweights_blunders():
     p, truth_eo, _ = aerial_block(seed=8)
-    from engine.bundle_init import initialize
+    from engine.adjustment.bundle_init import initialize
     initialize(p)
     rng = np.random.default_rng(0)
     for k in rng.choice(len(p.observations), 15, replace=False):
@@ -281,7 +281,7 @@ def test_rc30_bundle_reproduces_published_solution(rc30):
     published values, asserted below).
     """
     p = _rc30_project(rc30)
-    from engine.bundle_init import initialize
+    from engine.adjustment.bundle_init import initialize
     initialize(p)
     r = bundle_adjust(p, BundleOptions())
     assert r.redundancy == 2 * 24 - 12 - 18 and r.converged
@@ -358,7 +358,7 @@ def test_gimbal_lock_orientation_is_handled():
     """φ = ±90° (camera axis along ±X): ω-φ-κ increments would be singular, the local
     rotation-vector update is not."""
     p, truth_eo, truth_pts = close_range(seed=3, n_img=8)
-    from engine.rotation import matrix_from_opk as M
+    from engine.geometry.rotation import matrix_from_opk as M
     # rotate the whole scene so that one camera looks along the X axis exactly (φ = 90°)
     iid = "I00"
     R0 = M(*truth_eo[iid][1])
@@ -379,7 +379,7 @@ def test_gimbal_lock_orientation_is_handled():
 def test_cli_adjust_json_keys(tmp_path, capsys):
     import json
     import shutil
-    from engine.cli import main
+    from engine.cli.main import main
     src = __import__("pathlib").Path(__file__).resolve().parents[1] / "blend_samples" / "tombstone_targets"
     shutil.copytree(src, tmp_path / "proj")
     js = tmp_path / "r.json"
@@ -437,7 +437,7 @@ def test_sparse_reduced_system_equals_dense():
 def test_lm_model_decrease_identity():
     """½‖r‖² − ½‖r + Jh‖² equals ½(−gᵀh + λhᵀDh) for the damped step (used for the gain ratio)."""
     p, _, _ = aerial_block(seed=13, strips=2, per_strip=3, n_tie=40)
-    from engine.bundle_init import initialize
+    from engine.adjustment.bundle_init import initialize
     initialize(p)
     prob = build_problem(p, BundleOptions(self_calibrate=("f", "k1")))
     N = _Normals(prob, "none", 3.0, 4000)

@@ -1,4 +1,4 @@
-"""Fast paths of the bundle adjustment (engine/bundle.py internals) against straightforward
+"""Fast paths of the bundle adjustment (engine/adjustment/bundle.py internals) against straightforward
 references: the working-order Jacobian against ``_image_residuals``, the reduced (Schur) system
 of both strategies (observation pairs, dense syrk) and of the sparse path against the Schur
 complement of the dense full normal matrix, batched Rodrigues, identical LM results."""
@@ -7,9 +7,9 @@ import copy
 import numpy as np
 import pytest
 
-import engine.bundle as B
-from engine.bundle import BundleOptions, build_problem, bundle_adjust, _image_residuals, _Normals
-from engine.rotation import matrix_from_rotvec
+import engine.adjustment.bundle as B
+from engine.adjustment.bundle import BundleOptions, build_problem, bundle_adjust, _image_residuals, _Normals
+from engine.geometry.rotation import matrix_from_rotvec
 
 from bundle_synth import aerial_block, close_range
 
@@ -36,7 +36,7 @@ def _close_problem():
 def _aerial_problem():
     """Aerial block with weighted control, one fixed control point, (f, k1) estimated."""
     if "aerial" not in _CACHE:
-        from engine.bundle_init import initialize
+        from engine.adjustment.bundle_init import initialize
 
         p, _, _ = aerial_block(seed=4, strips=2, per_strip=4, n_tie=60)
         p.points["G00"].sigma = np.zeros(3)  # fixed: its observations have no point Jacobian

@@ -1,4 +1,4 @@
-"""Chessboard camera calibration (engine.calibration).
+"""Chessboard camera calibration (engine.adjustment.calibration).
 
 * Synthetic: corners rendered analytically from a known camera (Brown distortion, affinity)
   and known board poses, + Gaussian noise; every estimated parameter within 4σ.
@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from engine.calibration import board_points, calibrate_chessboard, find_chessboard_corners, zhang_focal
-from engine.camera import Camera
-from engine.rotation import matrix_from_opk
+from engine.adjustment.calibration import board_points, calibrate_chessboard, find_chessboard_corners, zhang_focal
+from engine.geometry.camera import Camera
+from engine.geometry.rotation import matrix_from_opk
 
 cv2 = pytest.importorskip("cv2")
 

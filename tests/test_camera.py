@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from engine.camera import Camera
+from engine.geometry.camera import Camera
 
 CAM = Camera("c", 6000, 4000, f=4500.0, cx=3011.3, cy=1987.6, k1=-0.12, k2=0.09, k3=-0.02,
              p1=3e-4, p2=-2e-4, b1=0.8, b2=-0.3)

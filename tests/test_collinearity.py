@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from engine.camera import Camera
-from engine.collinearity import (project, project_with_depth, collinearity_jacobian, backproject_to_plane,
+from engine.geometry.camera import Camera
+from engine.geometry.collinearity import (project, project_with_depth, collinearity_jacobian, backproject_to_plane,
                                  backproject_to_dem, DEM, project_pixels, rays_from_photo)
 from engine.errors import DegenerateGeometryError
-from engine.rotation import matrix_from_opk
+from engine.geometry.rotation import matrix_from_opk
 
 RNG = np.random.default_rng(7)
 OPK = np.array([0.04, -0.03, 0.7])

@@ -1,4 +1,4 @@
-"""Tests of engine.corrections against the seed's tables (seed 62-145)."""
+"""Tests of engine.geometry.corrections against the seed's tables (seed 62-145)."""
 from __future__ import annotations
 
 import os
@@ -9,8 +9,8 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from engine.camera import Camera  # noqa: E402
-from engine.corrections import (  # noqa: E402
+from engine.geometry.camera import Camera  # noqa: E402
+from engine.geometry.corrections import (  # noqa: E402
     balanced_radial_dr, balanced_to_brown, brown_to_balanced, correct_earth_curvature,
     correct_refraction, displace_earth_curvature, displace_refraction, earth_curvature_dr,
     ground_error_from_image_error, refraction_dr, refraction_k,
@@ -213,7 +213,7 @@ def test_balanced_and_brown_give_same_image(a1, a2):
     r_d_bal = r + balanced_radial_dr(r, a1, a2, r0)
     r_d_brown = brown.f_mm * rho * (1 + brown.k1 * rho ** 2 + brown.k2 * rho ** 4)
     assert np.allclose(r_d_bal, r_d_brown, rtol=0, atol=1e-12)
-    # the same through engine.camera (principal distance f', pixels = mm here)
+    # the same through engine.geometry.camera (principal distance f', pixels = mm here)
     cam = Camera("c", 1000, 1000, brown.f_mm, 500.0, 500.0, k1=brown.k1, k2=brown.k2)
     xd = cam.distort_normalized(np.c_[rho, np.zeros_like(rho)])
     assert np.allclose(cam.f * xd[:, 0], r_d_bal, atol=1e-12)

@@ -1,4 +1,4 @@
-"""Dense matching and fusion (engine.dense) on synthetic truth.
+"""Dense matching and fusion (engine.surface.dense) on synthetic truth.
 
 Scenes (engine.synthetic, rendered once per module, supersample=1):
 
@@ -15,10 +15,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.bundle import Cancelled
-from engine.camera import Camera
-from engine.collinearity import project_pixels
-from engine.dense import (DenseOptions, DepthMap, NoStereoPairsError, dense_reconstruct, downscale_image,
+from engine.adjustment.bundle import Cancelled
+from engine.geometry.camera import Camera
+from engine.geometry.collinearity import project_pixels
+from engine.surface.dense import (DenseOptions, DepthMap, NoStereoPairsError, dense_reconstruct, downscale_image,
                           fuse_depth_maps, match_pair, scaled_camera, select_pairs, voxel_downsample)
 from engine.pointcloud import PointCloud
 from engine.project import Observation, ObjectPoint
@@ -171,7 +171,7 @@ def test_lr_check_removes_mismatches_of_a_one_sided_patch(relief):
     true = relief["renders"]["S01"].depth
     ideal = cam.undistort_pixels(np.column_stack([np.tile(np.arange(640) + 0.5, 480),
                                                   np.repeat(np.arange(480) + 0.5, 640)]))
-    from engine.dense import _depth_from_match
+    from engine.surface.dense import _depth_from_match
 
     bad = {}
     for lr in (False, True):
@@ -192,7 +192,7 @@ def test_subpixel_refinement_and_sgbm_modes(relief):
     xyz = np.array([p.XYZ for p in proj.points.values()])
     ideal = cam.undistort_pixels(np.column_stack([np.tile(np.arange(640) + 0.5, 480),
                                                   np.repeat(np.arange(480) + 0.5, 640)]))
-    from engine.dense import _depth_from_match
+    from engine.surface.dense import _depth_from_match
 
     med = {}
     for name, kw in (("sgbm", {}), ("ncc", {"refine": "ncc"}), ("hh", {"sgbm_mode": "hh"}),
@@ -325,7 +325,7 @@ def test_cli_dense_writes_cloud_depth_maps_summary_and_dsm(terrain, tmp_path, ca
 
     from PIL import Image as PILImage
 
-    from engine.cli import main
+    from engine.cli.main import main
     from engine.io.ply import read_ply
     from engine.io.project_csv import write_project
 
@@ -364,13 +364,13 @@ def test_cli_dense_writes_cloud_depth_maps_summary_and_dsm(terrain, tmp_path, ca
 
 # ------------------------------------------------------------------------------ real data
 def test_sceaux_castle_subset_dense(data_dir):
-    """Four central Sceaux castle photos: SfM (engine.sfm, 800 px SIFT) → dense at 480 px
+    """Four central Sceaux castle photos: SfM (engine.sfm.reconstruction, 800 px SIFT) → dense at 480 px
     (≈ 20 s). The fused cloud must run through the SfM points: nearly every sparse point has
     dense neighbours and lies on their local plane within 0.2 % of the object distance."""
     from scipy.spatial import cKDTree
 
     from engine.io.raster import read_image
-    from engine.sfm import SfMOptions, run_sfm
+    from engine.sfm.reconstruction import SfMOptions, run_sfm
 
     folder = data_dir / "sceaux_castle" / "images"
     if not folder.is_dir():

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from engine.collinearity import project
-from engine.dlt import dlt, decompose_dlt, dlt_project, dlt_calibrate, check_not_coplanar
+from engine.geometry.collinearity import project
+from engine.orientation.dlt import dlt, decompose_dlt, dlt_project, dlt_calibrate, check_not_coplanar
 from engine.errors import CoplanarControlError, TooFewPointsError
-from engine.rotation import matrix_from_opk
+from engine.geometry.rotation import matrix_from_opk
 
 RNG = np.random.default_rng(11)
 

@@ -1,4 +1,4 @@
-"""DSM from a cloud and DTM by the progressive morphological filter (engine.dsm).
+"""DSM from a cloud and DTM by the progressive morphological filter (engine.surface.dsm).
 
 Synthetic truth: ``terrain_surface()`` (400 × 400 m, ±20 m rolling terrain) with box
 "buildings" added to the surface (seed 1460-1491: a matched DSM runs over roofs, the DTM must
@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.collinearity import DEM
-from engine.dsm import GroundFilterOptions, dsm_from_cloud, dtm_from_dsm, fill_holes
+from engine.geometry.collinearity import DEM
+from engine.surface.dsm import GroundFilterOptions, dsm_from_cloud, dtm_from_dsm, fill_holes
 from engine.errors import DegenerateGeometryError
 from engine.pointcloud import PointCloud
 from engine.synthetic import terrain_surface

@@ -53,7 +53,7 @@ def _blender_imports(path: Path, root: Path = ROOT) -> list[str]:
 def test_engine_folder_has_modules():
     files = _engine_files()
     assert ENGINE / "__init__.py" in files
-    assert ENGINE / "blender_frame.py" in files
+    assert ENGINE / "geometry" / "blender_frame.py" in files
 
 
 @pytest.mark.parametrize("path", _engine_files(), ids=lambda p: str(p.relative_to(ROOT)))

@@ -1,4 +1,4 @@
-"""Epipolar geometry, normal case and resampling (engine.epipolar; seed 1573-1623, 1236-1297).
+"""Epipolar geometry, normal case and resampling (engine.orientation.epipolar; seed 1573-1623, 1236-1297).
 
 Synthetic pairs: random object points seen by two cameras with a base, convergence and
 tilts of a few degrees and Brown lens distortion.  OpenCV is used only as a cross-check.
@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from engine.camera import Camera
-from engine.collinearity import backproject_to_plane, project, project_pixels
-from engine.epipolar import (
+from engine.geometry.camera import Camera
+from engine.geometry.collinearity import backproject_to_plane, project, project_pixels
+from engine.orientation.epipolar import (
     epipolar_distances, epipolar_lines, epipoles, essential_from_orientation, essential_from_points,
     fundamental_from_orientation, fundamental_from_points, normal_case_rectification,
     rectify_points, resample_normal_case, sampson_distances, search_interval, unrectify_points,
 )
 from engine.errors import DegenerateGeometryError, TooFewPointsError
-from engine.rotation import matrix_from_opk
+from engine.geometry.rotation import matrix_from_opk
 
 try:  # OpenCV only as a cross-check (requirements.txt pins it; the engine never imports it)
     import cv2

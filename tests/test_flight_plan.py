@@ -1,4 +1,4 @@
-"""Tests of engine.flight_plan against the seed's tables (seed 106-181, 930-963, 964-1122).
+"""Tests of engine.planning.flight_plan against the seed's tables (seed 106-181, 930-963, 964-1122).
 
 Seed line numbers refer to ../shared/seed/000_c0d308b51b982b98.txt.  Every printed table is
 reproduced with a tolerance of half a unit of its last printed digit; where a printed value
@@ -18,7 +18,7 @@ import pytest
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from engine.errors import DegenerateGeometryError, InputError  # noqa: E402
-from engine.flight_plan import (  # noqa: E402
+from engine.planning.flight_plan import (  # noqa: E402
     INS_ACCURACY_CLASSES, RHO_ARCSEC, FlightCamera, FlightPlan, attitude_ground_error_m,
     bundle_block_accuracy_m, flying_height_m, gsd_from_scale, height_accuracy_m,
     image_motion_um, ins_classes_sufficient, max_exposure_time_s, parse_scale,
@@ -26,7 +26,7 @@ from engine.flight_plan import (  # noqa: E402
     scale_from_height, write_photo_centres_csv,
 )
 from engine.io.project_csv import read_project  # noqa: E402
-from engine.rotation import matrix_from_opk  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk  # noqa: E402
 
 RC30 = FlightCamera.film(153.0)          # 23 × 23 cm wide-angle film camera
 SMALL_AREA = (0.0, 0.0, 100.0, 100.0)

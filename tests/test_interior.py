@@ -1,4 +1,4 @@
-"""Tests of engine.interior: fiducial interior orientation (seed 76-100).
+"""Tests of engine.orientation.interior: fiducial interior orientation (seed 76-100).
 
 The real-data test reproduces the published 6-parameter affine solution of a scanned Wild
 RC-30 photo pair (pyBundleBlock ``AffineLSQ/Result.txt``, copied to
@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from engine.errors import CollinearPointsError, InputError, TooFewPointsError
-from engine.interior import InteriorOrientation, fit_fiducials, fit_fiducials_csv, read_fiducials_csv
+from engine.orientation.interior import InteriorOrientation, fit_fiducials, fit_fiducials_csv, read_fiducials_csv
 
 DATA = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "data"
 AFF = DATA / "aerial_rc30_pair_chula" / "AffineLSQ"

@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 import yaml
 
-from engine.collinearity import project
+from engine.geometry.collinearity import project
 from engine.errors import ParallelRaysError, TooFewPointsError
-from engine.intersection import intersect, intersect_two_rays_closed, closest_point_to_rays
-from engine.collinearity import collinearity_jacobian
-from engine.rotation import matrix_from_opk, opk_from_matrix
+from engine.geometry.intersection import intersect, intersect_two_rays_closed, closest_point_to_rays
+from engine.geometry.collinearity import collinearity_jacobian
+from engine.geometry.rotation import matrix_from_opk, opk_from_matrix
 
 RNG = np.random.default_rng(5)
 
@@ -112,7 +112,7 @@ def test_rc30_tie_points_from_published_bundle_orientation(rc30):
 
 
 def test_batch_equals_single_point_solution():
-    from engine.intersection import intersect_batch
+    from engine.geometry.intersection import intersect_batch
 
     Cs = np.array([[0, 0, 50.0], [20, 0, 50.0], [0, 20, 50.0], [20, 20, 52.0]])
     Rs = np.array([matrix_from_opk(*RNG.normal(0, 0.05, 3)) for _ in range(4)])

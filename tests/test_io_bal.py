@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from engine.collinearity import project_pixels, project_with_depth
+from engine.geometry.collinearity import project_pixels, project_with_depth
 from engine.errors import InputError
 from engine.io.bal import (BALProblem, bal_cost, bal_points_in_front, bal_project, bal_residuals,
                            bal_to_project, nominal_image_sizes, project_to_bal, read_bal, write_bal)

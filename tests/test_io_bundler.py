@@ -6,7 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from engine.collinearity import project_pixels, project_with_depth
+from engine.geometry.collinearity import project_pixels, project_with_depth
 from engine.errors import InputError
 from engine.io.bundler import read_bundler, read_image_list, write_bundler
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.camera import Camera
-from engine.collinearity import project_pixels
+from engine.geometry.camera import Camera
+from engine.geometry.collinearity import project_pixels
 from engine.errors import InputError
 from engine.io.colmap_text import read_colmap_text, write_colmap_text
 from engine.project import Image, ObjectPoint, Observation, Project

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.camera import Camera
+from engine.geometry.camera import Camera
 from engine.errors import InputError
 from engine.io.exif import images_from_exif, utm_forward
 from engine.io.odm import (

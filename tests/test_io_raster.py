@@ -4,7 +4,7 @@ import os
 import numpy as np
 import pytest
 
-from engine.collinearity import DEM
+from engine.geometry.collinearity import DEM
 from engine.errors import InputError
 from engine.io.raster import (GeoRef, read_geotiff, read_image, write_geotiff, write_png_preview, wkt_for,
                               world_file_text)

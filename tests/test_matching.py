@@ -1,4 +1,4 @@
-"""Accuracy and rejection tests of engine.matching on synthetic images with known geometry.
+"""Accuracy and rejection tests of engine.measurement.matching on synthetic images with known geometry.
 
 Renderers (all analytic, so the true subpixel geometry is exact):
 
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy.special import erf, ndtr
 
-from engine.matching import (
+from engine.measurement.matching import (
     TargetNotFoundError, checkerboard_target_center, circular_target_center, cut_template,
     lsm, match_point, ncc, ncc_match, pyramid, sample_image,
 )

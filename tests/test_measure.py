@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from engine import Camera, Image, ObjectPoint, Observation, Project
-from engine.collinearity import project_with_depth, rays_from_photo
-from engine.measure import measure_point, predict_point
-from engine.rotation import matrix_from_opk
+from engine.geometry.collinearity import project_with_depth, rays_from_photo
+from engine.measurement.measure import measure_point, predict_point
+from engine.geometry.rotation import matrix_from_opk
 
 TARGET = np.array([0.05, 0.0, 1.02])  # on the plane Y = 0 (a facade / slab face)
 
@@ -50,7 +50,7 @@ def scene():
         x = np.cross([0, 0, 1.0], z)
         x /= np.linalg.norm(x)
         R = np.column_stack([x, np.cross(z, x), z]) @ matrix_from_opk(0, 0, kap)
-        from engine.rotation import opk_from_matrix
+        from engine.geometry.rotation import opk_from_matrix
         iid = f"I{k}"
         p.images[iid] = Image(iid, "c", X0=C, opk=np.array(opk_from_matrix(R)))
         images[iid] = render(cam, R, C)
@@ -106,7 +106,7 @@ def test_circle_targets_and_rejections(scene):
 def test_measure_cli(scene, tmp_path, capsys):
     import copy
     from PIL import Image as PILImage
-    from engine.cli import main
+    from engine.cli.main import main
     from engine.io.project_csv import write_project, read_project
     p, images, truth = scene
     q = copy.deepcopy(p)

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from engine.bundle import Cancelled
-from engine.collinearity import DEM
+from engine.adjustment.bundle import Cancelled
+from engine.geometry.collinearity import DEM
 from engine.errors import InputError
-from engine.mesh import MeshOptions, mesh_from_cloud, mesh_from_dem, point_spacing
+from engine.surface.mesh import MeshOptions, mesh_from_cloud, mesh_from_dem, point_spacing
 from engine.pointcloud import PointCloud
 from engine.synthetic import relief_surface, terrain_surface
 
@@ -130,7 +130,7 @@ def test_dem_mesh_reproduces_heights_exactly():
 
 def test_cli_mesh_from_dsm(tmp_path):
     raster = pytest.importorskip("engine.io.raster")
-    from engine.cli import main
+    from engine.cli.main import main
     from engine.io.ply import read_mesh_ply
 
     t = terrain_surface()

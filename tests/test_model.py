@@ -1,4 +1,4 @@
-"""Model formation and scale transfer (engine.model, seed 732-777) on synthetic strips."""
+"""Model formation and scale transfer (engine.orientation.model, seed 732-777) on synthetic strips."""
 from __future__ import annotations
 
 import json
@@ -6,10 +6,10 @@ import json
 import numpy as np
 import pytest
 
-from engine.collinearity import project
+from engine.geometry.collinearity import project
 from engine.errors import DegenerateGeometryError, InputError, ParallelRaysError, TooFewPointsError
-from engine.model import chain_models, form_model, ray_scale_factors, scale_transfer
-from engine.rotation import matrix_from_opk
+from engine.orientation.model import chain_models, form_model, ray_scale_factors, scale_transfer
+from engine.geometry.rotation import matrix_from_opk
 
 F = 153.0  # mm
 

@@ -1,4 +1,4 @@
-"""Orthophotos (engine.ortho): synthetic truth, tiling, true ortho, mosaic, plane, real frames."""
+"""Orthophotos (engine.ortho.orthophoto): synthetic truth, tiling, true ortho, mosaic, plane, real frames."""
 import csv
 import json
 import os
@@ -6,13 +6,13 @@ import os
 import numpy as np
 import pytest
 
-from engine.bundle import Cancelled
-from engine.camera import Camera
-from engine.collinearity import DEM
+from engine.adjustment.bundle import Cancelled
+from engine.geometry.camera import Camera
+from engine.geometry.collinearity import DEM
 from engine.errors import CollinearPointsError, TooFewPointsError
-from engine.ortho import (OrthoPlane, OrthoView, gsd_from_scale, orthomosaic, orthorectify, visible_from,
+from engine.ortho.orthophoto import (OrthoPlane, OrthoView, gsd_from_scale, orthomosaic, orthorectify, visible_from,
                           write_orthophoto)
-from engine.rotation import matrix_from_opk
+from engine.geometry.rotation import matrix_from_opk
 from engine.synthetic import look_at, relief_surface, render, terrain_surface
 
 DATA = "/work/shared/data/orthority_ngi_odm_testdata"
@@ -318,7 +318,7 @@ def test_odm_frames_true_ortho():
 def test_cli_ortho_dem_mosaic_plane(terrain, tmp_path):
     from PIL import Image
 
-    from engine.cli import main
+    from engine.cli.main import main
     from engine.io.project_csv import write_project
     from engine.io.raster import read_geotiff, write_geotiff
     from engine.project import ObjectPoint

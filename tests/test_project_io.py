@@ -9,7 +9,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from engine.camera import Camera
+from engine.geometry.camera import Camera
 from engine.errors import InputError
 from engine.io import read_point_list, read_project, write_project
 from engine.project import Distance, Image, ObjectPoint, Observation, Project

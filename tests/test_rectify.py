@@ -1,12 +1,12 @@
-"""Single-image photoplan by the projective transform (engine.rectify, pglab rectify)."""
+"""Single-image photoplan by the projective transform (engine.ortho.rectify, pglab rectify)."""
 import numpy as np
 import pytest
 
-from engine.camera import Camera
-from engine.collinearity import project_pixels
+from engine.geometry.camera import Camera
+from engine.geometry.collinearity import project_pixels
 from engine.errors import InputError, TooFewPointsError
-from engine.ortho import OrthoPlane
-from engine.rectify import read_control_csv, rectify
+from engine.ortho.orthophoto import OrthoPlane
+from engine.ortho.rectify import read_control_csv, rectify
 from engine.synthetic import look_at, relief_surface, render
 
 
@@ -66,7 +66,7 @@ def test_too_few_points_and_bad_csv(facade, tmp_path):
 def test_cli_rectify(facade, tmp_path):
     from PIL import Image
 
-    from engine.cli import main
+    from engine.cli.main import main
     from engine.io.raster import read_geotiff
     surf, cam, R, X0, rr, ab, uv = facade
     Image.fromarray(rr.image).save(tmp_path / "photo.png")

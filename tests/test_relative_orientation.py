@@ -10,11 +10,11 @@ import pytest
 
 from engine.errors import (ConvergenceError, CriticalSurfaceError, DegenerateGeometryError, InputError,
                            TooFewPointsError)
-from engine.relative_orientation import (
+from engine.orientation.relative_orientation import (
     CRITICAL_CONDITION, NEAR_CRITICAL_CONDITION, PARAMETER_NAMES, cameras_from_parameters, danger_cylinder,
     gruber_six_point, hallert_relative_orientation, jerie_relative_orientation, parameters_from_cameras,
     relative_orientation, y_parallax)
-from engine.rotation import matrix_from_opk, rotvec_from_matrix
+from engine.geometry.rotation import matrix_from_opk, rotvec_from_matrix
 
 
 # ============================================================================ synthetic helpers
@@ -412,7 +412,7 @@ def test_student_lab_pair_27_28(data_dir):
         # our normal-case p_y = y' − y'' is the negative of theirs (image vs model scale ≈ 1)
         assert np.abs(r.y_parallax + pub_py).max() < 6e-4
     # their correlation matrix = the unit-diagonal normal matrix of the unweighted solution
-    from engine.relative_orientation import _linearise
+    from engine.orientation.relative_orientation import _linearise
     _, A, _ = _linearise("dependent", u.params, 92.0, L[:, 1:], Rt[:, 1:], c, c)
     N = A.T @ A
     assert np.abs(N / np.sqrt(np.outer(np.diag(N), np.diag(N))) - pub_corr).max() < 6e-4

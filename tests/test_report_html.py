@@ -1,4 +1,4 @@
-"""The adjustment report (engine.report_html, engine.report_plots, pglab report).
+"""The adjustment report (engine.report.html, engine.report.plots, pglab report).
 
 On the embedded sample (blend_samples/tombstone_targets, adjusted as run_sample does: control
 weighted, calibrated camera held, data snooping) and on a synthetic convergent block with
@@ -22,12 +22,12 @@ import numpy as np
 import pytest
 
 from engine import ObjectPoint
-from engine.bundle import BundleOptions, bundle_adjust
-from engine.cli import main
+from engine.adjustment.bundle import BundleOptions, bundle_adjust
+from engine.cli.main import main
 from engine.errors import InputError
 from engine.io.project_csv import read_project
-from engine.report_html import html_report, rmse_3d, write_html_report
-from engine import report_plots as rp
+from engine.report.html import html_report, rmse_3d, write_html_report
+from engine.report import plots as rp
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "blend_samples" / "tombstone_targets"
@@ -267,7 +267,7 @@ def test_cli_report_adjusts_and_reports_a_result(sample, tmp_path):
     bad.write_text("{not json")
     assert main(["report", str(SAMPLE), "--result", str(bad), "--out", str(tmp_path / "x.html")]) == 2
     assert not (tmp_path / "x.html").exists()
-    from engine.cli_report import load_result_json
+    from engine.cli.report import load_result_json
     with pytest.raises(InputError, match="not a bundle result"):
         load_result_json(_write(tmp_path / "b2.json", '{"images": {}}'))
     assert load_result_json(_write(tmp_path / "b3.json", json.dumps({"bundle": d})))["sigma0"] == d["sigma0"]
@@ -279,8 +279,8 @@ def _write(path, text):
 
 
 def test_report_modules_do_not_import_matplotlib_at_import_time():
-    code = ("import sys, engine, engine.report_html, engine.report_plots, engine.cli_report, engine.cli;"
-            "engine.cli.build_parser(); print('matplotlib' in sys.modules)")
+    code = ("import sys, engine, engine.report.html, engine.report.plots, engine.cli.report, engine.cli.main;"
+            "engine.cli.main.build_parser(); print('matplotlib' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"

@@ -3,10 +3,10 @@ import numpy as np
 import pytest
 import yaml
 
-from engine.collinearity import project
+from engine.geometry.collinearity import project
 from engine.errors import TooFewPointsError, DegenerateGeometryError
-from engine.resection import resection, homography_exterior
-from engine.rotation import matrix_from_opk
+from engine.orientation.resection import resection, homography_exterior
+from engine.geometry.rotation import matrix_from_opk
 
 RNG = np.random.default_rng(3)
 

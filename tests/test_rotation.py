@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from engine.rotation import (matrix_from_opk, opk_from_matrix, quaternion_from_matrix, matrix_from_quaternion,
+from engine.geometry.rotation import (matrix_from_opk, opk_from_matrix, quaternion_from_matrix, matrix_from_quaternion,
                              rotvec_from_matrix, matrix_from_rotvec, small_angle_dR, rot_x, rot_y, rot_z,
                              opk_derivatives, orthonormalize)
-from engine.blender_frame import blender_matrix_world, orientation_from_blender_matrix, choose_origin
+from engine.geometry.blender_frame import blender_matrix_world, orientation_from_blender_matrix, choose_origin
 
 RNG = np.random.default_rng(42)
 ANGLES = np.column_stack([RNG.uniform(-np.pi, np.pi, 200), RNG.uniform(-1.5, 1.5, 200), RNG.uniform(-np.pi, np.pi, 200)])

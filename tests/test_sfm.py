@@ -1,4 +1,4 @@
-"""Structure from motion (engine.sfm): conversion of pycolmap reconstructions, georeferencing,
+"""Structure from motion (engine.sfm.reconstruction): conversion of pycolmap reconstructions, georeferencing,
 cancellation and the Sceaux Castle acceptance run."""
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from engine.bundle import Cancelled  # noqa: E402
+from engine.adjustment.bundle import Cancelled  # noqa: E402
 from engine.errors import InputError, TooFewPointsError  # noqa: E402
 from engine.io.colmap_text import read_colmap_text  # noqa: E402
-from engine.rotation import matrix_from_opk  # noqa: E402
-from engine.sfm import SfMOptions, georeference, reconstruction_to_project, run_sfm  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk  # noqa: E402
+from engine.sfm.reconstruction import SfMOptions, georeference, reconstruction_to_project, run_sfm  # noqa: E402
 
 SCEAUX_F = 2905.88
 
@@ -208,7 +208,7 @@ def test_cli_sfm_berlin_with_gcps(data_dir, tmp_path, capsys):
     """pglab sfm on OpenSfM's Berlin photos with its GCP list (WGS84 → UTM 33N): all images
     oriented, the GCPs used, and their residuals reported."""
     import json
-    from engine.cli import main
+    from engine.cli.main import main
     from engine.io.project_csv import read_project
 
     d = data_dir / "opensfm_berlin"
@@ -230,9 +230,9 @@ def test_cli_sfm_berlin_with_gcps(data_dir, tmp_path, capsys):
 
 def test_drop_weak_tie_points():
     """Distant tie points with (nearly) parallel rays are removed before the bundle; control stays."""
-    from engine.camera import Camera
+    from engine.geometry.camera import Camera
     from engine.project import Image, ObjectPoint, Observation, Project
-    from engine.sfm import drop_weak_tie_points
+    from engine.sfm.reconstruction import drop_weak_tie_points
 
     cam = Camera("c", 100, 100, 100.0, 50.0, 50.0)
     p = Project(cameras={"c": cam})

@@ -5,7 +5,7 @@
 
 The figures asserted are the ones measured on the 2-core development machine (see
 docs/sfm.md, "Other datasets"), with some margin.  The synthetic tests of
-:func:`engine.sfm_gps.georeference_with_gps` need no data.
+:func:`engine.sfm.gps.georeference_with_gps` need no data.
 """
 from __future__ import annotations
 
@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from engine.errors import DegenerateGeometryError, TooFewPointsError
-from engine.camera import Camera
+from engine.geometry.camera import Camera
 from engine.project import Image, ObjectPoint, Observation, Project
-from engine.rotation import matrix_from_opk, opk_from_matrix
-from engine.sfm import SfMOptions, run_sfm
-from engine.sfm_gps import georeference_with_gps
+from engine.geometry.rotation import matrix_from_opk, opk_from_matrix
+from engine.sfm.reconstruction import SfMOptions, run_sfm
+from engine.sfm.gps import georeference_with_gps
 
 
 # ----------------------------------------------------------------------------- synthetic

@@ -45,7 +45,7 @@ N_SIGMA = 3.0
 
 def _photo_mm(rc30):
     """Interior orientation of both photos and the photo-mm coordinates of the 12 points."""
-    from engine.interior import fit_fiducials, read_fiducials_csv
+    from engine.orientation.interior import fit_fiducials, read_fiducials_csv
 
     y = yaml.safe_load(open(rc30 / "Block_62_63_6TP_TLE2020px.yml"))
     f = float(y["Project"]["FocLen"])
@@ -64,9 +64,9 @@ def _photo_mm(rc30):
 
 
 def test_rc30_stepwise_against_published_bundle(rc30):
-    ro_mod = pytest.importorskip("engine.relative_orientation")
-    from engine.absolute_orientation import absolute_orientation, orient_model
-    from engine.model import form_model
+    ro_mod = pytest.importorskip("engine.orientation.relative_orientation")
+    from engine.orientation.absolute_orientation import absolute_orientation, orient_model
+    from engine.orientation.model import form_model
 
     f, ios, ids, xy, gcp, y = _photo_mm(rc30)
     # the affine IO equals the published K (mm → px) of the YAML file
@@ -120,9 +120,9 @@ def test_rc30_stepwise_check_points_leave_two_out(rc30):
     themselves are ≤ 0.14 m in XY and ≤ 0.21 m in Z)."""
     import itertools
 
-    ro_mod = pytest.importorskip("engine.relative_orientation")
-    from engine.absolute_orientation import absolute_orientation, orient_model
-    from engine.model import form_model
+    ro_mod = pytest.importorskip("engine.orientation.relative_orientation")
+    from engine.orientation.absolute_orientation import absolute_orientation, orient_model
+    from engine.orientation.model import form_model
 
     f, _, ids, xy, gcp, _ = _photo_mm(rc30)
     ro = ro_mod.relative_orientation(xy["P62_15"], xy["P63_15"], f, f, method="dependent", bx=1.0, ids=ids)

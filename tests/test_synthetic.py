@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.camera import Camera
-from engine.collinearity import project_pixels
+from engine.geometry.camera import Camera
+from engine.geometry.collinearity import project_pixels
 from engine.synthetic import look_at, relief_surface, render, synthetic_project, terrain_surface
 
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from engine.bundle import Cancelled
-from engine.camera import Camera
+from engine.adjustment.bundle import Cancelled
+from engine.geometry.camera import Camera
 from engine.synthetic import HeightSurface, look_at, relief_surface, render, synthetic_project
-from engine.texture import TextureOptions, bake_texture, rasterize_triangles, uv_atlas
+from engine.surface.texture import TextureOptions, bake_texture, rasterize_triangles, uv_atlas
 
 S = 1024
 
@@ -247,7 +247,7 @@ def test_cli_mesh_and_texture(tmp_path, scene, capsys):
 
     from PIL import Image
 
-    from engine.cli import main
+    from engine.cli.main import main
     from engine.io.ply import write_ply
     from engine.io.project_csv import write_project
     from engine.pointcloud import PointCloud
@@ -307,9 +307,9 @@ def test_real_ngi_frames_texture_a_dem_mesh():
     if not os.path.exists(os.path.join(NGI, "ngi", "dem.tif")):
         pytest.skip("orthority test data not available")
     from engine.io.raster import read_geotiff, read_image
-    from engine.mesh import mesh_from_dem
+    from engine.surface.mesh import mesh_from_dem
     from engine.project import Image as PImage, Project
-    from engine.rotation import opk_from_matrix, matrix_from_opk
+    from engine.geometry.rotation import opk_from_matrix, matrix_from_opk
 
     dem, _ = read_geotiff(os.path.join(NGI, "ngi", "dem.tif"))
     W, H = 640, 1152

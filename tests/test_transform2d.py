@@ -1,4 +1,4 @@
-"""Tests of engine.transform2d (seed 1236-1297: polynomial and 2D collinear transformations).
+"""Tests of engine.geometry.transform2d (seed 1236-1297: polynomial and 2D collinear transformations).
 
 Tolerances on recovered parameters
 ----------------------------------
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from engine.errors import CollinearPointsError, DegenerateGeometryError, InputError, TooFewPointsError
-from engine.transform2d import (
+from engine.geometry.transform2d import (
     KINDS,
     MIN_POINTS,
     Transform2D,

@@ -1,4 +1,4 @@
-"""Tests of engine.transform3d (absolute orientation, seed 576-620)."""
+"""Tests of engine.geometry.transform3d (absolute orientation, seed 576-620)."""
 from __future__ import annotations
 
 import json
@@ -14,8 +14,8 @@ from engine.errors import (  # noqa: E402
     CollinearPointsError, CoplanarControlError, DatumError, DegenerateGeometryError, InputError,
     TooFewPointsError,
 )
-from engine.rotation import matrix_from_opk  # noqa: E402
-from engine.transform3d import (  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk  # noqa: E402
+from engine.geometry.transform3d import (  # noqa: E402
     Transform3D, fit_affine12, fit_affine3d, fit_similarity3d, fit_similarity3d_linearized,
     similarity_closed_form,
 )

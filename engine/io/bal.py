@@ -29,7 +29,7 @@ Relation to the engine's conventions (docs/conventions.md)
   ``(p_x, −p_y)`` (y down), which has the same ``|p|``, and the radial factor multiplies
   both components, so ``k1``, ``k2`` carry over unchanged (k3 = p1 = p2 = b1 = b2 = 0).
   ``tests/test_io_bal.py`` checks this by projecting with
-  :func:`engine.collinearity.project_pixels`.
+  :func:`engine.geometry.collinearity.project_pixels`.
 * BAL stores no image size.  :func:`bal_to_project` uses a nominal square frame per camera,
   ``W = H = 2·ceil(max |x|, |y| over that camera's observations) + 2`` px (a camera without
   observations gets the largest size of the others), so that every observation lies inside.
@@ -54,10 +54,10 @@ import numpy as np
 
 from .atomic import write_files_atomically
 
-from ..camera import Camera
+from ..geometry.camera import Camera
 from ..errors import InputError
 from ..project import Image, ObjectPoint, Observation, Project
-from ..rotation import matrix_from_rotvec, opk_from_matrix, rotvec_from_matrix
+from ..geometry.rotation import matrix_from_rotvec, opk_from_matrix, rotvec_from_matrix
 
 __all__ = [
     "BALProblem", "read_bal", "write_bal", "bal_project", "bal_residuals", "bal_cost",

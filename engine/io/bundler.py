@@ -26,7 +26,7 @@ Mapping to the engine (docs/conventions.md, docs/project_format.md)
 -------------------------------------------------------------------
 * Bundler's camera frame is our photo frame, so ``R`` is ``photo_from_world``:
   ``world_from_photo = Rᵀ``, ``X0 = −Rᵀ t``.
-* Each Bundler camera becomes its own :class:`~engine.camera.Camera` with ``f`` px,
+* Each Bundler camera becomes its own :class:`~engine.geometry.camera.Camera` with ``f`` px,
   ``cx = W/2``, ``cy = H/2`` and ``k1``, ``k2`` unchanged (the radial polynomial on
   ``p = (x_n, −y_n)`` is identical to ours on the y-down normalised coordinates), and
   ``uv = (x + W/2, H/2 − y)``.
@@ -47,10 +47,10 @@ import re
 
 import numpy as np
 
-from ..camera import Camera
+from ..geometry.camera import Camera
 from ..errors import InputError
 from ..project import Image, ObjectPoint, Observation, Project
-from ..rotation import orthonormalize
+from ..geometry.rotation import orthonormalize
 from .bal import (_atomic_write, _float_problem, _fmt, _is_float_token, _is_int_token,
                   _ours_to_snavely, _read_text, _snavely_to_ours, nominal_image_sizes)
 

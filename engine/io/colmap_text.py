@@ -49,10 +49,10 @@ import os
 
 import numpy as np
 
-from ..camera import Camera
+from ..geometry.camera import Camera
 from ..errors import InputError
 from ..project import Image, ObjectPoint, Observation, Project
-from ..rotation import matrix_from_quaternion, opk_from_matrix, quaternion_from_matrix
+from ..geometry.rotation import matrix_from_quaternion, opk_from_matrix, quaternion_from_matrix
 from .bal import _atomic_write, _float_problem, _fmt, _is_float_token, _is_int_token, _read_text
 
 __all__ = ["read_colmap_text", "write_colmap_text", "COLMAP_MODELS"]

@@ -5,7 +5,7 @@ What this module does
 * :func:`read_exif` reads the tags a photogrammetric project needs (make, model, focal length,
   35 mm equivalent, focal-plane resolution, orientation, GPS, date) with Pillow — it never
   parses JPEG markers itself.
-* :func:`initial_camera` turns them into a :class:`~engine.camera.Camera` with an approximate
+* :func:`initial_camera` turns them into a :class:`~engine.geometry.camera.Camera` with an approximate
   principal distance in pixels and the principal point at the image centre.
 * :func:`group_cameras` groups photos that share one interior orientation.
 * Geodesy on the WGS84 ellipsoid, implemented here (no pyproj): geodetic ↔ ECEF ↔ local ENU
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import Camera
+from ..geometry.camera import Camera
 from ..errors import InputError
 from ..project import Image, Project
 
@@ -373,7 +373,7 @@ def initial_camera(exif: ExifInfo, sensor_db=None, camera_id: str | None = None)
 def camera_key(exif: ExifInfo) -> str:
     """Camera id of a photo: ``"<make> <model> <focal>mm <W>x<H>"`` (blanks collapsed).
 
-    Photos with the same key share one :class:`~engine.camera.Camera`.
+    Photos with the same key share one :class:`~engine.geometry.camera.Camera`.
     """
     name = " ".join(f"{exif.make} {exif.model}".split()) or "unknown"
     focal = f"{exif.focal_mm:.4g}mm" if exif.focal_mm else "f?"

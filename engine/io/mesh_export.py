@@ -14,7 +14,7 @@ origin is recorded in
   for every format,
 * a comment in the OBJ and MTL (``# origin X Y Z``) and in the PLY header (``comment origin X Y Z``).
 
-``origin="auto"`` picks a round number near the centre (:func:`engine.blender_frame.choose_origin`,
+``origin="auto"`` picks a round number near the centre (:func:`engine.geometry.blender_frame.choose_origin`,
 the same rule as the Blender scene origin), so a model at 1 km from its origin keeps 0.1 mm.
 
 UV convention: OBJ / trimesh (``v`` up, texture row 0 = ``v = 1``); trimesh flips ``v`` for glTF.
@@ -39,7 +39,7 @@ def resolve_origin(vertices, origin) -> np.ndarray | None:
         return None
     if isinstance(origin, str):
         if origin == "auto":
-            from ..blender_frame import choose_origin
+            from ..geometry.blender_frame import choose_origin
             V = np.asarray(vertices, float)
             ext = float(np.max(V.max(0) - V.min(0))) if len(V) else 0.0
             round_to = 1000.0 if ext > 100 else (100.0 if ext > 10 else 1.0)

@@ -28,7 +28,7 @@ import numpy as np
 
 from .atomic import write_files_atomically
 
-from ..camera import Camera, DISTORTION_PARAMS
+from ..geometry.camera import Camera, DISTORTION_PARAMS
 from ..errors import InputError
 from ..project import Distance, Image, ObjectPoint, Observation, Project, ROLES
 

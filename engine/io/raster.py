@@ -13,11 +13,11 @@ Georeferencing tags understood
   reported when it is not "user defined" (32767).  ``GTRasterTypeGeoKey`` (1025) tells
   pixel-is-area (1, the tie point is the *corner* of the pixel) from pixel-is-point (2, the tie
   point is the pixel *centre*); on reading, pixel-is-point is converted to the corner convention
-  of :class:`engine.collinearity.DEM` (``x_min = X_tie − dx/2``, ``y_max = Y_tie + dy/2``), the
+  of :class:`engine.geometry.collinearity.DEM` (``x_min = X_tie − dx/2``, ``y_max = Y_tie + dy/2``), the
   same rule GDAL applies.  Written files are always pixel-is-area.
 * ``GDAL_NODATA`` (42113): ASCII no-data value; in a DEM no-data cells become NaN.
 
-A :class:`GeoRef` carries the CRS beside the raster: :class:`engine.collinearity.DEM` remains the
+A :class:`GeoRef` carries the CRS beside the raster: :class:`engine.geometry.collinearity.DEM` remains the
 one raster type of the engine (heights), images are plain arrays.  Writing with
 ``geokeys=src_georef.geokeys`` copies the source DEM's GeoKeys verbatim so that an orthophoto is
 "in the DEM's CRS" even for user-defined projections (the NGI DEM is a user-defined transverse
@@ -41,7 +41,7 @@ from typing import Iterable
 
 import numpy as np
 
-from ..collinearity import DEM
+from ..geometry.collinearity import DEM
 from ..errors import InputError
 from .atomic import write_files_atomically
 
@@ -373,7 +373,7 @@ def write_geotiff(path, array, x_min, y_max, dx, dy, epsg=None, nodata=None, geo
         major tile order and needs ``shape``, ``dtype`` and ``tile``: the raster is streamed to
         disk and never held in memory.
     x_min, y_max, dx, dy : float
-        Upper-left corner and pixel size (see :class:`engine.collinearity.DEM`).
+        Upper-left corner and pixel size (see :class:`engine.geometry.collinearity.DEM`).
     epsg : int, optional
         CRS when ``geokeys`` is not given (minimal GeoKey directory).
     nodata : float, optional

@@ -1,0 +1,1 @@
+"""Adjustment: the bundle block adjustment, its initial values, BAL problems, calibration, independent-model blocks."""

@@ -1,0 +1,106 @@
+"""Initial values for the bundle adjustment: resection and intersection in a growing order.
+
+Images without an exterior orientation are resected (engine.orientation.resection, automatic initial
+values) from the points whose coordinates are known — control first, then tie points already
+intersected — and every point seen in ≥ 2 oriented images is intersected
+(engine.geometry.intersection.intersect_batch); the two steps alternate until nothing changes.
+Images with GNSS/INS priors (X0 and ω, φ, κ given in images.csv) already count as oriented.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import DegenerateGeometryError
+from ..geometry.intersection import intersect_batch
+from ..orientation.resection import resection
+
+__all__ = ["initialize"]
+
+
+def initialize(project, min_points: int = 4, progress=None) -> dict:
+    """Fill in missing EO and tie-point coordinates of a project in place.
+
+    Returns a summary ``{"resected": [...], "intersected": n, "unoriented": [...],
+    "undetermined_points": [...]}``.  Check points are never used as known points.
+    """
+    known = {pid for pid, p in project.points.items()
+             if p.role == "control" and p.XYZ is not None and np.all(np.isfinite(p.XYZ))}
+    known |= {pid for pid, p in project.points.items() if p.XYZ_approx is not None and np.all(np.isfinite(p.XYZ_approx))}
+    for pid, p in project.points.items():
+        if p.role == "tie" and p.XYZ is not None and np.all(np.isfinite(p.XYZ)):
+            known.add(pid)
+    resected = []
+    n_int = 0
+    for _round in range(len(project.images) + 1):
+        changed = False
+        # 1. resect every unoriented image with enough known points, best-covered first
+        cands = []
+        for iid, img in project.images.items():
+            if img.oriented:
+                continue
+            obs = [o for o in project.observations_of_image(iid) if o.point in known]
+            if len(obs) >= min_points:
+                cands.append((len(obs), iid, obs))
+        cands.sort(key=lambda c: -c[0])
+        for _, iid, obs in cands:
+            img = project.images[iid]
+            cam = project.cameras[img.camera]
+            uv = np.array([o.uv for o in obs])
+            XYZ = np.array([project.points[o.point].XYZ for o in obs])
+            try:
+                r = resection(cam.pixel_to_photo_corrected(uv), XYZ, cam.f, ids=[o.point for o in obs])
+            except DegenerateGeometryError:
+                continue
+            img.X0, img.opk = r.X0, r.opk
+            resected.append(iid)
+            changed = True
+            if progress is not None:
+                progress(len(resected) / max(len(project.images), 1), f"resected {iid}")
+        # 2. intersect every non-check point seen in ≥ 2 oriented images that has no coordinates
+        todo = {}
+        for k, o in enumerate(project.observations):
+            img = project.images.get(o.image)
+            if img is None or not img.oriented:
+                continue
+            p = project.points.get(o.point)
+            if o.point in known or (p is not None and p.role == "check"):
+                continue
+            todo.setdefault(o.point, []).append(o)
+        todo = {p: obs for p, obs in todo.items() if len(obs) >= 2}
+        if todo:
+            pids = list(todo)
+            flat = [(i, o) for i, p in enumerate(pids) for o in todo[p]]
+            idx = np.array([i for i, _ in flat])
+            xy, Rk, Ck, fk = [], [], [], []
+            for _, o in flat:
+                img = project.images[o.image]
+                cam = project.cameras[img.camera]
+                xy.append(cam.pixel_to_photo_corrected(o.uv[None])[0])
+                Rk.append(img.R())
+                Ck.append(img.X0)
+                fk.append(cam.f)
+            b = intersect_batch(idx, np.array(xy), np.array(Rk), np.array(Ck), np.array(fk), n_points=len(pids))
+            from ..project import ObjectPoint
+
+            for i, pid in enumerate(pids):
+                if not b.ok[i]:
+                    continue
+                pt = project.points.get(pid)
+                if pt is not None and pt.XYZ is not None:
+                    # partially surveyed control (XY-only, Z-only): approximate values for the
+                    # missing axes only; the surveyed record stays as it is
+                    pt.XYZ_approx = np.where(np.isfinite(pt.XYZ), pt.XYZ, b.XYZ[i])
+                elif pt is not None:
+                    pt.XYZ = b.XYZ[i].copy()
+                else:
+                    project.points[pid] = ObjectPoint(pid, b.XYZ[i].copy(), None, "tie")
+                known.add(pid)
+                n_int += 1
+                changed = True
+        if not changed:
+            break
+    unoriented = [i for i, img in project.images.items() if not img.oriented]
+    seen = {o.point for o in project.observations if project.images[o.image].oriented}
+    undetermined = [p for p in seen if p not in known and not (project.points.get(p) and project.points[p].role == "check")]
+    return {"resected": resected, "intersected": n_int, "unoriented": unoriented,
+            "undetermined_points": undetermined}

@@ -1,0 +1,1 @@
+"""The ``pglab`` command line."""

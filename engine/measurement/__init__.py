@@ -1,0 +1,1 @@
+"""Measurement: image matching (NCC, least squares, targets) and point measurement in oriented photos."""

@@ -1,0 +1,1 @@
+"""Orthophotos: the indirect method, mosaics, true orthophotos, plane orthos, photoplans."""

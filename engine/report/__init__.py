@@ -1,0 +1,1 @@
+"""Reports: text tables, the HTML/PDF adjustment report and its plots."""

@@ -1,0 +1,1 @@
+"""Structure from motion (pycolmap) and georeferencing to control or GNSS."""

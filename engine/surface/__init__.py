@@ -1,0 +1,1 @@
+"""Surfaces: dense matching, DSM/DTM, meshes, UV atlas and texture baking."""

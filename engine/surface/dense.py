@@ -1,0 +1,1070 @@
+"""Dense surface reconstruction: stereo pairs → epipolar images → SGM disparity → depth maps → fused cloud.
+
+Theory
+------
+* Seed 1458-1462 (digital orthophoto from a stereo pair): the horizontal parallaxes of *all*
+  points of the overlap are measured by matching, the homologous image coordinates
+  ``(x', y', x'', y'')`` are intersected to ``X, Y, Z`` and the matching window is moved pixel
+  by pixel along the image row — here a semi-global matcher on normal-case images.
+* Seed 1573-1623 (epipolar geometry, the normal case and the search interval for a height
+  range Δz): the pair is transformed to the normal case by :mod:`engine.orientation.epipolar`, where
+  homologous points share the row and the search interval is a disparity range
+  ``[d_min, d_max]`` taken from the sparse points (or a depth range).
+* Seed 1338-1423 (image correlation, NCC, subpixel peak by a 2nd-degree polynomial): the
+  optional refinement of the SGM disparity fits a parabola through the NCC at ``d−1, d, d+1``.
+* Seed 9-50 (collinearity, intersection of a stereo pair): in the normal case the intersection
+  is closed form, depth ``D = f·B/d`` along the common axis, ``X = X01 + (D/f)·R·(x', y', −f)``.
+* Seed 1492-1572 (SfM/IBMR workflow: sparse cloud → oriented images → *dense cloud*).
+
+Pipeline (:func:`dense_reconstruct`), details and numbers in docs/dense.md
+-----------------------------------------------------------------------
+1. :func:`select_pairs` scores every pair of oriented images by base-to-distance ratio,
+   view-angle difference and overlap on the sparse points; each image keeps its best
+   ``pairs_per_image`` partners.
+2. :func:`match_pair` resamples both photos (downscaled to ``max_image_size``) into the normal
+   case, runs OpenCV StereoSGBM left→right *and* right→left (by mirroring), keeps disparities
+   that pass the left–right consistency check, optionally refines them by an NCC parabola and
+   turns them into a depth map of *each* image of the pair (depth along its own viewing axis,
+   in its own — downscaled, distorted — pixel geometry).
+3. :func:`fuse_depth_maps` re-projects every depth pixel into the other depth maps, keeps it
+   when ≥ ``min_views`` maps agree within a relative depth tolerance, averages the agreeing
+   depths along the ray, colours it from the photos and gives it a normal from the depth-map
+   gradient (oriented towards the camera).
+
+Depth-map geometry: for image ``i`` with a camera of ``W × H`` px and ``s = min(1,
+max_image_size / max(W, H))`` the depth map is ``round(s·W) × round(s·H)`` and belongs to the
+scaled camera of :func:`scaled_camera` (``f, cx, cy, b1, b2`` times ``s``; distortion
+coefficients unchanged since they act on normalised coordinates).  ``depth[r, c]`` is the depth
+of the pixel centred at ``(c + 0.5, r + 0.5)`` of that camera, NaN where unknown.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, asdict, replace
+from typing import Mapping
+
+import numpy as np
+
+from ..adjustment.bundle import Cancelled
+from ..geometry.camera import Camera
+from ..geometry.collinearity import project_with_depth, rays_from_pixels
+from ..orientation.epipolar import Rectification, normal_case_rectification, rectify_points, unrectify_points
+from ..errors import DegenerateGeometryError, TooFewPointsError
+from ..pointcloud import PointCloud
+
+__all__ = ["DenseOptions", "PairCandidate", "select_pairs", "scaled_camera", "downscale_image",
+           "PairMatch", "match_pair", "DepthMap", "fuse_depth_maps", "voxel_downsample",
+           "DenseResult", "dense_reconstruct", "sparse_visibility", "NoStereoPairsError"]
+
+
+class NoStereoPairsError(DegenerateGeometryError):
+    """No pair of oriented images passes the pair-selection criteria (no dense cloud possible)."""
+
+
+# =============================================================================== options
+@dataclass
+class DenseOptions:
+    """Options of the dense reconstruction (all lengths in object units, angles in degrees).
+
+    Pair selection (:func:`select_pairs`)
+        ``base_ratio_min``/``base_ratio_max``: window of the base-to-distance ratio ``B/D``;
+        ``base_ratio_opt``: preferred ratio; ``max_angle_deg``: largest angle between the two
+        viewing directions; ``min_common_points``: sparse points seen in both;
+        ``pairs_per_image``: partners kept per image.
+    Matching (:func:`match_pair`)
+        ``max_image_size``: longest image side used for matching (images are downscaled, never
+        upscaled; None = full size); ``depth_range``: ``(D_min, D_max)`` overriding the
+        disparity range from the sparse points; ``disparity_margin_px`` and
+        ``disparity_margin_rel`` (fraction of the sparse disparity spread, and of the median
+        disparity) widen that range; ``block_size``, ``p1``, ``p2`` (None = ``8·b²`` and
+        ``32·b²``), ``uniqueness``, ``speckle_window``, ``speckle_range``, ``sgbm_mode``
+        (``"sgbm"``, ``"hh"``, ``"3way"``) of OpenCV StereoSGBM; ``min_texture``: smallest grey-value
+        standard deviation in the block around a pixel (textureless pixels, where SGM only
+        propagates its smoothness prior, are dropped); ``lr_check`` and
+        ``lr_tolerance_px``: left–right consistency; ``refine``: ``"none"`` (SGBM's own 1/16 px
+        parabola) or ``"ncc"`` (NCC parabola of seed 1390-1400, ``ncc_half_size``);
+        ``max_rectified_size``: cap on the rectified window side (px); ``max_disparities``:
+        cap on the disparity search range (px) — beyond it the range is taken from the 5th–95th
+        percentile of the sparse disparities and then centred on their median (SGM time and
+        memory grow linearly with the range).
+    Fusion (:func:`fuse_depth_maps`)
+        ``min_views``: depth maps that must agree (the reference included);
+        ``depth_tolerance``: relative depth agreement ``|D − D'| ≤ tol·D``;
+        ``voxel_size``: optional voxel down-sampling of the fused cloud;
+        ``normal_smoothing_px``: half size of the depth smoothing before the normals;
+        ``sigma_disparity_px``: a-priori disparity precision for the point σ.
+    """
+
+    max_image_size: int | None = 1600
+    pairs_per_image: int = 2
+    base_ratio_min: float = 0.08
+    base_ratio_max: float = 0.6
+    base_ratio_opt: float = 0.25
+    max_angle_deg: float = 40.0
+    min_common_points: int = 8
+    depth_range: tuple | None = None
+    disparity_margin_px: float = 8.0
+    disparity_margin_rel: float = 0.15
+    block_size: int = 5
+    p1: int | None = None
+    p2: int | None = None
+    uniqueness: int = 5
+    speckle_window: int = 100
+    speckle_range: int = 2
+    sgbm_mode: str = "sgbm"
+    min_texture: float = 1.0
+    lr_check: bool = True
+    lr_tolerance_px: float = 1.0
+    refine: str = "none"
+    ncc_half_size: int = 3
+    max_rectified_size: int = 4096
+    max_disparities: int = 256
+    min_views: int = 2
+    depth_tolerance: float = 0.01
+    voxel_size: float | None = None
+    normal_smoothing_px: int = 2
+    sigma_disparity_px: float = 0.3
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        if d["depth_range"] is not None:
+            d["depth_range"] = [float(v) for v in d["depth_range"]]
+        return d
+
+    def validate(self) -> None:
+        if self.max_image_size is not None and self.max_image_size < 32:
+            raise ValueError("max_image_size must be ≥ 32 px")
+        if self.block_size < 1 or self.block_size % 2 == 0:
+            raise ValueError("block_size must be odd and ≥ 1")
+        if not 0 < self.base_ratio_min < self.base_ratio_max:
+            raise ValueError("need 0 < base_ratio_min < base_ratio_max")
+        if self.sgbm_mode not in _SGBM_MODES:
+            raise ValueError(f"sgbm_mode must be one of {sorted(_SGBM_MODES)}")
+        if self.refine not in ("none", "ncc"):
+            raise ValueError("refine must be 'none' or 'ncc'")
+        if self.min_views < 1:
+            raise ValueError("min_views must be ≥ 1")
+        if not self.depth_tolerance > 0:
+            raise ValueError("depth_tolerance must be > 0")
+
+
+_SGBM_MODES = {"sgbm": "STEREO_SGBM_MODE_SGBM", "hh": "STEREO_SGBM_MODE_HH", "3way": "STEREO_SGBM_MODE_SGBM_3WAY"}
+
+
+def _check_progress(progress, frac, msg):
+    if progress is not None and progress(float(min(max(frac, 0.0), 1.0)), msg) is False:
+        raise Cancelled(f"cancelled: {msg}")
+
+
+# =========================================================================== geometry helpers
+def scaled_camera(cam: Camera, scale: float) -> Camera:
+    """The camera of an image resampled by ``scale`` (pixel ``u' = s·u``, corner origin).
+
+    ``f, cx, cy, b1, b2`` scale with ``s``; the distortion coefficients act on normalised
+    coordinates and are unchanged; the frame is ``round(s·W) × round(s·H)``.
+    """
+    s = float(scale)
+    if s == 1.0:
+        return cam
+    return replace(cam, id=f"{cam.id}@{s:.4g}", width=int(round(cam.width * s)), height=int(round(cam.height * s)),
+                   f=cam.f * s, cx=cam.cx * s, cy=cam.cy * s, b1=cam.b1 * s, b2=cam.b2 * s,
+                   pixel_size_mm=None if cam.pixel_size_mm is None else cam.pixel_size_mm / s)
+
+
+def _scale_of(cam: Camera, max_size) -> float:
+    if max_size is None:
+        return 1.0
+    return min(1.0, float(max_size) / max(cam.width, cam.height))
+
+
+def downscale_image(image: np.ndarray, scale: float, out_size: tuple[int, int] | None = None) -> np.ndarray:
+    """Resample an image by ``scale`` keeping the pixel-corner convention exact.
+
+    Output pixel centre ``(c' + 0.5)/s`` maps to input position ``c`` exactly (an affine warp,
+    not ``cv2.resize``, whose rounding of the size changes the scale), after a Gaussian
+    anti-alias blur of σ = 0.5/s input px.  ``out_size = (W', H')`` defaults to the rounded
+    scaled size.  float32 output (uint8 input stays uint8).
+    """
+    import cv2
+
+    img = np.asarray(image)
+    s = float(scale)
+    H, W = img.shape[:2]
+    Wn, Hn = out_size if out_size is not None else (int(round(W * s)), int(round(H * s)))
+    if s == 1.0 and (Wn, Hn) == (W, H):
+        return img
+    work = img.astype(np.float32)
+    if s < 1.0:
+        sig = 0.5 / s
+        work = cv2.GaussianBlur(work, (0, 0), sigmaX=sig, sigmaY=sig, borderType=cv2.BORDER_REFLECT)
+    # dst → src: c = (c' + 0.5)/s − 0.5
+    M = np.array([[1.0 / s, 0.0, 0.5 / s - 0.5], [0.0, 1.0 / s, 0.5 / s - 0.5]])
+    out = cv2.warpAffine(work, M, (Wn, Hn), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                         borderMode=cv2.BORDER_REPLICATE)
+    if img.dtype == np.uint8:
+        return np.clip(np.round(out), 0, 255).astype(np.uint8)
+    return out
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = img[..., :3].astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
+    return img.astype(np.float32)
+
+
+def _project(cam: Camera, R, X0, X):
+    """Measured pixels ``(N, 2)`` and depth along the viewing axis ``(N,)`` (> 0 in front)."""
+    xy, dz = project_with_depth(X, R, X0, cam.f)
+    D = -dz
+    uv = cam.photo_to_pixel_distorted(xy)
+    uv[~(D > 0)] = np.nan
+    return uv, D
+
+
+def _pixel_grid(cam: Camera) -> np.ndarray:
+    v, u = np.mgrid[0:cam.height, 0:cam.width]
+    return np.column_stack([u.ravel() + 0.5, v.ravel() + 0.5]).astype(float)
+
+
+# =========================================================================== pair selection
+def sparse_visibility(project) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Sparse object points and, per oriented image, the indices of the points it sees.
+
+    Points = every project point with known XYZ.  An image "sees" a point if it has an
+    observation of it; images without any observation (e.g. a project with oriented images and
+    a point list only) see every point that projects into the frame in front of the camera.
+
+    Returns
+    -------
+    XYZ : (N, 3) array
+    seen : dict image id → sorted index array into ``XYZ``
+    """
+    ids = [k for k, p in project.points.items() if p.XYZ is not None and np.all(np.isfinite(p.XYZ))]
+    index = {k: i for i, k in enumerate(ids)}
+    XYZ = np.array([project.points[k].XYZ for k in ids], float).reshape(-1, 3)
+    seen: dict[str, set] = {k: set() for k, im in project.images.items() if im.oriented}
+    for o in project.observations:
+        if o.image in seen and o.point in index:
+            seen[o.image].add(index[o.point])
+    out = {}
+    for iid, s in seen.items():
+        if not s and len(XYZ):
+            im = project.images[iid]
+            cam = project.camera_of(iid)
+            uv, D = _project(cam, im.R(), im.X0, XYZ)
+            s = set(np.nonzero((D > 0) & cam.in_frame(np.nan_to_num(uv, nan=-1.0)))[0].tolist())
+        out[iid] = np.array(sorted(s), dtype=np.int64)
+    return XYZ, out
+
+
+@dataclass
+class PairCandidate:
+    """A scored stereo pair (``left`` = reference image of the rectification).
+
+    ``base`` (object units), ``distance`` (median depth of the common points), ``base_ratio``
+    = base/distance, ``angle_deg`` between the viewing directions, ``n_common`` sparse points
+    seen in both, ``overlap`` = n_common / min(points seen by either), ``score`` (see
+    :func:`select_pairs`), ``selected``, and the reason a pair was rejected.
+    """
+
+    left: str
+    right: str
+    base: float
+    distance: float
+    base_ratio: float
+    angle_deg: float
+    n_common: int
+    overlap: float
+    score: float
+    selected: bool = False
+    reason: str = ""
+
+    def to_dict(self) -> dict:
+        return {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in asdict(self).items()}
+
+
+def select_pairs(project, options: DenseOptions | None = None) -> list[PairCandidate]:
+    """Score all pairs of oriented images and select each image's best partners.
+
+    For images ``i, j`` with projection centres ``X0i, X0j``, viewing directions
+    ``z_i = −R_i[:, 2]`` and sparse point sets ``S_i, S_j`` (:func:`sparse_visibility`):
+
+    * common points ``C = S_i ∩ S_j`` (frustum overlap on the sparse cloud), ``n = |C|``,
+      overlap ``o = n / min(|S_i|, |S_j|)``;
+    * distance ``D`` = median over ``C`` of the mean depth of the point in both images, base
+      ``B = |X0j − X0i|``, ratio ``r = B/D`` (seed 146-181: ``m_Z = (h/b)·m_s·m_p``, the
+      height precision grows with the base; the matching gets harder with it);
+    * view angle ``θ = ∠(z_i, z_j)``.
+
+    A pair is eligible if ``base_ratio_min ≤ r ≤ base_ratio_max``, ``θ ≤ max_angle_deg`` and
+    ``n ≥ min_common_points``; its score is ::
+
+        score = o · exp(−ln²(r / r_opt) / (2 · 0.5²)) · cos θ
+
+    (a log-normal preference for ``r_opt = base_ratio_opt``).  If the project has no sparse
+    points but ``depth_range`` is set, ``D`` is the middle of the range and the overlap is
+    the fraction of a 9×9 pixel grid of image ``i`` at depth ``D`` that falls into image
+    ``j``.  Each image keeps its ``pairs_per_image`` best eligible partners; the union of those
+    pairs is ``selected``.  The image listed first in the project is the pair's ``left``.
+
+    Returns
+    -------
+    list of PairCandidate (every pair, selected ones marked), sorted by descending score.
+    """
+    opt = options or DenseOptions()
+    ids = [k for k, im in project.images.items() if im.oriented]
+    XYZ, seen = sparse_visibility(project)
+    cands = []
+    for a in range(len(ids)):
+        for b in range(a + 1, len(ids)):
+            i, j = ids[a], ids[b]
+            Ii, Ij = project.images[i], project.images[j]
+            Ri, Rj = Ii.R(), Ij.R()
+            B = float(np.linalg.norm(np.asarray(Ij.X0) - Ii.X0))
+            cosang = float(np.clip(Ri[:, 2] @ Rj[:, 2], -1, 1))
+            ang = float(np.degrees(np.arccos(cosang)))
+            common = np.intersect1d(seen[i], seen[j])
+            n = int(len(common))
+            if n:
+                P = XYZ[common]
+                Di = -(P - Ii.X0) @ Ri[:, 2]
+                Dj = -(P - Ij.X0) @ Rj[:, 2]
+                D = float(np.median(0.5 * (Di + Dj)))
+                o = n / max(1, min(len(seen[i]), len(seen[j])))
+            elif opt.depth_range is not None and len(XYZ) == 0:
+                D = float(np.mean(opt.depth_range))
+                o = _grid_overlap(project, i, j, D)
+                n = opt.min_common_points if o > 0 else 0
+            else:
+                D, o = float("nan"), 0.0
+            r = B / D if D > 0 else float("nan")
+            reason = ""
+            if not n >= opt.min_common_points:
+                reason = f"{n} common sparse points < {opt.min_common_points}"
+            elif not (opt.base_ratio_min <= r <= opt.base_ratio_max):
+                reason = f"base/distance {r:.3f} outside [{opt.base_ratio_min}, {opt.base_ratio_max}]"
+            elif ang > opt.max_angle_deg:
+                reason = f"view angle {ang:.1f}° > {opt.max_angle_deg}°"
+            else:
+                bx = (np.asarray(Ij.X0) - Ii.X0) / max(B, 1e-300)
+                zm = Ri[:, 2] + Rj[:, 2]
+                zm /= max(np.linalg.norm(zm), 1e-300)
+                if np.linalg.norm(zm - bx * (bx @ zm)) < np.sin(np.radians(10.0)):
+                    reason = "base along the viewing direction (no normal case)"
+            score = 0.0 if reason else o * np.exp(-np.log(r / opt.base_ratio_opt) ** 2 / 0.5) * cosang
+            cands.append(PairCandidate(i, j, B, D, r, ang, n, float(o), float(score), False, reason))
+    for iid in ids:
+        mine = [c for c in cands if (c.left == iid or c.right == iid) and not c.reason]
+        mine.sort(key=lambda c: -c.score)
+        for c in mine[:max(0, opt.pairs_per_image)]:
+            c.selected = True
+    cands.sort(key=lambda c: (-c.score, c.left, c.right))
+    return cands
+
+
+def _grid_overlap(project, i, j, D) -> float:
+    ci, cj = project.camera_of(i), project.camera_of(j)
+    Ii, Ij = project.images[i], project.images[j]
+    g = np.linspace(0.05, 0.95, 9)
+    uv = np.array([[a * ci.width, b * ci.height] for b in g for a in g])
+    X = Ii.X0 + D * rays_from_pixels(ci, Ii.R(), uv)
+    uvj, Dj = _project(cj, Ij.R(), Ij.X0, X)
+    return float(np.mean((Dj > 0) & cj.in_frame(np.nan_to_num(uvj, nan=-1.0))))
+
+
+# =============================================================================== matching
+@dataclass
+class PairMatch:
+    """Result of matching one normal-case pair (:func:`match_pair`).
+
+    ``rect`` is the rectification (of the *scaled* cameras); the left window covers rectified
+    pixels ``[u0_left, u0_left + width) × [v0, v0 + height)``, the right one starts at
+    ``u0_right``.  ``disp_left[y, x]`` is the disparity ``d = u1' − u2'`` (rectified px) of the
+    left window pixel ``(x, y)``, ``disp_right`` that of the right window pixel (NaN =
+    invalid).  ``stats``: counts and the disparity range used.
+    """
+
+    rect: Rectification
+    u0_left: float
+    u0_right: float
+    v0: float
+    disp_left: np.ndarray = field(repr=False)
+    disp_right: np.ndarray = field(repr=False)
+    stats: dict = field(default_factory=dict)
+
+
+def _border_points(cam: Camera, n: int = 48) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, n)
+    W, H = float(cam.width), float(cam.height)
+    return np.concatenate([np.column_stack([t * W, np.zeros(n)]), np.column_stack([t * W, np.full(n, H)]),
+                           np.column_stack([np.zeros(n), t * H]), np.column_stack([np.full(n, W), t * H])])
+
+
+def _rect_extent(rect: Rectification, which: int):
+    cam = rect.cam1 if which == 1 else rect.cam2
+    p = rectify_points(rect, _border_points(cam), which, distorted=True)
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) < 8:
+        raise DegenerateGeometryError("an image does not map into the normal case (rays behind the common frame)")
+    return p[:, 0].min(), p[:, 0].max(), p[:, 1].min(), p[:, 1].max()
+
+
+def _sample_rectified(image: np.ndarray, rect: Rectification, which: int, u0: float, v0: float,
+                      width: int, height: int):
+    """Image ``which`` resampled onto rectified pixels ``(u0 + x + 0.5, v0 + y + 0.5)`` (bilinear).
+
+    Uses :func:`engine.orientation.epipolar.unrectify_points` (rectified → measured pixel through the
+    camera model), then ``cv2.remap``; returns (float32 image, bool valid mask).
+    """
+    import cv2
+
+    y, x = np.mgrid[0:height, 0:width]
+    uv_r = np.column_stack([u0 + x.ravel() + 0.5, v0 + y.ravel() + 0.5])
+    src = unrectify_points(rect, uv_r, which, distorted=True)
+    cam = rect.cam1 if which == 1 else rect.cam2
+    ok = np.isfinite(src).all(axis=1)
+    ok &= (src[:, 0] >= 0) & (src[:, 0] <= cam.width) & (src[:, 1] >= 0) & (src[:, 1] <= cam.height)
+    mx = np.where(ok, src[:, 0] - 0.5, -10).astype(np.float32).reshape(height, width)
+    my = np.where(ok, src[:, 1] - 0.5, -10).astype(np.float32).reshape(height, width)
+    out = cv2.remap(np.asarray(image, np.float32), mx, my, interpolation=cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    return out, ok.reshape(height, width)
+
+
+def _disparity_range(rect: Rectification, XYZ: np.ndarray, opt: DenseOptions):
+    """``(d_min, d_max)`` of the sparse points in the normal case, widened by the margins."""
+    d = np.empty(0)
+    if len(XYZ):
+        q1 = (XYZ - rect.X01) @ rect.R
+        q2 = (XYZ - rect.X02) @ rect.R
+        ok = (q1[:, 2] < 0) & (q2[:, 2] < 0)
+        d = (rect.cx - rect.f * q1[ok, 0] / q1[ok, 2]) - (rect.cx - rect.f * q2[ok, 0] / q2[ok, 2])
+        d = d[np.isfinite(d) & (d > 0)]
+    if opt.depth_range is not None:
+        Dmin, Dmax = sorted(float(v) for v in opt.depth_range)
+        if not Dmin > 0:
+            raise ValueError("depth_range must be positive")
+        lo, hi = rect.f * rect.baseline / Dmax, rect.f * rect.baseline / Dmin
+    elif len(d) >= 3:
+        lo, hi = np.percentile(d, [1.0, 99.0]) if len(d) >= 50 else (d.min(), d.max())
+    else:
+        raise TooFewPointsError(f"{len(d)} sparse points in front of both cameras: no disparity range "
+                                "(give DenseOptions.depth_range)")
+    def widen(lo, hi):
+        med = 0.5 * (lo + hi)
+        m = max(opt.disparity_margin_px, opt.disparity_margin_rel * (hi - lo), 0.5 * opt.disparity_margin_rel * med)
+        return float(lo - m), float(hi + m)
+
+    a, b = widen(lo, hi)
+    cap = float(opt.max_disparities)
+    if b - a > cap and opt.depth_range is None:
+        a, b = widen(*np.percentile(d, [5.0, 95.0]))
+        if b - a > cap:
+            c = float(np.median(d))
+            a, b = c - cap / 2, c + cap / 2
+    return a, b, int(len(d))
+
+
+def _sgbm(left_u8, right_u8, min_d, num_d, opt: DenseOptions):
+    import cv2
+
+    b = int(opt.block_size)
+    p1 = opt.p1 if opt.p1 is not None else 8 * b * b
+    p2 = opt.p2 if opt.p2 is not None else 32 * b * b
+    m = cv2.StereoSGBM_create(minDisparity=int(min_d), numDisparities=int(num_d), blockSize=b, P1=int(p1),
+                              P2=int(p2), disp12MaxDiff=-1, preFilterCap=31, uniquenessRatio=int(opt.uniqueness),
+                              speckleWindowSize=int(opt.speckle_window), speckleRange=int(opt.speckle_range),
+                              mode=getattr(cv2, _SGBM_MODES[opt.sgbm_mode]))
+    raw = m.compute(left_u8, right_u8).astype(np.float32) / 16.0
+    raw[raw < min_d] = np.nan  # OpenCV marks invalid pixels with min_d − 1
+    return raw
+
+
+def _lr_consistent(dA, dB, sign, tol):
+    """Mask of ``dA`` pixels whose match in B (at ``x − sign·dA``) has a disparity within ``tol``."""
+    H, W = dA.shape
+    x = np.arange(W, dtype=np.float32)[None, :]
+    xb = np.rint(x - sign * dA)
+    ok = np.isfinite(xb) & (xb >= 0) & (xb <= W - 1)
+    xi = np.where(ok, xb, 0).astype(np.int64)
+    rows = np.broadcast_to(np.arange(H)[:, None], (H, W))
+    other = dB[rows, xi]
+    return ok & np.isfinite(other) & (np.abs(other - dA) <= tol)
+
+
+def _box(a, half):
+    import cv2
+    k = 2 * half + 1
+    return cv2.boxFilter(a, cv2.CV_32F, (k, k), normalize=True, borderType=cv2.BORDER_REFLECT)
+
+
+def _refine_ncc(L, Rimg, d, half):
+    """NCC-parabola refinement of the disparity of the left image (seed 1390-1400).
+
+    For every valid pixel the right image is sampled at ``x − (round(d) + k)`` for
+    ``k = −1, 0, 1``, the NCC over a ``(2·half+1)²`` window is computed with box filters and a
+    parabola through the three values gives the sub-pixel peak; pixels whose NCC is not
+    maximal at ``k = 0`` keep the SGBM value.
+    """
+    H, W = L.shape
+    di = np.where(np.isfinite(d), np.rint(d), 0).astype(np.int64)
+    x = np.arange(W)[None, :]
+    rows = np.broadcast_to(np.arange(H)[:, None], (H, W))
+    mL = _box(L, half)
+    vL = _box(L * L, half) - mL * mL
+    c = []
+    for s in (-1, 0, 1):
+        xs = np.clip(x - di + s, 0, W - 1)
+        Rs = Rimg[rows, xs]
+        mR = _box(Rs, half)
+        vR = _box(Rs * Rs, half) - mR * mR
+        cov = _box(L * Rs, half) - mL * mR
+        with np.errstate(invalid="ignore", divide="ignore"):
+            c.append(cov / np.sqrt(np.maximum(vL * vR, 1e-12)))
+    # xs = x − di + s samples the disparity di − s: s = −1 → di + 1, s = +1 → di − 1
+    c_hi, c0, c_lo = c  # NCC at di + 1, di, di − 1
+    den = c_lo - 2 * c0 + c_hi
+    with np.errstate(invalid="ignore", divide="ignore"):
+        delta = 0.5 * (c_lo - c_hi) / den
+    good = np.isfinite(d) & (c0 >= c_lo) & (c0 >= c_hi) & (den < 0) & (np.abs(delta) <= 0.5)
+    return np.where(good, di + delta, d).astype(np.float32)
+
+
+def match_pair(cam1: Camera, R1, X01, image1, cam2: Camera, R2, X02, image2, sparse_xyz,
+               options: DenseOptions | None = None) -> PairMatch:
+    """Dense disparity of one pair in the normal case (SGBM + left–right check + subpixel).
+
+    Parameters
+    ----------
+    cam1, cam2 : Camera
+        Cameras of the images *as given* (already scaled if the images are downscaled).
+    R1, X01, R2, X02 : exterior orientations (``world_from_photo``, projection centres).
+    image1, image2 : (H, W) or (H, W, 3) arrays (distorted photos, any numeric dtype 0..255).
+    sparse_xyz : (N, 3) sparse points used for the disparity range (may be empty if
+        ``options.depth_range`` is set).
+
+    Steps: :func:`engine.orientation.epipolar.normal_case_rectification`; the rows common to both
+    rectified images and, per image, the columns that can have a partner in the disparity
+    range form the two windows; both photos are resampled onto them (grayscale, float32) via
+    :func:`engine.orientation.epipolar.unrectify_points`; OpenCV StereoSGBM computes left→right and, on the
+    mirrored pair, right→left disparities; the left–right check keeps pixels whose partner
+    points back within ``lr_tolerance_px``; disparities of pixels outside either photo are
+    removed; ``refine="ncc"`` replaces SGBM's 1/16-px value by an NCC parabola.
+
+    Raises
+    ------
+    DegenerateGeometryError
+        No normal case (base along the viewing axis), no common rows, or no disparity range.
+    """
+    import cv2
+
+    opt = options or DenseOptions()
+    R1, R2 = np.asarray(R1, float), np.asarray(R2, float)
+    X01, X02 = np.asarray(X01, float), np.asarray(X02, float)
+    rect = normal_case_rectification(cam1, R1, X01, cam2, R2, X02)
+    dmin, dmax, n_sparse = _disparity_range(rect, np.asarray(sparse_xyz, float).reshape(-1, 3), opt)
+    if not dmax > 0:
+        raise DegenerateGeometryError("the disparity range has no positive disparities (points behind the pair)")
+    dmin = max(dmin, 0.5)
+    u1a, u1b, v1a, v1b = _rect_extent(rect, 1)
+    u2a, u2b, v2a, v2b = _rect_extent(rect, 2)
+    v0, v1 = np.floor(max(v1a, v2a)), np.ceil(min(v1b, v2b))
+    L0, L1 = np.floor(max(u1a, u2a + dmin)), np.ceil(min(u1b, u2b + dmax))
+    R0, R1_ = np.floor(max(u2a, u1a - dmax)), np.ceil(min(u2b, u1b - dmin))
+    cap = int(opt.max_rectified_size)
+    if v1 - v0 > cap:  # keep the middle part
+        vc = 0.5 * (v0 + v1)
+        v0, v1 = np.floor(vc - cap / 2), np.floor(vc - cap / 2) + cap
+    if L1 - L0 > cap:
+        L0, L1 = np.floor(0.5 * (L0 + L1) - cap / 2), np.floor(0.5 * (L0 + L1) - cap / 2) + cap
+    if R1_ - R0 > cap:
+        R0, R1_ = np.floor(0.5 * (R0 + R1_) - cap / 2), np.floor(0.5 * (R0 + R1_) - cap / 2) + cap
+    Hh = int(v1 - v0)
+    Ww = int(max(L1 - L0, R1_ - R0))
+    if Hh < 16 or L1 - L0 < 16 or R1_ - R0 < 16:
+        raise DegenerateGeometryError("the normal-case images of the pair do not overlap")
+    g1, g2 = _gray(image1), _gray(image2)
+    Limg, Lok = _sample_rectified(g1, rect, 1, L0, v0, Ww, Hh)
+    Rimg, Rok = _sample_rectified(g2, rect, 2, R0, v0, Ww, Hh)
+    Lok[:, int(L1 - L0):] = False
+    Rok[:, int(R1_ - R0):] = False
+    # window disparity dc = d − (L0 − R0)
+    off = L0 - R0
+    min_d = int(np.floor(dmin - off))
+    num_d = int(16 * np.ceil((np.ceil(dmax - off) - min_d + 1) / 16.0))
+    pad = int(max(0, min_d + num_d, -min_d)) + opt.block_size
+    Lu8 = np.clip(np.round(np.where(Lok, Limg, 0)), 0, 255).astype(np.uint8)
+    Ru8 = np.clip(np.round(np.where(Rok, Rimg, 0)), 0, 255).astype(np.uint8)
+    Lp = cv2.copyMakeBorder(Lu8, 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    Rp = cv2.copyMakeBorder(Ru8, 0, 0, pad, pad, cv2.BORDER_CONSTANT, value=0)
+    dL = _sgbm(Lp, Rp, min_d, num_d, opt)[:, pad:pad + Ww]
+    dR = _sgbm(np.ascontiguousarray(Rp[:, ::-1]), np.ascontiguousarray(Lp[:, ::-1]), min_d, num_d, opt)
+    dR = dR[:, ::-1][:, pad:pad + Ww]
+    n_raw = int(np.isfinite(dL[Lok]).sum())
+    if opt.lr_check:
+        okL = _lr_consistent(dL, dR, +1, opt.lr_tolerance_px)
+        okR = _lr_consistent(dR, dL, -1, opt.lr_tolerance_px)
+    else:
+        okL, okR = np.isfinite(dL), np.isfinite(dR)
+    if opt.min_texture > 0:  # textureless blocks: SGM only interpolates there
+        half = max(1, opt.block_size // 2)
+        for img, ok in ((Limg, okL), (Rimg, okR)):
+            m = _box(img, half)
+            ok &= np.sqrt(np.maximum(_box(img * img, half) - m * m, 0)) >= opt.min_texture
+    # partner must lie in the valid part of the other window
+    H_, W_ = dL.shape
+    xs = np.arange(W_)[None, :]
+    rows = np.broadcast_to(np.arange(H_)[:, None], (H_, W_))
+    for dA, okA, okSelf, okOther, sign in ((dL, okL, Lok, Rok, -1), (dR, okR, Rok, Lok, +1)):
+        xo = np.rint(xs + sign * np.nan_to_num(dA, nan=-1e6))
+        inside = (xo >= 0) & (xo <= W_ - 1)
+        okA &= okSelf & inside & okOther[rows, np.where(inside, xo, 0).astype(np.int64)]
+        # disparities at the ends of the search range are clipped, not measured
+        okA &= (dA > min_d + 0.5) & (dA < min_d + num_d - 1.5)
+    if opt.refine == "ncc":
+        dL = _refine_ncc(np.where(Lok, Limg, 0).astype(np.float32), np.where(Rok, Rimg, 0).astype(np.float32),
+                         dL, opt.ncc_half_size)
+        dRm = _refine_ncc(np.ascontiguousarray(np.where(Rok, Rimg, 0)[:, ::-1]).astype(np.float32),
+                          np.ascontiguousarray(np.where(Lok, Limg, 0)[:, ::-1]).astype(np.float32),
+                          np.ascontiguousarray(dR[:, ::-1]), opt.ncc_half_size)
+        dR = dRm[:, ::-1]
+    dL = np.where(okL, dL + off, np.nan).astype(np.float32)
+    dR = np.where(okR, dR + off, np.nan).astype(np.float32)
+    dL[~(dL > 0)] = np.nan
+    dR[~(dR > 0)] = np.nan
+    stats = {"window": [Ww, Hh], "disparity_range_px": [float(dmin), float(dmax)], "num_disparities": num_d,
+             "sparse_points": n_sparse, "valid_raw": n_raw, "valid_left": int(np.isfinite(dL).sum()),
+             "valid_right": int(np.isfinite(dR).sum()), "baseline": rect.baseline}
+    return PairMatch(rect=rect, u0_left=float(L0), u0_right=float(R0), v0=float(v0), disp_left=dL,
+                     disp_right=np.ascontiguousarray(dR), stats=stats)
+
+
+def _sample_disparity(disp, x, y):
+    """Disparity at fractional window positions (bilinear where the 4 neighbours are valid and
+    agree within 1 px, else nearest); NaN where unknown."""
+    import cv2
+
+    valid = np.isfinite(disp)
+    filled = np.where(valid, disp, 0).astype(np.float32)
+    mx, my = x.astype(np.float32), y.astype(np.float32)
+    lin = cv2.remap(filled, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    w = cv2.remap(valid.astype(np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    near = cv2.remap(np.where(valid, disp, np.nan).astype(np.float32), mx, my, cv2.INTER_NEAREST,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan"))
+    use_lin = (w > 0.999) & (np.abs(lin - near) < 1.0)
+    return np.where(use_lin, lin, near)
+
+
+def _depth_from_match(pm: PairMatch, which: int, ideal_px: np.ndarray, shape, R_img, X0_img, sigma_d):
+    """Depth map (and σ map) of image ``which`` of a matched pair, in that image's pixel grid.
+
+    ``ideal_px`` are the undistorted ideal pixels of the image's pixel centres
+    (:meth:`Camera.undistort_pixels`), computed once per image.
+    """
+    rect = pm.rect
+    ur = rectify_points(rect, ideal_px, which, distorted=False)
+    u0 = pm.u0_left if which == 1 else pm.u0_right
+    disp = pm.disp_left if which == 1 else pm.disp_right
+    x = ur[:, 0] - u0 - 0.5
+    y = ur[:, 1] - pm.v0 - 0.5
+    fin = np.isfinite(x) & np.isfinite(y)
+    x = np.where(fin, x, -10.0).reshape(shape)
+    y = np.where(fin, y, -10.0).reshape(shape)
+    d = _sample_disparity(disp, x, y).ravel()
+    d[~fin] = np.nan
+    ok = np.isfinite(d) & (d > 0)
+    u1r = ur[ok, 0] if which == 1 else ur[ok, 0] + d[ok]  # rectified column in image 1
+    v = ur[ok, 1]
+    Dn = rect.f * rect.baseline / d[ok]
+    p = np.column_stack([u1r - rect.cx, rect.cy - v, np.full(len(v), -rect.f)])
+    X = rect.X01 + (Dn / rect.f)[:, None] * (p @ rect.R.T)
+    depth = np.full(len(ur), np.nan, np.float32)
+    depth[ok] = -(X - X0_img) @ R_img[:, 2]
+    sig = np.full(len(ur), np.nan, np.float32)
+    sig[ok] = depth[ok] * (Dn / (rect.f * rect.baseline)) * sigma_d  # σ_D ≈ D²/(f B) σ_d
+    return depth.reshape(shape), sig.reshape(shape)
+
+
+# ================================================================================ depth maps
+@dataclass
+class DepthMap:
+    """Depth map of one image in its (scaled) pixel geometry, see the module docstring.
+
+    ``depth`` (H, W) float32 depth along the viewing axis −z (NaN = unknown), ``sigma`` (H, W)
+    a-priori σ of the depth, ``camera`` the scaled camera, ``scale`` = scaled / original px,
+    ``pairs`` the partner images that contributed.
+    """
+
+    image: str
+    camera: Camera
+    R: np.ndarray
+    X0: np.ndarray
+    depth: np.ndarray = field(repr=False)
+    sigma: np.ndarray | None = field(default=None, repr=False)
+    scale: float = 1.0
+    pairs: list = field(default_factory=list)
+
+    def valid_fraction(self) -> float:
+        return float(np.isfinite(self.depth).mean())
+
+    def points(self, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Object points ``(N, 3)`` of the valid pixels and their flat pixel indices ``(N,)``."""
+        H, W = self.depth.shape
+        mask = np.isfinite(self.depth)
+        if stride > 1:
+            sub = np.zeros_like(mask)
+            sub[::stride, ::stride] = True
+            mask &= sub
+        idx = np.flatnonzero(mask)
+        uv = np.column_stack([idx % W + 0.5, idx // W + 0.5]).astype(float)
+        X = self.X0 + self.depth.ravel()[idx, None].astype(float) * rays_from_pixels(self.camera, self.R, uv)
+        return X, idx
+
+    def to_npz_dict(self) -> dict:
+        """Arrays for ``numpy.savez`` (depth, sigma, camera and orientation)."""
+        c = self.camera
+        return {"depth": self.depth, "sigma": self.sigma if self.sigma is not None else np.zeros(0, np.float32),
+                "R": self.R, "X0": self.X0, "scale": np.float64(self.scale),
+                "camera": np.array([c.width, c.height, c.f, c.cx, c.cy, c.k1, c.k2, c.k3, c.p1, c.p2, c.b1, c.b2]),
+                "image": np.array(self.image), "pairs": np.array(self.pairs, dtype=str)}
+
+
+def _merge_depths(stack: list[np.ndarray], sig: list[np.ndarray], tol: float):
+    """Per-pixel merge of the depth maps of several pairs: values within ``tol`` (relative) of
+    the median are averaged; a single value is kept."""
+    if len(stack) == 1:
+        return stack[0], sig[0]
+    A = np.stack(stack)
+    S = np.stack(sig)
+    with np.errstate(all="ignore"):
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(A, axis=0)
+            keep = np.abs(A - med) <= tol * med
+            n = keep.sum(axis=0)
+            D = np.where(n > 0, np.nansum(np.where(keep, A, 0), axis=0) / np.maximum(n, 1), np.nan)
+            s = np.where(n > 0, np.nansum(np.where(keep, S, 0), axis=0) / np.maximum(n, 1) / np.sqrt(np.maximum(n, 1)),
+                         np.nan)
+    return D.astype(np.float32), s.astype(np.float32)
+
+
+# ==================================================================================== fusion
+def _point_normals(dm: DepthMap, half: int) -> np.ndarray:
+    """Unit normals (H·W, 3) from the (smoothed) depth-map gradient, towards the camera."""
+    import cv2
+
+    H, W = dm.depth.shape
+    valid = np.isfinite(dm.depth)
+    Dz = np.where(valid, dm.depth, 0).astype(np.float32)
+    if half > 0:
+        k = (2 * half + 1, 2 * half + 1)
+        num = cv2.boxFilter(Dz, cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        den = cv2.boxFilter(valid.astype(np.float32), cv2.CV_32F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            Ds = np.where(valid, num / den, np.nan)
+    else:
+        Ds = np.where(valid, Dz, np.nan)
+    uv = _pixel_grid(dm.camera)
+    P = (dm.X0 + Ds.ravel()[:, None] * rays_from_pixels(dm.camera, dm.R, uv)).reshape(H, W, 3)
+    step = max(1, half)
+    du = np.full_like(P, np.nan)
+    dv = np.full_like(P, np.nan)
+    du[:, step:-step] = P[:, 2 * step:] - P[:, :-2 * step]
+    dv[step:-step] = P[2 * step:] - P[:-2 * step]
+    n = np.cross(du.reshape(-1, 3), dv.reshape(-1, 3))
+    nn = np.linalg.norm(n, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = n / nn
+    towards = dm.X0 - P.reshape(-1, 3)
+    flip = np.einsum("ij,ij->i", n, towards) < 0
+    n[flip] *= -1
+    # fall back to the viewing direction where the gradient is unknown
+    bad = ~np.isfinite(n).all(axis=1)
+    if bad.any():
+        t = towards[bad]
+        n[bad] = t / np.linalg.norm(t, axis=1, keepdims=True)
+    return n
+
+
+def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.ndarray] | None = None,
+                    options: DenseOptions | None = None, progress=None,
+                    neighbours: Mapping[str, set] | None = None) -> tuple[PointCloud, dict]:
+    """Fuse depth maps into one cloud, keeping only points on which ≥ ``min_views`` maps agree.
+
+    For every valid pixel of image ``i`` (in the order given) not yet consumed, the object point
+    ``X = X0i + D·ray`` is projected into every other depth map ``j`` (camera model with
+    distortion); the view *agrees* if the depth stored at the nearest pixel ``D_j`` equals the
+    depth of ``X`` in ``j`` within ``|D_j − D_j(X)| ≤ depth_tolerance · D_j(X)``.  With
+    ``n = 1 + #agreeing ≥ min_views`` the point is kept and placed on the ray of ``i`` at the
+    mean of the depths implied by the agreeing views (for view ``j`` the ray parameter at which
+    its depth equals ``D_j``); the agreeing pixels of ``j`` are consumed (not emitted again).
+    Colour = mean of the photo colours of the agreeing views; normal = from the gradient of the
+    (smoothed) depth map of ``i``, oriented towards camera ``i``; ``n_views`` = n; ``sigma`` =
+    a-priori σ of the depth of ``i`` divided by √n.
+
+    Parameters
+    ----------
+    depth_maps : image id → DepthMap
+    colors : image id → (H, W, 3) uint8 photo in the depth map's geometry (optional)
+    neighbours : image id → set of image ids whose depth maps are checked (optional; default
+        all others).  :func:`dense_reconstruct` passes the images sharing sparse points, so
+        the fusion cost grows with the overlap graph, not with the square of the image count.
+
+    Returns
+    -------
+    cloud : PointCloud
+    stats : dict (candidates, kept, rejected, per-image counts)
+    """
+    opt = options or DenseOptions()
+    ids = list(depth_maps)
+    consumed = {k: np.zeros(depth_maps[k].depth.size, bool) for k in ids}
+    out_X, out_rgb, out_n, out_nv, out_sig = [], [], [], [], []
+    per_image = {}
+    n_cand = 0
+    for step_i, i in enumerate(ids):
+        _check_progress(progress, step_i / max(len(ids), 1), f"fusing depth map of {i}")
+        dm = depth_maps[i]
+        X, idx = dm.points()
+        fresh = ~consumed[i][idx]
+        X, idx = X[fresh], idx[fresh]
+        n_cand += len(idx)
+        if not len(idx):
+            per_image[i] = 0
+            continue
+        v = X - dm.X0
+        t_sum = np.ones(len(idx))
+        n = np.ones(len(idx), np.int32)
+        col = colors.get(i) if colors else None
+        rgb_sum = col.reshape(-1, col.shape[-1])[idx, :3].astype(float) if col is not None else None
+        agree_list = []
+        for j in ids:
+            if j == i or (neighbours is not None and j not in neighbours.get(i, ())):
+                continue
+            dj = depth_maps[j]
+            if dj.R[:, 2] @ dm.R[:, 2] < 0:  # facing each other: no common surface side
+                continue
+            uv, Dp = _project(dj.camera, dj.R, dj.X0, X)
+            H, W = dj.depth.shape
+            c = np.floor(uv[:, 0])
+            r = np.floor(uv[:, 1])
+            ins = np.isfinite(c) & (c >= 0) & (c < W) & (r >= 0) & (r < H)
+            k = np.flatnonzero(ins)
+            flat = (r[k] * W + c[k]).astype(np.int64)
+            Ds = dj.depth.ravel()[flat]
+            ag = np.isfinite(Ds) & (np.abs(Ds - Dp[k]) <= opt.depth_tolerance * Dp[k])
+            k, flat, Ds = k[ag], flat[ag], Ds[ag].astype(float)
+            if not len(k):
+                continue
+            vz = -(v[k] @ dj.R[:, 2])  # dD_j/dt along the ray of i
+            good = np.abs(vz) > 0.3 * np.linalg.norm(v[k], axis=1)
+            t = np.where(good, 1.0 + (Ds - Dp[k]) / np.where(good, vz, 1.0), 1.0)
+            t_sum[k] += t
+            n[k] += 1
+            if rgb_sum is not None:
+                cj = colors.get(j)
+                # a view without a photo contributes the reference colour
+                if cj is not None:
+                    rgb_sum[k] += cj.reshape(-1, cj.shape[-1])[flat, :3]
+                else:
+                    rgb_sum[k] += rgb_sum[k] / (n[k, None] - 1)
+            agree_list.append((j, k, flat))
+        keep = n >= opt.min_views
+        for j, k, flat in agree_list:
+            consumed[j][flat[keep[k]]] = True
+        consumed[i][idx] = True
+        if not keep.any():
+            per_image[i] = 0
+            continue
+        Xf = dm.X0 + (t_sum[keep] / n[keep])[:, None] * v[keep]
+        normals = _point_normals(dm, opt.normal_smoothing_px)[idx[keep]]
+        out_X.append(Xf)
+        out_n.append(normals)
+        out_nv.append(n[keep])
+        if rgb_sum is not None:
+            out_rgb.append(np.clip(np.round(rgb_sum[keep] / n[keep, None]), 0, 255).astype(np.uint8))
+        if dm.sigma is not None:
+            out_sig.append(dm.sigma.ravel()[idx[keep]].astype(float) / np.sqrt(n[keep]))
+        per_image[i] = int(keep.sum())
+    _check_progress(progress, 1.0, "fusion done")
+    if out_X:
+        xyz = np.concatenate(out_X)
+        rgb = np.concatenate(out_rgb) if len(out_rgb) == len(out_X) else None
+        sig = np.concatenate(out_sig) if len(out_sig) == len(out_X) else None
+        cloud = PointCloud(xyz, rgb, np.concatenate(out_n), np.concatenate(out_nv), sig)
+    else:
+        cloud = PointCloud(np.zeros((0, 3)), None, np.zeros((0, 3)), np.zeros(0, np.int32), None)
+    stats = {"candidates": int(n_cand), "kept": len(cloud), "rejected": int(n_cand - len(cloud)),
+             "per_image": per_image}
+    if opt.voxel_size:
+        cloud = voxel_downsample(cloud, opt.voxel_size)
+        stats["after_voxel"] = len(cloud)
+    return cloud, stats
+
+
+def voxel_downsample(cloud: PointCloud, voxel: float) -> PointCloud:
+    """One point per occupied voxel of edge ``voxel``: mean position, colour, σ (divided by
+    √count); renormalised mean normal; the largest ``n_views`` of the merged points."""
+    if not voxel > 0:
+        raise ValueError("voxel size must be > 0")
+    if len(cloud) == 0:
+        return cloud
+    key = np.floor((cloud.xyz - cloud.xyz.min(axis=0)) / voxel).astype(np.int64)
+    _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+    m = len(cnt)
+
+    def mean(a):
+        out = np.zeros((m,) + a.shape[1:])
+        np.add.at(out, inv, a)
+        return out / cnt.reshape((-1,) + (1,) * (a.ndim - 1))
+
+    xyz = mean(cloud.xyz)
+    rgb = None if cloud.rgb is None else np.clip(np.round(mean(cloud.rgb.astype(float))), 0, 255).astype(np.uint8)
+    nrm = None
+    if cloud.normals is not None:
+        nrm = mean(cloud.normals)
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    nv = None
+    if cloud.n_views is not None:
+        nv = np.zeros(m, np.int64)
+        np.maximum.at(nv, inv, cloud.n_views)
+    sig = None if cloud.sigma is None else mean(cloud.sigma) / np.sqrt(cnt)
+    return PointCloud(xyz, rgb, nrm, nv, sig)
+
+
+# ================================================================================= pipeline
+@dataclass
+class DenseResult:
+    """Fused cloud, the per-image depth maps, the pair table and timing/count statistics."""
+
+    cloud: PointCloud
+    depth_maps: dict = field(repr=False)
+    pairs: list = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return {"cloud": self.cloud.to_dict(), "pairs": [p.to_dict() for p in self.pairs],
+                "depth_maps": {k: {"shape": list(d.depth.shape), "scale": d.scale,
+                                   "valid_fraction": d.valid_fraction(), "pairs": list(d.pairs)}
+                               for k, d in self.depth_maps.items()},
+                "stats": self.stats}
+
+
+def dense_reconstruct(project, images, options: DenseOptions | None = None, progress=None,
+                      pairs: list | None = None) -> DenseResult:
+    """Oriented project + photos → fused dense point cloud (see the module docstring).
+
+    Parameters
+    ----------
+    project : engine.project.Project with oriented images (and sparse points for the pair
+        selection and disparity ranges, or ``options.depth_range``).
+    images : mapping image id → (H, W, 3)/(H, W) array, or callable ``image_id → array``;
+        arrays are the photos at the camera's full resolution (``camera.width × height``).
+        Only the images of selected pairs are loaded, each once, and kept downscaled.
+    options : DenseOptions
+    progress : callable ``(fraction, message) → bool | None``; False cancels
+        (raises :class:`engine.adjustment.bundle.Cancelled`).
+    pairs : optional list of ``(left, right)`` image ids overriding :func:`select_pairs`.
+
+    Raises
+    ------
+    NoStereoPairsError
+        No pair passes the selection.
+    """
+    opt = options or DenseOptions()
+    opt.validate()
+    t0 = time.perf_counter()
+    seconds = {}
+    _check_progress(progress, 0.0, "selecting pairs")
+    cands = select_pairs(project, opt)
+    if pairs is not None:
+        chosen = [(a, b) for a, b in pairs]
+        for c in cands:
+            c.selected = (c.left, c.right) in chosen or (c.right, c.left) in chosen
+        table = {(c.left, c.right): c for c in cands}
+        todo = [(a, b) for a, b in chosen]
+        for a, b in todo:
+            if (a, b) not in table and (b, a) not in table:
+                raise NoStereoPairsError(f"pair {a}/{b}: image not oriented")
+    else:
+        todo = [(c.left, c.right) for c in cands if c.selected]
+    if not todo:
+        reasons = "; ".join(f"{c.left}/{c.right}: {c.reason}" for c in cands[:6])
+        raise NoStereoPairsError(f"no stereo pair passes the selection ({reasons or 'fewer than 2 oriented images'})")
+    seconds["pairs"] = time.perf_counter() - t0
+    XYZ, seen = sparse_visibility(project)
+    load = images if callable(images) else (lambda k: images[k])
+
+    cache_gray, cache_rgb, cams, ideal = {}, {}, {}, {}
+
+    def get(iid):
+        if iid not in cache_gray:
+            cam = project.camera_of(iid)
+            s = _scale_of(cam, opt.max_image_size)
+            cs = scaled_camera(cam, s)
+            img = np.asarray(load(iid))
+            if img.shape[0] != cam.height or img.shape[1] != cam.width:
+                raise DegenerateGeometryError(
+                    f"image {iid}: photo is {img.shape[1]}×{img.shape[0]} px, camera {cam.id} says "
+                    f"{cam.width}×{cam.height}")
+            if img.dtype != np.uint8:
+                img = np.clip(img, 0, 255).astype(np.uint8)
+            small = downscale_image(img, s, (cs.width, cs.height)) if s != 1.0 else img
+            rgb = small if small.ndim == 3 else np.repeat(small[..., None], 3, axis=2)
+            cache_rgb[iid] = np.ascontiguousarray(rgb[..., :3])
+            cache_gray[iid] = _gray(small)
+            cams[iid] = (cs, s)
+            ideal[iid] = cs.undistort_pixels(_pixel_grid(cs))
+        return cache_gray[iid]
+
+    depth_lists: dict[str, list] = {}
+    pair_stats = []
+    t1 = time.perf_counter()
+    for k, (a, b) in enumerate(todo):
+        _check_progress(progress, 0.05 + 0.75 * k / len(todo), f"matching pair {a}/{b} ({k + 1}/{len(todo)})")
+        ga, gb = get(a), get(b)
+        Ia, Ib = project.images[a], project.images[b]
+        ca, cb = cams[a][0], cams[b][0]
+        common = np.intersect1d(seen.get(a, []), seen.get(b, []))
+        try:
+            pm = match_pair(ca, Ia.R(), Ia.X0, ga, cb, Ib.R(), Ib.X0, gb, XYZ[common], opt)
+        except DegenerateGeometryError as e:
+            pair_stats.append({"left": a, "right": b, "error": str(e)})
+            continue
+        for which, iid, im, partner in ((1, a, Ia, b), (2, b, Ib, a)):
+            cs = cams[iid][0]
+            D, S = _depth_from_match(pm, which, ideal[iid], (cs.height, cs.width), im.R(), np.asarray(im.X0, float),
+                                     opt.sigma_disparity_px)
+            depth_lists.setdefault(iid, []).append((D, S, partner))
+        pair_stats.append({"left": a, "right": b, **pm.stats})
+    seconds["matching"] = time.perf_counter() - t1
+    if not depth_lists:
+        raise NoStereoPairsError("every selected pair failed: " + "; ".join(p.get("error", "") for p in pair_stats))
+    t2 = time.perf_counter()
+    dms = {}
+    for iid, lst in depth_lists.items():
+        D, S = _merge_depths([x[0] for x in lst], [x[1] for x in lst], opt.depth_tolerance)
+        cs, s = cams[iid]
+        im = project.images[iid]
+        dms[iid] = DepthMap(iid, cs, im.R(), np.asarray(im.X0, float), D, S, s, [x[2] for x in lst])
+    seconds["depth_maps"] = time.perf_counter() - t2
+    t3 = time.perf_counter()
+
+    def fprog(f, m):
+        return None if progress is None else progress(0.8 + 0.2 * f, m)
+
+    neighbours: dict[str, set] = {}
+    for c in cands:  # images sharing sparse points (or the matched pairs) are fusion neighbours
+        if c.n_common >= opt.min_common_points or (c.left, c.right) in todo or (c.right, c.left) in todo:
+            neighbours.setdefault(c.left, set()).add(c.right)
+            neighbours.setdefault(c.right, set()).add(c.left)
+    cloud, fstats = fuse_depth_maps(dms, cache_rgb, opt, progress=fprog if progress else None,
+                                    neighbours=neighbours)
+    seconds["fusion"] = time.perf_counter() - t3
+    seconds["total"] = time.perf_counter() - t0
+    _check_progress(progress, 1.0, f"dense cloud: {len(cloud)} points")
+    stats = {"seconds": seconds, "pairs": pair_stats, "fusion": fstats, "points": len(cloud),
+             "options": opt.to_dict()}
+    return DenseResult(cloud=cloud, depth_maps=dms, pairs=cands, stats=stats)

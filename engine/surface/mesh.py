@@ -1,0 +1,423 @@
+"""Triangle meshes from dense point clouds (Poisson) and from DSM grids (2.5D).
+
+The SfM/IBMR workflow of the course (seed 1501-1513) goes sparse cloud → orientation → dense
+cloud → *mesh (TIN)* → texture → DSM/orthophoto.  This module is the mesh step:
+
+:func:`mesh_from_cloud`
+    1. **Poisson surface reconstruction** (Kazhdan's screened Poisson, through
+       ``pycolmap.poisson_meshing``) of the oriented points.  The cloud is shifted to a local
+       origin and written as a float32 PLY, so survey coordinates keep their precision; the
+       mesh is shifted back (float64).  The octree depth is chosen from the point spacing
+       unless given.
+    2. **Density trim**: Poisson returns a *closed* surface that balloons far away from the
+       data where there are no points (behind a facade, around the borders of a terrain
+       patch).  Every face with a vertex or its centroid farther than
+       ``trim_factor · max(spacing, cell / 2)`` from its ``trim_neighbours``-th nearest input
+       point is removed (the k-th rather than the nearest neighbour, so that single outliers
+       do not keep balloon faces alive).
+       ``spacing`` is the mean point spacing, estimated from the distance ``r_k`` to the
+       ``k = 8``-th neighbour: ``spacing = r_k · sqrt(π / k)`` (for points on a surface
+       ``k ≈ π r_k² / spacing²``).
+    3. **Small components**: connected pieces with fewer than
+       ``max(min_component_faces, min_component_fraction · F)`` faces are removed (floating
+       blobs around outliers).
+    4. **Normals**: consistent winding, then each component is flipped if the majority of its
+       face normals disagree with the normals of the nearest input points (which point
+       towards the cameras).
+    5. **Decimation** to ``target_faces`` by quadric edge collapse (``fast_simplification``
+       through :meth:`trimesh.Trimesh.simplify_quadric_decimation`).
+    6. **Colours**: per-vertex mean colour of the 4 nearest input points.
+
+:func:`mesh_from_dem`
+    A 2.5D TIN from a north-up height grid (:class:`engine.geometry.collinearity.DEM`): one vertex per
+    (strided) cell centre at exactly the grid height, two triangles per complete quad, one
+    triangle where exactly one corner is no-data; cells with no data are skipped.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..adjustment.bundle import Cancelled
+from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
+from ..pointcloud import PointCloud
+
+__all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_from_dem", "EmptyMeshError",
+           "point_spacing", "clean_mesh", "decimate"]
+
+
+class EmptyMeshError(DegenerateGeometryError):
+    """Meshing (or cleaning) left no faces: the points do not describe a surface."""
+
+
+@dataclass
+class MeshOptions:
+    """Options of :func:`mesh_from_cloud`.
+
+    Attributes
+    ----------
+    depth : int or None
+        Poisson octree depth; None = automatic: the cell size ``1.1 · extent / 2^depth``
+        closest to ``cell_factor · spacing``, clipped to ``[min_depth, max_depth]``.
+    cell_factor : float
+        Target octree cell size in units of the point spacing (automatic depth).
+    min_depth, max_depth : int
+    point_weight : float
+        Screening weight of the points in the Poisson equation (pycolmap default 1).
+    poisson_trim : float
+        pycolmap's own density trim (SurfaceTrimmer); 0 = off (we trim by distance).
+    trim_factor : float
+        Faces farther than ``trim_factor · max(spacing, cell / 2)`` from their
+        ``trim_neighbours``-th nearest input point are removed.
+    trim_neighbours : int
+    min_component_faces : int
+    min_component_fraction : float
+        Components smaller than ``max(min_component_faces, min_component_fraction · F)``
+        faces are removed.
+    target_faces : int or None
+        Decimate to this face count (None = keep Poisson's resolution).
+    colors : bool
+        Transfer vertex colours from the cloud (when it has ``rgb``).
+    num_threads : int
+        Threads for Poisson (-1 = all).
+    """
+
+    depth: int | None = None
+    cell_factor: float = 1.5
+    min_depth: int = 5
+    max_depth: int = 11
+    point_weight: float = 1.0
+    poisson_trim: float = 0.0
+    trim_factor: float = 2.5
+    trim_neighbours: int = 4
+    min_component_faces: int = 50
+    min_component_fraction: float = 0.01
+    target_faces: int | None = None
+    colors: bool = True
+    num_threads: int = -1
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class MeshResult:
+    """A mesh and its statistics.
+
+    ``mesh`` is a :class:`trimesh.Trimesh` in object coordinates (float64); vertex colours (if
+    any) are in ``mesh.visual.vertex_colors``.  ``stats`` holds counts per stage and timings.
+    """
+
+    mesh: object = field(repr=False)
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def vertices(self) -> np.ndarray:
+        return np.asarray(self.mesh.vertices)
+
+    @property
+    def faces(self) -> np.ndarray:
+        return np.asarray(self.mesh.faces)
+
+    @property
+    def vertex_colors(self) -> np.ndarray | None:
+        vis = getattr(self.mesh, "visual", None)
+        if vis is None or getattr(vis, "kind", None) != "vertex":
+            return None
+        return np.asarray(vis.vertex_colors)[:, :3]
+
+    def to_dict(self) -> dict:
+        d = {"vertices": int(len(self.mesh.vertices)), "faces": int(len(self.mesh.faces))}
+        if len(self.mesh.vertices):
+            d["bounds_min"] = np.asarray(self.mesh.vertices).min(0).tolist()
+            d["bounds_max"] = np.asarray(self.mesh.vertices).max(0).tolist()
+        d.update(self.stats)
+        return d
+
+
+def _check_progress(progress, frac, msg):
+    if progress is not None and progress(float(frac), msg) is False:
+        raise Cancelled(f"meshing cancelled ({msg})")
+
+
+def point_spacing(xyz, k: int = 8, sample: int = 20000, seed: int = 0) -> float:
+    """Mean spacing of points on a surface: ``r_k · sqrt(π / k)`` (median over a sample)."""
+    xyz = np.asarray(xyz, float)
+    if len(xyz) <= k:
+        raise TooFewPointsError(f"{len(xyz)} points: at least {k + 1} are needed to estimate the spacing")
+    tree = cKDTree(xyz)
+    rng = np.random.default_rng(seed)
+    q = xyz if len(xyz) <= sample else xyz[rng.choice(len(xyz), sample, replace=False)]
+    d, _ = tree.query(q, k=k + 1)
+    rk = float(np.median(d[:, k]))
+    if not rk > 0:
+        raise DegenerateGeometryError("all points coincide: the point spacing is zero")
+    return rk * math.sqrt(math.pi / k)
+
+
+def _local_origin(xyz) -> np.ndarray:
+    """A round origin near the centre of the points (float32 keeps ~1e-7 relative)."""
+    c = 0.5 * (xyz.min(0) + xyz.max(0))
+    ext = float(np.max(xyz.max(0) - xyz.min(0)))
+    step = 10.0 ** math.floor(math.log10(max(ext, 1e-6)))
+    return np.round(c / step) * step
+
+
+def _auto_depth(extent: float, spacing: float, opt: MeshOptions) -> int:
+    target = opt.cell_factor * spacing
+    d = int(round(math.log2(max(1.1 * extent / target, 1.0))))
+    return int(min(max(d, opt.min_depth), opt.max_depth))
+
+
+def _run_poisson(xyz_local, normals, depth, opt: MeshOptions):
+    import pycolmap
+    from ..io.ply import read_mesh_ply, write_ply
+
+    with tempfile.TemporaryDirectory(prefix="pglab_poisson_") as tmp:
+        src = os.path.join(tmp, "points.ply")
+        dst = os.path.join(tmp, "mesh.ply")
+        write_ply(src, PointCloud(xyz_local, None, normals), coord_dtype="float32")
+        po = pycolmap.PoissonMeshingOptions()
+        po.depth = int(depth)
+        po.point_weight = float(opt.point_weight)
+        po.trim = float(opt.poisson_trim)
+        po.color = False
+        po.num_threads = int(opt.num_threads)
+        pycolmap.poisson_meshing(src, dst, po)
+        if not os.path.exists(dst):
+            raise EmptyMeshError("Poisson reconstruction wrote no mesh")
+        m = read_mesh_ply(dst)
+    return m.vertices, m.faces
+
+
+def clean_mesh(vertices, faces, points, point_normals, max_dist: float, min_component_faces: int = 50,
+               min_component_fraction: float = 0.01, tree=None, k: int = 4):
+    """Distance trim, small-component removal and normal orientation (steps 2-4 above).
+
+    Returns ``(trimesh.Trimesh, stats dict)``.
+    """
+    import trimesh
+
+    V = np.asarray(vertices, float)
+    F = np.asarray(faces, np.int64)
+    tree = tree if tree is not None else cKDTree(points)
+    stats = {"faces_poisson": int(len(F))}
+    # 2. distance trim
+    k = int(min(max(k, 1), len(points)))
+
+    def kth(Q):
+        d, _ = tree.query(Q, k=[k], distance_upper_bound=max_dist * 1.0001)
+        return d[:, 0]
+
+    dv = kth(V)
+    far_v = ~np.isfinite(dv) | (dv > max_dist)
+    if len(F):
+        dc = kth(V[F].mean(axis=1))
+        keep = ~far_v[F].any(axis=1) & np.isfinite(dc) & (dc <= max_dist)
+    else:
+        keep = np.zeros(0, bool)
+    F = F[keep]
+    stats["faces_trimmed_far"] = int((~keep).sum())
+    mesh = trimesh.Trimesh(V, F, process=True, validate=False)
+    mesh.remove_unreferenced_vertices()
+    if len(mesh.faces) == 0:
+        raise EmptyMeshError(f"no face of the Poisson surface lies within {max_dist:.4g} of the points")
+    # 3. small components
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
+    sizes = np.bincount(labels)
+    min_size = max(int(min_component_faces), int(min_component_fraction * len(mesh.faces)))
+    keep = sizes[labels] >= min_size
+    if not keep.any():
+        keep = labels == int(np.argmax(sizes))
+    stats["faces_small_components"] = int((~keep).sum())
+    stats["components_removed"] = int(((sizes < min_size) & (sizes > 0)).sum()) if keep.sum() < len(keep) else 0
+    mesh.update_faces(keep)
+    mesh.remove_unreferenced_vertices()
+    labels = labels[keep]
+    # 4. normals: consistent winding per component, then towards the cloud's normals
+    trimesh.repair.fix_winding(mesh)
+    flipped = 0
+    if point_normals is not None:
+        _, nn = tree.query(mesh.triangles_center, k=1)
+        agree = np.einsum("ij,ij->i", mesh.face_normals, point_normals[nn]) >= 0
+        F = mesh.faces.copy()
+        for lab in np.unique(labels):
+            sel = labels == lab
+            if agree[sel].mean() < 0.5:
+                F[sel] = F[sel][:, ::-1]
+                flipped += 1
+        mesh = trimesh.Trimesh(mesh.vertices, F, process=False)
+    stats["components_flipped"] = flipped
+    stats["components"] = int(len(np.unique(labels)))
+    return mesh, stats
+
+
+def decimate(mesh, target_faces: int):
+    """Quadric decimation to ``target_faces`` (no-op if the mesh is already smaller)."""
+    import trimesh
+
+    if target_faces is None or len(mesh.faces) <= target_faces:
+        return mesh
+    if target_faces < 4:
+        raise InputError("<options>", None, "target_faces", f"{target_faces}: must be at least 4")
+    out = mesh.simplify_quadric_decimation(face_count=int(target_faces))
+    out = trimesh.Trimesh(np.asarray(out.vertices, float), np.asarray(out.faces), process=True)
+    out.remove_unreferenced_vertices()
+    return out
+
+
+def _transfer_colors(mesh, tree, rgb, k=4):
+    _, nn = tree.query(mesh.vertices, k=min(k, len(rgb)))
+    nn = nn.reshape(len(mesh.vertices), -1)
+    c = rgb[nn].astype(float).mean(axis=1)
+    rgba = np.concatenate([np.round(c).astype(np.uint8), np.full((len(c), 1), 255, np.uint8)], axis=1)
+    mesh.visual.vertex_colors = rgba
+
+
+def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
+                    progress: Callable[[float, str], bool | None] | None = None) -> MeshResult:
+    """Poisson mesh of an oriented point cloud, cleaned and decimated (see the module docstring).
+
+    Parameters
+    ----------
+    cloud : PointCloud
+        Points ``(N, 3)`` with unit ``normals`` (required; they point towards the cameras).
+    options : MeshOptions
+    progress : callable(fraction, message) → bool or None
+        Returning False cancels (:class:`engine.adjustment.bundle.Cancelled`).
+
+    Raises
+    ------
+    InputError
+        The cloud has no normals.
+    TooFewPointsError, EmptyMeshError
+    """
+    opt = options or MeshOptions()
+    t0 = time.perf_counter()
+    xyz = np.asarray(cloud.xyz, float)
+    if cloud.normals is None:
+        raise InputError("<cloud>", None, "normals", "Poisson meshing needs oriented point normals")
+    if len(xyz) < 20:
+        raise TooFewPointsError(f"{len(xyz)} points: Poisson meshing needs at least 20")
+    nrm = np.asarray(cloud.normals, float)
+    ok = np.all(np.isfinite(xyz), axis=1) & np.all(np.isfinite(nrm), axis=1) & (np.linalg.norm(nrm, axis=1) > 0)
+    xyz, nrm = xyz[ok], nrm[ok]
+    rgb = None if cloud.rgb is None else np.asarray(cloud.rgb)[ok]
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    _check_progress(progress, 0.0, f"meshing {len(xyz)} points")
+    spacing = point_spacing(xyz)
+    extent = float(np.max(xyz.max(0) - xyz.min(0)))
+    depth = int(opt.depth) if opt.depth is not None else _auto_depth(extent, spacing, opt)
+    cell = 1.1 * extent / 2 ** depth
+    origin = _local_origin(xyz)
+    _check_progress(progress, 0.02, f"Poisson reconstruction, depth {depth} (cell {cell:.4g} m)")
+    t1 = time.perf_counter()
+    V, F = _run_poisson(xyz - origin, nrm, depth, opt)
+    t_poisson = time.perf_counter() - t1
+    V = V.astype(np.float64) + origin
+    if len(F) == 0:
+        raise EmptyMeshError("Poisson reconstruction returned an empty mesh")
+    _check_progress(progress, 0.6, f"cleaning {len(F)} faces")
+    t1 = time.perf_counter()
+    tree = cKDTree(xyz)
+    max_dist = opt.trim_factor * max(spacing, 0.5 * cell)
+    mesh, stats = clean_mesh(V, F, xyz, nrm, max_dist, opt.min_component_faces, opt.min_component_fraction, tree,
+                             opt.trim_neighbours)
+    t_clean = time.perf_counter() - t1
+    stats["faces_cleaned"] = int(len(mesh.faces))
+    t1 = time.perf_counter()
+    if opt.target_faces is not None and len(mesh.faces) > opt.target_faces:
+        _check_progress(progress, 0.8, f"decimating {len(mesh.faces)} → {opt.target_faces} faces")
+        mesh = decimate(mesh, opt.target_faces)
+    t_dec = time.perf_counter() - t1
+    if opt.colors and rgb is not None:
+        _transfer_colors(mesh, tree, rgb)
+    stats.update({"points": int(len(xyz)), "points_dropped_invalid": int((~ok).sum()), "spacing_m": spacing,
+                  "depth": depth, "cell_m": cell, "trim_distance_m": max_dist, "origin": origin.tolist(),
+                  "time_poisson_s": t_poisson, "time_clean_s": t_clean, "time_decimate_s": t_dec,
+                  "time_total_s": time.perf_counter() - t0})
+    _check_progress(progress, 1.0, f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
+    return MeshResult(mesh=mesh, stats=stats)
+
+
+def mesh_from_dem(dem, step: int = 1, colors=None) -> MeshResult:
+    """2.5D triangle mesh of a height grid (:class:`engine.geometry.collinearity.DEM`).
+
+    Vertices at the centres of every ``step``-th cell (``X = x_min + (c + 0.5)·dx``,
+    ``Y = y_max − (r + 0.5)·dy``, ``Z = z[r, c]`` exactly); each quad of valid corners gives two
+    triangles (split along the diagonal with the smaller height difference), a quad with
+    exactly one no-data corner gives one triangle; normals point up (+Z).
+
+    Parameters
+    ----------
+    dem : DEM
+    step : int
+        Stride in cells (1 = every cell).
+    colors : (H, W, 3) uint8 array or None
+        Optional colour raster on the same grid (e.g. an orthophoto), sampled at the vertices.
+    """
+    import trimesh
+
+    step = int(step)
+    if step < 1:
+        raise InputError("<options>", None, "step", f"{step}: must be a positive integer")
+    z = np.asarray(dem.z, float)
+    if z.ndim != 2:
+        raise InputError("<dem>", None, "z", f"expected a 2-D grid, got shape {z.shape}")
+    rows = np.arange(0, z.shape[0], step)
+    cols = np.arange(0, z.shape[1], step)
+    zs = z[np.ix_(rows, cols)]
+    nr, nc = zs.shape
+    valid = np.isfinite(zs)
+    if nr < 2 or nc < 2 or valid.sum() < 3:
+        raise EmptyMeshError(f"the grid ({nr} × {nc} samples, {int(valid.sum())} valid) is too small for a mesh")
+    C, Rr = np.meshgrid(cols, rows)
+    X = dem.x_min + (C + 0.5) * dem.dx
+    Y = dem.y_max - (Rr + 0.5) * dem.dy
+    idx = np.arange(nr * nc).reshape(nr, nc)
+    # quad corners: a = (r, c), b = (r, c+1), c = (r+1, c), d = (r+1, c+1); rows go south (−Y)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+    va, vb, vc, vd = valid[:-1, :-1], valid[:-1, 1:], valid[1:, :-1], valid[1:, 1:]
+    za, zb, zc, zd = zs[:-1, :-1], zs[:-1, 1:], zs[1:, :-1], zs[1:, 1:]
+    full = va & vb & vc & vd
+    with np.errstate(invalid="ignore"):
+        diag_ad = np.abs(za - zd) <= np.abs(zb - zc)
+    # counter-clockwise seen from above (+Z): a(NW) → c(SW) → d(SE), a → d → b, …
+    tris = []
+    m = full & diag_ad
+    tris += [np.stack([a[m], c[m], d[m]], -1), np.stack([a[m], d[m], b[m]], -1)]
+    m = full & ~diag_ad
+    tris += [np.stack([a[m], c[m], b[m]], -1), np.stack([b[m], c[m], d[m]], -1)]
+    n_valid = va.astype(int) + vb + vc + vd
+    three = n_valid == 3
+    m = three & ~va
+    tris.append(np.stack([b[m], c[m], d[m]], -1))
+    m = three & ~vb
+    tris.append(np.stack([a[m], c[m], d[m]], -1))
+    m = three & ~vc
+    tris.append(np.stack([a[m], d[m], b[m]], -1))
+    m = three & ~vd
+    tris.append(np.stack([a[m], c[m], b[m]], -1))
+    F = np.concatenate([t.reshape(-1, 3) for t in tris])
+    if len(F) == 0:
+        raise EmptyMeshError("no cell quad has three valid corners")
+    V = np.stack([X.ravel(), Y.ravel(), zs.ravel()], axis=-1)
+    used = np.zeros(len(V), bool)
+    used[F.ravel()] = True
+    remap = np.cumsum(used) - 1
+    V_used = V[used]
+    F = remap[F]
+    mesh = trimesh.Trimesh(V_used, F, process=False)
+    if colors is not None:
+        col = np.asarray(colors)[np.ix_(rows, cols)].reshape(-1, np.asarray(colors).shape[-1])[used][:, :3]
+        mesh.visual.vertex_colors = np.concatenate([col.astype(np.uint8), np.full((len(col), 1), 255, np.uint8)], 1)
+    stats = {"grid_rows": int(nr), "grid_cols": int(nc), "step": step, "valid_samples": int(valid.sum()),
+             "faces_full_quads": int(2 * full.sum()), "faces_three_corner": int(three.sum())}
+    return MeshResult(mesh=mesh, stats=stats)

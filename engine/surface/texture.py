@@ -1,0 +1,688 @@
+"""UV atlas and texture baking from oriented photos (the "texture" step of seed 1501-1513).
+
+:func:`uv_atlas`
+    Charts and packs the mesh with xatlas; vertices are split along chart seams (``vmapping``
+    maps each new vertex to the original one).  UV convention (OBJ / trimesh): ``u`` right,
+    ``v`` **up**; texel ``(col, row)`` of an ``S × S`` texture image (row 0 at the top) has its
+    centre at ``u = (col + 0.5)/S``, ``v = 1 − (row + 0.5)/S``.
+
+:func:`bake_texture`
+    1. **Visibility and score per face and view.**  Every vertex is projected with the full
+       camera model (collinearity, seed 19-20, plus Brown distortion, as
+       :func:`engine.geometry.collinearity.project_pixels`; directions far outside the frame are
+       rejected before distortion, which would fold them back into the image).  A face is a candidate for a view when it
+       lies in front of the camera and inside the frame, faces it (``cos θ ≥ min_cos``, θ
+       between the face normal and the direction to the projection centre) and passes the
+       **depth test**: the mesh itself is rasterised into a z-buffer of the image (at most
+       ``zbuffer_max_side`` px, perspective-correct 1/z interpolation) and at least
+       ``min_visible_fraction`` of four sample points of the face (centroid and three points
+       half-way to the corners) must not be behind the buffer by more than
+       ``depth · (depth_tol_rel + 1.5 / f_buffer)`` (relative tolerance plus the depth change
+       of one and a half buffer pixels on a steep face).  Score = projected area in px² ×
+       ``cos θ ^ angle_weight`` (resolution and viewing angle).
+    2. **View selection**: the best-scoring view per face, then ``smooth_iterations`` rounds
+       of iterated conditional modes on a Potts model: each face takes, among the views that
+       score at least ``keep_ratio`` of its best, the one maximising
+       ``score / best + smooth_weight · (neighbours with that view) / 3`` — fewer, larger
+       patches and so fewer seams.
+    3. **Texel rasterisation**: every UV triangle is rasterised into the atlas (texel centres,
+       barycentric coordinates); the texel's object point is the barycentric combination of
+       the face's corners (float64).
+    4. **Sampling**: the texel point is projected into its view (distortion included, so the
+       texture is undistorted through the camera model) and sampled bilinearly.
+    5. **Seam levelling (colour gains)**: at every vertex shared by faces of different views
+       the colours of those views (sampled on a slightly blurred copy, σ = 1.5 px) should
+       agree; per-view, per-channel gains ``g`` solve the least-squares problem
+       ``log g_a − log g_b = log c_b − log c_a`` over all such vertex pairs, regularised by
+       ``gain_reg · log g = 0`` (two passes, the worst 10 % of the pairs dropped in the
+       second).  Only ratios of gains are observable; the common factor is fixed by
+       ``gain_anchor``: ``"mean"`` (the face-count-weighted mean of ``log g`` is 0: overall
+       brightness kept) or ``"largest"`` (the view used by most faces keeps ``g = 1``).  An
+       exposure / white-balance difference between photos is removed; one photo keeps ``g = 1``;
+       gains are clipped to ``[1/gain_limit, gain_limit]``.
+    6. **Seam blending**: each vertex gets view weights = the fraction of its incident faces
+       that use each view; a texel's weight for view ``l`` is the barycentric interpolation of
+       its face's corner weights (views that cannot see the face are dropped).  Inside a patch
+       this is the face's own view; across one ring of faces on either side of a seam the two
+       views are cross-faded linearly, and both sides meet at the same colour on the seam.
+    7. **Padding**: ``padding`` rounds of dilation (mean of the covered 8-neighbours) grow
+       every chart so that bilinear filtering and mip-mapping in viewers do not bleed the
+       background into the model.
+
+Speed: the rasteriser is vectorised over texels: triangles are grouped by the size of their
+texel bounding box and every group is processed as one ``(faces × box cells)`` array
+(chunked to bounded memory), so there is no per-triangle Python loop.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..adjustment.bundle import Cancelled
+from ..geometry.collinearity import project
+from ..errors import DegenerateGeometryError, InputError
+
+__all__ = ["uv_atlas", "TextureOptions", "TextureResult", "bake_texture", "rasterize_triangles",
+           "NoTextureViewsError", "mesh_uv"]
+
+
+class NoTextureViewsError(DegenerateGeometryError):
+    """No oriented image sees any face of the mesh."""
+
+
+def _check_progress(progress, frac, msg):
+    if progress is not None and progress(float(frac), msg) is False:
+        raise Cancelled(f"texturing cancelled ({msg})")
+
+
+# ----------------------------------------------------------------------------- UV atlas
+def uv_atlas(mesh, resolution: int = 2048, padding: int = 2, max_chart_faces: int | None = 1000, progress=None):
+    """UV-unwrap ``mesh`` (trimesh.Trimesh) with xatlas.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+    resolution : int
+        Texture size the charts are packed for (S × S texels).
+    padding : int
+        Texels between charts (at ``resolution``).
+    max_chart_faces : int or None
+        Limit the chart area to about this many average faces: xatlas' chart growing is
+        roughly quadratic in the chart size (a 14 k-face height field as one chart takes
+        ~10 s, in charts of 1000 faces ~1 s); None = xatlas' default (no limit).
+
+    xatlas may return a slightly larger or non-square atlas than ``resolution``; the UVs are
+    scaled uniformly (aspect kept) so that the atlas fits the unit square.
+
+    Returns
+    -------
+    mesh_uv : trimesh.Trimesh
+        New mesh (vertices split along chart seams, float64 positions) with
+        ``visual = TextureVisuals(uv)``, ``uv`` (V', 2) in [0, 1].
+    vmapping : (V',) int
+        Index of the original vertex of every new vertex.
+    """
+    import trimesh
+    import xatlas
+
+    V = np.asarray(mesh.vertices, float)
+    F = np.asarray(mesh.faces, np.int64)
+    if len(F) == 0:
+        raise DegenerateGeometryError("cannot UV-unwrap a mesh without faces")
+    _check_progress(progress, 0.0, f"UV atlas of {len(F)} faces")
+    t0 = time.perf_counter()
+    centre = 0.5 * (V.min(0) + V.max(0))
+    atlas = xatlas.Atlas()
+    atlas.add_mesh((V - centre).astype(np.float32), F.astype(np.uint32))
+    co = xatlas.ChartOptions()
+    if max_chart_faces:
+        area = 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1).sum()
+        co.max_chart_area = float(area * max_chart_faces / len(F))
+    po = xatlas.PackOptions()
+    po.resolution = int(resolution)
+    po.padding = int(padding)
+    po.bilinear = True
+    atlas.generate(co, po)
+    if atlas.atlas_count != 1:
+        raise DegenerateGeometryError(f"xatlas produced {atlas.atlas_count} atlases; increase the resolution")
+    vmapping, indices, uvs = atlas[0]
+    vmapping = np.asarray(vmapping, np.int64)
+    w, h = int(atlas.width), int(atlas.height)
+    uv = np.asarray(uvs, np.float64) * (np.array([w, h], float) / max(w, h))
+    out = trimesh.Trimesh(V[vmapping], np.asarray(indices, np.int64), process=False,
+                          visual=trimesh.visual.TextureVisuals(uv=uv))
+    out.metadata["atlas_size"] = [w, h]
+    out.metadata["atlas_charts"] = int(atlas.chart_count)
+    out.metadata["atlas_utilization"] = float(np.mean(atlas.utilization)) if np.size(atlas.utilization) else 0.0
+    out.metadata["atlas_time_s"] = time.perf_counter() - t0
+    _check_progress(progress, 1.0, f"UV atlas: {atlas.chart_count} charts, {len(vmapping)} vertices")
+    return out, vmapping
+
+
+def mesh_uv(mesh) -> np.ndarray:
+    """Per-vertex UVs ``(V, 2)`` of a textured trimesh (raises InputError without them)."""
+    uv = getattr(getattr(mesh, "visual", None), "uv", None)
+    if uv is None or len(uv) != len(mesh.vertices):
+        raise InputError("<mesh>", None, "uv", "the mesh has no per-vertex UV coordinates (run uv_atlas first)")
+    return np.asarray(uv, float)
+
+
+# ----------------------------------------------------------------------------- rasteriser
+def rasterize_triangles(tri, shape, max_cells: int = 2_000_000, eps: float = 1e-9, bary_dtype=np.float64):
+    """All pixel centres covered by 2-D triangles.
+
+    Parameters
+    ----------
+    tri : (F, 3, 2) float
+        Triangle corners in pixel units (x right, y down; pixel ``(r, c)`` has its centre at
+        ``(c + 0.5, r + 0.5)``).
+    shape : (H, W)
+
+    Returns
+    -------
+    pix : (M,) int64 flat pixel index ``r·W + c``
+    face : (M,) int64 triangle index
+    bary : (M, 3) barycentric coordinates of the pixel centre (``bary_dtype``; float32 halves
+        the memory of a 4096² atlas)
+        A pixel covered by several triangles appears once per triangle.
+    """
+    tri = np.asarray(tri, float)
+    H, W = int(shape[0]), int(shape[1])
+    out_p, out_f, out_b = [], [], []
+    if len(tri) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    fin = np.isfinite(tri).all(axis=(1, 2))
+    tri = np.where(fin[:, None, None], tri, 0.0)       # non-finite triangles are skipped below
+    x, y = tri[..., 0], tri[..., 1]
+    c0 = np.clip(np.ceil(x.min(1) - 0.5), 0, W).astype(np.int64)
+    c1 = np.clip(np.floor(x.max(1) - 0.5), -1, W - 1).astype(np.int64)
+    r0 = np.clip(np.ceil(y.min(1) - 0.5), 0, H).astype(np.int64)
+    r1 = np.clip(np.floor(y.max(1) - 0.5), -1, H - 1).astype(np.int64)
+    bw = c1 - c0 + 1
+    bh = r1 - r0 + 1
+    x0, y0, x1, y1, x2, y2 = x[:, 0], y[:, 0], x[:, 1], y[:, 1], x[:, 2], y[:, 2]
+    den = (y1 - y2) * (x0 - x2) + (x2 - x1) * (y0 - y2)
+    ok = fin & (bw > 0) & (bh > 0) & (np.abs(den) > 1e-12)
+    idx = np.nonzero(ok)[0]
+    if idx.size == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    key = bw[idx] * (int(bh[idx].max()) + 1) + bh[idx]
+    order = np.argsort(key, kind="stable")
+    idx, key = idx[order], key[order]
+    starts = np.r_[0, np.nonzero(np.diff(key))[0] + 1, len(key)]
+    for s, e in zip(starts[:-1], starts[1:]):
+        g = idx[s:e]
+        w, h = int(bw[g[0]]), int(bh[g[0]])
+        cells = w * h
+        oy, ox = np.divmod(np.arange(cells), w)
+        step = max(1, max_cells // cells)
+        for k in range(0, len(g), step):
+            gg = g[k:k + step]
+            px = c0[gg, None] + ox[None, :]
+            py = r0[gg, None] + oy[None, :]
+            xc = px + 0.5
+            yc = py + 0.5
+            d = den[gg, None]
+            l0 = ((y1[gg, None] - y2[gg, None]) * (xc - x2[gg, None]) + (x2[gg, None] - x1[gg, None]) * (yc - y2[gg, None])) / d
+            l1 = ((y2[gg, None] - y0[gg, None]) * (xc - x2[gg, None]) + (x0[gg, None] - x2[gg, None]) * (yc - y2[gg, None])) / d
+            l2 = 1.0 - l0 - l1
+            inside = (l0 >= -eps) & (l1 >= -eps) & (l2 >= -eps)
+            fi, ci = np.nonzero(inside)
+            out_p.append(py[fi, ci] * W + px[fi, ci])
+            out_f.append(gg[fi])
+            out_b.append(np.stack([l0[fi, ci], l1[fi, ci], l2[fi, ci]], -1).astype(bary_dtype, copy=False))
+    return np.concatenate(out_p), np.concatenate(out_f), np.concatenate(out_b)
+
+
+# ----------------------------------------------------------------------------- options/result
+@dataclass
+class TextureOptions:
+    """Options of :func:`bake_texture` (see the module docstring for the method)."""
+
+    min_cos: float = 0.1
+    angle_weight: float = 1.0
+    zbuffer_max_side: int = 1024
+    depth_tol_rel: float = 0.005
+    min_visible_fraction: float = 0.75
+    frame_margin_px: float = 1.0
+    smooth_iterations: int = 3
+    smooth_weight: float = 0.5
+    keep_ratio: float = 0.3
+    level_gains: bool = True
+    gain_reg: float = 0.01
+    gain_anchor: str = "mean"
+    gain_limit: float = 2.0
+    blend_seams: bool = True
+    padding: int = 4
+    fill_color: tuple = (128, 128, 128)
+
+    def to_dict(self) -> dict:
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+
+
+@dataclass
+class TextureResult:
+    """A baked texture.
+
+    ``texture`` (S, S, 3) uint8 (row 0 = top = v 1); ``face_view`` (F,) index into ``view_ids``
+    of the view chosen per face (−1 = seen by no image); ``coverage`` (S, S) bool texels that
+    belong to a face; ``gains`` {view: [gR, gG, gB]}; ``stats`` counts and timings.
+    """
+
+    texture: np.ndarray = field(repr=False)
+    face_view: np.ndarray = field(repr=False)
+    view_ids: list
+    coverage: np.ndarray = field(repr=False)
+    gains: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+    def face_view_ids(self) -> list:
+        """Chosen image id per face (None for unseen faces)."""
+        return [self.view_ids[i] if i >= 0 else None for i in self.face_view]
+
+    def to_dict(self) -> dict:
+        d = {"size": int(self.texture.shape[0]), "views": list(self.view_ids),
+             "gains": {k: [float(x) for x in v] for k, v in self.gains.items()}}
+        d.update(self.stats)
+        return d
+
+
+# ----------------------------------------------------------------------------- helpers
+def _as_rgb(img) -> np.ndarray:
+    """(H, W, 3) view of an image array, kept in its dtype (uint8 photos stay 1 byte per sample)."""
+    a = np.asarray(img)
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, axis=2)
+    if a.ndim != 3 or a.shape[2] < 3:
+        raise InputError("<images>", None, "image", f"expected an (H, W, 3) or (H, W) array, got shape {a.shape}")
+    if a.dtype != np.uint8:
+        a = a.astype(np.float32, copy=False)
+    return np.ascontiguousarray(a[..., :3])
+
+
+def _bilinear(img, u, v):
+    """Sample ``img`` (H, W, C) at pixel coordinates (corner origin) ``u, v`` (N,); returns (N, C)
+    and a validity mask (inside the pixel-centre hull, edges clamped by half a pixel)."""
+    H, W = img.shape[:2]
+    x = np.asarray(u, np.float64) - 0.5
+    y = np.asarray(v, np.float64) - 0.5
+    valid = np.isfinite(x) & np.isfinite(y) & (x >= -0.5) & (x <= W - 0.5) & (y >= -0.5) & (y <= H - 0.5)
+    x = np.clip(np.nan_to_num(x), 0, W - 1)
+    y = np.clip(np.nan_to_num(y), 0, H - 1)
+    xi = np.minimum(np.floor(x).astype(np.int64), max(W - 2, 0))
+    yi = np.minimum(np.floor(y).astype(np.int64), max(H - 2, 0))
+    tx = (x - xi).astype(np.float32)[:, None]
+    ty = (y - yi).astype(np.float32)[:, None]
+    x1 = np.minimum(xi + 1, W - 1)
+    y1 = np.minimum(yi + 1, H - 1)
+    f32 = np.float32
+    out = ((1 - ty) * ((1 - tx) * img[yi, xi].astype(f32) + tx * img[yi, x1].astype(f32)) +
+           ty * ((1 - tx) * img[y1, xi].astype(f32) + tx * img[y1, x1].astype(f32)))
+    return out, valid
+
+
+@dataclass
+class _View:
+    id: str
+    camera: object
+    R: np.ndarray
+    X0: np.ndarray
+    image: np.ndarray       # (H, W, 3) uint8 or float32
+    sx: float               # image px per camera px
+    sy: float
+
+    r_max: float = 0.0      # largest ideal normalised radius that is projected (see pixels)
+
+    def pixels(self, X):
+        """Image-array pixel coordinates (corner origin) and depth along the viewing axis.
+
+        Points whose ideal (undistorted) direction is far outside the frame (normalised radius
+        > 1.25 × that of the frame corners) get NaN: the distortion polynomial folds such
+        points back into the frame.
+        """
+        X = np.asarray(X, float)
+        cam = self.camera
+        if not self.r_max:
+            corners = cam.pixel_to_normalized(cam.corners_px())
+            self.r_max = 1.25 * float(np.max(np.linalg.norm(corners, axis=1)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = project(X, self.R, self.X0, cam.f)
+            far = ~(np.linalg.norm(xy, axis=1) <= self.r_max * cam.f)
+            uv = cam.photo_to_pixel_distorted(xy)
+        uv[far] = np.nan
+        depth = -((X - self.X0) @ self.R[:, 2])
+        return uv[:, 0] * self.sx, uv[:, 1] * self.sy, depth
+
+
+def _collect_views(project, images):
+    views = []
+    for iid in sorted(images):
+        if iid not in project.images:
+            raise InputError("<images>", None, "image", f"image '{iid}' is not in the project")
+        im = project.images[iid]
+        if not im.oriented:
+            continue
+        cam = project.camera_of(iid)
+        arr = _as_rgb(images[iid])
+        sx = arr.shape[1] / float(cam.width)
+        sy = arr.shape[0] / float(cam.height)
+        views.append(_View(iid, cam, im.R(), np.asarray(im.X0, float), arr, sx, sy))
+    if not views:
+        raise NoTextureViewsError("no oriented image to texture from")
+    return views
+
+
+def _zbuffer(view: _View, V, F, max_side: int):
+    """Depth buffer of the mesh in ``view`` at reduced resolution; returns (zbuf, scale, f_buf)."""
+    H, W = view.image.shape[:2]
+    s = min(1.0, float(max_side) / max(H, W))   # buffer px per image px
+    Hb, Wb = max(1, int(round(H * s))), max(1, int(round(W * s)))
+    u, v, d = view.pixels(V)
+    front = d > 1e-9
+    fv = front[F].all(axis=1)
+    tri = np.stack([u[F] * (Wb / W), v[F] * (Hb / H)], axis=-1)[fv]
+    inv = (1.0 / np.where(front, d, np.nan))[F][fv]
+    zbuf = np.full(Hb * Wb, np.inf)
+    pix, fi, bary = rasterize_triangles(tri, (Hb, Wb))
+    if len(pix):
+        depth = 1.0 / np.einsum("ij,ij->i", bary, inv[fi])
+        np.minimum.at(zbuf, pix, depth)
+    f_buf = view.camera.f * view.sy * Hb / H
+    return zbuf.reshape(Hb, Wb), (Wb / W, Hb / H), f_buf
+
+
+def _face_scores(view: _View, V, F, fn, opt: TextureOptions):
+    """Score (F,) (0 = not a candidate) and visibility (F,) bool of every face in ``view``."""
+    H, W = view.image.shape[:2]
+    u, v, d = view.pixels(V)
+    m = opt.frame_margin_px
+    inframe = np.isfinite(u) & np.isfinite(v) & (u >= m) & (u <= W - m) & (v >= m) & (v <= H - m) & (d > 1e-9)
+    cand = inframe[F].all(axis=1)
+    cen = V[F].mean(axis=1)
+    to_cam = view.X0 - cen
+    to_cam /= np.linalg.norm(to_cam, axis=1, keepdims=True)
+    cosang = np.einsum("ij,ij->i", fn, to_cam)
+    cand &= cosang >= opt.min_cos
+    uf, vf = u[F], v[F]
+    area = 0.5 * np.abs((uf[:, 1] - uf[:, 0]) * (vf[:, 2] - vf[:, 0]) - (uf[:, 2] - uf[:, 0]) * (vf[:, 1] - vf[:, 0]))
+    area = np.nan_to_num(area)
+    # depth test
+    zbuf, (kx, ky), f_buf = _zbuffer(view, V, F, opt.zbuffer_max_side)
+    Hb, Wb = zbuf.shape
+    ci = np.nonzero(cand)[0]
+    vis = np.zeros(len(F), bool)
+    if ci.size:
+        P = V[F[ci]]                                       # (n, 3, 3)
+        c = P.mean(axis=1, keepdims=True)
+        samples = np.concatenate([c, 0.5 * (P + c)], axis=1).reshape(-1, 3)   # (n·4, 3)
+        su, sv, sd = view.pixels(samples)
+        col = np.clip((su * kx).astype(np.int64), 0, Wb - 1)
+        row = np.clip((sv * ky).astype(np.int64), 0, Hb - 1)
+        zb = zbuf[row, col]
+        tol = sd * (opt.depth_tol_rel + 1.5 / f_buf)
+        ok = (sd <= zb + tol).reshape(-1, 4)
+        vis[ci] = ok.mean(axis=1) >= opt.min_visible_fraction - 1e-9
+    cand &= vis
+    score = np.where(cand, area * np.clip(cosang, 0, 1) ** opt.angle_weight, 0.0)
+    return score, vis & inframe[F].all(axis=1)
+
+
+def _face_adjacency(F):
+    """Pairs of faces sharing an edge ``(E, 2)``."""
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    fid = np.tile(np.arange(len(F)), 3)
+    e.sort(axis=1)
+    key = e[:, 0] * (int(F.max()) + 1) + e[:, 1]
+    order = np.argsort(key, kind="stable")
+    key, fid = key[order], fid[order]
+    same = np.nonzero(key[1:] == key[:-1])[0]
+    return np.stack([fid[same], fid[same + 1]], axis=1)
+
+
+def _select_views(scores, adj, opt: TextureOptions):
+    best = scores.max(axis=1)
+    label = np.where(best > 0, scores.argmax(axis=1), -1)
+    if opt.smooth_iterations <= 0 or len(adj) == 0:
+        return label
+    rel = np.where(best[:, None] > 0, scores / np.where(best > 0, best, 1.0)[:, None], 0.0)
+    allowed = rel >= opt.keep_ratio
+    seen = best > 0
+    for _ in range(opt.smooth_iterations):
+        cnt = np.zeros_like(scores)
+        a, b = adj[:, 0], adj[:, 1]
+        la, lb = label[a], label[b]
+        m = lb >= 0
+        np.add.at(cnt, (a[m], lb[m]), 1.0)
+        m = la >= 0
+        np.add.at(cnt, (b[m], la[m]), 1.0)
+        energy = np.where(allowed, rel + opt.smooth_weight * cnt / 3.0, -np.inf)
+        new = np.where(seen, energy.argmax(axis=1), -1)
+        if np.array_equal(new, label):
+            break
+        label = new
+    return label
+
+
+def _level_gains(views, V, F, label, opt: TextureOptions):
+    """Per-view RGB gains from colour differences at vertices shared by different views."""
+    import cv2
+
+    nv = len(views)
+    gains = np.ones((nv, 3))
+    seen = label >= 0
+    if nv < 2 or not seen.any():
+        return gains
+    # (vertex, view) incidences
+    vv = np.stack([F[seen].ravel(), np.repeat(label[seen], 3)], axis=1)
+    vv = np.unique(vv, axis=0)
+    counts = np.bincount(vv[:, 0], minlength=len(V))
+    seam = counts[vv[:, 0]] > 1
+    vv = vv[seam]
+    if len(vv) == 0:
+        return gains
+    col = np.full((len(vv), 3), np.nan)
+    for k, view in enumerate(views):
+        m = vv[:, 1] == k
+        if not m.any():
+            continue
+        blur = cv2.GaussianBlur(view.image.astype(np.float32), (0, 0), 1.5)
+        u, v, _ = view.pixels(V[vv[m, 0]])
+        c, ok = _bilinear(blur, u, v)
+        c[~ok] = np.nan
+        col[m] = c
+    # pairs (consecutive entries of the same vertex with the first one of that vertex)
+    order = np.lexsort((vv[:, 1], vv[:, 0]))
+    vv, col = vv[order], col[order]
+    first = np.r_[True, vv[1:, 0] != vv[:-1, 0]]
+    head = np.maximum.accumulate(np.where(first, np.arange(len(vv)), 0))
+    pi = head[~first]
+    pj = np.nonzero(~first)[0]
+    ok = np.all(np.isfinite(col[pi]), axis=1) & np.all(np.isfinite(col[pj]), axis=1)
+    pi, pj = pi[ok], pj[ok]
+    if len(pi) == 0:
+        return gains
+    lc = np.log(np.clip(col, 2.0, None))
+    A = np.zeros((len(pi) + nv, nv))
+    A[np.arange(len(pi)), vv[pi, 1]] = 1.0
+    A[np.arange(len(pi)), vv[pj, 1]] = -1.0
+    A[len(pi) + np.arange(nv), np.arange(nv)] = opt.gain_reg * math.sqrt(max(len(pi), 1) / nv)
+    for ch in range(3):
+        rhs = np.r_[lc[pj, ch] - lc[pi, ch], np.zeros(nv)]
+        # robust: two passes, the second without the worst 10 % residuals
+        w = np.ones(len(rhs))
+        for _ in range(2):
+            sol, *_ = np.linalg.lstsq(A * w[:, None], rhs * w, rcond=None)
+            r = np.abs(A @ sol - rhs)[:len(pi)]
+            if len(r) > 10:
+                w[:len(pi)] = (r <= np.quantile(r, 0.9)).astype(float)
+        gains[:, ch] = np.exp(sol)
+    # gauge: a common factor is not observable from the seams
+    n = np.bincount(label[seen], minlength=nv).astype(float)
+    if opt.gain_anchor == "largest":
+        gains /= gains[int(np.argmax(n))]
+    elif opt.gain_anchor == "mean":
+        gains /= np.exp((n[:, None] * np.log(gains)).sum(0) / n.sum())
+    else:
+        raise InputError("<options>", None, "gain_anchor", f"'{opt.gain_anchor}': expected 'mean' or 'largest'")
+    return np.clip(gains, 1.0 / opt.gain_limit, opt.gain_limit)
+
+
+def _dilate(tex, mask, iterations):
+    """Grow the covered texels by ``iterations`` rings: each new texel = mean of its covered
+    8-neighbours.  Only the one-texel ring around the mask is touched per round."""
+    import cv2
+
+    tex = tex.astype(np.float32, copy=False)
+    m = mask.astype(np.uint8)
+    H, W = m.shape
+    k = np.ones((3, 3), np.uint8)
+    offs = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
+    for _ in range(int(iterations)):
+        ring = (cv2.dilate(m, k) > 0) & (m == 0)
+        r, c = np.nonzero(ring)
+        if r.size == 0:
+            break
+        acc = np.zeros((r.size, tex.shape[2]), np.float32)
+        n = np.zeros(r.size, np.float32)
+        for dr, dc in offs:
+            rr = np.clip(r + dr, 0, H - 1)
+            cc = np.clip(c + dc, 0, W - 1)
+            w = m[rr, cc].astype(np.float32)
+            acc += tex[rr, cc] * w[:, None]
+            n += w
+        tex[r, c] = acc / np.maximum(n, 1.0)[:, None]
+        m[r, c] = 1
+    return tex, m > 0
+
+
+# ----------------------------------------------------------------------------- baking
+def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options: TextureOptions | None = None,
+                 progress: Callable[[float, str], bool | None] | None = None) -> TextureResult:
+    """Bake a texture for a UV-mapped mesh from the project's oriented photos.
+
+    Parameters
+    ----------
+    mesh_with_uv : trimesh.Trimesh
+        Mesh with per-vertex ``visual.uv`` (from :func:`uv_atlas`), object coordinates,
+        face normals pointing towards the cameras.
+    project : engine.project.Project
+        Cameras and oriented images.
+    images : dict
+        ``{image id: (H, W, 3) or (H, W) array}``; an array may be a scaled copy of the photo
+        (pixel coordinates are scaled by array size / camera size).
+    size : int
+        Texture side S in texels.
+    options : TextureOptions
+    progress : callable(fraction, message) → bool or None
+
+    Returns
+    -------
+    TextureResult
+
+    Raises
+    ------
+    NoTextureViewsError
+        No oriented image, or no image sees any face.
+    """
+    opt = options or TextureOptions()
+    t0 = time.perf_counter()
+    S = int(size)
+    if S < 8:
+        raise InputError("<options>", None, "size", f"{S}: texture size must be at least 8")
+    V = np.asarray(mesh_with_uv.vertices, float)
+    F = np.asarray(mesh_with_uv.faces, np.int64)
+    UV = mesh_uv(mesh_with_uv)
+    if len(F) == 0:
+        raise DegenerateGeometryError("the mesh has no faces")
+    views = _collect_views(project, images)
+    nv = len(views)
+    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    fnl = np.linalg.norm(fn, axis=1, keepdims=True)
+    fn = np.where(fnl > 0, fn / np.where(fnl > 0, fnl, 1.0), 0.0)
+    # 1. scores and visibility
+    scores = np.zeros((len(F), nv))
+    visible = np.zeros((len(F), nv), bool)
+    for k, view in enumerate(views):
+        _check_progress(progress, 0.4 * k / nv, f"visibility in {view.id}")
+        scores[:, k], visible[:, k] = _face_scores(view, V, F, fn, opt)
+    t_vis = time.perf_counter() - t0
+    if not (scores > 0).any():
+        raise NoTextureViewsError("no image sees any face of the mesh (check orientation and normals)")
+    # 2. view selection.  The atlas splits vertices along chart cuts; neighbourhood (label
+    # smoothing, gain levelling, seam blending) must see across them: use welded vertices.
+    Vw, weld = np.unique(V, axis=0, return_inverse=True)
+    Fw = np.asarray(weld).reshape(-1)[F]
+    adj = _face_adjacency(Fw)
+    label = _select_views(scores, adj, opt)
+    _check_progress(progress, 0.45, "rasterising the UV atlas")
+    # 3. texel rasterisation
+    t1 = time.perf_counter()
+    tri = np.stack([UV[F][..., 0] * S, (1.0 - UV[F][..., 1]) * S], axis=-1)
+    pix, fi, bary = rasterize_triangles(tri, (S, S), bary_dtype=np.float32)
+    # one face per texel (texels on shared edges are reported by both faces: keep the last)
+    owner = np.full(S * S, -1, np.int64)
+    owner[pix] = np.arange(len(pix))
+    keep = owner[pix] == np.arange(len(pix))
+    pix, fi, bary = pix[keep], fi[keep], bary[keep]
+    del owner, keep
+    # texel points by barycentric interpolation about a local origin: the float32 barycentrics
+    # sum to 1 only to ~6e-8, which times survey-sized coordinates (5.5e6 m) would be 0.3 m
+    X = np.empty((len(pix), 3))
+    c0 = V.mean(axis=0)
+    Vl = V - c0
+    for s0 in range(0, len(pix), 1_000_000):
+        sl = slice(s0, s0 + 1_000_000)
+        X[sl] = np.einsum("ij,ijk->ik", bary[sl].astype(np.float64), Vl[F[fi[sl]]]) + c0
+    t_raster = time.perf_counter() - t1
+    # 5. gains
+    t1 = time.perf_counter()
+    gains = _level_gains(views, Vw, Fw, label, opt) if opt.level_gains else np.ones((nv, 3))
+    # 6. per-vertex view weights (fraction of incident faces per view)
+    seen = label >= 0
+    if opt.blend_seams:
+        from scipy import sparse
+        rows = Fw[seen].ravel()
+        cols = np.repeat(label[seen], 3)
+        Wv = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(Vw), nv))
+        rs = np.asarray(Wv.sum(axis=1)).ravel()
+        Wv = sparse.diags(1.0 / np.where(rs > 0, rs, 1.0)) @ Wv
+        Wv = Wv.tocsc()
+    t_prep = time.perf_counter() - t1
+    # 4. sampling
+    t1 = time.perf_counter()
+    acc = np.zeros((len(pix), 3), np.float32)
+    wsum = np.zeros(len(pix), np.float32)
+    tlab = label[fi]
+    for k, view in enumerate(views):
+        _check_progress(progress, 0.5 + 0.45 * k / nv, f"sampling {view.id}")
+        if opt.blend_seams:
+            col = np.asarray(Wv[:, k].todense()).ravel()
+            face_k = (col[Fw] > 0).any(axis=1) & visible[:, k] & seen
+            sel = np.nonzero(face_k[fi])[0]
+            wk = np.einsum("ij,ij->i", bary[sel], col[Fw[fi[sel]]])
+            good_w = wk > 1e-6
+            sel, wk = sel[good_w], wk[good_w]
+        else:
+            sel = np.nonzero(tlab == k)[0]
+            wk = np.ones(len(sel))
+        if sel.size == 0:
+            continue
+        for s0 in range(0, sel.size, 1_000_000):
+            ss = sel[s0:s0 + 1_000_000]
+            u, v, _ = view.pixels(X[ss])
+            c, ok = _bilinear(view.image, u, v)
+            w = (wk[s0:s0 + 1_000_000] * ok).astype(np.float32)
+            acc[ss] += w[:, None] * c * gains[k].astype(np.float32)
+            wsum[ss] += w
+    t_sample = time.perf_counter() - t1
+    tex = np.zeros((S * S, 3), np.float32)
+    tex[:] = np.asarray(opt.fill_color, np.float32)
+    good = wsum > 0
+    tex[pix[good]] = acc[good] / wsum[good, None]
+    coverage = np.zeros(S * S, bool)
+    coverage[pix] = True
+    filled = np.zeros(S * S, bool)
+    filled[pix] = True
+    tex = tex.reshape(S, S, 3)
+    t1 = time.perf_counter()
+    tex, grown = _dilate(tex, filled.reshape(S, S), opt.padding)
+    t_pad = time.perf_counter() - t1
+    tex[~grown] = 0.0
+    texture = np.clip(np.round(tex), 0, 255).astype(np.uint8)
+    counts = np.bincount(label[seen], minlength=nv)
+    seam_edges = int(np.sum((label[adj[:, 0]] != label[adj[:, 1]]))) if len(adj) else 0
+    stats = {"faces": int(len(F)), "faces_textured": int(seen.sum()), "faces_unseen": int((~seen).sum()),
+             "faces_per_view": {views[k].id: int(counts[k]) for k in range(nv)},
+             "seam_edges": seam_edges, "edges": int(len(adj)),
+             "texels_covered": int(len(pix)), "coverage": float(len(pix)) / (S * S),
+             "texels_unsampled": int((~good).sum()),
+             "time_visibility_s": t_vis, "time_raster_s": t_raster, "time_levelling_s": t_prep,
+             "time_sampling_s": t_sample, "time_padding_s": t_pad, "time_total_s": time.perf_counter() - t0}
+    _check_progress(progress, 1.0, f"texture {S}×{S}: {seen.sum()} of {len(F)} faces textured")
+    return TextureResult(texture=texture, face_view=label.astype(np.int64), view_ids=[v.id for v in views],
+                         coverage=coverage.reshape(S, S), gains={views[k].id: gains[k].tolist() for k in range(nv)},
+                         stats=stats)
