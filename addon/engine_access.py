@@ -9,7 +9,7 @@ Two layouts:
   extension (``<extension>/engine/``); the extension folder is appended to ``sys.path`` so
   that the engine is the same top-level package ``engine`` in both layouts (its modules use
   relative imports, and one package name means one copy of every class, e.g.
-  ``engine.adjustment.bundle.Cancelled``).
+  ``engine.errors.Cancelled``).
 
 ``engine/geometry/blender_frame.py`` identifies *our* engine, not some unrelated package named engine.
 """

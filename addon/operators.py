@@ -45,7 +45,7 @@ def user_errors() -> tuple:
     """Exception classes that are user mistakes / expected failures (no traceback)."""
     from .engine_access import ensure_engine
     ensure_engine()
-    from engine.adjustment.bundle import Cancelled
+    from engine.errors import Cancelled
     from engine.errors import PglabError
     return (PglabError, Cancelled, OSError, ValueError, KeyError)
 

@@ -179,7 +179,7 @@ class _JobOperator:
     def execute(self, context):
         from .engine_access import ensure_engine
         ensure_engine()
-        from engine.adjustment.bundle import Cancelled
+        from engine.errors import Cancelled
         from engine.errors import PglabError
         try:
             job = self.prepare(context)
@@ -238,7 +238,7 @@ class _JobOperator:
         if not state.done:
             return {'PASS_THROUGH'}
         self._end(context)
-        from engine.adjustment.bundle import Cancelled
+        from engine.errors import Cancelled
         from engine.errors import PglabError
         if isinstance(state.error, Cancelled) or (state.cancel and state.error is not None):
             self.report({'WARNING'}, f"{self.bl_label} cancelled")

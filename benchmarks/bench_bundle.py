@@ -75,7 +75,8 @@ import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
 from engine.adjustment.bal_adjust import solve_bal  # noqa: E402
-from engine.adjustment.bundle import BundleOptions, Cancelled, build_problem, solve  # noqa: E402
+from engine.adjustment.bundle import BundleOptions, build_problem, solve  # noqa: E402
+from engine.errors import Cancelled  # noqa: E402
 from engine.io.bal import BALProblem, bal_cost, bal_points_in_front, nominal_image_sizes, read_bal  # noqa: E402
 
 BAL_FILE = "/work/shared/data/bal_problems/ladybug/problem-49-7776-pre.txt"

@@ -22,7 +22,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from engine.adjustment.bundle import Cancelled  # noqa: E402
+from engine.errors import Cancelled  # noqa: E402
 from engine.sfm.reconstruction import SfMOptions, run_sfm  # noqa: E402
 
 

@@ -17,7 +17,7 @@ from .orientation.dlt import *  # noqa: F401,F403
 from .orientation.resection import *  # noqa: F401,F403
 from .geometry.intersection import *  # noqa: F401,F403
 from .geometry.blender_frame import *  # noqa: F401,F403
-from .adjustment.bundle import BundleOptions, BundleResult, bundle_adjust, Cancelled, W_TEST_CRITICAL  # noqa: F401
+from .adjustment.bundle import BundleOptions, BundleResult, bundle_adjust, W_TEST_CRITICAL  # noqa: F401
 from .adjustment.bundle_init import initialize  # noqa: F401
 from .orientation.relative_orientation import *  # noqa: F401,F403
 from .orientation.model import *  # noqa: F401,F403

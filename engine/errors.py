@@ -1,18 +1,25 @@
 """Named errors of the engine.
 
-Two families, mapped to CLI exit codes by :mod:`engine.cli.main`:
+Every error the engine raises on purpose derives from :class:`PglabError`, and each family
+carries the exit code the command line returns for it (``exit_code``; :mod:`engine.cli` catches
+``PglabError`` once, at its edge):
 
 * :class:`InputError` (exit code 2): bad input.  Its message always has the form
   ``file:line: field: problem`` so that a user can go straight to the offending cell.
 * :class:`DegenerateGeometryError` (exit code 3): the input is well formed but the geometry
   cannot determine the unknowns (coplanar DLT control, too few points, parallel rays,
   critical surface, missing datum).  The engine raises these instead of returning NaN.
+* :class:`Cancelled` (exit code 130, as for Ctrl-C): a progress callback asked to stop
+  (:mod:`engine.progress`); nothing was written.
 """
 from __future__ import annotations
 
 
 class PglabError(Exception):
     """Base class of every error the engine raises on purpose."""
+
+    #: exit code of the command line for this family of errors
+    exit_code = 1
 
 
 class InputError(PglabError, ValueError):
@@ -31,6 +38,8 @@ class InputError(PglabError, ValueError):
         What is wrong, in plain words.
     """
 
+    exit_code = 2
+
     def __init__(self, file: str, line: int | None, field: str, problem: str):
         self.file = str(file)
         self.line = line
@@ -42,6 +51,8 @@ class InputError(PglabError, ValueError):
 
 class DegenerateGeometryError(PglabError, ArithmeticError):
     """The configuration cannot determine the unknowns (never silently NaN)."""
+
+    exit_code = 3
 
 
 class TooFewPointsError(DegenerateGeometryError):
@@ -70,3 +81,9 @@ class DatumError(DegenerateGeometryError):
 
 class ConvergenceError(DegenerateGeometryError):
     """An iterative adjustment did not converge (diverging or oscillating)."""
+
+
+class Cancelled(PglabError):
+    """A long operation was stopped by its progress callback (see :mod:`engine.progress`)."""
+
+    exit_code = 130

@@ -855,7 +855,7 @@ def _photos(folder, ids, size=(96, 64)):
 
 def _fake_sfm_factory(truth, ties, log):
     """A stand-in for engine.sfm.reconstruction.run_sfm: the true block in an arbitrary similarity frame."""
-    from engine.adjustment.bundle import Cancelled
+    from engine.errors import Cancelled
     from engine.geometry.collinearity import project_pixels
     from engine.project import ObjectPoint, Observation, Project
     from engine.geometry.rotation import matrix_from_opk, opk_from_matrix
@@ -925,7 +925,7 @@ def test_sfm_job_reports_progress_and_cancels(blender, tmp_path, monkeypatch):
     """The modal path's worker: progress is recorded, cancel → engine Cancelled, scene unchanged."""
     import threading
     import addon.ops_orient as oo
-    from engine.adjustment.bundle import Cancelled
+    from engine.errors import Cancelled
     from addon.scene_project import project_from_scene, store_project
 
     p, truth = _synthetic()
@@ -1273,7 +1273,7 @@ def test_modal_orient_progress_finish_and_escape(blender, tmp_path):
     import threading
     import time
     import addon.ops_orient as oo
-    from engine.adjustment.bundle import Cancelled
+    from engine.errors import Cancelled
     from addon.scene_project import project_from_scene
 
     p, truth = _synthetic(noise_px=0.2)

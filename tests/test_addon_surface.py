@@ -337,7 +337,7 @@ def test_build_mesh_without_photos_fails_cleanly(blender, relief_project, tmp_pa
 def test_build_mesh_job_cancels_through_progress(blender, relief_project):
     """The job the modal operator runs in its worker raises Cancelled when the progress
     callback says stop (what Esc does), before any Blender data is made."""
-    from engine.adjustment.bundle import Cancelled
+    from engine.errors import Cancelled
     from addon.ops_surface import PGLAB_OT_build_mesh
     assert bpy.ops.pglab.import_project(directory=str(relief_project["folder"])) == {'FINISHED'}
     n_meshes = len(bpy.data.meshes)
@@ -506,7 +506,7 @@ def test_modal_job_progress_and_escape(monkeypatch):
     bar and status text; Esc makes the progress callback return False → Cancelled → CANCELLED
     without finish(); a normal run calls finish() on the main thread."""
     import time
-    from engine.adjustment.bundle import Cancelled
+    from engine.errors import Cancelled
 
     def endless(progress):
         k = 0

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from engine.adjustment.bundle import Cancelled
+from engine.errors import Cancelled
 from engine.geometry.camera import Camera
 from engine.geometry.collinearity import project_pixels
 from engine.surface.dense import (DenseOptions, DepthMap, NoStereoPairsError, dense_reconstruct, downscale_image,

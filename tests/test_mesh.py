@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from engine.adjustment.bundle import Cancelled
+from engine.errors import Cancelled
 from engine.geometry.collinearity import DEM
 from engine.errors import InputError
 from engine.surface.mesh import MeshOptions, mesh_from_cloud, mesh_from_dem, point_spacing

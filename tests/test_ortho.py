@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from engine.adjustment.bundle import Cancelled
+from engine.errors import Cancelled
 from engine.geometry.camera import Camera
 from engine.geometry.collinearity import DEM
 from engine.errors import CollinearPointsError, TooFewPointsError

@@ -9,7 +9,7 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
-from engine.adjustment.bundle import Cancelled  # noqa: E402
+from engine.errors import Cancelled  # noqa: E402
 from engine.errors import InputError, TooFewPointsError  # noqa: E402
 from engine.io.colmap_text import read_colmap_text  # noqa: E402
 from engine.geometry.rotation import matrix_from_opk  # noqa: E402

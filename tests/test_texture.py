@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from engine.adjustment.bundle import Cancelled
+from engine.errors import Cancelled
 from engine.geometry.camera import Camera
 from engine.synthetic import HeightSurface, look_at, relief_surface, render, synthetic_project
 from engine.surface.texture import TextureOptions, bake_texture, rasterize_triangles, uv_atlas

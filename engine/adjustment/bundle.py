@@ -49,20 +49,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..geometry.camera import Camera, IO_PARAMS
-from ..errors import DatumError, DegenerateGeometryError, ParallelRaysError, TooFewPointsError
+from ..errors import Cancelled, DatumError, DegenerateGeometryError, ParallelRaysError, TooFewPointsError
 from ..geometry.rotation import opk_from_matrix, matrix_from_rotvec, skew
 
-__all__ = ["BundleOptions", "BundleResult", "bundle_adjust", "Cancelled", "BundleProblem",
+__all__ = ["BundleOptions", "BundleResult", "bundle_adjust", "BundleProblem",
            "build_problem", "solve", "W_TEST_CRITICAL"]
 
 #: two-sided critical value of Baarda's w-test, α0 = 0.1 % (normal distribution)
 W_TEST_CRITICAL = 3.29
 #: σ used for coordinates that are "fixed" inside a partially constrained control point
 FIXED_SIGMA_M = 1e-6
-
-
-class Cancelled(Exception):
-    """Raised when the progress callback asks to stop."""
 
 
 @dataclass
@@ -1537,7 +1533,7 @@ def solve(prob: BundleProblem, options: BundleOptions) -> tuple[_SolveInfo, _Nor
     G = prob.constraints
     for it in range(1, options.max_iterations + 1):
         if options.progress is not None:
-            if options.progress(it / options.max_iterations, f"iteration {it}, cost {N.cost:.6g}") is False:
+            if options.progress(min(it / options.max_iterations, 1.0), f"iteration {it}, cost {N.cost:.6g}") is False:
                 raise Cancelled("bundle adjustment cancelled")
         dx, dy = N.solve(lam, G)
         if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(dy))):

@@ -218,7 +218,7 @@ def calibrate_chessboard(images, pattern, square_size: float = 1.0,
                 H, W = g.shape[:2]
             uv = find_chessboard_corners(g, pattern)
             if progress is not None and progress(0.2 * (k + 1) / len(images), f"corners {vid}") is False:
-                from .bundle import Cancelled
+                from ..errors import Cancelled
 
                 raise Cancelled("calibration cancelled")
         if uv is None or len(uv) != n_pts:

@@ -57,7 +57,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..adjustment.bundle import Cancelled
+from ..progress import report as report_progress
 from ..geometry.camera import Camera
 from ..geometry.collinearity import DEM, rays_from_pixels
 from ..errors import CollinearPointsError, DegenerateGeometryError, TooFewPointsError
@@ -598,9 +598,6 @@ def _default_nodata(dtype) -> float:
     return float("nan") if np.issubdtype(np.dtype(dtype), np.floating) else 0.0
 
 
-def _check_progress(progress, frac, msg):
-    if progress is not None and progress(float(frac), msg) is False:
-        raise Cancelled(f"orthophoto cancelled at {100 * frac:.0f} %")
 
 
 # --------------------------------------------------------------------- footprint/grid
@@ -760,7 +757,7 @@ def iter_ortho_tiles(image, camera: Camera, R, X0, dem, gsd_m: float | None = No
         return (vals if post is None else post(vals)), ok, n_occ
 
     nw = _default_workers() if workers is None else max(1, int(workers))
-    _check_progress(progress, 0.0, f"tile 1/{nt}")
+    report_progress(progress, 0.0, f"tile 1/{nt}")
     cv2_threads = None
     if nw > 1 and resampling != "keys":
         import cv2
@@ -783,13 +780,13 @@ def iter_ortho_tiles(image, camera: Camera, R, X0, dem, gsd_m: float | None = No
                     stats["n_occluded"] += n_occ
                 yield boxes[k][0], boxes[k][2], vals, ok
                 if k + 1 < nt:
-                    _check_progress(progress, (k + 1) / nt, f"tile {k + 2}/{nt}")
+                    report_progress(progress, (k + 1) / nt, f"tile {k + 2}/{nt}")
         finally:
             for f in pending:
                 f.cancel()
             if cv2_threads is not None:
                 cv2.setNumThreads(cv2_threads)
-    _check_progress(progress, 1.0, "done")
+    report_progress(progress, 1.0, "done")
 
 
 def orthorectify(image, camera: Camera, R, X0, dem, gsd_m: float, bounds=None, resampling: str = "bilinear",
@@ -819,7 +816,7 @@ def orthorectify(image, camera: Camera, R, X0, dem, gsd_m: float, bounds=None, r
     tile_px : int
         Tile size; results do not depend on it.
     progress : callable, optional
-        ``progress(fraction, message)``; ``False`` raises :class:`engine.adjustment.bundle.Cancelled`.
+        ``progress(fraction, message)``; ``False`` raises :class:`engine.errors.Cancelled`.
     true_ortho : bool
         Drop cells the photo cannot see over ``dsm`` (default: ``dem`` itself, or ``relief``).
     occlusion_step, occlusion_tol_m : float, optional
@@ -974,7 +971,7 @@ def orthomosaic(views: Sequence[OrthoView], dem, gsd_m: float, bounds=None, resa
         r1 = min(r0 + T, grid.height)
         for c0 in range(0, grid.width, T):
             c1 = min(c0 + T, grid.width)
-            _check_progress(progress, k / nt, f"mosaic tile {k + 1}/{nt}")
+            report_progress(progress, k / nt, f"mosaic tile {k + 1}/{nt}")
             R0, R1, C0, C1 = r0 - Fm, r1 + Fm, c0 - Fm, c1 + Fm  # margin (may leave the grid)
             h, w = R1 - R0, C1 - C0
             tile = _map_points(surf, grid, R0, R1, C0, C1)
@@ -1020,7 +1017,7 @@ def orthomosaic(views: Sequence[OrthoView], dem, gsd_m: float, bounds=None, resa
             out[r0:r1, c0:c1] = res if len(shape) == 3 else res[..., 0]
             valid[r0:r1, c0:c1] = good
             k += 1
-    _check_progress(progress, 1.0, "done")
+    report_progress(progress, 1.0, "done")
     return OrthoResult(image=out, valid=valid, grid=grid, nodata=nod, resampling=resampling,
                        n_valid=int(valid.sum()), n_occluded=n_occ_total, seconds=time.perf_counter() - t0,
                        plane=surf.plane, views=[v.id for v in views], source_counts=counts)

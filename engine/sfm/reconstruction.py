@@ -29,7 +29,7 @@ Progress and cancellation
 ``SfMOptions.progress(fraction, message)`` is called at the start and end of every stage,
 while the COLMAP stages run (they run in a worker thread and are polled), after every image
 registered by the mapper and in every bundle iteration.  Returning ``False`` cancels: the COLMAP
-stage is stopped through a ``pycolmap.CancellationToken``, :class:`engine.adjustment.bundle.Cancelled` is
+stage is stopped through a ``pycolmap.CancellationToken``, :class:`engine.errors.Cancelled` is
 raised, the temporary work folder is removed and nothing is written to ``output_dir``
 (which is written atomically, only after success).
 """
@@ -44,7 +44,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..adjustment.bundle import BundleOptions, BundleResult, Cancelled, bundle_adjust
+from ..adjustment.bundle import BundleOptions, BundleResult, bundle_adjust
+from ..errors import Cancelled
 from ..errors import InputError, ParallelRaysError, TooFewPointsError
 from ..geometry.intersection import intersect_batch
 from ..project import Image, ObjectPoint, Observation, Project
@@ -103,7 +104,7 @@ class SfMOptions:
         model holds less than half of the images; the largest model is kept.
     progress : callable or None
         ``progress(fraction, message) -> bool``; ``False`` cancels (raises
-        :class:`engine.adjustment.bundle.Cancelled`).
+        :class:`engine.errors.Cancelled`).
     work_dir : str or None
         Folder for the COLMAP database and models; default a temporary folder, removed at the
         end.  A given folder is kept (and must not already hold ``database.db``).
@@ -455,7 +456,7 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         Missing folder / files, fewer than 2 images, unknown option values.
     TooFewPointsError
         No reconstruction could be built (too few matches).
-    engine.adjustment.bundle.Cancelled
+    engine.errors.Cancelled
         The progress callback returned ``False``; nothing is written to ``output_dir``.
     """
     import pycolmap

@@ -45,7 +45,7 @@ from typing import Mapping
 
 import numpy as np
 
-from ..adjustment.bundle import Cancelled
+from ..progress import report as report_progress
 from ..geometry.camera import Camera
 from ..geometry.collinearity import project_with_depth, rays_from_pixels
 from ..orientation.epipolar import Rectification, normal_case_rectification, rectify_points, unrectify_points
@@ -151,9 +151,6 @@ class DenseOptions:
 _SGBM_MODES = {"sgbm": "STEREO_SGBM_MODE_SGBM", "hh": "STEREO_SGBM_MODE_HH", "3way": "STEREO_SGBM_MODE_SGBM_3WAY"}
 
 
-def _check_progress(progress, frac, msg):
-    if progress is not None and progress(float(min(max(frac, 0.0), 1.0)), msg) is False:
-        raise Cancelled(f"cancelled: {msg}")
 
 
 # =========================================================================== geometry helpers
@@ -824,7 +821,7 @@ def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.
     per_image = {}
     n_cand = 0
     for step_i, i in enumerate(ids):
-        _check_progress(progress, step_i / max(len(ids), 1), f"fusing depth map of {i}")
+        report_progress(progress, step_i / max(len(ids), 1), f"fusing depth map of {i}")
         dm = depth_maps[i]
         X, idx = dm.points()
         fresh = ~consumed[i][idx]
@@ -887,7 +884,7 @@ def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.
         if dm.sigma is not None:
             out_sig.append(dm.sigma.ravel()[idx[keep]].astype(float) / np.sqrt(n[keep]))
         per_image[i] = int(keep.sum())
-    _check_progress(progress, 1.0, "fusion done")
+    report_progress(progress, 1.0, "fusion done")
     if out_X:
         xyz = np.concatenate(out_X)
         rgb = np.concatenate(out_rgb) if len(out_rgb) == len(out_X) else None
@@ -965,7 +962,7 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
         Only the images of selected pairs are loaded, each once, and kept downscaled.
     options : DenseOptions
     progress : callable ``(fraction, message) → bool | None``; False cancels
-        (raises :class:`engine.adjustment.bundle.Cancelled`).
+        (raises :class:`engine.errors.Cancelled`).
     pairs : optional list of ``(left, right)`` image ids overriding :func:`select_pairs`.
 
     Raises
@@ -977,7 +974,7 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
     opt.validate()
     t0 = time.perf_counter()
     seconds = {}
-    _check_progress(progress, 0.0, "selecting pairs")
+    report_progress(progress, 0.0, "selecting pairs")
     cands = select_pairs(project, opt)
     if pairs is not None:
         chosen = [(a, b) for a, b in pairs]
@@ -1023,7 +1020,7 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
     pair_stats = []
     t1 = time.perf_counter()
     for k, (a, b) in enumerate(todo):
-        _check_progress(progress, 0.05 + 0.75 * k / len(todo), f"matching pair {a}/{b} ({k + 1}/{len(todo)})")
+        report_progress(progress, 0.05 + 0.75 * k / len(todo), f"matching pair {a}/{b} ({k + 1}/{len(todo)})")
         ga, gb = get(a), get(b)
         Ia, Ib = project.images[a], project.images[b]
         ca, cb = cams[a][0], cams[b][0]
@@ -1064,7 +1061,7 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
                                     neighbours=neighbours)
     seconds["fusion"] = time.perf_counter() - t3
     seconds["total"] = time.perf_counter() - t0
-    _check_progress(progress, 1.0, f"dense cloud: {len(cloud)} points")
+    report_progress(progress, 1.0, f"dense cloud: {len(cloud)} points")
     stats = {"seconds": seconds, "pairs": pair_stats, "fusion": fstats, "points": len(cloud),
              "options": opt.to_dict()}
     return DenseResult(cloud=cloud, depth_maps=dms, pairs=cands, stats=stats)

@@ -45,7 +45,7 @@ from typing import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..adjustment.bundle import Cancelled
+from ..progress import report as report_progress
 from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
 from ..pointcloud import PointCloud
 
@@ -142,9 +142,6 @@ class MeshResult:
         return d
 
 
-def _check_progress(progress, frac, msg):
-    if progress is not None and progress(float(frac), msg) is False:
-        raise Cancelled(f"meshing cancelled ({msg})")
 
 
 def point_spacing(xyz, k: int = 8, sample: int = 20000, seed: int = 0) -> float:
@@ -291,7 +288,7 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
         Points ``(N, 3)`` with unit ``normals`` (required; they point towards the cameras).
     options : MeshOptions
     progress : callable(fraction, message) → bool or None
-        Returning False cancels (:class:`engine.adjustment.bundle.Cancelled`).
+        Returning False cancels (:class:`engine.errors.Cancelled`).
 
     Raises
     ------
@@ -311,20 +308,20 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     xyz, nrm = xyz[ok], nrm[ok]
     rgb = None if cloud.rgb is None else np.asarray(cloud.rgb)[ok]
     nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-    _check_progress(progress, 0.0, f"meshing {len(xyz)} points")
+    report_progress(progress, 0.0, f"meshing {len(xyz)} points")
     spacing = point_spacing(xyz)
     extent = float(np.max(xyz.max(0) - xyz.min(0)))
     depth = int(opt.depth) if opt.depth is not None else _auto_depth(extent, spacing, opt)
     cell = 1.1 * extent / 2 ** depth
     origin = _local_origin(xyz)
-    _check_progress(progress, 0.02, f"Poisson reconstruction, depth {depth} (cell {cell:.4g} m)")
+    report_progress(progress, 0.02, f"Poisson reconstruction, depth {depth} (cell {cell:.4g} m)")
     t1 = time.perf_counter()
     V, F = _run_poisson(xyz - origin, nrm, depth, opt)
     t_poisson = time.perf_counter() - t1
     V = V.astype(np.float64) + origin
     if len(F) == 0:
         raise EmptyMeshError("Poisson reconstruction returned an empty mesh")
-    _check_progress(progress, 0.6, f"cleaning {len(F)} faces")
+    report_progress(progress, 0.6, f"cleaning {len(F)} faces")
     t1 = time.perf_counter()
     tree = cKDTree(xyz)
     max_dist = opt.trim_factor * max(spacing, 0.5 * cell)
@@ -334,7 +331,7 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     stats["faces_cleaned"] = int(len(mesh.faces))
     t1 = time.perf_counter()
     if opt.target_faces is not None and len(mesh.faces) > opt.target_faces:
-        _check_progress(progress, 0.8, f"decimating {len(mesh.faces)} → {opt.target_faces} faces")
+        report_progress(progress, 0.8, f"decimating {len(mesh.faces)} → {opt.target_faces} faces")
         mesh = decimate(mesh, opt.target_faces)
     t_dec = time.perf_counter() - t1
     if opt.colors and rgb is not None:
@@ -343,7 +340,7 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
                   "depth": depth, "cell_m": cell, "trim_distance_m": max_dist, "origin": origin.tolist(),
                   "time_poisson_s": t_poisson, "time_clean_s": t_clean, "time_decimate_s": t_dec,
                   "time_total_s": time.perf_counter() - t0})
-    _check_progress(progress, 1.0, f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
+    report_progress(progress, 1.0, f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
     return MeshResult(mesh=mesh, stats=stats)
 
 

@@ -62,7 +62,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..adjustment.bundle import Cancelled
+from ..progress import report as report_progress
 from ..geometry.collinearity import project
 from ..errors import DegenerateGeometryError, InputError
 
@@ -74,9 +74,6 @@ class NoTextureViewsError(DegenerateGeometryError):
     """No oriented image sees any face of the mesh."""
 
 
-def _check_progress(progress, frac, msg):
-    if progress is not None and progress(float(frac), msg) is False:
-        raise Cancelled(f"texturing cancelled ({msg})")
 
 
 # ----------------------------------------------------------------------------- UV atlas
@@ -113,7 +110,7 @@ def uv_atlas(mesh, resolution: int = 2048, padding: int = 2, max_chart_faces: in
     F = np.asarray(mesh.faces, np.int64)
     if len(F) == 0:
         raise DegenerateGeometryError("cannot UV-unwrap a mesh without faces")
-    _check_progress(progress, 0.0, f"UV atlas of {len(F)} faces")
+    report_progress(progress, 0.0, f"UV atlas of {len(F)} faces")
     t0 = time.perf_counter()
     centre = 0.5 * (V.min(0) + V.max(0))
     atlas = xatlas.Atlas()
@@ -139,7 +136,7 @@ def uv_atlas(mesh, resolution: int = 2048, padding: int = 2, max_chart_faces: in
     out.metadata["atlas_charts"] = int(atlas.chart_count)
     out.metadata["atlas_utilization"] = float(np.mean(atlas.utilization)) if np.size(atlas.utilization) else 0.0
     out.metadata["atlas_time_s"] = time.perf_counter() - t0
-    _check_progress(progress, 1.0, f"UV atlas: {atlas.chart_count} charts, {len(vmapping)} vertices")
+    report_progress(progress, 1.0, f"UV atlas: {atlas.chart_count} charts, {len(vmapping)} vertices")
     return out, vmapping
 
 
@@ -587,7 +584,7 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     scores = np.zeros((len(F), nv))
     visible = np.zeros((len(F), nv), bool)
     for k, view in enumerate(views):
-        _check_progress(progress, 0.4 * k / nv, f"visibility in {view.id}")
+        report_progress(progress, 0.4 * k / nv, f"visibility in {view.id}")
         scores[:, k], visible[:, k] = _face_scores(view, V, F, fn, opt)
     t_vis = time.perf_counter() - t0
     if not (scores > 0).any():
@@ -598,7 +595,7 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     Fw = np.asarray(weld).reshape(-1)[F]
     adj = _face_adjacency(Fw)
     label = _select_views(scores, adj, opt)
-    _check_progress(progress, 0.45, "rasterising the UV atlas")
+    report_progress(progress, 0.45, "rasterising the UV atlas")
     # 3. texel rasterisation
     t1 = time.perf_counter()
     tri = np.stack([UV[F][..., 0] * S, (1.0 - UV[F][..., 1]) * S], axis=-1)
@@ -638,7 +635,7 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     wsum = np.zeros(len(pix), np.float32)
     tlab = label[fi]
     for k, view in enumerate(views):
-        _check_progress(progress, 0.5 + 0.45 * k / nv, f"sampling {view.id}")
+        report_progress(progress, 0.5 + 0.45 * k / nv, f"sampling {view.id}")
         if opt.blend_seams:
             col = np.asarray(Wv[:, k].todense()).ravel()
             face_k = (col[Fw] > 0).any(axis=1) & visible[:, k] & seen
@@ -682,7 +679,7 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
              "texels_unsampled": int((~good).sum()),
              "time_visibility_s": t_vis, "time_raster_s": t_raster, "time_levelling_s": t_prep,
              "time_sampling_s": t_sample, "time_padding_s": t_pad, "time_total_s": time.perf_counter() - t0}
-    _check_progress(progress, 1.0, f"texture {S}×{S}: {seen.sum()} of {len(F)} faces textured")
+    report_progress(progress, 1.0, f"texture {S}×{S}: {seen.sum()} of {len(F)} faces textured")
     return TextureResult(texture=texture, face_view=label.astype(np.int64), view_ids=[v.id for v in views],
                          coverage=coverage.reshape(S, S), gains={views[k].id: gains[k].tolist() for k in range(nv)},
                          stats=stats)
