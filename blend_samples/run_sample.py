@@ -30,7 +30,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from engine.cli.main import table, write_json  # noqa: E402
+from engine.cli._common import table, write_json  # noqa: E402
 from engine.adjustment.bundle import BundleOptions, bundle_adjust  # noqa: E402
 from engine.orientation.dlt import dlt  # noqa: E402
 from engine.errors import DegenerateGeometryError  # noqa: E402

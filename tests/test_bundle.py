@@ -379,7 +379,7 @@ def test_gimbal_lock_orientation_is_handled():
 def test_cli_adjust_json_keys(tmp_path, capsys):
     import json
     import shutil
-    from engine.cli.main import main
+    from engine.cli import main
     src = __import__("pathlib").Path(__file__).resolve().parents[1] / "blend_samples" / "tombstone_targets"
     shutil.copytree(src, tmp_path / "proj")
     js = tmp_path / "r.json"

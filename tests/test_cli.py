@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from engine.cli.main import main
+from engine.cli import main
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "blend_samples" / "tombstone_targets"
@@ -141,7 +141,7 @@ def test_python_m_engine_entry_point(sample):
 
 def test_geo_txt_to_gnss_observations(tmp_path):
     """pglab sfm --geo: an ODM geo.txt (WGS84) becomes GNSS camera-position observations in UTM."""
-    from engine.cli.main import _geo_txt_project
+    from engine.cli.sfm import _geo_txt_project
     from engine.io.exif import utm_forward
     (tmp_path / "geo.txt").write_text("EPSG:4326\nA.jpg 13.4050 52.5200 40.0 0 0 0 2.0 4.0\nB.jpg 13.4051 52.5201 41.0\n")
     p = _geo_txt_project(str(tmp_path / "geo.txt"), None)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from engine import Camera, Image, ObjectPoint, Observation, Project
-from engine.cli.main import main
+from engine.cli import main
 from engine.geometry.collinearity import project_with_depth
 from engine.io.project_csv import write_project
 from engine.geometry.rotation import matrix_from_opk

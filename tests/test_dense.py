@@ -325,7 +325,7 @@ def test_cli_dense_writes_cloud_depth_maps_summary_and_dsm(terrain, tmp_path, ca
 
     from PIL import Image as PILImage
 
-    from engine.cli.main import main
+    from engine.cli import main
     from engine.io.ply import read_ply
     from engine.io.project_csv import write_project
 

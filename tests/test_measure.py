@@ -106,7 +106,7 @@ def test_circle_targets_and_rejections(scene):
 def test_measure_cli(scene, tmp_path, capsys):
     import copy
     from PIL import Image as PILImage
-    from engine.cli.main import main
+    from engine.cli import main
     from engine.io.project_csv import write_project, read_project
     p, images, truth = scene
     q = copy.deepcopy(p)

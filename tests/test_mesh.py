@@ -130,7 +130,7 @@ def test_dem_mesh_reproduces_heights_exactly():
 
 def test_cli_mesh_from_dsm(tmp_path):
     raster = pytest.importorskip("engine.io.raster")
-    from engine.cli.main import main
+    from engine.cli import main
     from engine.io.ply import read_mesh_ply
 
     t = terrain_surface()

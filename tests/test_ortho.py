@@ -318,7 +318,7 @@ def test_odm_frames_true_ortho():
 def test_cli_ortho_dem_mosaic_plane(terrain, tmp_path):
     from PIL import Image
 
-    from engine.cli.main import main
+    from engine.cli import main
     from engine.io.project_csv import write_project
     from engine.io.raster import read_geotiff, write_geotiff
     from engine.project import ObjectPoint

@@ -66,7 +66,7 @@ def test_too_few_points_and_bad_csv(facade, tmp_path):
 def test_cli_rectify(facade, tmp_path):
     from PIL import Image
 
-    from engine.cli.main import main
+    from engine.cli import main
     from engine.io.raster import read_geotiff
     surf, cam, R, X0, rr, ab, uv = facade
     Image.fromarray(rr.image).save(tmp_path / "photo.png")

@@ -23,7 +23,7 @@ import pytest
 
 from engine import ObjectPoint
 from engine.adjustment.bundle import BundleOptions, bundle_adjust
-from engine.cli.main import main
+from engine.cli import main
 from engine.errors import InputError
 from engine.io.project_csv import read_project
 from engine.report.html import html_report, rmse_3d, write_html_report
@@ -279,8 +279,8 @@ def _write(path, text):
 
 
 def test_report_modules_do_not_import_matplotlib_at_import_time():
-    code = ("import sys, engine, engine.report.html, engine.report.plots, engine.cli.report, engine.cli.main;"
-            "engine.cli.main.build_parser(); print('matplotlib' in sys.modules)")
+    code = ("import sys, engine, engine.report.html, engine.report.plots, engine.cli.report, engine.cli.app;"
+            "engine.cli.app.build_parser(); print('matplotlib' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"

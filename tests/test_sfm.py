@@ -208,7 +208,7 @@ def test_cli_sfm_berlin_with_gcps(data_dir, tmp_path, capsys):
     """pglab sfm on OpenSfM's Berlin photos with its GCP list (WGS84 → UTM 33N): all images
     oriented, the GCPs used, and their residuals reported."""
     import json
-    from engine.cli.main import main
+    from engine.cli import main
     from engine.io.project_csv import read_project
 
     d = data_dir / "opensfm_berlin"

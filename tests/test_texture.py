@@ -247,7 +247,7 @@ def test_cli_mesh_and_texture(tmp_path, scene, capsys):
 
     from PIL import Image
 
-    from engine.cli.main import main
+    from engine.cli import main
     from engine.io.ply import write_ply
     from engine.io.project_csv import write_project
     from engine.pointcloud import PointCloud

@@ -1,6 +1,6 @@
 """``pglab dense``: dense point cloud (and optional DSM/DTM) of an oriented project.
 
-Loaded by :mod:`engine.cli.main` through ``add_commands(add)``.  Writes into ``--out`` (default
+Loaded by :mod:`engine.cli.app` through ``add_commands(add)``.  Writes into ``--out`` (default
 ``PROJECT/dense``)::
 
     fused.ply            the fused cloud (xyz, normals, rgb, n_views, sigma) via engine.io.ply

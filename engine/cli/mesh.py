@@ -40,7 +40,7 @@ def _progress(tag, quiet):
 
 
 def _write_json(path, data):
-    from .main import write_json
+    from ._common import write_json
     write_json(path, data)
 
 

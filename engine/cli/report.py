@@ -52,7 +52,7 @@ def _load_truth(path):
 
 
 def cmd_report(a):
-    from .main import _bundle_options, _load_project
+    from ._common import bundle_options as _bundle_options, load_project as _load_project
     from ..report.html import FMT_SIGMA0, rmse_3d, write_html_report, write_pdf_report
 
     p = _load_project(a.project)
@@ -84,8 +84,8 @@ def cmd_report(a):
 
 
 def add_commands(add):
-    """Register ``report`` (see :mod:`engine.cli.main`)."""
-    from .main import _add_bundle_arguments
+    """Register ``report`` (see :mod:`engine.cli.app`)."""
+    from ._common import add_bundle_arguments as _add_bundle_arguments
     p = add("report", cmd_report, "adjustment report (self-contained HTML, optional PDF) of a project")
     p.add_argument("project")
     p.add_argument("--out", required=True, metavar="REPORT.html", help="HTML file to write")

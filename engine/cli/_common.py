@@ -1,0 +1,82 @@
+"""Helpers shared by the command modules: JSON output, project loading, bundle options."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+import numpy as np
+
+from ..errors import InputError
+from ..report.text import table  # noqa: F401  (re-exported for the command modules and scripts)
+
+__all__ = ["table", "write_json", "load_project", "require_image", "fmt_sigma0", "parse_selfcal",
+           "progress_printer", "add_bundle_arguments", "bundle_options"]
+
+def write_json(path: str, data) -> None:
+    """Write JSON atomically (a temporary file renamed into place)."""
+    from ..io.atomic import write_files_atomically
+    write_files_atomically({path: json.dumps(data, indent=2, default=_json_default) + "\n"})
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o)}")
+
+
+def fmt_sigma0(s):
+    return "-" if s is None else f"{s:.4f}"
+
+
+def load_project(path):
+    from ..io.project_csv import read_project
+    return read_project(path)
+
+
+def require_image(project, image_id, path):
+    if image_id not in project.images:
+        raise InputError(os.path.join(path, "images.csv"), None, "image", f"unknown image '{image_id}'")
+
+
+def parse_selfcal(text):
+    from ..geometry.camera import IO_PARAMS
+    if not text:
+        return ()
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in IO_PARAMS]
+    if bad:
+        raise InputError("--self-calibrate", None, "parameter", f"unknown {bad} (expected {', '.join(IO_PARAMS)})")
+    return names
+
+
+def progress_printer(enabled):
+    if not enabled:
+        return None
+
+    def cb(fraction, message):
+        print(f"  [{fraction * 100:5.1f} %] {message}", file=sys.stderr, flush=True)
+        return True
+    return cb
+
+
+def add_bundle_arguments(p) -> None:
+    """The bundle adjustment options of ``adjust`` and ``report`` (read by :func:`bundle_options`)."""
+    p.add_argument("--self-calibrate", default="", metavar="f,cx,cy,k1,...", help="IO parameters to estimate")
+    p.add_argument("--robust", default="none", choices=["none", "huber", "cauchy"])
+    p.add_argument("--snoop", action="store_true", help="Baarda data snooping (w-test) report")
+    p.add_argument("--remove-blunders", action="store_true", help="remove the worst |w| > 3.29 and re-adjust")
+    p.add_argument("--datum", default="auto", choices=["auto", "control", "gnss", "free", "fixed_image"])
+    p.add_argument("--fixed-image", default=None, help="image held fixed for --datum fixed_image")
+    p.add_argument("--sigma-px", type=float, default=1.0, help="σ of image points without their own σ")
+
+
+def bundle_options(a):
+    """``BundleOptions`` from the arguments of :func:`add_bundle_arguments` (and ``--progress``)."""
+    from ..adjustment.bundle import BundleOptions
+    return BundleOptions(self_calibrate=parse_selfcal(a.self_calibrate), robust=a.robust,
+                         snoop=a.snoop or a.remove_blunders, remove_blunders=a.remove_blunders, datum=a.datum,
+                         fixed_image=a.fixed_image, image_sigma_px=a.sigma_px,
+                         progress=progress_printer(a.progress))

@@ -1,0 +1,44 @@
+"""``pglab adjust`` (bundle block adjustment of a project) and ``pglab bal`` (BAL problems)."""
+from __future__ import annotations
+
+from ._common import add_bundle_arguments, bundle_options, load_project, progress_printer, table
+
+
+def cmd_adjust(a):
+    from ..adjustment.bundle import bundle_adjust
+    from ..report.text import bundle_report_text
+    p = load_project(a.project)
+    r = bundle_adjust(p, bundle_options(a))
+    d = r.to_dict()
+    print(bundle_report_text(d))
+    if a.out:
+        from ..io.project_csv import write_project
+        write_project(p, a.out)
+        print(f"adjusted project written to {a.out}")
+    if a.colmap:
+        from ..io.colmap_text import write_colmap_text
+        write_colmap_text(p, a.colmap)
+        print(f"adjusted model written as COLMAP text to {a.colmap}")
+    return d
+
+
+def cmd_bal(a):
+    from ..adjustment.bal_adjust import solve_bal
+    r = solve_bal(a.file, max_iterations=a.max_iterations, drop_behind=not a.keep_behind,
+                  progress=progress_printer(a.progress))
+    print(table([[k, v] for k, v in r.items() if not isinstance(v, (list, dict))], ["item", "value"], ".8g"))
+    return r
+
+
+def add_commands(add) -> None:
+    p = add("adjust", cmd_adjust, "bundle block adjustment of a project folder")
+    p.add_argument("project")
+    add_bundle_arguments(p)
+    p.add_argument("--out", help="write the adjusted project folder here")
+    p.add_argument("--colmap", help="write the adjusted model as COLMAP text (cameras/images/points3D.txt) here")
+    p.add_argument("--progress", action="store_true", help="print progress lines on stderr")
+    p = add("bal", cmd_bal, "solve a BAL problem (Snavely camera model)")
+    p.add_argument("file")
+    p.add_argument("--max-iterations", type=int, default=100)
+    p.add_argument("--keep-behind", action="store_true", help="keep observations behind their camera")
+    p.add_argument("--progress", action="store_true")

@@ -1,0 +1,66 @@
+"""``pglab`` command-line interface (also ``python -m engine``): the parser and the error edge.
+
+The commands live in one module per area (argparse and printing only; the work is the
+engine's); :data:`COMMAND_MODULES` is the explicit table of them, each defining
+``add_commands(add)`` where ``add(name, fn, help) -> argparse parser``.
+
+Exit codes: 0 success; 2 bad input (``file:line: field: problem`` on stderr, or a one-line
+argument error); 3 degenerate geometry (the named error); 130 cancelled (Ctrl-C).  Every
+engine error reaches the user through :func:`main`, the one place that catches them
+(``PglabError.exit_code``).  ``--json FILE`` writes machine-readable results; the terminal
+gets a readable table.  A closed output pipe (``pglab info P | head -1``) ends quietly.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..errors import DegenerateGeometryError, InputError
+from . import adjust, dense, epipolar, measure, mesh, orient, ortho, plan, project, report, sfm, transforms
+from ._common import write_json
+
+__all__ = ["main", "build_parser", "COMMAND_MODULES", "EXIT_OK", "EXIT_INPUT", "EXIT_GEOMETRY", "EXIT_CANCELLED"]
+
+EXIT_OK, EXIT_INPUT, EXIT_GEOMETRY, EXIT_CANCELLED = 0, 2, 3, 130
+
+#: the command modules, in the order of ``pglab --help``
+COMMAND_MODULES = (project, orient, transforms, adjust, epipolar, measure, sfm, plan, dense, mesh, ortho, report)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="pglab", description="Photogrammetry Lab engine command line")
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    def add(name, fn, help_):
+        p = sub.add_parser(name, help=help_)
+        p.set_defaults(func=fn)
+        p.add_argument("--json", metavar="FILE", help="write machine-readable results to FILE")
+        return p
+
+    for mod in COMMAND_MODULES:
+        mod.add_commands(add)
+    return ap
+
+
+def main(argv=None) -> int:
+    """Run one ``pglab`` command; returns its exit code (never raises for engine errors)."""
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    try:
+        result = a.func(a)
+        if a.json:
+            write_json(a.json, result)
+    except InputError as e:
+        print(f"pglab: error: {e}", file=sys.stderr)
+        return EXIT_INPUT
+    except DegenerateGeometryError as e:
+        print(f"pglab: {type(e).__name__}: {e}", file=sys.stderr)
+        return EXIT_GEOMETRY
+    except FileNotFoundError as e:
+        print(f"pglab: error: {e.filename}: file not found", file=sys.stderr)
+        return EXIT_INPUT
+    return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,72 @@
+"""``pglab epipolar``: fundamental matrix and normal-case (epipolar) images of a pair."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..errors import DegenerateGeometryError, InputError
+from ._common import load_project, require_image, table
+
+
+def cmd_epipolar(a):
+    from ..orientation import epipolar as ep
+    p = load_project(a.project)
+    for iid in (a.left, a.right):
+        require_image(p, iid, a.project)
+    il, ir = p.images[a.left], p.images[a.right]
+    cl, cr = p.camera_of(a.left), p.camera_of(a.right)
+    d = {"left": a.left, "right": a.right}
+    if il.oriented and ir.oriented:
+        F = ep.fundamental_from_orientation(cl, il.R(), il.X0, cr, ir.R(), ir.X0)
+        d["source"] = "orientation"
+    else:
+        obs_l = {o.point: o for o in p.observations_of_image(a.left)}
+        obs_r = {o.point: o for o in p.observations_of_image(a.right)}
+        ids = [k for k in obs_l if k in obs_r]
+        if len(ids) < 8:
+            raise DegenerateGeometryError(f"{a.left}/{a.right} are not oriented and share only {len(ids)} points "
+                                          "(the fundamental matrix from points needs 8)")
+        u1 = cl.undistort_pixels(np.array([obs_l[k].uv for k in ids]))
+        u2 = cr.undistort_pixels(np.array([obs_r[k].uv for k in ids]))
+        F, info = ep.fundamental_from_points(u1, u2, robust=a.robust)
+        d["source"] = "points"
+        d["rms_sampson_px"] = float(info["rms"])
+        print(f"F from {len(ids)} common points: RMS Sampson distance {info['rms']:.3f} px")
+    e1, e2 = ep.epipoles(F)
+    d["F"] = F.tolist()
+    d["epipoles"] = [np.asarray(e1).tolist(), np.asarray(e2).tolist()]
+    print("Fundamental matrix (ideal pixels, x2ᵀ F x1 = 0):")
+    print(table([list(r) for r in F], ["c1", "c2", "c3"], ".6e"))
+    if il.oriented and ir.oriented:
+        rect = ep.normal_case_rectification(cl, il.R(), il.X0, cr, ir.R(), ir.X0)
+        d["normal_case"] = {"f": rect.f, "cx": rect.cx, "cy": rect.cy, "width": rect.width, "height": rect.height,
+                            "baseline": float(rect.baseline)}
+        print(f"normal case: f = {rect.f:.2f} px, {rect.width} x {rect.height} px, base {rect.baseline:.4f}")
+        if a.out:
+            from PIL import Image as PILImage
+            os.makedirs(a.out, exist_ok=True)
+            for which, img, iid in ((1, il, a.left), (2, ir, a.right)):
+                src = os.path.join(a.image_dir or os.path.join(a.project, "images"), img.file or f"{iid}.jpg")
+                if not os.path.exists(src):
+                    raise InputError(os.path.join(a.project, "images.csv"), None, "file", f"image file not found: {src}")
+                arr = np.asarray(PILImage.open(src).convert("L"), dtype=float)
+                out = ep.resample_normal_case(arr, rect, which=which, method=a.resampling)
+                out = np.nan_to_num(out, nan=0.0).clip(0, 255).astype(np.uint8)
+                dst = os.path.join(a.out, f"{iid}_normal.png")
+                PILImage.fromarray(out).save(dst)
+                print(f"wrote {dst}")
+    elif a.out:
+        raise DegenerateGeometryError("normal-case images need both images oriented (run pglab adjust first)")
+    return d
+
+
+def add_commands(add) -> None:
+    p = add("epipolar", cmd_epipolar, "fundamental matrix and normal-case (epipolar) images of a pair")
+    p.add_argument("project")
+    p.add_argument("--left", required=True)
+    p.add_argument("--right", required=True)
+    p.add_argument("--robust", action="store_true", help="RANSAC when F comes from points")
+    p.add_argument("--out", help="write the two normal-case images (PNG) here")
+    p.add_argument("--image-dir", help="folder of the photos (default PROJECT/images)")
+    p.add_argument("--resampling", default="bilinear", choices=["nearest", "bilinear", "bicubic"])

@@ -1,0 +1,59 @@
+"""``pglab measure``: a point predicted in every oriented photo and refined (LSM / circular target)."""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..errors import InputError
+from ._common import load_project, table
+
+
+def cmd_measure(a):
+    from ..measurement.measure import measure_point
+    p = load_project(a.project)
+    img_dir = a.image_dir or os.path.join(a.project, "images")
+    cache = {}
+
+    def load(iid):
+        if iid not in cache:
+            from PIL import Image as PILImage
+            img = p.images[iid]
+            path = os.path.join(img_dir, img.file or iid)
+            if not os.path.exists(path):
+                raise InputError(os.path.join(a.project, "images.csv"), None, "file", f"image file not found: {path}")
+            cache[iid] = np.asarray(PILImage.open(path).convert("L"), dtype=float) / 255.0
+        return cache[iid]
+
+    if a.point not in p.points and not p.observations_of_point(a.point):
+        raise InputError(os.path.join(a.project, "points.csv"), None, "point", f"unknown point '{a.point}'")
+    r = measure_point(p, a.point, load, reference=a.reference, method=a.method, half_size=a.half_size,
+                      radius_px_range=(a.r_min, a.r_max), max_move_px=a.max_move)
+    print(f"Point {a.point}: XYZ {r.XYZ[0]:.4f} {r.XYZ[1]:.4f} {r.XYZ[2]:.4f}; reference {r.reference or '-'}")
+    rows = []
+    for row in r.rows:
+        pu = row["predicted_uv"]
+        uv = row["uv"]
+        rows.append([row["image"], None if pu is None else float(pu[0]), None if pu is None else float(pu[1]),
+                     None if uv is None else float(uv[0]), None if uv is None else float(uv[1]),
+                     "yes" if row["ok"] else "no", row["reason"]])
+    print(table(rows, ["image", "pred u", "pred v", "u", "v", "ok", "reason"], ".2f"))
+    if a.out:
+        from ..io.project_csv import write_project
+        write_project(p, a.out)
+        print(f"{len(r.added)} new measurement(s); project written to {a.out}")
+    return r.to_dict()
+
+
+def add_commands(add) -> None:
+    p = add("measure", cmd_measure, "predict a point in every oriented photo and refine it (LSM / circular target)")
+    p.add_argument("project")
+    p.add_argument("--point", required=True)
+    p.add_argument("--reference", help="image whose measurement is the LSM template")
+    p.add_argument("--method", default="lsm", choices=["lsm", "circle"])
+    p.add_argument("--image-dir", help="folder of the photos (default PROJECT/images)")
+    p.add_argument("--half-size", type=int, default=12, help="LSM window half size [px]")
+    p.add_argument("--r-min", type=float, default=4.0, help="circular target: minimum radius [px]")
+    p.add_argument("--r-max", type=float, default=40.0, help="circular target: maximum radius [px]")
+    p.add_argument("--max-move", type=float, default=6.0, help="largest accepted shift from the prediction [px]")
+    p.add_argument("--out", help="write the project with the new measurements here")
