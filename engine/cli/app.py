@@ -13,9 +13,10 @@ gets a readable table.  A closed output pipe (``pglab info P | head -1``) ends q
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
-from ..errors import DegenerateGeometryError, InputError
+from ..errors import Cancelled, DegenerateGeometryError, InputError, PglabError
 from . import adjust, dense, epipolar, measure, mesh, orient, ortho, plan, project, report, sfm, transforms
 from ._common import write_json
 
@@ -27,12 +28,19 @@ EXIT_OK, EXIT_INPUT, EXIT_GEOMETRY, EXIT_CANCELLED = 0, 2, 3, 130
 COMMAND_MODULES = (project, orient, transforms, adjust, epipolar, measure, sfm, plan, dense, mesh, ortho, report)
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``pglab adjust: error: …``, exit 2) instead of usage + error."""
+
+    def error(self, message):
+        self.exit(EXIT_INPUT, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="pglab", description="Photogrammetry Lab engine command line")
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap = _Parser(prog="pglab", description="Photogrammetry Lab engine command line")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     def add(name, fn, help_):
-        p = sub.add_parser(name, help=help_)
+        p = sub.add_parser(name, help=help_, description=help_)
         p.set_defaults(func=fn)
         p.add_argument("--json", metavar="FILE", help="write machine-readable results to FILE")
         return p
@@ -40,6 +48,15 @@ def build_parser() -> argparse.ArgumentParser:
     for mod in COMMAND_MODULES:
         mod.add_commands(add)
     return ap
+
+
+def _quiet_stdout() -> None:
+    """After a closed pipe: point stdout at /dev/null so that the interpreter's final flush is silent."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
 
 
 def main(argv=None) -> int:
@@ -50,12 +67,22 @@ def main(argv=None) -> int:
         result = a.func(a)
         if a.json:
             write_json(a.json, result)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _quiet_stdout()
+        return EXIT_OK
+    except KeyboardInterrupt:
+        print("pglab: cancelled", file=sys.stderr)
+        return EXIT_CANCELLED
     except InputError as e:
         print(f"pglab: error: {e}", file=sys.stderr)
-        return EXIT_INPUT
-    except DegenerateGeometryError as e:
+        return e.exit_code
+    except Cancelled as e:
+        print(f"pglab: {e}", file=sys.stderr)
+        return e.exit_code
+    except (DegenerateGeometryError, PglabError) as e:
         print(f"pglab: {type(e).__name__}: {e}", file=sys.stderr)
-        return EXIT_GEOMETRY
+        return e.exit_code
     except FileNotFoundError as e:
         print(f"pglab: error: {e.filename}: file not found", file=sys.stderr)
         return EXIT_INPUT
