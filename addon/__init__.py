@@ -1,7 +1,9 @@
 """Photogrammetry Lab — Blender add-on (extension, Blender 4.2+).
 
-The add-on is a thin Blender front end over the pure numpy/scipy ``engine`` package.  The
-engine never imports ``bpy``; the add-on imports engine modules lazily inside operators.
+The add-on is a thin Blender front end over the pure numpy/scipy engine, which it imports as
+its own subpackage ``<addon>.engine`` (vendored in the installed extension, an alias of the
+repository's ``engine`` in developer mode: :mod:`.engine_access`).  The engine never imports
+``bpy``; the add-on imports engine modules lazily inside operators.
 
 Every Blender location is ``world − origin`` with a float64 scene origin offset stored on
 the scene as exact text (:mod:`.scene_origin`, :mod:`engine.geometry.blender_frame`).
@@ -17,14 +19,15 @@ the optional ``unregister()`` functions and unregisters the classes in reverse o
 from __future__ import annotations
 
 import importlib
+import os
 
 import bpy
 
-from .engine_access import ensure_engine
+from . import engine_access
 
 __all__ = ["register", "unregister", "loaded_modules"]
 
-ensure_engine()  # the bundled engine (extension) or the repository one (developer mode)
+engine_access.install(__name__, os.path.dirname(os.path.abspath(__file__)))  # <addon>.engine
 
 # registration order: property groups first (operators/panels may reference them), ui last
 _MODULE_NAMES = ("properties", "operators", "ops_import", "ops_orient", "ops_measure", "scene_project",

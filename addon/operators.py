@@ -43,10 +43,8 @@ def clear_imported() -> int:
 
 def user_errors() -> tuple:
     """Exception classes that are user mistakes / expected failures (no traceback)."""
-    from .engine_access import ensure_engine
-    ensure_engine()
-    from engine.errors import Cancelled
-    from engine.errors import PglabError
+    from .engine.errors import Cancelled
+    from .engine.errors import PglabError
     return (PglabError, Cancelled, OSError, ValueError, KeyError)
 
 
@@ -186,12 +184,12 @@ class PGLAB_OT_import_project(Operator):
             return {'CANCELLED'}
 
         def work():
-            from engine.io.project_csv import read_project
+            from .engine.io.project_csv import read_project
             from .scene_project import clear_objects, clear_result, store_project
 
             if os.path.isfile(os.path.join(folder, "images.txt")) and not os.path.isfile(
                     os.path.join(folder, "images.csv")):
-                from engine.io.colmap_text import read_colmap_text
+                from .engine.io.colmap_text import read_colmap_text
                 project = read_colmap_text(folder)
             else:
                 project = read_project(folder)
@@ -248,8 +246,8 @@ class PGLAB_OT_export_project(Operator):
             if not project.cameras:
                 raise ValueError("the scene holds no project to export")
             if self.format == "colmap":
-                from engine.io.colmap_text import write_colmap_text
-                from engine.project import Project
+                from .engine.io.colmap_text import write_colmap_text
+                from .engine.project import Project
                 oriented = {k: v for k, v in project.images.items() if v.oriented}
                 if not oriented:
                     raise ValueError("COLMAP export needs oriented images; the project has none")
@@ -257,7 +255,7 @@ class PGLAB_OT_export_project(Operator):
                               observations=[o for o in project.observations if o.image in oriented])
                 files = write_colmap_text(sub, folder)
             else:
-                from engine.io.project_csv import write_project
+                from .engine.io.project_csv import write_project
                 files = write_project(project, folder)
             return f"Wrote {len(files)} files to {folder}"
 

@@ -100,7 +100,7 @@ def offset_ply_ascii(text: str, origin) -> str:
 def export_report(context, base: str) -> list[str]:
     """Write ``<base>_adjustment.json`` (+ ``.html`` through engine.report.html) of the scene's
     last bundle result; returns the written paths (raises UserError without a result)."""
-    from engine.io.atomic import write_files_atomically
+    from .engine.io.atomic import write_files_atomically
     scene = context.scene
     res = stored_result(scene)
     if res is None:
@@ -113,7 +113,7 @@ def export_report(context, base: str) -> list[str]:
            "project": project.summary() if project is not None else None, "result": res}
     written = write_files_atomically({base + "_adjustment.json": json.dumps(doc, indent=1, allow_nan=False)})
     try:
-        from engine.report.html import write_html_report
+        from .engine.report.html import write_html_report
     except ImportError:
         return written
     written.append(write_html_report(base + "_adjustment.html", project, res))
@@ -354,9 +354,7 @@ class PGLAB_OT_export_model(Operator):
         return self.execute(context)
 
     def execute(self, context):
-        from .engine_access import ensure_engine
-        ensure_engine()
-        from engine.errors import PglabError
+        from .engine.errors import PglabError
         src = getattr(context.scene, "pglab_export", None) if self.use_scene_settings else None
         o = {k: getattr(src if src is not None else self, k) for k in _export_props()}
         try:
@@ -392,9 +390,7 @@ class PGLAB_OT_export_report(Operator):
                              description="Base path: <base>_adjustment.json / .html are written")
 
     def execute(self, context):
-        from .engine_access import ensure_engine
-        ensure_engine()
-        from engine.errors import PglabError
+        from .engine.errors import PglabError
         try:
             base = os.path.splitext(output_path(self.filepath))[0]
             written = export_report(context, base)

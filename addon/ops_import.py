@@ -81,7 +81,7 @@ class PGLAB_OT_import_images(Operator):
             return {'CANCELLED'}
 
         def work():
-            from engine.io.exif import images_from_exif
+            from .engine.io.exif import images_from_exif
             from .scene_project import project_from_scene
 
             pg = scene.pglab
@@ -126,8 +126,8 @@ class PGLAB_OT_import_images(Operator):
 def is_gcp_list(path) -> bool:
     """True when ``path`` looks like an ODM gcp list: a projection line without commas (UTM,
     EPSG, +proj, WGS84 — or any text when the next line has ≥ 6 whitespace-separated fields)."""
-    from engine.errors import InputError
-    from engine.io.odm import parse_projection
+    from .engine.errors import InputError
+    from .engine.io.odm import parse_projection
     lines = []
     try:
         with open(path, encoding="utf-8-sig", errors="replace") as fh:
@@ -152,7 +152,7 @@ def is_gcp_list(path) -> bool:
 
 def metric_gcps(gl) -> tuple[dict, str]:
     """GCPs of an ODM gcp list in a metric frame (see :func:`engine.io.odm.metric_gcps`)."""
-    from engine.io.odm import metric_gcps as _metric
+    from .engine.io.odm import metric_gcps as _metric
     return _metric(gl)
 
 
@@ -168,7 +168,7 @@ def read_control_file(path, sigma_m: float | None = None, frame: dict | None = N
     """
     import numpy as np
     if is_gcp_list(path):
-        from engine.io.odm import convert_to_frame, read_gcp_list
+        from .engine.io.odm import convert_to_frame, read_gcp_list
         gl = read_gcp_list(path)
         if frame and frame.get("type") in ("enu", "utm") and gl.gcps:
             ids = list(gl.gcps)
@@ -181,7 +181,7 @@ def read_control_file(path, sigma_m: float | None = None, frame: dict | None = N
         sig = None
         gcp_list = gl
     else:
-        from engine.io.project_csv import read_point_list
+        from .engine.io.project_csv import read_point_list
         ids, xyz, s = read_point_list(path, 3)
         sig = None if s is None else np.repeat(np.asarray(s, float)[:, None], 3, axis=1)
         gcp_list = None
@@ -215,8 +215,8 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
 
         def work():
             import numpy as np
-            from engine.errors import InputError
-            from engine.project import ObjectPoint
+            from .engine.errors import InputError
+            from .engine.project import ObjectPoint
             from .scene_project import project_from_scene
 
             s = context.scene.pglab.settings.gcp_sigma if self.sigma < 0 else self.sigma
@@ -254,9 +254,9 @@ def merge_gcp_observations(project, gl) -> int:
     Images are matched by id or by file name; the measurement must lie inside the image.
     Raises ``InputError`` at the gcp file's line otherwise.
     """
-    from engine.errors import InputError
-    from engine.io.odm import ODM_PIXEL_OFFSET
-    from engine.project import Observation
+    from .engine.errors import InputError
+    from .engine.io.odm import ODM_PIXEL_OFFSET
+    from .engine.project import Observation
     import numpy as np
 
     by_file = {}
@@ -283,7 +283,7 @@ def merge_gcp_observations(project, gl) -> int:
 def add_observations(project, obs) -> None:
     """Add observations to ``project``: each replaces a measurement of the same (image, point)
     pair; points not yet in the project are added as unknown tie points."""
-    from engine.project import ObjectPoint
+    from .engine.project import ObjectPoint
     obs = list(obs)
     keys = {(o.image, o.point) for o in obs}
     project.observations = [o for o in project.observations if (o.image, o.point) not in keys] + obs
@@ -294,7 +294,7 @@ def add_observations(project, obs) -> None:
 
 def _read_observations_file(project, path):
     """Observations of a project-format ``observations.csv`` checked against ``project``."""
-    from engine.io.project_csv import read_observations
+    from .engine.io.project_csv import read_observations
     return read_observations(path, project)
 
 
@@ -315,7 +315,7 @@ class PGLAB_OT_import_observations(_FileInput, Operator):
             return {'CANCELLED'}
 
         def work():
-            from engine.errors import InputError
+            from .engine.errors import InputError
             from .scene_project import project_from_scene
 
             project = project_from_scene(context.scene)
@@ -327,7 +327,7 @@ class PGLAB_OT_import_observations(_FileInput, Operator):
                 path_obs = os.path.join(path, "observations.csv")
                 obs = _read_observations_file(project, path_obs)
             elif is_gcp_list(path):
-                from engine.io.odm import read_gcp_list
+                from .engine.io.odm import read_gcp_list
                 n = merge_gcp_observations(project, read_gcp_list(path))
                 _store(context, project)
                 return f"Imported {n} GCP image measurements"

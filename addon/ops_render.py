@@ -74,7 +74,7 @@ _AXES = {  # plane → (e1, e2)
 def gsd_from_scale(scale: float, dpi: float) -> float:
     """Ground sampling distance (m/px) of a print at ``1:scale`` with ``dpi`` dots per inch
     (:func:`engine.ortho.orthophoto.gsd_from_scale`)."""
-    from engine.ortho.orthophoto import gsd_from_scale as _gsd
+    from .engine.ortho.orthophoto import gsd_from_scale as _gsd
     try:
         return _gsd(scale, dpi)
     except ValueError as err:
@@ -108,7 +108,7 @@ def plane_frame(kind: str, points=None, normal=None, centre=None, towards=None) 
     Built by :class:`engine.ortho.orthophoto.OrthoPlane` (``from_points`` / ``from_normal``, up = +Z).
     """
     import numpy as np
-    from engine.ortho.orthophoto import OrthoPlane
+    from .engine.ortho.orthophoto import OrthoPlane
     if kind in _AXES:
         e1, e2 = _AXES[kind]
         return PlaneFrame(kind, OrthoPlane(origin=np.zeros(3), e1=e1, e2=e2))
@@ -338,8 +338,8 @@ class OrthoRender:
         import io
         import numpy as np
         from PIL import Image as PILImage
-        from engine.io.atomic import write_files_atomically
-        from engine.io.raster import world_file_text, write_geotiff
+        from .engine.io.atomic import write_files_atomically
+        from .engine.io.raster import world_file_text, write_geotiff
         img = bpy.data.images.get("Render Result")
         if img is None:
             raise UserError("Cycles produced no image")
@@ -500,9 +500,7 @@ class PGLAB_OT_render_ortho(Operator):
         self.use_scene_settings = True
         if bpy.app.background or context.window is None:
             return self.execute(context)
-        from .engine_access import ensure_engine
-        ensure_engine()
-        from engine.errors import PglabError
+        from .engine.errors import PglabError
         try:
             job = self._make_job(context, self._opts(context))
             job.begin()
@@ -547,7 +545,7 @@ class PGLAB_OT_render_ortho(Operator):
             self.report({'WARNING'}, "Ortho render cancelled")
             context.scene.pglab.status = "Ortho render cancelled"
             return {'CANCELLED'}
-        from engine.errors import PglabError
+        from .engine.errors import PglabError
         try:
             meta = self._job.write()
         except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
@@ -598,9 +596,7 @@ class PGLAB_OT_render_ortho(Operator):
         return o
 
     def execute(self, context):
-        from .engine_access import ensure_engine
-        ensure_engine()
-        from engine.errors import PglabError
+        from .engine.errors import PglabError
         try:
             meta = self._make_job(context, self._opts(context)).run()
         except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:

@@ -41,13 +41,13 @@ res["install"] = sorted(bpy.ops.extensions.package_install_files(
     filepath=zip_path, repo="user_default", enable_on_install=True))
 mod = "bl_ext.user_default.photogrammetry_lab"
 res["enabled"] = bool(addon_utils.check(mod)[1])
-import engine
-res["engine_file"] = engine.__file__
 res["addon_file"] = sys.modules[mod].__file__
 res["import"] = sorted(bpy.ops.pglab.import_project(directory=sample))
 res["orient"] = sorted(bpy.ops.pglab.orient(method="resection"))
 res["cameras"] = len(bpy.data.collections["PGLab Cameras"].objects)
 res["sigma0"] = bpy.context.scene.pglab.result.sigma0
+res["engine_file"] = sys.modules[mod + ".engine"].__file__
+res["global_engine"] = sorted(k for k in sys.modules if k == "engine" or k.startswith("engine."))[:5]
 repo_dir = bpy.utils.user_resource('EXTENSIONS', path="user_default")
 res["uninstall"] = sorted(bpy.ops.extensions.package_uninstall(repo_directory=repo_dir, pkg_id="photogrammetry_lab"))
 res["enabled_after"] = bool(addon_utils.check(mod)[1])
@@ -101,6 +101,7 @@ def test_install_into_isolated_user_folder_and_run_operator(package, tmp_path):
     assert r["install"] == ["FINISHED"] and r["enabled"]
     ext = str(user)
     assert r["addon_file"].startswith(ext) and r["engine_file"].startswith(ext), r
+    assert not r["global_engine"], "the installed extension must not import a top-level 'engine'"
     assert r["import"] == ["FINISHED"] and r["orient"] == ["FINISHED"]
     assert r["cameras"] == 6 and r["sigma0"] > 0
     assert r["uninstall"] == ["FINISHED"] and not r["enabled_after"] and not r["left"]

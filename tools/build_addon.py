@@ -5,12 +5,12 @@ the root)::
 
     blender_manifest.toml        (with ``wheels = [...]`` and ``platforms`` unless --no-wheels)
     __init__.py, operators.py …  (the add-on package ``addon/``)
-    engine/…                     (the engine, vendored; found by ``engine_access.ensure_engine``)
+    engine/…                     (the engine, vendored: the add-on's subpackage ``<addon>.engine``)
     wheels/*.whl                 (platform wheels of the non-bundled dependencies)
 
-The add-on imports the engine as the top-level package ``engine``; when it is not importable
-(a user's Blender), :func:`addon.engine_access.ensure_engine` puts the extension folder, which
-holds ``engine/``, on ``sys.path``.  Blender ships numpy; everything else the engine and the
+The add-on imports the engine as its own subpackage (``from .engine… import``), so the
+installed extension never puts a global ``engine`` on ``sys.path`` (another add-on shipping a
+package of that name cannot collide with it; :mod:`addon.engine_access`).  Blender ships numpy; everything else the engine and the
 add-on import lazily (scipy, pycolmap, OpenCV, trimesh, xatlas, tifffile, Pillow, PyYAML,
 fast_simplification) is declared as wheels for linux-x64, windows-x64 and macos-arm64, CPython
 3.11, downloaded with ``pip download --only-binary=:all: --platform … --python-version 3.11
