@@ -17,7 +17,7 @@ from bpy.types import Operator, OperatorFileListElement
 from .operators import guarded
 
 __all__ = ["PGLAB_OT_import_images", "PGLAB_OT_import_control_points", "PGLAB_OT_import_observations",
-           "CLASSES", "is_gcp_list", "read_control_file", "metric_gcps", "add_observations"]
+           "CLASSES"]
 
 
 def _store(context, project, **kw):
@@ -123,73 +123,6 @@ class PGLAB_OT_import_images(Operator):
 
 
 # ============================================================================ control points
-def is_gcp_list(path) -> bool:
-    """True when ``path`` looks like an ODM gcp list: a projection line without commas (UTM,
-    EPSG, +proj, WGS84 — or any text when the next line has ≥ 6 whitespace-separated fields)."""
-    from .engine.errors import InputError
-    from .engine.io.odm import parse_projection
-    lines = []
-    try:
-        with open(path, encoding="utf-8-sig", errors="replace") as fh:
-            for raw in fh:
-                s = raw.strip()
-                if s and not s.startswith("#"):
-                    lines.append(s)
-                if len(lines) == 2:
-                    break
-    except OSError:
-        return False
-    if not lines or "," in lines[0]:
-        return False
-    try:
-        crs = parse_projection(lines[0], path, 1)
-    except InputError:
-        return True  # a broken projection line: let the gcp reader report it
-    if crs["type"] != "other":
-        return True
-    return len(lines) > 1 and "," not in lines[1] and len(lines[1].split()) >= 6
-
-
-def metric_gcps(gl) -> tuple[dict, str]:
-    """GCPs of an ODM gcp list in a metric frame (see :func:`engine.io.odm.metric_gcps`)."""
-    from .engine.io.odm import metric_gcps as _metric
-    return _metric(gl)
-
-
-def read_control_file(path, sigma_m: float | None = None, frame: dict | None = None):
-    """Control points of a file: ``(ids, XYZ (N, 3), sigma (N, 3) or None, gcp_list or None)``.
-
-    ODM ``gcp_list.txt`` (detected by its projection line) or a point list
-    ``id,X,Y,Z[,sigma]`` (:func:`engine.io.project_csv.read_point_list`).  GCPs of a gcp list
-    are converted to the project's object ``frame`` (``scene.pglab.frame_json``, e.g. the local
-    ENU frame of photos with GPS) when there is one, else WGS84 is converted to UTM.  A σ column
-    gives the same σ on all three axes; ``sigma_m`` is used when the file gives none (0 / None
-    = fixed control).
-    """
-    import numpy as np
-    if is_gcp_list(path):
-        from .engine.io.odm import convert_to_frame, read_gcp_list
-        gl = read_gcp_list(path)
-        if frame and frame.get("type") in ("enu", "utm") and gl.gcps:
-            ids = list(gl.gcps)
-            raw = np.array([gl.gcps[k] for k in ids], float).reshape(-1, 3)
-            xyz = convert_to_frame(raw, gl.crs, frame, path, gl.gcp_lines[ids[0]])
-        else:
-            gcps, _ = metric_gcps(gl)
-            ids = list(gcps)
-            xyz = np.array([gcps[k] for k in ids], float).reshape(-1, 3)
-        sig = None
-        gcp_list = gl
-    else:
-        from .engine.io.project_csv import read_point_list
-        ids, xyz, s = read_point_list(path, 3)
-        sig = None if s is None else np.repeat(np.asarray(s, float)[:, None], 3, axis=1)
-        gcp_list = None
-    if sig is None and sigma_m:
-        sig = np.full((len(ids), 3), float(sigma_m))
-    return ids, xyz, sig, gcp_list
-
-
 class PGLAB_OT_import_control_points(_FileInput, Operator):
     """Import control points (id,X,Y,Z[,sigma] list or ODM gcp_list.txt) as labelled empties in 'Control'"""
 
@@ -207,6 +140,7 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
                          description="σ of the coordinates when the file has none (−1: the scene setting, 0: fixed)")
     with_observations: BoolProperty(name="Image Measurements", default=True,
                                     description="gcp_list.txt: also import the image measurements of the GCPs")
+    existing: EnumProperty(name="Existing Measurements", default="replace", items=_EXISTING_ITEMS)
 
     def execute(self, context):
         path = self._input_path("control point")
@@ -222,7 +156,10 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
             s = context.scene.pglab.settings.gcp_sigma if self.sigma < 0 else self.sigma
             s = float(f"{s:.6g}")  # a float32 property: 0.01 is 0.009999999776…
             frame = json.loads(context.scene.pglab.frame_json) if context.scene.pglab.frame_json else None
-            ids, xyz, sig, gl = read_control_file(path, s, frame)
+            from .engine.io.control import merge_measurements, read_control_file
+            from .engine.io.odm import gcp_observations
+            cf = read_control_file(path, s, frame)
+            ids, xyz, sig = cf.ids, cf.XYZ, cf.sigma
             checks = {c.strip() for c in self.check_ids.split(",") if c.strip()}
             unknown = sorted(checks - set(ids))
             if unknown:
@@ -235,67 +172,21 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
                 if pid in project.points:
                     updated += 1
                 project.points[pid] = ObjectPoint(pid, np.array(xyz[k], float), sg, role)
-            n_obs = 0
-            if gl is not None and self.with_observations and project.images:
-                n_obs = merge_gcp_observations(project, gl)
+            merged = None
+            if cf.gcp_list is not None and self.with_observations and project.images:
+                merged = merge_measurements(project, gcp_observations(project, cf.gcp_list), self.existing)
             counts = _store(context, project)
             msg = f"Imported {len(ids)} control points ({updated} updated)"
-            if n_obs:
-                msg += f" and {n_obs} image measurements"
+            if merged is not None:
+                msg += f"; image measurements: {merged.summary()}"
             return msg + f"; {counts['control']} in 'Control'"
 
         return guarded(self, context, work)
 
 
 # ============================================================================ observations
-def merge_gcp_observations(project, gl) -> int:
-    """Add the image measurements of an ODM gcp list to ``project`` (replacing equal pairs).
-
-    Images are matched by id or by file name; the measurement must lie inside the image.
-    Raises ``InputError`` at the gcp file's line otherwise.
-    """
-    from .engine.errors import InputError
-    from .engine.io.odm import ODM_PIXEL_OFFSET
-    from .engine.project import Observation
-    import numpy as np
-
-    by_file = {}
-    for im in project.images.values():
-        if im.file:
-            by_file[im.file] = im.id
-            by_file[os.path.basename(im.file)] = im.id
-    new = []
-    for o in gl.observations:
-        iid = o.image if o.image in project.images else by_file.get(o.image, by_file.get(os.path.basename(o.image)))
-        if iid is None:
-            raise InputError(gl.path, o.line, "image_name", f"unknown image {o.image!r}")
-        cam = project.cameras[project.images[iid].camera]
-        u, v = o.uv
-        if not (0.0 <= u <= cam.width and 0.0 <= v <= cam.height):
-            raise InputError(gl.path, o.line, "im_x" if not 0.0 <= u <= cam.width else "im_y",
-                             f"pixel ({u - ODM_PIXEL_OFFSET:g}, {v - ODM_PIXEL_OFFSET:g}) outside the "
-                             f"{cam.width}x{cam.height} image {o.image!r}")
-        new.append(Observation(iid, o.gcp, np.array(o.uv, float)))
-    add_observations(project, new)
-    return len(new)
-
-
-def add_observations(project, obs) -> None:
-    """Add observations to ``project``: each replaces a measurement of the same (image, point)
-    pair; points not yet in the project are added as unknown tie points."""
-    from .engine.project import ObjectPoint
-    obs = list(obs)
-    keys = {(o.image, o.point) for o in obs}
-    project.observations = [o for o in project.observations if (o.image, o.point) not in keys] + obs
-    for o in obs:
-        if o.point not in project.points:
-            project.points[o.point] = ObjectPoint(o.point)
-
-
-def _read_observations_file(project, path):
-    """Observations of a project-format ``observations.csv`` checked against ``project``."""
-    from .engine.io.project_csv import read_observations
-    return read_observations(path, project)
+_EXISTING_ITEMS = [("replace", "Replace", "A new measurement of a photo/point pair that already exists replaces it"),
+                   ("keep", "Keep", "Existing measurements stay; new measurements of the same photo/point are dropped")]
 
 
 class PGLAB_OT_import_observations(_FileInput, Operator):
@@ -307,7 +198,8 @@ class PGLAB_OT_import_observations(_FileInput, Operator):
 
     filepath: StringProperty(name="File or Folder", subtype='FILE_PATH', default="",
                              description="observations.csv, a project folder, or an ODM gcp_list.txt")
-    replace: BoolProperty(name="Replace", default=False, description="Replace all existing observations")
+    replace: BoolProperty(name="Replace All", default=False, description="Remove all existing observations first")
+    existing: EnumProperty(name="Existing Measurements", default="replace", items=_EXISTING_ITEMS)
 
     def execute(self, context):
         path = self._input_path("observation")
@@ -321,21 +213,20 @@ class PGLAB_OT_import_observations(_FileInput, Operator):
             project = project_from_scene(context.scene)
             if not project.images:
                 raise InputError(path, None, "image", "the scene has no images: import photos or a project first")
+            from .engine.io.control import is_gcp_list, merge_measurements
+            from .engine.io.project_csv import read_observations
             if self.replace:
                 project.observations = []
             if os.path.isdir(path):
-                path_obs = os.path.join(path, "observations.csv")
-                obs = _read_observations_file(project, path_obs)
+                obs = read_observations(os.path.join(path, "observations.csv"), project)
             elif is_gcp_list(path):
-                from .engine.io.odm import read_gcp_list
-                n = merge_gcp_observations(project, read_gcp_list(path))
-                _store(context, project)
-                return f"Imported {n} GCP image measurements"
+                from .engine.io.odm import gcp_observations, read_gcp_list
+                obs = gcp_observations(project, read_gcp_list(path))
             else:
-                obs = _read_observations_file(project, path)
-            add_observations(project, obs)
+                obs = read_observations(path, project)
+            merged = merge_measurements(project, obs, self.existing)
             _store(context, project)
-            return f"Imported {len(obs)} image measurements"
+            return f"Imported {len(obs)} image measurements: {merged.summary()}"
 
         return guarded(self, context, work)
 

@@ -42,7 +42,7 @@ from ..project import ObjectPoint, Observation, Project
 
 __all__ = ["GcpList", "GcpObservation", "GeoEntry", "GeoTxt", "parse_projection", "convert_to_frame",
            "read_gcp_list", "write_gcp_list", "read_geo_txt", "read_point_csv",
-           "gcps_to_project", "metric_gcps", "ODM_PIXEL_OFFSET"]
+           "gcps_to_project", "gcp_observations", "metric_gcps", "ODM_PIXEL_OFFSET"]
 
 #: Added to ODM/OpenSfM pixel coordinates to get the engine's (pixel centre (0,0) → (0.5,0.5)).
 ODM_PIXEL_OFFSET = 0.5
@@ -488,7 +488,6 @@ def gcps_to_project(project: Project, gcp_list: GcpList, roles=None, frame=None,
             raise InputError(file, None, "role", f"role of {name!r} must be control or check (got {role!r})")
         if name not in gcp_list.gcps:
             raise InputError(file, None, "gcp_name", f"role given for unknown GCP {name!r}")
-    by_file = {img.file: img.id for img in project.images.values() if img.file}
     new = replace(project, cameras=dict(project.cameras), images=dict(project.images),
                   points=dict(project.points), observations=list(project.observations),
                   distances=list(project.distances))
@@ -502,17 +501,35 @@ def gcps_to_project(project: Project, gcp_list: GcpList, roles=None, frame=None,
             new.points[n] = ObjectPoint(id=n, XYZ=np.array(X, dtype=float),
                                         sigma=None if sigma is None else np.array(sigma, dtype=float),
                                         role=roles.get(n, "control"))
+    new.observations.extend(gcp_observations(new, gcp_list, check_bounds=check_bounds))
+    return new
+
+
+def gcp_observations(project: Project, gcp_list: GcpList, check_bounds: bool = True) -> list[Observation]:
+    """The image measurements of a gcp list as ``Observation``s of ``project``'s images.
+
+    An ``image_name`` is matched to an image by id, by ``Image.file`` or by the base name of
+    ``Image.file``.  Raises ``InputError`` at the gcp file's line for an unknown image and (with
+    ``check_bounds``) for a measurement outside ``[0, W] × [0, H]`` of the image's camera.
+    """
+    file = gcp_list.path
+    by_file = {}
+    for img in project.images.values():
+        if img.file:
+            by_file.setdefault(os.path.basename(img.file), img.id)
+            by_file[img.file] = img.id
+    out = []
     for o in gcp_list.observations:
-        img_id = o.image if o.image in new.images else by_file.get(o.image)
+        img_id = o.image if o.image in project.images else by_file.get(o.image,
+                                                                       by_file.get(os.path.basename(o.image)))
         if img_id is None:
             raise InputError(file, o.line, "image_name", f"unknown image {o.image!r}")
         if check_bounds:
-            cam = new.cameras[new.images[img_id].camera]
+            cam = project.cameras[project.images[img_id].camera]
             u, v = o.uv
             if not (0.0 <= u <= cam.width and 0.0 <= v <= cam.height):
                 raise InputError(file, o.line, "im_x" if not 0.0 <= u <= cam.width else "im_y",
                                  f"pixel ({u - ODM_PIXEL_OFFSET:g}, {v - ODM_PIXEL_OFFSET:g}) outside the "
                                  f"{cam.width}x{cam.height} image {o.image!r}")
-        new.observations.append(Observation(image=img_id, point=o.gcp, uv=np.array(o.uv, dtype=float),
-                                            line=o.line))
-    return new
+        out.append(Observation(image=img_id, point=o.gcp, uv=np.array(o.uv, dtype=float), line=o.line))
+    return out
