@@ -558,6 +558,7 @@ def stage_profile(path: str, max_iterations: int) -> dict:
     """Process time of our stages on the BAL problem, per LM iteration (engine internals wrapped
     with timers; nested stages are subtracted from their callers)."""
     import engine.adjustment.bundle as B
+    from engine.adjustment.bundle import layout, model, normals, problem, solver
     from engine.io.bal import bal_to_project
 
     bal = read_bal(path)
@@ -566,14 +567,15 @@ def stage_profile(path: str, max_iterations: int) -> dict:
                           bal.path)
     project, _ = bal_to_project(prob_bal)
     acc = {}
-    wrapped = [(B, "build_problem"), (B, "_layout"), (B, "_eval_residuals"), (B, "_eval_jacobian"),
-               (B._Normals, "__init__"), (B._Normals, "_system"), (B._Normals, "_schur"), (B._Normals, "solve"),
-               (B, "_apply"), (B, "_cost")]
+    # (defining module, name): the timer replaces the name in every bundle module that binds it
+    wrapped = [(problem, "build_problem"), (layout, "_layout"), (model, "_eval_residuals"),
+               (model, "_eval_jacobian"), (normals._Normals, "__init__"), (normals._Normals, "_system"),
+               (normals._Normals, "_schur"), (normals._Normals, "solve"), (solver, "_apply"), (solver, "_cost")]
+    modules = (B, problem, layout, model, normals, solver)
     saved = []
 
     def wrap(obj, name):
         orig = getattr(obj, name)
-        saved.append((obj, name, orig))
 
         def timed(*a, **k):
             t0 = time.process_time()
@@ -581,7 +583,9 @@ def stage_profile(path: str, max_iterations: int) -> dict:
                 return orig(*a, **k)
             finally:
                 acc[name] = acc.get(name, 0.0) + time.process_time() - t0
-        setattr(obj, name, timed)
+        for holder in ([obj] if isinstance(obj, type) else [m for m in modules if getattr(m, name, None) is orig]):
+            saved.append((holder, name, orig))
+            setattr(holder, name, timed)
 
     for obj, name in wrapped:
         wrap(obj, name)
@@ -590,7 +594,7 @@ def stage_profile(path: str, max_iterations: int) -> dict:
                             max_iterations=max_iterations, tol=1e-10, compute_covariance=False)
         t0 = time.process_time()
         prob = B.build_problem(project, opt)
-        info, _ = B.solve(prob, opt)
+        info, _ = solver.solve(prob, opt)
         total = time.process_time() - t0
     finally:
         for obj, name, orig in saved:

@@ -46,7 +46,7 @@ _EXPORTS_BY_MODULE = {
     "geometry.blender_frame": ("blender_matrix_world", "blender_to_world", "choose_origin",
         "orientation_from_blender_matrix", "world_to_blender",),
     "adjustment.bundle": ("BundleOptions", "BundleResult", "W_TEST_CRITICAL", "bundle_adjust",),
-    "adjustment.bundle_init": ("initialize",),
+    "adjustment.bundle.initial": ("initialize",),
     "orientation.relative_orientation": ("CRITICAL_CONDITION", "DANGER_CYLINDER_RELATIVE_RMS",
         "NEAR_CRITICAL_CONDITION", "PARAMETER_NAMES", "RelativeOrientationResult", "cameras_from_parameters",
         "danger_cylinder", "gruber_six_point", "hallert_relative_orientation", "jerie_relative_orientation",

@@ -7,9 +7,11 @@ import pytest
 import yaml
 
 from engine import Camera, Image, ObjectPoint, Observation, Project
-from engine.adjustment.bundle import (BundleOptions, bundle_adjust, build_problem, _image_residuals, _Normals, _apply,
-                           _extra_rows, _point_priors, _reduced_covariance, _point_covariances,
-                           _redundancy_numbers)
+from engine.adjustment.bundle import BundleOptions, bundle_adjust, build_problem
+from engine.adjustment.bundle.model import _extra_rows, _image_residuals, _point_priors
+from engine.adjustment.bundle.normals import _Normals
+from engine.adjustment.bundle.solver import _apply
+from engine.adjustment.bundle.statistics import _point_covariances, _reduced_covariance, _redundancy_numbers
 from engine.errors import DatumError
 from engine.geometry.rotation import matrix_from_opk, opk_from_matrix, rotvec_from_matrix
 
@@ -61,7 +63,7 @@ def _full_system(prob, N):
 def test_jacobians_against_finite_differences():
     p, _, _ = aerial_block(seed=3, strips=2, per_strip=3, n_tie=20, n_gcp=4,
                            camera_kw=dict(k1=-0.05, k2=0.02, p1=1e-4, p2=-2e-4, b1=0.5, b2=-0.3))
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     opt = BundleOptions(self_calibrate=("f", "cx", "cy", "k1", "k2", "k3", "p1", "p2", "b1", "b2"))
     prob = build_problem(p, opt)
@@ -100,7 +102,7 @@ def test_jacobians_against_finite_differences():
 
 def test_aerial_block_recovers_truth_and_schur_statistics_match_full_matrix():
     p, truth_eo, truth_pts = aerial_block(seed=0)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     r = bundle_adjust(p, BundleOptions(snoop=True))
     assert r.converged
@@ -209,7 +211,7 @@ def test_self_calibration_recovers_camera():
 
 def test_data_snooping_finds_and_removes_a_blunder():
     p, _, _ = aerial_block(seed=7)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     k = 100
     p.observations[k].uv = p.observations[k].uv + [6.0, -4.0]  # 14 σ blunder
@@ -226,7 +228,7 @@ def test_data_snooping_finds_and_removes_a_blunder():
 
 def test_robust_loss_downweights_blunders():
     p, truth_eo, _ = aerial_block(seed=8)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     rng = np.random.default_rng(0)
     for k in rng.choice(len(p.observations), 15, replace=False):
@@ -281,7 +283,7 @@ def test_rc30_bundle_reproduces_published_solution(rc30):
     published values, asserted below).
     """
     p = _rc30_project(rc30)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     r = bundle_adjust(p, BundleOptions())
     assert r.redundancy == 2 * 24 - 12 - 18 and r.converged
@@ -437,7 +439,7 @@ def test_sparse_reduced_system_equals_dense():
 def test_lm_model_decrease_identity():
     """½‖r‖² − ½‖r + Jh‖² equals ½(−gᵀh + λhᵀDh) for the damped step (used for the gain ratio)."""
     p, _, _ = aerial_block(seed=13, strips=2, per_strip=3, n_tie=40)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     prob = build_problem(p, BundleOptions(self_calibrate=("f", "k1")))
     N = _Normals(prob, "none", 3.0, 4000)

@@ -1,4 +1,4 @@
-"""Fast paths of the bundle adjustment (engine/adjustment/bundle.py internals) against straightforward
+"""Fast paths of the bundle adjustment (engine/adjustment/bundle/ internals) against straightforward
 references: the working-order Jacobian against ``_image_residuals``, the reduced (Schur) system
 of both strategies (observation pairs, dense syrk) and of the sparse path against the Schur
 complement of the dense full normal matrix, batched Rodrigues, identical LM results."""
@@ -7,8 +7,11 @@ import copy
 import numpy as np
 import pytest
 
-import engine.adjustment.bundle as B
-from engine.adjustment.bundle import BundleOptions, build_problem, bundle_adjust, _image_residuals, _Normals
+import engine.adjustment.bundle.layout as BL
+from engine.adjustment.bundle import BundleOptions, build_problem, bundle_adjust, solve
+from engine.adjustment.bundle.model import _image_residuals, _point_priors
+from engine.adjustment.bundle.normals import _Normals
+from engine.adjustment.bundle.solver import _LazyNormals, _rotvec_matrices
 from engine.geometry.rotation import matrix_from_rotvec
 
 from bundle_synth import aerial_block, close_range
@@ -36,7 +39,7 @@ def _close_problem():
 def _aerial_problem():
     """Aerial block with weighted control, one fixed control point, (f, k1) estimated."""
     if "aerial" not in _CACHE:
-        from engine.adjustment.bundle_init import initialize
+        from engine.adjustment.bundle.initial import initialize
 
         p, _, _ = aerial_block(seed=4, strips=2, per_strip=4, n_tie=60)
         p.points["G00"].sigma = np.zeros(3)  # fixed: its observations have no point Jacobian
@@ -51,7 +54,7 @@ PROBLEMS = {"close": _close_problem, "aerial": _aerial_problem}
 @pytest.fixture(autouse=True)
 def _reset_mode():
     yield
-    B._SCHUR_MODE = None
+    BL._SCHUR_MODE = None
 
 
 @pytest.mark.parametrize("kind", sorted(PROBLEMS))
@@ -89,7 +92,7 @@ def _full_reference(prob, N, lam):
     er, erows, ecols, evals = N.extra
     Ae = np.zeros((len(er), tot))
     np.add.at(Ae, (erows, ecols), evals)
-    pr, pw = B._point_priors(prob)
+    pr, pw = _point_priors(prob)
     Ap, rp = [], []
     for p in elim:
         for a in range(3):
@@ -115,7 +118,7 @@ def _full_reference(prob, N, lam):
 @pytest.mark.parametrize("mode,dense_limit", [("pairs", 4000), ("syrk", 4000), ("pairs", 0)])
 def test_reduced_system_equals_full_matrix_schur(kind, mode, dense_limit):
     p, opt = PROBLEMS[kind]()
-    B._SCHUR_MODE = mode
+    BL._SCHUR_MODE = mode
     prob = build_problem(p, opt)
     N = _Normals(prob, "none", 3.0, dense_limit)
     assert N.lay.mode == mode and N.dense == (dense_limit > 0)
@@ -133,7 +136,7 @@ def test_steps_and_solutions_identical_across_strategies():
     p0, opt = _aerial_problem()
     out = {}
     for mode, dl in [("pairs", 4000), ("syrk", 4000), ("pairs", 0)]:
-        B._SCHUR_MODE = mode
+        BL._SCHUR_MODE = mode
         p = copy.deepcopy(p0)
         prob = build_problem(p, BundleOptions(self_calibrate=("f", "k1"), dense_limit=dl))
         dx, dy = _Normals(prob, "none", 3.0, dl).solve(1e-4)
@@ -176,7 +179,7 @@ def _full_reference_weighted(prob, N, lam):
 def test_batched_rodrigues_equals_matrix_from_rotvec():
     rng = np.random.default_rng(0)
     v = np.vstack([rng.normal(0, 1, (20, 3)), rng.normal(0, 1e-9, (5, 3)), np.zeros((1, 3))])
-    R = B._rotvec_matrices(v)
+    R = _rotvec_matrices(v)
     for k in range(len(v)):
         assert np.allclose(R[k], matrix_from_rotvec(v[k]), rtol=0, atol=1e-15)
 
@@ -184,8 +187,8 @@ def test_batched_rodrigues_equals_matrix_from_rotvec():
 def test_lazy_final_linearisation_matches_eager():
     p, opt = _aerial_problem()
     prob = build_problem(p, opt)
-    info, N = B.solve(prob, opt)
-    assert isinstance(N, B._LazyNormals) and N._N is None
+    info, N = solve(prob, opt)
+    assert isinstance(N, _LazyNormals) and N._N is None
     ref = _Normals(prob, opt.robust, opt.robust_scale, opt.dense_limit)
     assert N.cost == pytest.approx(ref.cost, rel=1e-14) and info.final_cost == N.cost
     assert np.array_equal(N.r, ref.r)
@@ -199,7 +202,7 @@ def test_point_observed_twice_in_one_image():
     p.observations.append(copy.deepcopy(o))
     p.observations[-1].uv = o.uv + 0.7
     for mode in ("pairs", "syrk"):
-        B._SCHUR_MODE = mode
+        BL._SCHUR_MODE = mode
         prob = build_problem(p, opt)
         N = _Normals(prob, "none", 3.0, 4000)
         assert N.lay.mode == "pairs"

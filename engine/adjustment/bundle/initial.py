@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import DegenerateGeometryError
-from ..geometry.intersection import intersect_batch
-from ..orientation.resection import resection
+from ...errors import DegenerateGeometryError
+from ...geometry.intersection import intersect_batch
+from ...orientation.resection import resection
 
 __all__ = ["initialize"]
 
@@ -80,7 +80,7 @@ def initialize(project, min_points: int = 4, progress=None) -> dict:
                 Ck.append(img.X0)
                 fk.append(cam.f)
             b = intersect_batch(idx, np.array(xy), np.array(Rk), np.array(Ck), np.array(fk), n_points=len(pids))
-            from ..project import ObjectPoint
+            from ...project import ObjectPoint
 
             for i, pid in enumerate(pids):
                 if not b.ok[i]:
