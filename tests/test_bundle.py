@@ -8,13 +8,14 @@ import yaml
 
 from engine import Camera, Image, ObjectPoint, Observation, Project
 from engine.adjustment.bundle import BundleOptions, bundle_adjust, build_problem
-from engine.adjustment.bundle.model import _extra_rows, _image_residuals, _point_priors
+from engine.adjustment.bundle.model import _extra_rows, _point_priors
 from engine.adjustment.bundle.normals import _Normals
 from engine.adjustment.bundle.solver import _apply
 from engine.adjustment.bundle.statistics import _point_covariances, _reduced_covariance, _redundancy_numbers
 from engine.errors import DatumError
 from engine.geometry.rotation import matrix_from_opk, opk_from_matrix, rotvec_from_matrix
 
+import _bundle_reference
 from bundle_synth import aerial_block, close_range
 
 
@@ -67,7 +68,7 @@ def test_jacobians_against_finite_differences():
     initialize(p)
     opt = BundleOptions(self_calibrate=("f", "cx", "cy", "k1", "k2", "k3", "p1", "p2", "b1", "b2"))
     prob = build_problem(p, opt)
-    r0, Jc, cols, Jp, _ = _image_residuals(prob)
+    r0, Jc, cols, Jp, _ = _bundle_reference.image_residuals(prob)
     n = prob.n_red
     # step per column: 1 mm / 1e-3 px for positions and f, cx, cy, b1, b2 (survey-size
     # coordinates lose digits for smaller steps), 1e-7 for angles and distortion coefficients
@@ -77,11 +78,11 @@ def test_jacobians_against_finite_differences():
         dx = np.zeros(n)
         dx[col] = h
         old = _apply(prob, dx, np.zeros_like(prob.XYZ))
-        r1 = _image_residuals(prob, need_jac=False)[0]
+        r1 = _bundle_reference.image_residuals(prob, need_jac=False)[0]
         prob.X0, prob.R, prob.io, prob.XYZ, prob.lever = old
         dx[col] = -h
         old = _apply(prob, dx, np.zeros_like(prob.XYZ))
-        r2 = _image_residuals(prob, need_jac=False)[0]
+        r2 = _bundle_reference.image_residuals(prob, need_jac=False)[0]
         prob.X0, prob.R, prob.io, prob.XYZ, prob.lever = old
         num = (r1 - r2) / (2 * h)
         ana = np.einsum("kaj,kj->ka", Jc, (cols == col).astype(float))
@@ -91,10 +92,10 @@ def test_jacobians_against_finite_differences():
         dy = np.zeros_like(prob.XYZ)
         dy[:, a] = 1e-4
         old = _apply(prob, np.zeros(n), dy)
-        r1 = _image_residuals(prob, need_jac=False)[0]
+        r1 = _bundle_reference.image_residuals(prob, need_jac=False)[0]
         prob.X0, prob.R, prob.io, prob.XYZ, prob.lever = old
         old = _apply(prob, np.zeros(n), -dy)
-        r2 = _image_residuals(prob, need_jac=False)[0]
+        r2 = _bundle_reference.image_residuals(prob, need_jac=False)[0]
         prob.X0, prob.R, prob.io, prob.XYZ, prob.lever = old
         num = (r1 - r2) / 2e-4
         assert np.allclose(num, Jp[:, :, a], rtol=1e-5, atol=1e-7)
@@ -310,7 +311,7 @@ def test_rc30_bundle_reproduces_published_solution(rc30):
     for t, v in PUB_TIE.items():
         q.points[t] = ObjectPoint(t, np.array(v[:3]), None, "tie")
     prob = build_problem(q, BundleOptions())
-    cost_pub = 0.5 * np.sum(_image_residuals(prob, need_jac=False)[0] ** 2)
+    cost_pub = 0.5 * np.sum(_bundle_reference.image_residuals(prob, need_jac=False)[0] ** 2)
     assert r.final_cost <= cost_pub
 
 
@@ -445,7 +446,8 @@ def test_lm_model_decrease_identity():
     N = _Normals(prob, "none", 3.0, 4000)
     for lam in (0.0, 1e-4, 1e-1):
         dx, dy = N.solve(lam)
-        assert np.isclose(N.predicted_decrease(dx, dy), N.predicted_decrease_lm(dx, dy, lam), rtol=1e-8)
+        assert np.isclose(_bundle_reference.predicted_decrease(N, dx, dy), N.predicted_decrease_lm(dx, dy, lam),
+                          rtol=1e-8)
 
 
 def test_gnss_observation_survives_write_back_and_readjustment(tmp_path):

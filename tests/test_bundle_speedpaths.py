@@ -1,7 +1,7 @@
 """Fast paths of the bundle adjustment (engine/adjustment/bundle/ internals) against straightforward
-references: the working-order Jacobian against ``_image_residuals``, the reduced (Schur) system
-of both strategies (observation pairs, dense syrk) and of the sparse path against the Schur
-complement of the dense full normal matrix, batched Rodrigues, identical LM results."""
+references: the working-order Jacobian against ``_bundle_reference.image_residuals``, the reduced
+(Schur) system of both strategies (observation pairs, dense syrk) and of the sparse path against
+the Schur complement of the dense full normal matrix, batched Rodrigues, identical LM results."""
 import copy
 
 import numpy as np
@@ -9,11 +9,12 @@ import pytest
 
 import engine.adjustment.bundle.layout as BL
 from engine.adjustment.bundle import BundleOptions, build_problem, bundle_adjust, solve
-from engine.adjustment.bundle.model import _image_residuals, _point_priors
+from engine.adjustment.bundle.model import _point_priors
 from engine.adjustment.bundle.normals import _Normals
 from engine.adjustment.bundle.solver import _LazyNormals, _rotvec_matrices
 from engine.geometry.rotation import matrix_from_rotvec
 
+import _bundle_reference
 from bundle_synth import aerial_block, close_range
 
 _CACHE = {}
@@ -61,7 +62,7 @@ def _reset_mode():
 def test_working_order_jacobian_equals_reference(kind):
     p, opt = PROBLEMS[kind]()
     prob = build_problem(p, opt)
-    r0, Jc0, cols0, Jp0, _ = _image_residuals(prob)
+    r0, Jc0, cols0, Jp0, _ = _bundle_reference.image_residuals(prob)
     used = np.any(cols0 >= 0, axis=0)
     N = _Normals(prob, "none", 3.0, 4000)
     assert np.array_equal(N.cols, cols0[:, used])

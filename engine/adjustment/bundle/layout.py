@@ -51,7 +51,7 @@ class _Layout:
         self.P = P = len(prob.point_ids)
         self.obs_el_pub = np.flatnonzero(prob.pt_elim[pp0])  # active positions (original order)
         self.pidx_pub = pp0
-        # ---- camera-side slots, in the order of _image_residuals (unused ones dropped)
+        # ---- camera-side slots: EO, the estimated IO parameters, reduced points (unused ones dropped)
         use_eo = bool(np.any(prob.eo_col >= 0))
         io_used = np.flatnonzero(np.any(prob.io_col >= 0, axis=0))
         use_pt = bool(np.any(prob.pt_col >= 0))

@@ -239,34 +239,6 @@ class _Normals:
     def Jpw(self):
         return self._jp_work(True)[self.lay.ow]
 
-    @functools.cached_property
-    def V(self):
-        V6 = self._V6
-        V = np.empty((self.P, 3, 3))
-        V[:, 0, 0], V[:, 0, 1], V[:, 0, 2] = V6[0], V6[1], V6[2]
-        V[:, 1, 0], V[:, 1, 1], V[:, 1, 2] = V6[1], V6[3], V6[4]
-        V[:, 2, 0], V[:, 2, 1], V[:, 2, 2] = V6[2], V6[4], V6[5]
-        return V
-
-    @property
-    def Udense(self):
-        n = self.n
-        lay = self.lay
-        e = lay.imgcols
-        v = lay.img_valid
-        vv = v[:, :, None] & v[:, None, :]
-        tg = (e[:, :, None] * n + e[:, None, :])[vv]
-        Ud = np.bincount(tg, weights=self._Ub[vv], minlength=n * n).reshape(n, n)
-        if self._Urest is not None:
-            Ud = Ud + (self._Urest if self.dense else self._Urest.toarray())
-        return Ud
-
-    @property
-    def U(self):
-        import scipy.sparse as sp
-
-        return None if self.dense else sp.csr_matrix(self.Udense)
-
     # ---------------------------------------------------------------- damped reduced system
     def _system(self, lam: float):
         """(S, rhs, L⁻¹ entries (6, P), W̃ᵀ per observation (Kng, 3, m_img) or None, V⁻¹n2 (3, P)),
@@ -411,10 +383,6 @@ class _Normals:
     def S(self):
         return self._system(0.0)[0]
 
-    @property
-    def Vinv(self):
-        return self.reduced(0.0)[2]
-
     def predicted_decrease_lm(self, dx, dy, lam) -> float:
         """Model decrease of the damped step from the LM identity (h solves (N + λD) h = −g):
         ½‖r‖² − ½‖r + J h‖² = ½ (−gᵀh + λ hᵀ D h)."""
@@ -427,23 +395,6 @@ class _Normals:
         else:
             hDh = 0.0
         return 0.5 * (-gh + hDh)
-
-    def predicted_decrease(self, dx, dy) -> float:
-        """Decrease of the (IRLS-weighted) linear model: ½‖r‖² − ½‖r + J·(dx, dy)‖²."""
-        sw = np.sqrt(self.w)[:, None]
-        rw = self.r * sw
-        c = self.cols
-        dxk = np.where(c >= 0, dx[np.where(c >= 0, c, 0)], 0.0) if len(dx) else np.zeros(c.shape)
-        lin = rw + (np.einsum("kaj,kj->ka", self.Jc, dxk) + np.einsum("kaj,kj->ka", self.Jp, dy[self.pidx])) * sw
-        er, erows, ecols, evals = self.extra
-        le = er.copy()
-        if len(er):
-            np.add.at(le, erows, evals * dx[ecols])
-        pr, pw = _point_priors(self.prob)
-        lp = pr + dy * np.sqrt(pw)
-        before = np.sum(rw ** 2) + np.sum(er ** 2) + np.sum(pr ** 2)
-        after = np.sum(lin ** 2) + np.sum(le ** 2) + np.sum(lp ** 2)
-        return 0.5 * float(before - after)
 
     def solve(self, lam: float, constraints=None):
         """Damped step (dx (n_red,), dy (P, 3)) of the linearised problem."""
@@ -501,10 +452,3 @@ class _Normals:
             v = -_L6_apply_T(L6, _L6_apply(L6, u))
             dy[elim] = v.T[elim]
         return dx, dy
-
-
-def _chol_solve(L, b):
-    import scipy.linalg as sl
-
-    y = sl.solve_triangular(L, b, lower=True, check_finite=False)
-    return sl.solve_triangular(L.T, y, lower=False, check_finite=False)
