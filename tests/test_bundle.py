@@ -12,7 +12,8 @@ from engine.adjustment.bundle.model import _extra_rows, _point_priors
 from engine.adjustment.bundle.normals import _Normals
 from engine.adjustment.bundle.solver import _apply
 from engine.adjustment.bundle.statistics import _point_covariances, _reduced_covariance, _redundancy_numbers
-from engine.errors import DatumError
+from engine.adjustment.bundle.options import Datum, RobustLoss, SchurMode
+from engine.errors import DatumError, InputError
 from engine.geometry.rotation import matrix_from_opk, opk_from_matrix, rotvec_from_matrix
 
 import _bundle_reference
@@ -119,7 +120,7 @@ def test_aerial_block_recovers_truth_and_schur_statistics_match_full_matrix():
     assert 0.75 < np.sqrt(np.mean(z ** 2)) < 1.25  # errors are consistent with the reported std
     # ---- the Schur-complement covariances equal the inverse of the full normal matrix
     prob = build_problem(p, BundleOptions())
-    N = _Normals(prob, "none", 3.0, 4000)
+    N = _Normals(prob, BundleOptions())
     A, pcol = _full_system(prob, N)
     Qfull = np.linalg.inv(A.T @ A)
     Q = _reduced_covariance(N, prob)
@@ -173,6 +174,36 @@ def test_missing_datum_raises():
     p, _, _ = aerial_block(seed=6, n_gcp=0)
     with pytest.raises(DatumError):
         bundle_adjust(p, BundleOptions())
+
+
+@pytest.mark.parametrize("field,value", [
+    ("robust", "l1"), ("datum", "gps"), ("schur_mode", "dense"), ("self_calibrate", ("f", "k4")),
+    ("self_calibrate", "f,k1"), ("self_calibrate", {"dmc": ("fx",)}), ("io_prior_sigma", {"f": 0.0}),
+    ("io_prior_sigma", {"zz": 1.0}), ("image_sigma_px", 0.0), ("image_sigma_px", float("nan")),
+    ("robust_scale", -1.0), ("w_critical", float("inf")), ("tol", -1e-3), ("max_iterations", 0),
+    ("max_iterations", 10.0), ("max_removed", -1), ("dense_limit", -5), ("snoop", "yes"),
+    ("fixed_image", 3), ("lever_arm", {"dmc": (0.0, 0.1)}), ("progress", 42)])
+def test_bad_option_raises_input_error_naming_the_field(field, value):
+    p, _, _ = aerial_block(seed=6, strips=1, per_strip=3, n_tie=20)
+    before = copy.deepcopy(p.images)
+    opt = BundleOptions(**{field: value})
+    for call in (lambda: opt.validate(), lambda: bundle_adjust(p, opt), lambda: build_problem(p, opt)):
+        with pytest.raises(InputError) as e:
+            call()
+        assert (e.value.file, e.value.line, e.value.field) == ("<options>", None, field)
+        assert str(e.value).startswith(f"<options>: {field}: ")
+    assert all(np.array_equal(p.images[i].X0, before[i].X0) for i in before)  # nothing was adjusted
+
+
+def test_option_choices_are_enums_and_accept_plain_strings():
+    opt = BundleOptions(robust="huber", datum="free", schur_mode="syrk").validate()
+    assert opt.robust is RobustLoss.HUBER and opt.datum is Datum.FREE and opt.schur_mode is SchurMode.SYRK
+    assert BundleOptions().validate() == BundleOptions(robust="none", datum="auto", schur_mode="auto")
+    p, truth_eo, _ = aerial_block(seed=6, strips=2, per_strip=3, n_tie=40)
+    r = bundle_adjust(p, BundleOptions())
+    assert r.datum is Datum.CONTROL
+    d = r.to_dict()
+    assert type(d["datum"]) is str and d["datum"] == "control"
 
 
 def test_free_network_and_fixed_image_with_scale_bar():
@@ -397,6 +428,7 @@ def test_cli_adjust_json_keys(tmp_path, capsys):
     assert set(d["check"]) == {"residuals", "rmse"} and len(d["check"]["rmse"]) == 3
     e = d["images"]["IMG_0003"]
     assert {"X0", "Y0", "Z0", "omega", "phi", "kappa", "sX0", "somega"} <= set(e)
+    assert d["datum"] == "control"
     assert (tmp_path / "adjusted" / "images.csv").exists()
     from engine.io.colmap_text import read_colmap_text
     m = read_colmap_text(tmp_path / "colmap")
@@ -442,8 +474,9 @@ def test_lm_model_decrease_identity():
     p, _, _ = aerial_block(seed=13, strips=2, per_strip=3, n_tie=40)
     from engine.adjustment.bundle.initial import initialize
     initialize(p)
-    prob = build_problem(p, BundleOptions(self_calibrate=("f", "k1")))
-    N = _Normals(prob, "none", 3.0, 4000)
+    opt = BundleOptions(self_calibrate=("f", "k1"))
+    prob = build_problem(p, opt)
+    N = _Normals(prob, opt)
     for lam in (0.0, 1e-4, 1e-1):
         dx, dy = N.solve(lam)
         assert np.isclose(_bundle_reference.predicted_decrease(N, dx, dy), N.predicted_decrease_lm(dx, dy, lam),

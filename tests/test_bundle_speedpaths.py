@@ -7,8 +7,8 @@ import copy
 import numpy as np
 import pytest
 
-import engine.adjustment.bundle.layout as BL
 from engine.adjustment.bundle import BundleOptions, build_problem, bundle_adjust, solve
+from engine.adjustment.bundle.options import SchurMode
 from engine.adjustment.bundle.model import _point_priors
 from engine.adjustment.bundle.normals import _Normals
 from engine.adjustment.bundle.solver import _LazyNormals, _rotvec_matrices
@@ -52,19 +52,13 @@ def _aerial_problem():
 PROBLEMS = {"close": _close_problem, "aerial": _aerial_problem}
 
 
-@pytest.fixture(autouse=True)
-def _reset_mode():
-    yield
-    BL._SCHUR_MODE = None
-
-
 @pytest.mark.parametrize("kind", sorted(PROBLEMS))
 def test_working_order_jacobian_equals_reference(kind):
     p, opt = PROBLEMS[kind]()
     prob = build_problem(p, opt)
     r0, Jc0, cols0, Jp0, _ = _bundle_reference.image_residuals(prob)
     used = np.any(cols0 >= 0, axis=0)
-    N = _Normals(prob, "none", 3.0, 4000)
+    N = _Normals(prob, opt)
     assert np.array_equal(N.cols, cols0[:, used])
     assert np.allclose(N.r, r0, rtol=1e-12, atol=1e-9)
     scale = np.abs(Jc0).max(axis=(0, 1))[used]
@@ -119,9 +113,9 @@ def _full_reference(prob, N, lam):
 @pytest.mark.parametrize("mode,dense_limit", [("pairs", 4000), ("syrk", 4000), ("pairs", 0)])
 def test_reduced_system_equals_full_matrix_schur(kind, mode, dense_limit):
     p, opt = PROBLEMS[kind]()
-    BL._SCHUR_MODE = mode
+    opt.schur_mode, opt.dense_limit = mode, dense_limit
     prob = build_problem(p, opt)
-    N = _Normals(prob, "none", 3.0, dense_limit)
+    N = _Normals(prob, opt)
     assert N.lay.mode == mode and N.dense == (dense_limit > 0)
     for lam in (0.0, 1e-3):
         S, rhs = N.reduced(lam)[:2]
@@ -136,14 +130,16 @@ def test_reduced_system_equals_full_matrix_schur(kind, mode, dense_limit):
 def test_steps_and_solutions_identical_across_strategies():
     p0, opt = _aerial_problem()
     out = {}
-    for mode, dl in [("pairs", 4000), ("syrk", 4000), ("pairs", 0)]:
-        BL._SCHUR_MODE = mode
+    for mode, dl in [(SchurMode.PAIRS, 4000), (SchurMode.SYRK, 4000), (SchurMode.PAIRS, 0)]:
         p = copy.deepcopy(p0)
-        prob = build_problem(p, BundleOptions(self_calibrate=("f", "k1"), dense_limit=dl))
-        dx, dy = _Normals(prob, "none", 3.0, dl).solve(1e-4)
-        r = bundle_adjust(p, BundleOptions(self_calibrate=("f", "k1"), dense_limit=dl))
+        o = BundleOptions(self_calibrate=("f", "k1"), dense_limit=dl, schur_mode=mode)
+        prob = build_problem(p, o)
+        N = _Normals(prob, o)
+        assert N.lay.mode == mode
+        dx, dy = N.solve(1e-4)
+        r = bundle_adjust(p, o)
         out[(mode, dl)] = (dx, dy, r, p)
-    ref = out[("pairs", 4000)]
+    ref = out[(SchurMode.PAIRS, 4000)]
     for key, (dx, dy, r, p) in out.items():
         assert np.allclose(dx, ref[0], rtol=1e-7, atol=1e-10)
         assert np.allclose(dy, ref[1], rtol=1e-7, atol=1e-10)
@@ -156,7 +152,7 @@ def test_steps_and_solutions_identical_across_strategies():
 def test_robust_weights_applied_to_weighted_jacobian():
     p, opt = _aerial_problem()
     prob = build_problem(p, opt)
-    N = _Normals(prob, "huber", 1.0, 4000)
+    N = _Normals(prob, BundleOptions(robust="huber", robust_scale=1.0))
     sw = np.sqrt(N.w)
     assert np.any(N.w < 1)
     assert np.allclose(N.Jcw, N.Jc * sw[:, None, None], rtol=1e-12)
@@ -190,7 +186,7 @@ def test_lazy_final_linearisation_matches_eager():
     prob = build_problem(p, opt)
     info, N = solve(prob, opt)
     assert isinstance(N, _LazyNormals) and N._N is None
-    ref = _Normals(prob, opt.robust, opt.robust_scale, opt.dense_limit)
+    ref = _Normals(prob, opt)
     assert N.cost == pytest.approx(ref.cost, rel=1e-14) and info.final_cost == N.cost
     assert np.array_equal(N.r, ref.r)
 
@@ -202,10 +198,10 @@ def test_point_observed_twice_in_one_image():
     o = next(o for o in p.observations if o.point.startswith("T"))
     p.observations.append(copy.deepcopy(o))
     p.observations[-1].uv = o.uv + 0.7
-    for mode in ("pairs", "syrk"):
-        BL._SCHUR_MODE = mode
+    for mode in ("pairs", "syrk"):  # plain strings are accepted for the enum
+        opt.schur_mode = mode
         prob = build_problem(p, opt)
-        N = _Normals(prob, "none", 3.0, 4000)
+        N = _Normals(prob, opt)
         assert N.lay.mode == "pairs"
         S, rhs = N.reduced(1e-3)[:2]
         Sr, rr = _full_reference(prob, N, 1e-3)

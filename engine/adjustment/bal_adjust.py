@@ -18,8 +18,8 @@ from .bundle import BundleOptions, build_problem, solve
 __all__ = ["solve_bal"]
 
 
-def solve_bal(path_or_problem, max_iterations: int = 100, drop_behind: bool = True, tol: float = 1e-10,
-              progress=None, return_problem: bool = False) -> dict:
+def solve_bal(path_or_problem, max_iterations: int = BundleOptions.max_iterations, drop_behind: bool = True,
+              tol: float = BundleOptions.tol, progress=None, return_problem: bool = False) -> dict:
     """Solve a BAL file; returns a dict with initial/final cost (½Σr²), iterations, seconds
     (wall) and cpu_seconds (process time) of ``build_problem`` + ``solve``.
 

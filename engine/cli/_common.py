@@ -11,7 +11,7 @@ from ..errors import InputError
 from ..report.text import table  # noqa: F401  (re-exported for the command modules and scripts)
 
 __all__ = ["table", "write_json", "load_project", "require_image", "fmt_sigma0", "parse_selfcal",
-           "progress_printer", "add_bundle_arguments", "bundle_options"]
+           "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options"]
 
 def write_json(path: str, data) -> None:
     """Write JSON atomically (a temporary file renamed into place)."""
@@ -62,15 +62,31 @@ def progress_printer(enabled):
     return cb
 
 
+def bundle_default(name: str):
+    """The default of field ``name`` of :class:`engine.adjustment.bundle.BundleOptions` (the
+    command-line defaults are taken from there)."""
+    from ..adjustment.bundle import BundleOptions
+    f = BundleOptions.__dataclass_fields__[name]
+    return f.default_factory() if callable(f.default_factory) else f.default
+
+
 def add_bundle_arguments(p) -> None:
-    """The bundle adjustment options of ``adjust`` and ``report`` (read by :func:`bundle_options`)."""
-    p.add_argument("--self-calibrate", default="", metavar="f,cx,cy,k1,...", help="IO parameters to estimate")
-    p.add_argument("--robust", default="none", choices=["none", "huber", "cauchy"])
+    """The bundle adjustment options of ``adjust`` and ``report`` (read by :func:`bundle_options`);
+    defaults and choices are those of :class:`engine.adjustment.bundle.BundleOptions`."""
+    from ..adjustment.bundle.options import Datum, RobustLoss
+    default = bundle_default
+    p.add_argument("--self-calibrate", default=",".join(default("self_calibrate")), metavar="f,cx,cy,k1,...",
+                   help="IO parameters to estimate")
+    p.add_argument("--robust", default=str(default("robust")), choices=[m.value for m in RobustLoss])
     p.add_argument("--snoop", action="store_true", help="Baarda data snooping (w-test) report")
-    p.add_argument("--remove-blunders", action="store_true", help="remove the worst |w| > 3.29 and re-adjust")
-    p.add_argument("--datum", default="auto", choices=["auto", "control", "gnss", "free", "fixed_image"])
-    p.add_argument("--fixed-image", default=None, help="image held fixed for --datum fixed_image")
-    p.add_argument("--sigma-px", type=float, default=1.0, help="σ of image points without their own σ")
+    p.add_argument("--remove-blunders", action="store_true",
+                   help=f"remove the worst |w| > {default('w_critical')} and re-adjust")
+    p.add_argument("--datum", default=str(default("datum")), choices=[m.value for m in Datum],
+                   help="auto (control, else GNSS), control, gnss, free (inner constraints), fixed_image, "
+                        "none (no parameter precision)")
+    p.add_argument("--fixed-image", default=default("fixed_image"), help="image held fixed for --datum fixed_image")
+    p.add_argument("--sigma-px", type=float, default=default("image_sigma_px"),
+                   help="σ of image points without their own σ")
 
 
 def bundle_options(a):

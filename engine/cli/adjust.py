@@ -1,7 +1,7 @@
 """``pglab adjust`` (bundle block adjustment of a project) and ``pglab bal`` (BAL problems)."""
 from __future__ import annotations
 
-from ._common import add_bundle_arguments, bundle_options, load_project, progress_printer, table
+from ._common import add_bundle_arguments, bundle_default, bundle_options, load_project, progress_printer, table
 
 
 def cmd_adjust(a):
@@ -39,6 +39,6 @@ def add_commands(add) -> None:
     p.add_argument("--progress", action="store_true", help="print progress lines on stderr")
     p = add("bal", cmd_bal, "solve a BAL problem (Snavely camera model)")
     p.add_argument("file")
-    p.add_argument("--max-iterations", type=int, default=100)
+    p.add_argument("--max-iterations", type=int, default=bundle_default("max_iterations"))
     p.add_argument("--keep-behind", action="store_true", help="keep observations behind their camera")
     p.add_argument("--progress", action="store_true")

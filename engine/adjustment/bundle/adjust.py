@@ -18,10 +18,31 @@ def bundle_adjust(project, options: BundleOptions | None = None) -> BundleResult
     """Bundle block adjustment of a project; the project's EO, IO and point coordinates are
     updated in place with the adjusted values (check points keep their surveyed values).
 
-    Images without an approximate EO and points without approximate coordinates must be
-    initialised first (:func:`engine.adjustment.bundle.initial.initialize`).
+    Images without an approximate EO and points without approximate coordinates are
+    initialised first (:func:`engine.adjustment.bundle.initial.initialize`, run automatically).
+
+    Parameters
+    ----------
+    project : engine.project.Project
+        The block (updated in place).
+    options : BundleOptions, optional
+        Defaults to ``BundleOptions()``; validated first.
+
+    Returns
+    -------
+    BundleResult
+        ``to_dict()`` gives the JSON form.
+
+    Raises
+    ------
+    engine.errors.InputError
+        A bad option (naming the field).
+    engine.errors.DegenerateGeometryError
+        No datum, a singular normal matrix, undetermined points, too few observations.
+    engine.errors.Cancelled
+        The progress callback returned False.
     """
-    options = options or BundleOptions()
+    options = (options or BundleOptions()).validate()
     init = None
     if any(not img.oriented for img in project.images.values()) or any(
             p.role != "check" and (p.XYZ is None or (not np.all(np.isfinite(p.XYZ)) and p.XYZ_approx is None))

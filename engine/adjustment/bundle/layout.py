@@ -3,14 +3,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from .options import BundleOptions, SchurMode
 from .problem import BundleProblem
 
 #: bytes of W̃ rows gathered at once per side in the Schur complement (the copies stay in the cache)
 _PAIR_CHUNK_BYTES = 1 << 19
 #: largest dense (3·points × images·slots) matrix of the "syrk" Schur complement [bytes]
 _SYRK_MAX_BYTES = 160e6
-#: force the Schur strategy ("pairs" or "syrk"; None = by the cost model) — for tests
-_SCHUR_MODE = None
 
 
 class _Layout:
@@ -28,7 +27,7 @@ class _Layout:
     targets of every block in the reduced matrix.
     """
 
-    def __init__(self, prob: BundleProblem, dense_limit: int):
+    def __init__(self, prob: BundleProblem, dense_limit: int, schur_mode: SchurMode):
         act = np.flatnonzero(prob.obs_active)
         ii0, pp0 = prob.obs_img[act], prob.obs_pt[act]
         generic0 = ~prob.pt_elim[pp0] & ~prob.pt_fixed[pp0]
@@ -100,10 +99,11 @@ class _Layout:
         self.dense = n <= dense_limit
         syrk_ok = self.dense and mi > 0 and syrk_bytes <= _SYRK_MAX_BYTES and \
             len(np.unique(pe * I + self.ii[self.el])) == len(pe)  # (an image seeing a point twice: pairs)
-        self.mode = "syrk" if (syrk_ok and t_syrk < t_pairs) else "pairs"
-        if _SCHUR_MODE is not None:
-            self.mode = "syrk" if (_SCHUR_MODE == "syrk" and syrk_ok) else "pairs"
-        if self.mode == "syrk":
+        if schur_mode == SchurMode.AUTO:
+            self.mode = SchurMode.SYRK if (syrk_ok and t_syrk < t_pairs) else SchurMode.PAIRS
+        else:  # as asked where possible
+            self.mode = SchurMode.SYRK if (schur_mode == SchurMode.SYRK and syrk_ok) else SchurMode.PAIRS
+        if self.mode == SchurMode.SYRK:
             loc = -np.ones(P, dtype=np.int64)
             loc[pts_e] = np.arange(Pe)
             # row (of mi entries) of D viewed as (3·Pe·I, mi) for component a of observation k
@@ -196,12 +196,14 @@ class _Layout:
         self.udiag_dst = c[v]
 
 
-def _layout(prob: BundleProblem, dense_limit: int) -> _Layout:
+def _layout(prob: BundleProblem, options: BundleOptions) -> _Layout:
+    """The layout of the problem's current active set (cached on the problem)."""
+    dense_limit, schur_mode = options.dense_limit, SchurMode(options.schur_mode)
     key = (prob.obs_active.tobytes(), prob.pt_elim.tobytes(), prob.pt_fixed.tobytes(), int(dense_limit),
-           prob.n_red, len(prob.point_ids), _SCHUR_MODE)
+           prob.n_red, len(prob.point_ids), schur_mode)
     cache = getattr(prob, "_layout", None)
     if cache is not None and cache[0] == key:
         return cache[1]
-    lay = _Layout(prob, dense_limit)
+    lay = _Layout(prob, dense_limit, schur_mode)
     prob._layout = (key, lay)
     return lay

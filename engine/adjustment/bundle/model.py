@@ -12,6 +12,7 @@ import numpy as np
 
 from ...errors import DegenerateGeometryError
 from ...geometry.rotation import matrix_from_rotvec, opk_from_matrix, skew
+from .options import RobustLoss
 from .problem import BundleProblem
 
 if TYPE_CHECKING:
@@ -94,13 +95,13 @@ def _point_priors(prob: BundleProblem):
 # ============================================================================ robust weights
 def _robust_weights(r, kind, c):
     """IRLS weights per image observation from the normalised residual norm (K,)."""
-    if kind == "none":
+    if kind == RobustLoss.NONE:
         return np.ones(len(r)), 0.5 * np.sum(r * r, axis=1)
     t = np.linalg.norm(r, axis=1)
-    if kind == "huber":
+    if kind == RobustLoss.HUBER:
         w = np.where(t <= c, 1.0, c / np.maximum(t, 1e-300))
         rho = np.where(t <= c, 0.5 * t * t, c * t - 0.5 * c * c)
-    elif kind == "cauchy":
+    elif kind == RobustLoss.CAUCHY:
         w = 1.0 / (1.0 + (t / c) ** 2)
         rho = 0.5 * c * c * np.log1p((t / c) ** 2)
     else:

@@ -8,6 +8,7 @@ import numpy as np
 from ...errors import ParallelRaysError
 from .layout import _layout
 from .model import _eval_jacobian, _eval_residuals, _extra_rows, _point_priors, _robust_weights
+from .options import BundleOptions, RobustLoss, SchurMode
 from .problem import BundleProblem
 
 
@@ -78,11 +79,12 @@ class _Normals:
     the active observations.
     """
 
-    def __init__(self, prob: BundleProblem, robust: str, robust_scale: float, dense_limit: int, _ev=None):
+    def __init__(self, prob: BundleProblem, options: BundleOptions, _ev=None):
         import scipy.sparse as sp
 
         self.prob = prob
-        lay = _layout(prob, dense_limit)
+        lay = _layout(prob, options)
+        robust, robust_scale = options.robust, options.robust_scale
         self.lay = lay
         ev = _eval_residuals(prob, lay) if _ev is None else _ev
         Jt, Jx = _eval_jacobian(prob, lay, ev)
@@ -90,7 +92,7 @@ class _Normals:
         self.behind = int(np.sum(ev.cz >= 0))
         wr, rho = _robust_weights(r, robust, robust_scale)
         self._r, self._w = r, wr
-        self._robust = robust != "none"
+        self._robust = robust != RobustLoss.NONE
         K, Kng, mi, n, P = lay.K, lay.Kng, lay.m_img, lay.n, lay.P
         if self._robust:
             sw = np.sqrt(wr)
@@ -312,7 +314,7 @@ class _Normals:
 
         lay, n, mi = self.lay, self.n, self.lay.m_img
         damp = lam * np.maximum(self.Udiag, 1e-12) if lam > 0 else None
-        if lay.mode == "syrk":
+        if lay.mode == SchurMode.SYRK:
             D = lay.Dbuf
             D.reshape(-1, mi)[lay.syrk_rows] = (WT[lay.el] if not lay.all_el else WT).reshape(-1, mi)
             E = np.dot(D.T, D)  # symmetric rank-k update (BLAS syrk)

@@ -9,7 +9,7 @@ import numpy as np
 
 from ...errors import DatumError, TooFewPointsError
 from ...geometry.camera import Camera, IO_PARAMS
-from .options import FIXED_SIGMA_M, BundleOptions
+from .options import FIXED_SIGMA_M, BundleOptions, Datum
 
 __all__ = ["BundleProblem", "build_problem"]
 
@@ -51,7 +51,7 @@ class BundleProblem:
     distances: list  # (p, q, d, σ)
     io_prior: list  # (camera index, param index, value, σ)
     roles: list
-    datum: str
+    datum: Datum
     constraints: np.ndarray | None = None  # (n_red, k) inner-constraint matrix for datum="free"
     dropped_points: list = field(default_factory=list)  # tie points seen once: not adjusted
 
@@ -62,7 +62,11 @@ def _cam_params(c: Camera) -> np.ndarray:
 
 def build_problem(project, options: BundleOptions) -> BundleProblem:
     """Index the unknowns and observations of a project (all images must have an EO and every
-    adjusted point an XYZ: see :func:`engine.adjustment.bundle.initial.initialize`)."""
+    adjusted point an XYZ: see :func:`engine.adjustment.bundle.initial.initialize`).
+
+    Raises :class:`engine.errors.InputError` for bad options (:meth:`BundleOptions.validate`) and
+    :class:`engine.errors.DatumError` when the chosen datum is not available in the block."""
+    options.validate()
     image_ids = [i for i, img in project.images.items() if img.oriented]
     if not image_ids:
         raise TooFewPointsError("no image has an (approximate) exterior orientation")
@@ -146,25 +150,27 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
             img = project.images[iid]
             if img.sigma_opk is not None and np.all(np.isfinite(img.sigma_opk)):
                 ins.append((n, np.array(img.opk, float), np.maximum(np.asarray(img.sigma_opk, float), 1e-9)))
-    if datum == "auto":
-        datum = "control" if has_control else ("gnss" if len(gnss) >= 3 else "missing")
-    if datum == "missing":
+    if datum == Datum.AUTO and has_control:
+        datum = Datum.CONTROL
+    elif datum == Datum.AUTO and len(gnss) >= 3:
+        datum = Datum.GNSS
+    elif datum == Datum.AUTO:
         raise DatumError("no datum: the block has no control points and fewer than 3 GNSS camera positions; "
                          "give control, or choose datum='free' or 'fixed_image'")
-    if datum == "control" and not has_control:
+    if datum == Datum.CONTROL and not has_control:
         raise DatumError("datum 'control' but no control point is observed in the adjusted images")
 
     # --- columns of the reduced system
     col = 0
     eo_col = -np.ones((I, 6), dtype=np.int64)
     fixed_img = None
-    if datum == "fixed_image":
+    if datum == Datum.FIXED_IMAGE:
         fixed_img = img_index.get(options.fixed_image, 0) if options.fixed_image else 0
         if options.fixed_image and options.fixed_image not in img_index:
             raise DatumError(f"fixed image '{options.fixed_image}' is not an oriented image of the block")
     scale_img = None
     has_distances = any(d.point1 in pt_index and d.point2 in pt_index for d in getattr(project, "distances", []))
-    if datum == "fixed_image" and not has_distances:  # with scale bars the scale comes from them
+    if datum == Datum.FIXED_IMAGE and not has_distances:  # with scale bars the scale comes from them
         if options.scale_image:
             if options.scale_image not in img_index:
                 raise DatumError(f"scale image '{options.scale_image}' is not an oriented image of the block")
@@ -189,9 +195,7 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
     for c, cid in enumerate(camera_ids):
         sc = options.self_calibrate
         names = sc.get(cid, ()) if isinstance(sc, dict) else sc
-        for name in names:
-            if name not in IO_PARAMS:
-                raise ValueError(f"unknown interior-orientation parameter '{name}' (expected one of {IO_PARAMS})")
+        for name in names:  # (names checked by BundleOptions.validate)
             io_col[c, IO_PARAMS.index(name)] = col
             col += 1
     lever = np.zeros((C, 3))
@@ -228,7 +232,7 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
                          lever, obs_img, obs_pt, obs_uv, obs_sigma, np.ones(K, dtype=bool),
                          [o.line for o in obs], img_cam, eo_col, io_col, lever_col, pt_col, pt_elim, pt_fixed,
                          col, ctrl_w, ctrl_xyz, gnss, ins, distances, io_prior, roles, datum)
-    if datum == "free":
+    if datum == Datum.FREE:
         prob.constraints = _inner_constraints(prob)
     prob.dropped_points = dropped
     return prob

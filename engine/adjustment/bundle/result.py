@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .options import Datum
+
 __all__ = ["BundleResult"]
 
 
@@ -20,7 +22,7 @@ class BundleResult:
     initial_cost: float
     final_cost: float
     seconds: float
-    datum: str
+    datum: Datum
     images: dict
     cameras: dict
     points: dict
@@ -39,6 +41,7 @@ class BundleResult:
     def to_dict(self) -> dict:
         """JSON-ready dict; ``control`` and ``check`` hold ``residuals`` and ``rmse`` [X, Y, Z]."""
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d["datum"] = str(self.datum)
         d["control"] = {"residuals": d.pop("control"), "rmse": d.pop("control_rmse")}
         d["check"] = {"residuals": d.pop("check"), "rmse": d.pop("check_rmse")}
         return d

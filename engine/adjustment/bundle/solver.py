@@ -69,7 +69,7 @@ class _SolveInfo:
 def _cost(prob: BundleProblem, options: BundleOptions, _return_eval: bool = False):
     """Objective (½ Σ ρ) at the current state, without Jacobians; inf if a point is behind.
     With ``_return_eval`` also the residual evaluation (reused by the next linearisation)."""
-    ev = _eval_residuals(prob, _layout(prob, options.dense_limit))
+    ev = _eval_residuals(prob, _layout(prob, options))
     r = ev.r
     if np.any(ev.cz >= 0) or not np.all(np.isfinite(r)):
         cost = np.inf
@@ -93,15 +93,16 @@ class _LazyNormals:
             raise AttributeError(name)
         if self._N is None:
             prob, options, ev = self._args
-            self.__dict__["_N"] = _Normals(prob, options.robust, options.robust_scale, options.dense_limit, _ev=ev)
+            self.__dict__["_N"] = _Normals(prob, options, _ev=ev)
             self.__dict__["_args"] = None
         return getattr(self._N, name)
 
 
 def solve(prob: BundleProblem, options: BundleOptions) -> tuple[_SolveInfo, _Normals]:
     """Levenberg-Marquardt on the bundle problem (state updated in place)."""
+    options.validate()
     t0 = time.perf_counter()
-    N = _Normals(prob, options.robust, options.robust_scale, options.dense_limit)
+    N = _Normals(prob, options)
     if N.behind:
         raise DegenerateGeometryError(f"{N.behind} image observation(s) have their point behind the camera "
                                       "(wrong initial values?)")
@@ -132,7 +133,7 @@ def solve(prob: BundleProblem, options: BundleOptions) -> tuple[_SolveInfo, _Nor
             if rel < options.tol or step_small or it == options.max_iterations:
                 N = _LazyNormals(prob, options, ev, c_new)  # the loop ends here
             else:
-                N = _Normals(prob, options.robust, options.robust_scale, options.dense_limit, _ev=ev)
+                N = _Normals(prob, options, _ev=ev)
             if rel < options.tol or step_small:
                 converged, reason = True, ("relative cost change below tolerance" if rel < options.tol
                                            else "step below tolerance")

@@ -11,6 +11,7 @@ from ...geometry.camera import IO_PARAMS
 from ...geometry.rotation import opk_from_matrix
 from .model import _opk_jacobian
 from .normals import _Normals
+from .options import Datum, RobustLoss
 from .problem import BundleProblem
 
 
@@ -127,7 +128,7 @@ def _statistics(project, prob, N, info, options, removed):
     if red < 0:
         raise TooFewPointsError(f"the block has {n_obs} observations for {n_unk} unknowns (datum defect "
                                 f"{datum_defect}): not enough observations")
-    vtpv = 2.0 * info.final_cost if options.robust == "none" else float(
+    vtpv = 2.0 * info.final_cost if options.robust == RobustLoss.NONE else float(
         np.sum(N.w * np.sum(N.r ** 2, axis=1)) + np.sum(N.extra[0] ** 2) + 2 * N.cost_prior)
     sigma0 = math.sqrt(vtpv / red) if red > 0 else None
     s2 = sigma0 ** 2 if sigma0 is not None else 1.0
@@ -135,10 +136,10 @@ def _statistics(project, prob, N, info, options, removed):
     Q = None
     Qpp = None
     cov_limit = max(options.dense_limit, 8000)
-    if prob.datum != "none" and options.compute_covariance and prob.n_red > cov_limit:
+    if prob.datum != Datum.NONE and options.compute_covariance and prob.n_red > cov_limit:
         warnings.append(f"parameter precision not computed: {prob.n_red} camera-side unknowns exceed the dense "
                         f"covariance limit ({cov_limit}); σ0 and residuals are reported")
-    if prob.datum != "none" and options.compute_covariance and prob.n_red <= cov_limit:
+    if prob.datum != Datum.NONE and options.compute_covariance and prob.n_red <= cov_limit:
         Q = _reduced_covariance(N, prob) if prob.n_red else np.zeros((0, 0))
         Mk = _obs_point_blocks(N, Q) if prob.n_red else None
         Qpp = _point_covariances(N, prob, Q, Mk)
