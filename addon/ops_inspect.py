@@ -201,7 +201,7 @@ def image_orientations(project, result: dict | None):
         for iid, d in result.get("images", {}).items():
             try:
                 X0 = np.array([d["X0"], d["Y0"], d["Z0"]], float)
-                R = matrix_from_opk(*np.radians([d["omega"], d["phi"], d["kappa"]]))
+                R = matrix_from_opk(*np.radians([d["omega_deg"], d["phi_deg"], d["kappa_deg"]]))
             except (KeyError, TypeError):
                 continue
             out[iid] = (R, X0)

@@ -161,7 +161,7 @@ def test_show_residuals_scaled_vectors(blender, block_dir, block_result):
     # the measured image points lie on the drawn camera frame plane: depth = display_size·f/width
     from engine.geometry.rotation import matrix_from_opk
     d = block_result["images"]["P1"]
-    R = matrix_from_opk(*np.radians([d["omega"], d["phi"], d["kappa"]]))
+    R = matrix_from_opk(*np.radians([d["omega_deg"], d["phi_deg"], d["kappa_deg"]]))
     X0 = np.array([d["X0"], d["Y0"], d["Z0"]]) - origin
     rows = [n for n, r in enumerate(res) if r["image"] == "P1"]
     depth = -(V[E[rows, 0]] - X0) @ R[:, 2]

@@ -204,6 +204,12 @@ def test_option_choices_are_enums_and_accept_plain_strings():
     assert r.datum is Datum.CONTROL
     d = r.to_dict()
     assert type(d["datum"]) is str and d["datum"] == "control"
+    # angles: radians in memory (as the project's ω φ κ), degrees as *_deg in the dict
+    for iid, e in r.images.items():
+        assert np.array_equal([e["omega"], e["phi"], e["kappa"]], p.images[iid].opk)
+        j = d["images"][iid]
+        for k in ("omega", "phi", "kappa", "somega", "sphi", "skappa"):
+            assert j[k + "_deg"] == np.degrees(e[k]) and k not in j
 
 
 def test_free_network_and_fixed_image_with_scale_bar():
@@ -324,9 +330,9 @@ def test_rc30_bundle_reproduces_published_solution(rc30):
         for k in ("X0", "Y0", "Z0"):
             assert abs(d[k] - pub[k]) < 3e-3, (ph, k, d[k])
             assert abs(d["s" + k] - pub["s" + k]) <= 0.001, (ph, k)
-        for k in ("omega", "phi", "kappa"):
-            assert abs(d[k] - pub[k]) < 1e-4, (ph, k, d[k])  # 0.36″
-            assert abs(d["s" + k] * 3600 - pub["s" + k]) <= 0.6, (ph, k, d["s" + k] * 3600)
+        for k in ("omega", "phi", "kappa"):  # radians in the result, degrees / arc-seconds published
+            assert abs(np.degrees(d[k]) - pub[k]) < 1e-4, (ph, k, d[k])  # 0.36″
+            assert abs(np.degrees(d["s" + k]) * 3600 - pub["s" + k]) <= 0.6, (ph, k, np.degrees(d["s" + k]) * 3600)
     for t, (X, Y, Z, sX, sY, sZ) in PUB_TIE.items():
         d = r.points[t]
         assert np.allclose([d["X"], d["Y"], d["Z"]], [X, Y, Z], atol=3e-3), t
@@ -407,7 +413,7 @@ def test_gimbal_lock_orientation_is_handled():
         p.points[k].XYZ = T @ p.points[k].XYZ
     r = bundle_adjust(p, BundleOptions(datum="free"))
     assert r.converged and abs(r.sigma0 - 1) < 0.15
-    assert abs(abs(r.images[iid]["phi"]) - 90.0) < 0.5
+    assert abs(abs(r.images[iid]["phi"]) - np.pi / 2) < np.radians(0.5)
 
 
 def test_cli_adjust_json_keys(tmp_path, capsys):
@@ -426,8 +432,9 @@ def test_cli_adjust_json_keys(tmp_path, capsys):
               "check", "blunders"):
         assert k in d, k
     assert set(d["check"]) == {"residuals", "rmse"} and len(d["check"]["rmse"]) == 3
-    e = d["images"]["IMG_0003"]
-    assert {"X0", "Y0", "Z0", "omega", "phi", "kappa", "sX0", "somega"} <= set(e)
+    e = d["images"]["IMG_0003"]  # angles in degrees as *_deg (docs/conventions.md)
+    assert {"X0", "Y0", "Z0", "omega_deg", "phi_deg", "kappa_deg", "sX0", "somega_deg", "sphi_deg",
+            "skappa_deg"} <= set(e) and not {"omega", "somega"} & set(e)
     assert d["datum"] == "control"
     assert (tmp_path / "adjusted" / "images.csv").exists()
     from engine.io.colmap_text import read_colmap_text

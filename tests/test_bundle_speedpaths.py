@@ -153,10 +153,7 @@ def test_robust_weights_applied_to_weighted_jacobian():
     p, opt = _aerial_problem()
     prob = build_problem(p, opt)
     N = _Normals(prob, BundleOptions(robust="huber", robust_scale=1.0))
-    sw = np.sqrt(N.w)
     assert np.any(N.w < 1)
-    assert np.allclose(N.Jcw, N.Jc * sw[:, None, None], rtol=1e-12)
-    assert np.allclose(N.Jpw, N.Jp * sw[:, None, None], rtol=1e-12)
     S, rhs = N.reduced(1e-3)[:2]
     Sr, rr = _full_reference_weighted(prob, N, 1e-3)
     assert np.allclose(S, Sr, rtol=1e-8, atol=1e-9 * np.abs(Sr).max())
@@ -169,7 +166,7 @@ def _full_reference_weighted(prob, N, lam):
     w = W()
     sw = np.sqrt(N.w)
     w.cols, w.pidx, w.extra = N.cols, N.pidx, N.extra
-    w.Jc, w.Jp, w.r = N.Jcw, N.Jpw, N.r * sw[:, None]
+    w.Jc, w.Jp, w.r = N.Jc * sw[:, None, None], N.Jp * sw[:, None, None], N.r * sw[:, None]
     return _full_reference(prob, w, lam)
 
 

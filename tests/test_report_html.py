@@ -142,8 +142,8 @@ def test_sample_report_numbers_plots_and_truth(sample, tmp_path):
     c = r.check[0]
     assert f"{c['dX'] * 1000:.3f}" in doc.alltext
     # EO std in mm and arc-seconds
-    e = r.images["IMG_0003"]
-    assert f"{e['sX0'] * 1000:.3f}" in doc.alltext and f"{e['somega'] * 3600:.1f}" in doc.alltext
+    e = r.images["IMG_0003"]  # σ of the angles in radians in memory
+    assert f"{e['sX0'] * 1000:.3f}" in doc.alltext and f"{np.degrees(e['somega']) * 3600:.1f}" in doc.alltext
     # accuracy against the generator's truth: camera-position RMSE per axis, recomputed here
     d = np.array([[r.images[i]["X0"], r.images[i]["Y0"], r.images[i]["Z0"]] for i in truth["images"]]) - \
         np.array([truth["images"][i]["X0"] for i in truth["images"]])
@@ -258,8 +258,15 @@ def test_cli_report_adjusts_and_reports_a_result(sample, tmp_path):
     d = json.loads(adj.read_text())
     doc2 = _parse(h2.read_text(encoding="utf-8"))
     assert f"{d['sigma0']:.4f}" in doc2.alltext and "σω [mgon]" in doc2.alltext and not doc2.imgs
-    e = d["images"]["IMG_0001"]
-    assert f"{e['somega'] * 400 / 360 * 1000:.2f}" in doc2.alltext
+    e = d["images"]["IMG_0001"]  # degrees in the JSON
+    assert "omega" not in e and f"{e['somega_deg'] * 400 / 360 * 1000:.2f}" in doc2.alltext
+    # a result JSON written before the angles had _deg keys (omega … skappa in degrees) reports the same
+    old = dict(d, images={i: {k.removesuffix("_deg"): v for k, v in im.items()} for i, im in d["images"].items()})
+    h3 = tmp_path / "r3.html"
+    assert main(["report", str(SAMPLE), "--result", _write(tmp_path / "old.json", json.dumps(old)), "--out", str(h3),
+                 "--angle-unit", "mgon", "--no-plots"]) == 0
+    doc3 = _parse(h3.read_text(encoding="utf-8"))
+    assert [t for t in doc3.text if "generated" not in t] == [t for t in doc2.text if "generated" not in t]
     # bad inputs → exit 2 with file: field: problem
     bad = tmp_path / "bad.json"
     bad.write_text('{"sigma0": 1.0}')

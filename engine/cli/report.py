@@ -17,7 +17,10 @@ __all__ = ["add_commands", "cmd_report", "load_result_json"]
 
 
 def load_result_json(path: str) -> dict:
-    """Read a bundle result JSON (``pglab adjust --json``); InputError if it is not one."""
+    """Read a bundle result JSON (``pglab adjust --json``, also one written before the image angles
+    had ``_deg`` keys) as ``BundleResult.to_dict()``; InputError if it is not one."""
+    from ..report.text import result_dict
+
     try:
         with open(path, encoding="utf-8") as fh:
             d = json.load(fh)
@@ -27,8 +30,8 @@ def load_result_json(path: str) -> dict:
         raise InputError(path, None, "file", f"cannot be read ({e})") from None
     except json.JSONDecodeError as e:
         raise InputError(path, e.lineno, "json", e.msg) from None
-    if isinstance(d, dict) and "sigma0" not in d and isinstance(d.get("bundle"), dict):
-        d = d["bundle"]
+    if isinstance(d, dict):
+        d = result_dict(d)
     need = ("sigma0", "redundancy", "images", "cameras", "residuals")
     if not isinstance(d, dict) or any(k not in d for k in need):
         missing = [k for k in need if not isinstance(d, dict) or k not in d]

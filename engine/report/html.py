@@ -39,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..adjustment.bundle import W_TEST_CRITICAL
-from .text import table
-from .plots import result_dict, residual_rows
+from .text import result_dict, table
+from .plots import residual_rows
 
 __all__ = ["write_html_report", "html_report", "write_pdf_report", "report_sections", "FMT_SIGMA0", "FMT_MM",
            "rmse_3d"]
@@ -228,9 +228,10 @@ def report_sections(project, result, *, truth=None, extra_sections=None, angle_s
             v = e.get(k)
             return "-" if v is None else _fmt(v * ang_k, ang_f)
         r_ = rms.get(iid) or {}
-        rows.append([iid, _fmt(e["X0"], FMT_M), _fmt(e["Y0"], FMT_M), _fmt(e["Z0"], FMT_M), _fmt(e["omega"], ".5f"),
-                     _fmt(e["phi"], ".5f"), _fmt(e["kappa"], ".5f"), _mm(e.get("sX0")), _mm(e.get("sY0")),
-                     _mm(e.get("sZ0")), sa("somega"), sa("sphi"), sa("skappa"), _fmt(r_.get("rms_px"), ".3f"),
+        rows.append([iid, _fmt(e["X0"], FMT_M), _fmt(e["Y0"], FMT_M), _fmt(e["Z0"], FMT_M),
+                     _fmt(e["omega_deg"], ".5f"), _fmt(e["phi_deg"], ".5f"), _fmt(e["kappa_deg"], ".5f"),
+                     _mm(e.get("sX0")), _mm(e.get("sY0")), _mm(e.get("sZ0")),
+                     sa("somega_deg"), sa("sphi_deg"), sa("skappa_deg"), _fmt(r_.get("rms_px"), ".3f"),
                      _fmt(r_.get("n"), "")])
     blocks = [_tbl(["image", "X0 [m]", "Y0 [m]", "Z0 [m]", "ω [°]", "φ [°]", "κ [°]", "σX0 [mm]", "σY0 [mm]",
                     "σZ0 [mm]", f"σω [{ang_u.strip()}]", f"σφ [{ang_u.strip()}]", f"σκ [{ang_u.strip()}]",
@@ -401,7 +402,7 @@ def _truth_blocks(d, truth, max_rows):
         opk_t = np.radians(t["opk_deg"]) if t.get("opk_deg") is not None else (
             np.asarray(t["opk"], float) if t.get("opk") is not None else None)
         if opk_t is not None:
-            Ra = matrix_from_opk(*np.radians([e["omega"], e["phi"], e["kappa"]]))
+            Ra = matrix_from_opk(*np.radians([e["omega_deg"], e["phi_deg"], e["kappa_deg"]]))
             ang = float(np.degrees(np.linalg.norm(rotvec_from_matrix(Ra.T @ matrix_from_opk(*opk_t))))) * ARCSEC_PER_DEG
             dang.append(ang)
         dpos.append(dx)

@@ -31,8 +31,9 @@ import math
 import numpy as np
 
 from ..adjustment.bundle import W_TEST_CRITICAL
+from .text import result_dict
 
-__all__ = ["DPI", "result_dict", "residual_vectors_png", "residual_vectors_figure", "layout_png", "layout_figure",
+__all__ = ["DPI", "residual_vectors_png", "residual_vectors_figure", "layout_png", "layout_figure",
            "error_ellipses_png", "error_ellipses_figure", "normalized_residuals_png", "normalized_residuals_figure",
            "io_correlation_png", "io_correlation_figure", "figure_png", "nice_number", "ROLE_STYLE"]
 
@@ -46,18 +47,6 @@ MAX_PLOT_POINTS = 20000
 
 
 # ----------------------------------------------------------------------------- helpers
-def result_dict(result) -> dict:
-    """The ``to_dict()`` form of a bundle result (accepts a BundleResult, its dict, or a
-    ``run_sample`` result.json with the bundle under ``"bundle"``)."""
-    if hasattr(result, "to_dict"):
-        return result.to_dict()
-    if isinstance(result, dict):
-        if "sigma0" not in result and isinstance(result.get("bundle"), dict):
-            return result["bundle"]
-        return result
-    raise TypeError(f"expected a BundleResult or its to_dict(), got {type(result).__name__}")
-
-
 def _figure(size):
     from matplotlib.figure import Figure
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -171,7 +160,7 @@ def _camera_centres(d):
     for iid, e in (d.get("images") or {}).items():
         ids.append(iid)
         C.append([e["X0"], e["Y0"], e["Z0"]])
-        R = matrix_from_opk(*np.radians([e["omega"], e["phi"], e["kappa"]]))
+        R = matrix_from_opk(*np.radians([e["omega_deg"], e["phi_deg"], e["kappa_deg"]]))
         D.append(R @ np.array([0.0, 0.0, -1.0]))  # the camera looks along −z of the photo frame
     return ids, np.array(C, float).reshape(-1, 3), np.array(D, float).reshape(-1, 3)
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["table", "bundle_report_text"]
+__all__ = ["table", "bundle_report_text", "result_dict"]
 
 
 def table(rows, headers, floatfmt=".4f") -> str:
@@ -21,13 +21,39 @@ def table(rows, headers, floatfmt=".4f") -> str:
     return "\n".join(out)
 
 
+def result_dict(result) -> dict:
+    """The ``to_dict()`` form of a bundle result, the input of every report.
+
+    Accepts a :class:`engine.adjustment.bundle.BundleResult`, its ``to_dict()`` (also loaded from
+    a ``pglab adjust --json`` file), a ``run_sample`` result.json with the bundle under
+    ``"bundle"``, and result files written before the image angles had ``_deg`` keys (``omega``
+    … ``skappa`` in degrees), whose angle keys are renamed.
+    """
+    from ..adjustment.bundle.result import IMAGE_ANGLE_KEYS
+
+    if hasattr(result, "to_dict"):
+        return result.to_dict()
+    if not isinstance(result, dict):
+        raise TypeError(f"expected a BundleResult or its to_dict(), got {type(result).__name__}")
+    if "sigma0" not in result and isinstance(result.get("bundle"), dict):
+        result = result["bundle"]
+    images = result.get("images")
+    if isinstance(images, dict) and any(isinstance(e, dict) and k in e for e in images.values()
+                                        for k in IMAGE_ANGLE_KEYS):
+        result = dict(result)
+        result["images"] = {iid: {(k + "_deg" if k in IMAGE_ANGLE_KEYS else k): v for k, v in e.items()}
+                            for iid, e in images.items()}
+    return result
+
+
 def _g(d, k):
     v = d.get(k)
     return None if v is None else float(v)
 
 
-def bundle_report_text(d: dict, max_rows: int = 60) -> str:
-    """Text report of :meth:`engine.adjustment.bundle.BundleResult.to_dict` output."""
+def bundle_report_text(d, max_rows: int = 60) -> str:
+    """Text report of a bundle result (a BundleResult or its ``to_dict()``, see :func:`result_dict`)."""
+    d = result_dict(d)
     L = []
     s0 = d.get("sigma0")
     L.append("Bundle block adjustment")
@@ -49,8 +75,9 @@ def bundle_report_text(d: dict, max_rows: int = 60) -> str:
         L.append(f"  warning: {w}")
     L.append("")
     L.append("Exterior orientation (angles in degrees)")
-    rows = [[iid, e["X0"], e["Y0"], e["Z0"], e["omega"], e["phi"], e["kappa"], _g(e, "sX0"), _g(e, "sY0"), _g(e, "sZ0"),
-             _g(e, "somega"), _g(e, "sphi"), _g(e, "skappa"), d["image_rms"].get(iid, {}).get("rms_px")]
+    rows = [[iid, e["X0"], e["Y0"], e["Z0"], e["omega_deg"], e["phi_deg"], e["kappa_deg"], _g(e, "sX0"), _g(e, "sY0"),
+             _g(e, "sZ0"), _g(e, "somega_deg"), _g(e, "sphi_deg"), _g(e, "skappa_deg"),
+             d["image_rms"].get(iid, {}).get("rms_px")]
             for iid, e in d["images"].items()]
     L.append(table(rows[:max_rows], ["image", "X0", "Y0", "Z0", "omega", "phi", "kappa", "sX0", "sY0", "sZ0",
                                      "somega", "sphi", "skappa", "rms px"], ".4f"))

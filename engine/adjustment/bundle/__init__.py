@@ -40,12 +40,12 @@ normalised residuals, optional iterative removal of the worst blunder).
 """
 from __future__ import annotations
 
-from .options import FIXED_SIGMA_M, W_TEST_CRITICAL, BundleOptions
+from .options import FIXED_SIGMA_M, W_TEST_CRITICAL, BundleOptions, Datum, RobustLoss, SchurMode
 from .problem import BundleProblem, build_problem
-from .result import BundleResult
+from .result import BundleResult, SolveInfo
 from .solver import solve
 from .adjust import bundle_adjust
 from .initial import initialize
 
-__all__ = ["BundleOptions", "BundleResult", "bundle_adjust", "BundleProblem",
-           "build_problem", "solve", "W_TEST_CRITICAL", "FIXED_SIGMA_M", "initialize"]
+__all__ = ["BundleOptions", "Datum", "RobustLoss", "SchurMode", "BundleResult", "SolveInfo", "bundle_adjust",
+           "BundleProblem", "build_problem", "solve", "W_TEST_CRITICAL", "FIXED_SIGMA_M", "initialize"]

@@ -31,7 +31,7 @@ def bundle_adjust(project, options: BundleOptions | None = None) -> BundleResult
     Returns
     -------
     BundleResult
-        ``to_dict()`` gives the JSON form.
+        Angles in radians; ``to_dict()`` gives the JSON form (angles ``*_deg``).
 
     Raises
     ------

@@ -75,7 +75,7 @@ class _Normals:
     (index arrays precomputed once, :class:`_Layout`), or, when most points are seen in most
     images, one symmetric rank-k product of a dense ``W̃``.  Per-observation arrays are planar
     (one contiguous vector per component) in the layout's working order; the attributes
-    ``r, Jc, cols, Jp, Jcw, Jpw, w, pidx, obs_el`` give them as (K, …) arrays in the order of
+    ``r, Jc, cols, Jp, w, pidx, obs_el`` give them as (K, …) arrays in the order of
     the active observations.
     """
 
@@ -216,30 +216,17 @@ class _Normals:
             out = np.concatenate([out, Jxp.transpose(2, 1, 0)], axis=2)
         return np.ascontiguousarray(out)
 
-    def _jp_work(self, weighted):
-        lay = self.lay
-        Jp = np.zeros((lay.K, 2, 3))
-        el = self.prob.pt_elim[lay.pp]
-        Jp[el] = self._Jx.transpose(2, 1, 0)[el]
-        if weighted and self._sw is not None:
-            Jp *= self._sw[:, None, None]
-        return Jp
-
     @functools.cached_property
     def Jc(self):
         return self._jc_work(False)[self.lay.ow]
 
     @functools.cached_property
-    def Jcw(self):
-        return self._jc_work(True)[self.lay.ow]
-
-    @functools.cached_property
     def Jp(self):
-        return self._jp_work(False)[self.lay.ow]
-
-    @functools.cached_property
-    def Jpw(self):
-        return self._jp_work(True)[self.lay.ow]
+        lay = self.lay
+        Jp = np.zeros((lay.K, 2, 3))
+        el = self.prob.pt_elim[lay.pp]
+        Jp[el] = self._Jx.transpose(2, 1, 0)[el]
+        return Jp[lay.ow]
 
     # ---------------------------------------------------------------- damped reduced system
     def _system(self, lam: float):

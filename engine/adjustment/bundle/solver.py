@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -12,6 +11,7 @@ from .model import _eval_residuals, _extra_rows, _point_priors, _robust_weights
 from .normals import _Normals
 from .options import BundleOptions
 from .problem import BundleProblem
+from .result import SolveInfo
 
 __all__ = ["solve"]
 
@@ -56,16 +56,6 @@ def _restore(prob, old):
 
 
 # ============================================================================ solver
-@dataclass
-class _SolveInfo:
-    iterations: int
-    converged: bool
-    reason: str
-    initial_cost: float
-    final_cost: float
-    seconds: float
-
-
 def _cost(prob: BundleProblem, options: BundleOptions, _return_eval: bool = False):
     """Objective (½ Σ ρ) at the current state, without Jacobians; inf if a point is behind.
     With ``_return_eval`` also the residual evaluation (reused by the next linearisation)."""
@@ -98,7 +88,7 @@ class _LazyNormals:
         return getattr(self._N, name)
 
 
-def solve(prob: BundleProblem, options: BundleOptions) -> tuple[_SolveInfo, _Normals]:
+def solve(prob: BundleProblem, options: BundleOptions) -> tuple[SolveInfo, _Normals]:
     """Levenberg-Marquardt on the bundle problem (state updated in place)."""
     options.validate()
     t0 = time.perf_counter()
@@ -145,4 +135,4 @@ def solve(prob: BundleProblem, options: BundleOptions) -> tuple[_SolveInfo, _Nor
             if lam > 1e16:
                 converged, reason = True, "no further decrease possible (damping limit)"
                 break
-    return _SolveInfo(it, converged, reason, initial, N.cost, time.perf_counter() - t0), N
+    return SolveInfo(it, converged, reason, initial, N.cost, time.perf_counter() - t0), N

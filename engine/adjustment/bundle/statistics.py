@@ -148,7 +148,7 @@ def _statistics(project, prob, N, info, options, removed):
     for n, iid in enumerate(prob.image_ids):
         opk = np.array(opk_from_matrix(prob.R[n]))
         d = {"X0": float(prob.X0[n, 0]), "Y0": float(prob.X0[n, 1]), "Z0": float(prob.X0[n, 2]),
-             "omega": float(np.degrees(opk[0])), "phi": float(np.degrees(opk[1])), "kappa": float(np.degrees(opk[2]))}
+             "omega": float(opk[0]), "phi": float(opk[1]), "kappa": float(opk[2])}  # rad
         if Q is not None:
             cols = prob.eo_col[n]
             Qe = np.zeros((6, 6))
@@ -159,8 +159,7 @@ def _statistics(project, prob, N, info, options, removed):
             Ce = s2 * J @ Qe @ J.T
             sd = np.sqrt(np.maximum(np.diag(Ce), 0))
             d.update({"sX0": float(sd[0]), "sY0": float(sd[1]), "sZ0": float(sd[2]),
-                      "somega": float(np.degrees(sd[3])), "sphi": float(np.degrees(sd[4])),
-                      "skappa": float(np.degrees(sd[5]))})
+                      "somega": float(sd[3]), "sphi": float(sd[4]), "skappa": float(sd[5])})  # m, rad
         images[iid] = d
     # ---- cameras
     cameras, io_corr = {}, {}
