@@ -7,12 +7,16 @@ import pytest
 import yaml
 
 from engine import Camera, Image, ObjectPoint, Observation, Project
-from engine.adjustment.bundle import (BundleOptions, bundle_adjust, build_problem, _image_residuals, _Normals, _apply,
-                           _extra_rows, _point_priors, _reduced_covariance, _point_covariances,
-                           _redundancy_numbers)
-from engine.errors import DatumError
+from engine.adjustment.bundle import BundleOptions, bundle_adjust, build_problem
+from engine.adjustment.bundle.model import _extra_rows, _point_priors
+from engine.adjustment.bundle.normals import _Normals
+from engine.adjustment.bundle.solver import _apply
+from engine.adjustment.bundle.statistics import _point_covariances, _reduced_covariance, _redundancy_numbers
+from engine.adjustment.bundle.options import Datum, RobustLoss, SchurMode
+from engine.errors import DatumError, InputError
 from engine.geometry.rotation import matrix_from_opk, opk_from_matrix, rotvec_from_matrix
 
+import _bundle_reference
 from bundle_synth import aerial_block, close_range
 
 
@@ -61,11 +65,11 @@ def _full_system(prob, N):
 def test_jacobians_against_finite_differences():
     p, _, _ = aerial_block(seed=3, strips=2, per_strip=3, n_tie=20, n_gcp=4,
                            camera_kw=dict(k1=-0.05, k2=0.02, p1=1e-4, p2=-2e-4, b1=0.5, b2=-0.3))
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     opt = BundleOptions(self_calibrate=("f", "cx", "cy", "k1", "k2", "k3", "p1", "p2", "b1", "b2"))
     prob = build_problem(p, opt)
-    r0, Jc, cols, Jp, _ = _image_residuals(prob)
+    r0, Jc, cols, Jp, _ = _bundle_reference.image_residuals(prob)
     n = prob.n_red
     # step per column: 1 mm / 1e-3 px for positions and f, cx, cy, b1, b2 (survey-size
     # coordinates lose digits for smaller steps), 1e-7 for angles and distortion coefficients
@@ -75,11 +79,11 @@ def test_jacobians_against_finite_differences():
         dx = np.zeros(n)
         dx[col] = h
         old = _apply(prob, dx, np.zeros_like(prob.XYZ))
-        r1 = _image_residuals(prob, need_jac=False)[0]
+        r1 = _bundle_reference.image_residuals(prob, need_jac=False)[0]
         prob.X0, prob.R, prob.io, prob.XYZ, prob.lever = old
         dx[col] = -h
         old = _apply(prob, dx, np.zeros_like(prob.XYZ))
-        r2 = _image_residuals(prob, need_jac=False)[0]
+        r2 = _bundle_reference.image_residuals(prob, need_jac=False)[0]
         prob.X0, prob.R, prob.io, prob.XYZ, prob.lever = old
         num = (r1 - r2) / (2 * h)
         ana = np.einsum("kaj,kj->ka", Jc, (cols == col).astype(float))
@@ -89,10 +93,10 @@ def test_jacobians_against_finite_differences():
         dy = np.zeros_like(prob.XYZ)
         dy[:, a] = 1e-4
         old = _apply(prob, np.zeros(n), dy)
-        r1 = _image_residuals(prob, need_jac=False)[0]
+        r1 = _bundle_reference.image_residuals(prob, need_jac=False)[0]
         prob.X0, prob.R, prob.io, prob.XYZ, prob.lever = old
         old = _apply(prob, np.zeros(n), -dy)
-        r2 = _image_residuals(prob, need_jac=False)[0]
+        r2 = _bundle_reference.image_residuals(prob, need_jac=False)[0]
         prob.X0, prob.R, prob.io, prob.XYZ, prob.lever = old
         num = (r1 - r2) / 2e-4
         assert np.allclose(num, Jp[:, :, a], rtol=1e-5, atol=1e-7)
@@ -100,7 +104,7 @@ def test_jacobians_against_finite_differences():
 
 def test_aerial_block_recovers_truth_and_schur_statistics_match_full_matrix():
     p, truth_eo, truth_pts = aerial_block(seed=0)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     r = bundle_adjust(p, BundleOptions(snoop=True))
     assert r.converged
@@ -116,7 +120,7 @@ def test_aerial_block_recovers_truth_and_schur_statistics_match_full_matrix():
     assert 0.75 < np.sqrt(np.mean(z ** 2)) < 1.25  # errors are consistent with the reported std
     # ---- the Schur-complement covariances equal the inverse of the full normal matrix
     prob = build_problem(p, BundleOptions())
-    N = _Normals(prob, "none", 3.0, 4000)
+    N = _Normals(prob, BundleOptions())
     A, pcol = _full_system(prob, N)
     Qfull = np.linalg.inv(A.T @ A)
     Q = _reduced_covariance(N, prob)
@@ -172,6 +176,42 @@ def test_missing_datum_raises():
         bundle_adjust(p, BundleOptions())
 
 
+@pytest.mark.parametrize("field,value", [
+    ("robust", "l1"), ("datum", "gps"), ("schur_mode", "dense"), ("self_calibrate", ("f", "k4")),
+    ("self_calibrate", "f,k1"), ("self_calibrate", {"dmc": ("fx",)}), ("io_prior_sigma", {"f": 0.0}),
+    ("io_prior_sigma", {"zz": 1.0}), ("image_sigma_px", 0.0), ("image_sigma_px", float("nan")),
+    ("robust_scale", -1.0), ("w_critical", float("inf")), ("tol", -1e-3), ("max_iterations", 0),
+    ("max_iterations", 10.0), ("max_removed", -1), ("dense_limit", -5), ("snoop", "yes"),
+    ("fixed_image", 3), ("lever_arm", {"dmc": (0.0, 0.1)}), ("progress", 42)])
+def test_bad_option_raises_input_error_naming_the_field(field, value):
+    p, _, _ = aerial_block(seed=6, strips=1, per_strip=3, n_tie=20)
+    before = copy.deepcopy(p.images)
+    opt = BundleOptions(**{field: value})
+    for call in (lambda: opt.validate(), lambda: bundle_adjust(p, opt), lambda: build_problem(p, opt)):
+        with pytest.raises(InputError) as e:
+            call()
+        assert (e.value.file, e.value.line, e.value.field) == ("<options>", None, field)
+        assert str(e.value).startswith(f"<options>: {field}: ")
+    assert all(np.array_equal(p.images[i].X0, before[i].X0) for i in before)  # nothing was adjusted
+
+
+def test_option_choices_are_enums_and_accept_plain_strings():
+    opt = BundleOptions(robust="huber", datum="free", schur_mode="syrk").validate()
+    assert opt.robust is RobustLoss.HUBER and opt.datum is Datum.FREE and opt.schur_mode is SchurMode.SYRK
+    assert BundleOptions().validate() == BundleOptions(robust="none", datum="auto", schur_mode="auto")
+    p, truth_eo, _ = aerial_block(seed=6, strips=2, per_strip=3, n_tie=40)
+    r = bundle_adjust(p, BundleOptions())
+    assert r.datum is Datum.CONTROL
+    d = r.to_dict()
+    assert type(d["datum"]) is str and d["datum"] == "control"
+    # angles: radians in memory (as the project's ω φ κ), degrees as *_deg in the dict
+    for iid, e in r.images.items():
+        assert np.array_equal([e["omega"], e["phi"], e["kappa"]], p.images[iid].opk)
+        j = d["images"][iid]
+        for k in ("omega", "phi", "kappa", "somega", "sphi", "skappa"):
+            assert j[k + "_deg"] == np.degrees(e[k]) and k not in j
+
+
 def test_free_network_and_fixed_image_with_scale_bar():
     p, truth_eo, truth_pts = close_range(seed=2)
     q = copy.deepcopy(p)
@@ -209,7 +249,7 @@ def test_self_calibration_recovers_camera():
 
 def test_data_snooping_finds_and_removes_a_blunder():
     p, _, _ = aerial_block(seed=7)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     k = 100
     p.observations[k].uv = p.observations[k].uv + [6.0, -4.0]  # 14 σ blunder
@@ -226,7 +266,7 @@ def test_data_snooping_finds_and_removes_a_blunder():
 
 def test_robust_loss_downweights_blunders():
     p, truth_eo, _ = aerial_block(seed=8)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     rng = np.random.default_rng(0)
     for k in rng.choice(len(p.observations), 15, replace=False):
@@ -281,7 +321,7 @@ def test_rc30_bundle_reproduces_published_solution(rc30):
     published values, asserted below).
     """
     p = _rc30_project(rc30)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
     r = bundle_adjust(p, BundleOptions())
     assert r.redundancy == 2 * 24 - 12 - 18 and r.converged
@@ -290,9 +330,9 @@ def test_rc30_bundle_reproduces_published_solution(rc30):
         for k in ("X0", "Y0", "Z0"):
             assert abs(d[k] - pub[k]) < 3e-3, (ph, k, d[k])
             assert abs(d["s" + k] - pub["s" + k]) <= 0.001, (ph, k)
-        for k in ("omega", "phi", "kappa"):
-            assert abs(d[k] - pub[k]) < 1e-4, (ph, k, d[k])  # 0.36″
-            assert abs(d["s" + k] * 3600 - pub["s" + k]) <= 0.6, (ph, k, d["s" + k] * 3600)
+        for k in ("omega", "phi", "kappa"):  # radians in the result, degrees / arc-seconds published
+            assert abs(np.degrees(d[k]) - pub[k]) < 1e-4, (ph, k, d[k])  # 0.36″
+            assert abs(np.degrees(d["s" + k]) * 3600 - pub["s" + k]) <= 0.6, (ph, k, np.degrees(d["s" + k]) * 3600)
     for t, (X, Y, Z, sX, sY, sZ) in PUB_TIE.items():
         d = r.points[t]
         assert np.allclose([d["X"], d["Y"], d["Z"]], [X, Y, Z], atol=3e-3), t
@@ -308,7 +348,7 @@ def test_rc30_bundle_reproduces_published_solution(rc30):
     for t, v in PUB_TIE.items():
         q.points[t] = ObjectPoint(t, np.array(v[:3]), None, "tie")
     prob = build_problem(q, BundleOptions())
-    cost_pub = 0.5 * np.sum(_image_residuals(prob, need_jac=False)[0] ** 2)
+    cost_pub = 0.5 * np.sum(_bundle_reference.image_residuals(prob, need_jac=False)[0] ** 2)
     assert r.final_cost <= cost_pub
 
 
@@ -373,7 +413,7 @@ def test_gimbal_lock_orientation_is_handled():
         p.points[k].XYZ = T @ p.points[k].XYZ
     r = bundle_adjust(p, BundleOptions(datum="free"))
     assert r.converged and abs(r.sigma0 - 1) < 0.15
-    assert abs(abs(r.images[iid]["phi"]) - 90.0) < 0.5
+    assert abs(abs(r.images[iid]["phi"]) - np.pi / 2) < np.radians(0.5)
 
 
 def test_cli_adjust_json_keys(tmp_path, capsys):
@@ -392,8 +432,10 @@ def test_cli_adjust_json_keys(tmp_path, capsys):
               "check", "blunders"):
         assert k in d, k
     assert set(d["check"]) == {"residuals", "rmse"} and len(d["check"]["rmse"]) == 3
-    e = d["images"]["IMG_0003"]
-    assert {"X0", "Y0", "Z0", "omega", "phi", "kappa", "sX0", "somega"} <= set(e)
+    e = d["images"]["IMG_0003"]  # angles in degrees as *_deg (docs/conventions.md)
+    assert {"X0", "Y0", "Z0", "omega_deg", "phi_deg", "kappa_deg", "sX0", "somega_deg", "sphi_deg",
+            "skappa_deg"} <= set(e) and not {"omega", "somega"} & set(e)
+    assert d["datum"] == "control"
     assert (tmp_path / "adjusted" / "images.csv").exists()
     from engine.io.colmap_text import read_colmap_text
     m = read_colmap_text(tmp_path / "colmap")
@@ -437,13 +479,15 @@ def test_sparse_reduced_system_equals_dense():
 def test_lm_model_decrease_identity():
     """½‖r‖² − ½‖r + Jh‖² equals ½(−gᵀh + λhᵀDh) for the damped step (used for the gain ratio)."""
     p, _, _ = aerial_block(seed=13, strips=2, per_strip=3, n_tie=40)
-    from engine.adjustment.bundle_init import initialize
+    from engine.adjustment.bundle.initial import initialize
     initialize(p)
-    prob = build_problem(p, BundleOptions(self_calibrate=("f", "k1")))
-    N = _Normals(prob, "none", 3.0, 4000)
+    opt = BundleOptions(self_calibrate=("f", "k1"))
+    prob = build_problem(p, opt)
+    N = _Normals(prob, opt)
     for lam in (0.0, 1e-4, 1e-1):
         dx, dy = N.solve(lam)
-        assert np.isclose(N.predicted_decrease(dx, dy), N.predicted_decrease_lm(dx, dy, lam), rtol=1e-8)
+        assert np.isclose(_bundle_reference.predicted_decrease(N, dx, dy), N.predicted_decrease_lm(dx, dy, lam),
+                          rtol=1e-8)
 
 
 def test_gnss_observation_survives_write_back_and_readjustment(tmp_path):
