@@ -594,18 +594,16 @@ def stage_export(out, mesh_uv, texture, cloud):
 def truth_surface(ds: Dataset):
     """``distance(points (N, 3)) -> (N,)`` to the true surface and its extent, or None.
 
-    The embedded sample is regenerated exactly from ``generate_sample`` (full-resolution relief
-    mesh + the ground plane, distances to both, the smaller taken); another truth gives a
-    ``reference_mesh.ply``.
+    The embedded sample is regenerated exactly from :mod:`engine.synthetic.relief_sample`
+    (full-resolution relief mesh + the ground plane, distances to both, the smaller taken);
+    another truth gives a ``reference_mesh.ply``.
     """
     t = ds.truth or {}
     origin = np.asarray(t.get("origin", (0.0, 0.0, 0.0)), float)
     if t.get("generator") == "blend_samples/generate_sample.py":
-        if HERE not in sys.path:
-            sys.path.insert(0, HERE)
-        import generate_sample as gs
+        from engine.synthetic.relief_sample import slab_mesh
         step = float(t.get("reference_mesh", {}).get("relief_step_m", 0.0025))
-        V, F_face, polys, _ = gs.slab_mesh(step)
+        V, F_face, polys, _ = slab_mesh(step)
         tris = [F_face] + [np.array([[q[0], q[1], q[2]], [q[0], q[2], q[3]]]) for q in polys[:-1]]
         F = np.vstack(tris)
         Vw = V + origin

@@ -13,7 +13,7 @@ from engine.adjustment.bundle import (BundleOptions, bundle_adjust, build_proble
 from engine.errors import DatumError
 from engine.geometry.rotation import matrix_from_opk, opk_from_matrix, rotvec_from_matrix
 
-from bundle_synth import aerial_block, close_range
+from engine.synthetic.blocks import aerial_block, close_range
 
 
 def _eo_errors(p, truth_eo):

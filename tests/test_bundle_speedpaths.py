@@ -11,7 +11,7 @@ import engine.adjustment.bundle as B
 from engine.adjustment.bundle import BundleOptions, build_problem, bundle_adjust, _image_residuals, _Normals
 from engine.geometry.rotation import matrix_from_rotvec
 
-from bundle_synth import aerial_block, close_range
+from engine.synthetic.blocks import aerial_block, close_range
 
 _CACHE = {}
 ALL_IO = ("f", "cx", "cy", "k1", "k2", "k3", "p1", "p2", "b1", "b2")

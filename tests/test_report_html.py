@@ -32,7 +32,7 @@ from engine.report import plots as rp
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "blend_samples" / "tombstone_targets"
 sys.path.insert(0, str(ROOT / "tests"))
-from bundle_synth import close_range  # noqa: E402
+from engine.synthetic.blocks import close_range  # noqa: E402
 
 PNG_SIG = b"\x89PNG\r\n\x1a\n"
 EVIL = "<b>&"

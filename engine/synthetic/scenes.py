@@ -23,9 +23,9 @@ from typing import Callable
 import numpy as np
 from scipy import ndimage
 
-from .geometry.camera import Camera
-from .geometry.collinearity import rays_from_pixels
-from .project import Image, Project
+from ..geometry.camera import Camera
+from ..geometry.collinearity import rays_from_pixels
+from ..project import Image, Project
 
 __all__ = ["HeightSurface", "noise_texture", "relief_surface", "terrain_surface", "look_at",
            "render", "RenderResult", "synthetic_project"]
@@ -305,7 +305,7 @@ def render(surface: HeightSurface, camera: Camera, R, X0, supersample: int = 2, 
 
 def synthetic_project(camera: Camera, poses, ids=None) -> Project:
     """A :class:`Project` with one oriented image per ``(R, X0)`` pose (ids ``S00``, ``S01``, …)."""
-    from .geometry.rotation import opk_from_matrix
+    from ..geometry.rotation import opk_from_matrix
 
     ids = ids or [f"S{i:02d}" for i in range(len(poses))]
     images = {}

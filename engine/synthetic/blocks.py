@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine import Camera, Image, ObjectPoint, Observation, Project, Distance
-from engine.geometry.collinearity import project_with_depth
-from engine.geometry.rotation import matrix_from_opk, opk_from_matrix
+from ..geometry.camera import Camera
+from ..geometry.collinearity import project_with_depth
+from ..geometry.rotation import matrix_from_opk, opk_from_matrix
+from ..project import Distance, Image, ObjectPoint, Observation, Project
 
 
 def aerial_block(seed=0, strips=3, per_strip=5, n_tie=120, n_gcp=8, noise_px=0.5, gnss_sigma=None,

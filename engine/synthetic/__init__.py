@@ -1,0 +1,35 @@
+"""Synthetic ground truth for tests, benchmarks and the embedded samples' generators.
+
+Modules (each imported on first use; ``import engine.synthetic`` loads none of them):
+
+* :mod:`~engine.synthetic.scenes` — a textured height surface and exact photos of it (the
+  ray-marching renderer used by the dense, mesh, texture and ortho tests);
+* :mod:`~engine.synthetic.blocks` — aerial and close-range bundle blocks with known truth.
+
+The scene names (``look_at``, ``render``, ``relief_surface``, …) are also reachable here,
+``from engine.synthetic import look_at``, as before the package existed.
+
+Layering (docs/architecture.md): this package may use the core, ``geometry`` and the stage
+packages; nothing in the engine imports it — only tests, benchmarks and the sample scripts.
+"""
+from __future__ import annotations
+
+import importlib
+
+#: names re-exported from :mod:`engine.synthetic.scenes`
+_SCENE_NAMES = ("HeightSurface", "noise_texture", "relief_surface", "terrain_surface", "look_at",
+                "render", "RenderResult", "synthetic_project")
+
+__all__ = list(_SCENE_NAMES)
+
+
+def __getattr__(name: str):
+    if name not in _SCENE_NAMES:
+        raise AttributeError(f"module 'engine.synthetic' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.scenes"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
