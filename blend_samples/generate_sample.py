@@ -381,7 +381,7 @@ def reference_mesh(step, target_faces=40000):
     """The true surface (relief face, slab sides/top, ground 3.2 × 3.2 m) in the local frame,
     decimated by ``fast_simplification``; returns ``V, F, max decimation error (m)``."""
     import fast_simplification
-    from pipeline import point_mesh_distance
+    from engine.synthetic.mesh_distance import point_mesh_distance
     V, F_face, polys, _ = slab_mesh(step)
     tris = [F_face]
     for p in polys[:-1]:
