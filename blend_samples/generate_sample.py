@@ -63,7 +63,7 @@ from engine.geometry.camera import Camera  # noqa: E402
 from engine.geometry.rotation import opk_from_matrix  # noqa: E402
 from engine.synthetic.relief_sample import (  # noqa: E402
     CAMERA, ORIGIN, SEED, SLAB, TARGET_DISC_D, TARGET_OFFSET, TARGET_SQUARE, camera_poses, slab_mesh,
-    target_radius_range, targets, visible,
+    slab_triangles, target_radius_range, targets, visible,
 )
 
 PROJECTION = "WGS84 UTM 32N"
@@ -382,11 +382,7 @@ def reference_mesh(step, target_faces=40000):
     decimated by ``fast_simplification``; returns ``V, F, max decimation error (m)``."""
     import fast_simplification
     from engine.synthetic.mesh_distance import point_mesh_distance
-    V, F_face, polys, _ = slab_mesh(step)
-    tris = [F_face]
-    for p in polys[:-1]:
-        tris.append(np.array([[p[0], p[1], p[2]], [p[0], p[2], p[3]]]))
-    F = np.vstack(tris)
+    V, F = slab_triangles(step)
     if len(F) > target_faces:
         Vd, Fd = fast_simplification.simplify(V.astype(np.float64), F.astype(np.int64),
                                               target_reduction=1 - target_faces / len(F))

@@ -515,11 +515,9 @@ def truth_surface(ds: Dataset):
     t = ds.truth or {}
     origin = np.asarray(t.get("origin", (0.0, 0.0, 0.0)), float)
     if t.get("generator") == "blend_samples/generate_sample.py":
-        from engine.synthetic.relief_sample import slab_mesh
+        from engine.synthetic.relief_sample import slab_triangles
         step = float(t.get("reference_mesh", {}).get("relief_step_m", 0.0025))
-        V, F_face, polys, _ = slab_mesh(step)
-        tris = [F_face] + [np.array([[q[0], q[1], q[2]], [q[0], q[2], q[3]]]) for q in polys[:-1]]
-        F = np.vstack(tris)
+        V, F = slab_triangles(step)
         Vw = V + origin
         G = 1.6
         lo, hi = origin + [-G, -G, -0.05], origin + [G, G, 1.6]

@@ -133,6 +133,16 @@ def slab_mesh(step=0.0025):
     return V, F_face, polys, (nz, nx)
 
 
+def slab_triangles(step=0.0025):
+    """The slab of :func:`slab_mesh` as triangles only: ``V (N, 3)``, ``F (M, 3)`` (local frame).
+
+    The relief face as it is, each side quad split in two; the flat back (the last polygon of
+    :func:`slab_mesh`) is left out: it is never seen and never measured against.
+    """
+    V, F_face, polys, _ = slab_mesh(step)
+    tris = [F_face] + [np.array([[q[0], q[1], q[2]], [q[0], q[2], q[3]]]) for q in polys[:-1]]
+    return V, np.vstack(tris)
+
 def targets() -> dict:
     """Target id → dict(local XYZ of the disc centre, unit normal, role)."""
     w, h, fr, rel = SLAB["width"], SLAB["height"], SLAB["frame"], SLAB["relief"]

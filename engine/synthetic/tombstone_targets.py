@@ -15,6 +15,7 @@ from ..geometry.camera import Camera
 from ..geometry.collinearity import project_with_depth
 from ..geometry.rotation import matrix_from_opk, opk_from_matrix
 from ..project import Image, ObjectPoint, Observation, Project
+from .scenes import look_at
 
 ORIGIN = np.array([468215.000, 5552350.000, 245.000])  # local survey origin (E, N, H)
 NOISE_PX = 0.25
@@ -44,17 +45,6 @@ def targets() -> dict:
     t["G2"] = np.array([0.85, -0.60, 0.0])
     control = {"F01", "F04", "F13", "F16", "B1", "B4", "S2", "G1", "G2", "T1"}
     return {k: (v, "control" if k in control else "check") for k, v in t.items()}
-
-
-def look_at(C, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """``world_from_photo`` rotation of a camera at C looking at target (photo −z forward, y up)."""
-    fwd = np.asarray(target, float) - C
-    fwd /= np.linalg.norm(fwd)
-    z = -fwd
-    x = np.cross(up, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.column_stack([x, y, z])
 
 
 def cameras_truth() -> list:
