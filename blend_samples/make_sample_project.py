@@ -4,7 +4,9 @@ A standing tombstone (slab 0.80 × 1.20 × 0.15 m on a 1.20 × 0.50 × 0.30 m ba
 signalised targets; six convergent photos are taken from 1.8-2.2 m with a 4000 × 3000 px
 camera with mild lens distortion.  Coordinates are in a 7-digit survey grid (UTM-like
 E/N/height) so that float32 pitfalls show.  Image measurements get Gaussian noise
-σ = 0.25 px (fixed seed), so the files are reproducible byte for byte:
+σ = 0.25 px (fixed seed), so the files are reproducible: every number within a relative and
+absolute 1e-12 (the last of the 17 digits of a float depends on the machine's maths library,
+so the files are compared by their numbers, never as text; engine.synthetic.compare):
 
     python blend_samples/make_sample_project.py            # rewrites the folder
     python blend_samples/make_sample_project.py --check    # verifies the committed files
@@ -15,7 +17,6 @@ The truth (exact camera poses, interior orientation, target coordinates) is in
 from __future__ import annotations
 
 import argparse
-import filecmp
 import json
 import os
 import sys
@@ -24,6 +25,7 @@ import tempfile
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
+from engine.synthetic.compare import ABS, REL, folder_differences  # noqa: E402
 from engine.synthetic.tombstone_targets import build  # noqa: E402
 
 
@@ -45,12 +47,11 @@ def main(argv=None) -> int:
     if a.check:
         with tempfile.TemporaryDirectory() as td:
             write(td)
-            names = sorted(os.listdir(td))
-            _, mismatch, errors = filecmp.cmpfiles(td, a.out, names, shallow=False)
-            if mismatch or errors:
-                print("differs:", mismatch + errors)
-                return 1
-        print("sample project is reproducible")
+            diffs = folder_differences(a.out, td, rel=REL, abs_tol=ABS)
+        if diffs:
+            print(f"{len(diffs)} differences (relative {REL:g}, absolute {ABS:g}):", *diffs[:20], sep="\n  ")
+            return 1
+        print(f"sample project is reproducible (every number within relative {REL:g} / absolute {ABS:g})")
         return 0
     os.makedirs(a.out, exist_ok=True)
     write(a.out)
