@@ -12,12 +12,10 @@ Run: ``.venv/bin/python benchmarks/bench_core.py`` (or ``make bench``).
 from __future__ import annotations
 
 import os
-import sys
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import numpy as np  # noqa: E402
 

@@ -30,10 +30,9 @@ import subprocess
 import sys
 import time
 
-HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, HERE)
+import numpy as np
 
-import numpy as np  # noqa: E402
+HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 DATA = os.path.join(os.path.dirname(HERE), "shared", "data", "orthority_ngi_odm_testdata")
 if not os.path.isdir(DATA):

@@ -15,15 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import sys
 import time
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+from engine.errors import Cancelled
+from engine.sfm.reconstruction import SfMOptions, run_sfm
 
-from engine.errors import Cancelled  # noqa: E402
-from engine.sfm.reconstruction import SfMOptions, run_sfm  # noqa: E402
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def main(argv=None) -> int:

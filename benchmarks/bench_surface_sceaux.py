@@ -36,15 +36,12 @@ import json
 import os
 import pathlib
 import resource
-import sys
 import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 __all__ = ["ChainOptions", "run_chain", "colour_agreement", "sparse_to_dense", "main"]
 

@@ -54,17 +54,15 @@ import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
-sys.path.insert(0, ROOT)
-
-from engine.geometry.blender_frame import blender_matrix_world  # noqa: E402
-from engine.geometry.camera import Camera  # noqa: E402
-from engine.geometry.rotation import opk_from_matrix  # noqa: E402
-from engine.synthetic.relief_sample import (  # noqa: E402
+from engine.geometry.blender_frame import blender_matrix_world
+from engine.geometry.camera import Camera
+from engine.geometry.rotation import opk_from_matrix
+from engine.synthetic.relief_sample import (
     CAMERA, ORIGIN, SEED, SLAB, TARGET_DISC_D, TARGET_OFFSET, TARGET_SQUARE, camera_poses, slab_mesh,
     slab_triangles, target_radius_range, targets, visible,
 )
+
+HERE = os.path.dirname(os.path.abspath(__file__))
 
 PROJECTION = "WGS84 UTM 32N"
 APPROX_NOISE_PX = 2.0

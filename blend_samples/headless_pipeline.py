@@ -3,8 +3,12 @@
 Runs the add-on's operators (through :mod:`addon.api`) exactly as the sidebar panel does, either
 inside Blender or with the pip ``bpy`` module::
 
-    blender --background --python blend_samples/headless_pipeline.py -- --project DIR --out OUT
     python blend_samples/headless_pipeline.py --project DIR --out OUT
+    PYTHONPATH=$PWD blender --background --python-use-system-env \
+        --python blend_samples/headless_pipeline.py -- --project DIR --out OUT
+
+(the venv's editable install makes ``addon`` and ``engine`` importable from any folder; Blender's
+own Python reads ``PYTHONPATH``, here the repository root, only with ``--python-use-system-env``).
 
 ``DIR`` is a project folder (cameras.csv, images.csv, points.csv, observations.csv) with the
 photos in ``DIR/images`` (or ``--image-dir``).  Steps:
@@ -31,9 +35,6 @@ import json
 import os
 import sys
 import time
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
 
 
 def parse_args(argv=None):
@@ -67,8 +68,6 @@ def log(msg):
 
 def run(args) -> dict:
     """Run the pipeline for parsed ``args``; returns the summary (also written to pipeline.json)."""
-    if ROOT not in sys.path:
-        sys.path.insert(0, ROOT)
     import bpy  # noqa: F401 — Blender's own module or the pip bpy
     from addon import api
 
@@ -127,8 +126,6 @@ def run(args) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if ROOT not in sys.path:
-        sys.path.insert(0, ROOT)
     try:
         from addon.api import OperatorError
     except ImportError as err:  # no bpy

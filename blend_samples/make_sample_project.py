@@ -22,11 +22,10 @@ import os
 import sys
 import tempfile
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.dirname(HERE))
+from engine.synthetic.compare import ABS, REL, folder_differences
+from engine.synthetic.tombstone_targets import build
 
-from engine.synthetic.compare import ABS, REL, folder_differences  # noqa: E402
-from engine.synthetic.tombstone_targets import build  # noqa: E402
+HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def write(folder: str) -> None:

@@ -54,14 +54,11 @@ import traceback
 
 import numpy as np
 
+from engine.errors import InputError
+from engine.synthetic.mesh_distance import point_mesh_distance
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
-from engine.errors import InputError  # noqa: E402
-from engine.synthetic.mesh_distance import point_mesh_distance  # noqa: E402
-
 DEFAULT_DATA = os.path.join(HERE, "relief_sample")
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 SELF_CALIBRATE = ("f", "cx", "cy", "k1", "k2", "p1", "p2")

@@ -26,18 +26,17 @@ import time
 
 import numpy as np
 
+from engine.cli._common import table, write_json
+from engine.adjustment.bundle import BundleOptions, bundle_adjust
+from engine.orientation.dlt import dlt
+from engine.errors import DegenerateGeometryError
+from engine.geometry.intersection import intersect_project
+from engine.io.project_csv import read_project, write_project
+from engine.orientation.resection import resect_image
+from engine.geometry.rotation import matrix_from_opk, rotvec_from_matrix
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-sys.path.insert(0, ROOT)
-
-from engine.cli._common import table, write_json  # noqa: E402
-from engine.adjustment.bundle import BundleOptions, bundle_adjust  # noqa: E402
-from engine.orientation.dlt import dlt  # noqa: E402
-from engine.errors import DegenerateGeometryError  # noqa: E402
-from engine.geometry.intersection import intersect_project  # noqa: E402
-from engine.io.project_csv import read_project, write_project  # noqa: E402
-from engine.orientation.resection import resect_image  # noqa: E402
-from engine.geometry.rotation import matrix_from_opk, rotvec_from_matrix  # noqa: E402
 
 #: accuracy bounds the sample must meet (stated here, checked at the end and by the tests)
 BOUNDS = {"camera_position_rmse_m": 0.002, "camera_angle_max_deg": 0.05, "check_rmse_m": 0.0005}
@@ -158,8 +157,6 @@ def build_blend(project_folder: str, blend_path: str):
         log("bpy not available: skipping the .blend")
         return None
 
-    if ROOT not in sys.path:  # the add-on package "addon" is found as a plain module on sys.path
-        sys.path.insert(0, ROOT)
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.context.preferences.use_preferences_save = False
     addon_utils.enable("addon", default_set=True)

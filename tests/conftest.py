@@ -6,14 +6,11 @@ tests that need them use the ``data_dir`` fixture, which skips cleanly when it i
 from __future__ import annotations
 
 import pathlib
-import sys
 
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 
 @pytest.fixture

@@ -34,9 +34,6 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
 bpy = pytest.importorskip("bpy")
 import addon_utils  # noqa: E402  (only importable after bpy)
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402

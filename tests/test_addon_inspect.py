@@ -7,16 +7,12 @@ add-on is enabled); every test starts from a factory-fresh empty file.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
 bpy = pytest.importorskip("bpy")
 
 from engine.geometry.camera import Camera  # noqa: E402

@@ -20,10 +20,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tools"))
 pytest.importorskip("bpy")  # the subprocess needs the pip bpy module
 
-import build_addon  # noqa: E402
+from tools import build_addon  # noqa: E402  (the build tool's functions; the repository root is on the path)
 
 SCRIPT = r'''
 import json, os, sys

@@ -17,11 +17,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import run_script
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
 bpy = pytest.importorskip("bpy")
 
 from engine.geometry.camera import Camera  # noqa: E402
@@ -353,20 +351,18 @@ def test_build_mesh_job_cancels_through_progress(blender, relief_project):
     assert len(bpy.data.meshes) == n_meshes
 
 
-def test_headless_pipeline_in_process(blender, relief_project, tmp_path):
-    """blend_samples/headless_pipeline.py through addon.api: orient (bundle) → mesh → texture →
-    FRONT ortho → OBJ/GLB + report → .blend, then the .blend reopens with the textured mesh."""
-    sys.path.insert(0, str(ROOT / "blend_samples"))
-    try:
-        import headless_pipeline
-    finally:
-        sys.path.remove(str(ROOT / "blend_samples"))
+def test_headless_pipeline_script(blender, relief_project, tmp_path):
+    """blend_samples/headless_pipeline.py (run as a script) through addon.api: orient (bundle) →
+    mesh → texture → FRONT ortho → OBJ/GLB + report → .blend, then the .blend reopens here with
+    the textured mesh."""
     out = tmp_path / "out"
-    args = headless_pipeline.parse_args([
-        "--project", str(relief_project["folder"]), "--out", str(out), "--orient", "bundle",
+    proc = run_script(
+        "blend_samples/headless_pipeline.py",
+        "--project", relief_project["folder"], "--out", out, "--orient", "bundle",
         "--target-faces", "1500", "--octree-depth", "6", "--voxel-size", "0.01", "--max-image-size", "320",
-        "--texture-size", "128", "--planes", "FRONT", "--gsd", "0.02", "--samples", "1"])
-    s = headless_pipeline.run(args)
+        "--texture-size", "128", "--planes", "FRONT", "--gsd", "0.02", "--samples", "1")
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    s = json.loads((out / "pipeline.json").read_text())
     st = s["steps"]
     assert st["orient_bundle"]["sigma0"] == pytest.approx(1.0, abs=0.35)  # noise 0.2 px, σ 0.2 px
     assert max(st["orient_bundle"]["check_rmse"]) < 0.003  # m

@@ -12,20 +12,16 @@ from __future__ import annotations
 
 import functools
 import json
-import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from engine.adjustment.block_models import (  # noqa: E402
+from engine.adjustment.block_models import (
     BlockResult, ControlPoint, IteratedBlockResult, height_block_adjustment,
     iterate_planimetric_height, planimetric_block_adjustment, spatial_block_adjustment,
 )
-from engine.errors import DatumError, InputError, TooFewPointsError  # noqa: E402
-from engine.geometry.rotation import matrix_from_opk, rot_z  # noqa: E402
+from engine.errors import DatumError, InputError, TooFewPointsError
+from engine.geometry.rotation import matrix_from_opk, rot_z
 
 NOISE = 0.05          # m, σ of a model coordinate in object units
 K_SIGMA = 4.5         # |error| / σ bound (see module docstring)

@@ -100,8 +100,6 @@ def test_epipolar_cli_writes_normal_case_images(tmp_path, capsys):
 
 
 def test_block_cli_spatial(tmp_path, capsys):
-    import sys
-    sys.path.insert(0, str(pathlib.Path(__file__).parent))
     from test_block_models import make_block
 
     models, control, truth, _ = make_block(seed=3)  # truth: point id → XYZ
@@ -127,8 +125,6 @@ def test_block_cli_spatial(tmp_path, capsys):
 def test_stepwise_model_absolute_on_rc30_project(rc30, tmp_path, capsys):
     """pglab model --absolute on the RC-30 pair written as a project folder: the stepwise EO
     agrees with the published bundle within 3 published σ (as tests/test_stepwise_rc30.py)."""
-    import sys
-    sys.path.insert(0, str(pathlib.Path(__file__).parent))
     from test_bundle import _rc30_project, PUBLISHED
 
     p = _rc30_project(rc30)

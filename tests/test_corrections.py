@@ -1,21 +1,17 @@
 """Tests of engine.geometry.corrections against the seed's tables (seed 62-145)."""
 from __future__ import annotations
 
-import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from engine.geometry.camera import Camera  # noqa: E402
-from engine.geometry.corrections import (  # noqa: E402
+from engine.geometry.camera import Camera
+from engine.geometry.corrections import (
     balanced_radial_dr, balanced_to_brown, brown_to_balanced, correct_earth_curvature,
     correct_refraction, displace_earth_curvature, displace_refraction, earth_curvature_dr,
     ground_error_from_image_error, refraction_dr, refraction_k,
 )
-from engine.errors import InputError  # noqa: E402
+from engine.errors import InputError
 
 R_TABLE_MM = 130.0   # the tables are for r' = 130 mm (seed 132; the refraction table too)
 H0_KM = 0.5          # seed 106

@@ -10,23 +10,20 @@ import csv
 import json
 import math
 import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from engine.errors import DegenerateGeometryError, InputError  # noqa: E402
-from engine.planning.flight_plan import (  # noqa: E402
+from engine.errors import DegenerateGeometryError, InputError
+from engine.planning.flight_plan import (
     INS_ACCURACY_CLASSES, RHO_ARCSEC, FlightCamera, FlightPlan, attitude_ground_error_m,
     bundle_block_accuracy_m, flying_height_m, gsd_from_scale, height_accuracy_m,
     image_motion_um, ins_classes_sufficient, max_exposure_time_s, parse_scale,
     plan_flight, planimetric_accuracy_m, required_attitude_accuracy_arcsec, scale_from_gsd,
     scale_from_height, write_photo_centres_csv,
 )
-from engine.io.project_csv import read_project  # noqa: E402
-from engine.geometry.rotation import matrix_from_opk  # noqa: E402
+from engine.io.project_csv import read_project
+from engine.geometry.rotation import matrix_from_opk
 
 RC30 = FlightCamera.film(153.0)          # 23 × 23 cm wide-angle film camera
 SMALL_AREA = (0.0, 0.0, 100.0, 100.0)

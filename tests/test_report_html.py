@@ -28,11 +28,10 @@ from engine.errors import InputError
 from engine.io.project_csv import read_project
 from engine.report.html import html_report, rmse_3d, write_html_report
 from engine.report import plots as rp
+from engine.synthetic.blocks import close_range
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "blend_samples" / "tombstone_targets"
-sys.path.insert(0, str(ROOT / "tests"))
-from engine.synthetic.blocks import close_range  # noqa: E402
 
 PNG_SIG = b"\x89PNG\r\n\x1a\n"
 EVIL = "<b>&"

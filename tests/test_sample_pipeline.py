@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 
 import numpy as np
 import pytest
+from helpers import run_script
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SAMPLE = os.path.join(ROOT, "blend_samples", "relief_sample")
-sys.path.insert(0, os.path.join(ROOT, "blend_samples"))
 
 PHOTOS = "IMG_0001,IMG_0003,IMG_0005,IMG_0008,IMG_0011,IMG_0013"
 
@@ -33,13 +32,16 @@ pytestmark = pytest.mark.skipif(not os.path.isdir(os.path.join(SAMPLE, "images")
 @pytest.fixture(scope="module")
 def reduced(tmp_path_factory):
     pytest.importorskip("pycolmap")
-    import pipeline
     out = str(tmp_path_factory.mktemp("sample_pipeline"))
-    a = pipeline.parse_args(["--data", SAMPLE, "--out", out, "--photos", PHOTOS, "--downscale", "0.5",
-                             "--sfm-size", "800", "--sfm-features", "3000", "--dense-size", "600",
-                             "--dense-pairs", "2", "--voxel", "0.006", "--target-faces", "20000",
-                             "--texture-size", "512", "--ortho-gsd", "0.004", "--skip", "report,blend"])
-    summary = pipeline.run(a)
+    # the main job as a script; exit code 1 = an accuracy bound of the full run or a stage failed,
+    # which the tests below look at stage by stage in OUT/pipeline.json
+    proc = run_script("blend_samples/pipeline.py", "--data", SAMPLE, "--out", out, "--photos", PHOTOS,
+                      "--downscale", "0.5", "--sfm-size", "800", "--sfm-features", "3000", "--dense-size", "600",
+                      "--dense-pairs", "2", "--voxel", "0.006", "--target-faces", "20000",
+                      "--texture-size", "512", "--ortho-gsd", "0.004", "--skip", "report,blend", timeout=1500)
+    assert proc.returncode in (0, 1), proc.stdout[-2000:] + proc.stderr[-2000:]
+    with open(os.path.join(out, "pipeline.json"), encoding="utf-8") as fh:
+        summary = json.load(fh)
     return summary, out
 
 
@@ -82,16 +84,15 @@ def test_surface_stages(reduced):
 
 
 def test_bad_dataset_folder(tmp_path):
-    import pipeline
-    from engine.errors import InputError
-    with pytest.raises(InputError, match="images"):
-        pipeline.Dataset(str(tmp_path))
+    proc = run_script("blend_samples/pipeline.py", "--data", tmp_path, "--out", tmp_path / "out", timeout=120)
+    assert proc.returncode == 2 and "images" in proc.stderr, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr
 
 
 def test_point_mesh_distance_exact():
-    import pipeline
+    from engine.synthetic.mesh_distance import point_mesh_distance
     V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], float)
     F = np.array([[0, 1, 2], [1, 3, 2]])
     P = np.array([[0.2, 0.2, 0.5], [2.0, 0.5, 0.0], [-1.0, -1.0, 1.0], [0.7, 0.7, -0.25]])
-    d = pipeline.point_mesh_distance(P, V, F)
+    d = point_mesh_distance(P, V, F)
     np.testing.assert_allclose(d, [0.5, 1.0, np.sqrt(3.0), 0.25], atol=1e-12)

@@ -2,20 +2,16 @@
 from __future__ import annotations
 
 import json
-import os
-import sys
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-
-from engine.errors import (  # noqa: E402
+from engine.errors import (
     CollinearPointsError, CoplanarControlError, DatumError, DegenerateGeometryError, InputError,
     TooFewPointsError,
 )
-from engine.geometry.rotation import matrix_from_opk  # noqa: E402
-from engine.geometry.transform3d import (  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk
+from engine.geometry.transform3d import (
     Transform3D, fit_affine12, fit_affine3d, fit_similarity3d, fit_similarity3d_linearized,
     similarity_closed_form,
 )
