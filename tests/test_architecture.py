@@ -1,0 +1,317 @@
+"""The engine's architecture, enforced: dependency direction, a light ``import engine``, public names.
+
+Dependency direction (docs/architecture.md), lowest layer first::
+
+    core (errors, project, pointcloud, progress)
+      ← geometry
+      ← io                       (io may use only core and geometry)
+      ← orientation
+      ← adjustment
+      ← measurement | sfm | surface | ortho | planning   (stage packages: no imports between them)
+      ← report
+      ← workflows
+      ← cli                      (engine/__main__.py is the cli's entry)
+
+A module may import from its own package, from the core and from lower layers, nothing else.
+``engine.synthetic`` (synthetic truth for tests, benchmarks and the sample generators) may use
+everything up to the stage packages, and nothing in the engine imports it.  The engine never
+imports the add-on, Blender's modules or the repository's scripts.
+
+The imports are read statically (AST) from every ``.py`` under ``engine/``: absolute and
+relative, at module level and inside functions, and ``importlib.import_module("…")`` /
+``__import__("…")`` with a constant name.
+"""
+from __future__ import annotations
+
+import ast
+import functools
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from helpers import ROOT, script_env
+
+ENGINE = ROOT / "engine"
+
+#: component → rank; a component may import only components of a strictly lower rank (and itself)
+RANK = {
+    "core": 0,
+    "geometry": 1,
+    "io": 2,
+    "orientation": 3,
+    "adjustment": 4,
+    "measurement": 5, "sfm": 5, "surface": 5, "ortho": 5, "planning": 5,
+    "report": 6,
+    "workflows": 7,
+    "cli": 8,
+}
+CORE = {"errors", "project", "pointcloud", "progress"}
+#: engine.synthetic may import up to this rank; no other component may import it
+SYNTHETIC_MAX_RANK = 5
+#: top-level names the engine must never import (the add-on, Blender, the repository's scripts)
+FORBIDDEN = {"addon", "tests", "blend_samples", "benchmarks", "tools",
+             "bpy", "bpy_extras", "bpy_types", "_bpy", "mathutils", "bmesh", "bgl", "gpu", "gpu_extras", "blf",
+             "aud", "freestyle", "idprop", "imbuf", "addon_utils"}
+
+#: Known violations, (importing module, imported module).  Each is reported to the lead and
+#: listed here instead of being restructured by the tests' part; the test below fails when one
+#: is no longer needed, so the list only shrinks.
+KNOWN_EXCEPTIONS = {
+    # engine.project (core) holds Camera objects and computes R from ω φ κ, so the project data
+    # model depends on geometry.camera / geometry.rotation: either Camera and the rotation
+    # helpers move into the core, or project moves above geometry in the rule.
+    ("engine.project", "engine.geometry.camera"),
+    ("engine.project", "engine.geometry.rotation"),
+}
+
+
+# ------------------------------------------------------------------------------ the checker
+def module_name(path: Path, root: Path) -> tuple[str, bool]:
+    """Dotted module name of ``path`` (relative to ``root``) and whether it is a package."""
+    parts = list(path.relative_to(root).with_suffix("").parts)
+    is_pkg = parts[-1] == "__init__"
+    if is_pkg:
+        parts = parts[:-1]
+    return ".".join(parts), is_pkg
+
+
+def engine_files(engine: Path = ENGINE) -> list[Path]:
+    files = []
+    for dirpath, dirnames, filenames in os.walk(engine):
+        dirnames[:] = sorted(d for d in dirnames if d != "__pycache__" and not d.startswith("."))
+        files += [Path(dirpath) / f for f in sorted(filenames) if f.endswith(".py")]
+    return files
+
+
+def imports_of(path: Path, root: Path = ROOT) -> list[tuple[int, str]]:
+    """``(line, imported module)`` of every import in ``path``, relative ones resolved.
+
+    ``from X import a, b`` yields ``X.a`` and ``X.b`` when ``X`` is a package inside the scanned
+    tree and ``a``/``b`` are its modules, else ``X``.
+    """
+    name, is_pkg = module_name(path, root)
+    package = name if is_pkg else name.rpartition(".")[0]
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                base = base[:len(base) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module
+            for a in node.names:
+                sub = root.joinpath(*target.split("."), a.name)
+                if sub.with_suffix(".py").is_file() or (sub / "__init__.py").is_file():
+                    out.append((node.lineno, f"{target}.{a.name}"))
+                else:
+                    out.append((node.lineno, target))
+        elif (isinstance(node, ast.Call) and isinstance(node.func, (ast.Name, ast.Attribute))
+              and getattr(node.func, "id", getattr(node.func, "attr", None)) in ("import_module", "__import__")
+              and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
+            out.append((node.lineno, node.args[0].value))
+    return out
+
+
+def component(module: str) -> str | None:
+    """The layer component of an ``engine`` module, ``None`` outside the engine."""
+    parts = module.split(".")
+    if parts[0] != "engine":
+        return None
+    if len(parts) == 1:
+        return "engine"
+    if parts[1] in CORE:
+        return "core"
+    if parts[1] == "__main__":
+        return "cli"
+    return parts[1]
+
+
+def may_import(importer: str, imported: str) -> bool:
+    a, b = component(importer), component(imported)
+    if a == b:
+        return True
+    if b == "synthetic":
+        return False
+    if a == "synthetic":
+        return b in RANK and RANK[b] <= SYNTHETIC_MAX_RANK
+    if a == "engine":  # the lazy engine/__init__ imports nothing of its own statically
+        return False
+    return a in RANK and b in RANK and RANK[b] < RANK[a]
+
+
+@functools.cache
+def violations(engine: Path = ENGINE, root: Path = ROOT) -> list[tuple[str, str, str]]:
+    """``(where, importing module, imported module)`` of every import against the rule."""
+    bad = []
+    for path in engine_files(engine):
+        name, _ = module_name(path, root)
+        where = f"{path.relative_to(root)}"
+        comp = component(name)
+        if comp not in RANK and comp not in ("engine", "synthetic"):
+            bad.append((where, name, f"<{comp!r} is in no layer: add it to RANK and docs/architecture.md>"))
+        for line, target in imports_of(path, root):
+            top = target.split(".")[0]
+            if top in FORBIDDEN:
+                bad.append((f"{where}:{line}", name, target))
+            elif top == "engine" and not may_import(name, target):
+                bad.append((f"{where}:{line}", name, target))
+    return bad
+
+
+def _explain(where, importer, imported) -> str:
+    a, b = component(importer), component(imported)
+    if imported.split(".")[0] in FORBIDDEN:
+        why = "the engine never imports the add-on, Blender or the repository's scripts"
+    elif b == "synthetic":
+        why = "nothing in the engine imports engine.synthetic (tests, benchmarks and scripts only)"
+    elif a in RANK and b in RANK and RANK[a] == RANK[b]:
+        why = f"stage packages do not import each other ({a} → {b})"
+    else:
+        why = f"{a} may not import {b} (a module imports its own package, the core and lower layers only)"
+    return f"{where}: {importer} imports {imported}: {why}"
+
+
+# ------------------------------------------------------------------------------ the rule
+def test_dependency_direction():
+    found = [v for v in violations() if (v[1], v[2]) not in KNOWN_EXCEPTIONS]
+    assert not found, "imports against the dependency direction (docs/architecture.md):\n" + "\n".join(
+        _explain(*v) for v in found)
+
+
+def test_known_exceptions_are_still_needed():
+    present = {(v[1], v[2]) for v in violations()}
+    stale = sorted(KNOWN_EXCEPTIONS - present)
+    assert not stale, f"no longer violated, remove from KNOWN_EXCEPTIONS: {stale}"
+
+
+def test_every_engine_package_is_in_a_layer():
+    packages = {p.name for p in ENGINE.iterdir() if (p / "__init__.py").is_file()}
+    modules = {p.stem for p in ENGINE.glob("*.py")} - {"__init__", "__main__"}
+    assert packages - set(RANK) - {"synthetic"} == set(), "a subpackage missing from RANK"
+    assert modules - CORE == set(), "a top-level engine module that is not in the core"
+
+
+def test_checker_finds_violations(tmp_path):
+    """Self-test of the checker on a small fake engine with one violation of each kind."""
+    eng = tmp_path / "engine"
+    for pkg in ("geometry", "io", "surface", "ortho", "synthetic", "cli"):
+        (eng / pkg).mkdir(parents=True)
+        (eng / pkg / "__init__.py").write_text('"""doc"""\n')
+    (eng / "__init__.py").write_text("import importlib\n")
+    (eng / "errors.py").write_text("")
+    (eng / "geometry" / "camera.py").write_text("from ..errors import InputError\nimport numpy\n")
+    (eng / "geometry" / "bad.py").write_text("def f():\n    from ..surface import dense\n")
+    (eng / "surface" / "dense.py").write_text("from ..geometry import camera\nfrom .. import errors\n")
+    (eng / "io" / "reader.py").write_text("from engine.orientation.dlt import dlt\n")
+    (eng / "ortho" / "photo.py").write_text("from ..surface.dense import x\nfrom ..synthetic import look_at\n"
+                                            "import importlib\nimportlib.import_module('addon.api')\n")
+    (eng / "synthetic" / "scenes.py").write_text("from ..surface import dense\nfrom ..cli import app\n")
+    (eng / "cli" / "app.py").write_text("from ..ortho import photo\nfrom . import app\n")
+    found = {(v[1], v[2]) for v in violations(eng, tmp_path)}
+    assert found == {
+        ("engine.geometry.bad", "engine.surface.dense"),      # upwards, inside a function
+        ("engine.io.reader", "engine.orientation.dlt"),       # io uses only core + geometry
+        ("engine.ortho.photo", "engine.surface.dense"),       # sibling stage packages
+        ("engine.ortho.photo", "engine.synthetic"),           # nothing imports synthetic
+        ("engine.ortho.photo", "addon.api"),                  # never the add-on
+        ("engine.synthetic.scenes", "engine.cli.app"),        # synthetic stays below report
+    }, found
+    msgs = [_explain(*v) for v in violations(eng, tmp_path)]
+    assert any(m.startswith("engine/ortho/photo.py:1: engine.ortho.photo imports engine.surface.dense: stage "
+                            "packages do not import each other") for m in msgs), msgs
+
+
+# ------------------------------------------------------------------------------ import time
+def _python(code: str, *flags: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *flags, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=ROOT, env=script_env())
+
+
+def _modules_after(statement: str) -> set[str]:
+    p = _python(f"import json, sys\n{statement}\nprint(json.dumps(sorted(sys.modules)))")
+    assert p.returncode == 0, p.stderr
+    return set(json.loads(p.stdout.strip().splitlines()[-1]))
+
+
+HEAVY = ("numpy", "scipy", "cv2", "pycolmap", "matplotlib", "PIL", "trimesh", "bpy")
+
+
+def _heavy(mods) -> list[str]:
+    return sorted(m for m in mods if m.split(".")[0] in HEAVY)
+
+
+def test_import_engine_loads_no_submodule_and_no_numpy():
+    base = _modules_after("pass")
+    mods = _modules_after("import engine")
+    assert _heavy(mods) == []
+    assert sorted(m for m in mods - base if m.startswith("engine.")) == []
+
+
+def test_import_engine_costs_under_0_15_s():
+    """``python -X importtime``: the cumulative time of ``engine`` itself, best of 5 runs (µs)."""
+    best = float("inf")
+    for _ in range(5):
+        p = _python("import engine", "-X", "importtime")
+        assert p.returncode == 0, p.stderr
+        rows = [line.split("|") for line in p.stderr.splitlines() if line.startswith("import time:")]
+        cumulative = [int(r[1]) for r in rows if len(r) == 3 and r[2].strip() == "engine"]
+        assert cumulative, p.stderr[-2000:]
+        best = min(best, cumulative[-1] / 1e6)
+    assert best < 0.15, f"import engine took {best:.3f} s"
+
+
+#: subpackage __init__s known to import their modules (reported to the lead): engine/io/__init__
+#: re-exports read_project/write_project/read_point_list (used by tests/test_project_io.py), so
+#: ``import engine.io`` loads numpy; the test below fails when the exception is no longer needed
+KNOWN_EAGER_INITS = {"io"}
+
+
+def _subpackages() -> list[str]:
+    return sorted(p.name for p in ENGINE.iterdir() if (p / "__init__.py").is_file())
+
+
+@pytest.mark.parametrize("sub", _subpackages())
+def test_subpackage_init_is_light(sub):
+    """``import engine.<sub>`` loads neither numpy nor any module of the subpackage."""
+    mods = _modules_after(f"import engine.{sub}")
+    eager = _heavy(mods) + sorted(m for m in mods if m.startswith(f"engine.{sub}."))
+    if sub in KNOWN_EAGER_INITS:
+        assert eager, f"engine/{sub}/__init__.py is light now: remove it from KNOWN_EAGER_INITS"
+    else:
+        assert eager == [], f"engine/{sub}/__init__.py imports {eager}"
+
+
+def test_rotation_import_is_light():
+    mods = _modules_after("import engine.geometry.rotation")
+    assert [m for m in mods if m.split(".")[0] == "scipy"] == []
+    engine_mods = sorted(m for m in mods if m.startswith("engine."))
+    assert set(engine_mods) <= {"engine.geometry", "engine.geometry.rotation", "engine.errors"}, engine_mods
+
+
+# ------------------------------------------------------------------------------ public names
+def test_every_public_name_resolves():
+    import engine
+
+    missing = [n for n in engine.__all__ if getattr(engine, n, None) is None]
+    assert missing == []
+    assert len(engine.__all__) == len(set(engine.__all__)) > 100
+    ns: dict = {}
+    exec("from engine import *", ns)
+    assert set(engine.__all__) <= set(ns)
+    with pytest.raises(AttributeError):
+        engine.no_such_name  # noqa: B018
+
+
+def test_synthetic_reexports_the_scene_names():
+    import engine.synthetic
+    from engine.synthetic import scenes
+
+    assert set(engine.synthetic.__all__) == set(scenes.__all__)
+    assert all(getattr(engine.synthetic, n) is getattr(scenes, n) for n in scenes.__all__)
