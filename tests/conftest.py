@@ -2,6 +2,11 @@
 
 Third-party data live in ``../shared/data`` beside the repository (never copied into it);
 tests that need them use the ``data_dir`` fixture, which skips cleanly when it is absent.
+
+Markers (declared in pyproject.toml, ``--strict-markers``): ``bpy``, ``pycolmap``, ``data`` and
+``slow``, set by ``pytestmark`` or a decorator in the test files; every test that uses the
+``data_dir`` fixture (directly or through ``rc30`` and the like) is marked ``data`` here, so
+``pytest -m "not data"`` is the run of a machine without ../shared/data.
 """
 from __future__ import annotations
 
@@ -11,6 +16,12 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if "data_dir" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.data)
 
 
 @pytest.fixture

@@ -34,6 +34,9 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.bpy
+
 bpy = pytest.importorskip("bpy")
 import addon_utils  # noqa: E402  (only importable after bpy)
 from bpy_extras.object_utils import world_to_camera_view  # noqa: E402
@@ -1322,6 +1325,7 @@ def test_modal_orient_progress_finish_and_escape(blender, tmp_path):
         oo_patch.undo()
 
 
+@pytest.mark.pycolmap
 def test_sfm_with_pycolmap_on_three_sceaux_photos(blender, data_dir):
     """Real SfM (pycolmap) from the panel operator on a tiny input: 3 photos at 480 px."""
     pytest.importorskip("pycolmap")

@@ -13,6 +13,9 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.bpy
+
 bpy = pytest.importorskip("bpy")
 
 from engine.geometry.camera import Camera  # noqa: E402

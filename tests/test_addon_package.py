@@ -20,6 +20,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.bpy
+
 pytest.importorskip("bpy")  # the subprocess needs the pip bpy module
 
 from tools import build_addon  # noqa: E402  (the build tool's functions; the repository root is on the path)

@@ -20,6 +20,9 @@ import pytest
 from helpers import run_script
 
 ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.bpy
+
 bpy = pytest.importorskip("bpy")
 
 from engine.geometry.camera import Camera  # noqa: E402
@@ -218,6 +221,7 @@ def _obj_world_vertices(obj):
     return co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3] + get_origin(bpy.context.scene)
 
 
+@pytest.mark.slow
 def test_surface_pipeline_mesh_uv_texture_ortho_export(blender, relief_project, tmp_path):
     surf = relief_project["surf"]
     assert bpy.ops.pglab.import_project(directory=str(relief_project["folder"])) == {'FINISHED'}
@@ -351,6 +355,7 @@ def test_build_mesh_job_cancels_through_progress(blender, relief_project):
     assert len(bpy.data.meshes) == n_meshes
 
 
+@pytest.mark.slow
 def test_headless_pipeline_script(blender, relief_project, tmp_path):
     """blend_samples/headless_pipeline.py (run as a script) through addon.api: orient (bundle) →
     mesh → texture → FRONT ortho → OBJ/GLB + report → .blend, then the .blend reopens here with

@@ -110,6 +110,7 @@ def test_downscale_image_keeps_pixel_corner_convention():
 
 
 # ------------------------------------------------------------------------ pair selection
+@pytest.mark.slow
 def test_select_pairs_by_base_ratio_angle_and_overlap(relief):
     opt = DenseOptions(pairs_per_image=2)
     cands = select_pairs(relief["proj"], opt)
@@ -130,6 +131,7 @@ def test_select_pairs_by_base_ratio_angle_and_overlap(relief):
     assert {(c.left, c.right) for c in cands if c.selected} == {(f"S0{k}", f"S0{k + 1}") for k in range(4)}
 
 
+@pytest.mark.slow
 def test_select_pairs_without_sparse_points_uses_depth_range(relief):
     import copy
 
@@ -145,6 +147,7 @@ def test_select_pairs_without_sparse_points_uses_depth_range(relief):
 
 
 # ------------------------------------------------------------------------------ matching
+@pytest.mark.slow
 def test_match_pair_depth_maps_against_rendered_depth(relief, relief_result):
     """Depth maps (in the distorted image geometry) vs the renderer's exact depth."""
     for iid, dm in relief_result.depth_maps.items():
@@ -158,6 +161,7 @@ def test_match_pair_depth_maps_against_rendered_depth(relief, relief_result):
         assert cover > 0.8, iid  # measured 0.93-0.99 on the slab pixels
 
 
+@pytest.mark.slow
 def test_lr_check_removes_mismatches_of_a_one_sided_patch(relief):
     """A patch of foreign texture pasted into the right photo only (something seen by one
     camera): the left pixels matching into it get wrong disparities; the left–right check
@@ -184,6 +188,7 @@ def test_lr_check_removes_mismatches_of_a_one_sided_patch(relief):
     assert bad[True] < 0.25 * bad[False]  # measured 1160 with it
 
 
+@pytest.mark.slow
 def test_subpixel_refinement_and_sgbm_modes(relief):
     """One pair (S01/S02, B/D 0.23): depth maps of both images vs the rendered depth. SGBM's
     1/16-px cost parabola locks to pixels; the NCC parabola halves the median error."""
@@ -210,6 +215,7 @@ def test_subpixel_refinement_and_sgbm_modes(relief):
 
 
 # -------------------------------------------------------------------------------- fusion
+@pytest.mark.slow
 def test_dense_relief_fused_cloud_accuracy_and_coverage(relief, relief_result):
     surf = relief["surf"]
     cloud = relief_result.cloud
@@ -239,6 +245,7 @@ def test_dense_relief_fused_cloud_accuracy_and_coverage(relief, relief_result):
     json.dumps(d)
 
 
+@pytest.mark.slow
 def test_fusion_removes_depths_that_disagree_between_views(relief, relief_result):
     """Planted outliers: a 120×120 px block of one depth map pushed 5 % too far. With
     min_views = 2 none of it survives; with min_views = 1 it does."""
@@ -363,6 +370,8 @@ def test_cli_dense_writes_cloud_depth_maps_summary_and_dsm(terrain, tmp_path, ca
 
 
 # ------------------------------------------------------------------------------ real data
+@pytest.mark.pycolmap
+@pytest.mark.slow
 def test_sceaux_castle_subset_dense(data_dir):
     """Four central Sceaux castle photos: SfM (engine.sfm.reconstruction, 800 px SIFT) → dense at 480 px
     (≈ 20 s). The fused cloud must run through the SfM points: nearly every sparse point has

@@ -60,6 +60,7 @@ def _our_abcdef(io: InteriorOrientation) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ real data
+@pytest.mark.data
 @pytest.mark.parametrize("photo", ["62", "63"])
 def test_rc30_published_affine(photo):
     _need_data()
@@ -111,6 +112,7 @@ def test_rc30_published_affine(photo):
     assert d["ids"][0] == "F1" and d["sigma0_px"] > 0
 
 
+@pytest.mark.data
 def test_rc30_other_models_and_csv_helper():
     _need_data()
     for model, u in (("similarity", 4), ("affine", 6), ("projective", 8)):

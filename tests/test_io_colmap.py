@@ -12,6 +12,9 @@ from engine.project import Image, ObjectPoint, Observation, Project
 
 pycolmap = pytest.importorskip("pycolmap")
 
+pytestmark = pytest.mark.pycolmap
+
+
 MODELS = {
     "OPENCV": [1280.0, 1270.5, 512.25, 384.75, 0.05, -0.01, 0.001, -0.002],
     "FULL_OPENCV": [1100.0, 1101.0, 500.0, 390.0, -0.08, 0.02, 0.0005, 0.0007, -0.003, 0.0, 0.0, 0.0],

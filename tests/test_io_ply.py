@@ -85,6 +85,7 @@ def test_ascii_polygons_are_fan_triangulated(tmp_path):
     assert m.faces.tolist() == [[0, 1, 2], [0, 2, 3], [1, 4, 2]]
 
 
+@pytest.mark.pycolmap
 def test_pycolmap_compatibility(tmp_path):
     pycolmap = pytest.importorskip("pycolmap")
     c = _cloud(200, offset=(10.0, 20.0, 5.0))

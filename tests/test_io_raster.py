@@ -52,6 +52,7 @@ def test_pixel_is_point_converted_to_corner(tmp_path):
     assert (dem.x_min, dem.y_max) == (99.0, 201.5)  # tie point = centre of pixel (0, 0)
 
 
+@pytest.mark.data
 def test_copy_geokeys_keeps_user_defined_crs(tmp_path):
     path = os.path.join(DATA, "ngi", "dem.tif")
     if not os.path.exists(path):
@@ -71,6 +72,7 @@ def test_copy_geokeys_keeps_user_defined_crs(tmp_path):
     assert open(tmp_path / "copy.prj").read().strip() == g.wkt
 
 
+@pytest.mark.data
 def test_odm_dsm_and_jpeg_frames():
     p = os.path.join(DATA, "odm", "odm_dem", "dsm.tif")
     if not os.path.exists(p):

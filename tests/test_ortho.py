@@ -269,6 +269,7 @@ def _ngi():
     return dem, g, views
 
 
+@pytest.mark.data
 def test_ngi_frames_orthos_and_cross_frame_agreement():
     dem, g, views = _ngi()
     res = [orthorectify(v.image, v.camera, v.R, v.X0, dem, gsd_m=10.0) for v in views]
@@ -290,6 +291,7 @@ def test_ngi_frames_orthos_and_cross_frame_agreement():
     assert np.corrcoef(s1[m], s2[m])[0, 1] < np.corrcoef(g1, g2)[0, 1] - 0.05
 
 
+@pytest.mark.data
 def test_odm_frames_true_ortho():
     p = os.path.join(DATA, "odm", "odm_dem", "dsm.tif")
     if not os.path.exists(p):

@@ -71,7 +71,6 @@ def test_main_job_meets_accuracy_bounds(tmp_path):
 
 
 @pytest.mark.bpy
-@pytest.mark.slow
 def test_main_command_writes_blend(tmp_path):
     """The full `make sample` job (with the .blend via the add-on) in a fresh process."""
     pytest.importorskip("bpy")

@@ -52,6 +52,8 @@ def _stage(summary, name):
     assert st == "ok", f"stage {name}: {st}"
 
 
+@pytest.mark.pycolmap
+@pytest.mark.slow
 def test_orientation_and_check_points(reduced):
     s, out = reduced
     for name in ("sfm", "targets", "georeference"):
@@ -68,6 +70,8 @@ def test_orientation_and_check_points(reduced):
     assert os.path.exists(os.path.join(out, "pipeline.json"))
 
 
+@pytest.mark.pycolmap
+@pytest.mark.slow
 def test_surface_stages(reduced):
     s, out = reduced
     _stage(s, "dense")

@@ -9,6 +9,9 @@ import pytest
 
 pycolmap = pytest.importorskip("pycolmap")
 
+pytestmark = pytest.mark.pycolmap
+
+
 from engine.errors import Cancelled  # noqa: E402
 from engine.errors import InputError, TooFewPointsError  # noqa: E402
 from engine.io.colmap_text import read_colmap_text  # noqa: E402
@@ -179,6 +182,7 @@ def test_cancel_during_matching(tmp_path, data_dir, monkeypatch):
 
 
 # ============================================================================ Sceaux Castle acceptance
+@pytest.mark.slow
 def test_sceaux_castle(tmp_path, data_dir):
     images = data_dir / "sceaux_castle" / "images"
     if not images.is_dir():
@@ -204,6 +208,7 @@ def test_sceaux_castle(tmp_path, data_dir):
         assert res.stats["seconds"][k] > 0
 
 
+@pytest.mark.slow
 def test_cli_sfm_berlin_with_gcps(data_dir, tmp_path, capsys):
     """pglab sfm on OpenSfM's Berlin photos with its GCP list (WGS84 → UTM 33N): all images
     oriented, the GCPs used, and their residuals reported."""

@@ -111,6 +111,8 @@ def _run(images, **kw):
     return res, frac
 
 
+@pytest.mark.pycolmap
+@pytest.mark.slow
 def test_monstree_subset(data_dir):
     images = data_dir / "monstree_subset" / "images"
     if not images.is_dir():
@@ -133,6 +135,8 @@ def test_monstree_subset(data_dir):
     assert g.bundle_gps_rms < MONSTREE_MAX_GPS_RMS
 
 
+@pytest.mark.pycolmap
+@pytest.mark.slow
 def test_lund_with_gps(data_dir):
     """OpenSfM's Lund street sequence: oriented without crash, the registered fraction reported
     (what the issue asks for this data set).

@@ -30,6 +30,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 PHOTOS = ("100_7103.JPG", "100_7104.JPG", "100_7105.JPG", "100_7106.JPG")
 HELD_OUT = "100_7105.JPG"
 
+pytestmark = [pytest.mark.pycolmap, pytest.mark.data, pytest.mark.slow]
+
+
 
 def _bench():
     spec = importlib.util.spec_from_file_location("bench_surface_sceaux", ROOT / "benchmarks" / "bench_surface_sceaux.py")

@@ -60,6 +60,7 @@ def test_rasterizer_exact_coverage():
     assert len(np.unique(pix)) == 7 * 2
 
 
+@pytest.mark.slow
 def test_uv_atlas(scene):
     surf, _, _, (V, F), mesh_uv, vmap = scene
     uv = mesh_uv.visual.uv
@@ -81,6 +82,7 @@ def test_uv_atlas(scene):
     assert len(np.unique(pix[interior])) == interior.sum()
 
 
+@pytest.mark.slow
 def test_bake_matches_true_texture(scene):
     surf, proj, images, _, mesh_uv, _ = scene
     res = bake_texture(mesh_uv, proj, images, size=S)
@@ -107,6 +109,7 @@ def test_bake_matches_true_texture(scene):
     assert err2.mean() > 1.3 * err.mean(), (err2.mean(), err.mean())
 
 
+@pytest.mark.slow
 def test_bake_with_survey_sized_coordinates(scene):
     """The same scene shifted to UTM-sized coordinates (E 468 215, N 5 552 350) bakes the same
     texture: texel points are interpolated about a local origin (float32 barycentrics times
@@ -124,6 +127,7 @@ def test_bake_with_survey_sized_coordinates(scene):
     assert diff.mean() < 0.05 and np.percentile(diff, 99.9) <= 2, (diff.mean(), diff.max())
 
 
+@pytest.mark.slow
 def test_gain_levelling_removes_an_exposure_difference(scene):
     surf, proj, images, _, mesh_uv, _ = scene
     imgs = dict(images)
@@ -191,12 +195,14 @@ def test_occluded_faces_do_not_take_colour_from_a_view_that_cannot_see_them():
     assert np.all(col2[:, 0] < 60)
 
 
+@pytest.mark.slow
 def test_cancel(scene):
     _, proj, images, _, mesh_uv, _ = scene
     with pytest.raises(Cancelled):
         bake_texture(mesh_uv, proj, images, size=256, progress=lambda f, m: f < 0.3)
 
 
+@pytest.mark.slow
 def test_exports_reload_with_trimesh(tmp_path, scene):
     import json
 
@@ -242,6 +248,7 @@ def test_exports_reload_with_trimesh(tmp_path, scene):
     assert np.abs(pm.vertices + origin - m.vertices).max() < 1e-9
 
 
+@pytest.mark.slow
 def test_cli_mesh_and_texture(tmp_path, scene, capsys):
     import json
 
@@ -300,6 +307,8 @@ def test_cli_mesh_and_texture(tmp_path, scene, capsys):
 NGI = "/work/shared/data/orthority_ngi_odm_testdata"
 
 
+@pytest.mark.data
+@pytest.mark.slow
 def test_real_ngi_frames_texture_a_dem_mesh():
     """Four NGI aerial frames texture the 2.5D mesh of the NGI DEM; overlapping frames agree."""
     import csv
