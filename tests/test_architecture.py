@@ -23,18 +23,15 @@ relative, at module level and inside functions, and ``importlib.import_module("â
 """
 from __future__ import annotations
 
-import ast
 import functools
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from helpers import ROOT, script_env
-
-ENGINE = ROOT / "engine"
+from import_graph import BLENDER_MODULES, ENGINE, engine_files, imports_of, module_name
 
 #: component â†’ rank; a component may import only components of a strictly lower rank (and itself)
 RANK = {
@@ -52,9 +49,7 @@ CORE = {"errors", "project", "pointcloud", "progress"}
 #: engine.synthetic may import up to this rank; no other component may import it
 SYNTHETIC_MAX_RANK = 5
 #: top-level names the engine must never import (the add-on, Blender, the repository's scripts)
-FORBIDDEN = {"addon", "tests", "blend_samples", "benchmarks", "tools",
-             "bpy", "bpy_extras", "bpy_types", "_bpy", "mathutils", "bmesh", "bgl", "gpu", "gpu_extras", "blf",
-             "aud", "freestyle", "idprop", "imbuf", "addon_utils"}
+FORBIDDEN = {"addon", "tests", "blend_samples", "benchmarks", "tools"} | BLENDER_MODULES
 
 #: Known violations, (importing module, imported module).  Each is reported to the lead and
 #: listed here instead of being restructured by the tests' part; the test below fails when one
@@ -69,56 +64,6 @@ KNOWN_EXCEPTIONS = {
 
 
 # ------------------------------------------------------------------------------ the checker
-def module_name(path: Path, root: Path) -> tuple[str, bool]:
-    """Dotted module name of ``path`` (relative to ``root``) and whether it is a package."""
-    parts = list(path.relative_to(root).with_suffix("").parts)
-    is_pkg = parts[-1] == "__init__"
-    if is_pkg:
-        parts = parts[:-1]
-    return ".".join(parts), is_pkg
-
-
-def engine_files(engine: Path = ENGINE) -> list[Path]:
-    files = []
-    for dirpath, dirnames, filenames in os.walk(engine):
-        dirnames[:] = sorted(d for d in dirnames if d != "__pycache__" and not d.startswith("."))
-        files += [Path(dirpath) / f for f in sorted(filenames) if f.endswith(".py")]
-    return files
-
-
-def imports_of(path: Path, root: Path = ROOT) -> list[tuple[int, str]]:
-    """``(line, imported module)`` of every import in ``path``, relative ones resolved.
-
-    ``from X import a, b`` yields ``X.a`` and ``X.b`` when ``X`` is a package inside the scanned
-    tree and ``a``/``b`` are its modules, else ``X``.
-    """
-    name, is_pkg = module_name(path, root)
-    package = name if is_pkg else name.rpartition(".")[0]
-    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    out = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            out += [(node.lineno, a.name) for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")
-                base = base[:len(base) - (node.level - 1)]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module
-            for a in node.names:
-                sub = root.joinpath(*target.split("."), a.name)
-                if sub.with_suffix(".py").is_file() or (sub / "__init__.py").is_file():
-                    out.append((node.lineno, f"{target}.{a.name}"))
-                else:
-                    out.append((node.lineno, target))
-        elif (isinstance(node, ast.Call) and isinstance(node.func, (ast.Name, ast.Attribute))
-              and getattr(node.func, "id", getattr(node.func, "attr", None)) in ("import_module", "__import__")
-              and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
-            out.append((node.lineno, node.args[0].value))
-    return out
-
-
 def component(module: str) -> str | None:
     """The layer component of an ``engine`` module, ``None`` outside the engine."""
     parts = module.split(".")

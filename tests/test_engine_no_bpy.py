@@ -8,7 +8,6 @@ succeed silently and is caught only by looking at ``sys.modules``.
 """
 from __future__ import annotations
 
-import ast
 import json
 import os
 import subprocess
@@ -16,47 +15,23 @@ import sys
 from pathlib import Path
 
 import pytest
+from import_graph import BLENDER_MODULES, ENGINE, engine_files, imports_of
 
-ROOT = Path(__file__).resolve().parents[1]
-ENGINE = ROOT / "engine"
-BLENDER_MODULES = {"bpy", "bpy_extras", "bpy_types", "_bpy", "mathutils", "bmesh", "bgl", "gpu",
-                   "gpu_extras", "blf", "aud", "freestyle", "idprop", "imbuf", "addon_utils"}
-
-
-def _engine_files() -> list[Path]:
-    files = []
-    for dirpath, dirnames, filenames in os.walk(ENGINE):
-        dirnames[:] = sorted(d for d in dirnames if d != "__pycache__" and not d.startswith("."))
-        files += [Path(dirpath) / f for f in sorted(filenames) if f.endswith(".py")]
-    return files
+ROOT = ENGINE.parent
 
 
 def _blender_imports(path: Path, root: Path = ROOT) -> list[str]:
-    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
-    bad = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names = [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names = [node.module]
-        elif (isinstance(node, ast.Call) and isinstance(node.func, (ast.Name, ast.Attribute))
-              and getattr(node.func, "id", getattr(node.func, "attr", None)) in ("import_module", "__import__")
-              and node.args and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str)):
-            names = [node.args[0].value]
-        else:
-            continue
-        bad += [f"{path.relative_to(root)}:{node.lineno}: {n}" for n in names
-                if n.split(".")[0] in BLENDER_MODULES]
-    return bad
+    return [f"{path.relative_to(root)}:{line}: {name}" for line, name in imports_of(path, root)
+            if name.split(".")[0] in BLENDER_MODULES]
 
 
 def test_engine_folder_has_modules():
-    files = _engine_files()
+    files = engine_files()
     assert ENGINE / "__init__.py" in files
     assert ENGINE / "geometry" / "blender_frame.py" in files
 
 
-@pytest.mark.parametrize("path", _engine_files(), ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("path", engine_files(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_engine_source_has_no_blender_imports(path):
     assert _blender_imports(path) == []
 
