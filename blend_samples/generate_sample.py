@@ -23,6 +23,10 @@ therefore *exactly* the engine's camera model.  The Blender camera is placed wit
 generator checks the chain on the rendered photos: every visible target is located by the
 engine's circular-target operator and compared with the projection of its truth coordinates.
 
+The geometry and the truth (slab, targets, cameras) are :mod:`engine.synthetic.relief_sample`,
+so that the main job measures its mesh against exactly the rendered surface; this script adds
+the Blender scene, the rendering and the output files.
+
 Outputs (``--out``, default ``blend_samples/relief_sample``)::
 
     images/IMG_0001.jpg ...    16 photos, JPEG quality 90

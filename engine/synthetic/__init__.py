@@ -4,7 +4,14 @@ Modules (each imported on first use; ``import engine.synthetic`` loads none of t
 
 * :mod:`~engine.synthetic.scenes` — a textured height surface and exact photos of it (the
   ray-marching renderer used by the dense, mesh, texture and ortho tests);
-* :mod:`~engine.synthetic.blocks` — aerial and close-range bundle blocks with known truth.
+* :mod:`~engine.synthetic.blocks` — aerial and close-range bundle blocks with known truth;
+* :mod:`~engine.synthetic.tombstone_targets` — the embedded tombstone sample (targets, truth
+  cameras, the project), written by ``blend_samples/make_sample_project.py``;
+* :mod:`~engine.synthetic.relief_sample` — the embedded relief sample's slab, targets and truth
+  cameras, rendered by ``blend_samples/generate_sample.py``;
+* :mod:`~engine.synthetic.mesh_distance` — distance of points to a (true) triangle mesh;
+* :mod:`~engine.synthetic.compare` — generated files against committed ones, number by number
+  within stated tolerances (never float text).
 
 The scene names (``look_at``, ``render``, ``relief_surface``, …) are also reachable here,
 ``from engine.synthetic import look_at``, as before the package existed.
