@@ -54,13 +54,11 @@ import traceback
 
 import numpy as np
 
+from engine.errors import InputError
+from engine.synthetic.mesh_distance import point_mesh_distance
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
-from engine.errors import InputError  # noqa: E402
-
 DEFAULT_DATA = os.path.join(HERE, "relief_sample")
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 SELF_CALIBRATE = ("f", "cx", "cy", "k1", "k2", "p1", "p2")
@@ -285,93 +283,6 @@ class Photos:
         self._rgb.clear()
 
 
-# ============================================================================ geometry helpers
-def _closest_on_triangles(P, A, B, C):
-    """Closest points on triangles ``(A, B, C)`` (each ``(N, 3)``) to points ``P (N, 3)``.
-
-    Region tests of the barycentric parametrisation (vertex, edge, face regions), vectorised.
-    """
-    ab, ac, ap = B - A, C - A, P - A
-    d1 = np.einsum("ij,ij->i", ab, ap)
-    d2 = np.einsum("ij,ij->i", ac, ap)
-    bp = P - B
-    d3 = np.einsum("ij,ij->i", ab, bp)
-    d4 = np.einsum("ij,ij->i", ac, bp)
-    cp = P - C
-    d5 = np.einsum("ij,ij->i", ab, cp)
-    d6 = np.einsum("ij,ij->i", ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    out = np.empty_like(P)
-    done = np.zeros(len(P), bool)
-
-    def put(mask, val):
-        m = mask & ~done
-        out[m] = val[m] if np.ndim(val) == 2 else val
-        done[m] = True
-
-    put((d1 <= 0) & (d2 <= 0), A)
-    put((d3 >= 0) & (d4 <= d3), B)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = d1 / (d1 - d3)
-        put((vc <= 0) & (d1 >= 0) & (d3 <= 0), A + v[:, None] * ab)
-        put((d6 >= 0) & (d5 <= d6), C)
-        w = d2 / (d2 - d6)
-        put((vb <= 0) & (d2 >= 0) & (d6 <= 0), A + w[:, None] * ac)
-        w2 = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        put((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), B + w2[:, None] * (C - B))
-        denom = 1.0 / (va + vb + vc)
-        v3 = vb * denom
-        w3 = vc * denom
-        put(np.ones(len(P), bool), A + v3[:, None] * ab + w3[:, None] * ac)
-    return out
-
-
-def point_mesh_distance(points, V, F, k_vertices: int = 8, k_faces: int = 16) -> np.ndarray:
-    """Unsigned distance ``(N,)`` of ``points (N, 3)`` to the triangle mesh ``(V, F)``.
-
-    Candidate triangles: those incident to the ``k_vertices`` nearest mesh vertices and the
-    ``k_faces`` triangles with the nearest centroids (scipy KD-trees); the exact point-triangle
-    distance is taken over the candidates.  Exact whenever the closest triangle is among them,
-    which holds for meshes whose triangles are not much larger than their neighbours.
-    """
-    from scipy.spatial import cKDTree
-    P = np.asarray(points, float).reshape(-1, 3)
-    V = np.asarray(V, float)
-    F = np.asarray(F, np.int64)
-    c0 = V.mean(axis=0)          # work relative to the centre: survey coordinates are large
-    P, V = P - c0, V - c0
-    # vertex → incident faces (CSR)
-    order = np.argsort(F.ravel(), kind="stable")
-    counts = np.bincount(F.ravel(), minlength=len(V))
-    start = np.concatenate([[0], np.cumsum(counts)])
-    face_of = order // 3
-    kv = min(k_vertices, len(V))
-    _, vi = cKDTree(V).query(P, k=kv)
-    vi = vi.reshape(len(P), -1)
-    cen = V[F].mean(axis=1)
-    kf = min(k_faces, len(F))
-    _, fi = cKDTree(cen).query(P, k=kf)
-    fi = fi.reshape(len(P), -1)
-    best = np.full(len(P), np.inf)
-    # faces of the nearest vertices, padded per point to the largest valence
-    maxval = int(counts.max()) if len(counts) else 0
-    cand = [fi]
-    for j in range(kv):
-        v = vi[:, j]
-        for t in range(maxval):
-            idx = np.minimum(start[v] + t, len(face_of) - 1)
-            valid = t < counts[v]
-            cand.append(np.where(valid, face_of[idx], fi[:, 0])[:, None])
-    cand = np.concatenate(cand, axis=1)
-    for j in range(cand.shape[1]):
-        f = F[cand[:, j]]
-        q = _closest_on_triangles(P, V[f[:, 0]], V[f[:, 1]], V[f[:, 2]])
-        best = np.minimum(best, np.linalg.norm(P - q, axis=1))
-    return best
-
-
 # ============================================================================ stages
 def stage_sfm(ds: Dataset, a):
     from engine.sfm.reconstruction import SfMOptions, run_sfm
@@ -594,20 +505,16 @@ def stage_export(out, mesh_uv, texture, cloud):
 def truth_surface(ds: Dataset):
     """``distance(points (N, 3)) -> (N,)`` to the true surface and its extent, or None.
 
-    The embedded sample is regenerated exactly from ``generate_sample`` (full-resolution relief
-    mesh + the ground plane, distances to both, the smaller taken); another truth gives a
-    ``reference_mesh.ply``.
+    The embedded sample is regenerated exactly from :mod:`engine.synthetic.relief_sample`
+    (full-resolution relief mesh + the ground plane, distances to both, the smaller taken);
+    another truth gives a ``reference_mesh.ply``.
     """
     t = ds.truth or {}
     origin = np.asarray(t.get("origin", (0.0, 0.0, 0.0)), float)
     if t.get("generator") == "blend_samples/generate_sample.py":
-        if HERE not in sys.path:
-            sys.path.insert(0, HERE)
-        import generate_sample as gs
+        from engine.synthetic.relief_sample import slab_triangles
         step = float(t.get("reference_mesh", {}).get("relief_step_m", 0.0025))
-        V, F_face, polys, _ = gs.slab_mesh(step)
-        tris = [F_face] + [np.array([[q[0], q[1], q[2]], [q[0], q[2], q[3]]]) for q in polys[:-1]]
-        F = np.vstack(tris)
+        V, F = slab_triangles(step)
         Vw = V + origin
         G = 1.6
         lo, hi = origin + [-G, -G, -0.05], origin + [G, G, 1.6]

@@ -34,8 +34,8 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+
+pytestmark = pytest.mark.bpy
 
 bpy = pytest.importorskip("bpy")
 import addon_utils  # noqa: E402  (only importable after bpy)
@@ -1325,6 +1325,7 @@ def test_modal_orient_progress_finish_and_escape(blender, tmp_path):
         oo_patch.undo()
 
 
+@pytest.mark.pycolmap
 def test_sfm_with_pycolmap_on_three_sceaux_photos(blender, data_dir):
     """Real SfM (pycolmap) from the panel operator on a tiny input: 3 photos at 480 px."""
     pytest.importorskip("pycolmap")

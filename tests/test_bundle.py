@@ -17,7 +17,7 @@ from engine.errors import DatumError, InputError
 from engine.geometry.rotation import matrix_from_opk, opk_from_matrix, rotvec_from_matrix
 
 import _bundle_reference
-from bundle_synth import aerial_block, close_range
+from engine.synthetic.blocks import aerial_block, close_range
 
 
 def _eo_errors(p, truth_eo):

@@ -15,7 +15,7 @@ from engine.adjustment.bundle.solver import _LazyNormals, _rotvec_matrices
 from engine.geometry.rotation import matrix_from_rotvec
 
 import _bundle_reference
-from bundle_synth import aerial_block, close_range
+from engine.synthetic.blocks import aerial_block, close_range
 
 _CACHE = {}
 ALL_IO = ("f", "cx", "cy", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
