@@ -141,10 +141,10 @@ def test_python_m_engine_entry_point(sample):
 
 def test_geo_txt_to_gnss_observations(tmp_path):
     """pglab sfm --geo: an ODM geo.txt (WGS84) becomes GNSS camera-position observations in UTM."""
-    from engine.cli.sfm import _geo_txt_project
+    from engine.io.odm import geo_txt_to_project
     from engine.io.exif import utm_forward
     (tmp_path / "geo.txt").write_text("EPSG:4326\nA.jpg 13.4050 52.5200 40.0 0 0 0 2.0 4.0\nB.jpg 13.4051 52.5201 41.0\n")
-    p = _geo_txt_project(str(tmp_path / "geo.txt"), None)
+    p = geo_txt_to_project(str(tmp_path / "geo.txt"))
     E, N = utm_forward(52.52, 13.405, 33, True)
     assert np.allclose(p.images["A.jpg"].X0, [float(E), float(N), 40.0], atol=1e-6)
     assert np.allclose(p.images["A.jpg"].sigma_X0, [2.0, 2.0, 4.0])

@@ -12,14 +12,36 @@ from ._common import fmt_sigma0, load_project, require_image, table
 from .transforms import _read_pair
 
 
-def cmd_resection(a):
-    from ..orientation.resection import resect_image
+def _roles(text):
+    return tuple(r.strip() for r in text.split(",") if r.strip())
+
+
+def _pixel_residual_table(res, cam):
+    """The result's image residual rows (pixels, v = computed − observed, u right / v down)."""
+    rows = [[r.point, r.vx, r.vy] for r in res.image_residuals]
+    hdr = ["point", "vx [px]", "vy [px]"]
+    if cam.pixel_size_mm:
+        rows = [r_ + [r_[1] * cam.pixel_size_mm * 1000, r_[2] * cam.pixel_size_mm * 1000] for r_ in rows]
+        hdr += ["vx [um]", "vy [um]"]
+    return table(rows, hdr, ".3f")
+
+
+def _orient_one(a, method):
+    """``orient_project`` of the one image ``--image`` (its EO only: no tie points)."""
+    from ..workflows.orient import OrientOptions, orient_project
     p = load_project(a.project)
     require_image(p, a.image, a.project)
-    r = resect_image(p, a.image, roles=tuple(a.roles.split(",")), use_initial=not a.no_initial)
+    opts = OrientOptions(images=(a.image,), roles=_roles(a.roles), use_initial=not getattr(a, "no_initial", False),
+                         intersect_ties=False)
+    res = orient_project(p, method, opts)
+    return p, res, res.detail.results[a.image]
+
+
+def cmd_resection(a):
+    p, res, r = _orient_one(a, "resection")
     d = r.to_dict()
     d["image"] = a.image
-    cam = p.camera_of(a.image)
+    d["image_residuals"] = [row.to_dict() for row in res.image_residuals]
     print(f"Space resection of image {a.image} ({len(r.residuals)} control points, start: {r.initial_method})")
     sd = d["std"]
     rows = [["X0 [m]", d["X0"][0], sd["X0"]], ["Y0 [m]", d["X0"][1], sd["Y0"]], ["Z0 [m]", d["X0"][2], sd["Z0"]],
@@ -27,38 +49,24 @@ def cmd_resection(a):
             ["kappa [deg]", d["kappa_deg"], sd["kappa_deg"]]]
     print(table(rows, ["parameter", "value", "std"], ".6f"))
     print(f"sigma0 = {fmt_sigma0(r.sigma0)} px   redundancy = {r.redundancy}   iterations = {r.iterations}")
-    res_rows = [[row["id"], row["vx"], row["vy"]] for row in d["residuals"]]
-    hdr = ["point", "vx [px]", "vy [px]"]
-    if cam.pixel_size_mm:
-        res_rows = [r_ + [r_[1] * cam.pixel_size_mm * 1000, r_[2] * cam.pixel_size_mm * 1000] for r_ in res_rows]
-        hdr += ["vx [um]", "vy [um]"]
-    print(table(res_rows, hdr, ".3f"))
+    print(_pixel_residual_table(res, p.camera_of(a.image)))
     return d
 
 
 def cmd_dlt(a):
-    from ..orientation.dlt import dlt
-    p = load_project(a.project)
-    require_image(p, a.image, a.project)
-    cam = p.camera_of(a.image)
-    ids, uv, XYZ = p.image_points(a.image, tuple(a.roles.split(",")))
-    # DLT in photo coordinates relative to the image centre (x right, y up), pixels, raw
-    # measurements (the DLT absorbs the principal point; distortion is not modelled).
-    xy = np.column_stack([uv[:, 0] - cam.width / 2.0, cam.height / 2.0 - uv[:, 1]])
-    r = dlt(xy, XYZ, ids=ids)
-    d = r.to_dict()
+    p, res, r = _orient_one(a, "dlt")
     dec = r.decomposition
+    d = res.detail.to_dict()["images"][a.image]
     d["image"] = a.image
-    d["cx_px"] = cam.width / 2.0 + dec.x0
-    d["cy_px"] = cam.height / 2.0 - dec.y0
-    print(f"DLT of image {a.image} ({len(ids)} control points, flatness {r.flatness:.3f})")
+    d["image_residuals"] = [row.to_dict() for row in res.image_residuals]
+    print(f"DLT of image {a.image} ({len(r.ids)} control points, flatness {r.flatness:.3f})")
     rows = [["f [px]", dec.f], ["cx [px]", d["cx_px"]], ["cy [px]", d["cy_px"]], ["lambda", dec.lam], ["m", dec.m],
             ["X0 [m]", dec.X0[0]], ["Y0 [m]", dec.X0[1]], ["Z0 [m]", dec.X0[2]],
             ["omega [deg]", math.degrees(dec.opk[0])], ["phi [deg]", math.degrees(dec.opk[1])],
             ["kappa [deg]", math.degrees(dec.opk[2])]]
     print(table(rows, ["parameter", "value"], ".6f"))
     print(f"sigma0 = {fmt_sigma0(r.sigma0)} px   redundancy = {r.redundancy}")
-    print(table([[row["id"], row["vx"], row["vy"]] for row in d["residuals"]], ["point", "vx [px]", "vy [px]"], ".3f"))
+    print(_pixel_residual_table(res, p.camera_of(a.image)))
     return d
 
 
@@ -66,14 +74,11 @@ def cmd_intersect(a):
     from ..geometry.intersection import intersect_project
     p = load_project(a.project)
     if a.resect:
-        from ..orientation.resection import resect_image
-        for iid, img in p.images.items():
-            try:
-                r = resect_image(p, iid, use_initial=img.oriented)
-            except DegenerateGeometryError as e:
-                print(f"image {iid}: not resected ({e})", file=sys.stderr)
-                continue
-            img.X0, img.opk = r.X0, r.opk
+        from ..workflows.orient import OrientOptions, orient_project
+        res = orient_project(p, "resection", OrientOptions(intersect_ties=False))
+        for w in res.warnings:
+            iid, _, why = w.partition(": ")
+            print(f"image {iid}: not resected ({why})", file=sys.stderr)
     n_or = sum(1 for i in p.images.values() if i.oriented)
     if n_or < 2:
         raise DegenerateGeometryError(f"intersection needs ≥ 2 oriented images, the project has {n_or}")
@@ -134,28 +139,22 @@ def cmd_relative(a):
 
 
 def cmd_model(a):
-    from ..orientation.model import form_model
-    from ..orientation.relative_orientation import relative_orientation
+    from ..workflows.orient import OrientOptions, orient_project, stereo_model
     p = load_project(a.project)
-    ids, xl, xr, fl, fr = _pair_photo_coords(p, a.left, a.right, a.project)
-    ro = relative_orientation(xl, xr, fl, fr, method=a.method, bx=a.bx, ids=ids)
+    for iid in (a.left, a.right):
+        require_image(p, iid, a.project)
+    if a.absolute:  # the stepwise chain: relative orientation → model → absolute orientation
+        res = orient_project(p, "stepwise", OrientOptions(left=a.left, right=a.right, relative_method=a.method,
+                                                          bx=a.bx, absolute_kind=a.absolute))
+        ro, m = res.detail.relative, res.detail.model
+    else:
+        ro, m = stereo_model(p, a.left, a.right, a.method, a.bx)
     d = {"relative_orientation": _print_ro(ro, a.left, a.right)}
-    cam_l, cam_r = ro.model_cameras()
-    m = form_model(xl, xr, cam_l, cam_r, fl, fr, ids=ids, names=(a.left, a.right), orientation_dof=5)
     print(f"Model of {a.left}-{a.right}: {len(m.ids)} points (model units, bx = {a.bx})")
     print(table([[i, *x, float(py)] for i, x, py in zip(m.ids, m.xyz, m.py)], ["point", "x", "y", "z", "p_y [px]"], ".5f"))
     d["model"] = m.to_dict()
     if a.absolute:
-        from ..orientation.absolute_orientation import absolute_orientation, orient_model
-        known = [(i, p.points[i]) for i in m.ids if i in p.points and p.points[i].XYZ is not None
-                 and p.points[i].role in ("control", "check")]
-        if not known:
-            raise DegenerateGeometryError("the model has no control points: absolute orientation impossible")
-        kid = [i for i, _ in known]
-        idx = [m.ids.index(i) for i in kid]
-        ao = absolute_orientation(m.xyz[idx], np.array([pt.XYZ for _, pt in known]), ids=kid, kind=a.absolute,
-                                  check_ids=[i for i, pt in known if pt.role == "check"])
-        om = orient_model(m, ao)
+        ao, om = res.detail.absolute, res.detail.oriented
         d["absolute"] = om.to_dict()
         print(f"Absolute orientation ({a.absolute}): {len(ao.control_ids)} control, {len(ao.check_ids)} check points, "
               f"sigma0 = {fmt_sigma0(ao.sigma0)} m, scale {ao.transform.m:.6g}")
@@ -226,15 +225,17 @@ def cmd_block(a):
 
 
 def add_commands(add) -> None:
+    from ..workflows.orient import AbsoluteKind, OrientOptions, RelativeMethod, option_default
+    roles = ",".join(option_default(OrientOptions, "roles"))
     p = add("resection", cmd_resection, "space resection of one image from control points")
     p.add_argument("project")
     p.add_argument("--image", required=True)
-    p.add_argument("--roles", default="control", help="point roles used as control (default: control)")
+    p.add_argument("--roles", default=roles, help=f"point roles used as control (default: {roles})")
     p.add_argument("--no-initial", action="store_true", help="ignore the approximate EO in images.csv")
     p = add("dlt", cmd_dlt, "DLT of one image (≥ 6 non-coplanar control points)")
     p.add_argument("project")
     p.add_argument("--image", required=True)
-    p.add_argument("--roles", default="control")
+    p.add_argument("--roles", default=roles)
     p = add("intersect", cmd_intersect, "intersect all points seen in ≥ 2 oriented images")
     p.add_argument("project")
     p.add_argument("--points", help="comma-separated point ids (default: all)")
@@ -245,11 +246,13 @@ def add_commands(add) -> None:
         p.add_argument("project")
         p.add_argument("--left", required=True)
         p.add_argument("--right", required=True)
-        p.add_argument("--method", default="dependent", choices=["dependent", "independent"])
-        p.add_argument("--bx", type=float, default=1.0, help="fixed base component (model scale)")
+        p.add_argument("--method", default=str(option_default(OrientOptions, "relative_method")),
+                       choices=[m.value for m in RelativeMethod])
+        p.add_argument("--bx", type=float, default=option_default(OrientOptions, "bx"),
+                       help="fixed base component (model scale)")
         if name == "model":
             p.add_argument("--model-csv", help="write id,x,y,z model coordinates here")
-            p.add_argument("--absolute", choices=["similarity", "affine9"],
+            p.add_argument("--absolute", choices=[k.value for k in AbsoluteKind],
                            help="then orient the model on the project's control points (stepwise solution)")
     p = add("absolute", cmd_absolute, "absolute orientation of a model to control (7 or 9 parameters)")
     p.add_argument("model", help="model point list id,x,y,z")

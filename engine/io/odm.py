@@ -38,14 +38,16 @@ from .atomic import write_files_atomically
 from .exif import utm_forward, utm_inverse, utm_zone, geodetic_to_ecef, ecef_to_enu
 from .project_csv import read_point_list, _load_text
 from ..errors import InputError
-from ..project import ObjectPoint, Observation, Project
+from ..project import Image, ObjectPoint, Observation, Project
 
 __all__ = ["GcpList", "GcpObservation", "GeoEntry", "GeoTxt", "parse_projection", "convert_to_frame",
-           "read_gcp_list", "write_gcp_list", "read_geo_txt", "read_point_csv",
-           "gcps_to_project", "metric_gcps", "ODM_PIXEL_OFFSET"]
+           "read_gcp_list", "write_gcp_list", "read_geo_txt", "geo_txt_to_project", "read_point_csv",
+           "gcps_to_project", "metric_gcps", "ODM_PIXEL_OFFSET", "GEO_TXT_DEFAULT_ACCURACY"]
 
 #: Added to ODM/OpenSfM pixel coordinates to get the engine's (pixel centre (0,0) → (0.5,0.5)).
 ODM_PIXEL_OFFSET = 0.5
+#: σ (horizontal, vertical) in metres of a geo.txt position without accuracies (a GNSS fix)
+GEO_TXT_DEFAULT_ACCURACY = (5.0, 10.0)
 
 _NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
 
@@ -365,6 +367,41 @@ def read_geo_txt(path) -> GeoTxt:
                     raise InputError(path, number, f, f"an accuracy must not be negative (got {v})")
             acc = (vals[6], vals[7])
         out.images[image] = GeoEntry(image=image, xyz=xyz, opk_deg=opk, accuracy=acc, line=number)
+    return out
+
+
+def geo_txt_to_project(geo) -> Project:
+    """The camera positions of a ``geo.txt`` as a project of GNSS observations, metric frame.
+
+    Parameters
+    ----------
+    geo : GeoTxt or path
+        :func:`read_geo_txt` output, or the file.
+
+    Returns
+    -------
+    Project
+        One image per entry (id = file = the image name, no camera) with ``X0`` = the position
+        and ``sigma_X0`` = ``(h, h, v)`` from the entry's accuracies, else
+        :data:`GEO_TXT_DEFAULT_ACCURACY`.  WGS84 longitude/latitude become UTM easting/northing
+        in the zone of the mean longitude (hemisphere per entry); projected coordinates stay as
+        given; a missing height becomes 0.
+    """
+    if not isinstance(geo, GeoTxt):
+        geo = read_geo_txt(geo)
+    out = Project()
+    wgs84 = geo.crs.get("type") == "wgs84"
+    if wgs84:
+        zone = utm_zone(float(np.mean([e.xyz[0] for e in geo.images.values()])))
+    for name, e in geo.images.items():
+        x = np.asarray(e.xyz, float).copy()
+        if wgs84:
+            E, N = utm_forward(x[1], x[0], zone, x[1] >= 0)
+            x[:2] = [float(E), float(N)]
+        if not np.isfinite(x[2]):
+            x[2] = 0.0
+        h, v = e.accuracy if e.accuracy is not None else GEO_TXT_DEFAULT_ACCURACY
+        out.images[name] = Image(name, "", name, X0=x, sigma_X0=np.array([h, h, v], float))
     return out
 
 

@@ -35,6 +35,7 @@ raised, the temporary work folder is removed and nothing is written to ``output_
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import tempfile
@@ -51,8 +52,9 @@ from ..geometry.intersection import intersect_batch
 from ..project import Image, ObjectPoint, Observation, Project
 from ..geometry.rotation import opk_from_matrix
 from ..geometry.transform3d import Transform3D, fit_similarity3d
+from .options import CameraModel, Matcher, SfMDatum, SfMOptions
 
-__all__ = ["SfMOptions", "SfMResult", "run_sfm", "reconstruction_to_project", "GeoreferenceResult",
+__all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "SfMResult", "run_sfm", "reconstruction_to_project", "GeoreferenceResult",
            "georeference", "IMAGE_EXTENSIONS", "drop_weak_tie_points"]
 
 #: file name endings treated as images when a folder is given
@@ -64,76 +66,6 @@ _NEXT = {"features": "matching", "matching": "mapping", "mapping": "bundle", "bu
 
 
 @dataclass
-class SfMOptions:
-    """Options of :func:`run_sfm`.
-
-    Attributes
-    ----------
-    max_image_size : int
-        SIFT runs on images downscaled to at most this many pixels on the larger side
-        (coordinates are scaled back to full resolution).  ``-1`` = full resolution.
-    max_num_features : int
-        Maximum number of SIFT features per image.
-    matcher : {"exhaustive", "sequential"}
-        All pairs, or each image with its ``sequential_overlap`` successors (file-name order).
-    sequential_overlap : int
-    camera_model : {"SIMPLE_RADIAL", "RADIAL", "OPENCV", "SIMPLE_PINHOLE", "PINHOLE"}
-        COLMAP model used during mapping (all convert exactly to the engine camera).
-    single_camera : bool or None
-        One camera for all images (same device and size).  None = automatic: single when all
-        images have the same size and the same EXIF Make/Model.
-    num_threads : int
-        Threads for COLMAP (−1 = all cores).
-    self_calibrate : tuple of str
-        IO parameters estimated by our bundle (names of :data:`engine.geometry.camera.IO_PARAMS`).
-    datum : {"free", "fixed_image"}
-        Datum of the final bundle (the SfM frame has no external reference).
-    image_sigma_px : float
-        A-priori σ of a keypoint (px).
-    robust : {"none", "huber", "cauchy"}
-        Robust loss of our bundle.
-    run_bundle : bool
-        Run our bundle after mapping (False: keep COLMAP's values).
-    seed : int
-        Random seed for COLMAP's RANSAC / mapper (reproducible runs).
-    min_ray_angle_deg : float
-        Tie points whose rays all lie within this angle of each other (distant points, tiny
-        bases) are dropped before our bundle: their 3×3 normal blocks are near-singular.
-    mapping_attempts : int
-        Incremental mapping is repeated unseeded (up to this many runs in all) while the largest
-        model holds less than half of the images; the largest model is kept.
-    progress : callable or None
-        ``progress(fraction, message) -> bool``; ``False`` cancels (raises
-        :class:`engine.errors.Cancelled`).
-    work_dir : str or None
-        Folder for the COLMAP database and models; default a temporary folder, removed at the
-        end.  A given folder is kept (and must not already hold ``database.db``).
-    output_dir : str or None
-        If given, the final project is written there (project CSV files, atomically, only on
-        success).
-    """
-
-    max_image_size: int = 3000
-    max_num_features: int = 8192
-    matcher: str = "exhaustive"
-    sequential_overlap: int = 10
-    camera_model: str = "SIMPLE_RADIAL"
-    single_camera: bool | None = None
-    num_threads: int = -1
-    self_calibrate: tuple = ("f", "k1")
-    datum: str = "free"
-    image_sigma_px: float = 1.0
-    robust: str = "none"
-    run_bundle: bool = True
-    seed: int = 0
-    mapping_attempts: int = 8
-    min_ray_angle_deg: float = 0.5
-    progress: object = None
-    work_dir: str | None = None
-    output_dir: str | None = None
-
-
-@dataclass
 class SfMResult:
     """Result of :func:`run_sfm`.
 
@@ -141,7 +73,8 @@ class SfMResult:
     ----------
     project : Project
         Cameras (full-resolution pixels), oriented images (id = image name relative to the
-        image folder), tie points and observations, after our bundle.
+        image folder, ``Image.file`` = the photo's absolute path), tie points and observations,
+        after our bundle.
     bundle : BundleResult or None
     registered, unregistered : list of str
         Image ids oriented / not oriented (in the largest reconstruction).
@@ -461,16 +394,7 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
     """
     import pycolmap
 
-    opt = options or SfMOptions()
-    if opt.matcher not in ("exhaustive", "sequential"):
-        raise InputError("<options>", None, "matcher", f"unknown matcher {opt.matcher!r} (exhaustive, sequential)")
-    if opt.datum not in ("free", "fixed_image"):
-        raise InputError("<options>", None, "datum", f"datum must be 'free' or 'fixed_image', got {opt.datum!r}")
-    from ..io.colmap_text import COLMAP_MODELS
-
-    if opt.camera_model not in COLMAP_MODELS:
-        raise InputError("<options>", None, "camera_model", f"unsupported camera model {opt.camera_model!r} "
-                         f"(one of {', '.join(COLMAP_MODELS)})")
+    opt = (options or SfMOptions()).validate()
     report = _Reporter(opt.progress)
     t_start = time.perf_counter()
     report.check("features", 0.0, "listing images")
@@ -494,10 +418,10 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         eo.num_threads = int(opt.num_threads)
         eo.sift.max_num_features = int(opt.max_num_features)
         ro = pycolmap.ImageReaderOptions()
-        ro.camera_model = opt.camera_model
+        ro.camera_model = str(opt.camera_model)
         mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.PER_IMAGE
         if single:
-            prior = _exif_prior_params(os.path.join(root, names[0]), opt.camera_model)
+            prior = _exif_prior_params(os.path.join(root, names[0]), str(opt.camera_model))
             if prior is not None:
                 # our EXIF reader knows more cameras (sensor table, 35 mm equivalent) than COLMAP's
                 # default (1.2 × the larger side); a good prior matters for the initial pair
@@ -620,6 +544,8 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         for n in unregistered:
             if n in name_cam and name_cam[n] in project.cameras:
                 project.images[n] = Image(n, name_cam[n], file=n)
+        for im in project.images.values():  # Image.file: the photo's own (absolute) path
+            im.file = os.path.join(root, *im.file.split("/"))
 
         # ------------------------------------------------------------ 5. bundle
         t0 = time.perf_counter()
@@ -635,7 +561,7 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
                               observations=project.observations)
                 try:
                     bres = bundle_adjust(sub, BundleOptions(self_calibrate=tuple(opt.self_calibrate),
-                                                            datum=opt.datum, image_sigma_px=opt.image_sigma_px,
+                                                            datum=str(opt.datum), image_sigma_px=opt.image_sigma_px,
                                                             robust=opt.robust, progress=bprog))
                     break
                 except ParallelRaysError as e:
@@ -715,7 +641,7 @@ def _rmse3(res: dict):
 
 def georeference(project: Project, control_points: dict, observations, check_ids=(), *, sigma=0.01,
                  self_calibrate=(), image_sigma_px: float = 1.0, run_bundle: bool = True,
-                 progress=None) -> GeoreferenceResult:
+                 bundle_options: BundleOptions | None = None, progress=None) -> GeoreferenceResult:
     """Bring an SfM project into the frame of surveyed control points.
 
     1. every control / check point measured in ≥ 2 oriented images is intersected in the SfM
@@ -735,8 +661,9 @@ def georeference(project: Project, control_points: dict, observations, check_ids
         Oriented SfM project (e.g. ``run_sfm(...).project``); modified in place.
     control_points : dict
         ``{point id: (X, Y, Z)}`` surveyed coordinates of control *and* check points (metres).
-    observations : iterable of (image id, point id, u, v)
-        Pixel measurements of these points (our pixel convention).
+    observations : iterable of (image id, point id, u, v) or (image id, point id, u, v, σ)
+        Pixel measurements of these points (our pixel convention); σ (px, scalar, (2,) or
+        None) is kept on the observation for the bundle (None: ``image_sigma_px``).
     check_ids : iterable of str
         Points of ``control_points`` used as check points only.
     sigma : float, (3,) or dict
@@ -747,6 +674,10 @@ def georeference(project: Project, control_points: dict, observations, check_ids
         σ of the image measurements (tie points and GCP measurements), px.
     run_bundle : bool
         False: stop after the similarity.
+    bundle_options : BundleOptions, optional
+        The bundle's options (robust loss, data snooping, …); its ``datum`` becomes
+        ``"control"``; ``self_calibrate`` and ``image_sigma_px`` are then taken from it, not from
+        the arguments of the same name.
     progress : callable or None
         ``progress(fraction, message) -> bool`` forwarded to the bundle (False = cancel).
 
@@ -770,15 +701,19 @@ def georeference(project: Project, control_points: dict, observations, check_ids
     for k in ctrl:
         if k in project.points and project.points[k].role == "tie":
             raise InputError("<input>", None, "point", f"control point id {k!r} is also a tie point id; rename it")
-    obs = []
+    if bundle_options is not None:
+        self_calibrate, image_sigma_px = bundle_options.self_calibrate, bundle_options.image_sigma_px
+    obs, obs_sigma = [], {}
     for row in observations:
-        img, pid, u, v = row
+        img, pid, u, v = row[:4]
         img, pid = str(img), str(pid)
         if img not in project.images:
             raise InputError("<input>", None, "image", f"unknown image {img!r} in a control observation")
         if pid not in ctrl:
             continue
         obs.append((img, pid, float(u), float(v)))
+        if len(row) > 4 and row[4] is not None:
+            obs_sigma[len(obs) - 1] = np.broadcast_to(np.asarray(row[4], dtype=float), (2,)).copy()
     # ---------------------------------------------------------------- 1. intersection (SfM frame)
     ids = [k for k in ctrl if any(o[1] == k and project.images[o[0]].oriented for o in obs)]
     index = {k: n for n, k in enumerate(ids)}
@@ -831,14 +766,19 @@ def georeference(project: Project, control_points: dict, observations, check_ids
         else:
             project.points[k] = ObjectPoint(k, XYZ.copy(), sigma=sig_of(k), role="control")
     project.observations = [o for o in project.observations if o.point not in ctrl]
-    for img, pid, u, v in obs:
-        project.observations.append(Observation(img, pid, np.array([u, v])))
+    for n, (img, pid, u, v) in enumerate(obs):
+        project.observations.append(Observation(img, pid, np.array([u, v]), obs_sigma.get(n)))
     bres = None
     if run_bundle:
         oriented = {k: v for k, v in project.images.items() if v.oriented}
         sub = Project(cameras=project.cameras, images=oriented, points=project.points,
                       observations=[o for o in project.observations if o.image in oriented])
-        bres = bundle_adjust(sub, BundleOptions(self_calibrate=tuple(self_calibrate), datum="control",
-                                                image_sigma_px=image_sigma_px, progress=progress))
+        if bundle_options is None:
+            bopt = BundleOptions(self_calibrate=tuple(self_calibrate), datum="control",
+                                 image_sigma_px=image_sigma_px, progress=progress)
+        else:
+            bopt = dataclasses.replace(bundle_options, datum="control",
+                                       progress=progress if progress is not None else bundle_options.progress)
+        bres = bundle_adjust(sub, bopt)
         project.cameras = sub.cameras
     return GeoreferenceResult(project, T, sfm_xyz, {"residuals": sim_check, "rmse": _rmse3(sim_check)}, bres)
