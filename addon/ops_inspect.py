@@ -4,8 +4,10 @@ Operators ``pglab.show_rays``, ``pglab.show_residuals``, ``pglab.show_ellipsoids
 ``pglab.show_sparse_cloud`` draw what the last adjustment says about the block as mesh objects
 in the "PGLab Inspect" collection.  Every number comes from the engine: the scene project
 (:func:`scene_project`) and the bundle adjustment result (:func:`bundle_result`, the
-``engine.adjustment.bundle.BundleResult.to_dict()`` of the last ``pglab.orient``; if the scene holds none,
-the bundle is run on a copy of the scene project and its result cached on the scene).  The
+``engine.adjustment.bundle.BundleResult.to_dict()`` of the scene's last orientation result
+``scene.pglab.result``, the add-on's one result cache; if it holds no bundle, the bundle is run
+on a copy of the scene project and stored there as the scene's result, tagged with the
+fingerprint of that project).  The
 add-on only converts world coordinates to Blender coordinates (``world − scene origin``,
 :mod:`engine.geometry.blender_frame`) and builds meshes.
 
@@ -32,8 +34,6 @@ __all__ = ["CLASSES", "INSPECT_COLLECTION", "scene_project", "bundle_result", "s
 
 INSPECT_COLLECTION = "PGLab Inspect"
 _COLLECTION_TAG = "pglab_collection"
-#: scene ID property holding the JSON text of the cached bundle result
-RESULT_KEY = "pglab_bundle_result_json"
 
 
 class UserError(Exception):
@@ -104,55 +104,41 @@ def project_fingerprint(project) -> str:
 
 
 def store_result(scene, result_dict: dict, project=None) -> None:
-    """Cache a ``BundleResult.to_dict()`` on the scene (JSON text, survives save/reload),
-    tagged with the fingerprint of the project it was computed from."""
-    doc = dict(result_dict)
+    """Put a ``BundleResult.to_dict()`` into the scene's result (``scene.pglab.result``,
+    details only), tagged with the fingerprint of ``project`` when given."""
+    from .scene_project import result_details, write_result_details
+    doc = result_details(scene) or {}
+    doc["bundle"] = dict(result_dict)
+    doc.pop("fingerprint", None)
     if project is not None:
-        doc["_pglab_fingerprint"] = project_fingerprint(project)
-    scene[RESULT_KEY] = json.dumps(doc, allow_nan=False, default=_json_default)
-
-
-def _json_default(o):
-    import numpy as np
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+        doc["fingerprint"] = project_fingerprint(project)
+    write_result_details(scene, doc)
 
 
 def stored_result(scene, project=None) -> dict | None:
-    """The bundle result stored on the scene, or None.
+    """The bundle result (``BundleResult.to_dict()``) of the scene's last result, or None.
 
-    First the last orientation result of ``pglab.orient`` (``scene.pglab.result.details_json``,
-    written by ``addon.scene_project.store_result``) when it is a bundle result (has per-point
-    entries), then the result cached by :func:`bundle_result` (ignored when ``project`` is
-    given and has changed since the cache was made).
+    None when the last result holds no bundle, or when it was computed for a project with
+    another fingerprint than ``project`` (given: a result tagged by :func:`bundle_result`).
     """
-    texts = []
-    res_pg = getattr(getattr(scene, "pglab", None), "result", None)
-    if res_pg is not None and getattr(res_pg, "details_json", ""):
-        texts.append(res_pg.details_json)
-    texts.append(scene.get(RESULT_KEY))
-    for text in texts:
-        if isinstance(text, str) and text.strip():
-            try:
-                res = json.loads(text)
-            except ValueError:
-                continue
-            if isinstance(res, dict) and isinstance(res.get("points"), dict) and "residuals" in res:
-                fp = res.pop("_pglab_fingerprint", None)
-                if fp is not None and project is not None and fp != project_fingerprint(project):
-                    continue  # cached for a project that has changed since
-                return res
-    return None
+    from .scene_project import result_details
+    doc = result_details(scene)
+    if doc is None:
+        return None
+    res = doc.get("bundle") if "bundle" in doc else doc  # before the typed result: the bundle itself
+    if not (isinstance(res, dict) and isinstance(res.get("points"), dict) and "residuals" in res):
+        return None
+    fp = doc.get("fingerprint")
+    if fp is not None and project is not None and fp != project_fingerprint(project):
+        return None  # computed for a project that has changed since
+    return res
 
 
 def bundle_result(context, project=None, run: bool = True) -> dict:
     """The bundle adjustment result of the scene as ``BundleResult.to_dict()``.
 
-    When none is stored and ``run`` is true, ``engine.adjustment.bundle.bundle_adjust`` is run on a copy of
-    the scene project (default options) and the result cached on the scene.
+    When none is stored and ``run`` is true, the bundle (default options) is run on a copy of
+    the scene project through ``engine.workflows.orient`` and stored as the scene's result.
     """
     project = project if project is not None else scene_project(context)
     res = stored_result(context.scene, project)
@@ -162,14 +148,16 @@ def bundle_result(context, project=None, run: bool = True) -> dict:
         raise UserError("No adjustment result in the scene: run Orient (bundle adjustment) first")
     if not project.observations:
         raise UserError("The project has no image observations: orient the images first")
-    from engine.adjustment.bundle import bundle_adjust
     from engine.errors import PglabError
+    from engine.workflows.orient import OrientMethod, orient_project
+    from .scene_project import store_result as store_orientation
     try:
-        res = bundle_adjust(_copy_project(project)).to_dict()
+        out = orient_project(_copy_project(project), OrientMethod.BUNDLE)
     except PglabError as err:
         raise UserError(f"Bundle adjustment failed ({err}): orient the images first") from err
-    store_result(context.scene, res, project)
-    return res
+    out.warnings.append("computed for Inspect on a copy: the scene's orientations are unchanged")
+    store_orientation(context.scene, out, fingerprint=project_fingerprint(project))
+    return stored_result(context.scene, project)
 
 
 def world_points(project, result: dict | None):

@@ -190,14 +190,14 @@ class PGLAB_PG_result(PropertyGroup):
 
 
 # ============================================================================ settings
-_METHOD_ITEMS = [
-    ("resection", "Resection", "Space resection of each photo from its control points"),
-    ("dlt", "DLT", "Direct linear transformation per photo (≥ 6 non-coplanar control points)"),
-    ("stepwise", "Stepwise Stereo", "Relative + absolute orientation of a chosen pair"),
-    ("sfm", "SfM", "Structure from motion (pycolmap), georeferenced to the control points"),
-    ("bundle", "Bundle Adjustment", "Bundle block adjustment of all photos"),
-]
-_ROBUST_ITEMS = [("none", "None", ""), ("huber", "Huber", ""), ("cauchy", "Cauchy", "")]
+# the orientation methods and bundle choices of the panel: the operator's (from the engine's enums)
+from .ops_orient import METHOD_ITEMS as _METHOD_ITEMS, ROBUST_ITEMS as _ROBUST_ITEMS  # noqa: E402
+
+
+def _option_default(name):
+    from engine.adjustment.bundle import BundleOptions
+    from engine.sfm.options import option_default
+    return option_default(BundleOptions, name)
 
 
 class PGLAB_PG_settings(PropertyGroup):
@@ -218,7 +218,7 @@ class PGLAB_PG_settings(PropertyGroup):
     robust: EnumProperty(name="Robust", items=_ROBUST_ITEMS, default="none")
     snoop: BoolProperty(name="Data Snooping", default=False)
     remove_blunders: BoolProperty(name="Remove Blunders", default=False)
-    image_sigma_px: FloatProperty(name="σ image [px]", default=1.0, min=1e-4)
+    image_sigma_px: FloatProperty(name="σ image [px]", default=_option_default("image_sigma_px"), min=1e-4)
     image_planes: BoolProperty(name="Image Planes", default=False,
                                description="Show each photo on a plane in front of its camera")
     measure_method: EnumProperty(name="Refine", default="lsm", items=[

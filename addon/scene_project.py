@@ -19,11 +19,13 @@ groups of :mod:`.properties`; ``store_project(scene, project, result=None)`` wri
 The property groups are the one source of truth; objects are views that ``store_project``
 rebuilds (camera objects are updated in place so that user settings on them survive).
 
-The result of an orientation is normalised by :func:`normalize_result` into
-``{"method", "sigma0", "redundancy", "control_rmse", "check_rmse", "image_residuals":
-[{image, point, vx, vy}], "point_residuals": [{point, kind, vX, vY, vZ}], "warnings",
-"details"}`` (image residuals in pixels, ``v = computed − observed``, u right / v down; point
-residuals in metres: adjusted − given for control, intersected − surveyed for check points).
+The last orientation result is stored by :func:`store_result` in ``scene.pglab.result``, the
+add-on's one result cache: the typed :class:`engine.workflows.orient.OrientationResult` as
+method, σ0, redundancy, control / check RMSE, image residual rows (pixels,
+``v = computed − observed``, u right / v down), point residual rows (metres: adjusted − given
+for control, estimated − surveyed for check points), warnings and ``details_json`` =
+``OrientationResult.to_dict(residual_rows=False)`` (with the bundle's ``to_dict()`` under
+``"bundle"``, read by :func:`result_details`).
 """
 from __future__ import annotations
 
@@ -37,8 +39,9 @@ from . import scene_origin
 from .camera_params import blender_camera_params
 from .properties import decode_floats, encode_floats, set_sigma0
 
-__all__ = ["project_from_scene", "store_project", "normalize_result", "store_result", "clear_result",
-           "update_objects", "photo_path", "find_collection", "clear_objects", "scene_counts",
+__all__ = ["project_from_scene", "store_project", "store_result", "clear_result", "result_details",
+           "write_result_details", "result_rmse", "update_objects", "photo_path", "find_collection",
+           "clear_objects", "scene_counts",
            "CAMERAS_COLLECTION", "CONTROL_COLLECTION", "TIE_COLLECTION", "MAX_TIE_EMPTIES"]
 
 CAMERAS_COLLECTION = "PGLab Cameras"
@@ -131,7 +134,7 @@ def _write_pg(scene, project, filepaths: dict | None = None) -> None:
         item.sigma_repr = encode_floats(None if d.sigma is None else [d.sigma])
 
 
-def store_project(scene, project, result=None, *, method: str = "", image_planes: bool | None = None,
+def store_project(scene, project, result=None, *, image_planes: bool | None = None,
                   filepaths: dict | None = None, build_objects: bool = True) -> dict:
     """Write ``project`` to ``scene.pglab`` and update the camera / point objects.
 
@@ -139,11 +142,8 @@ def store_project(scene, project, result=None, *, method: str = "", image_planes
     ----------
     scene : bpy.types.Scene
     project : engine.project.Project
-    result : optional
-        An orientation result (engine result object or the dict of :func:`normalize_result`)
-        stored as the scene's last result; None keeps the previous result.
-    method : str
-        Name of the method that produced ``result``.
+    result : engine.workflows.orient.OrientationResult, optional
+        Stored as the scene's last result (:func:`store_result`); None keeps the previous one.
     image_planes : bool, optional
         Build image planes (default: the scene setting ``settings.image_planes``).
     filepaths : dict, optional
@@ -166,7 +166,7 @@ def store_project(scene, project, result=None, *, method: str = "", image_planes
             scene_origin.set_origin(scene, choose_origin(np.array(xyz).reshape(-1, 3)))
     _write_pg(scene, project, filepaths)
     if result is not None:
-        store_result(scene, normalize_result(method, result))
+        store_result(scene, result)
     counts = {"cameras": 0, "control": 0, "tie": 0, "tie_hidden": 0}
     if build_objects:
         planes = scene.pglab.settings.image_planes if image_planes is None else bool(image_planes)
@@ -187,40 +187,6 @@ def scene_counts(scene) -> dict:
 
 
 # ============================================================================ results
-def _rmse_list(v):
-    if v is None:
-        return None
-    return [None if (x is None or not math.isfinite(float(x))) else float(x) for x in v]
-
-
-def normalize_result(method: str, result) -> dict:
-    """An engine orientation result → the dict stored on the scene (see the module docstring)."""
-    if isinstance(result, dict) and "image_residuals" in result:
-        out = dict(result)
-        out.setdefault("method", method)
-        return out
-    out = {"method": method, "sigma0": None, "redundancy": 0, "control_rmse": None, "check_rmse": None,
-           "image_residuals": [], "point_residuals": [], "warnings": [], "details": None}
-    if hasattr(result, "check_rmse") and hasattr(result, "residuals"):  # engine.adjustment.bundle.BundleResult
-        out["sigma0"] = result.sigma0
-        out["redundancy"] = int(result.redundancy)
-        out["control_rmse"] = _rmse_list(result.control_rmse)
-        out["check_rmse"] = _rmse_list(result.check_rmse)
-        out["image_residuals"] = [{"image": r["image"], "point": r["point"], "vx": r["vx"], "vy": r["vy"]}
-                                  for r in result.residuals]
-        pres = [{"point": c["point"], "kind": "control", "vX": c["vX"], "vY": c["vY"], "vZ": c["vZ"]}
-                for c in result.control]
-        pres += [{"point": c["point"], "kind": "check", "vX": c["dX"], "vY": c["dY"], "vZ": c["dZ"]}
-                 for c in result.check]
-        out["point_residuals"] = pres
-        out["warnings"] = list(result.warnings)
-    if hasattr(result, "to_dict"):
-        out["details"] = result.to_dict()
-    elif isinstance(result, dict):
-        out["details"] = result
-    return out
-
-
 def _json_default(o):
     import numpy as np
     if isinstance(o, np.ndarray):
@@ -247,36 +213,71 @@ def _f32(v) -> float:
     return 0.0 if v is None or not math.isfinite(float(v)) else float(v)
 
 
-def store_result(scene, res: dict) -> None:
-    """Write a normalised result (:func:`normalize_result`) to ``scene.pglab.result``."""
+def store_result(scene, result, *, fingerprint: str | None = None) -> None:
+    """Write an :class:`engine.workflows.orient.OrientationResult` to ``scene.pglab.result``.
+
+    ``fingerprint`` (of the project the result belongs to, when it was computed without
+    changing the scene's project) is kept in the details: a reader can ignore the result once
+    the project has changed.
+    """
     r = scene.pglab.result
-    r.method = str(res.get("method") or "")
-    s0 = res.get("sigma0")
+    r.method = str(result.method)
+    s0 = result.sigma0
     r.has_sigma0 = s0 is not None
     r.sigma0 = _f32(s0)
     set_sigma0(scene, float(s0) if s0 is not None else 0.0)
-    r.redundancy = int(res.get("redundancy") or 0)
-    for attr, key in (("control_rmse_repr", "control_rmse"), ("check_rmse_repr", "check_rmse")):
-        v = res.get(key)
+    r.redundancy = int(result.redundancy or 0)
+    for attr, v in (("control_rmse_repr", result.control_rmse), ("check_rmse_repr", result.check_rmse)):
         setattr(r, attr, "" if v is None else encode_floats([math.nan if x is None else x for x in v]))
     r.image_residuals.clear()
-    for row in res.get("image_residuals") or ():
+    for row in result.image_residuals:
         it = r.image_residuals.add()
-        it.image, it.point = str(row["image"]), str(row["point"])
-        it.vx, it.vy = _f32(row["vx"]), _f32(row["vy"])
+        it.image, it.point = str(row.image), str(row.point)
+        it.vx, it.vy = _f32(row.vx), _f32(row.vy)
     r.point_residuals.clear()
-    for row in res.get("point_residuals") or ():
+    for row in result.point_residuals:
         it = r.point_residuals.add()
-        it.point, it.kind = str(row["point"]), str(row.get("kind", ""))
-        it.vX, it.vY, it.vZ = _f32(row["vX"]), _f32(row["vY"]), _f32(row["vZ"])
-    r.warnings = "\n".join(str(w) for w in res.get("warnings") or ())
-    details = res.get("details")
-    r.details_json = "" if details is None else json.dumps(
+        it.point, it.kind = str(row.point), str(row.kind)
+        it.vX, it.vY, it.vZ = _f32(row.vX), _f32(row.vY), _f32(row.vZ)
+    r.warnings = "\n".join(str(w) for w in result.warnings)
+    details = result.to_dict(residual_rows=False)
+    if fingerprint is not None:
+        details["fingerprint"] = fingerprint
+    write_result_details(scene, details)
+
+
+def write_result_details(scene, details: dict | None) -> None:
+    """Replace the JSON details of the scene's result (strict JSON: NaN → null)."""
+    scene.pglab.result.details_json = "" if details is None else json.dumps(
         _clean_json(json.loads(json.dumps(details, default=_json_default, allow_nan=True))))
 
 
+def result_details(scene) -> dict | None:
+    """The details of the scene's result (``OrientationResult.to_dict(residual_rows=False)``), or None."""
+    res = getattr(getattr(scene, "pglab", None), "result", None)
+    text = getattr(res, "details_json", "") if res is not None else ""
+    if not text or not text.strip():
+        return None
+    try:
+        d = json.loads(text)
+    except ValueError:
+        return None
+    return d if isinstance(d, dict) else None
+
+
 def clear_result(scene) -> None:
-    store_result(scene, {"method": "", "sigma0": None})
+    """Forget the scene's last result."""
+    r = scene.pglab.result
+    r.method = ""
+    r.has_sigma0 = False
+    r.sigma0 = 0.0
+    set_sigma0(scene, 0.0)
+    r.redundancy = 0
+    r.control_rmse_repr = r.check_rmse_repr = ""
+    r.image_residuals.clear()
+    r.point_residuals.clear()
+    r.warnings = ""
+    r.details_json = ""
 
 
 def result_rmse(scene, kind: str = "check"):

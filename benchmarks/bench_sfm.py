@@ -1,7 +1,9 @@
 """SfM benchmark on Sceaux Castle (11 × 2832×2128 px): wall time per stage.
 
-Runs :func:`engine.sfm.reconstruction.run_sfm` with ``num_threads`` COLMAP threads (default 2) at the
-given SIFT size (default 3000 px, i.e. the full 2832 px resolution) and prints the times
+Runs the workflow's SfM (:func:`engine.workflows.orient.orient_photos`, free frame: that is
+:func:`engine.sfm.reconstruction.run_sfm`) with ``num_threads`` COLMAP threads (default 2) at the
+given SIFT size (default ``SfMOptions.max_image_size``, 3000 px, i.e. the full 2832 px
+resolution) and prints the times
 from ``SfMResult.stats["seconds"]`` (features, matching, mapping, conversion, our bundle,
 total), the registration and the reprojection figures.
 
@@ -23,15 +25,17 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from engine.errors import Cancelled  # noqa: E402
-from engine.sfm.reconstruction import SfMOptions, run_sfm  # noqa: E402
+from engine.sfm.options import SfMOptions, option_default  # noqa: E402
+from engine.workflows.orient import GeoreferencePolicy, OrientOptions, orient_photos  # noqa: E402
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
-    ap.add_argument("--size", type=int, default=3000, help="SIFT max_image_size (px); -1 = full")
+    ap.add_argument("--size", type=int, default=option_default(SfMOptions, "max_image_size"),
+                    help="SIFT max_image_size (px); -1 = full")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--features", type=int, default=8192)
+    ap.add_argument("--features", type=int, default=option_default(SfMOptions, "max_num_features"))
     ap.add_argument("--time-limit", type=float, default=300.0)
     ap.add_argument("--json", default=None, help="also write the stats to this file")
     a = ap.parse_args(argv)
@@ -46,10 +50,10 @@ def main(argv=None) -> int:
         last["msg"] = msg
         return (time.perf_counter() - t0) < a.time_limit
 
-    opts = SfMOptions(max_image_size=a.size, max_num_features=a.features, num_threads=a.threads,
-                      progress=progress)
+    opts = OrientOptions(sfm=SfMOptions(max_image_size=a.size, max_num_features=a.features, num_threads=a.threads),
+                         georeference=GeoreferencePolicy.NONE)
     try:
-        res = run_sfm(images, opts)
+        res = orient_photos(images, opts, progress=progress).detail.sfm
     except Cancelled:
         print(f"cancelled after {time.perf_counter() - t0:.1f} s (limit {a.time_limit} s) at: {last['msg']}")
         return 1

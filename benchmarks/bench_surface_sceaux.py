@@ -296,7 +296,8 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
     from engine.io.ply import write_mesh_ply, write_ply
     from engine.io.raster import read_image
     from engine.surface.mesh import MeshOptions, mesh_from_cloud
-    from engine.sfm.reconstruction import SfMOptions, run_sfm
+    from engine.sfm.options import SfMOptions
+    from engine.workflows.orient import GeoreferencePolicy, OrientOptions, orient_photos
     from engine.surface.texture import TextureOptions, bake_texture, uv_atlas
 
     opt = options or ChainOptions()
@@ -312,9 +313,9 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
     t_all = time.perf_counter()
 
     with _Stage("sfm", stages, log):
-        sres = run_sfm(paths, SfMOptions(max_image_size=opt.sfm_size, max_num_features=opt.sfm_features,
-                                         num_threads=opt.threads,
-                                         output_dir=str(out / "project") if out is not None else None))
+        sopt = SfMOptions(max_image_size=opt.sfm_size, max_num_features=opt.sfm_features, num_threads=opt.threads,
+                          output_dir=str(out / "project") if out is not None else None)
+        sres = orient_photos(paths, OrientOptions(sfm=sopt, georeference=GeoreferencePolicy.NONE)).detail.sfm
     proj = sres.project
     art["project"] = proj
     st = sres.stats
@@ -324,7 +325,7 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
                           "rms_reprojection_error_px": st["rms_reprojection_error_px"],
                           "seconds": st["seconds"]})
 
-    byfile = {im.file: iid for iid, im in proj.images.items()}
+    byfile = {os.path.basename(im.file): iid for iid, im in proj.images.items()}  # Image.file: the photo's path
     with _Stage("load_photos", stages, log):
         photos = {byfile[p.name]: read_image(p) for p in paths if p.name in byfile and proj.images[byfile[p.name]].oriented}
     art["photos"] = photos

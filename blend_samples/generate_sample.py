@@ -90,6 +90,8 @@ DATASET_HINTS = {
     "relief_depth_m": 0.08,
     "roi_margin_m": 0.15,
     "render_planes": ["FRONT"],
+    "sfm_max_image_size": 1200,     # the job's SfM settings (pipeline.py --sfm-size / --sfm-features)
+    "sfm_max_num_features": 4096,
 }
 
 

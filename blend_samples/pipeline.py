@@ -9,7 +9,8 @@ photos (``DIR/images/`` or ``DIR`` itself) and optionally
   ``observations.csv`` (image measurements, engine pixels);
 * ``truth.json`` (the generator's truth: camera poses, IO, targets) → accuracy against it;
 * ``dataset.json`` (pipeline hints: ``ortho_plane_points``, ``render_planes``,
-  ``object_size_m``, ``ortho_gsd_m``, ``target_diameter_m``).
+  ``object_size_m``, ``ortho_gsd_m``, ``target_diameter_m``, ``sfm_max_image_size``,
+  ``sfm_max_num_features``).
 
 Without control (e.g. the Sceaux castle photos in ``/work/shared/data/sceaux_castle``) the
 result stays in the free SfM frame (arbitrary scale) and the summary says so.
@@ -17,15 +18,17 @@ result stays in the free SfM frame (arbitrary scale) and the summary says so.
 Stages (each timed, logged, and recorded in ``OUT/pipeline.json``; a stage whose engine module
 does not exist is reported as ``skipped (module missing)``):
 
-1. ``sfm`` — SIFT + matching + incremental mapping (pycolmap) + our bundle (engine.sfm.reconstruction.run_sfm);
+1. ``sfm`` — SIFT + matching + incremental mapping (pycolmap) + our bundle
+   (engine.workflows.orient.orient_photos, free frame);
 2. ``targets`` — approximate georeference (similarity to the control from the approximate
-   measurements, engine.sfm.reconstruction.georeference without bundle), prediction of every target in the
+   measurements: the workflow's ``georeference`` method without bundle), prediction of every target in the
    photos where it was measured (engine.measurement.measure.predict_point) and refinement by the circular
    target-centre operator (engine.measurement.matching.circular_target_center, seed 1383-1386: centroid,
    then ellipse fit to the edge points), radius range from the predicted depth;
 3. ``georeference`` — similarity to the control with the refined measurements, then the bundle
    with the control as weighted observations and self-calibration of f, cx, cy, k1, k2, p1, p2
-   (engine.adjustment.bundle.bundle_adjust, datum "control", seed 930-963); check points intersected;
+   (the workflow's ``georeference`` method: engine.adjustment.bundle.bundle_adjust, datum
+   "control", seed 930-963); check points intersected;
 4. ``dense`` (engine.surface.dense.dense_reconstruct) → ``mesh`` (engine.surface.mesh.mesh_from_cloud, Poisson)
    → ``uv`` (engine.surface.texture.uv_atlas) → ``texture`` (engine.surface.texture.bake_texture);
 5. ``ortho`` — orthophoto on the relief plane (engine.ortho.orthophoto.orthomosaic on an OrthoPlane with
@@ -64,6 +67,8 @@ from engine.errors import InputError  # noqa: E402
 DEFAULT_DATA = os.path.join(HERE, "relief_sample")
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 SELF_CALIBRATE = ("f", "cx", "cy", "k1", "k2", "p1", "p2")
+#: σ (m) of control coordinates given without one (points.csv without sX, gcp_list.txt)
+CONTROL_SIGMA_DEFAULT_M = 0.001
 
 #: accuracy bounds (checked at the end; a failing bound gives exit code 1)
 BOUNDS = {
@@ -373,11 +378,23 @@ def point_mesh_distance(points, V, F, k_vertices: int = 8, k_faces: int = 16) ->
 
 
 # ============================================================================ stages
+def sfm_options(ds: Dataset, a):
+    """The SfM options of the job: ``--sfm-size`` / ``--sfm-features``, else the dataset's hints
+    ``sfm_max_image_size`` / ``sfm_max_num_features``, else the engine's defaults."""
+    from engine.sfm.options import SfMOptions, option_default
+
+    def pick(arg, hint, name):
+        return arg if arg is not None else int(ds.hints.get(hint, option_default(SfMOptions, name)))
+    return SfMOptions(max_image_size=pick(a.sfm_size, "sfm_max_image_size", "max_image_size"),
+                      max_num_features=pick(a.sfm_features, "sfm_max_num_features", "max_num_features"),
+                      num_threads=a.threads)
+
+
 def stage_sfm(ds: Dataset, a):
-    from engine.sfm.reconstruction import SfMOptions, run_sfm
-    opt = SfMOptions(max_image_size=a.sfm_size, max_num_features=a.sfm_features, num_threads=a.threads,
-                     self_calibrate=("f", "k1"), seed=0, progress=_progress("sfm"))
-    res = run_sfm([os.path.join(ds.image_dir, f) for f in ds.photos], opt)
+    """SfM in the free frame (the georeferencing follows the target refinement)."""
+    from engine.workflows.orient import GeoreferencePolicy, OrientOptions, orient_photos
+    opt = OrientOptions(sfm=sfm_options(ds, a), georeference=GeoreferencePolicy.NONE)
+    res = orient_photos([os.path.join(ds.image_dir, f) for f in ds.photos], opt, progress=_progress("sfm")).detail.sfm
     st = res.stats
     log(f"  sfm: {st['n_registered']}/{st['n_images']} images, {st['n_points']} points, mean reprojection "
         f"error {st.get('mean_reprojection_error_px', float('nan')):.3f} px")
@@ -386,28 +403,36 @@ def stage_sfm(ds: Dataset, a):
     return res
 
 
-def _control_dict(ds):
-    return {k: p["XYZ"] for k, p in ds.points.items()}
+def _control_project(ds, sfm_project, measurements):
+    """A copy of the SfM project with the dataset's control / check points and ``measurements``
+    ``[(image, point, uv (2,), σ (2,) or None)]`` added (those of its photos and points)."""
+    from engine.project import ObjectPoint, Observation
+    from engine.workflows.orient import add_control
+    p = copy.deepcopy(sfm_project)
+    pts = [ObjectPoint(k, np.asarray(d["XYZ"], float).copy(), d["sigma"], d["role"]) for k, d in ds.points.items()]
+    obs = [Observation(i, k, np.asarray(uv, float).copy(), s) for i, k, uv, s in measurements
+           if i in p.images and k in ds.points]
+    return add_control(p, pts, obs)
 
 
-def _check_ids(ds):
-    return [k for k, p in ds.points.items() if p["role"] == "check"]
-
-
-def _sigma_dict(ds, default=0.001):
-    return {k: (p["sigma"] if p["sigma"] is not None else default) for k, p in ds.points.items()
-            if p["role"] == "control"}
+def _georeference(project, bundle=None, progress=None):
+    """The workflow's georeferencing to the project's control: the similarity, then (with
+    ``bundle`` options) the bundle with the control as weighted observations."""
+    from engine.workflows.orient import GeoreferencePolicy, OrientOptions, orient_project
+    opts = OrientOptions(georeference=GeoreferencePolicy.CONTROL, control_sigma_m=CONTROL_SIGMA_DEFAULT_M,
+                         georeference_bundle=bundle is not None)
+    if bundle is not None:
+        opts.bundle = bundle
+    return orient_project(project, "georeference", opts, progress)
 
 
 def stage_targets(ds: Dataset, sfm_project, photos: Photos, a):
     """Approximate georeference → prediction → circle fit; returns the refined measurements."""
-    from engine.sfm.reconstruction import georeference
     from engine.measurement.measure import predict_point
     from engine.measurement.matching import circular_target_center, TargetNotFoundError
-    p = copy.deepcopy(sfm_project)
+    p = _control_project(ds, sfm_project, [(i, k, uv, None) for i, k, uv in ds.measurements])
     ids = set(p.images)
-    obs = [(i, k, uv[0], uv[1]) for i, k, uv in ds.measurements if i in ids and k in ds.points]
-    geo = georeference(p, _control_dict(ds), obs, _check_ids(ds), sigma=_sigma_dict(ds), run_bundle=False)
+    geo = _georeference(p).detail.result
     sim = geo.similarity
     log(f"  approximate georeference: scale {float(sim.m or float('nan')):.6g}; "
         f"check RMSE after the similarity [mm] "
@@ -454,23 +479,13 @@ def stage_targets(ds: Dataset, sfm_project, photos: Photos, a):
 
 
 def stage_georeference(ds: Dataset, sfm_project, refined, a):
-    """Similarity to the control + bundle with the control and self-calibration."""
-    from engine.sfm.reconstruction import georeference
-    from engine.adjustment.bundle import BundleOptions, bundle_adjust
-    from engine.project import Project
-    p = copy.deepcopy(sfm_project)
-    obs = [(i, k, uv[0], uv[1]) for i, k, uv, _ in refined]
-    geo = georeference(p, _control_dict(ds), obs, _check_ids(ds), sigma=_sigma_dict(ds), run_bundle=False)
-    sig = {(i, k): np.maximum(2.0 * s, a.target_sigma_px) for i, k, _, s in refined}
-    for o in p.observations:
-        if (o.image, o.point) in sig:
-            o.sigma = sig[(o.image, o.point)]
-    oriented = {k: v for k, v in p.images.items() if v.oriented}
-    sub = Project(cameras=p.cameras, images=oriented, points=p.points,
-                  observations=[o for o in p.observations if o.image in oriented])
-    b = bundle_adjust(sub, BundleOptions(self_calibrate=SELF_CALIBRATE, datum="control",
-                                         image_sigma_px=a.tie_sigma_px, snoop=True, progress=_progress("bundle")))
-    p.cameras = sub.cameras
+    """Similarity to the control + bundle with the control and self-calibration (the workflow's)."""
+    from engine.adjustment.bundle import BundleOptions
+    p = _control_project(ds, sfm_project, [(i, k, uv, np.maximum(2.0 * s, a.target_sigma_px))
+                                           for i, k, uv, s in refined])
+    res = _georeference(p, BundleOptions(self_calibrate=SELF_CALIBRATE, image_sigma_px=a.tie_sigma_px, snoop=True),
+                        _progress("bundle"))
+    geo, b = res.detail.result, res.bundle
     cr = b.check_rmse
     log(f"  bundle: sigma0 {b.sigma0:.3f}, redundancy {b.redundancy}, {b.iterations} iterations, "
         f"{len(b.blunders)} suspected blunders; check RMSE [mm] "
@@ -830,8 +845,10 @@ def parse_args(argv=None):
     ap.add_argument("--photos", default="", help="comma-separated subset of the photos (names with or without extension)")
     ap.add_argument("--downscale", type=float, default=1.0, help="scale the photos (and measurements) by this factor")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--sfm-size", type=int, default=1200, help="SIFT image size (px)")
-    ap.add_argument("--sfm-features", type=int, default=4096)
+    ap.add_argument("--sfm-size", type=int, default=None,
+                    help="SIFT image size (px); default the dataset's hint sfm_max_image_size, else the engine's")
+    ap.add_argument("--sfm-features", type=int, default=None,
+                    help="SIFT features per photo; default the dataset's hint sfm_max_num_features, else the engine's")
     ap.add_argument("--dense-size", type=int, default=900, help="dense matching image size (px)")
     ap.add_argument("--dense-pairs", type=int, default=2, help="stereo partners per image")
     ap.add_argument("--voxel", type=float, default=0.003, help="voxel size of the cloud before meshing (m; 0 = off)")

@@ -889,7 +889,7 @@ def _fake_sfm_factory(truth, ties, log):
 
 
 def test_orient_sfm_georeferenced_with_mocked_colmap(blender, tmp_path, monkeypatch):
-    import addon.ops_orient as oo
+    import engine.sfm.reconstruction as rec
     from addon.scene_project import project_from_scene, store_project
 
     p, truth = _synthetic(noise_px=0.0)
@@ -902,7 +902,7 @@ def test_orient_sfm_georeferenced_with_mocked_colmap(blender, tmp_path, monkeypa
     paths = _photos(tmp_path / "photos", list(truth))
     store_project(bpy.context.scene, p, filepaths=paths)
     log = []
-    monkeypatch.setattr(oo, "_SFM_OVERRIDE", _fake_sfm_factory(truth, ties, log))
+    monkeypatch.setattr(rec, "run_sfm", _fake_sfm_factory(truth, ties, log))
     assert bpy.ops.pglab.orient(method="sfm") == {'FINISHED'}
     assert log == [("paths", ["IMG_1.jpg", "IMG_2.jpg", "IMG_3.jpg"])]
     q = project_from_scene(bpy.context.scene)
@@ -917,14 +917,17 @@ def test_orient_sfm_georeferenced_with_mocked_colmap(blender, tmp_path, monkeypa
     assert max(float(v) for v in res.check_rmse_repr.split()) < 1e-4
     assert sum(1 for x in q.points.values() if x.role == "tie") == 20
     import json
-    d = json.loads(res.details_json)  # the georeferenced bundle's to_dict() + the SfM summary
-    assert "points" in d and "residuals" in d and d["sfm"]["registered"] and "similarity" in d
+    d = json.loads(res.details_json)  # OrientationResult.to_dict(): the georeferenced bundle + the SfM detail
+    assert d["method"] == "sfm" and d["georeference"] == "control" and d["registered"]
+    assert "points" in d["bundle"] and "residuals" in d["bundle"] and d["detail"]["sfm"]["registered"]
+    assert "similarity" in d["detail"]["georeference"]
 
 
 def test_sfm_job_reports_progress_and_cancels(blender, tmp_path, monkeypatch):
     """The modal path's worker: progress is recorded, cancel → engine Cancelled, scene unchanged."""
     import threading
     import addon.ops_orient as oo
+    import engine.sfm.reconstruction as rec
     from engine.errors import Cancelled
     from addon.scene_project import project_from_scene, store_project
 
@@ -941,10 +944,11 @@ def test_sfm_job_reports_progress_and_cancels(blender, tmp_path, monkeypatch):
             raise Cancelled("cancelled by the user")
         raise AssertionError("not cancelled")
 
-    opts = {"photo_paths": paths, "run_sfm": slow_sfm}
-    job = oo.OrientJob(project_from_scene(bpy.context.scene), "sfm", opts).start()
+    monkeypatch.setattr(rec, "run_sfm", slow_sfm)
+    job = oo.OrientJob(project_from_scene(bpy.context.scene), "sfm", photos=paths).start()
     assert started.wait(5)
-    assert job.fraction == 0.25 and job.message == "features" and not job.done
+    # SfM reports on [0, 0.9] of the job (the georeferencing to the 10 control points follows)
+    assert job.fraction == pytest.approx(0.25 * 0.9) and job.message == "features" and not job.done
     job.cancel()
     release.set()
     assert job.wait(5)
@@ -955,7 +959,7 @@ def test_sfm_job_reports_progress_and_cancels(blender, tmp_path, monkeypatch):
 
     def cancelled_sfm(paths, options):
         raise Cancelled("cancelled by the user")
-    monkeypatch.setattr(oo, "_SFM_OVERRIDE", cancelled_sfm)
+    monkeypatch.setattr(rec, "run_sfm", cancelled_sfm)
     with pytest.raises(RuntimeError, match="Cancelled"):
         bpy.ops.pglab.orient(method="sfm")
     assert (_data_counts(), _pg_state(bpy.context.scene)) == before
@@ -1262,7 +1266,7 @@ def _modal_operator(job, method="sfm"):
     op = SimpleNamespace(_job=job, _timer=object(), method=method,
                          report=lambda kind, msg: reports.append((kind, msg)))
     op._cleanup = lambda ctx: PGLAB_OT_orient._cleanup(op, ctx)
-    op._finish = lambda ctx, project, result: PGLAB_OT_orient._finish(op, ctx, project, result)
+    op._finish = lambda ctx, result: PGLAB_OT_orient._finish(op, ctx, result)
     ctx = SimpleNamespace(scene=bpy.context.scene, window_manager=_FakeWM(), workspace=_FakeWorkspace())
     return PGLAB_OT_orient.modal, op, ctx, reports
 
@@ -1273,26 +1277,27 @@ def test_modal_orient_progress_finish_and_escape(blender, tmp_path):
     import threading
     import time
     import addon.ops_orient as oo
+    import engine.workflows.orient as wo
     from engine.errors import Cancelled
     from addon.scene_project import project_from_scene
 
     p, truth = _synthetic(noise_px=0.2)
     _store(p)
     gate = threading.Event()
+    real = wo.orient_project
 
-    def slow_bundle(project, opts, progress):
+    def slow_orient(project, method, options=None, progress=None, **kw):
         progress(0.4, "iteration 3")
         gate.wait(5)
         if progress(0.9, "iteration 7") is False:
             raise Cancelled("bundle cancelled")
-        return oo._orient_bundle.__wrapped__(project, opts, progress)
+        return real(project, method, options, progress, **kw)
 
     # ---------------------------------------------------------------- run to completion
-    slow_bundle.__wrapped__ = oo._orient_bundle
     oo_patch = pytest.MonkeyPatch()
-    oo_patch.setattr(oo, "_orient_bundle", slow_bundle)
+    oo_patch.setattr(wo, "orient_project", slow_orient)
     try:
-        job = oo.OrientJob(project_from_scene(bpy.context.scene), "bundle", {}).start()
+        job = oo.OrientJob(project_from_scene(bpy.context.scene), "bundle").start()
         modal, op, ctx, reports = _modal_operator(job, "bundle")
         timer = SimpleNamespace(type='TIMER', value='NOTHING')
         for _ in range(100):
@@ -1312,7 +1317,7 @@ def test_modal_orient_progress_finish_and_escape(blender, tmp_path):
         # ------------------------------------------------------------ ESC cancels
         gate.clear()
         before = (_data_counts(), _pg_state(bpy.context.scene), bpy.context.scene.pglab.result.sigma0)
-        job = oo.OrientJob(project_from_scene(bpy.context.scene), "bundle", {}).start()
+        job = oo.OrientJob(project_from_scene(bpy.context.scene), "bundle").start()
         modal, op, ctx, reports = _modal_operator(job, "bundle")
         assert modal(op, ctx, SimpleNamespace(type='ESC', value='PRESS')) == {'RUNNING_MODAL'}
         assert job.cancelled and "cancelling" in ctx.workspace.texts[-1]

@@ -261,22 +261,24 @@ def test_inspect_panel_is_a_sub_panel(blender):
 
 def test_uses_the_result_stored_by_orient(blender, block_dir):
     """After pglab.orient (bundle) the Inspect operators read its stored result (no re-run)."""
-    from addon.ops_inspect import RESULT_KEY, stored_result
+    from addon.ops_inspect import stored_result
+    from addon.scene_project import result_details
     _import(block_dir)
     assert bpy.ops.pglab.orient(method="bundle", modal=False) == {'FINISHED'}
     res = stored_result(bpy.context.scene)
     assert res is not None and res["sigma0"] == pytest.approx(1.0, abs=0.4)
     assert bpy.ops.pglab.show_residuals() == {'FINISHED'}
-    assert RESULT_KEY not in bpy.context.scene  # nothing cached: the orient result was used
+    assert "fingerprint" not in result_details(bpy.context.scene)  # no re-run: the orient result was used
     n_img = len(_edges(_obj("image_residuals")))
     assert n_img == len(res["residuals"])
 
 
 def test_cached_result_is_dropped_when_the_project_changes(blender, block_dir):
-    from addon.ops_inspect import RESULT_KEY, scene_project, stored_result
+    from addon.ops_inspect import scene_project, stored_result
+    from addon.scene_project import result_details
     _import(block_dir)
-    assert bpy.ops.pglab.show_sparse_cloud() == {'FINISHED'}  # runs and caches the bundle
-    assert RESULT_KEY in bpy.context.scene
+    assert bpy.ops.pglab.show_sparse_cloud() == {'FINISHED'}  # runs the bundle, stored as the scene's result
+    assert bpy.context.scene.pglab.result.method == "bundle" and "fingerprint" in result_details(bpy.context.scene)
     proj = scene_project(bpy.context)
     assert stored_result(bpy.context.scene, proj) is not None
     proj.observations = proj.observations[:-1]

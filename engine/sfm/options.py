@@ -14,7 +14,8 @@ from enum import StrEnum
 
 from ..errors import InputError
 
-__all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "ROBUST_LOSSES", "option_default"]
+__all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "ROBUST_LOSSES", "option_default", "options_error",
+           "enum_option"]
 
 
 class Matcher(StrEnum):
@@ -62,15 +63,17 @@ def option_default(cls, name: str):
     raise KeyError(f"{cls.__name__} has no field {name!r}")
 
 
-def _bad(field: str, problem: str):
+def options_error(field: str, problem: str) -> InputError:
+    """The error of a bad option: ``InputError("<options>", None, field, problem)``."""
     return InputError("<options>", None, field, problem)
 
 
-def _choice(enum, value, field: str):
+def enum_option(enum, value, field: str):
+    """``enum(value)``, or the :func:`options_error` of ``field`` listing the choices."""
     try:
         return enum(value)
     except ValueError:
-        raise _bad(field, f"unknown value {value!r} (one of {', '.join(m.value for m in enum)})") from None
+        raise options_error(field, f"unknown value {value!r} (one of {', '.join(m.value for m in enum)})") from None
 
 
 @dataclass
@@ -153,36 +156,36 @@ class SfMOptions:
         from ..geometry.camera import IO_PARAMS
 
         if not isinstance(self.max_image_size, int) or not (self.max_image_size == -1 or self.max_image_size > 0):
-            raise _bad("max_image_size", f"must be a positive number of pixels or -1 (full size), got "
+            raise options_error("max_image_size", f"must be a positive number of pixels or -1 (full size), got "
                        f"{self.max_image_size!r}")
         if not isinstance(self.max_num_features, int) or self.max_num_features < 1:
-            raise _bad("max_num_features", f"must be a positive integer, got {self.max_num_features!r}")
-        self.matcher = _choice(Matcher, self.matcher, "matcher")
+            raise options_error("max_num_features", f"must be a positive integer, got {self.max_num_features!r}")
+        self.matcher = enum_option(Matcher, self.matcher, "matcher")
         if not isinstance(self.sequential_overlap, int) or self.sequential_overlap < 1:
-            raise _bad("sequential_overlap", f"must be a positive integer, got {self.sequential_overlap!r}")
-        self.camera_model = _choice(CameraModel, self.camera_model, "camera_model")
+            raise options_error("sequential_overlap", f"must be a positive integer, got {self.sequential_overlap!r}")
+        self.camera_model = enum_option(CameraModel, self.camera_model, "camera_model")
         if self.single_camera is not None and not isinstance(self.single_camera, bool):
-            raise _bad("single_camera", f"must be True, False or None, got {self.single_camera!r}")
+            raise options_error("single_camera", f"must be True, False or None, got {self.single_camera!r}")
         if not isinstance(self.num_threads, int) or not (self.num_threads == -1 or self.num_threads > 0):
-            raise _bad("num_threads", f"must be a positive integer or -1 (all cores), got {self.num_threads!r}")
+            raise options_error("num_threads", f"must be a positive integer or -1 (all cores), got {self.num_threads!r}")
         if isinstance(self.self_calibrate, str):
-            raise _bad("self_calibrate", "must be a tuple of IO parameter names, not a string")
+            raise options_error("self_calibrate", "must be a tuple of IO parameter names, not a string")
         bad = [n for n in self.self_calibrate if n not in IO_PARAMS]
         if bad:
-            raise _bad("self_calibrate", f"unknown {', '.join(map(str, bad))} (expected some of "
+            raise options_error("self_calibrate", f"unknown {', '.join(map(str, bad))} (expected some of "
                        f"{', '.join(IO_PARAMS)})")
         self.self_calibrate = tuple(self.self_calibrate)
-        self.datum = _choice(SfMDatum, self.datum, "datum")
+        self.datum = enum_option(SfMDatum, self.datum, "datum")
         if not (isinstance(self.image_sigma_px, (int, float)) and self.image_sigma_px > 0):
-            raise _bad("image_sigma_px", f"must be a positive number of pixels, got {self.image_sigma_px!r}")
+            raise options_error("image_sigma_px", f"must be a positive number of pixels, got {self.image_sigma_px!r}")
         if self.robust not in ROBUST_LOSSES:
-            raise _bad("robust", f"unknown value {self.robust!r} (one of {', '.join(ROBUST_LOSSES)})")
+            raise options_error("robust", f"unknown value {self.robust!r} (one of {', '.join(ROBUST_LOSSES)})")
         if not isinstance(self.seed, int):
-            raise _bad("seed", f"must be an integer, got {self.seed!r}")
+            raise options_error("seed", f"must be an integer, got {self.seed!r}")
         if not isinstance(self.mapping_attempts, int) or self.mapping_attempts < 1:
-            raise _bad("mapping_attempts", f"must be a positive integer, got {self.mapping_attempts!r}")
+            raise options_error("mapping_attempts", f"must be a positive integer, got {self.mapping_attempts!r}")
         if not (isinstance(self.min_ray_angle_deg, (int, float)) and self.min_ray_angle_deg >= 0):
-            raise _bad("min_ray_angle_deg", f"must be ≥ 0 degrees, got {self.min_ray_angle_deg!r}")
+            raise options_error("min_ray_angle_deg", f"must be ≥ 0 degrees, got {self.min_ray_angle_deg!r}")
         if self.progress is not None and not callable(self.progress):
-            raise _bad("progress", "must be a callable progress(fraction, message) or None")
+            raise options_error("progress", "must be a callable progress(fraction, message) or None")
         return self

@@ -53,7 +53,7 @@ from enum import StrEnum
 
 from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
 from ..progress import report, scaled
-from ..sfm.options import SfMOptions, option_default
+from ..sfm.options import SfMOptions, enum_option as _enum, option_default, options_error as _bad
 
 __all__ = ["OrientMethod", "GeoreferencePolicy", "RelativeMethod", "AbsoluteKind", "OrientOptions",
            "ImageResidual", "PointResidual", "PerImageDetail", "StepwiseDetail", "GeoreferenceDetail",
@@ -114,17 +114,6 @@ class AbsoluteKind(StrEnum):
 def _default_bundle_options():
     from ..adjustment.bundle import BundleOptions
     return BundleOptions()
-
-
-def _bad(field_: str, problem: str) -> InputError:
-    return InputError("<options>", None, field_, problem)
-
-
-def _enum(enum, value, field_: str):
-    try:
-        return enum(value)
-    except ValueError:
-        raise _bad(field_, f"unknown value {value!r} (one of {', '.join(m.value for m in enum)})") from None
 
 
 def parse_self_calibrate(text: str, source: str = "self_calibrate") -> tuple:
