@@ -43,6 +43,10 @@ def test_resection_json(sample, tmp_path, capsys):
     assert abs(d["kappa_deg"] - truth["opk_deg"][2]) < 0.05
     assert {"std", "sigma0", "residuals", "redundancy"} <= set(d)
     assert "sigma0" in out and "vx [um]" in out  # pixel size given → µm column
+    # the workflow's pixel rows (v down) are the resection's photo rows (y up) with vy reversed
+    assert [r["point"] for r in d["image_residuals"]] == [r["id"] for r in d["residuals"]]
+    np.testing.assert_allclose([[r["vx"], r["vy"]] for r in d["image_residuals"]],
+                               [[r["vx"], -r["vy"]] for r in d["residuals"]], atol=1e-12)
 
 
 def test_dlt_and_intersect(sample, tmp_path, capsys):

@@ -481,7 +481,6 @@ def _pooled_sigma0(parts):
 def _per_image(project, opts, solve, what, progress):
     """Run ``solve(iid)`` for the chosen photos; photos with too little control are skipped
     (a warning) unless they were chosen explicitly."""
-    from ..errors import DegenerateGeometryError as Degenerate
     targets = list(opts.images) or [iid for iid in project.images
                                     if len(project.image_points(iid, opts.roles)[0]) > 0]
     if not targets:
@@ -491,7 +490,7 @@ def _per_image(project, opts, solve, what, progress):
         report(progress, n / len(targets), f"{what} of {iid}")
         try:
             done[iid] = solve(iid)
-        except Degenerate as err:
+        except DegenerateGeometryError as err:
             if opts.images:
                 raise
             errors.append((iid, err))
@@ -863,8 +862,8 @@ def orient_photos(photos, options: OrientOptions | None = None, project=None, pr
     elif policy == GeoreferencePolicy.GCP_LIST:
         *control, crs = _gcp_control(opts.gcp_file, out.images, opts)
         geo = _georeference_control(out, control, opts, gprog, policy, crs)
-    elif policy == GeoreferencePolicy.NONE and project is not None:
-        for k, p in project.points.items():  # the control stays in the project (not in this frame)
+    elif project is not None:
+        for k, p in project.points.items():  # the control stays in the project (not used, maybe another frame)
             if p.role in ("control", "check") and k not in out.points:
                 out.points[k] = p
     if geo is None:
