@@ -115,6 +115,15 @@ def store_result(scene, result_dict: dict, project=None) -> None:
     write_result_details(scene, doc)
 
 
+def _json_default(o):
+    import numpy as np
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
 def stored_result(scene, project=None) -> dict | None:
     """The bundle result (``BundleResult.to_dict()``) of the scene's last result, or None.
 

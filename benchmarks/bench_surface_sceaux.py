@@ -373,7 +373,7 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
         bake_ids = sorted(photos)
     else:
         names = {pathlib.Path(n).name for n in texture_views}
-        bake_ids = sorted(i for i in photos if proj.images[i].file in names)
+        bake_ids = sorted(i for i in photos if os.path.basename(proj.images[i].file) in names)
     with _Stage("texture", stages, log):
         bake_photos = {i: _downscale(photos[i], opt.texture_photo_side) for i in bake_ids}
         tres = bake_texture(mesh_uv, proj, bake_photos, size=opt.texture, options=TextureOptions())
