@@ -251,7 +251,7 @@ def test_sfm_auto_georeferences_to_the_projects_control(fake_sfm):
     assert sorted(res.project.images) == sorted(scene.images) and res.registered == [f"{i}.jpg" for i in eo]
     for iid, (X0, opk) in eo.items():
         assert np.linalg.norm(res.project.images[iid].X0 - (X0 + OFFSET)) < 2e-3
-        assert res.project.images[iid].file == f"{iid}.jpg"  # the project's own file name is kept
+        assert res.project.images[iid].file == f"/photos/{iid}.jpg"  # the photo's path from SfM
     # the same numbers as the direct engine call (in the SfM's image ids)
     r = make()
     ctrl = {k: p.XYZ for k, p in scene.points.items()}

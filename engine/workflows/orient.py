@@ -753,8 +753,8 @@ def _photo_input(photos):
 
 
 def _merge_sfm(project, sfm, rename):
-    """The SfM block in the caller's ids: images renamed by file base name (keeping the
-    caller's ``Image.file``), the caller's photos SfM did not orient kept with their camera."""
+    """The SfM block in the caller's ids: images renamed by file base name (``Image.file`` stays
+    the photo's path from SfM), the caller's photos SfM did not read kept with their camera."""
     from ..project import Project
     out = Project(cameras=dict(sfm.cameras), path=None if project is None else project.path)
     ids = {}
@@ -762,8 +762,6 @@ def _merge_sfm(project, sfm, rename):
         nid = rename.get(os.path.basename(sid), sid) if rename else sid
         ids[sid] = nid
         im.id = nid
-        if project is not None and nid in project.images:
-            im.file = project.images[nid].file or im.file
         out.images[nid] = im
     if project is not None:
         for iid, im in project.images.items():
@@ -800,8 +798,8 @@ def orient_photos(photos, options: OrientOptions | None = None, project=None, pr
         bundle's options) and the georeferencing fields.
     project : Project, optional
         The project the photos belong to: its control / check points and their measurements
-        are the control of the ``auto`` / ``control`` policies, its photos that SfM cannot orient
-        are kept (with their camera), its ``Image.file`` and ``path`` are kept.
+        are the control of the ``auto`` / ``control`` policies, its photos that SfM did not read
+        are kept (with their camera), its ``path`` is kept.
     progress : callable, optional
         SfM reports on [0, 0.9] (or [0, 1] without georeferencing), the georeferencing on the
         rest; when given it replaces the options' own callbacks.
@@ -809,8 +807,8 @@ def orient_photos(photos, options: OrientOptions | None = None, project=None, pr
     Returns
     -------
     OrientationResult
-        ``project`` a new project (``Image.file`` the photo's path, absolute unless the given
-        project had one), ``detail`` an :class:`SfMDetail`, ``registered`` / ``unregistered``.
+        ``project`` a new project (``Image.file`` the photo's absolute path), ``detail`` an
+        :class:`SfMDetail`, ``registered`` / ``unregistered``.
 
     Raises
     ------
