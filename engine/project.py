@@ -26,6 +26,9 @@ class Image:
 
     ``X0`` is the projection centre ``(3,)`` or None; ``opk`` = (ω, φ, κ) in radians or None.
     ``sigma_X0`` / ``sigma_opk`` (metres / radians) are GNSS/INS observation std devs or None.
+    ``file`` is the photo's path: absolute, or relative to the project folder
+    (``Project.path``); the one lookup rule is :func:`engine.workflows.photos.photo_path`
+    (docs/project_format.md, "Photo paths").
     """
 
     id: str
@@ -38,6 +41,8 @@ class Image:
     #: GNSS-observed position when it differs from the approximate ``X0`` (e.g. SfM centres
     #: transformed to the GPS frame as start values); None = ``X0`` is the observation
     X0_gnss: np.ndarray | None = None
+    #: source line in images.csv (for messages), None for an image made in memory
+    line: int | None = None
 
     @property
     def oriented(self) -> bool:

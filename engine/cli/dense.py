@@ -25,21 +25,39 @@ from ..errors import InputError
 __all__ = ["add_commands", "cmd_dense"]
 
 
+def add_profile_argument(p) -> None:
+    """``--profile draft|standard|high`` of the surface commands (engine.workflows.surface.PROFILES)."""
+    from ..workflows.surface import DEFAULT_PROFILE, Profile
+    p.add_argument("--profile", default=str(DEFAULT_PROFILE), choices=[str(v) for v in Profile],
+                   help="quality profile of the settings not given (docs/mesh_texture.md)")
+
+
+def profile_help(name: str, unit: str = "") -> str:
+    from ..workflows.surface import PROFILES, SETTINGS
+    vals = ", ".join(f"{k} {v[name]}{unit}" for k, v in PROFILES.items() if name in v)
+    return f"{SETTINGS[name][2]}; default from --profile ({vals})"
+
+
 def add_commands(add) -> None:
+    from ..surface.dense import DenseOptions, Refine, SGBMMode
+    d = DenseOptions()
     p = add("dense", cmd_dense, "dense matching (SGM on epipolar pairs) + depth-map fusion → fused.ply [+ DSM]")
     p.add_argument("project")
-    p.add_argument("--image-dir", help="folder of the photos (default PROJECT/images)")
+    p.add_argument("--image-dir", help="photo folder tried first (default: where images.csv says)")
     p.add_argument("--out", help="output folder (default PROJECT/dense)")
-    p.add_argument("--max-size", type=int, default=1600, help="longest image side used for matching [px]")
-    p.add_argument("--pairs-per-image", type=int, default=2)
-    p.add_argument("--min-views", type=int, default=2, help="depth maps that must agree on a point")
-    p.add_argument("--depth-tolerance", type=float, default=0.01, help="relative depth agreement in the fusion")
+    add_profile_argument(p)
+    p.add_argument("--max-size", type=int, default=None, help=profile_help("dense_image_size", " px"))
+    p.add_argument("--pairs-per-image", type=int, default=None, help=profile_help("pairs_per_image"))
+    p.add_argument("--min-views", type=int, default=d.min_views, help="depth maps that must agree on a point")
+    p.add_argument("--depth-tolerance", type=float, default=d.depth_tolerance,
+                   help="relative depth agreement in the fusion")
     p.add_argument("--depth-range", help="D_MIN,D_MAX search depth range instead of the sparse points")
-    p.add_argument("--block-size", type=int, default=5)
-    p.add_argument("--mode", default="sgbm", choices=["sgbm", "hh", "3way"], help="OpenCV StereoSGBM mode")
-    p.add_argument("--refine", default="none", choices=["none", "ncc"], help="subpixel refinement")
+    p.add_argument("--block-size", type=int, default=d.block_size)
+    p.add_argument("--mode", default=str(d.sgbm_mode), choices=[str(m) for m in SGBMMode],
+                   help="OpenCV StereoSGBM mode")
+    p.add_argument("--refine", default=str(d.refine), choices=[str(r) for r in Refine], help="subpixel refinement")
     p.add_argument("--no-lr-check", action="store_true", help="skip the left–right consistency check")
-    p.add_argument("--voxel", type=float, default=None, help="voxel down-sampling of the fused cloud")
+    p.add_argument("--voxel", type=float, default=d.voxel_size, help="voxel down-sampling of the fused cloud")
     p.add_argument("--no-depth-maps", action="store_true", help="do not write depth/<image>.npz")
     p.add_argument("--dsm", help="also write a DSM GeoTIFF here (needs --gsd)")
     p.add_argument("--dtm", help="also write a ground-filtered DTM GeoTIFF here (needs --gsd)")
@@ -50,19 +68,13 @@ def add_commands(add) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
-def _read_photo(path):
-    from ..io.raster import read_image
-
-    return read_image(path)
-
-
 def cmd_dense(a):
-    from ..surface.dense import DenseOptions, dense_reconstruct
     from ..io.atomic import write_files_atomically
     from ..io.project_csv import read_project
+    from ..workflows.photos import Photos
+    from ..workflows.surface import SurfaceOptions, dense_stage
 
     p = read_project(a.project)
-    img_dir = a.image_dir or os.path.join(a.project, "images")
     out = a.out or os.path.join(a.project, "dense")
     if (a.dsm or a.dtm) and not (a.gsd and a.gsd > 0):
         raise InputError("<command line>", None, "--gsd", "--dsm/--dtm need a positive --gsd")
@@ -74,22 +86,13 @@ def cmd_dense(a):
         except (ValueError, AssertionError):
             raise InputError("<command line>", None, "--depth-range",
                              f"expected D_MIN,D_MAX > 0, got {a.depth_range!r}")
-    opt = DenseOptions(max_image_size=a.max_size, pairs_per_image=a.pairs_per_image, min_views=a.min_views,
-                       depth_tolerance=a.depth_tolerance, depth_range=depth_range, block_size=a.block_size,
-                       sgbm_mode=a.mode, refine=a.refine, lr_check=not a.no_lr_check, voxel_size=a.voxel)
-    try:
-        opt.validate()
-    except ValueError as e:
-        raise InputError("<command line>", None, "options", str(e))
-    images_csv = os.path.join(a.project, "images.csv")
-
-    def load(iid):
-        img = p.images[iid]
-        path = os.path.join(img_dir, img.file or f"{iid}.jpg")
-        if not os.path.exists(path):
-            raise InputError(images_csv, None, "file", f"image file not found: {path}")
-        return _read_photo(path)
-
+    opt = SurfaceOptions.from_profile(a.profile, dense_image_size=a.max_size, pairs_per_image=a.pairs_per_image)
+    d = opt.dense
+    d.min_views, d.depth_tolerance, d.depth_range, d.block_size = \
+        a.min_views, a.depth_tolerance, depth_range, a.block_size
+    d.sgbm_mode, d.refine, d.lr_check, d.voxel_size = a.mode, a.refine, not a.no_lr_check, a.voxel
+    opt.validate()
+    photos = Photos(p, a.image_dir)
     t_start = time.perf_counter()
 
     def progress(frac, msg):
@@ -97,7 +100,7 @@ def cmd_dense(a):
             print(f"[{100 * frac:5.1f}%] {msg}", file=sys.stderr, flush=True)
         return True
 
-    res = dense_reconstruct(p, load, opt, progress=progress)
+    res = dense_stage(p, photos, opt, progress=progress)
     files = {}
     cloud = res.cloud
     ply_path = os.path.join(out, "fused.ply")

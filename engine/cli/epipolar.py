@@ -5,7 +5,7 @@ import os
 
 import numpy as np
 
-from ..errors import DegenerateGeometryError, InputError
+from ..errors import DegenerateGeometryError
 from ._common import load_project, require_image, table
 
 
@@ -45,12 +45,12 @@ def cmd_epipolar(a):
         print(f"normal case: f = {rect.f:.2f} px, {rect.width} x {rect.height} px, base {rect.baseline:.4f}")
         if a.out:
             from PIL import Image as PILImage
+            from ..workflows.photos import Photos
+            photos = Photos(p, a.image_dir)
+            photos.paths([a.left, a.right])  # both photos found before anything is written
             os.makedirs(a.out, exist_ok=True)
-            for which, img, iid in ((1, il, a.left), (2, ir, a.right)):
-                src = os.path.join(a.image_dir or os.path.join(a.project, "images"), img.file or f"{iid}.jpg")
-                if not os.path.exists(src):
-                    raise InputError(os.path.join(a.project, "images.csv"), None, "file", f"image file not found: {src}")
-                arr = np.asarray(PILImage.open(src).convert("L"), dtype=float)
+            for which, iid in ((1, a.left), (2, a.right)):
+                arr = photos.grey(iid).astype(float)
                 out = ep.resample_normal_case(arr, rect, which=which, method=a.resampling)
                 out = np.nan_to_num(out, nan=0.0).clip(0, 255).astype(np.uint8)
                 dst = os.path.join(a.out, f"{iid}_normal.png")
@@ -68,5 +68,5 @@ def add_commands(add) -> None:
     p.add_argument("--right", required=True)
     p.add_argument("--robust", action="store_true", help="RANSAC when F comes from points")
     p.add_argument("--out", help="write the two normal-case images (PNG) here")
-    p.add_argument("--image-dir", help="folder of the photos (default PROJECT/images)")
+    p.add_argument("--image-dir", help="photo folder tried first (default: where images.csv says)")
     p.add_argument("--resampling", default="bilinear", choices=["nearest", "bilinear", "bicubic"])

@@ -3,31 +3,18 @@ from __future__ import annotations
 
 import os
 
-import numpy as np
-
 from ..errors import InputError
 from ._common import load_project, table
 
 
 def cmd_measure(a):
     from ..measurement.measure import measure_point
+    from ..workflows.photos import Photos
     p = load_project(a.project)
-    img_dir = a.image_dir or os.path.join(a.project, "images")
-    cache = {}
-
-    def load(iid):
-        if iid not in cache:
-            from PIL import Image as PILImage
-            img = p.images[iid]
-            path = os.path.join(img_dir, img.file or iid)
-            if not os.path.exists(path):
-                raise InputError(os.path.join(a.project, "images.csv"), None, "file", f"image file not found: {path}")
-            cache[iid] = np.asarray(PILImage.open(path).convert("L"), dtype=float) / 255.0
-        return cache[iid]
-
+    photos = Photos(p, a.image_dir)
     if a.point not in p.points and not p.observations_of_point(a.point):
         raise InputError(os.path.join(a.project, "points.csv"), None, "point", f"unknown point '{a.point}'")
-    r = measure_point(p, a.point, load, reference=a.reference, method=a.method, half_size=a.half_size,
+    r = measure_point(p, a.point, photos.grey, reference=a.reference, method=a.method, half_size=a.half_size,
                       radius_px_range=(a.r_min, a.r_max), max_move_px=a.max_move)
     print(f"Point {a.point}: XYZ {r.XYZ[0]:.4f} {r.XYZ[1]:.4f} {r.XYZ[2]:.4f}; reference {r.reference or '-'}")
     rows = []
@@ -51,7 +38,7 @@ def add_commands(add) -> None:
     p.add_argument("--point", required=True)
     p.add_argument("--reference", help="image whose measurement is the LSM template")
     p.add_argument("--method", default="lsm", choices=["lsm", "circle"])
-    p.add_argument("--image-dir", help="folder of the photos (default PROJECT/images)")
+    p.add_argument("--image-dir", help="photo folder tried first (default: where images.csv says)")
     p.add_argument("--half-size", type=int, default=12, help="LSM window half size [px]")
     p.add_argument("--r-min", type=float, default=4.0, help="circular target: minimum radius [px]")
     p.add_argument("--r-max", type=float, default=40.0, help="circular target: maximum radius [px]")

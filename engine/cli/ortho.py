@@ -4,7 +4,7 @@
 
     pglab ortho PROJECT --dem DEM.tif --gsd R [--resampling nearest|bilinear|bicubic|keys]
                 [--images ID,...] [--mosaic] [--true-ortho] [--dsm DSM.tif] [--feather PX]
-                [--image-dir PHOTOS] --out DIR
+                [--image-dir PHOTOS] --out DIR      (photos: where images.csv says; --image-dir overrides)
     pglab ortho PROJECT --plane P1,P2,P3 | --plane PLANE.json [--relief RELIEF.tif] --gsd R
                 [--scale 50 --dpi 300] --out DIR
     pglab rectify IMAGE CONTROL.csv --gsd R --out OUT.tif [--resampling ...]
@@ -26,20 +26,6 @@ import numpy as np
 from ..errors import DegenerateGeometryError, InputError
 
 __all__ = ["add_commands", "cmd_ortho", "cmd_rectify"]
-
-
-def _load_photo(project_dir, image_dir, img):
-    from ..io.raster import read_image
-
-    folder = image_dir or os.path.join(project_dir, "images")
-    cands = [img.file] if img.file else []
-    cands += [img.id + ext for ext in (".tif", ".tiff", ".jpg", ".JPG", ".jpeg", ".png")]
-    for c in cands:
-        p = os.path.join(folder, c)
-        if os.path.exists(p):
-            return read_image(p)
-    raise InputError(os.path.join(project_dir, "images.csv"), None, "file",
-                     f"image file of {img.id} not found in {folder}")
 
 
 def _plane_from_arg(arg, project, views):
@@ -74,9 +60,16 @@ def _plane_from_arg(arg, project, views):
 def cmd_ortho(a):
     from ..io.project_csv import read_project
     from ..io.raster import read_geotiff, write_geotiff, write_png_preview
-    from ..ortho.orthophoto import OrthoView, gsd_from_scale, orthomosaic, write_orthophoto
+    from ..ortho.orthophoto import OrthoOptions, OrthoView, gsd_from_scale, orthomosaic, write_orthophoto
+    from ..workflows.photos import Photos
 
     project = read_project(a.project)
+    opt = OrthoOptions(resampling=a.resampling, true_ortho=a.true_ortho, feather_px=a.feather, tile_px=a.tile)
+    try:
+        opt.validate()
+    except InputError as e:
+        raise InputError("<command line>", None, {"feather_px": "--feather", "tile_px": "--tile"}.get(
+            e.field, f"--{e.field}"), e.problem) from None
     if (a.dem is None) == (a.plane is None):
         raise InputError("<command line>", None, "--dem/--plane", "give exactly one of --dem or --plane")
     gsd = a.gsd
@@ -112,11 +105,12 @@ def cmd_ortho(a):
     os.makedirs(a.out, exist_ok=True)
     out = {"gsd_m": gsd, "resampling": a.resampling, "outputs": []}
     epsg = georef.epsg if georef is not None else None
+    photos = Photos(project, a.image_dir)
+    photos.paths([v.id for v in views])  # every photo found before the long work starts
     for v in views:
-        v.image = _load_photo(a.project, a.image_dir, project.images[v.id])
+        v.image = photos.pixels(v.id)
     if a.mosaic:
-        res = orthomosaic(views, surface, gsd, resampling=a.resampling, relief=relief,
-                          true_ortho=a.true_ortho, dsm=dsm, feather_px=a.feather, tile_px=a.tile)
+        res = orthomosaic(views, surface, gsd, relief=relief, dsm=dsm, **opt.kwargs(mosaic=True))
         path = os.path.join(a.out, "mosaic.tif")
         g = res.grid
         files = write_geotiff(path, res.image, g.x_min, g.y_max, g.gsd, g.gsd, epsg=epsg, nodata=res.nodata,
@@ -130,9 +124,8 @@ def cmd_ortho(a):
     else:
         for v in views:
             path = os.path.join(a.out, f"{v.id}_ortho.tif")
-            res = write_orthophoto(path, v.image, v.camera, v.R, v.X0, surface, gsd, resampling=a.resampling,
-                                   relief=relief, true_ortho=a.true_ortho, dsm=dsm, georef=georef,
-                                   tile_px=a.tile)
+            res = write_orthophoto(path, v.image, v.camera, v.R, v.X0, surface, gsd, relief=relief, dsm=dsm,
+                                   georef=georef, **opt.kwargs())
             d = res.to_dict()
             d["image"] = v.id
             out["outputs"].append(d)
@@ -163,6 +156,8 @@ def cmd_rectify(a):
 
 
 def add_commands(add):
+    from ..ortho.orthophoto import RESAMPLING, OrthoOptions
+    o = OrthoOptions()
     p = add("ortho", cmd_ortho, "orthophoto(s) of oriented images on a DEM/DSM or a plane; mosaic, true ortho")
     p.add_argument("project")
     p.add_argument("--dem", help="DEM/DSM GeoTIFF (heights over world XY)")
@@ -172,18 +167,18 @@ def add_commands(add):
     p.add_argument("--gsd", type=float, help="cell size [m]")
     p.add_argument("--scale", type=float, help="drawing scale denominator (with --dpi instead of --gsd)")
     p.add_argument("--dpi", type=float)
-    p.add_argument("--resampling", default="bilinear", choices=["nearest", "bilinear", "bicubic", "keys"])
+    p.add_argument("--resampling", default=str(o.resampling), choices=RESAMPLING)
     p.add_argument("--images", help="comma-separated image ids (default: all oriented)")
     p.add_argument("--mosaic", action="store_true", help="one mosaic.tif of all images")
     p.add_argument("--true-ortho", action="store_true", help="occlusion test against the DSM")
-    p.add_argument("--feather", type=int, default=8, help="seam feathering radius [cells] (mosaic)")
-    p.add_argument("--tile", type=int, default=1024, help="processing tile size [cells], multiple of 16")
-    p.add_argument("--image-dir", help="photo folder (default PROJECT/images)")
+    p.add_argument("--feather", type=int, default=o.feather_px, help="seam feathering radius [cells] (mosaic)")
+    p.add_argument("--tile", type=int, default=o.tile_px, help="processing tile size [cells], multiple of 16")
+    p.add_argument("--image-dir", help="photo folder tried first (default: where images.csv says)")
     p.add_argument("--out", required=True, help="output folder")
     p = add("rectify", cmd_rectify, "single-image photoplan by the 2D projective transform (>= 4 points)")
     p.add_argument("image")
     p.add_argument("control", help="CSV id,u,v,X,Y")
     p.add_argument("--gsd", type=float, required=True)
     p.add_argument("--out", required=True, help="output GeoTIFF")
-    p.add_argument("--resampling", default="bilinear", choices=["nearest", "bilinear", "bicubic", "keys"])
+    p.add_argument("--resampling", default=str(o.resampling), choices=RESAMPLING)
     p.add_argument("--epsg", type=int, help="CRS of X, Y (optional)")

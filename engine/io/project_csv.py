@@ -32,7 +32,8 @@ from ..geometry.camera import Camera, DISTORTION_PARAMS
 from ..errors import InputError
 from ..project import Distance, Image, ObjectPoint, Observation, Project, ROLES
 
-__all__ = ["read_project", "write_project", "read_point_list", "read_observations", "PROJECT_FILES"]
+__all__ = ["read_project", "write_project", "read_point_list", "read_observations", "photo_file_text",
+           "PROJECT_FILES"]
 
 CAMERAS, IMAGES, POINTS, OBSERVATIONS, DISTANCES = (
     "cameras.csv", "images.csv", "points.csv", "observations.csv", "distances.csv")
@@ -285,7 +286,7 @@ def _parse_project(folder: str, texts: dict[str, str | None], paths: dict | None
             iid, cam, row.text("file"),
             X0=None if X0 is None else np.array(X0, dtype=float), opk=opk,
             sigma_X0=None if sX0 is None else np.array(sX0, dtype=float), sigma_opk=sopk,
-            X0_gnss=None if Xg is None else np.array(Xg, dtype=float))
+            X0_gnss=None if Xg is None else np.array(Xg, dtype=float), line=row.line)
 
     # -------------------------------------------------------------- points.csv
     lines = {}
@@ -383,7 +384,10 @@ def read_project(folder) -> Project:
         (``XYZ (3,)`` or None, ``sigma (3,)`` or None), observations (``uv (2,)`` px,
         ``sigma (2,)`` or None, ``line``) and distances.  Points that occur only in
         ``observations.csv`` become tie points with ``XYZ = None``.  ``Project.path`` is
-        ``str(folder)``.
+        ``str(folder)``; ``Image.file`` is kept as written (a path relative to ``folder``, an
+        absolute path, or a bare name of an older project whose photos are in
+        ``folder/images/``; :func:`engine.workflows.photos.photo_path` resolves it) and
+        ``Image.line`` is its line in ``images.csv``.
 
     Raises
     ------
@@ -461,8 +465,48 @@ def _triple(values, fmt=_fmt):
     return ["", "", ""] if values is None else [fmt(v) for v in values]
 
 
-def _render_project(project: Project) -> dict[str, str]:
-    """File name → CSV text for every file to write."""
+def photo_file_text(file: str, project_path, folder) -> str:
+    """The ``file`` cell of a photo path when the project is written to ``folder``.
+
+    The rule of docs/project_format.md ("Photo paths"): ``file`` in memory is absolute or
+    relative to the folder the project was read from (``project_path``).  It is written
+    relative to ``folder`` where possible (``os.path.relpath``, same drive; ``/`` as the
+    separator) and absolute otherwise.  A relative name whose photo is found neither at
+    ``project_path/<file>`` nor at the legacy place ``project_path/images/<file>`` (or
+    whose project folder is unknown, or that is written back to its own folder) is kept as
+    given, so reading and writing a project without its photos changes nothing.
+
+    Parameters
+    ----------
+    file : str
+        ``Image.file`` ("" = no photo recorded).
+    project_path : str or None
+        Folder the relative paths refer to (``Project.path``).
+    folder : str or None
+        Folder being written (None: ``file`` is returned unchanged).
+    """
+    if not file or folder is None:
+        return file or ""
+    if os.path.isabs(file):
+        path = file
+    else:
+        if project_path is None:
+            return file
+        base = os.path.abspath(os.fspath(project_path))
+        if base == os.path.abspath(os.fspath(folder)):
+            return file
+        path = next((p for p in (os.path.join(base, file), os.path.join(base, "images", file))
+                     if os.path.isfile(p)), None)
+        if path is None:
+            return file
+    path, folder = os.path.abspath(path), os.path.abspath(os.fspath(folder))
+    if os.path.splitdrive(path)[0].lower() != os.path.splitdrive(folder)[0].lower():
+        return path
+    return os.path.relpath(path, folder).replace(os.sep, "/")
+
+
+def _render_project(project: Project, folder=None) -> dict[str, str]:
+    """File name → CSV text for every file to write (photo paths relative to ``folder``)."""
     out = {}
     cams = list(project.cameras.values())
     with_pixel = any(c.pixel_size_mm is not None for c in cams)
@@ -487,7 +531,8 @@ def _render_project(project: Project) -> dict[str, str]:
     header += ["Xg", "Yg", "Zg"] if with_gnss else []
     rows = []
     for i in imgs:
-        row = [i.id, i.camera, i.file or "", *_triple(i.X0), *_triple(i.opk, _fmt_deg)]
+        row = [i.id, i.camera, photo_file_text(i.file, project.path, folder),
+               *_triple(i.X0), *_triple(i.opk, _fmt_deg)]
         row += _triple(i.sigma_X0) if with_sX0 else []
         row += _triple(i.sigma_opk, _fmt_deg) if with_sopk else []
         row += _triple(getattr(i, "X0_gnss", None) if i.sigma_X0 is not None else None) if with_gnss else []
@@ -528,7 +573,9 @@ def write_project(project: Project, folder) -> list[str]:
 
     Floats are written with ``repr`` precision (survey coordinates survive exactly), angles in
     degrees (chosen so they convert back to the identical radians).  The folder is created if
-    needed.  All files are rendered and validated (by parsing them again) in memory first,
+    needed.  Photo paths (``Image.file``) are written relative to ``folder`` where possible
+    (:func:`photo_file_text`), so the project finds its photos after it is moved together
+    with them.  All files are rendered and validated (by parsing them again) in memory first,
     then written to temporary files in ``folder`` and moved into place with ``os.replace``,
     so an invalid project or a failed write never leaves half-written files.
     ``distances.csv`` is written only when the project has distances; a stale
@@ -553,7 +600,7 @@ def write_project(project: Project, folder) -> list[str]:
         Writing failed; the previous files are left untouched (temporary files are removed).
     """
     folder = os.fspath(folder)
-    texts = _render_project(project)
+    texts = _render_project(project, folder)
     try:
         _parse_project(folder, {name: texts.get(name) for name in PROJECT_FILES})
     except InputError as exc:

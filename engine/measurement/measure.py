@@ -14,8 +14,15 @@ Workflow (issue "From photos to oriented cameras", control-point measurement):
 4. each prediction is accepted or rejected with the reason (outside the frame, low
    correlation, LSM precision, moved too far from the prediction, …).
 
-Images are read through a loader ``load(image_id) -> (H, W) float array`` so that the engine
-does not decide where photos live (the CLI reads them with Pillow).
+Images are read through a loader ``load(image_id) -> (H, W) float array`` so that this module
+does not decide where photos live; the front ends pass
+:meth:`engine.workflows.photos.Photos.grey`, the engine's one grey scale (0–255, ``0.299 R +
+0.587 G + 0.114 B``).  The method is scale-free: LSM's solution, precision and correlation do
+not depend on the grey scale (its radiometric gain and offset absorb it) and the target
+operator's contrast threshold defaults to 5 × the window's noise.  Only thresholds given in grey
+levels depend on the scale: :func:`engine.measurement.matching.lsm`'s ``min_std`` (default
+1e-3: only a flat window counts as "low texture" on either scale) and an explicit
+``min_contrast`` of the target operator (the sample gives 40 levels on 0–255).
 """
 from __future__ import annotations
 
@@ -117,7 +124,8 @@ def measure_point(project, point_id, load, *, reference=None, half_size=12, meth
         Oriented images (EO known) and the point's measurement(s) / surveyed XYZ.
     point_id : str
     load : callable
-        ``load(image_id) -> (H, W) array`` of grey values.
+        ``load(image_id) -> (H, W) array`` of grey values (0–255:
+        :meth:`engine.workflows.photos.Photos.grey`; any scale works, module docstring).
     reference : str, optional
         Image whose measurement is the LSM template (default: the first measured image).
     method : {"lsm", "circle"}

@@ -53,6 +53,7 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Callable, Sequence
 
 import numpy as np
@@ -60,13 +61,65 @@ import numpy as np
 from ..progress import report as report_progress
 from ..geometry.camera import Camera
 from ..geometry.collinearity import DEM, rays_from_pixels
-from ..errors import CollinearPointsError, DegenerateGeometryError, TooFewPointsError
+from ..errors import CollinearPointsError, DegenerateGeometryError, InputError, TooFewPointsError
 
 __all__ = ["OrthoGrid", "OrthoResult", "OrthoPlane", "OrthoView", "orthorectify", "orthomosaic",
            "iter_ortho_tiles", "write_orthophoto", "ortho_grid", "footprint", "visible_from",
-           "gsd_from_scale", "RESAMPLING"]
+           "gsd_from_scale", "RESAMPLING", "Resampling", "OrthoOptions"]
 
-RESAMPLING = ("nearest", "bilinear", "bicubic", "keys")
+class Resampling(StrEnum):
+    """Resampling of the photo (module docstring, "Resampling")."""
+
+    NEAREST = "nearest"    #: nearest neighbour (OpenCV INTER_NEAREST)
+    BILINEAR = "bilinear"  #: bilinear (INTER_LINEAR; the seed's bilinear interpolation)
+    BICUBIC = "bicubic"    #: cubic convolution, Keys a = −0.75 (INTER_CUBIC)
+    KEYS = "keys"          #: the seed's 16-pixel cubic convolution, a = −0.5 (slower)
+
+
+#: the resampling names, in the order of the command-line choices
+RESAMPLING = tuple(str(r) for r in Resampling)
+
+
+@dataclass
+class OrthoOptions:
+    """Options of an orthophoto / mosaic run shared by the front ends (CLI ``pglab ortho``, sample).
+
+    :meth:`kwargs` gives the keyword arguments of :func:`orthomosaic` (``mosaic=True``) or
+    :func:`orthorectify` / :func:`write_orthophoto`.
+    """
+
+    resampling: Resampling = Resampling.BILINEAR  #: photo resampling
+    true_ortho: bool = False    #: drop cells the photo cannot see over the DSM (occlusion test)
+    feather_px: int = 8         #: mosaic seam feathering radius [cells]
+    tile_px: int = 1024         #: processing tile size [cells], a multiple of 16; results do not depend on it
+    nodata: float | None = None  #: value of cells without data (None: 0 for integer, NaN for float photos)
+
+    def to_dict(self) -> dict:
+        d = dict(self.__dict__)
+        d["resampling"] = str(self.resampling)
+        return d
+
+    def validate(self) -> None:
+        """Raise ``InputError("<ortho options>", None, field, problem)`` for a bad value."""
+        def check(cond, name, problem):
+            if not cond:
+                raise InputError("<ortho options>", None, name, problem)
+        check(self.resampling in RESAMPLING, "resampling",
+              f"{self.resampling!r}: expected one of {', '.join(RESAMPLING)}")
+        check(int(self.feather_px) >= 0, "feather_px", f"{self.feather_px}: must be ≥ 0 cells")
+        check(int(self.tile_px) >= 16 and int(self.tile_px) % 16 == 0, "tile_px",
+              f"{self.tile_px}: must be a positive multiple of 16")
+
+    def kwargs(self, mosaic: bool = False) -> dict:
+        """Keyword arguments of :func:`orthomosaic` (``mosaic``) or of :func:`write_orthophoto`."""
+        self.validate()
+        d = {"resampling": str(self.resampling), "nodata": self.nodata, "tile_px": int(self.tile_px),
+             "true_ortho": bool(self.true_ortho)}
+        if mosaic:
+            d["feather_px"] = int(self.feather_px)
+        return d
+
+
 _TAB = 32.0  # OpenCV INTER_TAB_SIZE: sub-pixel positions are quantised to 1/32 px
 _MARGIN = {"nearest": 1, "bilinear": 2, "bicubic": 3, "keys": 3}
 _RAY_DTYPE = np.float32  # photo-frame ray components per cell (see _project_grid)
@@ -697,7 +750,8 @@ def _view_tile(view: OrthoView, surf: _Surface, tile: _Tile, method, C, dtype, n
 
 def _prep(image, resampling, nodata):
     if resampling not in RESAMPLING:
-        raise ValueError(f"unknown resampling {resampling!r}; choose one of {', '.join(RESAMPLING)}")
+        raise InputError("<ortho options>", None, "resampling",
+                         f"unknown resampling {resampling!r}; choose one of {', '.join(RESAMPLING)}")
     shp = image.shape
     if len(shp) not in (2, 3):
         raise ValueError("image must be (H, W) or (H, W, C)")

@@ -114,7 +114,8 @@ def rectify(image, uv, XY, gsd_m: float, ids=None, bounds=None, resampling: str 
     """
     t0 = time.perf_counter()
     if resampling not in RESAMPLING:
-        raise ValueError(f"unknown resampling {resampling!r}")
+        raise InputError("<rectify options>", None, "resampling",
+                         f"unknown resampling {resampling!r}; choose one of {', '.join(RESAMPLING)}")
     uv = np.asarray(uv, float).reshape(-1, 2)
     XY = np.asarray(XY, float).reshape(-1, 2)
     if len(uv) != len(XY):

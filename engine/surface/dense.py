@@ -41,18 +41,21 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, asdict, replace
-from typing import Mapping
+from enum import StrEnum
+from typing import TYPE_CHECKING, Mapping
 
 import numpy as np
 
 from ..progress import report as report_progress
 from ..geometry.camera import Camera
 from ..geometry.collinearity import project_with_depth, rays_from_pixels
-from ..orientation.epipolar import Rectification, normal_case_rectification, rectify_points, unrectify_points
-from ..errors import DegenerateGeometryError, TooFewPointsError
+from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
 from ..pointcloud import PointCloud
 
-__all__ = ["DenseOptions", "PairCandidate", "select_pairs", "scaled_camera", "downscale_image",
+if TYPE_CHECKING:  # the epipolar module (scipy) is imported where it is used: light option imports
+    from ..orientation.epipolar import Rectification
+
+__all__ = ["DenseOptions", "SGBMMode", "Refine", "PairCandidate", "select_pairs", "scaled_camera", "downscale_image",
            "PairMatch", "match_pair", "DepthMap", "fuse_depth_maps", "voxel_downsample",
            "DenseResult", "dense_reconstruct", "sparse_visibility", "NoStereoPairsError"]
 
@@ -62,6 +65,26 @@ class NoStereoPairsError(DegenerateGeometryError):
 
 
 # =============================================================================== options
+class SGBMMode(StrEnum):
+    """OpenCV StereoSGBM mode (``cv2.STEREO_SGBM_MODE_*``)."""
+
+    SGBM = "sgbm"        #: 5 path directions (OpenCV's default)
+    HH = "hh"            #: full 8 directions (Hirschmüller's original; more memory)
+    THREE_WAY = "3way"   #: 3-way parallel variant (faster, slightly noisier)
+
+
+class Refine(StrEnum):
+    """Subpixel refinement of the SGM disparities."""
+
+    NONE = "none"        #: SGBM's own 1/16 px parabola
+    NCC = "ncc"          #: NCC parabola through d−1, d, d+1 (seed 1390-1400)
+
+
+def _check(cond: bool, owner: str, field_name: str, problem: str) -> None:
+    if not cond:
+        raise InputError(f"<{owner}>", None, field_name, problem)
+
+
 @dataclass
 class DenseOptions:
     """Options of the dense reconstruction (all lengths in object units, angles in degrees).
@@ -78,15 +101,15 @@ class DenseOptions:
         ``disparity_margin_rel`` (fraction of the sparse disparity spread, and of the median
         disparity) widen that range; ``block_size``, ``p1``, ``p2`` (None = ``8·b²`` and
         ``32·b²``), ``uniqueness``, ``speckle_window``, ``speckle_range``, ``sgbm_mode``
-        (``"sgbm"``, ``"hh"``, ``"3way"``) of OpenCV StereoSGBM; ``min_texture``: smallest grey-value
+        (:class:`SGBMMode`) of OpenCV StereoSGBM; ``min_texture``: smallest grey-value
         standard deviation in the block around a pixel (textureless pixels, where SGM only
         propagates its smoothness prior, are dropped); ``lr_check`` and
-        ``lr_tolerance_px``: left–right consistency; ``refine``: ``"none"`` (SGBM's own 1/16 px
-        parabola) or ``"ncc"`` (NCC parabola of seed 1390-1400, ``ncc_half_size``);
-        ``max_rectified_size``: cap on the rectified window side (px); ``max_disparities``:
-        cap on the disparity search range (px) — beyond it the range is taken from the 5th–95th
-        percentile of the sparse disparities and then centred on their median (SGM time and
-        memory grow linearly with the range).
+        ``lr_tolerance_px``: left–right consistency; ``refine`` (:class:`Refine`): ``"none"``
+        (SGBM's own 1/16 px parabola) or ``"ncc"`` (NCC parabola of seed 1390-1400,
+        ``ncc_half_size``); ``max_rectified_size``: cap on the rectified window side (px);
+        ``max_disparities``: cap on the disparity search range (px) — beyond it the range is
+        taken from the 5th–95th percentile of the sparse disparities and then centred on their
+        median (SGM time and memory grow linearly with the range).
     Fusion (:func:`fuse_depth_maps`)
         ``min_views``: depth maps that must agree (the reference included);
         ``depth_tolerance``: relative depth agreement ``|D − D'| ≤ tol·D``;
@@ -95,60 +118,71 @@ class DenseOptions:
         ``sigma_disparity_px``: a-priori disparity precision for the point σ.
     """
 
-    max_image_size: int | None = 1600
-    pairs_per_image: int = 2
-    base_ratio_min: float = 0.08
-    base_ratio_max: float = 0.6
-    base_ratio_opt: float = 0.25
-    max_angle_deg: float = 40.0
-    min_common_points: int = 8
-    depth_range: tuple | None = None
-    disparity_margin_px: float = 8.0
-    disparity_margin_rel: float = 0.15
-    block_size: int = 5
-    p1: int | None = None
-    p2: int | None = None
-    uniqueness: int = 5
-    speckle_window: int = 100
-    speckle_range: int = 2
-    sgbm_mode: str = "sgbm"
-    min_texture: float = 1.0
-    lr_check: bool = True
-    lr_tolerance_px: float = 1.0
-    refine: str = "none"
-    ncc_half_size: int = 3
-    max_rectified_size: int = 4096
-    max_disparities: int = 256
-    min_views: int = 2
-    depth_tolerance: float = 0.01
-    voxel_size: float | None = None
-    normal_smoothing_px: int = 2
-    sigma_disparity_px: float = 0.3
+    max_image_size: int | None = 1600   #: longest photo side used for matching [px] (None = full size)
+    pairs_per_image: int = 2            #: stereo partners kept per image
+    base_ratio_min: float = 0.08        #: smallest base-to-distance ratio B/D of a pair
+    base_ratio_max: float = 0.6         #: largest B/D of a pair
+    base_ratio_opt: float = 0.25        #: preferred B/D (pair score)
+    max_angle_deg: float = 40.0         #: largest angle between the two viewing directions [deg]
+    min_common_points: int = 8          #: sparse points a pair must share
+    depth_range: tuple | None = None    #: (D_min, D_max) search depths instead of the sparse points
+    disparity_margin_px: float = 8.0    #: disparity range widened by this [px]
+    disparity_margin_rel: float = 0.15  #: ... and by this fraction of the sparse spread / median disparity
+    block_size: int = 5                 #: SGBM block size [px], odd
+    p1: int | None = None               #: SGBM smoothness penalty P1 (None = 8·block²)
+    p2: int | None = None               #: SGBM smoothness penalty P2 (None = 32·block²)
+    uniqueness: int = 5                 #: SGBM uniqueness ratio [%]
+    speckle_window: int = 100           #: SGBM speckle filter window [px]
+    speckle_range: int = 2              #: SGBM speckle filter disparity range
+    sgbm_mode: SGBMMode = SGBMMode.SGBM  #: StereoSGBM mode
+    min_texture: float = 1.0            #: smallest grey std in the block (0–255 scale); lower = dropped
+    lr_check: bool = True               #: keep only disparities that pass the left–right check
+    lr_tolerance_px: float = 1.0        #: left–right agreement [px]
+    refine: Refine = Refine.NONE        #: subpixel refinement
+    ncc_half_size: int = 3              #: half window of the NCC refinement [px]
+    max_rectified_size: int = 4096      #: cap on the rectified window side [px]
+    max_disparities: int = 256          #: cap on the disparity search range [px]
+    min_views: int = 2                  #: depth maps that must agree on a fused point
+    depth_tolerance: float = 0.01       #: relative depth agreement in the fusion
+    voxel_size: float | None = None     #: voxel down-sampling of the fused cloud [object units] (None = off)
+    normal_smoothing_px: int = 2        #: half size of the depth smoothing before the normals [px]
+    sigma_disparity_px: float = 0.3     #: a-priori disparity precision for the point σ [px]
 
     def to_dict(self) -> dict:
         d = asdict(self)
         if d["depth_range"] is not None:
             d["depth_range"] = [float(v) for v in d["depth_range"]]
+        for k in ("sgbm_mode", "refine"):
+            d[k] = str(d[k])
         return d
 
     def validate(self) -> None:
-        if self.max_image_size is not None and self.max_image_size < 32:
-            raise ValueError("max_image_size must be ≥ 32 px")
-        if self.block_size < 1 or self.block_size % 2 == 0:
-            raise ValueError("block_size must be odd and ≥ 1")
-        if not 0 < self.base_ratio_min < self.base_ratio_max:
-            raise ValueError("need 0 < base_ratio_min < base_ratio_max")
-        if self.sgbm_mode not in _SGBM_MODES:
-            raise ValueError(f"sgbm_mode must be one of {sorted(_SGBM_MODES)}")
-        if self.refine not in ("none", "ncc"):
-            raise ValueError("refine must be 'none' or 'ncc'")
-        if self.min_views < 1:
-            raise ValueError("min_views must be ≥ 1")
-        if not self.depth_tolerance > 0:
-            raise ValueError("depth_tolerance must be > 0")
+        """Raise ``InputError("<dense options>", None, field, problem)`` for a bad value."""
+        o = "dense options"
+        _check(self.max_image_size is None or self.max_image_size >= 32, o, "max_image_size",
+               f"{self.max_image_size}: must be ≥ 32 px (or None for full size)")
+        _check(self.pairs_per_image >= 1, o, "pairs_per_image", f"{self.pairs_per_image}: must be ≥ 1")
+        _check(self.block_size >= 1 and self.block_size % 2 == 1, o, "block_size",
+               f"{self.block_size}: must be odd and ≥ 1")
+        _check(0 < self.base_ratio_min < self.base_ratio_max, o, "base_ratio_min",
+               f"need 0 < base_ratio_min < base_ratio_max (got {self.base_ratio_min}, {self.base_ratio_max})")
+        _check(self.sgbm_mode in set(SGBMMode), o, "sgbm_mode",
+               f"{self.sgbm_mode!r}: expected one of {', '.join(SGBMMode)}")
+        _check(self.refine in set(Refine), o, "refine", f"{self.refine!r}: expected one of {', '.join(Refine)}")
+        _check(self.min_views >= 1, o, "min_views", f"{self.min_views}: must be ≥ 1")
+        _check(self.depth_tolerance > 0, o, "depth_tolerance", f"{self.depth_tolerance}: must be > 0")
+        _check(self.voxel_size is None or self.voxel_size > 0, o, "voxel_size",
+               f"{self.voxel_size}: must be > 0 (or None for no down-sampling)")
+        if self.depth_range is not None:
+            try:
+                ok = len(self.depth_range) == 2 and all(0 < float(v) < float("inf") for v in self.depth_range)
+            except (TypeError, ValueError):
+                ok = False
+            _check(ok, o, "depth_range", f"{self.depth_range!r}: expected (D_min, D_max), both > 0")
 
 
-_SGBM_MODES = {"sgbm": "STEREO_SGBM_MODE_SGBM", "hh": "STEREO_SGBM_MODE_HH", "3way": "STEREO_SGBM_MODE_SGBM_3WAY"}
+_SGBM_MODES = {SGBMMode.SGBM: "STEREO_SGBM_MODE_SGBM", SGBMMode.HH: "STEREO_SGBM_MODE_HH",
+               SGBMMode.THREE_WAY: "STEREO_SGBM_MODE_SGBM_3WAY"}
 
 
 
@@ -399,6 +433,7 @@ def _border_points(cam: Camera, n: int = 48) -> np.ndarray:
 
 
 def _rect_extent(rect: Rectification, which: int):
+    from ..orientation.epipolar import rectify_points
     cam = rect.cam1 if which == 1 else rect.cam2
     p = rectify_points(rect, _border_points(cam), which, distorted=True)
     p = p[np.isfinite(p).all(axis=1)]
@@ -416,6 +451,7 @@ def _sample_rectified(image: np.ndarray, rect: Rectification, which: int, u0: fl
     """
     import cv2
 
+    from ..orientation.epipolar import unrectify_points
     y, x = np.mgrid[0:height, 0:width]
     uv_r = np.column_stack([u0 + x.ravel() + 0.5, v0 + y.ravel() + 0.5])
     src = unrectify_points(rect, uv_r, which, distorted=True)
@@ -559,6 +595,7 @@ def match_pair(cam1: Camera, R1, X01, image1, cam2: Camera, R2, X02, image2, spa
     opt = options or DenseOptions()
     R1, R2 = np.asarray(R1, float), np.asarray(R2, float)
     X01, X02 = np.asarray(X01, float), np.asarray(X02, float)
+    from ..orientation.epipolar import normal_case_rectification
     rect = normal_case_rectification(cam1, R1, X01, cam2, R2, X02)
     dmin, dmax, n_sparse = _disparity_range(rect, np.asarray(sparse_xyz, float).reshape(-1, 3), opt)
     if not dmax > 0:
@@ -659,6 +696,7 @@ def _depth_from_match(pm: PairMatch, which: int, ideal_px: np.ndarray, shape, R_
     ``ideal_px`` are the undistorted ideal pixels of the image's pixel centres
     (:meth:`Camera.undistort_pixels`), computed once per image.
     """
+    from ..orientation.epipolar import rectify_points
     rect = pm.rect
     ur = rectify_points(rect, ideal_px, which, distorted=False)
     u0 = pm.u0_left if which == 1 else pm.u0_right

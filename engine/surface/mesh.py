@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..progress import report as report_progress
 from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
@@ -63,6 +62,9 @@ class MeshOptions:
 
     Attributes
     ----------
+    voxel_size : float or None
+        Down-sample the cloud to one point per voxel of this edge before meshing
+        (:func:`engine.surface.dense.voxel_downsample`; object units).
     depth : int or None
         Poisson octree depth; None = automatic: the cell size ``1.1 · extent / 2^depth``
         closest to ``cell_factor · spacing``, clipped to ``[min_depth, max_depth]``.
@@ -89,22 +91,40 @@ class MeshOptions:
         Threads for Poisson (-1 = all).
     """
 
-    depth: int | None = None
-    cell_factor: float = 1.5
-    min_depth: int = 5
-    max_depth: int = 11
-    point_weight: float = 1.0
-    poisson_trim: float = 0.0
-    trim_factor: float = 2.5
-    trim_neighbours: int = 4
-    min_component_faces: int = 50
-    min_component_fraction: float = 0.01
-    target_faces: int | None = None
-    colors: bool = True
-    num_threads: int = -1
+    depth: int | None = None          #: Poisson octree depth (None = from the point spacing)
+    cell_factor: float = 1.5          #: automatic depth: octree cell ≈ cell_factor × point spacing
+    min_depth: int = 5                #: automatic depth: smallest depth
+    max_depth: int = 11               #: automatic depth: largest depth
+    point_weight: float = 1.0         #: screening weight of the points
+    poisson_trim: float = 0.0         #: pycolmap's own density trim (0 = off)
+    trim_factor: float = 2.5          #: faces farther than this × spacing from the points are removed
+    trim_neighbours: int = 4          #: the k-th nearest point measures that distance
+    min_component_faces: int = 50     #: smaller connected pieces are removed ...
+    min_component_fraction: float = 0.01  #: ... as are pieces below this fraction of all faces
+    target_faces: int | None = None   #: decimate to this face count (None = keep)
+    colors: bool = True               #: vertex colours from the cloud's rgb
+    num_threads: int = -1             #: Poisson threads (-1 = all)
+    voxel_size: float | None = None   #: voxel down-sampling of the cloud before meshing [object units] (None = off)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
+
+    def validate(self) -> None:
+        """Raise ``InputError("<mesh options>", None, field, problem)`` for a bad value."""
+        def check(cond, name, problem):
+            if not cond:
+                raise InputError("<mesh options>", None, name, problem)
+        check(self.depth is None or 1 <= int(self.depth) <= 16, "depth",
+              f"{self.depth}: must be 1 to 16 (or None for automatic)")
+        check(1 <= self.min_depth <= self.max_depth <= 16, "min_depth",
+              f"need 1 ≤ min_depth ≤ max_depth ≤ 16 (got {self.min_depth}, {self.max_depth})")
+        check(self.cell_factor > 0, "cell_factor", f"{self.cell_factor}: must be > 0")
+        check(self.trim_factor > 0, "trim_factor", f"{self.trim_factor}: must be > 0")
+        check(self.trim_neighbours >= 1, "trim_neighbours", f"{self.trim_neighbours}: must be ≥ 1")
+        check(self.target_faces is None or self.target_faces >= 1, "target_faces",
+              f"{self.target_faces}: must be ≥ 1 (or None to keep every face)")
+        check(self.voxel_size is None or self.voxel_size > 0, "voxel_size",
+              f"{self.voxel_size}: must be > 0 (or None for no down-sampling)")
 
 
 @dataclass
@@ -149,6 +169,7 @@ def point_spacing(xyz, k: int = 8, sample: int = 20000, seed: int = 0) -> float:
     xyz = np.asarray(xyz, float)
     if len(xyz) <= k:
         raise TooFewPointsError(f"{len(xyz)} points: at least {k + 1} are needed to estimate the spacing")
+    from scipy.spatial import cKDTree
     tree = cKDTree(xyz)
     rng = np.random.default_rng(seed)
     q = xyz if len(xyz) <= sample else xyz[rng.choice(len(xyz), sample, replace=False)]
@@ -204,6 +225,7 @@ def clean_mesh(vertices, faces, points, point_normals, max_dist: float, min_comp
 
     V = np.asarray(vertices, float)
     F = np.asarray(faces, np.int64)
+    from scipy.spatial import cKDTree
     tree = tree if tree is not None else cKDTree(points)
     stats = {"faces_poisson": int(len(F))}
     # 2. distance trim
@@ -297,7 +319,12 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     TooFewPointsError, EmptyMeshError
     """
     opt = options or MeshOptions()
+    opt.validate()
     t0 = time.perf_counter()
+    n_cloud = len(cloud.xyz)
+    if opt.voxel_size:
+        from .dense import voxel_downsample
+        cloud = voxel_downsample(cloud, opt.voxel_size)
     xyz = np.asarray(cloud.xyz, float)
     if cloud.normals is None:
         raise InputError("<cloud>", None, "normals", "Poisson meshing needs oriented point normals")
@@ -323,6 +350,7 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
         raise EmptyMeshError("Poisson reconstruction returned an empty mesh")
     report_progress(progress, 0.6, f"cleaning {len(F)} faces")
     t1 = time.perf_counter()
+    from scipy.spatial import cKDTree
     tree = cKDTree(xyz)
     max_dist = opt.trim_factor * max(spacing, 0.5 * cell)
     mesh, stats = clean_mesh(V, F, xyz, nrm, max_dist, opt.min_component_faces, opt.min_component_fraction, tree,
@@ -336,7 +364,7 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     t_dec = time.perf_counter() - t1
     if opt.colors and rgb is not None:
         _transfer_colors(mesh, tree, rgb)
-    stats.update({"points": int(len(xyz)), "points_dropped_invalid": int((~ok).sum()), "spacing_m": spacing,
+    stats.update({"cloud_points": int(n_cloud), "points": int(len(xyz)), "points_dropped_invalid": int((~ok).sum()), "spacing_m": spacing,
                   "depth": depth, "cell_m": cell, "trim_distance_m": max_dist, "origin": origin.tolist(),
                   "time_poisson_s": t_poisson, "time_clean_s": t_clean, "time_decimate_s": t_dec,
                   "time_total_s": time.perf_counter() - t0})

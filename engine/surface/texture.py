@@ -58,6 +58,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Callable
 
 import numpy as np
@@ -66,7 +67,7 @@ from ..progress import report as report_progress
 from ..geometry.collinearity import project
 from ..errors import DegenerateGeometryError, InputError
 
-__all__ = ["uv_atlas", "TextureOptions", "TextureResult", "bake_texture", "rasterize_triangles",
+__all__ = ["uv_atlas", "UVOptions", "GainAnchor", "TextureOptions", "TextureResult", "bake_texture", "rasterize_triangles",
            "NoTextureViewsError", "mesh_uv"]
 
 
@@ -216,29 +217,81 @@ def rasterize_triangles(tri, shape, max_cells: int = 2_000_000, eps: float = 1e-
 
 
 # ----------------------------------------------------------------------------- options/result
+class GainAnchor(StrEnum):
+    """How the common factor of the seam-levelling gains is fixed."""
+
+    MEAN = "mean"          #: the face-count-weighted mean of log g is 0 (overall brightness kept)
+    LARGEST = "largest"    #: the view used by most faces keeps g = 1
+
+
+def _check(cond: bool, owner: str, name: str, problem: str) -> None:
+    if not cond:
+        raise InputError(f"<{owner}>", None, name, problem)
+
+
+@dataclass
+class UVOptions:
+    """Options of the UV atlas (:func:`uv_atlas`); the atlas size is the texture size."""
+
+    padding: int | None = None          #: texels between charts (None = max(2, size // 1024 + 1))
+    max_chart_faces: int | None = 1000  #: chart area limit in average faces (None = xatlas' default)
+
+    def chart_padding(self, size: int) -> int:
+        """Texels between charts for an ``size × size`` atlas."""
+        return int(self.padding) if self.padding is not None else max(2, int(size) // 1024 + 1)
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+    def validate(self) -> None:
+        """Raise ``InputError("<uv options>", None, field, problem)`` for a bad value."""
+        _check(self.padding is None or self.padding >= 0, "uv options", "padding",
+               f"{self.padding}: must be ≥ 0 (or None for automatic)")
+        _check(self.max_chart_faces is None or self.max_chart_faces >= 1, "uv options", "max_chart_faces",
+               f"{self.max_chart_faces}: must be ≥ 1 (or None for no limit)")
+
+
 @dataclass
 class TextureOptions:
     """Options of :func:`bake_texture` (see the module docstring for the method)."""
 
-    min_cos: float = 0.1
-    angle_weight: float = 1.0
-    zbuffer_max_side: int = 1024
-    depth_tol_rel: float = 0.005
-    min_visible_fraction: float = 0.75
-    frame_margin_px: float = 1.0
-    smooth_iterations: int = 3
-    smooth_weight: float = 0.5
-    keep_ratio: float = 0.3
-    level_gains: bool = True
-    gain_reg: float = 0.01
-    gain_anchor: str = "mean"
-    gain_limit: float = 2.0
-    blend_seams: bool = True
-    padding: int = 4
-    fill_color: tuple = (128, 128, 128)
+    min_cos: float = 0.1                #: a face is seen only when cos θ ≥ this (θ: normal vs view ray)
+    angle_weight: float = 1.0           #: score = projected area × cos θ ^ angle_weight
+    zbuffer_max_side: int = 1024        #: longest side of the depth-test buffer [px]
+    depth_tol_rel: float = 0.005        #: relative depth tolerance of the depth test
+    min_visible_fraction: float = 0.75  #: sample points of a face that must pass the depth test
+    frame_margin_px: float = 1.0        #: faces must project this far inside the frame [px]
+    smooth_iterations: int = 3          #: rounds of view-label smoothing (Potts ICM)
+    smooth_weight: float = 0.5          #: weight of agreeing neighbours in the smoothing
+    keep_ratio: float = 0.3             #: views scoring below this fraction of the best are not used
+    level_gains: bool = True            #: per-view colour gains levelling the seams
+    gain_reg: float = 0.01              #: regularisation of log g towards 0
+    gain_anchor: GainAnchor = GainAnchor.MEAN  #: how the common gain factor is fixed
+    gain_limit: float = 2.0             #: gains clipped to [1/limit, limit]
+    blend_seams: bool = True            #: cross-fade the views across one ring of faces at seams
+    padding: int = 4                    #: rounds of chart dilation [texels]
+    fill_color: tuple = (128, 128, 128)  #: RGB of texels of unseen faces
 
     def to_dict(self) -> dict:
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.__dict__.items()}
+        return {k: (list(v) if isinstance(v, tuple) else str(v) if isinstance(v, StrEnum) else v)
+                for k, v in self.__dict__.items()}
+
+    def validate(self) -> None:
+        """Raise ``InputError("<texture options>", None, field, problem)`` for a bad value."""
+        o = "texture options"
+        _check(-1.0 <= self.min_cos <= 1.0, o, "min_cos", f"{self.min_cos}: must be in [-1, 1]")
+        _check(self.zbuffer_max_side >= 16, o, "zbuffer_max_side", f"{self.zbuffer_max_side}: must be ≥ 16 px")
+        _check(self.depth_tol_rel >= 0, o, "depth_tol_rel", f"{self.depth_tol_rel}: must be ≥ 0")
+        _check(0.0 <= self.min_visible_fraction <= 1.0, o, "min_visible_fraction",
+               f"{self.min_visible_fraction}: must be in [0, 1]")
+        _check(self.smooth_iterations >= 0, o, "smooth_iterations", f"{self.smooth_iterations}: must be ≥ 0")
+        _check(0.0 < self.keep_ratio <= 1.0, o, "keep_ratio", f"{self.keep_ratio}: must be in (0, 1]")
+        _check(self.gain_anchor in set(GainAnchor), o, "gain_anchor",
+               f"{self.gain_anchor!r}: expected one of {', '.join(GainAnchor)}")
+        _check(self.gain_limit >= 1.0, o, "gain_limit", f"{self.gain_limit}: must be ≥ 1")
+        _check(self.padding >= 0, o, "padding", f"{self.padding}: must be ≥ 0 texels")
+        _check(len(self.fill_color) == 3 and all(0 <= float(c) <= 255 for c in self.fill_color), o,
+               "fill_color", f"{self.fill_color!r}: expected three values 0–255")
 
 
 @dataclass
@@ -566,6 +619,7 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
         No oriented image, or no image sees any face.
     """
     opt = options or TextureOptions()
+    opt.validate()
     t0 = time.perf_counter()
     S = int(size)
     if S < 8:

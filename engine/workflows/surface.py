@@ -1,0 +1,399 @@
+"""The surface chain: dense cloud → mesh → UV atlas → texture → export, with named profiles.
+
+One chain for every front end (``pglab dense/mesh/texture``, the add-on's Surface section,
+the sample pipeline, the Sceaux benchmark): the stage functions :func:`dense_stage`,
+:func:`mesh_stage`, :func:`uv_stage`, :func:`texture_stage`, :func:`export_stage` and the
+whole chain :func:`build_surface`, all driven by one :class:`SurfaceOptions`.
+
+Profiles (docs/mesh_texture.md, "Profiles")
+-------------------------------------------
+:data:`PROFILES` is the one table of the settings a user picks by quality, in the spirit of
+Metashape's Low / Medium / High presets:
+
+==========  ================  ===============  ============  ============
+profile     dense image size  pairs per image  mesh faces    texture size
+==========  ================  ===============  ============  ============
+draft       1000 px           1                50 000        2048
+standard    1600 px           2                200 000       4096
+high        3200 px           3                1 000 000     8192
+==========  ================  ===============  ============  ============
+
+``SurfaceOptions()`` is the ``standard`` profile.  :data:`SETTINGS` names the flat settings
+that front ends expose (CLI flags, add-on properties, the sample's ``dataset.json``) and where
+each lives in the stage options; :meth:`SurfaceOptions.from_profile` builds options from a
+profile plus such settings.
+
+Photos come from :class:`engine.workflows.photos.Photos` (the one lookup rule and loader).
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from ..errors import InputError
+from ..progress import report, scaled
+from ..surface.dense import DenseOptions
+from ..surface.mesh import MeshOptions
+from ..surface.texture import TextureOptions, UVOptions
+from .photos import Photos
+
+__all__ = ["Profile", "ExportFormat", "OriginMode", "ExportOptions", "SurfaceOptions", "SurfaceResult",
+           "PROFILES", "SETTINGS", "DEFAULT_PROFILE", "STAGES", "dense_stage", "mesh_stage", "uv_stage",
+           "texture_stage", "export_stage", "build_surface"]
+
+
+class Profile(StrEnum):
+    """Named quality profiles of the surface chain (:data:`PROFILES`)."""
+
+    DRAFT = "draft"          #: quick look: coarse depth maps, light mesh and texture
+    STANDARD = "standard"    #: the default
+    HIGH = "high"            #: fine depth maps, dense mesh, large texture (slow, memory hungry)
+
+
+class ExportFormat(StrEnum):
+    """Model file formats of :func:`export_stage` (:mod:`engine.io.mesh_export`)."""
+
+    OBJ = "obj"    #: Wavefront OBJ + MTL + PNG texture (text, double precision)
+    GLB = "glb"    #: binary glTF 2.0 with the embedded texture (float32 vertices)
+    PLY = "ply"    #: binary PLY, double coordinates, per-vertex colours from the texture
+
+
+class OriginMode(StrEnum):
+    """Which origin the exported vertices are relative to (``world = file + origin``)."""
+
+    AUTO = "auto"         #: one round origin near the model centre for every format (+ side-car JSON)
+    NONE = "none"         #: world coordinates (a glTF far from 0 is shifted anyway: float32)
+    FLOAT32 = "float32"   #: world coordinates in OBJ and PLY, a round origin for the float32 glTF
+
+
+#: the profile ``SurfaceOptions()`` stands for
+DEFAULT_PROFILE = Profile.STANDARD
+
+#: flat setting name → (stage options attribute of SurfaceOptions or "" for its own field, field, help)
+SETTINGS = {
+    "dense_image_size": ("dense", "max_image_size", "longest photo side used for dense matching [px]"),
+    "pairs_per_image": ("dense", "pairs_per_image", "stereo partners per image"),
+    "mesh_voxel": ("mesh", "voxel_size", "voxel size of the cloud before meshing [object units] (None = off)"),
+    "target_faces": ("mesh", "target_faces", "face count after decimation (None = keep Poisson's)"),
+    "octree_depth": ("mesh", "depth", "Poisson octree depth (None = from the point spacing)"),
+    "texture_size": ("", "texture_size", "texture and UV atlas side [texels]"),
+    "uv_padding": ("uv", "padding", "texels between UV charts (None = max(2, size // 1024 + 1))"),
+    "texture_photo_max_side": ("", "texture_photo_max_side",
+                               "photos downscaled to this longest side for texturing [px] (None = full size)"),
+}
+
+#: the one table of the profiles: setting name → value (settings not named keep their default)
+PROFILES = {
+    Profile.DRAFT: {"dense_image_size": 1000, "pairs_per_image": 1, "target_faces": 50_000, "texture_size": 2048},
+    Profile.STANDARD: {"dense_image_size": 1600, "pairs_per_image": 2, "target_faces": 200_000,
+                       "texture_size": 4096},
+    Profile.HIGH: {"dense_image_size": 3200, "pairs_per_image": 3, "target_faces": 1_000_000,
+                   "texture_size": 8192},
+}
+
+#: the stages of :func:`build_surface`, in order
+STAGES = ("dense", "mesh", "uv", "texture", "export")
+
+
+def _profile_fields(stage: str, profile=DEFAULT_PROFILE) -> dict:
+    """Field values of one stage's options given by ``profile``."""
+    return {SETTINGS[name][1]: v for name, v in PROFILES[Profile(profile)].items() if SETTINGS[name][0] == stage}
+
+
+def _fail(name: str, problem: str) -> InputError:
+    return InputError("<surface options>", None, name, problem)
+
+
+@dataclass
+class ExportOptions:
+    """Options of :func:`export_stage`."""
+
+    formats: tuple = (ExportFormat.OBJ, ExportFormat.GLB, ExportFormat.PLY)  #: files to write (ExportFormat)
+    origin: object = OriginMode.AUTO  #: OriginMode, or (X, Y, Z) / "X,Y,Z" subtracted from every vertex
+    name: str = "model"               #: file name stem (``<out>/<name>.<format>``)
+    dense_cloud: bool = False         #: also write the dense cloud as ``<out>/dense_cloud.ply``
+
+    def to_dict(self) -> dict:
+        o = self.origin
+        return {"formats": [str(f) for f in self.formats], "name": self.name, "dense_cloud": self.dense_cloud,
+                "origin": str(o) if isinstance(o, str) else [float(v) for v in np.asarray(o, float).ravel()]}
+
+    def validate(self) -> None:
+        """Raise ``InputError("<export options>", None, field, problem)`` for a bad value."""
+        for f in self.formats:
+            if f not in set(ExportFormat):
+                raise InputError("<export options>", None, "formats",
+                                 f"unknown format '{f}' (expected {', '.join(ExportFormat)})")
+        if not self.formats:
+            raise InputError("<export options>", None, "formats", "no format given")
+        self.origin_for(ExportFormat.OBJ, np.zeros((1, 3)))
+        if not self.name or os.sep in self.name or "/" in self.name:
+            raise InputError("<export options>", None, "name", f"{self.name!r}: expected a plain file name")
+
+    def origin_for(self, fmt, vertices) -> np.ndarray | None:
+        """The origin of one format's file (None = world coordinates) for these vertices."""
+        from ..io.mesh_export import resolve_origin
+        o = self.origin
+        if isinstance(o, str) and o not in set(OriginMode):
+            try:
+                o = [float(v) for v in o.split(",")]
+            except ValueError:
+                raise InputError("<export options>", None, "origin",
+                                 f"'{self.origin}': expected {', '.join(OriginMode)} or X,Y,Z") from None
+        if isinstance(o, str):
+            mode = OriginMode(o)
+            if mode == OriginMode.NONE or (mode == OriginMode.FLOAT32 and fmt != ExportFormat.GLB):
+                return None
+            return resolve_origin(vertices, "auto")
+        arr = np.asarray(o, float).reshape(-1)
+        if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+            raise InputError("<export options>", None, "origin", f"{self.origin!r}: expected three finite numbers")
+        return arr
+
+
+@dataclass
+class SurfaceOptions:
+    """Everything the surface chain needs, one options object per stage (``SurfaceOptions()`` =
+    the ``standard`` profile; build others with :meth:`from_profile`)."""
+
+    #: dense matching and depth-map fusion (:class:`engine.surface.dense.DenseOptions`)
+    dense: DenseOptions = field(default_factory=lambda: DenseOptions(**_profile_fields("dense")))
+    #: Poisson meshing, trimming, decimation (:class:`engine.surface.mesh.MeshOptions`)
+    mesh: MeshOptions = field(default_factory=lambda: MeshOptions(**_profile_fields("mesh")))
+    #: UV atlas (:class:`engine.surface.texture.UVOptions`)
+    uv: UVOptions = field(default_factory=lambda: UVOptions(**_profile_fields("uv")))
+    #: texture baking (:class:`engine.surface.texture.TextureOptions`)
+    texture: TextureOptions = field(default_factory=lambda: TextureOptions(**_profile_fields("texture")))
+    #: model files (:class:`ExportOptions`)
+    export: ExportOptions = field(default_factory=ExportOptions)
+    #: texture and UV atlas side [texels]
+    texture_size: int = PROFILES[DEFAULT_PROFILE]["texture_size"]
+    #: photos downscaled to this longest side for texturing [px] (None = full size)
+    texture_photo_max_side: int | None = None
+    #: the profile these options were built from (informative; :meth:`from_profile`)
+    profile: Profile = DEFAULT_PROFILE
+
+    @classmethod
+    def from_profile(cls, profile=DEFAULT_PROFILE, **settings) -> "SurfaceOptions":
+        """Options of ``profile`` (:data:`PROFILES`) with :data:`SETTINGS` overrides (None = keep).
+
+        Raises
+        ------
+        InputError
+            Unknown profile or setting name, or a value that fails :meth:`validate`.
+        """
+        if profile is None:
+            profile = DEFAULT_PROFILE
+        if profile not in set(Profile):
+            raise _fail("profile", f"unknown profile '{profile}' (expected {', '.join(Profile)})")
+        opt = cls(profile=Profile(profile))
+        opt.set(**PROFILES[Profile(profile)])
+        opt.set(**settings)
+        opt.validate()
+        return opt
+
+    def set(self, **settings) -> "SurfaceOptions":
+        """Set :data:`SETTINGS` by name (values None are skipped); returns ``self``."""
+        for name, value in settings.items():
+            if name not in SETTINGS:
+                raise _fail(name, f"unknown setting (expected one of {', '.join(SETTINGS)})")
+            if value is None:
+                continue
+            stage, attr, _ = SETTINGS[name]
+            setattr(getattr(self, stage) if stage else self, attr, value)
+        return self
+
+    def settings(self) -> dict:
+        """The current value of every :data:`SETTINGS` name."""
+        out = {}
+        for name, (stage, attr, _) in SETTINGS.items():
+            out[name] = getattr(getattr(self, stage) if stage else self, attr)
+        return out
+
+    def validate(self) -> None:
+        """Validate every stage; ``InputError(<… options>, None, field, problem)`` names the field."""
+        self.dense.validate()
+        self.mesh.validate()
+        self.uv.validate()
+        self.texture.validate()
+        self.export.validate()
+        if not 8 <= int(self.texture_size) <= 32768:
+            raise _fail("texture_size", f"{self.texture_size}: must be 8 to 32768 texels")
+        if self.texture_photo_max_side is not None and int(self.texture_photo_max_side) < 1:
+            raise _fail("texture_photo_max_side", f"{self.texture_photo_max_side}: must be ≥ 1 px (or None)")
+
+    def to_dict(self) -> dict:
+        return {"profile": str(self.profile), "texture_size": int(self.texture_size),
+                "texture_photo_max_side": self.texture_photo_max_side, "dense": self.dense.to_dict(),
+                "mesh": self.mesh.to_dict(), "uv": self.uv.to_dict(), "texture": self.texture.to_dict(),
+                "export": self.export.to_dict()}
+
+
+@dataclass
+class SurfaceResult:
+    """What :func:`build_surface` made (None for a stage that did not run)."""
+
+    options: SurfaceOptions
+    dense: object = None      #: engine.surface.dense.DenseResult
+    mesh: object = None       #: engine.surface.mesh.MeshResult
+    mesh_uv: object = None    #: trimesh.Trimesh with per-vertex UVs
+    texture: object = None    #: engine.surface.texture.TextureResult
+    files: dict = field(default_factory=dict)    #: {format: [paths]} written by the export
+    seconds: dict = field(default_factory=dict)  #: wall time per stage [s]
+
+    def to_dict(self) -> dict:
+        d = {"options": self.options.to_dict(), "seconds": dict(self.seconds), "files": dict(self.files)}
+        if self.dense is not None:
+            d["dense"] = {"points": int(len(self.dense.cloud)),
+                          "pairs": int(sum(1 for p in self.dense.pairs if p.selected)),
+                          "depth_maps": int(len(self.dense.depth_maps))}
+        if self.mesh is not None:
+            d["mesh"] = self.mesh.to_dict()
+        if self.mesh_uv is not None:
+            d["uv"] = {k: v for k, v in self.mesh_uv.metadata.items() if k.startswith("atlas")}
+            d["uv"].update(vertices=int(len(self.mesh_uv.vertices)), faces=int(len(self.mesh_uv.faces)))
+        if self.texture is not None:
+            d["texture"] = self.texture.to_dict()
+        return d
+
+
+# =============================================================================== stages
+def _options(options) -> SurfaceOptions:
+    opt = options if options is not None else SurfaceOptions()
+    opt.validate()
+    return opt
+
+
+def dense_stage(project, photos: Photos, options: SurfaceOptions | None = None, progress=None):
+    """Dense cloud of the oriented photos (:func:`engine.surface.dense.dense_reconstruct`).
+
+    The photos are read at full size (the matcher downscales them itself, geometry exact).
+    Returns the :class:`~engine.surface.dense.DenseResult`.
+    """
+    from ..surface.dense import dense_reconstruct
+    opt = _options(options)
+    full = photos.scaled(None) if photos.max_side else photos
+    return dense_reconstruct(project, full.rgb, opt.dense, progress=progress)
+
+
+def mesh_stage(cloud, options: SurfaceOptions | None = None, progress=None):
+    """Poisson mesh of a dense cloud (:func:`engine.surface.mesh.mesh_from_cloud`)."""
+    from ..surface.mesh import mesh_from_cloud
+    return mesh_from_cloud(cloud, _options(options).mesh, progress=progress)
+
+
+def uv_stage(mesh, options: SurfaceOptions | None = None, progress=None):
+    """UV atlas of a mesh at the texture size (:func:`engine.surface.texture.uv_atlas`); the new mesh."""
+    from ..surface.texture import uv_atlas
+    opt = _options(options)
+    S = int(opt.texture_size)
+    mesh_uv, _ = uv_atlas(mesh, resolution=S, padding=opt.uv.chart_padding(S),
+                          max_chart_faces=opt.uv.max_chart_faces, progress=progress)
+    return mesh_uv
+
+
+def texture_stage(mesh_uv, project, photos: Photos, options: SurfaceOptions | None = None, progress=None,
+                  image_ids=None):
+    """Texture of a UV-mapped mesh from the oriented photos (:func:`engine.surface.texture.bake_texture`).
+
+    ``image_ids``: the photos to bake from (default every oriented image); they are read at
+    ``options.texture_photo_max_side``.
+    """
+    from ..surface.texture import bake_texture
+    opt = _options(options)
+    src = photos.scaled(opt.texture_photo_max_side)
+    ids = [i for i, im in project.images.items() if im.oriented] if image_ids is None else list(image_ids)
+    if not ids:
+        raise InputError(os.path.join(project.path or "<project>", "images.csv"), None, "images",
+                         "no oriented image to texture from")
+    images = {}
+    for k, iid in enumerate(ids):
+        report(progress, 0.1 * k / len(ids), f"reading photo {iid}")
+        images[iid] = src.rgb(iid)
+    return bake_texture(mesh_uv, project, images, size=int(opt.texture_size), options=opt.texture,
+                        progress=scaled(progress, 0.1, 1.0))
+
+
+def export_stage(out, mesh_uv, texture, options: SurfaceOptions | None = None, cloud=None) -> dict:
+    """Write the textured model into folder ``out`` (:mod:`engine.io.mesh_export`).
+
+    Returns ``{format: [paths]}`` (plus ``"dense_cloud"`` with ``options.export.dense_cloud``
+    and a ``cloud``).
+    """
+    from ..io.mesh_export import export_model
+    ex = _options(options).export
+    files = {}
+    for fmt in ex.formats:
+        files.update(export_model(out, mesh_uv, texture, formats=(str(fmt),), name=ex.name,
+                                  origin=ex.origin_for(fmt, mesh_uv.vertices)))
+    if ex.dense_cloud and cloud is not None:
+        from ..io.ply import write_ply
+        files["dense_cloud"] = [write_ply(os.path.join(os.fspath(out), "dense_cloud.ply"), cloud)]
+    return files
+
+
+#: share of the whole chain's progress per stage
+_WEIGHTS = {"dense": 0.5, "mesh": 0.2, "uv": 0.05, "texture": 0.2, "export": 0.05}
+
+
+def build_surface(project, options: SurfaceOptions | None = None, out=None, progress=None, *,
+                  photos: Photos | None = None, stages=STAGES) -> SurfaceResult:
+    """The whole chain: dense → mesh → UV → texture → export (into ``out``; skipped without).
+
+    Parameters
+    ----------
+    project : engine.project.Project
+        Oriented images with their photos (``Image.file``, :mod:`engine.workflows.photos`).
+    options : SurfaceOptions, optional
+        Default the ``standard`` profile.
+    out : str or os.PathLike, optional
+        Folder of the model files.
+    progress : callable, optional
+        ``progress(fraction, message)`` of the whole chain; False cancels
+        (:class:`engine.errors.Cancelled`, nothing written).
+    photos : Photos, optional
+        The loader (default ``Photos(project)``).
+    stages : sequence of str
+        The first stages to run, a prefix of :data:`STAGES` (e.g. ``("dense", "mesh")``).
+
+    Returns
+    -------
+    SurfaceResult
+    """
+    opt = _options(options)
+    stages = tuple(stages)
+    if stages != STAGES[:len(stages)] or not stages:
+        raise _fail("stages", f"{stages!r}: expected a non-empty prefix of {STAGES}")
+    if out is None and "export" in stages:
+        stages = tuple(s for s in stages if s != "export")
+    photos = photos if photos is not None else Photos(project)
+    total = sum(_WEIGHTS[s] for s in stages)
+    res = SurfaceResult(options=opt)
+    done = 0.0
+
+    def stage_progress(name):
+        lo = done / total
+        return scaled(progress, lo, lo + _WEIGHTS[name] / total, f"{name}: ")
+
+    for name in stages:
+        t0 = time.perf_counter()
+        p = stage_progress(name)
+        if name == "dense":
+            res.dense = dense_stage(project, photos, opt, p)
+        elif name == "mesh":
+            res.mesh = mesh_stage(res.dense.cloud, opt, p)
+        elif name == "uv":
+            res.mesh_uv = uv_stage(res.mesh.mesh, opt, p)
+        elif name == "texture":
+            res.texture = texture_stage(res.mesh_uv, project, photos, opt, p)
+        else:
+            report(p, 0.0, f"writing {', '.join(map(str, opt.export.formats))}")
+            res.files = export_stage(out, res.mesh_uv, res.texture.texture, opt, cloud=res.dense.cloud)
+        res.seconds[name] = time.perf_counter() - t0
+        done += _WEIGHTS[name]
+    report(progress, 1.0, "surface done")
+    return res
