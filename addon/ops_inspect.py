@@ -25,7 +25,7 @@ from bpy.types import Operator, Panel
 from . import scene_origin
 
 __all__ = ["CLASSES", "INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result",
-           "world_points", "image_file", "mesh_from_arrays", "local_mesh", "tagged_collection",
+           "world_points", "mesh_from_arrays", "local_mesh", "tagged_collection",
            "replace_tagged_object", "remove_object", "PGLAB_OT_show_rays",
            "PGLAB_OT_show_residuals", "PGLAB_OT_show_ellipsoids", "PGLAB_OT_show_sparse_cloud",
            "PGLAB_PT_inspect"]
@@ -217,25 +217,6 @@ def camera_of(project, result: dict | None, image_id: str):
         from engine.geometry.camera import IO_PARAMS
         cam = replace(cam, **{k: float(d[k]) for k in IO_PARAMS if k in d})
     return cam
-
-
-def image_file(project, scene, image) -> str | None:
-    """Path of an image's photo (``PROJECT/images/<file>`` or next to the project), or None."""
-    name = image.file or ""
-    if not name:
-        return None
-    roots = []
-    if getattr(project, "path", None):
-        roots.append(os.fspath(project.path))
-    if scene is not None and scene.pglab.project_path:
-        roots.append(bpy.path.abspath(scene.pglab.project_path))
-    cands = [name] if os.path.isabs(name) else []
-    for r in roots:
-        cands += [os.path.join(r, "images", name), os.path.join(r, name)]
-    for c in cands:
-        if os.path.isfile(c):
-            return c
-    return None
 
 
 def output_path(path: str) -> str:
@@ -665,8 +646,16 @@ _ROLE_RGB = {"control": (230, 40, 40), "check": (40, 110, 230), "tie": (200, 200
 
 
 def _observation_colours(project, scene, pids):
-    """RGB (uint8) per point id sampled from the first photo that sees it, or None."""
+    """RGB (uint8) per point id sampled from the first photo that sees it, or None.
+
+    The photos are found by the engine's one rule on the scene's photo paths
+    (:func:`addon.scene_project.scene_photos`: the paths Import Images / Import Project
+    recorded, else ``file`` against the project folder); a photo that is missing or unreadable
+    leaves its points to the role colours.
+    """
     import numpy as np
+    from engine.errors import InputError
+    from .scene_project import scene_photos
     first = {}
     for o in project.observations:
         if o.point in pids and o.point not in first:
@@ -675,25 +664,20 @@ def _observation_colours(project, scene, pids):
     for pid, o in first.items():
         by_image.setdefault(o.image, []).append((pid, o.uv))
     out = {}
-    try:
-        from PIL import Image as PILImage
-    except ImportError:
-        return out
+    photos = scene_photos(scene, project)
     for iid, rows in by_image.items():
-        im = project.images.get(iid)
-        path = image_file(project, scene, im) if im is not None else None
-        if path is None:
+        if iid not in project.images:
             continue
         try:
-            with PILImage.open(path) as pil:
-                a = np.asarray(pil.convert("RGB"))
-        except OSError:
+            a = photos.rgb(iid)
+        except InputError:
             continue
         H, W = a.shape[:2]
         for pid, uv in rows:
             c = int(np.clip(np.floor(uv[0]), 0, W - 1))
             r = int(np.clip(np.floor(uv[1]), 0, H - 1))
             out[pid] = a[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2].reshape(-1, 3).mean(axis=0)
+    photos.drop()
     return out
 
 

@@ -36,23 +36,11 @@ PREDICTIONS_KEY = "pglab_predictions"
 
 
 def photo_loader(scene):
-    """``load(image_id) -> (H, W) float`` grey values in [0, 1] of the scene's photos (cached)."""
-    import numpy as np
-    from engine.errors import InputError
-    from .scene_project import photo_path
-    cache = {}
-
-    def load(iid):
-        if iid not in cache:
-            from PIL import Image as PILImage
-            item = scene.pglab.images.get(iid)
-            path = photo_path(scene, item) if item is not None else None
-            if path is None:
-                raise InputError(iid, None, "file", "photo file not found (set the image's file path)")
-            with PILImage.open(path) as im:
-                cache[iid] = np.asarray(im.convert("L"), dtype=float) / 255.0
-        return cache[iid]
-    return load
+    """``load(image_id) -> (H, W) float32`` grey values (0–255, the engine's one grey scale) of the
+    scene's photos, found by the engine's one rule on the scene's photo paths and cached
+    (:func:`addon.scene_project.scene_photos`); a missing photo raises InputError naming it."""
+    from .scene_project import scene_photos
+    return scene_photos(scene).grey
 
 
 def image_id_of(scene, image) -> str | None:

@@ -27,55 +27,41 @@ from __future__ import annotations
 import threading
 
 import bpy
-from bpy.props import BoolProperty, FloatProperty, IntProperty, PointerProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 from bpy.types import Operator, Panel, PropertyGroup
 
 from . import scene_origin
-from .ops_inspect import (UserError, image_file, local_mesh, register_panels, remove_object, replace_tagged_object,
+from .ops_inspect import (UserError, local_mesh, register_panels, remove_object, replace_tagged_object,
                           scene_project, tagged_collection, unregister_panels)
 
 __all__ = ["CLASSES", "PANELS", "SURFACE_COLLECTION", "PGLAB_OT_build_mesh", "PGLAB_OT_uv_unwrap",
-           "PGLAB_OT_texture", "trimesh_from_object", "photo_loader"]
+           "PGLAB_OT_texture", "trimesh_from_object", "photo_loader", "surface_options"]
 
 SURFACE_COLLECTION = "PGLab Surface"
 
 
 # =============================================================================== helpers
 def photo_loader(context, project):
-    """``image id → (H, W, 3) array`` for the project's photos (raises UserError when missing).
+    """The project's photos and ``{image id: path}`` of the oriented images whose photo is found.
 
-    Paths: the scene's stored photo path (``addon.scene_project.photo_path``) when available,
-    else ``PROJECT/images/<file>``.  The lookup is done now (main thread); reading happens
-    lazily in the worker.
+    The lookup is the engine's one rule on the scene's photo paths
+    (:func:`addon.scene_project.scene_photos`), done now (main thread); reading happens lazily
+    in the worker.  Raises UserError when no oriented image has a photo.
     """
+    from engine.errors import InputError
+    from .scene_project import scene_photos
+    photos = scene_photos(context.scene, project)
     paths = {}
-    try:
-        from .scene_project import photo_path
-    except ImportError:
-        photo_path = None
-    items = {im.name: im for im in context.scene.pglab.images} if hasattr(context.scene.pglab, "images") else {}
     for iid, im in project.images.items():
-        if not im.oriented:
-            continue
-        p = None
-        if photo_path is not None and iid in items:
-            p = photo_path(context.scene, items[iid])
-        if p is None:
-            p = image_file(project, context.scene, im)
-        if p is not None:
-            paths[iid] = bpy.path.abspath(p)
+        if im.oriented:
+            try:
+                paths[iid] = photos.path(iid)
+            except InputError:
+                continue
     if not paths:
-        raise UserError("No photo found for the oriented images (expected in PROJECT/images/)")
-
-    def load(iid):
-        from engine.io.raster import read_image
-        if iid not in paths:
-            raise UserError(f"photo of image {iid} not found")
-        a = read_image(paths[iid])
-        if a.ndim == 3 and a.shape[2] == 4:
-            a = a[..., :3]
-        return a
-    return load, paths
+        raise UserError("No photo found for the oriented images (import them with Import Images, or put them "
+                        "where images.csv says)")
+    return photos, paths
 
 
 def _oriented_project(project):
@@ -300,24 +286,67 @@ def _set_active(context, obj):
 
 
 # =============================================================================== settings
-_BUILD_KEYS = ("target_faces", "max_image_size", "octree_depth", "voxel_size", "show_cloud")
+_BUILD_KEYS = ("target_faces", "max_image_size", "pairs_per_image", "octree_depth", "voxel_size", "show_cloud")
+#: add-on property → setting of engine.workflows.surface.SETTINGS, and the property value meaning None
+_SETTING_OF = {"target_faces": ("target_faces", None), "max_image_size": ("dense_image_size", None),
+               "pairs_per_image": ("pairs_per_image", None), "octree_depth": ("octree_depth", 0),
+               "voxel_size": ("mesh_voxel", 0.0), "texture_size": ("texture_size", None),
+               "padding": ("uv_padding", -1)}
+
+
+def _defaults() -> dict:
+    """Property defaults: the engine's default profile (engine.workflows.surface.PROFILES)."""
+    from engine.workflows.surface import SurfaceOptions
+    st = SurfaceOptions().settings()
+    return {prop: (none if st[name] is None else st[name]) for prop, (name, none) in _SETTING_OF.items()}
+
+
+def _apply_profile(self, context):
+    """``profile`` update: the profile's settings into the panel (like choosing a preset)."""
+    from engine.workflows.surface import PROFILES
+    by_setting = {name: prop for prop, (name, _none) in _SETTING_OF.items()}
+    for name, value in PROFILES[self.profile].items():
+        if name in by_setting:
+            setattr(self, by_setting[name], value)
+
+
+def surface_options(values: dict):
+    """:class:`engine.workflows.surface.SurfaceOptions` of the add-on's property values (``0`` /
+    ``−1`` where a property means "automatic" or "off" give None)."""
+    from engine.workflows.surface import SurfaceOptions
+    opt = SurfaceOptions.from_profile(values.get("profile"))
+    for prop, (name, none) in _SETTING_OF.items():
+        if prop in values:
+            v = values[prop]
+            opt.set_value(name, None if none is not None and v == none else v)
+    opt.validate()
+    return opt
 
 
 def _surface_props(keys=None):
+    from engine.workflows.surface import DEFAULT_PROFILE, Profile
+    dv = _defaults()
     d = dict(
+        profile=EnumProperty(name="Profile", description="Quality profile: sets the fields below "
+                             "(docs/mesh_texture.md)", default=str(DEFAULT_PROFILE), update=_apply_profile,
+                             items=[(str(p), str(p).title(), f"The {p} settings") for p in Profile]),
         target_faces=IntProperty(name="Target Faces", description="Decimate the mesh to this many faces",
-                                 default=50000, min=100, soft_max=2_000_000),
+                                 default=dv["target_faces"], min=100, soft_max=2_000_000),
         max_image_size=IntProperty(name="Max Image Size", description="Longest photo side used for dense "
-                                   "matching (photos are downscaled, never upscaled)", default=1600, min=32),
+                                   "matching (photos are downscaled, never upscaled)",
+                                   default=dv["max_image_size"], min=32),
+        pairs_per_image=IntProperty(name="Pairs per Image", description="Stereo partners of each photo",
+                                    default=dv["pairs_per_image"], min=1, max=16),
         octree_depth=IntProperty(name="Octree Depth", description="Poisson octree depth (0 = automatic "
-                                 "from the point spacing)", default=0, min=0, max=14),
+                                 "from the point spacing)", default=dv["octree_depth"], min=0, max=14),
         voxel_size=FloatProperty(name="Voxel Size", description="Down-sample the dense cloud to this voxel "
-                                 "size before meshing (0 = off)", default=0.0, min=0.0, unit='LENGTH'),
+                                 "size before meshing (0 = off)", default=dv["voxel_size"], min=0.0, unit='LENGTH'),
         show_cloud=BoolProperty(name="Show Dense Cloud", description="Also add the dense cloud as a point mesh",
                                 default=False),
         texture_size=IntProperty(name="Texture Size", description="Texture (and UV atlas) side in texels",
-                                 default=2048, min=8, max=16384),
-        padding=IntProperty(name="Padding", description="Texels between UV charts", default=2, min=0, max=64),
+                                 default=dv["texture_size"], min=8, max=16384),
+        padding=IntProperty(name="Padding", description="Texels between UV charts (−1 = automatic: "
+                            "max(2, size / 1024 + 1))", default=dv["padding"], min=-1, max=64),
     )
     return d if keys is None else {k: d[k] for k in keys}
 
@@ -352,23 +381,16 @@ class PGLAB_OT_build_mesh(_JobOperator, Operator):
         return _JobOperator.invoke(self, context, event)
 
     def prepare(self, context):
-        from engine.surface.dense import DenseOptions, dense_reconstruct
-        from engine.surface.mesh import MeshOptions, mesh_from_cloud
+        from engine.workflows.surface import build_surface
         o = _use_scene(self, context, self._KEYS)
         self._opts = o
+        opt = surface_options(o)
         project = _oriented_project(scene_project(context))
-        load, _ = photo_loader(context, project)
-        dopt = DenseOptions(max_image_size=int(o["max_image_size"]),
-                            voxel_size=float(o["voxel_size"]) if o["voxel_size"] > 0 else None)
-        mopt = MeshOptions(target_faces=int(o["target_faces"]),
-                           depth=int(o["octree_depth"]) if o["octree_depth"] > 0 else None)
+        photos, _ = photo_loader(context, project)
 
         def job(progress):
-            def sub(lo, hi):
-                return lambda f, m: progress(lo + (hi - lo) * float(f), m)
-            dense = dense_reconstruct(project, load, dopt, progress=sub(0.0, 0.6))
-            mesh = mesh_from_cloud(dense.cloud, mopt, progress=sub(0.6, 1.0))
-            return dense, mesh
+            res = build_surface(project, opt, progress=progress, photos=photos, stages=("dense", "mesh"))
+            return res.dense, res.mesh
         return job
 
     def finish(self, context, payload):
@@ -447,13 +469,14 @@ class PGLAB_OT_uv_unwrap(Operator):
 
     def _do(self, context):
         import numpy as np
-        from engine.surface.texture import uv_atlas
+        from engine.workflows.surface import uv_stage
         o = _use_scene(self, context, ("texture_size", "padding"))
+        opt = surface_options(o)
         obj = _active_mesh(context)
         if obj.mode != 'OBJECT':
             raise UserError("switch to Object Mode first")
         mesh, _, vert_index = trimesh_from_object(context, obj)
-        out, _vmap = uv_atlas(mesh, resolution=int(o["texture_size"]), padding=int(o["padding"]))
+        out, _vmap = uv_stage(mesh, opt)
         origin = scene_origin.get_origin(context.scene)
         colors = None
         old = obj.data
@@ -500,8 +523,9 @@ class PGLAB_OT_texture(_JobOperator, Operator):
         return _JobOperator.invoke(self, context, event)
 
     def prepare(self, context):
-        from engine.surface.texture import bake_texture
+        from engine.workflows.surface import texture_stage
         o = _use_scene(self, context, ("texture_size",))
+        opt = surface_options(o)
         obj = _active_mesh(context)
         if obj.mode != 'OBJECT':
             raise UserError("switch to Object Mode first")
@@ -509,15 +533,11 @@ class PGLAB_OT_texture(_JobOperator, Operator):
             raise UserError(f"{obj.name} has no UV map: run UV Unwrap first")
         mesh, _uv, _ = trimesh_from_object(context, obj)
         project = _oriented_project(scene_project(context))
-        load, paths = photo_loader(context, project)
-        size = int(o["texture_size"])
+        photos, paths = photo_loader(context, project)
         self._obj_name = obj.name
 
         def job(progress):
-            images = {iid: load(iid) for iid in paths}
-            progress(0.1, f"{len(images)} photos loaded")
-            return bake_texture(mesh, project, images, size=size,
-                                progress=lambda f, m: progress(0.1 + 0.9 * float(f), m))
+            return texture_stage(mesh, project, photos, opt, progress=progress, image_ids=list(paths))
         return job
 
     def finish(self, context, tex):
@@ -587,9 +607,11 @@ class PGLAB_PT_surface(Panel):
         layout = self.layout
         s = getattr(context.scene, "pglab_surface", None)
         if s is not None:
+            layout.prop(s, "profile")
             col = layout.column(align=True)
             col.prop(s, "target_faces")
             col.prop(s, "max_image_size")
+            col.prop(s, "pairs_per_image")
             col.prop(s, "octree_depth")
             col.prop(s, "voxel_size")
             col.prop(s, "show_cloud")

@@ -9,7 +9,8 @@ groups of :mod:`.properties`; ``store_project(scene, project, result=None)`` wri
   :func:`engine.geometry.blender_frame.blender_matrix_world`, minus the scene origin; images with a
   position but no attitude look straight down, images without a position sit at the origin
   hidden, both flagged ``obj["pglab_oriented"] = False``); the photo as camera background
-  image (from ``scene.pglab.images[id].filepath`` or ``<project>/images/<file>``); optionally an
+  image (found by :func:`photo_path`: the item's ``filepath``, else the engine's one photo rule
+  on its ``file`` and the project folder); optionally an
   image plane (a textured quad parented to the camera, in its field of view);
 * ``Control`` collection: one labelled empty per control/check point with coordinates
   (``obj["pglab_point"]`` = point id, role editable as ``obj.pglab.role``);
@@ -38,7 +39,7 @@ from .camera_params import blender_camera_params
 from .properties import decode_floats, encode_floats, set_sigma0
 
 __all__ = ["project_from_scene", "store_project", "normalize_result", "store_result", "clear_result",
-           "update_objects", "photo_path", "find_collection", "clear_objects", "scene_counts",
+           "update_objects", "photo_path", "photo_project", "scene_photos", "find_collection", "clear_objects", "scene_counts",
            "CAMERAS_COLLECTION", "CONTROL_COLLECTION", "TIE_COLLECTION", "MAX_TIE_EMPTIES"]
 
 CAMERAS_COLLECTION = "PGLab Cameras"
@@ -341,19 +342,57 @@ def clear_objects(kinds=("cameras", "control", "tie")) -> int:
     return n
 
 
-def photo_path(scene, image_item) -> str | None:
-    """The photo file of an image item: its ``filepath``, else ``<project>/images/<file>``."""
-    cands = []
+def _photo_file(scene, image_item) -> str:
+    """The photo path the scene records for an image: the item's ``filepath`` (set by Import
+    Images / Import Project) when that file exists, else its ``file`` column (relative to the
+    project folder)."""
     if image_item.filepath:
-        cands.append(bpy.path.abspath(image_item.filepath))
-    base = bpy.path.abspath(scene.pglab.project_path) if scene.pglab.project_path else ""
-    name = image_item.file or image_item.name
-    if base:
-        cands += [os.path.join(base, "images", name), os.path.join(base, name)]
-    for c in cands:
-        if os.path.isfile(c):
-            return c
-    return None
+        p = bpy.path.abspath(image_item.filepath)
+        if os.path.isfile(p):
+            return os.path.abspath(p)
+    return image_item.file or ""
+
+
+def photo_project(scene, project=None):
+    """``project`` (default the scene's) with every image's ``file`` set to its photo path as the
+    scene records it (:func:`_photo_file`) and ``path`` the scene's project folder — the input of
+    the engine's one photo rule (:mod:`engine.workflows.photos`).  The images are copies: the
+    scene's project is not changed."""
+    import dataclasses
+    if project is None:
+        project = project_from_scene(scene)
+    items = {im.name: im for im in scene.pglab.images}
+    out = dataclasses.replace(project, images=dict(project.images))
+    if scene.pglab.project_path:
+        out.path = bpy.path.abspath(scene.pglab.project_path)
+    for iid, im in project.images.items():
+        if iid in items:
+            out.images[iid] = dataclasses.replace(im, file=_photo_file(scene, items[iid]))
+    return out
+
+
+def scene_photos(scene, project=None, max_side=None):
+    """The scene's photos: :class:`engine.workflows.photos.Photos` of :func:`photo_project`."""
+    from .engine_access import ensure_engine
+    ensure_engine()
+    from engine.workflows.photos import Photos
+    return Photos(photo_project(scene, project), max_side=max_side)
+
+
+def photo_path(scene, image_item) -> str | None:
+    """The photo file of an image item by the engine's one rule (as :func:`scene_photos`), or None."""
+    from .engine_access import ensure_engine
+    ensure_engine()
+    from engine.errors import InputError
+    from engine.project import Image, Project
+    from engine.workflows.photos import photo_path as find
+    folder = bpy.path.abspath(scene.pglab.project_path) if scene.pglab.project_path else None
+    one = Project(path=folder, images={image_item.name: Image(image_item.name, image_item.camera,
+                                                               _photo_file(scene, image_item))})
+    try:
+        return find(one, image_item.name)
+    except InputError:
+        return None
 
 
 def _load_photo(path: str, image_id: str):

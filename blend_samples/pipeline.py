@@ -9,7 +9,9 @@ photos (``DIR/images/`` or ``DIR`` itself) and optionally
   ``observations.csv`` (image measurements, engine pixels);
 * ``truth.json`` (the generator's truth: camera poses, IO, targets) → accuracy against it;
 * ``dataset.json`` (pipeline hints: ``ortho_plane_points``, ``render_planes``,
-  ``object_size_m``, ``ortho_gsd_m``, ``target_diameter_m``).
+  ``object_size_m``, ``ortho_gsd_m``, ``target_diameter_m``; ``surface``: the dataset's own
+  surface settings, names of :data:`engine.workflows.surface.SETTINGS` and optionally a
+  ``profile``, used unless ``--profile`` is given — see :func:`surface_options`).
 
 Without control (e.g. the Sceaux castle photos in ``/work/shared/data/sceaux_castle``) the
 result stays in the free SfM frame (arbitrary scale) and the summary says so.
@@ -26,11 +28,12 @@ does not exist is reported as ``skipped (module missing)``):
 3. ``georeference`` — similarity to the control with the refined measurements, then the bundle
    with the control as weighted observations and self-calibration of f, cx, cy, k1, k2, p1, p2
    (engine.adjustment.bundle.bundle_adjust, datum "control", seed 930-963); check points intersected;
-4. ``dense`` (engine.surface.dense.dense_reconstruct) → ``mesh`` (engine.surface.mesh.mesh_from_cloud, Poisson)
-   → ``uv`` (engine.surface.texture.uv_atlas) → ``texture`` (engine.surface.texture.bake_texture);
+4. ``dense`` → ``mesh`` (Poisson) → ``uv`` → ``texture``: the stage functions of the one surface
+   chain, engine.workflows.surface (dense_stage, mesh_stage, uv_stage, texture_stage), with the
+   photos of engine.workflows.photos.Photos;
 5. ``ortho`` — orthophoto on the relief plane (engine.ortho.orthophoto.orthomosaic on an OrthoPlane with
    the relief of the dense cloud in the plane frame, true ortho), GeoTIFF + world file + PNG;
-6. ``export`` — OBJ / GLB (texture) / PLY (engine.io.mesh_export), dense cloud PLY;
+6. ``export`` — OBJ / GLB (texture) / PLY and the dense cloud PLY (engine.workflows.surface.export_stage);
 7. ``report`` — HTML report (engine.report.html) with the pipeline and accuracy sections;
 8. ``blend`` — ``OUT/sample.blend`` with the oriented cameras and targets (add-on
    ``pglab.import_project``), the textured mesh and orthographic renders (``pglab.render_ortho``)
@@ -263,28 +266,6 @@ def prepare_photos(ds: Dataset, out: str, photos=None, downscale: float = 1.0):
         c["width"], c["height"] = int(round(c["width"] * downscale)), int(round(c["height"] * downscale))
 
 
-class Photos:
-    """Cached loader of the photos (RGB uint8 / grey float32) by image id (= file name)."""
-
-    def __init__(self, folder):
-        self.folder = folder
-        self._rgb = {}
-
-    def rgb(self, iid):
-        if iid not in self._rgb:
-            from PIL import Image
-            with Image.open(os.path.join(self.folder, iid)) as im:
-                self._rgb[iid] = np.asarray(im.convert("RGB"))
-        return self._rgb[iid]
-
-    def grey(self, iid):
-        a = self.rgb(iid).astype(np.float32)
-        return 0.299 * a[..., 0] + 0.587 * a[..., 1] + 0.114 * a[..., 2]
-
-    def drop(self):
-        self._rgb.clear()
-
-
 # ============================================================================ geometry helpers
 def _closest_on_triangles(P, A, B, C):
     """Closest points on triangles ``(A, B, C)`` (each ``(N, 3)``) to points ``P (N, 3)``.
@@ -399,7 +380,7 @@ def _sigma_dict(ds, default=0.001):
             if p["role"] == "control"}
 
 
-def stage_targets(ds: Dataset, sfm_project, photos: Photos, a):
+def stage_targets(ds: Dataset, sfm_project, photos, a):
     """Approximate georeference → prediction → circle fit; returns the refined measurements."""
     from engine.sfm.reconstruction import georeference
     from engine.measurement.measure import predict_point
@@ -479,36 +460,54 @@ def stage_georeference(ds: Dataset, sfm_project, refined, a):
             "similarity_check_rmse_m": geo.similarity_check["rmse"]}
 
 
-def stage_dense(project, photos: Photos, a):
-    dense = _need("engine.surface.dense")
-    opt = dense.DenseOptions(max_image_size=a.dense_size, pairs_per_image=a.dense_pairs)
-    res = dense.dense_reconstruct(project, photos.rgb, opt, progress=_progress("dense"))
+def surface_options(ds: Dataset, a):
+    """The surface settings of this run (:class:`engine.workflows.surface.SurfaceOptions`).
+
+    Each setting of :data:`engine.workflows.surface.SETTINGS` is the command-line value when
+    given, else the dataset's own (``dataset.json`` ``"surface"``, ignored when ``--profile``
+    is given), else the profile's (``--profile``, else the dataset's ``"profile"``, else
+    ``standard``).  Without control the cloud is not voxel-filtered (the free SfM frame has no
+    metric voxel size).  The export keeps world coordinates in OBJ / PLY (double) and shifts
+    only the float32 glTF, and adds the dense cloud.
+    """
+    wf = _need("engine.workflows.surface")
+    own = {} if a.profile else dict(ds.hints.get("surface") or {})
+    profile = a.profile or own.pop("profile", None)
+    given = {k: getattr(a, k) for k in wf.SETTINGS if getattr(a, k, None) is not None}
+    if given.get("mesh_voxel") == 0:
+        given["mesh_voxel"] = None
+    opt = wf.SurfaceOptions.from_profile(profile, **{**own, **given})
+    if not ds.has_control:
+        opt.mesh.voxel_size = None
+    opt.mesh.num_threads = a.threads
+    opt.export = wf.ExportOptions(origin=wf.OriginMode.FLOAT32, dense_cloud=True)
+    opt.validate()
+    return opt
+
+
+def stage_dense(project, photos, opt):
+    wf = _need("engine.workflows.surface")
+    res = wf.dense_stage(project, photos, opt, progress=_progress("dense"))
     log(f"  dense: {len(res.cloud.xyz)} points from {len(res.pairs)} pair candidates")
     return res
 
 
-def stage_mesh(cloud, a):
-    mesh = _need("engine.surface.mesh")
-    from engine.surface.dense import voxel_downsample
-    c = voxel_downsample(cloud, a.voxel) if a.voxel > 0 else cloud
-    res = mesh.mesh_from_cloud(c, mesh.MeshOptions(target_faces=a.target_faces, num_threads=a.threads),
-                               progress=_progress("mesh"))
-    log(f"  mesh: {len(res.faces)} faces, {len(res.vertices)} vertices (cloud {len(c.xyz)} points)")
+def stage_mesh(cloud, opt):
+    wf = _need("engine.workflows.surface")
+    res = wf.mesh_stage(cloud, opt, progress=_progress("mesh"))
+    log(f"  mesh: {len(res.faces)} faces, {len(res.vertices)} vertices (cloud {res.stats['points']} points)")
     return res
 
 
-def stage_uv(mesh_result, a):
-    tex = _need("engine.surface.texture")
-    mesh_uv, _ = tex.uv_atlas(mesh_result.mesh, resolution=a.texture_size, progress=_progress("uv"))
+def stage_uv(mesh_result, opt):
+    wf = _need("engine.workflows.surface")
+    mesh_uv, _ = wf.uv_stage(mesh_result.mesh, opt, progress=_progress("uv"))
     return mesh_uv
 
 
-def stage_texture(mesh_uv, project, photos: Photos, a):
-    tex = _need("engine.surface.texture")
-
-    ims = {k: photos.rgb(k) for k, v in project.images.items() if v.oriented}
-    res = tex.bake_texture(mesh_uv, project, ims, size=a.texture_size, progress=_progress("texture"))
-    return res
+def stage_texture(mesh_uv, project, photos, opt):
+    wf = _need("engine.workflows.surface")
+    return wf.texture_stage(mesh_uv, project, photos, opt, progress=_progress("texture"))
 
 
 def _relief_plane(ds: Dataset, project, cloud, georeferenced: bool = True):
@@ -539,7 +538,7 @@ def _relief_plane(ds: Dataset, project, cloud, georeferenced: bool = True):
     return plane, X[keep][inner]
 
 
-def stage_ortho(ds: Dataset, project, cloud, photos: Photos, out, a, georeferenced=True):
+def stage_ortho(ds: Dataset, project, cloud, photos, out, a, georeferenced=True):
     ortho = _need("engine.ortho.orthophoto")
     raster = _need("engine.io.raster")
     from engine.surface.dsm import dsm_from_cloud
@@ -578,16 +577,9 @@ def stage_ortho(ds: Dataset, project, cloud, photos: Photos, out, a, georeferenc
     return {"plane": plane, "result": res, "files": files, "gsd_m": gsd}
 
 
-def stage_export(out, mesh_uv, texture, cloud):
-    me = _need("engine.io.mesh_export")
-    ply = _need("engine.io.ply")
-    # OBJ and PLY keep world coordinates (text / double); glTF is float32: shifted by a round
-    # origin recorded in model.json and the file's extras
-    files = {"obj": me.export_obj(os.path.join(out, "model.obj"), mesh_uv, texture, origin=None),
-             "glb": me.export_glb(os.path.join(out, "model.glb"), mesh_uv, texture, origin="auto"),
-             "ply": me.export_ply(os.path.join(out, "model.ply"), mesh_uv, texture, origin=None)}
-    files["dense_cloud"] = [ply.write_ply(os.path.join(out, "dense_cloud.ply"), cloud)]
-    return files
+def stage_export(out, mesh_uv, texture, cloud, opt):
+    wf = _need("engine.workflows.surface")
+    return wf.export_stage(out, mesh_uv, texture, opt, cloud=cloud)
 
 
 # ============================================================================ truth
@@ -822,6 +814,23 @@ def stage_blend(out, project, mesh_uv, texture, ds, a, render_planes):
 
 
 # ============================================================================ main
+#: command-line flag → setting of engine.workflows.surface.SETTINGS (default None: see surface_options)
+SURFACE_FLAGS = {"--dense-size": "dense_image_size", "--dense-pairs": "pairs_per_image", "--voxel": "mesh_voxel",
+                 "--target-faces": "target_faces", "--texture-size": "texture_size"}
+
+
+def add_surface_arguments(ap) -> None:
+    """``--profile`` and the surface settings (defaults: surface_options, the engine's one table)."""
+    from engine.workflows.surface import PROFILES, SETTINGS, Profile
+    ap.add_argument("--profile", default=None, choices=[str(p) for p in Profile],
+                    help="surface quality profile (default: the dataset's settings, else standard)")
+    for flag, name in SURFACE_FLAGS.items():
+        vals = ", ".join(f"{k} {v[name]}" for k, v in PROFILES.items() if name in v)
+        ap.add_argument(flag, dest=name, type=float if name == "mesh_voxel" else int, default=None,
+                        help=f"{SETTINGS[name][2]}; default: the dataset's, else the profile's"
+                             + (f" ({vals})" if vals else "") + ("; 0 = off" if name == "mesh_voxel" else ""))
+
+
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description="the main job: photos + control → oriented cameras, textured mesh, "
                                              "orthophoto, report, .blend (docs/sample.md)")
@@ -832,11 +841,7 @@ def parse_args(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--sfm-size", type=int, default=1200, help="SIFT image size (px)")
     ap.add_argument("--sfm-features", type=int, default=4096)
-    ap.add_argument("--dense-size", type=int, default=900, help="dense matching image size (px)")
-    ap.add_argument("--dense-pairs", type=int, default=2, help="stereo partners per image")
-    ap.add_argument("--voxel", type=float, default=0.003, help="voxel size of the cloud before meshing (m; 0 = off)")
-    ap.add_argument("--target-faces", type=int, default=80000)
-    ap.add_argument("--texture-size", type=int, default=2048)
+    add_surface_arguments(ap)
     ap.add_argument("--ortho-gsd", type=float, default=0.0, help="orthophoto pixel (m; 0 = dataset hint or auto)")
     ap.add_argument("--render-gsd", type=float, default=0.002, help="pixel of the Blender orthographic renders (m)")
     ap.add_argument("--render-samples", type=int, default=8)
@@ -862,12 +867,14 @@ def run(a) -> dict:
     prepare_photos(ds, out, [p.strip() for p in a.photos.split(",") if p.strip()], a.downscale)
     log(f"dataset {ds.folder}: {len(ds.photos)} photos in {ds.image_dir}; {len(ds.points)} control/check "
         f"points, {len(ds.measurements)} image measurements; truth: {'yes' if ds.truth else 'no'}")
-    photos = Photos(ds.image_dir)
+    sopt = surface_options(ds, a)
     S = Stages()
     notes = []
     sfm = S.run("sfm", stage_sfm, ds, a)
     if sfm is None:
         return _finish(out, ds, S, {}, {}, notes, t_start, None, None)
+    from engine.workflows.photos import Photos
+    photos = Photos(sfm.project, image_dir=ds.image_dir)  # image id = photo file name
     project, bundle, georef = sfm.project, sfm.bundle, False
     if ds.has_control:
         tg = S.run("targets", stage_targets, ds, sfm.project, photos, a)
@@ -880,14 +887,12 @@ def run(a) -> dict:
         S.skip("georeference", "no control in the dataset")
         notes.append("no ground control: the result is in the free SfM frame (arbitrary origin, orientation "
                      "and scale); lengths are not metric")
-    if not georef:
-        a.voxel = 0.0 if not ds.has_control else a.voxel
     # ---------------------------------------------------------------- surface
     dense = mesh = mesh_uv = tex = orth = None
     if "dense" in skip:
         S.skip("dense", "--skip")
     else:
-        dense = S.run("dense", stage_dense, project, photos, a)
+        dense = S.run("dense", stage_dense, project, photos, sopt)
     cloud = dense.cloud if dense is not None else None
     if cloud is not None and georef and "roi_margin_m" in ds.hints:
         # region of interest = bounding box of the control and check points + margin
@@ -900,11 +905,11 @@ def run(a) -> dict:
         if name in skip:
             S.skip(name, "--skip")
         elif name == "mesh" and cloud is not None:
-            mesh = S.run("mesh", stage_mesh, cloud, a)
+            mesh = S.run("mesh", stage_mesh, cloud, sopt)
         elif name == "uv" and mesh is not None:
-            mesh_uv = S.run("uv", stage_uv, mesh, a)
+            mesh_uv = S.run("uv", stage_uv, mesh, sopt)
         elif name == "texture" and mesh_uv is not None:
-            tex = S.run("texture", stage_texture, mesh_uv, project, photos, a)
+            tex = S.run("texture", stage_texture, mesh_uv, project, photos, sopt)
         else:
             S.skip(name, "no input (an earlier stage did not run)")
     if "ortho" in skip or cloud is None:
@@ -914,7 +919,7 @@ def run(a) -> dict:
     if "export" in skip or mesh_uv is None or tex is None:
         S.skip("export", "--skip" if "export" in skip else "no textured mesh")
     else:
-        S.run("export", stage_export, out, mesh_uv, tex.texture, cloud)
+        S.run("export", stage_export, out, mesh_uv, tex.texture, cloud, sopt)
     photos.drop()
     acc = accuracy(ds, project, bundle, mesh.mesh if mesh is not None else None, georef)
     return _finish(out, ds, S, acc, {"orth": orth, "mesh_uv": mesh_uv, "tex": tex, "skip": skip, "a": a,

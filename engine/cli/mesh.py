@@ -139,7 +139,7 @@ def cmd_texture(a):
     mesh = trimesh.Trimesh(pm.vertices, pm.faces, process=False)
     if prog:
         prog(0.0, f"read {len(pm.vertices)} vertices, {len(pm.faces)} faces from {mesh_path}")
-    mesh_uv = uv_stage(mesh, opt, progress=prog)
+    mesh_uv, _ = uv_stage(mesh, opt, progress=prog)
     res = texture_stage(mesh_uv, project, photos, opt, progress=prog, image_ids=views)
     files = export_stage(out, mesh_uv, res.texture, opt)
     d = res.to_dict()

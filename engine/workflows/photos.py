@@ -7,8 +7,8 @@ was given), or relative to the project folder ``Project.path`` (as
 :func:`engine.io.project_csv.write_project` stores it).  :func:`photo_path` tries, in order,
 
 1. with an explicit ``image_dir`` (``--image-dir``, a photo folder given by the user):
-   ``image_dir/<file>`` (relative ``file``), ``image_dir/<file name>``, ``image_dir/<id>``,
-   ``image_dir/<id><ext>``;
+   ``image_dir/<file>`` (a relative ``file`` that stays inside the folder, e.g. ``sub/a.jpg``),
+   ``image_dir/<file name>``, ``image_dir/<id>``, ``image_dir/<id><ext>``;
 2. ``file`` itself (absolute) or resolved against ``Project.path``;
 3. the legacy places of older projects: ``PROJECT/images/<file>``, then
    ``PROJECT/images/<id>[<ext>]`` and ``PROJECT/<id>[<ext>]`` for the usual extensions
@@ -79,8 +79,8 @@ def photo_candidates(project, image_id: str, image_dir=None) -> list[str]:
     cands: list[str] = []
     if image_dir:
         d = os.fspath(image_dir)
-        if file and not os.path.isabs(file):
-            cands.append(os.path.join(d, file))
+        if file and not os.path.isabs(file) and not os.path.normpath(file).startswith(os.pardir):
+            cands.append(os.path.join(d, file))  # a sub-path inside the folder
         if file:
             cands.append(os.path.join(d, os.path.basename(file)))
         cands += [os.path.join(d, n) for n in _with_extensions(image_id)]

@@ -197,15 +197,18 @@ class SurfaceOptions:
         return opt
 
     def set(self, **settings) -> "SurfaceOptions":
-        """Set :data:`SETTINGS` by name (values None are skipped); returns ``self``."""
+        """Set :data:`SETTINGS` by name; a value None keeps the current one.  Returns ``self``."""
         for name, value in settings.items():
-            if name not in SETTINGS:
-                raise _fail(name, f"unknown setting (expected one of {', '.join(SETTINGS)})")
-            if value is None:
-                continue
-            stage, attr, _ = SETTINGS[name]
-            setattr(getattr(self, stage) if stage else self, attr, value)
+            if value is not None or name not in SETTINGS:
+                self.set_value(name, value)
         return self
+
+    def set_value(self, name: str, value) -> None:
+        """Set one :data:`SETTINGS` value (None included: "automatic" / "off" where the field allows it)."""
+        if name not in SETTINGS:
+            raise _fail(name, f"unknown setting (expected one of {', '.join(SETTINGS)})")
+        stage, attr, _ = SETTINGS[name]
+        setattr(getattr(self, stage) if stage else self, attr, value)
 
     def settings(self) -> dict:
         """The current value of every :data:`SETTINGS` name."""
@@ -287,13 +290,16 @@ def mesh_stage(cloud, options: SurfaceOptions | None = None, progress=None):
 
 
 def uv_stage(mesh, options: SurfaceOptions | None = None, progress=None):
-    """UV atlas of a mesh at the texture size (:func:`engine.surface.texture.uv_atlas`); the new mesh."""
+    """UV atlas of a mesh at the texture size (:func:`engine.surface.texture.uv_atlas`).
+
+    Returns ``(mesh_uv, vmapping)``: the new mesh (vertices split along seams) and the original
+    vertex of each of its vertices.
+    """
     from ..surface.texture import uv_atlas
     opt = _options(options)
     S = int(opt.texture_size)
-    mesh_uv, _ = uv_atlas(mesh, resolution=S, padding=opt.uv.chart_padding(S),
-                          max_chart_faces=opt.uv.max_chart_faces, progress=progress)
-    return mesh_uv
+    return uv_atlas(mesh, resolution=S, padding=opt.uv.chart_padding(S), max_chart_faces=opt.uv.max_chart_faces,
+                    progress=progress)
 
 
 def texture_stage(mesh_uv, project, photos: Photos, options: SurfaceOptions | None = None, progress=None,
@@ -387,7 +393,7 @@ def build_surface(project, options: SurfaceOptions | None = None, out=None, prog
         elif name == "mesh":
             res.mesh = mesh_stage(res.dense.cloud, opt, p)
         elif name == "uv":
-            res.mesh_uv = uv_stage(res.mesh.mesh, opt, p)
+            res.mesh_uv, _ = uv_stage(res.mesh.mesh, opt, p)
         elif name == "texture":
             res.texture = texture_stage(res.mesh_uv, project, photos, opt, p)
         else:
