@@ -46,7 +46,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-__all__ = ["ChainOptions", "run_chain", "colour_agreement", "sparse_to_dense", "main"]
+from engine.workflows.surface import DEFAULT_PROFILE, PROFILES  # noqa: E402
+
+__all__ = ["ChainOptions", "surface_options", "run_chain", "colour_agreement", "sparse_to_dense", "main"]
 
 
 @dataclass
@@ -56,10 +58,10 @@ class ChainOptions:
     sfm_size: int = 1000            # SIFT max_image_size (px)
     sfm_features: int = 8192
     dense_size: int = 800           # dense matching max_image_size (px)
-    faces: int = 200_000            # mesh target faces after decimation
+    faces: int = PROFILES[DEFAULT_PROFILE]["target_faces"]     # mesh target faces after decimation
     poisson_depth: int | None = None
     poisson_threads: int = 1        # Poisson's OpenMP threads busy-wait on a loaded machine
-    texture: int = 4096             # texture side (texels)
+    texture: int = PROFILES[DEFAULT_PROFILE]["texture_size"]   # texture side (texels)
     texture_photo_side: int = 0     # photos for baking downscaled to this longest side (0 = full)
     threads: int = 2                # COLMAP threads
     formats: tuple = ("obj", "glb")
@@ -280,6 +282,18 @@ def _downscale(arr, side):
                                 PILImage.BILINEAR))
 
 
+def surface_options(opt: ChainOptions):
+    """The chain's sizes as the surface workflow's options (engine.workflows.surface)."""
+    from engine.workflows.surface import ExportOptions, OriginMode, SurfaceOptions
+    so = SurfaceOptions.from_profile("standard", dense_image_size=opt.dense_size, target_faces=opt.faces,
+                                     octree_depth=opt.poisson_depth, texture_size=opt.texture,
+                                     texture_photo_max_side=opt.texture_photo_side or None)
+    so.mesh.num_threads = opt.poisson_threads
+    so.export = ExportOptions(formats=tuple(opt.formats), origin=OriginMode.NONE)
+    so.validate()
+    return so
+
+
 def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=print, texture_views=None,
               mesh_check=True):
     """Run SfM → dense → mesh → atlas → texture → export on the photo files ``paths``.
@@ -291,15 +305,13 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
     """
     from scipy.spatial import cKDTree
 
-    from engine.surface.dense import DenseOptions, dense_reconstruct
-    from engine.io.mesh_export import export_model
     from engine.io.ply import write_mesh_ply, write_ply
-    from engine.io.raster import read_image
-    from engine.surface.mesh import MeshOptions, mesh_from_cloud
     from engine.sfm.reconstruction import SfMOptions, run_sfm
-    from engine.surface.texture import TextureOptions, bake_texture, uv_atlas
+    from engine.workflows.photos import Photos
+    from engine.workflows.surface import dense_stage, export_stage, mesh_stage, texture_stage, uv_stage
 
     opt = options or ChainOptions()
+    sopt = surface_options(opt)
     paths = [pathlib.Path(p) for p in paths]
     out = pathlib.Path(out_dir) if out_dir is not None else None
     if out is not None:
@@ -324,14 +336,15 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
                           "rms_reprojection_error_px": st["rms_reprojection_error_px"],
                           "seconds": st["seconds"]})
 
-    byfile = {im.file: iid for iid, im in proj.images.items()}
+    # the one photo rule; the photos' folder first (SfM may record bare file names)
+    loader = Photos(proj, image_dir=os.path.commonpath([str(p.parent) for p in paths]))
     with _Stage("load_photos", stages, log):
-        photos = {byfile[p.name]: read_image(p) for p in paths if p.name in byfile and proj.images[byfile[p.name]].oriented}
+        photos = {iid: loader.rgb(iid) for iid, im in proj.images.items() if im.oriented}
     art["photos"] = photos
     stages["load_photos"]["photos"] = len(photos)
 
     with _Stage("dense", stages, log):
-        dres = dense_reconstruct(proj, photos, DenseOptions(max_image_size=opt.dense_size))
+        dres = dense_stage(proj, loader, sopt)
         if out is not None:
             write_ply(out / "fused.ply", dres.cloud)
     art["dense"] = dres
@@ -343,8 +356,7 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
                             "sparse_to_dense": s2d, "seconds": dres.stats.get("seconds")})
 
     with _Stage("mesh", stages, log):
-        mres = mesh_from_cloud(cloud, MeshOptions(target_faces=opt.faces, depth=opt.poisson_depth,
-                                                  num_threads=opt.poisson_threads))
+        mres = mesh_stage(cloud, sopt)
         if out is not None:
             write_mesh_ply(out / "mesh.ply", mres.vertices, mres.faces, colors=mres.vertex_colors)
     art["mesh"] = mres
@@ -361,7 +373,7 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
     stages["mesh"].update(row)
 
     with _Stage("uv_atlas", stages, log):
-        mesh_uv, _ = uv_atlas(mres.mesh, resolution=opt.texture, padding=max(2, opt.texture // 1024 + 1))
+        mesh_uv, _ = uv_stage(mres.mesh, sopt)
     art["mesh_uv"] = mesh_uv
     stages["uv_atlas"].update({"vertices": int(len(mesh_uv.vertices)), "faces": int(len(mesh_uv.faces)),
                                "charts": mesh_uv.metadata.get("atlas_charts"),
@@ -372,10 +384,11 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
         bake_ids = sorted(photos)
     else:
         names = {pathlib.Path(n).name for n in texture_views}
-        bake_ids = sorted(i for i in photos if proj.images[i].file in names)
+        bake_ids = sorted(i for i in photos if os.path.basename(proj.images[i].file) in names)
     with _Stage("texture", stages, log):
-        bake_photos = {i: _downscale(photos[i], opt.texture_photo_side) for i in bake_ids}
-        tres = bake_texture(mesh_uv, proj, bake_photos, size=opt.texture, options=TextureOptions())
+        bake = loader.scaled(sopt.texture_photo_max_side)
+        bake_photos = {i: bake.rgb(i) for i in bake_ids}
+        tres = texture_stage(mesh_uv, proj, loader, sopt, image_ids=bake_ids)
     art["texture"] = tres
     art["bake_photos"] = bake_photos
     ts = tres.stats
@@ -390,7 +403,7 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
 
     if out is not None:
         with _Stage("export", stages, log):
-            files = export_model(out, mesh_uv, tres.texture, formats=opt.formats, name="model", origin=None)
+            files = export_stage(out, mesh_uv, tres.texture, sopt)
         art["files"] = files
         stages["export"]["files"] = {k: {os.path.basename(p): os.path.getsize(p) for p in v} for k, v in files.items()}
         with _Stage("reload", stages, log):
