@@ -24,10 +24,8 @@ if str(ROOT) not in sys.path:
 
 bpy = pytest.importorskip("bpy")
 
-from engine.geometry.camera import Camera  # noqa: E402
-from engine.geometry.collinearity import project_pixels  # noqa: E402
-from engine.project import ObjectPoint, Observation  # noqa: E402
-from engine.synthetic import look_at, relief_surface, render, synthetic_project  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from relief_synth import ORIGIN as SURF_ORIGIN, relief_scene  # noqa: E402
 
 ADDON = "addon"
 ORIGIN = np.array([468000.0, 5552000.0, 200.0])
@@ -177,38 +175,18 @@ def test_render_ortho_errors_leave_scene_unchanged(blender, tmp_path):
 
 
 # ------------------------------------------------------------------- surface pipeline
-SURF_ORIGIN = np.array([468200.0, 5552300.0, 240.0])
-CAM = Camera("C", 320, 240, 310.0, 161.0, 119.0)
-
-
 @pytest.fixture(scope="module")
 def relief_project(tmp_path_factory):
-    """4 photos of the relief at UTM-sized coordinates + 30 surface tie points, as a folder."""
+    """4 photos of the relief at UTM-sized coordinates + 30 surface points (8 control, 2 check,
+    20 tie; 0.2 px noise) as a folder with the photos in ``images/`` (tests/relief_synth.py)."""
     from PIL import Image as PILImage
     from engine.io.project_csv import write_project
-    surf = relief_surface(origin=SURF_ORIGIN)
-    target = SURF_ORIGIN + [0.5, 0.0, 0.7]
-    poses = []
-    for k, x in enumerate(np.linspace(-0.25, 1.25, 4)):
-        X0 = SURF_ORIGIN + [x, -2.2, 0.7 + 0.15 * (-1) ** k]
-        poses.append((look_at(X0, target, up=(0, 0, 1)), X0))
-    renders = [render(surf, CAM, R, X0, supersample=1) for R, X0 in poses]
-    proj = synthetic_project(CAM, poses)
-    rng = np.random.default_rng(0)
-    P = surf.point(rng.uniform(0.05, 0.95, 30), rng.uniform(0.05, 1.35, 30))
-    for k, X in enumerate(P):  # 8 control (σ 1 mm), 2 check, 20 tie points (with approximations)
-        role = "control" if k < 8 else "check" if k < 10 else "tie"
-        proj.points[f"P{k}"] = ObjectPoint(f"P{k}", X, None if role == "tie" else np.full(3, 0.001), role)
-    for iid, im in proj.images.items():
-        uv = project_pixels(CAM, im.R(), im.X0, P) + rng.normal(0.0, 0.2, (len(P), 2))
-        for k in range(len(P)):
-            if CAM.in_frame(uv[k:k + 1])[0]:
-                proj.observations.append(Observation(iid, f"P{k}", uv[k], np.array([0.2, 0.2])))
+    proj, photos, surf = relief_scene(noise_px=0.2, control=True)
     folder = tmp_path_factory.mktemp("relief_project")
     write_project(proj, folder)
     (folder / "images").mkdir()
-    for (iid, im), rr in zip(proj.images.items(), renders):
-        PILImage.fromarray(rr.image).save(folder / "images" / im.file)
+    for iid, im in proj.images.items():
+        PILImage.fromarray(photos[iid]).save(folder / "images" / im.file)
     return {"folder": folder, "surf": surf}
 
 

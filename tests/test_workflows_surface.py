@@ -1,14 +1,16 @@
 """The one surface chain (engine.workflows.surface): profiles, options, stages, the CLI chain.
 
-Truth: ``engine.synthetic.relief_surface`` (a 1.0 × 1.4 m slab with ±4 cm relief, rich noise
-texture) at UTM-sized coordinates, photographed exactly by 4 cameras (320 × 240 px, 2.2 m
-away, GSD ≈ 7 mm) — the scene of tests/test_addon_surface.py.  The project is written like
+Truth: the relief scene of tests/relief_synth.py (``engine.synthetic.relief_surface``, a
+1.0 × 1.4 m slab with ±4 cm relief at UTM-sized coordinates, 4 exact photos 320 × 240 px,
+GSD ≈ 7 mm, 30 sparse points), also used by tests/test_addon_surface.py.  The project is written like
 ``pglab sfm`` writes it: photo paths absolute in memory, the photos in their own folder next
 to (not inside) the project folder; every command then runs **without** ``--image-dir``.
 """
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,47 +18,27 @@ from PIL import Image as PILImage
 
 from engine.cli import main
 from engine.errors import Cancelled, InputError
-from engine.geometry.camera import Camera
-from engine.geometry.collinearity import project_pixels
 from engine.io.project_csv import read_project, write_project
 from engine.ortho.orthophoto import OrthoOptions, Resampling
-from engine.project import ObjectPoint, Observation
 from engine.surface.dense import DenseOptions, Refine, SGBMMode
 from engine.surface.mesh import MeshOptions
 from engine.surface.texture import GainAnchor, TextureOptions, UVOptions
-from engine.synthetic import look_at, relief_surface, render, synthetic_project
 from engine.workflows.photos import Photos
 from engine.workflows.surface import (PROFILES, SETTINGS, ExportFormat, ExportOptions, OriginMode, Profile,
                                       SurfaceOptions, build_surface)
 
-ORIGIN = np.array([468200.0, 5552300.0, 240.0])
-CAM = Camera("C", 320, 240, 310.0, 161.0, 119.0)
-
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from relief_synth import ORIGIN, relief_scene  # noqa: E402
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
     """``{site, project_dir, photos_dir, surf}``: project in ``site/P``, photos in ``site/photos``."""
-    surf = relief_surface(origin=ORIGIN)
-    target = ORIGIN + [0.5, 0.0, 0.7]
-    poses = []
-    for k, x in enumerate(np.linspace(-0.25, 1.25, 4)):
-        X0 = ORIGIN + [x, -2.2, 0.7 + 0.15 * (-1) ** k]
-        poses.append((look_at(X0, target, up=(0, 0, 1)), X0))
-    proj = synthetic_project(CAM, poses)
-    rng = np.random.default_rng(0)
-    P = surf.point(rng.uniform(0.05, 0.95, 30), rng.uniform(0.05, 1.35, 30))
-    for k, X in enumerate(P):  # tie points with coordinates: the sparse cloud of an SfM
-        proj.points[f"P{k}"] = ObjectPoint(f"P{k}", X, None, "tie")
-    for iid, im in proj.images.items():
-        uv = project_pixels(CAM, im.R(), im.X0, P)
-        for k in range(len(P)):
-            if CAM.in_frame(uv[k:k + 1])[0]:
-                proj.observations.append(Observation(iid, f"P{k}", uv[k]))
+    proj, photos, surf = relief_scene()
     site = tmp_path_factory.mktemp("site")
     (site / "photos").mkdir()
-    for (iid, im), (R, X0) in zip(proj.images.items(), poses):
+    for iid, im in proj.images.items():
         path = site / "photos" / f"{iid}.png"
-        PILImage.fromarray(render(surf, CAM, R, X0, supersample=1).image).save(path)
+        PILImage.fromarray(photos[iid]).save(path)
         im.file = str(path)  # absolute, as pglab sfm records the photos it was given
     write_project(proj, site / "P")
     return {"site": site, "project_dir": site / "P", "photos_dir": site / "photos", "surf": surf}
