@@ -157,9 +157,17 @@ def show_sparse_cloud(**props) -> None:
 
 
 # =============================================================================== surface
-def build_mesh(target_faces: int = 50000, **props):
-    """Dense cloud → mesh (synchronously); returns the new mesh object."""
-    call("pglab.build_mesh", target_faces=int(target_faces), **props)
+def _sized(props, **sizes):
+    """``props`` plus the sizes that are given (None: the operator's default, the engine's profile)."""
+    return {**props, **{k: int(v) for k, v in sizes.items() if v is not None}}
+
+
+def build_mesh(target_faces: int | None = None, **props):
+    """Dense cloud → mesh (synchronously); returns the new mesh object.
+
+    Settings not given take the operator's defaults: the engine's ``standard`` profile
+    (engine.workflows.surface.PROFILES), the same as the CLI's."""
+    call("pglab.build_mesh", **_sized(props, target_faces=target_faces))
     objs = mesh_objects("mesh")
     return objs[0] if objs else None
 
@@ -174,19 +182,19 @@ def _active(obj):
     return obj
 
 
-def uv_unwrap(obj=None, texture_size: int = 2048, **props):
-    """UV atlas of ``obj`` (default: the PGLab mesh); returns the object."""
+def uv_unwrap(obj=None, texture_size: int | None = None, **props):
+    """UV atlas of ``obj`` (default: the PGLab mesh); returns the object (size: as build_mesh)."""
     obj = _active(obj)
-    call("pglab.uv_unwrap", texture_size=int(texture_size), **props)
+    call("pglab.uv_unwrap", **_sized(props, texture_size=texture_size))
     return obj
 
 
-def texture(obj=None, texture_size: int = 2048, **props):
+def texture(obj=None, texture_size: int | None = None, **props):
     """Bake the texture of ``obj`` from the photos (UV atlas first if it has none)."""
     obj = _active(obj)
     if obj.data.uv_layers.active is None:
-        call("pglab.uv_unwrap", texture_size=int(texture_size))
-    call("pglab.texture", texture_size=int(texture_size), **props)
+        call("pglab.uv_unwrap", **_sized({}, texture_size=texture_size))
+    call("pglab.texture", **_sized(props, texture_size=texture_size))
     return obj
 
 

@@ -39,17 +39,21 @@ ROOT = os.path.dirname(HERE)
 def parse_args(argv=None):
     if argv is None:
         argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    if ROOT not in sys.path:
+        sys.path.insert(0, ROOT)
+    from engine.workflows.surface import SurfaceOptions
+    st = SurfaceOptions().settings()  # the defaults: the engine's standard profile (as the CLI's)
     ap = argparse.ArgumentParser(prog="headless_pipeline.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--project", required=True, help="project folder")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--image-dir", default="", help="photos (default PROJECT/images)")
     ap.add_argument("--orient", default="bundle", help="comma-separated orient methods, in order")
     ap.add_argument("--snoop", action="store_true", help="bundle: data snooping")
-    ap.add_argument("--target-faces", type=int, default=50000)
-    ap.add_argument("--max-image-size", type=int, default=1600, help="dense matching image size (px)")
+    ap.add_argument("--target-faces", type=int, default=st["target_faces"])
+    ap.add_argument("--max-image-size", type=int, default=st["dense_image_size"], help="dense matching image size (px)")
     ap.add_argument("--octree-depth", type=int, default=0, help="Poisson depth (0 = automatic)")
     ap.add_argument("--voxel-size", type=float, default=0.0, help="dense cloud voxel size (m, 0 = off)")
-    ap.add_argument("--texture-size", type=int, default=2048)
+    ap.add_argument("--texture-size", type=int, default=st["texture_size"])
     ap.add_argument("--planes", default="FRONT", help="ortho planes: TOP,FRONT,BACK,LEFT,RIGHT (empty = none)")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--gsd", type=float, default=None, help="ortho pixel size in metres (default 0.005)")
