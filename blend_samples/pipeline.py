@@ -560,8 +560,9 @@ def stage_ortho(ds: Dataset, project, cloud, photos, out, a, georeferenced=True)
     # true ortho (occlusion test through the relief) where the relief is shallow and known to be
     # metric; in a free frame the relief band is deep and the occlusion marching slow
     true_ortho = bool(ds.hints.get("true_ortho", georeferenced))
-    res = ortho.orthomosaic(views, plane, gsd, bounds=(a0, b0, a1, b1), relief=relief, true_ortho=true_ortho,
-                            progress=_progress("ortho"))
+    opt = ortho.OrthoOptions(true_ortho=true_ortho)  # the engine's defaults otherwise (as pglab ortho)
+    res = ortho.orthomosaic(views, plane, gsd, bounds=(a0, b0, a1, b1), relief=relief, progress=_progress("ortho"),
+                            **opt.kwargs(mosaic=True))
     g = res.grid
     base = os.path.join(out, "ortho_relief_plane")
     files = raster.write_geotiff(base + ".tif", res.image, g.x_min, g.y_max, g.gsd, g.gsd,

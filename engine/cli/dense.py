@@ -40,6 +40,7 @@ def profile_help(name: str, unit: str = "") -> str:
 
 def add_commands(add) -> None:
     from ..surface.dense import DenseOptions, Refine, SGBMMode
+    from ..surface.dsm import CellStat, GroundFilterOptions
     d = DenseOptions()
     p = add("dense", cmd_dense, "dense matching (SGM on epipolar pairs) + depth-map fusion → fused.ply [+ DSM]")
     p.add_argument("project")
@@ -62,8 +63,10 @@ def add_commands(add) -> None:
     p.add_argument("--dsm", help="also write a DSM GeoTIFF here (needs --gsd)")
     p.add_argument("--dtm", help="also write a ground-filtered DTM GeoTIFF here (needs --gsd)")
     p.add_argument("--gsd", type=float, help="DSM/DTM cell size [object units]")
-    p.add_argument("--dsm-stat", default="max", choices=["max", "median", "mean", "min"])
-    p.add_argument("--max-window", type=float, default=40.0, help="DTM filter: largest object size [m]")
+    p.add_argument("--dsm-stat", default=str(CellStat.MAX), choices=[str(c) for c in CellStat],
+                   help="height of a DSM cell from its points")
+    p.add_argument("--max-window", type=float, default=GroundFilterOptions().max_window_m,
+                   help="DTM filter: largest object size [m]")
     p.add_argument("--epsg", type=int, default=None, help="CRS of the DSM/DTM GeoTIFF")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 

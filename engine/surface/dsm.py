@@ -21,16 +21,25 @@ Rasters are :class:`engine.geometry.collinearity.DEM` (north-up, cell centres at
 from __future__ import annotations
 
 from dataclasses import dataclass, asdict
+from enum import StrEnum
 
 import numpy as np
-from scipy import ndimage
 
 from ..geometry.collinearity import DEM
-from ..errors import DegenerateGeometryError
+from ..errors import DegenerateGeometryError, InputError
 
-__all__ = ["dsm_from_cloud", "fill_holes", "GroundFilterOptions", "GroundFilterResult", "dtm_from_dsm"]
+__all__ = ["CellStat", "dsm_from_cloud", "fill_holes", "GroundFilterOptions", "GroundFilterResult", "dtm_from_dsm"]
 
-_STATS = ("max", "median", "mean", "min")
+class CellStat(StrEnum):
+    """Height of a DSM cell from the points that fall into it (:func:`dsm_from_cloud`)."""
+
+    MAX = "max"          #: the visible surface (roofs, canopy)
+    MEDIAN = "median"    #: robust to stray points
+    MEAN = "mean"
+    MIN = "min"          #: the lowest point (towards the ground)
+
+
+_STATS = tuple(str(s) for s in CellStat)
 
 
 def dsm_from_cloud(cloud, gsd_m: float, stat: str = "max", bounds=None, fill_max_cells: float = 3.0) -> DEM:
@@ -56,7 +65,7 @@ def dsm_from_cloud(cloud, gsd_m: float, stat: str = "max", bounds=None, fill_max
     """
     xyz = np.asarray(getattr(cloud, "xyz", cloud), float).reshape(-1, 3)
     if stat not in _STATS:
-        raise ValueError(f"stat must be one of {_STATS}")
+        raise InputError("<dsm options>", None, "stat", f"{stat!r}: expected one of {', '.join(_STATS)}")
     if not gsd_m > 0:
         raise ValueError("gsd_m must be > 0")
     xyz = xyz[np.isfinite(xyz).all(axis=1)]
@@ -127,6 +136,7 @@ def fill_holes(z: np.ndarray, max_distance_cells: float | None = None, mask: np.
     valid = np.isfinite(z)
     if valid.all() or not valid.any():
         return z.copy()
+    from scipy import ndimage
     dist, (ir, ic) = ndimage.distance_transform_edt(~valid, return_indices=True)
     target = ~valid
     if max_distance_cells is not None:
@@ -185,6 +195,7 @@ def _laplace_fill(z, valid, target, tr, tc):
 def _linear_fill(z, valid, tr, tc):
     from scipy.interpolate import LinearNDInterpolator
 
+    from scipy import ndimage
     border = valid & ndimage.binary_dilation(~valid, structure=np.ones((3, 3), bool))
     br, bc = np.nonzero(border)
     if len(br) < 3:
@@ -258,6 +269,7 @@ def dtm_from_dsm(dsm: DEM, options: GroundFilterOptions | None = None) -> Ground
     Seed 1460-1491: the matched DSM is not a DTM; filtering is the automatic part of that
     editing step.
     """
+    from scipy import ndimage
     opt = options or GroundFilterOptions()
     z0 = np.asarray(dsm.z, float)
     nodata = ~np.isfinite(z0)
