@@ -1175,7 +1175,8 @@ def test_measure_point_lsm_in_other_photo(blender, tmp_path, relief_pair):
     from engine.project import Observation
     ref = copy.deepcopy(p)
     ref.observations.append(Observation("S00", "M1", uv0.copy(), np.array([0.5, 0.5])))
-    grey = {k: np.asarray(PILImage.open(v).convert("L"), float) / 255.0 for k, v in paths.items()}
+    from engine.workflows.photos import grey_from_rgb  # the engine's one grey scale (0–255)
+    grey = {k: grey_from_rgb(np.asarray(PILImage.open(v).convert("RGB"))) for k, v in paths.items()}
     r = measure_point(ref, "M1", grey.__getitem__, reference="S00", method="lsm")
     np.testing.assert_allclose(obs["S01"], r.rows[0]["uv"], atol=1e-9)
     pred = json.loads(bpy.context.scene.pglab["pglab_predictions"])
