@@ -1,3 +1,8 @@
-"""Workflows: the chains of stages every front end (command line, add-on, sample pipeline,
-benchmarks) calls, written once — :mod:`engine.workflows.orient` (resection, DLT, stepwise
-stereo, SfM + georeferencing, bundle adjustment → one typed ``OrientationResult``)."""
+"""Workflows: the chains of engine stages that every front end (command line, add-on, sample
+pipeline, benchmarks) calls, written once.
+
+Modules are imported on use (this package imports nothing): :mod:`.orient` (resection, DLT,
+stepwise stereo, SfM + georeferencing, bundle adjustment → one typed ``OrientationResult``),
+:mod:`.photos` (image id → photo file, the one photo loader) and :mod:`.surface` (dense → mesh →
+UV → texture → export with named profiles).
+"""
