@@ -40,8 +40,6 @@ import time
 def parse_args(argv=None):
     if argv is None:
         argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
-    if ROOT not in sys.path:
-        sys.path.insert(0, ROOT)
     from engine.workflows.surface import SurfaceOptions
     st = SurfaceOptions().settings()  # the defaults: the engine's standard profile (as the CLI's)
     ap = argparse.ArgumentParser(prog="headless_pipeline.py", description=__doc__.split("\n\n")[0])

@@ -25,7 +25,6 @@ pytestmark = pytest.mark.bpy
 
 bpy = pytest.importorskip("bpy")
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from relief_synth import ORIGIN as SURF_ORIGIN, relief_scene  # noqa: E402
 
 ADDON = "addon"

@@ -27,7 +27,6 @@ from engine.workflows.photos import Photos
 from engine.workflows.surface import (PROFILES, SETTINGS, ExportFormat, ExportOptions, OriginMode, Profile,
                                       SurfaceOptions, build_surface)
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from relief_synth import ORIGIN, relief_scene  # noqa: E402
 
 @pytest.fixture(scope="module")
