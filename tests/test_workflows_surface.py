@@ -9,8 +9,6 @@ to (not inside) the project folder; every command then runs **without** ``--imag
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
