@@ -4,8 +4,10 @@ Operators ``pglab.show_rays``, ``pglab.show_residuals``, ``pglab.show_ellipsoids
 ``pglab.show_sparse_cloud`` draw what the last adjustment says about the block as mesh objects
 in the "PGLab Inspect" collection.  Every number comes from the engine: the scene project
 (:func:`scene_project`) and the bundle adjustment result (:func:`bundle_result`, the
-``engine.adjustment.bundle.BundleResult.to_dict()`` of the last ``pglab.orient``; if the scene holds none,
-the bundle is run on a copy of the scene project and its result cached on the scene).  The
+``engine.adjustment.bundle.BundleResult.to_dict()`` of the scene's last orientation result
+``scene.pglab.result``, the add-on's one result cache; if it holds no bundle, the bundle is run
+on a copy of the scene project and stored there as the scene's result, tagged with the
+fingerprint of that project).  The
 add-on only converts world coordinates to Blender coordinates (``world − scene origin``,
 :mod:`engine.geometry.blender_frame`) and builds meshes.
 
@@ -25,15 +27,13 @@ from bpy.types import Operator, Panel
 from . import scene_origin
 
 __all__ = ["CLASSES", "INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result",
-           "world_points", "image_file", "mesh_from_arrays", "local_mesh", "tagged_collection",
+           "world_points", "mesh_from_arrays", "local_mesh", "tagged_collection",
            "replace_tagged_object", "remove_object", "PGLAB_OT_show_rays",
            "PGLAB_OT_show_residuals", "PGLAB_OT_show_ellipsoids", "PGLAB_OT_show_sparse_cloud",
            "PGLAB_PT_inspect"]
 
 INSPECT_COLLECTION = "PGLab Inspect"
 _COLLECTION_TAG = "pglab_collection"
-#: scene ID property holding the JSON text of the cached bundle result
-RESULT_KEY = "pglab_bundle_result_json"
 
 
 class UserError(Exception):
@@ -104,12 +104,15 @@ def project_fingerprint(project) -> str:
 
 
 def store_result(scene, result_dict: dict, project=None) -> None:
-    """Cache a ``BundleResult.to_dict()`` on the scene (JSON text, survives save/reload),
-    tagged with the fingerprint of the project it was computed from."""
-    doc = dict(result_dict)
+    """Put a ``BundleResult.to_dict()`` into the scene's result (``scene.pglab.result``,
+    details only), tagged with the fingerprint of ``project`` when given."""
+    from .scene_project import result_details, write_result_details
+    doc = result_details(scene) or {}
+    doc["bundle"] = dict(result_dict)
+    doc.pop("fingerprint", None)
     if project is not None:
-        doc["_pglab_fingerprint"] = project_fingerprint(project)
-    scene[RESULT_KEY] = json.dumps(doc, allow_nan=False, default=_json_default)
+        doc["fingerprint"] = project_fingerprint(project)
+    write_result_details(scene, doc)
 
 
 def _json_default(o):
@@ -122,37 +125,29 @@ def _json_default(o):
 
 
 def stored_result(scene, project=None) -> dict | None:
-    """The bundle result stored on the scene, or None.
+    """The bundle result (``BundleResult.to_dict()``) of the scene's last result, or None.
 
-    First the last orientation result of ``pglab.orient`` (``scene.pglab.result.details_json``,
-    written by ``addon.scene_project.store_result``) when it is a bundle result (has per-point
-    entries), then the result cached by :func:`bundle_result` (ignored when ``project`` is
-    given and has changed since the cache was made).
+    None when the last result holds no bundle, or when it was computed for a project with
+    another fingerprint than ``project`` (given: a result tagged by :func:`bundle_result`).
     """
-    texts = []
-    res_pg = getattr(getattr(scene, "pglab", None), "result", None)
-    if res_pg is not None and getattr(res_pg, "details_json", ""):
-        texts.append(res_pg.details_json)
-    texts.append(scene.get(RESULT_KEY))
-    for text in texts:
-        if isinstance(text, str) and text.strip():
-            try:
-                res = json.loads(text)
-            except ValueError:
-                continue
-            if isinstance(res, dict) and isinstance(res.get("points"), dict) and "residuals" in res:
-                fp = res.pop("_pglab_fingerprint", None)
-                if fp is not None and project is not None and fp != project_fingerprint(project):
-                    continue  # cached for a project that has changed since
-                return res
-    return None
+    from .scene_project import result_details
+    doc = result_details(scene)
+    if doc is None:
+        return None
+    res = doc.get("bundle") if "bundle" in doc else doc  # before the typed result: the bundle itself
+    if not (isinstance(res, dict) and isinstance(res.get("points"), dict) and "residuals" in res):
+        return None
+    fp = doc.get("fingerprint")
+    if fp is not None and project is not None and fp != project_fingerprint(project):
+        return None  # computed for a project that has changed since
+    return res
 
 
 def bundle_result(context, project=None, run: bool = True) -> dict:
     """The bundle adjustment result of the scene as ``BundleResult.to_dict()``.
 
-    When none is stored and ``run`` is true, ``engine.adjustment.bundle.bundle_adjust`` is run on a copy of
-    the scene project (default options) and the result cached on the scene.
+    When none is stored and ``run`` is true, the bundle (default options) is run on a copy of
+    the scene project through ``engine.workflows.orient`` and stored as the scene's result.
     """
     project = project if project is not None else scene_project(context)
     res = stored_result(context.scene, project)
@@ -162,14 +157,16 @@ def bundle_result(context, project=None, run: bool = True) -> dict:
         raise UserError("No adjustment result in the scene: run Orient (bundle adjustment) first")
     if not project.observations:
         raise UserError("The project has no image observations: orient the images first")
-    from engine.adjustment.bundle import bundle_adjust
     from engine.errors import PglabError
+    from engine.workflows.orient import OrientMethod, orient_project
+    from .scene_project import store_result as store_orientation
     try:
-        res = bundle_adjust(_copy_project(project)).to_dict()
+        out = orient_project(_copy_project(project), OrientMethod.BUNDLE)
     except PglabError as err:
         raise UserError(f"Bundle adjustment failed ({err}): orient the images first") from err
-    store_result(context.scene, res, project)
-    return res
+    out.warnings.append("computed for Inspect on a copy: the scene's orientations are unchanged")
+    store_orientation(context.scene, out, fingerprint=project_fingerprint(project))
+    return stored_result(context.scene, project)
 
 
 def world_points(project, result: dict | None):
@@ -201,7 +198,7 @@ def image_orientations(project, result: dict | None):
         for iid, d in result.get("images", {}).items():
             try:
                 X0 = np.array([d["X0"], d["Y0"], d["Z0"]], float)
-                R = matrix_from_opk(*np.radians([d["omega"], d["phi"], d["kappa"]]))
+                R = matrix_from_opk(*np.radians([d["omega_deg"], d["phi_deg"], d["kappa_deg"]]))
             except (KeyError, TypeError):
                 continue
             out[iid] = (R, X0)
@@ -217,25 +214,6 @@ def camera_of(project, result: dict | None, image_id: str):
         from engine.geometry.camera import IO_PARAMS
         cam = replace(cam, **{k: float(d[k]) for k in IO_PARAMS if k in d})
     return cam
-
-
-def image_file(project, scene, image) -> str | None:
-    """Path of an image's photo (``PROJECT/images/<file>`` or next to the project), or None."""
-    name = image.file or ""
-    if not name:
-        return None
-    roots = []
-    if getattr(project, "path", None):
-        roots.append(os.fspath(project.path))
-    if scene is not None and scene.pglab.project_path:
-        roots.append(bpy.path.abspath(scene.pglab.project_path))
-    cands = [name] if os.path.isabs(name) else []
-    for r in roots:
-        cands += [os.path.join(r, "images", name), os.path.join(r, name)]
-    for c in cands:
-        if os.path.isfile(c):
-            return c
-    return None
 
 
 def output_path(path: str) -> str:
@@ -665,8 +643,16 @@ _ROLE_RGB = {"control": (230, 40, 40), "check": (40, 110, 230), "tie": (200, 200
 
 
 def _observation_colours(project, scene, pids):
-    """RGB (uint8) per point id sampled from the first photo that sees it, or None."""
+    """RGB (uint8) per point id sampled from the first photo that sees it, or None.
+
+    The photos are found by the engine's one rule on the scene's photo paths
+    (:func:`addon.scene_project.scene_photos`: the paths Import Images / Import Project
+    recorded, else ``file`` against the project folder); a photo that is missing or unreadable
+    leaves its points to the role colours.
+    """
     import numpy as np
+    from engine.errors import InputError
+    from .scene_project import scene_photos
     first = {}
     for o in project.observations:
         if o.point in pids and o.point not in first:
@@ -675,25 +661,20 @@ def _observation_colours(project, scene, pids):
     for pid, o in first.items():
         by_image.setdefault(o.image, []).append((pid, o.uv))
     out = {}
-    try:
-        from PIL import Image as PILImage
-    except ImportError:
-        return out
+    photos = scene_photos(scene, project)
     for iid, rows in by_image.items():
-        im = project.images.get(iid)
-        path = image_file(project, scene, im) if im is not None else None
-        if path is None:
+        if iid not in project.images:
             continue
         try:
-            with PILImage.open(path) as pil:
-                a = np.asarray(pil.convert("RGB"))
-        except OSError:
+            a = photos.rgb(iid)
+        except InputError:
             continue
         H, W = a.shape[:2]
         for pid, uv in rows:
             c = int(np.clip(np.floor(uv[0]), 0, W - 1))
             r = int(np.clip(np.floor(uv[1]), 0, H - 1))
             out[pid] = a[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2].reshape(-1, 3).mean(axis=0)
+    photos.drop()
     return out
 
 

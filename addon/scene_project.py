@@ -9,7 +9,8 @@ groups of :mod:`.properties`; ``store_project(scene, project, result=None)`` wri
   :func:`engine.geometry.blender_frame.blender_matrix_world`, minus the scene origin; images with a
   position but no attitude look straight down, images without a position sit at the origin
   hidden, both flagged ``obj["pglab_oriented"] = False``); the photo as camera background
-  image (from ``scene.pglab.images[id].filepath`` or ``<project>/images/<file>``); optionally an
+  image (found by :func:`photo_path`: the item's ``filepath``, else the engine's one photo rule
+  on its ``file`` and the project folder); optionally an
   image plane (a textured quad parented to the camera, in its field of view);
 * ``Control`` collection: one labelled empty per control/check point with coordinates
   (``obj["pglab_point"]`` = point id, role editable as ``obj.pglab.role``);
@@ -19,11 +20,13 @@ groups of :mod:`.properties`; ``store_project(scene, project, result=None)`` wri
 The property groups are the one source of truth; objects are views that ``store_project``
 rebuilds (camera objects are updated in place so that user settings on them survive).
 
-The result of an orientation is normalised by :func:`normalize_result` into
-``{"method", "sigma0", "redundancy", "control_rmse", "check_rmse", "image_residuals":
-[{image, point, vx, vy}], "point_residuals": [{point, kind, vX, vY, vZ}], "warnings",
-"details"}`` (image residuals in pixels, ``v = computed − observed``, u right / v down; point
-residuals in metres: adjusted − given for control, intersected − surveyed for check points).
+The last orientation result is stored by :func:`store_result` in ``scene.pglab.result``, the
+add-on's one result cache: the typed :class:`engine.workflows.orient.OrientationResult` as
+method, σ0, redundancy, control / check RMSE, image residual rows (pixels,
+``v = computed − observed``, u right / v down), point residual rows (metres: adjusted − given
+for control, estimated − surveyed for check points), warnings and ``details_json`` =
+``OrientationResult.to_dict(residual_rows=False)`` (with the bundle's ``to_dict()`` under
+``"bundle"``, read by :func:`result_details`).
 """
 from __future__ import annotations
 
@@ -37,8 +40,9 @@ from . import scene_origin
 from .camera_params import blender_camera_params
 from .properties import decode_floats, encode_floats, set_sigma0
 
-__all__ = ["project_from_scene", "store_project", "normalize_result", "store_result", "clear_result",
-           "update_objects", "photo_path", "find_collection", "clear_objects", "scene_counts",
+__all__ = ["project_from_scene", "store_project", "store_result", "clear_result", "result_details",
+           "write_result_details", "result_rmse", "update_objects", "photo_path", "photo_project", "scene_photos",
+           "find_collection", "clear_objects", "scene_counts",
            "CAMERAS_COLLECTION", "CONTROL_COLLECTION", "TIE_COLLECTION", "MAX_TIE_EMPTIES"]
 
 CAMERAS_COLLECTION = "PGLab Cameras"
@@ -131,7 +135,7 @@ def _write_pg(scene, project, filepaths: dict | None = None) -> None:
         item.sigma_repr = encode_floats(None if d.sigma is None else [d.sigma])
 
 
-def store_project(scene, project, result=None, *, method: str = "", image_planes: bool | None = None,
+def store_project(scene, project, result=None, *, image_planes: bool | None = None,
                   filepaths: dict | None = None, build_objects: bool = True) -> dict:
     """Write ``project`` to ``scene.pglab`` and update the camera / point objects.
 
@@ -139,11 +143,8 @@ def store_project(scene, project, result=None, *, method: str = "", image_planes
     ----------
     scene : bpy.types.Scene
     project : engine.project.Project
-    result : optional
-        An orientation result (engine result object or the dict of :func:`normalize_result`)
-        stored as the scene's last result; None keeps the previous result.
-    method : str
-        Name of the method that produced ``result``.
+    result : engine.workflows.orient.OrientationResult, optional
+        Stored as the scene's last result (:func:`store_result`); None keeps the previous one.
     image_planes : bool, optional
         Build image planes (default: the scene setting ``settings.image_planes``).
     filepaths : dict, optional
@@ -166,7 +167,7 @@ def store_project(scene, project, result=None, *, method: str = "", image_planes
             scene_origin.set_origin(scene, choose_origin(np.array(xyz).reshape(-1, 3)))
     _write_pg(scene, project, filepaths)
     if result is not None:
-        store_result(scene, normalize_result(method, result))
+        store_result(scene, result)
     counts = {"cameras": 0, "control": 0, "tie": 0, "tie_hidden": 0}
     if build_objects:
         planes = scene.pglab.settings.image_planes if image_planes is None else bool(image_planes)
@@ -187,40 +188,6 @@ def scene_counts(scene) -> dict:
 
 
 # ============================================================================ results
-def _rmse_list(v):
-    if v is None:
-        return None
-    return [None if (x is None or not math.isfinite(float(x))) else float(x) for x in v]
-
-
-def normalize_result(method: str, result) -> dict:
-    """An engine orientation result → the dict stored on the scene (see the module docstring)."""
-    if isinstance(result, dict) and "image_residuals" in result:
-        out = dict(result)
-        out.setdefault("method", method)
-        return out
-    out = {"method": method, "sigma0": None, "redundancy": 0, "control_rmse": None, "check_rmse": None,
-           "image_residuals": [], "point_residuals": [], "warnings": [], "details": None}
-    if hasattr(result, "check_rmse") and hasattr(result, "residuals"):  # engine.adjustment.bundle.BundleResult
-        out["sigma0"] = result.sigma0
-        out["redundancy"] = int(result.redundancy)
-        out["control_rmse"] = _rmse_list(result.control_rmse)
-        out["check_rmse"] = _rmse_list(result.check_rmse)
-        out["image_residuals"] = [{"image": r["image"], "point": r["point"], "vx": r["vx"], "vy": r["vy"]}
-                                  for r in result.residuals]
-        pres = [{"point": c["point"], "kind": "control", "vX": c["vX"], "vY": c["vY"], "vZ": c["vZ"]}
-                for c in result.control]
-        pres += [{"point": c["point"], "kind": "check", "vX": c["dX"], "vY": c["dY"], "vZ": c["dZ"]}
-                 for c in result.check]
-        out["point_residuals"] = pres
-        out["warnings"] = list(result.warnings)
-    if hasattr(result, "to_dict"):
-        out["details"] = result.to_dict()
-    elif isinstance(result, dict):
-        out["details"] = result
-    return out
-
-
 def _json_default(o):
     import numpy as np
     if isinstance(o, np.ndarray):
@@ -247,36 +214,71 @@ def _f32(v) -> float:
     return 0.0 if v is None or not math.isfinite(float(v)) else float(v)
 
 
-def store_result(scene, res: dict) -> None:
-    """Write a normalised result (:func:`normalize_result`) to ``scene.pglab.result``."""
+def store_result(scene, result, *, fingerprint: str | None = None) -> None:
+    """Write an :class:`engine.workflows.orient.OrientationResult` to ``scene.pglab.result``.
+
+    ``fingerprint`` (of the project the result belongs to, when it was computed without
+    changing the scene's project) is kept in the details: a reader can ignore the result once
+    the project has changed.
+    """
     r = scene.pglab.result
-    r.method = str(res.get("method") or "")
-    s0 = res.get("sigma0")
+    r.method = str(result.method)
+    s0 = result.sigma0
     r.has_sigma0 = s0 is not None
     r.sigma0 = _f32(s0)
     set_sigma0(scene, float(s0) if s0 is not None else 0.0)
-    r.redundancy = int(res.get("redundancy") or 0)
-    for attr, key in (("control_rmse_repr", "control_rmse"), ("check_rmse_repr", "check_rmse")):
-        v = res.get(key)
+    r.redundancy = int(result.redundancy or 0)
+    for attr, v in (("control_rmse_repr", result.control_rmse), ("check_rmse_repr", result.check_rmse)):
         setattr(r, attr, "" if v is None else encode_floats([math.nan if x is None else x for x in v]))
     r.image_residuals.clear()
-    for row in res.get("image_residuals") or ():
+    for row in result.image_residuals:
         it = r.image_residuals.add()
-        it.image, it.point = str(row["image"]), str(row["point"])
-        it.vx, it.vy = _f32(row["vx"]), _f32(row["vy"])
+        it.image, it.point = str(row.image), str(row.point)
+        it.vx, it.vy = _f32(row.vx), _f32(row.vy)
     r.point_residuals.clear()
-    for row in res.get("point_residuals") or ():
+    for row in result.point_residuals:
         it = r.point_residuals.add()
-        it.point, it.kind = str(row["point"]), str(row.get("kind", ""))
-        it.vX, it.vY, it.vZ = _f32(row["vX"]), _f32(row["vY"]), _f32(row["vZ"])
-    r.warnings = "\n".join(str(w) for w in res.get("warnings") or ())
-    details = res.get("details")
-    r.details_json = "" if details is None else json.dumps(
+        it.point, it.kind = str(row.point), str(row.kind)
+        it.vX, it.vY, it.vZ = _f32(row.vX), _f32(row.vY), _f32(row.vZ)
+    r.warnings = "\n".join(str(w) for w in result.warnings)
+    details = result.to_dict(residual_rows=False)
+    if fingerprint is not None:
+        details["fingerprint"] = fingerprint
+    write_result_details(scene, details)
+
+
+def write_result_details(scene, details: dict | None) -> None:
+    """Replace the JSON details of the scene's result (strict JSON: NaN → null)."""
+    scene.pglab.result.details_json = "" if details is None else json.dumps(
         _clean_json(json.loads(json.dumps(details, default=_json_default, allow_nan=True))))
 
 
+def result_details(scene) -> dict | None:
+    """The details of the scene's result (``OrientationResult.to_dict(residual_rows=False)``), or None."""
+    res = getattr(getattr(scene, "pglab", None), "result", None)
+    text = getattr(res, "details_json", "") if res is not None else ""
+    if not text or not text.strip():
+        return None
+    try:
+        d = json.loads(text)
+    except ValueError:
+        return None
+    return d if isinstance(d, dict) else None
+
+
 def clear_result(scene) -> None:
-    store_result(scene, {"method": "", "sigma0": None})
+    """Forget the scene's last result."""
+    r = scene.pglab.result
+    r.method = ""
+    r.has_sigma0 = False
+    r.sigma0 = 0.0
+    set_sigma0(scene, 0.0)
+    r.redundancy = 0
+    r.control_rmse_repr = r.check_rmse_repr = ""
+    r.image_residuals.clear()
+    r.point_residuals.clear()
+    r.warnings = ""
+    r.details_json = ""
 
 
 def result_rmse(scene, kind: str = "check"):
@@ -341,19 +343,57 @@ def clear_objects(kinds=("cameras", "control", "tie")) -> int:
     return n
 
 
-def photo_path(scene, image_item) -> str | None:
-    """The photo file of an image item: its ``filepath``, else ``<project>/images/<file>``."""
-    cands = []
+def _photo_file(scene, image_item) -> str:
+    """The photo path the scene records for an image: the item's ``filepath`` (set by Import
+    Images / Import Project) when that file exists, else its ``file`` column (relative to the
+    project folder)."""
     if image_item.filepath:
-        cands.append(bpy.path.abspath(image_item.filepath))
-    base = bpy.path.abspath(scene.pglab.project_path) if scene.pglab.project_path else ""
-    name = image_item.file or image_item.name
-    if base:
-        cands += [os.path.join(base, "images", name), os.path.join(base, name)]
-    for c in cands:
-        if os.path.isfile(c):
-            return c
-    return None
+        p = bpy.path.abspath(image_item.filepath)
+        if os.path.isfile(p):
+            return os.path.abspath(p)
+    return image_item.file or ""
+
+
+def photo_project(scene, project=None):
+    """``project`` (default the scene's) with every image's ``file`` set to its photo path as the
+    scene records it (:func:`_photo_file`) and ``path`` the scene's project folder — the input of
+    the engine's one photo rule (:mod:`engine.workflows.photos`).  The images are copies: the
+    scene's project is not changed."""
+    import dataclasses
+    if project is None:
+        project = project_from_scene(scene)
+    items = {im.name: im for im in scene.pglab.images}
+    out = dataclasses.replace(project, images=dict(project.images))
+    if scene.pglab.project_path:
+        out.path = bpy.path.abspath(scene.pglab.project_path)
+    for iid, im in project.images.items():
+        if iid in items:
+            out.images[iid] = dataclasses.replace(im, file=_photo_file(scene, items[iid]))
+    return out
+
+
+def scene_photos(scene, project=None, max_side=None):
+    """The scene's photos: :class:`engine.workflows.photos.Photos` of :func:`photo_project`."""
+    from .engine_access import ensure_engine
+    ensure_engine()
+    from engine.workflows.photos import Photos
+    return Photos(photo_project(scene, project), max_side=max_side)
+
+
+def photo_path(scene, image_item) -> str | None:
+    """The photo file of an image item by the engine's one rule (as :func:`scene_photos`), or None."""
+    from .engine_access import ensure_engine
+    ensure_engine()
+    from engine.errors import InputError
+    from engine.project import Image, Project
+    from engine.workflows.photos import photo_path as find
+    folder = bpy.path.abspath(scene.pglab.project_path) if scene.pglab.project_path else None
+    one = Project(path=folder, images={image_item.name: Image(image_item.name, image_item.camera,
+                                                               _photo_file(scene, image_item))})
+    try:
+        return find(one, image_item.name)
+    except InputError:
+        return None
 
 
 def _load_photo(path: str, image_id: str):

@@ -3,8 +3,12 @@
 Runs the add-on's operators (through :mod:`addon.api`) exactly as the sidebar panel does, either
 inside Blender or with the pip ``bpy`` module::
 
-    blender --background --python blend_samples/headless_pipeline.py -- --project DIR --out OUT
     python blend_samples/headless_pipeline.py --project DIR --out OUT
+    PYTHONPATH=$PWD blender --background --python-use-system-env \
+        --python blend_samples/headless_pipeline.py -- --project DIR --out OUT
+
+(the venv's editable install makes ``addon`` and ``engine`` importable from any folder; Blender's
+own Python reads ``PYTHONPATH``, here the repository root, only with ``--python-use-system-env``).
 
 ``DIR`` is a project folder (cameras.csv, images.csv, points.csv, observations.csv) with the
 photos in ``DIR/images`` (or ``--image-dir``).  Steps:
@@ -32,24 +36,23 @@ import os
 import sys
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-ROOT = os.path.dirname(HERE)
-
 
 def parse_args(argv=None):
     if argv is None:
         argv = sys.argv[sys.argv.index("--") + 1:] if "--" in sys.argv else sys.argv[1:]
+    from engine.workflows.surface import SurfaceOptions
+    st = SurfaceOptions().settings()  # the defaults: the engine's standard profile (as the CLI's)
     ap = argparse.ArgumentParser(prog="headless_pipeline.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--project", required=True, help="project folder")
     ap.add_argument("--out", required=True, help="output folder")
     ap.add_argument("--image-dir", default="", help="photos (default PROJECT/images)")
     ap.add_argument("--orient", default="bundle", help="comma-separated orient methods, in order")
     ap.add_argument("--snoop", action="store_true", help="bundle: data snooping")
-    ap.add_argument("--target-faces", type=int, default=50000)
-    ap.add_argument("--max-image-size", type=int, default=1600, help="dense matching image size (px)")
+    ap.add_argument("--target-faces", type=int, default=st["target_faces"])
+    ap.add_argument("--max-image-size", type=int, default=st["dense_image_size"], help="dense matching image size (px)")
     ap.add_argument("--octree-depth", type=int, default=0, help="Poisson depth (0 = automatic)")
     ap.add_argument("--voxel-size", type=float, default=0.0, help="dense cloud voxel size (m, 0 = off)")
-    ap.add_argument("--texture-size", type=int, default=2048)
+    ap.add_argument("--texture-size", type=int, default=st["texture_size"])
     ap.add_argument("--planes", default="FRONT", help="ortho planes: TOP,FRONT,BACK,LEFT,RIGHT (empty = none)")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--gsd", type=float, default=None, help="ortho pixel size in metres (default 0.005)")
@@ -67,8 +70,6 @@ def log(msg):
 
 def run(args) -> dict:
     """Run the pipeline for parsed ``args``; returns the summary (also written to pipeline.json)."""
-    if ROOT not in sys.path:
-        sys.path.insert(0, ROOT)
     import bpy  # noqa: F401 — Blender's own module or the pip bpy
     from addon import api
 
@@ -127,8 +128,6 @@ def run(args) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if ROOT not in sys.path:
-        sys.path.insert(0, ROOT)
     try:
         from addon.api import OperatorError
     except ImportError as err:  # no bpy

@@ -9,7 +9,10 @@ photos (``DIR/images/`` or ``DIR`` itself) and optionally
   ``observations.csv`` (image measurements, engine pixels);
 * ``truth.json`` (the generator's truth: camera poses, IO, targets) → accuracy against it;
 * ``dataset.json`` (pipeline hints: ``ortho_plane_points``, ``render_planes``,
-  ``object_size_m``, ``ortho_gsd_m``, ``target_diameter_m``).
+  ``object_size_m``, ``ortho_gsd_m``, ``target_diameter_m``, ``sfm_max_image_size``,
+  ``sfm_max_num_features``; ``surface``: the dataset's own surface settings, names of
+  :data:`engine.workflows.surface.SETTINGS` and optionally a ``profile``, used unless
+  ``--profile`` is given — see :func:`surface_options`).
 
 Without control (e.g. the Sceaux castle photos in ``/work/shared/data/sceaux_castle``) the
 result stays in the free SfM frame (arbitrary scale) and the summary says so.
@@ -17,20 +20,23 @@ result stays in the free SfM frame (arbitrary scale) and the summary says so.
 Stages (each timed, logged, and recorded in ``OUT/pipeline.json``; a stage whose engine module
 does not exist is reported as ``skipped (module missing)``):
 
-1. ``sfm`` — SIFT + matching + incremental mapping (pycolmap) + our bundle (engine.sfm.reconstruction.run_sfm);
+1. ``sfm`` — SIFT + matching + incremental mapping (pycolmap) + our bundle
+   (engine.workflows.orient.orient_photos, free frame);
 2. ``targets`` — approximate georeference (similarity to the control from the approximate
-   measurements, engine.sfm.reconstruction.georeference without bundle), prediction of every target in the
+   measurements: the workflow's ``georeference`` method without bundle), prediction of every target in the
    photos where it was measured (engine.measurement.measure.predict_point) and refinement by the circular
    target-centre operator (engine.measurement.matching.circular_target_center, seed 1383-1386: centroid,
    then ellipse fit to the edge points), radius range from the predicted depth;
 3. ``georeference`` — similarity to the control with the refined measurements, then the bundle
    with the control as weighted observations and self-calibration of f, cx, cy, k1, k2, p1, p2
-   (engine.adjustment.bundle.bundle_adjust, datum "control", seed 930-963); check points intersected;
-4. ``dense`` (engine.surface.dense.dense_reconstruct) → ``mesh`` (engine.surface.mesh.mesh_from_cloud, Poisson)
-   → ``uv`` (engine.surface.texture.uv_atlas) → ``texture`` (engine.surface.texture.bake_texture);
+   (the workflow's ``georeference`` method: engine.adjustment.bundle.bundle_adjust, datum
+   "control", seed 930-963); check points intersected;
+4. ``dense`` → ``mesh`` (Poisson) → ``uv`` → ``texture``: the stage functions of the one surface
+   chain, engine.workflows.surface (dense_stage, mesh_stage, uv_stage, texture_stage), with the
+   photos of engine.workflows.photos.Photos;
 5. ``ortho`` — orthophoto on the relief plane (engine.ortho.orthophoto.orthomosaic on an OrthoPlane with
    the relief of the dense cloud in the plane frame, true ortho), GeoTIFF + world file + PNG;
-6. ``export`` — OBJ / GLB (texture) / PLY (engine.io.mesh_export), dense cloud PLY;
+6. ``export`` — OBJ / GLB (texture) / PLY and the dense cloud PLY (engine.workflows.surface.export_stage);
 7. ``report`` — HTML report (engine.report.html) with the pipeline and accuracy sections;
 8. ``blend`` — ``OUT/sample.blend`` with the oriented cameras and targets (add-on
    ``pglab.import_project``), the textured mesh and orthographic renders (``pglab.render_ortho``)
@@ -54,16 +60,16 @@ import traceback
 
 import numpy as np
 
+from engine.errors import InputError
+from engine.synthetic.mesh_distance import point_mesh_distance
+
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
-from engine.errors import InputError  # noqa: E402
-
 DEFAULT_DATA = os.path.join(HERE, "relief_sample")
 IMAGE_EXT = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 SELF_CALIBRATE = ("f", "cx", "cy", "k1", "k2", "p1", "p2")
+#: σ (m) of control coordinates given without one (points.csv without sX, gcp_list.txt)
+CONTROL_SIGMA_DEFAULT_M = 0.001
 
 #: accuracy bounds (checked at the end; a failing bound gives exit code 1)
 BOUNDS = {
@@ -263,121 +269,24 @@ def prepare_photos(ds: Dataset, out: str, photos=None, downscale: float = 1.0):
         c["width"], c["height"] = int(round(c["width"] * downscale)), int(round(c["height"] * downscale))
 
 
-class Photos:
-    """Cached loader of the photos (RGB uint8 / grey float32) by image id (= file name)."""
-
-    def __init__(self, folder):
-        self.folder = folder
-        self._rgb = {}
-
-    def rgb(self, iid):
-        if iid not in self._rgb:
-            from PIL import Image
-            with Image.open(os.path.join(self.folder, iid)) as im:
-                self._rgb[iid] = np.asarray(im.convert("RGB"))
-        return self._rgb[iid]
-
-    def grey(self, iid):
-        a = self.rgb(iid).astype(np.float32)
-        return 0.299 * a[..., 0] + 0.587 * a[..., 1] + 0.114 * a[..., 2]
-
-    def drop(self):
-        self._rgb.clear()
-
-
-# ============================================================================ geometry helpers
-def _closest_on_triangles(P, A, B, C):
-    """Closest points on triangles ``(A, B, C)`` (each ``(N, 3)``) to points ``P (N, 3)``.
-
-    Region tests of the barycentric parametrisation (vertex, edge, face regions), vectorised.
-    """
-    ab, ac, ap = B - A, C - A, P - A
-    d1 = np.einsum("ij,ij->i", ab, ap)
-    d2 = np.einsum("ij,ij->i", ac, ap)
-    bp = P - B
-    d3 = np.einsum("ij,ij->i", ab, bp)
-    d4 = np.einsum("ij,ij->i", ac, bp)
-    cp = P - C
-    d5 = np.einsum("ij,ij->i", ab, cp)
-    d6 = np.einsum("ij,ij->i", ac, cp)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    out = np.empty_like(P)
-    done = np.zeros(len(P), bool)
-
-    def put(mask, val):
-        m = mask & ~done
-        out[m] = val[m] if np.ndim(val) == 2 else val
-        done[m] = True
-
-    put((d1 <= 0) & (d2 <= 0), A)
-    put((d3 >= 0) & (d4 <= d3), B)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = d1 / (d1 - d3)
-        put((vc <= 0) & (d1 >= 0) & (d3 <= 0), A + v[:, None] * ab)
-        put((d6 >= 0) & (d5 <= d6), C)
-        w = d2 / (d2 - d6)
-        put((vb <= 0) & (d2 >= 0) & (d6 <= 0), A + w[:, None] * ac)
-        w2 = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        put((va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0), B + w2[:, None] * (C - B))
-        denom = 1.0 / (va + vb + vc)
-        v3 = vb * denom
-        w3 = vc * denom
-        put(np.ones(len(P), bool), A + v3[:, None] * ab + w3[:, None] * ac)
-    return out
-
-
-def point_mesh_distance(points, V, F, k_vertices: int = 8, k_faces: int = 16) -> np.ndarray:
-    """Unsigned distance ``(N,)`` of ``points (N, 3)`` to the triangle mesh ``(V, F)``.
-
-    Candidate triangles: those incident to the ``k_vertices`` nearest mesh vertices and the
-    ``k_faces`` triangles with the nearest centroids (scipy KD-trees); the exact point-triangle
-    distance is taken over the candidates.  Exact whenever the closest triangle is among them,
-    which holds for meshes whose triangles are not much larger than their neighbours.
-    """
-    from scipy.spatial import cKDTree
-    P = np.asarray(points, float).reshape(-1, 3)
-    V = np.asarray(V, float)
-    F = np.asarray(F, np.int64)
-    c0 = V.mean(axis=0)          # work relative to the centre: survey coordinates are large
-    P, V = P - c0, V - c0
-    # vertex → incident faces (CSR)
-    order = np.argsort(F.ravel(), kind="stable")
-    counts = np.bincount(F.ravel(), minlength=len(V))
-    start = np.concatenate([[0], np.cumsum(counts)])
-    face_of = order // 3
-    kv = min(k_vertices, len(V))
-    _, vi = cKDTree(V).query(P, k=kv)
-    vi = vi.reshape(len(P), -1)
-    cen = V[F].mean(axis=1)
-    kf = min(k_faces, len(F))
-    _, fi = cKDTree(cen).query(P, k=kf)
-    fi = fi.reshape(len(P), -1)
-    best = np.full(len(P), np.inf)
-    # faces of the nearest vertices, padded per point to the largest valence
-    maxval = int(counts.max()) if len(counts) else 0
-    cand = [fi]
-    for j in range(kv):
-        v = vi[:, j]
-        for t in range(maxval):
-            idx = np.minimum(start[v] + t, len(face_of) - 1)
-            valid = t < counts[v]
-            cand.append(np.where(valid, face_of[idx], fi[:, 0])[:, None])
-    cand = np.concatenate(cand, axis=1)
-    for j in range(cand.shape[1]):
-        f = F[cand[:, j]]
-        q = _closest_on_triangles(P, V[f[:, 0]], V[f[:, 1]], V[f[:, 2]])
-        best = np.minimum(best, np.linalg.norm(P - q, axis=1))
-    return best
-
-
 # ============================================================================ stages
+def sfm_options(ds: Dataset, a):
+    """The SfM options of the job: ``--sfm-size`` / ``--sfm-features``, else the dataset's hints
+    ``sfm_max_image_size`` / ``sfm_max_num_features``, else the engine's defaults."""
+    from engine.sfm.options import SfMOptions, option_default
+
+    def pick(arg, hint, name):
+        return arg if arg is not None else int(ds.hints.get(hint, option_default(SfMOptions, name)))
+    return SfMOptions(max_image_size=pick(a.sfm_size, "sfm_max_image_size", "max_image_size"),
+                      max_num_features=pick(a.sfm_features, "sfm_max_num_features", "max_num_features"),
+                      num_threads=a.threads)
+
+
 def stage_sfm(ds: Dataset, a):
-    from engine.sfm.reconstruction import SfMOptions, run_sfm
-    opt = SfMOptions(max_image_size=a.sfm_size, max_num_features=a.sfm_features, num_threads=a.threads,
-                     self_calibrate=("f", "k1"), seed=0, progress=_progress("sfm"))
-    res = run_sfm([os.path.join(ds.image_dir, f) for f in ds.photos], opt)
+    """SfM in the free frame (the georeferencing follows the target refinement)."""
+    from engine.workflows.orient import GeoreferencePolicy, OrientOptions, orient_photos
+    opt = OrientOptions(sfm=sfm_options(ds, a), georeference=GeoreferencePolicy.NONE)
+    res = orient_photos([os.path.join(ds.image_dir, f) for f in ds.photos], opt, progress=_progress("sfm")).detail.sfm
     st = res.stats
     log(f"  sfm: {st['n_registered']}/{st['n_images']} images, {st['n_points']} points, mean reprojection "
         f"error {st.get('mean_reprojection_error_px', float('nan')):.3f} px")
@@ -386,28 +295,36 @@ def stage_sfm(ds: Dataset, a):
     return res
 
 
-def _control_dict(ds):
-    return {k: p["XYZ"] for k, p in ds.points.items()}
+def _control_project(ds, sfm_project, measurements):
+    """A copy of the SfM project with the dataset's control / check points and ``measurements``
+    ``[(image, point, uv (2,), σ (2,) or None)]`` added (those of its photos and points)."""
+    from engine.project import ObjectPoint, Observation
+    from engine.workflows.orient import add_control
+    p = copy.deepcopy(sfm_project)
+    pts = [ObjectPoint(k, np.asarray(d["XYZ"], float).copy(), d["sigma"], d["role"]) for k, d in ds.points.items()]
+    obs = [Observation(i, k, np.asarray(uv, float).copy(), s) for i, k, uv, s in measurements
+           if i in p.images and k in ds.points]
+    return add_control(p, pts, obs)
 
 
-def _check_ids(ds):
-    return [k for k, p in ds.points.items() if p["role"] == "check"]
+def _georeference(project, bundle=None, progress=None):
+    """The workflow's georeferencing to the project's control: the similarity, then (with
+    ``bundle`` options) the bundle with the control as weighted observations."""
+    from engine.workflows.orient import GeoreferencePolicy, OrientOptions, orient_project
+    opts = OrientOptions(georeference=GeoreferencePolicy.CONTROL, control_sigma_m=CONTROL_SIGMA_DEFAULT_M,
+                         georeference_bundle=bundle is not None)
+    if bundle is not None:
+        opts.bundle = bundle
+    return orient_project(project, "georeference", opts, progress)
 
 
-def _sigma_dict(ds, default=0.001):
-    return {k: (p["sigma"] if p["sigma"] is not None else default) for k, p in ds.points.items()
-            if p["role"] == "control"}
-
-
-def stage_targets(ds: Dataset, sfm_project, photos: Photos, a):
+def stage_targets(ds: Dataset, sfm_project, photos, a):
     """Approximate georeference → prediction → circle fit; returns the refined measurements."""
-    from engine.sfm.reconstruction import georeference
     from engine.measurement.measure import predict_point
     from engine.measurement.matching import circular_target_center, TargetNotFoundError
-    p = copy.deepcopy(sfm_project)
+    p = _control_project(ds, sfm_project, [(i, k, uv, None) for i, k, uv in ds.measurements])
     ids = set(p.images)
-    obs = [(i, k, uv[0], uv[1]) for i, k, uv in ds.measurements if i in ids and k in ds.points]
-    geo = georeference(p, _control_dict(ds), obs, _check_ids(ds), sigma=_sigma_dict(ds), run_bundle=False)
+    geo = _georeference(p).detail.result
     sim = geo.similarity
     log(f"  approximate georeference: scale {float(sim.m or float('nan')):.6g}; "
         f"check RMSE after the similarity [mm] "
@@ -454,23 +371,13 @@ def stage_targets(ds: Dataset, sfm_project, photos: Photos, a):
 
 
 def stage_georeference(ds: Dataset, sfm_project, refined, a):
-    """Similarity to the control + bundle with the control and self-calibration."""
-    from engine.sfm.reconstruction import georeference
-    from engine.adjustment.bundle import BundleOptions, bundle_adjust
-    from engine.project import Project
-    p = copy.deepcopy(sfm_project)
-    obs = [(i, k, uv[0], uv[1]) for i, k, uv, _ in refined]
-    geo = georeference(p, _control_dict(ds), obs, _check_ids(ds), sigma=_sigma_dict(ds), run_bundle=False)
-    sig = {(i, k): np.maximum(2.0 * s, a.target_sigma_px) for i, k, _, s in refined}
-    for o in p.observations:
-        if (o.image, o.point) in sig:
-            o.sigma = sig[(o.image, o.point)]
-    oriented = {k: v for k, v in p.images.items() if v.oriented}
-    sub = Project(cameras=p.cameras, images=oriented, points=p.points,
-                  observations=[o for o in p.observations if o.image in oriented])
-    b = bundle_adjust(sub, BundleOptions(self_calibrate=SELF_CALIBRATE, datum="control",
-                                         image_sigma_px=a.tie_sigma_px, snoop=True, progress=_progress("bundle")))
-    p.cameras = sub.cameras
+    """Similarity to the control + bundle with the control and self-calibration (the workflow's)."""
+    from engine.adjustment.bundle import BundleOptions
+    p = _control_project(ds, sfm_project, [(i, k, uv, np.maximum(2.0 * s, a.target_sigma_px))
+                                           for i, k, uv, s in refined])
+    res = _georeference(p, BundleOptions(self_calibrate=SELF_CALIBRATE, image_sigma_px=a.tie_sigma_px, snoop=True),
+                        _progress("bundle"))
+    geo, b = res.detail.result, res.bundle
     cr = b.check_rmse
     log(f"  bundle: sigma0 {b.sigma0:.3f}, redundancy {b.redundancy}, {b.iterations} iterations, "
         f"{len(b.blunders)} suspected blunders; check RMSE [mm] "
@@ -479,36 +386,54 @@ def stage_georeference(ds: Dataset, sfm_project, refined, a):
             "similarity_check_rmse_m": geo.similarity_check["rmse"]}
 
 
-def stage_dense(project, photos: Photos, a):
-    dense = _need("engine.surface.dense")
-    opt = dense.DenseOptions(max_image_size=a.dense_size, pairs_per_image=a.dense_pairs)
-    res = dense.dense_reconstruct(project, photos.rgb, opt, progress=_progress("dense"))
+def surface_options(ds: Dataset, a):
+    """The surface settings of this run (:class:`engine.workflows.surface.SurfaceOptions`).
+
+    Each setting of :data:`engine.workflows.surface.SETTINGS` is the command-line value when
+    given, else the dataset's own (``dataset.json`` ``"surface"``, ignored when ``--profile``
+    is given), else the profile's (``--profile``, else the dataset's ``"profile"``, else
+    ``standard``).  Without control the cloud is not voxel-filtered (the free SfM frame has no
+    metric voxel size).  The export keeps world coordinates in OBJ / PLY (double) and shifts
+    only the float32 glTF, and adds the dense cloud.
+    """
+    wf = _need("engine.workflows.surface")
+    own = {} if a.profile else dict(ds.hints.get("surface") or {})
+    profile = a.profile or own.pop("profile", None)
+    given = {k: getattr(a, k) for k in wf.SETTINGS if getattr(a, k, None) is not None}
+    if given.get("mesh_voxel") == 0:
+        given["mesh_voxel"] = None
+    opt = wf.SurfaceOptions.from_profile(profile, **{**own, **given})
+    if not ds.has_control:
+        opt.mesh.voxel_size = None
+    opt.mesh.num_threads = a.threads
+    opt.export = wf.ExportOptions(origin=wf.OriginMode.FLOAT32, dense_cloud=True)
+    opt.validate()
+    return opt
+
+
+def stage_dense(project, photos, opt):
+    wf = _need("engine.workflows.surface")
+    res = wf.dense_stage(project, photos, opt, progress=_progress("dense"))
     log(f"  dense: {len(res.cloud.xyz)} points from {len(res.pairs)} pair candidates")
     return res
 
 
-def stage_mesh(cloud, a):
-    mesh = _need("engine.surface.mesh")
-    from engine.surface.dense import voxel_downsample
-    c = voxel_downsample(cloud, a.voxel) if a.voxel > 0 else cloud
-    res = mesh.mesh_from_cloud(c, mesh.MeshOptions(target_faces=a.target_faces, num_threads=a.threads),
-                               progress=_progress("mesh"))
-    log(f"  mesh: {len(res.faces)} faces, {len(res.vertices)} vertices (cloud {len(c.xyz)} points)")
+def stage_mesh(cloud, opt):
+    wf = _need("engine.workflows.surface")
+    res = wf.mesh_stage(cloud, opt, progress=_progress("mesh"))
+    log(f"  mesh: {len(res.faces)} faces, {len(res.vertices)} vertices (cloud {res.stats['points']} points)")
     return res
 
 
-def stage_uv(mesh_result, a):
-    tex = _need("engine.surface.texture")
-    mesh_uv, _ = tex.uv_atlas(mesh_result.mesh, resolution=a.texture_size, progress=_progress("uv"))
+def stage_uv(mesh_result, opt):
+    wf = _need("engine.workflows.surface")
+    mesh_uv, _ = wf.uv_stage(mesh_result.mesh, opt, progress=_progress("uv"))
     return mesh_uv
 
 
-def stage_texture(mesh_uv, project, photos: Photos, a):
-    tex = _need("engine.surface.texture")
-
-    ims = {k: photos.rgb(k) for k, v in project.images.items() if v.oriented}
-    res = tex.bake_texture(mesh_uv, project, ims, size=a.texture_size, progress=_progress("texture"))
-    return res
+def stage_texture(mesh_uv, project, photos, opt):
+    wf = _need("engine.workflows.surface")
+    return wf.texture_stage(mesh_uv, project, photos, opt, progress=_progress("texture"))
 
 
 def _relief_plane(ds: Dataset, project, cloud, georeferenced: bool = True):
@@ -539,7 +464,7 @@ def _relief_plane(ds: Dataset, project, cloud, georeferenced: bool = True):
     return plane, X[keep][inner]
 
 
-def stage_ortho(ds: Dataset, project, cloud, photos: Photos, out, a, georeferenced=True):
+def stage_ortho(ds: Dataset, project, cloud, photos, out, a, georeferenced=True):
     ortho = _need("engine.ortho.orthophoto")
     raster = _need("engine.io.raster")
     from engine.surface.dsm import dsm_from_cloud
@@ -561,8 +486,9 @@ def stage_ortho(ds: Dataset, project, cloud, photos: Photos, out, a, georeferenc
     # true ortho (occlusion test through the relief) where the relief is shallow and known to be
     # metric; in a free frame the relief band is deep and the occlusion marching slow
     true_ortho = bool(ds.hints.get("true_ortho", georeferenced))
-    res = ortho.orthomosaic(views, plane, gsd, bounds=(a0, b0, a1, b1), relief=relief, true_ortho=true_ortho,
-                            progress=_progress("ortho"))
+    opt = ortho.OrthoOptions(true_ortho=true_ortho)  # the engine's defaults otherwise (as pglab ortho)
+    res = ortho.orthomosaic(views, plane, gsd, bounds=(a0, b0, a1, b1), relief=relief, progress=_progress("ortho"),
+                            **opt.kwargs(mosaic=True))
     g = res.grid
     base = os.path.join(out, "ortho_relief_plane")
     files = raster.write_geotiff(base + ".tif", res.image, g.x_min, g.y_max, g.gsd, g.gsd,
@@ -578,36 +504,25 @@ def stage_ortho(ds: Dataset, project, cloud, photos: Photos, out, a, georeferenc
     return {"plane": plane, "result": res, "files": files, "gsd_m": gsd}
 
 
-def stage_export(out, mesh_uv, texture, cloud):
-    me = _need("engine.io.mesh_export")
-    ply = _need("engine.io.ply")
-    # OBJ and PLY keep world coordinates (text / double); glTF is float32: shifted by a round
-    # origin recorded in model.json and the file's extras
-    files = {"obj": me.export_obj(os.path.join(out, "model.obj"), mesh_uv, texture, origin=None),
-             "glb": me.export_glb(os.path.join(out, "model.glb"), mesh_uv, texture, origin="auto"),
-             "ply": me.export_ply(os.path.join(out, "model.ply"), mesh_uv, texture, origin=None)}
-    files["dense_cloud"] = [ply.write_ply(os.path.join(out, "dense_cloud.ply"), cloud)]
-    return files
+def stage_export(out, mesh_uv, texture, cloud, opt):
+    wf = _need("engine.workflows.surface")
+    return wf.export_stage(out, mesh_uv, texture, opt, cloud=cloud)
 
 
 # ============================================================================ truth
 def truth_surface(ds: Dataset):
     """``distance(points (N, 3)) -> (N,)`` to the true surface and its extent, or None.
 
-    The embedded sample is regenerated exactly from ``generate_sample`` (full-resolution relief
-    mesh + the ground plane, distances to both, the smaller taken); another truth gives a
-    ``reference_mesh.ply``.
+    The embedded sample is regenerated exactly from :mod:`engine.synthetic.relief_sample`
+    (full-resolution relief mesh + the ground plane, distances to both, the smaller taken);
+    another truth gives a ``reference_mesh.ply``.
     """
     t = ds.truth or {}
     origin = np.asarray(t.get("origin", (0.0, 0.0, 0.0)), float)
     if t.get("generator") == "blend_samples/generate_sample.py":
-        if HERE not in sys.path:
-            sys.path.insert(0, HERE)
-        import generate_sample as gs
+        from engine.synthetic.relief_sample import slab_triangles
         step = float(t.get("reference_mesh", {}).get("relief_step_m", 0.0025))
-        V, F_face, polys, _ = gs.slab_mesh(step)
-        tris = [F_face] + [np.array([[q[0], q[1], q[2]], [q[0], q[2], q[3]]]) for q in polys[:-1]]
-        F = np.vstack(tris)
+        V, F = slab_triangles(step)
         Vw = V + origin
         G = 1.6
         lo, hi = origin + [-G, -G, -0.05], origin + [G, G, 1.6]
@@ -822,6 +737,23 @@ def stage_blend(out, project, mesh_uv, texture, ds, a, render_planes):
 
 
 # ============================================================================ main
+#: command-line flag → setting of engine.workflows.surface.SETTINGS (default None: see surface_options)
+SURFACE_FLAGS = {"--dense-size": "dense_image_size", "--dense-pairs": "pairs_per_image", "--voxel": "mesh_voxel",
+                 "--target-faces": "target_faces", "--texture-size": "texture_size"}
+
+
+def add_surface_arguments(ap) -> None:
+    """``--profile`` and the surface settings (defaults: surface_options, the engine's one table)."""
+    from engine.workflows.surface import PROFILES, SETTINGS, Profile
+    ap.add_argument("--profile", default=None, choices=[str(p) for p in Profile],
+                    help="surface quality profile (default: the dataset's settings, else standard)")
+    for flag, name in SURFACE_FLAGS.items():
+        vals = ", ".join(f"{k} {v[name]}" for k, v in PROFILES.items() if name in v)
+        ap.add_argument(flag, dest=name, type=float if name == "mesh_voxel" else int, default=None,
+                        help=f"{SETTINGS[name][2]}; default: the dataset's, else the profile's"
+                             + (f" ({vals})" if vals else "") + ("; 0 = off" if name == "mesh_voxel" else ""))
+
+
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description="the main job: photos + control → oriented cameras, textured mesh, "
                                              "orthophoto, report, .blend (docs/sample.md)")
@@ -830,13 +762,11 @@ def parse_args(argv=None):
     ap.add_argument("--photos", default="", help="comma-separated subset of the photos (names with or without extension)")
     ap.add_argument("--downscale", type=float, default=1.0, help="scale the photos (and measurements) by this factor")
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--sfm-size", type=int, default=1200, help="SIFT image size (px)")
-    ap.add_argument("--sfm-features", type=int, default=4096)
-    ap.add_argument("--dense-size", type=int, default=900, help="dense matching image size (px)")
-    ap.add_argument("--dense-pairs", type=int, default=2, help="stereo partners per image")
-    ap.add_argument("--voxel", type=float, default=0.003, help="voxel size of the cloud before meshing (m; 0 = off)")
-    ap.add_argument("--target-faces", type=int, default=80000)
-    ap.add_argument("--texture-size", type=int, default=2048)
+    ap.add_argument("--sfm-size", type=int, default=None,
+                    help="SIFT image size (px); default the dataset's hint sfm_max_image_size, else the engine's")
+    ap.add_argument("--sfm-features", type=int, default=None,
+                    help="SIFT features per photo; default the dataset's hint sfm_max_num_features, else the engine's")
+    add_surface_arguments(ap)
     ap.add_argument("--ortho-gsd", type=float, default=0.0, help="orthophoto pixel (m; 0 = dataset hint or auto)")
     ap.add_argument("--render-gsd", type=float, default=0.002, help="pixel of the Blender orthographic renders (m)")
     ap.add_argument("--render-samples", type=int, default=8)
@@ -862,12 +792,14 @@ def run(a) -> dict:
     prepare_photos(ds, out, [p.strip() for p in a.photos.split(",") if p.strip()], a.downscale)
     log(f"dataset {ds.folder}: {len(ds.photos)} photos in {ds.image_dir}; {len(ds.points)} control/check "
         f"points, {len(ds.measurements)} image measurements; truth: {'yes' if ds.truth else 'no'}")
-    photos = Photos(ds.image_dir)
+    sopt = surface_options(ds, a)
     S = Stages()
     notes = []
     sfm = S.run("sfm", stage_sfm, ds, a)
     if sfm is None:
         return _finish(out, ds, S, {}, {}, notes, t_start, None, None)
+    from engine.workflows.photos import Photos
+    photos = Photos(sfm.project, image_dir=ds.image_dir)  # image id = photo file name
     project, bundle, georef = sfm.project, sfm.bundle, False
     if ds.has_control:
         tg = S.run("targets", stage_targets, ds, sfm.project, photos, a)
@@ -880,14 +812,12 @@ def run(a) -> dict:
         S.skip("georeference", "no control in the dataset")
         notes.append("no ground control: the result is in the free SfM frame (arbitrary origin, orientation "
                      "and scale); lengths are not metric")
-    if not georef:
-        a.voxel = 0.0 if not ds.has_control else a.voxel
     # ---------------------------------------------------------------- surface
     dense = mesh = mesh_uv = tex = orth = None
     if "dense" in skip:
         S.skip("dense", "--skip")
     else:
-        dense = S.run("dense", stage_dense, project, photos, a)
+        dense = S.run("dense", stage_dense, project, photos, sopt)
     cloud = dense.cloud if dense is not None else None
     if cloud is not None and georef and "roi_margin_m" in ds.hints:
         # region of interest = bounding box of the control and check points + margin
@@ -900,11 +830,11 @@ def run(a) -> dict:
         if name in skip:
             S.skip(name, "--skip")
         elif name == "mesh" and cloud is not None:
-            mesh = S.run("mesh", stage_mesh, cloud, a)
+            mesh = S.run("mesh", stage_mesh, cloud, sopt)
         elif name == "uv" and mesh is not None:
-            mesh_uv = S.run("uv", stage_uv, mesh, a)
+            mesh_uv = S.run("uv", stage_uv, mesh, sopt)
         elif name == "texture" and mesh_uv is not None:
-            tex = S.run("texture", stage_texture, mesh_uv, project, photos, a)
+            tex = S.run("texture", stage_texture, mesh_uv, project, photos, sopt)
         else:
             S.skip(name, "no input (an earlier stage did not run)")
     if "ortho" in skip or cloud is None:
@@ -914,7 +844,7 @@ def run(a) -> dict:
     if "export" in skip or mesh_uv is None or tex is None:
         S.skip("export", "--skip" if "export" in skip else "no textured mesh")
     else:
-        S.run("export", stage_export, out, mesh_uv, tex.texture, cloud)
+        S.run("export", stage_export, out, mesh_uv, tex.texture, cloud, sopt)
     photos.drop()
     acc = accuracy(ds, project, bundle, mesh.mesh if mesh is not None else None, georef)
     return _finish(out, ds, S, acc, {"orth": orth, "mesh_uv": mesh_uv, "tex": tex, "skip": skip, "a": a,

@@ -7,15 +7,14 @@ add-on is enabled); every test starts from a factory-fresh empty file.
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+
+pytestmark = pytest.mark.bpy
 
 bpy = pytest.importorskip("bpy")
 
@@ -161,7 +160,7 @@ def test_show_residuals_scaled_vectors(blender, block_dir, block_result):
     # the measured image points lie on the drawn camera frame plane: depth = display_size·f/width
     from engine.geometry.rotation import matrix_from_opk
     d = block_result["images"]["P1"]
-    R = matrix_from_opk(*np.radians([d["omega"], d["phi"], d["kappa"]]))
+    R = matrix_from_opk(*np.radians([d["omega_deg"], d["phi_deg"], d["kappa_deg"]]))
     X0 = np.array([d["X0"], d["Y0"], d["Z0"]]) - origin
     rows = [n for n, r in enumerate(res) if r["image"] == "P1"]
     depth = -(V[E[rows, 0]] - X0) @ R[:, 2]
@@ -261,22 +260,24 @@ def test_inspect_panel_is_a_sub_panel(blender):
 
 def test_uses_the_result_stored_by_orient(blender, block_dir):
     """After pglab.orient (bundle) the Inspect operators read its stored result (no re-run)."""
-    from addon.ops_inspect import RESULT_KEY, stored_result
+    from addon.ops_inspect import stored_result
+    from addon.scene_project import result_details
     _import(block_dir)
     assert bpy.ops.pglab.orient(method="bundle", modal=False) == {'FINISHED'}
     res = stored_result(bpy.context.scene)
     assert res is not None and res["sigma0"] == pytest.approx(1.0, abs=0.4)
     assert bpy.ops.pglab.show_residuals() == {'FINISHED'}
-    assert RESULT_KEY not in bpy.context.scene  # nothing cached: the orient result was used
+    assert "fingerprint" not in result_details(bpy.context.scene)  # no re-run: the orient result was used
     n_img = len(_edges(_obj("image_residuals")))
     assert n_img == len(res["residuals"])
 
 
 def test_cached_result_is_dropped_when_the_project_changes(blender, block_dir):
-    from addon.ops_inspect import RESULT_KEY, scene_project, stored_result
+    from addon.ops_inspect import scene_project, stored_result
+    from addon.scene_project import result_details
     _import(block_dir)
-    assert bpy.ops.pglab.show_sparse_cloud() == {'FINISHED'}  # runs and caches the bundle
-    assert RESULT_KEY in bpy.context.scene
+    assert bpy.ops.pglab.show_sparse_cloud() == {'FINISHED'}  # runs the bundle, stored as the scene's result
+    assert bpy.context.scene.pglab.result.method == "bundle" and "fingerprint" in result_details(bpy.context.scene)
     proj = scene_project(bpy.context)
     assert stored_result(bpy.context.scene, proj) is not None
     proj.observations = proj.observations[:-1]

@@ -1,17 +1,21 @@
-"""Fast paths of the bundle adjustment (engine/adjustment/bundle.py internals) against straightforward
-references: the working-order Jacobian against ``_image_residuals``, the reduced (Schur) system
-of both strategies (observation pairs, dense syrk) and of the sparse path against the Schur
-complement of the dense full normal matrix, batched Rodrigues, identical LM results."""
+"""Fast paths of the bundle adjustment (engine/adjustment/bundle/ internals) against straightforward
+references: the working-order Jacobian against ``_bundle_reference.image_residuals``, the reduced
+(Schur) system of both strategies (observation pairs, dense syrk) and of the sparse path against
+the Schur complement of the dense full normal matrix, batched Rodrigues, identical LM results."""
 import copy
 
 import numpy as np
 import pytest
 
-import engine.adjustment.bundle as B
-from engine.adjustment.bundle import BundleOptions, build_problem, bundle_adjust, _image_residuals, _Normals
+from engine.adjustment.bundle import BundleOptions, build_problem, bundle_adjust, solve
+from engine.adjustment.bundle.options import SchurMode
+from engine.adjustment.bundle.model import _point_priors
+from engine.adjustment.bundle.normals import _Normals
+from engine.adjustment.bundle.solver import _LazyNormals, _rotvec_matrices
 from engine.geometry.rotation import matrix_from_rotvec
 
-from bundle_synth import aerial_block, close_range
+import _bundle_reference
+from engine.synthetic.blocks import aerial_block, close_range
 
 _CACHE = {}
 ALL_IO = ("f", "cx", "cy", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
@@ -36,7 +40,7 @@ def _close_problem():
 def _aerial_problem():
     """Aerial block with weighted control, one fixed control point, (f, k1) estimated."""
     if "aerial" not in _CACHE:
-        from engine.adjustment.bundle_init import initialize
+        from engine.adjustment.bundle.initial import initialize
 
         p, _, _ = aerial_block(seed=4, strips=2, per_strip=4, n_tie=60)
         p.points["G00"].sigma = np.zeros(3)  # fixed: its observations have no point Jacobian
@@ -48,19 +52,13 @@ def _aerial_problem():
 PROBLEMS = {"close": _close_problem, "aerial": _aerial_problem}
 
 
-@pytest.fixture(autouse=True)
-def _reset_mode():
-    yield
-    B._SCHUR_MODE = None
-
-
 @pytest.mark.parametrize("kind", sorted(PROBLEMS))
 def test_working_order_jacobian_equals_reference(kind):
     p, opt = PROBLEMS[kind]()
     prob = build_problem(p, opt)
-    r0, Jc0, cols0, Jp0, _ = _image_residuals(prob)
+    r0, Jc0, cols0, Jp0, _ = _bundle_reference.image_residuals(prob)
     used = np.any(cols0 >= 0, axis=0)
-    N = _Normals(prob, "none", 3.0, 4000)
+    N = _Normals(prob, opt)
     assert np.array_equal(N.cols, cols0[:, used])
     assert np.allclose(N.r, r0, rtol=1e-12, atol=1e-9)
     scale = np.abs(Jc0).max(axis=(0, 1))[used]
@@ -89,7 +87,7 @@ def _full_reference(prob, N, lam):
     er, erows, ecols, evals = N.extra
     Ae = np.zeros((len(er), tot))
     np.add.at(Ae, (erows, ecols), evals)
-    pr, pw = B._point_priors(prob)
+    pr, pw = _point_priors(prob)
     Ap, rp = [], []
     for p in elim:
         for a in range(3):
@@ -115,9 +113,9 @@ def _full_reference(prob, N, lam):
 @pytest.mark.parametrize("mode,dense_limit", [("pairs", 4000), ("syrk", 4000), ("pairs", 0)])
 def test_reduced_system_equals_full_matrix_schur(kind, mode, dense_limit):
     p, opt = PROBLEMS[kind]()
-    B._SCHUR_MODE = mode
+    opt.schur_mode, opt.dense_limit = mode, dense_limit
     prob = build_problem(p, opt)
-    N = _Normals(prob, "none", 3.0, dense_limit)
+    N = _Normals(prob, opt)
     assert N.lay.mode == mode and N.dense == (dense_limit > 0)
     for lam in (0.0, 1e-3):
         S, rhs = N.reduced(lam)[:2]
@@ -132,14 +130,16 @@ def test_reduced_system_equals_full_matrix_schur(kind, mode, dense_limit):
 def test_steps_and_solutions_identical_across_strategies():
     p0, opt = _aerial_problem()
     out = {}
-    for mode, dl in [("pairs", 4000), ("syrk", 4000), ("pairs", 0)]:
-        B._SCHUR_MODE = mode
+    for mode, dl in [(SchurMode.PAIRS, 4000), (SchurMode.SYRK, 4000), (SchurMode.PAIRS, 0)]:
         p = copy.deepcopy(p0)
-        prob = build_problem(p, BundleOptions(self_calibrate=("f", "k1"), dense_limit=dl))
-        dx, dy = _Normals(prob, "none", 3.0, dl).solve(1e-4)
-        r = bundle_adjust(p, BundleOptions(self_calibrate=("f", "k1"), dense_limit=dl))
+        o = BundleOptions(self_calibrate=("f", "k1"), dense_limit=dl, schur_mode=mode)
+        prob = build_problem(p, o)
+        N = _Normals(prob, o)
+        assert N.lay.mode == mode
+        dx, dy = N.solve(1e-4)
+        r = bundle_adjust(p, o)
         out[(mode, dl)] = (dx, dy, r, p)
-    ref = out[("pairs", 4000)]
+    ref = out[(SchurMode.PAIRS, 4000)]
     for key, (dx, dy, r, p) in out.items():
         assert np.allclose(dx, ref[0], rtol=1e-7, atol=1e-10)
         assert np.allclose(dy, ref[1], rtol=1e-7, atol=1e-10)
@@ -152,11 +152,8 @@ def test_steps_and_solutions_identical_across_strategies():
 def test_robust_weights_applied_to_weighted_jacobian():
     p, opt = _aerial_problem()
     prob = build_problem(p, opt)
-    N = _Normals(prob, "huber", 1.0, 4000)
-    sw = np.sqrt(N.w)
+    N = _Normals(prob, BundleOptions(robust="huber", robust_scale=1.0))
     assert np.any(N.w < 1)
-    assert np.allclose(N.Jcw, N.Jc * sw[:, None, None], rtol=1e-12)
-    assert np.allclose(N.Jpw, N.Jp * sw[:, None, None], rtol=1e-12)
     S, rhs = N.reduced(1e-3)[:2]
     Sr, rr = _full_reference_weighted(prob, N, 1e-3)
     assert np.allclose(S, Sr, rtol=1e-8, atol=1e-9 * np.abs(Sr).max())
@@ -169,14 +166,14 @@ def _full_reference_weighted(prob, N, lam):
     w = W()
     sw = np.sqrt(N.w)
     w.cols, w.pidx, w.extra = N.cols, N.pidx, N.extra
-    w.Jc, w.Jp, w.r = N.Jcw, N.Jpw, N.r * sw[:, None]
+    w.Jc, w.Jp, w.r = N.Jc * sw[:, None, None], N.Jp * sw[:, None, None], N.r * sw[:, None]
     return _full_reference(prob, w, lam)
 
 
 def test_batched_rodrigues_equals_matrix_from_rotvec():
     rng = np.random.default_rng(0)
     v = np.vstack([rng.normal(0, 1, (20, 3)), rng.normal(0, 1e-9, (5, 3)), np.zeros((1, 3))])
-    R = B._rotvec_matrices(v)
+    R = _rotvec_matrices(v)
     for k in range(len(v)):
         assert np.allclose(R[k], matrix_from_rotvec(v[k]), rtol=0, atol=1e-15)
 
@@ -184,9 +181,9 @@ def test_batched_rodrigues_equals_matrix_from_rotvec():
 def test_lazy_final_linearisation_matches_eager():
     p, opt = _aerial_problem()
     prob = build_problem(p, opt)
-    info, N = B.solve(prob, opt)
-    assert isinstance(N, B._LazyNormals) and N._N is None
-    ref = _Normals(prob, opt.robust, opt.robust_scale, opt.dense_limit)
+    info, N = solve(prob, opt)
+    assert isinstance(N, _LazyNormals) and N._N is None
+    ref = _Normals(prob, opt)
     assert N.cost == pytest.approx(ref.cost, rel=1e-14) and info.final_cost == N.cost
     assert np.array_equal(N.r, ref.r)
 
@@ -198,10 +195,10 @@ def test_point_observed_twice_in_one_image():
     o = next(o for o in p.observations if o.point.startswith("T"))
     p.observations.append(copy.deepcopy(o))
     p.observations[-1].uv = o.uv + 0.7
-    for mode in ("pairs", "syrk"):
-        B._SCHUR_MODE = mode
+    for mode in ("pairs", "syrk"):  # plain strings are accepted for the enum
+        opt.schur_mode = mode
         prob = build_problem(p, opt)
-        N = _Normals(prob, "none", 3.0, 4000)
+        N = _Normals(prob, opt)
         assert N.lay.mode == "pairs"
         S, rhs = N.reduced(1e-3)[:2]
         Sr, rr = _full_reference(prob, N, 1e-3)
