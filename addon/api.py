@@ -27,17 +27,17 @@ import os
 
 import bpy
 
-__all__ = ["OperatorError", "enable", "new_scene", "call", "import_project", "import_images",
-           "import_control_points", "import_observations", "orient", "show_rays", "show_residuals",
-           "show_ellipsoids", "show_sparse_cloud", "build_mesh", "uv_unwrap", "texture", "render_ortho",
-           "export_model", "export_report", "save", "open", "result", "scene_origin", "mesh_objects",
-           "select"]
+__all__ = ["OperatorError", "enable", "new_scene", "call", "import_project", "export_project", "clear",
+           "import_images", "import_control_points", "import_observations", "measure_point", "orient",
+           "show_rays", "show_residuals", "show_ellipsoids", "show_sparse_cloud", "clear_inspect", "build_mesh",
+           "uv_unwrap", "texture", "render_ortho", "export_model", "export_report", "save", "open", "result",
+           "scene_origin", "mesh_objects", "select"]
 
 _PACKAGE = __package__ or "addon"
 
 
 class OperatorError(RuntimeError):
-    """An operator reported an error or was cancelled."""
+    """An operator reported an error or was cancelled (the message is the operator's report)."""
 
 
 # =============================================================================== plumbing
@@ -114,6 +114,16 @@ def import_project(path, image_dir: str | None = None) -> None:
     call("pglab.import_project", **props)
 
 
+def export_project(directory, format: str = "project") -> None:  # noqa: A002 — the operator's name
+    """Write the scene's project as a project folder (``format="project"``) or a COLMAP text model."""
+    call("pglab.export_project", directory=os.path.abspath(os.fspath(directory)), format=format)
+
+
+def clear(reset_origin: bool = False, keep_data: bool = False) -> None:
+    """Remove the project from the scene (objects, and the project data unless ``keep_data``)."""
+    call("pglab.clear", reset_origin=reset_origin, keep_data=keep_data)
+
+
 def import_images(directory, **props) -> None:
     call("pglab.import_images", directory=os.path.abspath(os.fspath(directory)), **props)
 
@@ -126,11 +136,19 @@ def import_observations(filepath, **props) -> None:
     call("pglab.import_observations", filepath=os.path.abspath(os.fspath(filepath)), **props)
 
 
+def measure_point(image: str, u: float, v: float, point: str = "", **props) -> dict:
+    """Measure ``point`` (default: a new id) at pixel ``(u, v)`` (u right, v down) of photo
+    ``image`` and predict it in the other oriented photos (``pglab.measure_point``); returns the
+    predictions ``{"point", "image", "rows"}``."""
+    from .ops_measure import PREDICTIONS_KEY
+    call("pglab.measure_point", image=image, u=float(u), v=float(v), point=point, **props)
+    return json.loads(bpy.context.scene.pglab.get(PREDICTIONS_KEY, "{}"))
+
+
 def orient(method: str = "bundle", **props) -> dict:
     """Run ``pglab.orient`` (method resection | dlt | stepwise | sfm | bundle, options as the
     operator's properties, e.g. ``snoop=True, self_calibrate="f,k1,k2"``) synchronously; returns
     the stored bundle result (or the scene's normalised result summary for other methods)."""
-    props.setdefault("modal", False)
     call("pglab.orient", method=method, **props)
     res = result()
     if res is not None:
@@ -154,6 +172,11 @@ def show_ellipsoids(**props) -> None:
 
 def show_sparse_cloud(**props) -> None:
     call("pglab.show_sparse_cloud", **props)
+
+
+def clear_inspect() -> None:
+    """Remove everything the Inspect section drew."""
+    call("pglab.clear_inspect")
 
 
 # =============================================================================== surface

@@ -24,7 +24,7 @@ import importlib.util
 import os
 import sys
 
-__all__ = ["install", "vendored", "ensure_engine"]
+__all__ = ["install", "vendored"]
 
 _MARKER = os.path.join("engine", "geometry", "blender_frame.py")
 
@@ -83,7 +83,3 @@ def install(package: str, addon_dir: str) -> None:
                           "'make addon' or put the repository on Python's path")
     sys.meta_path.insert(0, _Alias(alias, "engine"))
 
-
-def ensure_engine() -> None:
-    """Transitional no-op (the alias is installed once by the add-on's ``__init__``); its last
-    callers are removed when the add-on modules move to ``from .engine…`` imports."""

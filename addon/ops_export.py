@@ -40,13 +40,14 @@ import shutil
 import tempfile
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, PointerProperty, StringProperty
-from bpy.types import Operator, Panel, PropertyGroup
+from bpy.props import BoolProperty, EnumProperty, StringProperty
+from bpy.types import Operator, PropertyGroup
 
 from . import scene_origin
-from .ops_inspect import UserError, output_path, register_panels, scene_project, stored_result, unregister_panels
+from .guard import UserError, guarded
+from .ops_inspect import output_path, scene_project, stored_result
 
-__all__ = ["CLASSES", "PANELS", "PGLAB_OT_export_model", "PGLAB_OT_export_report", "export_report", "model_path",
+__all__ = ["PGLAB_PG_export", "PGLAB_OT_export_model", "PGLAB_OT_export_report", "export_report", "model_path",
            "offset_obj_text", "offset_ply_ascii"]
 
 _EXT = {"OBJ": ".obj", "PLY": ".ply", "GLTF": ".glb"}
@@ -354,10 +355,9 @@ class PGLAB_OT_export_model(Operator):
         return self.execute(context)
 
     def execute(self, context):
-        from .engine.errors import PglabError
-        src = getattr(context.scene, "pglab_export", None) if self.use_scene_settings else None
-        o = {k: getattr(src if src is not None else self, k) for k in _export_props()}
-        try:
+        o = {k: getattr(context.scene.pglab_export if self.use_scene_settings else self, k) for k in _export_props()}
+
+        def work():
             objs = _selected_meshes(context, o["selected_only"])
             if not objs:
                 raise UserError("select the mesh object(s) to export")
@@ -370,13 +370,9 @@ class PGLAB_OT_export_model(Operator):
                     msg += f"; report {', '.join(os.path.basename(p) for p in rep)}"
                 except UserError as err:
                     msg += f"; no report ({err})"
-        except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
-            self.report({'ERROR'}, str(err))
-            context.scene.pglab.status = f"Export failed: {err}"
-            return {'CANCELLED'}
-        context.scene.pglab.status = msg
-        self.report({'INFO'}, msg)
-        return {'FINISHED'}
+            return msg
+
+        return guarded(self, context, work)
 
 
 class PGLAB_OT_export_report(Operator):
@@ -390,50 +386,8 @@ class PGLAB_OT_export_report(Operator):
                              description="Base path: <base>_adjustment.json / .html are written")
 
     def execute(self, context):
-        from .engine.errors import PglabError
-        try:
-            base = os.path.splitext(output_path(self.filepath))[0]
-            written = export_report(context, base)
-        except (UserError, PglabError, OSError, ValueError) as err:
-            self.report({'ERROR'}, str(err))
-            return {'CANCELLED'}
-        msg = "Wrote " + ", ".join(os.path.basename(p) for p in written)
-        context.scene.pglab.status = msg
-        self.report({'INFO'}, msg)
-        return {'FINISHED'}
+        def work():
+            written = export_report(context, os.path.splitext(output_path(self.filepath))[0])
+            return "Wrote " + ", ".join(os.path.basename(p) for p in written)
 
-
-class PGLAB_PT_export(Panel):
-    bl_idname = "PGLAB_PT_export"
-    bl_label = "Export"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "PGLab"
-    bl_parent_id = "PGLAB_PT_main"
-    bl_order = 70
-
-    def draw(self, context):
-        layout = self.layout
-        s = getattr(context.scene, "pglab_export", None)
-        if s is not None:
-            layout.prop(s, "format")
-            layout.prop(s, "coordinates")
-            layout.prop(s, "filepath")
-            layout.prop(s, "write_report")
-        layout.operator("pglab.export_model", icon='EXPORT')
-        layout.operator("pglab.export_report", icon='TEXT')
-
-
-CLASSES = (PGLAB_PG_export, PGLAB_OT_export_model, PGLAB_OT_export_report)
-PANELS = (PGLAB_PT_export,)
-
-
-def register():
-    bpy.types.Scene.pglab_export = PointerProperty(type=PGLAB_PG_export)
-    register_panels(PANELS)
-
-
-def unregister():
-    unregister_panels(PANELS)
-    if hasattr(bpy.types.Scene, "pglab_export"):
-        del bpy.types.Scene.pglab_export
+        return guarded(self, context, work)

@@ -14,10 +14,9 @@ import bpy
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, StringProperty
 from bpy.types import Operator, OperatorFileListElement
 
-from .operators import guarded
+from .guard import UserError, guarded
 
-__all__ = ["PGLAB_OT_import_images", "PGLAB_OT_import_control_points", "PGLAB_OT_import_observations",
-           "CLASSES"]
+__all__ = ["PGLAB_OT_import_images", "PGLAB_OT_import_control_points", "PGLAB_OT_import_observations"]
 
 
 def _store(context, project, **kw):
@@ -104,7 +103,7 @@ class PGLAB_OT_import_images(Operator):
                 e = info["exif"][iid]
                 paths[iid] = os.path.abspath(e.path if folder is None else os.path.join(folder, e.file))
             if not paths:
-                raise ValueError(f"all {len(skipped)} photos are already in the project")
+                raise UserError(f"all {len(skipped)} photos are already in the project")
             _store(context, project, filepaths=paths, image_planes=self.image_planes)
             if not old_frame and info.get("frame") and any(im.X0 is not None for im in new.images.values()):
                 pg.frame_json = json.dumps(info["frame"])
@@ -230,5 +229,3 @@ class PGLAB_OT_import_observations(_FileInput, Operator):
 
         return guarded(self, context, work)
 
-
-CLASSES = (PGLAB_OT_import_images, PGLAB_OT_import_control_points, PGLAB_OT_import_observations)

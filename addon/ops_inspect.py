@@ -13,7 +13,9 @@ add-on only converts world coordinates to Blender coordinates (``world − scene
 
 This module also holds the helpers shared by the other surface-side modules
 (:mod:`.ops_surface`, :mod:`.ops_render`, :mod:`.ops_export`): finding the project, the bundle
-result, photo files, building mesh data blocks from numpy arrays and tagged collections.
+result, output paths, building mesh data blocks from numpy arrays and tagged collections.
+Every operator runs under the one guarded runner (:func:`addon.guard.guarded`): a failure
+leaves the scene unchanged.
 """
 from __future__ import annotations
 
@@ -22,63 +24,40 @@ import os
 
 import bpy
 from bpy.props import BoolProperty, FloatProperty, IntProperty
-from bpy.types import Operator, Panel
+from bpy.types import Operator
 
 from . import scene_origin
+from .guard import UserError, guarded
 
-__all__ = ["CLASSES", "INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result",
-           "world_points", "mesh_from_arrays", "local_mesh", "tagged_collection",
+__all__ = ["INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result", "stored_result",
+           "world_points", "output_path", "mesh_from_arrays", "local_mesh", "tagged_collection",
            "replace_tagged_object", "remove_object", "PGLAB_OT_show_rays",
            "PGLAB_OT_show_residuals", "PGLAB_OT_show_ellipsoids", "PGLAB_OT_show_sparse_cloud",
-           "PGLAB_PT_inspect"]
+           "PGLAB_OT_clear_inspect"]
 
 INSPECT_COLLECTION = "PGLab Inspect"
 _COLLECTION_TAG = "pglab_collection"
 
 
-class UserError(Exception):
-    """A user-facing problem (reported in the report area, no traceback)."""
-
-
 # =============================================================================== project
-def _scene_project_module():
-    try:
-        from . import scene_project  # written by the add-on core helper
-    except ImportError:
-        return None
-    return scene_project
-
-
 def scene_project(context):
     """The scene's ``engine.project.Project`` (full float64 coordinates).
 
-    Uses ``addon.scene_project.project_from_scene`` when the scene stores a project; otherwise
-    reads the project folder ``scene.pglab.project_path``.  Raises :class:`UserError` when
-    there is neither.
+    The project stored on the scene (:func:`addon.scene_project.project_from_scene`) when it
+    has images or points; otherwise the project folder ``scene.pglab.project_path`` is read.
+    Raises :class:`UserError` when there is neither.
     """
-    from .engine_access import ensure_engine
-    ensure_engine()
+    from .engine.io.project_csv import read_project
+    from .scene_project import project_from_scene
     scene = context.scene
-    mod = _scene_project_module()
-    if mod is not None and hasattr(mod, "project_from_scene"):
-        try:
-            project = mod.project_from_scene(scene)
-        except Exception as err:  # noqa: BLE001 — no stored project / engine error
-            project = None
-            first_error = err
-        else:
-            first_error = None
-        if project is not None and (project.images or project.points):
-            if not getattr(project, "path", None):
-                project.path = bpy.path.abspath(scene.pglab.project_path) or None
-            return project
-    else:
-        first_error = None
+    project = project_from_scene(scene)
+    if project.images or project.points:
+        if not getattr(project, "path", None):
+            project.path = bpy.path.abspath(scene.pglab.project_path) or None
+        return project
     folder = bpy.path.abspath(scene.pglab.project_path) if scene.pglab.project_path else ""
     if not folder:
-        raise UserError("No project in the scene: import a project first"
-                        + (f" ({first_error})" if first_error else ""))
-    from engine.io.project_csv import read_project
+        raise UserError("No project in the scene: import a project first")
     return read_project(folder)
 
 
@@ -115,15 +94,6 @@ def store_result(scene, result_dict: dict, project=None) -> None:
     write_result_details(scene, doc)
 
 
-def _json_default(o):
-    import numpy as np
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def stored_result(scene, project=None) -> dict | None:
     """The bundle result (``BundleResult.to_dict()``) of the scene's last result, or None.
 
@@ -157,11 +127,13 @@ def bundle_result(context, project=None, run: bool = True) -> dict:
         raise UserError("No adjustment result in the scene: run Orient (bundle adjustment) first")
     if not project.observations:
         raise UserError("The project has no image observations: orient the images first")
-    from engine.errors import PglabError
-    from engine.workflows.orient import OrientMethod, orient_project
+    from .engine.errors import Cancelled, PglabError
+    from .engine.workflows.orient import OrientMethod, orient_project
     from .scene_project import store_result as store_orientation
     try:
         out = orient_project(_copy_project(project), OrientMethod.BUNDLE)
+    except Cancelled:
+        raise
     except PglabError as err:
         raise UserError(f"Bundle adjustment failed ({err}): orient the images first") from err
     out.warnings.append("computed for Inspect on a copy: the scene's orientations are unchanged")
@@ -189,7 +161,7 @@ def image_orientations(project, result: dict | None):
     """``{image id: (R (3, 3) world_from_photo, X0 (3,))}`` of the oriented images (adjusted
     values of ``result`` where present)."""
     import numpy as np
-    from engine.geometry.rotation import matrix_from_opk
+    from .engine.geometry.rotation import matrix_from_opk
     out = {}
     for iid, im in project.images.items():
         if im.oriented:
@@ -211,7 +183,7 @@ def camera_of(project, result: dict | None, image_id: str):
     cam = project.camera_of(image_id)
     if result and cam.id in result.get("cameras", {}):
         d = result["cameras"][cam.id]
-        from engine.geometry.camera import IO_PARAMS
+        from .engine.geometry.camera import IO_PARAMS
         cam = replace(cam, **{k: float(d[k]) for k in IO_PARAMS if k in d})
     return cam
 
@@ -364,33 +336,13 @@ def _unit_sphere(segments: int = 12, rings: int = 6):
     return V, np.array(F, dtype=np.int64)
 
 
-def _run(op, context, fn):
-    """Run ``fn()`` → message; map user errors to the report area and CANCELLED."""
-    from .engine_access import ensure_engine
-    ensure_engine()
-    try:
-        from engine.errors import PglabError
-    except ImportError as err:
-        op.report({'ERROR'}, f"Photogrammetry engine not available: {err}")
-        return {'CANCELLED'}
-    try:
-        msg = fn()
-    except (UserError, PglabError, OSError, ValueError) as err:
-        op.report({'ERROR'}, str(err))
-        context.scene.pglab.status = f"{op.bl_label} failed: {err}"
-        return {'CANCELLED'}
-    context.scene.pglab.status = msg
-    op.report({'INFO'}, msg)
-    return {'FINISHED'}
-
-
 # =============================================================================== operators
 class _InspectOperator:
-    """Mixin of the drawing operators: ``execute`` runs ``self._do(context)`` (→ message) through
-    :func:`_run` (user errors → report area, CANCELLED)."""
+    """Mixin of the drawing operators: ``execute`` runs ``self._do(context)`` (→ message) under
+    the one guarded runner."""
 
     def execute(self, context):
-        return _run(self, context, lambda: self._do(context))
+        return guarded(self, context, lambda: self._do(context))
 
 
 class PGLAB_OT_show_rays(_InspectOperator, Operator):
@@ -413,7 +365,7 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
 
     def _do(self, context):
         import numpy as np
-        from engine.geometry.collinearity import rays_from_pixels
+        from .engine.geometry.collinearity import rays_from_pixels
         project = scene_project(context)
         result = bundle_result(context, project) if self.use_result else None
         ori = image_orientations(project, result)
@@ -449,11 +401,7 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
         V = np.vstack([centres, ends]) - origin
         E = np.column_stack([inv, len(centres) + np.arange(len(ends))])
         me, c = local_mesh("PGLab Rays", V, edges=E)
-        try:
-            _link_inspect(context, "rays", "PGLab Rays", me, c)
-        except Exception:
-            bpy.data.meshes.remove(me)
-            raise
+        _link_inspect(context, "rays", "PGLab Rays", me, c)
         return f"Drew {len(E)} rays from {len(centres)} cameras"
 
 
@@ -483,75 +431,64 @@ class PGLAB_OT_show_residuals(_InspectOperator, Operator):
         result = bundle_result(context, project)
         origin = scene_origin.get_origin(context.scene)
         ori = image_orientations(project, result)
-        made = []
         msg = []
-        try:
-            if self.image:
-                obs = {(o.image, o.point): o for o in project.observations}
-                by_image = {}
-                for r in result.get("residuals", []):
-                    o = obs.get((r["image"], r["point"]))
-                    if o is not None and r["image"] in ori:
-                        by_image.setdefault(r["image"], []).append((o.uv, r["vx"], r["vy"]))
-                V, E, mag = [], [], []
-                for iid, rows in by_image.items():  # vectorised per image
-                    R, X0 = ori[iid]
-                    cam = camera_of(project, result, iid)
-                    cam_obj = _camera_object(iid)
-                    if self.plane_distance > 0:
-                        dist = self.plane_distance
-                    elif cam_obj is not None:
-                        dist = cam_obj.data.display_size * cam.f / cam.width
-                    else:
-                        dist = 1.0
-                    k = dist / cam.f  # metres per photo pixel on the drawn plane
-                    uv = np.array([r[0] for r in rows], float).reshape(-1, 2)
-                    v = np.array([[r[1], r[2]] for r in rows], float).reshape(-1, 2)
-                    xy = cam.pixel_to_photo_corrected(uv)
-                    P = X0 + k * (np.column_stack([xy, np.full(len(xy), -cam.f)]) @ R.T)
-                    dv = np.column_stack([v[:, 0], -v[:, 1], np.zeros(len(v))])  # pixel (v down) → photo
-                    Q = P + k * self.scale_image * (dv @ R.T)
-                    n0 = 2 * len(E)
-                    E += [[n0 + 2 * j, n0 + 2 * j + 1] for j in range(len(P))]
-                    V += list(np.stack([P, Q], axis=1).reshape(-1, 3))
-                    mag += list(np.hypot(v[:, 0], v[:, 1]))
-                if V:
-                    me, c = local_mesh("PGLab Image Residuals", np.array(V) - origin, edges=E)
-                    made.append(me)
-                    _add_edge_attribute(me, "residual_px", mag)
-                    made.append(_link_inspect(context, "image_residuals", "PGLab Image Residuals", me, c))
-                    msg.append(f"{len(E)} image residuals (×{self.scale_image:g})")
-            if self.points:
-                V, E, mag = [], [], []
-                for row in result.get("control", {}).get("residuals", []):
-                    p = project.points.get(row["point"])
-                    if p is None or p.XYZ is None:
-                        continue
-                    v = np.array([row.get(k) or 0.0 for k in ("vX", "vY", "vZ")], float)
-                    E.append([len(V), len(V) + 1])
-                    V += [p.XYZ, p.XYZ + self.scale_object * v]
-                    mag.append(float(np.linalg.norm(v)))
-                for row in result.get("check", {}).get("residuals", []):
-                    p = project.points.get(row["point"])
-                    if p is None or p.XYZ is None:
-                        continue
-                    v = np.array([row.get(k) or 0.0 for k in ("dX", "dY", "dZ")], float)
-                    E.append([len(V), len(V) + 1])
-                    V += [p.XYZ, p.XYZ + self.scale_object * v]
-                    mag.append(float(np.linalg.norm(v)))
-                if V:
-                    me, c = local_mesh("PGLab Point Residuals", np.array(V, float) - origin, edges=E)
-                    made.append(me)
-                    _add_edge_attribute(me, "residual_m", mag)
-                    made.append(_link_inspect(context, "point_residuals", "PGLab Point Residuals", me, c))
-                    msg.append(f"{len(E)} point residuals (×{self.scale_object:g})")
-        except Exception:
-            for d in reversed(made):
-                if isinstance(d, bpy.types.Object):
-                    bpy.data.objects.remove(d, do_unlink=True)
-                elif d.users == 0:
-                    bpy.data.meshes.remove(d)
-            raise
+        if self.image:
+            obs = {(o.image, o.point): o for o in project.observations}
+            by_image = {}
+            for r in result.get("residuals", []):
+                o = obs.get((r["image"], r["point"]))
+                if o is not None and r["image"] in ori:
+                    by_image.setdefault(r["image"], []).append((o.uv, r["vx"], r["vy"]))
+            V, E, mag = [], [], []
+            for iid, rows in by_image.items():  # vectorised per image
+                R, X0 = ori[iid]
+                cam = camera_of(project, result, iid)
+                cam_obj = _camera_object(iid)
+                if self.plane_distance > 0:
+                    dist = self.plane_distance
+                elif cam_obj is not None:
+                    dist = cam_obj.data.display_size * cam.f / cam.width
+                else:
+                    dist = 1.0
+                k = dist / cam.f  # metres per photo pixel on the drawn plane
+                uv = np.array([r[0] for r in rows], float).reshape(-1, 2)
+                v = np.array([[r[1], r[2]] for r in rows], float).reshape(-1, 2)
+                xy = cam.pixel_to_photo_corrected(uv)
+                P = X0 + k * (np.column_stack([xy, np.full(len(xy), -cam.f)]) @ R.T)
+                dv = np.column_stack([v[:, 0], -v[:, 1], np.zeros(len(v))])  # pixel (v down) → photo
+                Q = P + k * self.scale_image * (dv @ R.T)
+                n0 = 2 * len(E)
+                E += [[n0 + 2 * j, n0 + 2 * j + 1] for j in range(len(P))]
+                V += list(np.stack([P, Q], axis=1).reshape(-1, 3))
+                mag += list(np.hypot(v[:, 0], v[:, 1]))
+            if V:
+                me, c = local_mesh("PGLab Image Residuals", np.array(V) - origin, edges=E)
+                _add_edge_attribute(me, "residual_px", mag)
+                _link_inspect(context, "image_residuals", "PGLab Image Residuals", me, c)
+                msg.append(f"{len(E)} image residuals (×{self.scale_image:g})")
+        if self.points:
+            V, E, mag = [], [], []
+            for row in result.get("control", {}).get("residuals", []):
+                p = project.points.get(row["point"])
+                if p is None or p.XYZ is None:
+                    continue
+                v = np.array([row.get(k) or 0.0 for k in ("vX", "vY", "vZ")], float)
+                E.append([len(V), len(V) + 1])
+                V += [p.XYZ, p.XYZ + self.scale_object * v]
+                mag.append(float(np.linalg.norm(v)))
+            for row in result.get("check", {}).get("residuals", []):
+                p = project.points.get(row["point"])
+                if p is None or p.XYZ is None:
+                    continue
+                v = np.array([row.get(k) or 0.0 for k in ("dX", "dY", "dZ")], float)
+                E.append([len(V), len(V) + 1])
+                V += [p.XYZ, p.XYZ + self.scale_object * v]
+                mag.append(float(np.linalg.norm(v)))
+            if V:
+                me, c = local_mesh("PGLab Point Residuals", np.array(V, float) - origin, edges=E)
+                _add_edge_attribute(me, "residual_m", mag)
+                _link_inspect(context, "point_residuals", "PGLab Point Residuals", me, c)
+                msg.append(f"{len(E)} point residuals (×{self.scale_object:g})")
         if not msg:
             raise UserError("The adjustment result has no residuals to draw")
         return "Drew " + ", ".join(msg)
@@ -626,16 +563,12 @@ class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
         V = np.vstack(verts)
         F = np.vstack(faces)
         me, c = local_mesh("PGLab Ellipsoids", V, faces=F)
-        try:
-            attr = me.attributes.new("semi_axis_max_m", 'FLOAT', 'POINT')
-            per_vertex = np.repeat([a[0] / max(self.exaggeration, 1e-300) for a in axes], len(Vs))
-            attr.data.foreach_set("value", per_vertex.astype(np.float32))
-            for poly in me.polygons:
-                poly.use_smooth = True
-            _link_inspect(context, "ellipsoids", "PGLab Ellipsoids", me, c)
-        except Exception:
-            bpy.data.meshes.remove(me)
-            raise
+        attr = me.attributes.new("semi_axis_max_m", 'FLOAT', 'POINT')
+        per_vertex = np.repeat([a[0] / max(self.exaggeration, 1e-300) for a in axes], len(Vs))
+        attr.data.foreach_set("value", per_vertex.astype(np.float32))
+        for poly in me.polygons:
+            poly.use_smooth = True
+        _link_inspect(context, "ellipsoids", "PGLab Ellipsoids", me, c)
         return f"Drew {len(verts)} error ellipsoids (×{self.exaggeration:g}, {self.sigma_level:g}σ)"
 
 
@@ -651,7 +584,7 @@ def _observation_colours(project, scene, pids):
     leaves its points to the role colours.
     """
     import numpy as np
-    from engine.errors import InputError
+    from .engine.errors import InputError
     from .scene_project import scene_photos
     first = {}
     for o in project.observations:
@@ -711,16 +644,12 @@ class PGLAB_OT_show_sparse_cloud(_InspectOperator, Operator):
         rgb = np.array([sampled.get(pid, _ROLE_RGB.get(roles[pid], _ROLE_RGB["tie"])) for pid in ids], float)
         V = np.array([pts[pid] for pid in ids]) - origin
         me, c = local_mesh("PGLab Sparse Cloud", V)
-        try:
-            col = me.color_attributes.new("Col", 'FLOAT_COLOR', 'POINT')
-            rgba = np.column_stack([_srgb_to_linear(rgb / 255.0), np.ones(len(ids))])
-            col.data.foreach_set("color", rgba.astype(np.float32).ravel())
-            me.color_attributes.active_color = col
-            obj = _link_inspect(context, "sparse_cloud", "PGLab Sparse Cloud", me, c)
-            obj["pglab_point_ids"] = json.dumps(ids)
-        except Exception:
-            bpy.data.meshes.remove(me)
-            raise
+        col = me.color_attributes.new("Col", 'FLOAT_COLOR', 'POINT')
+        rgba = np.column_stack([_srgb_to_linear(rgb / 255.0), np.ones(len(ids))])
+        col.data.foreach_set("color", rgba.astype(np.float32).ravel())
+        me.color_attributes.active_color = col
+        obj = _link_inspect(context, "sparse_cloud", "PGLab Sparse Cloud", me, c)
+        obj["pglab_point_ids"] = json.dumps(ids)
         return f"Sparse cloud: {len(ids)} points ({len(sampled)} coloured from photos)"
 
 
@@ -738,71 +667,13 @@ class PGLAB_OT_clear_inspect(Operator):
     bl_options = {'REGISTER', 'UNDO'}
 
     def execute(self, context):
-        objs = [o for o in bpy.data.objects if o.get("pglab_inspect")]
-        for o in objs:
-            remove_object(o)
-        coll = tagged_collection(context.scene, INSPECT_COLLECTION, "inspect", create=False)
-        if coll is not None and not coll.all_objects:
-            bpy.data.collections.remove(coll)
-        self.report({'INFO'}, f"Removed {len(objs)} objects")
-        return {'FINISHED'}
+        def work():
+            objs = [o for o in bpy.data.objects if o.get("pglab_inspect")]
+            for o in objs:
+                remove_object(o)
+            coll = tagged_collection(context.scene, INSPECT_COLLECTION, "inspect", create=False)
+            if coll is not None and not coll.all_objects:
+                bpy.data.collections.remove(coll)
+            return f"Removed {len(objs)} objects"
 
-
-# =============================================================================== panel
-class PGLAB_PT_inspect(Panel):
-    bl_idname = "PGLAB_PT_inspect"
-    bl_label = "Inspect"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "PGLab"
-    bl_parent_id = "PGLAB_PT_main"
-    bl_order = 40
-
-    def draw(self, context):
-        layout = self.layout
-        res = stored_result(context.scene)
-        if res is not None:
-            box = layout.box()
-            s0 = res.get("sigma0")
-            box.label(text=f"σ0 = {s0:.3f}" if s0 is not None else "σ0: –")
-            rm = (res.get("check") or {}).get("rmse")
-            if rm:
-                box.label(text="check RMSE " + " ".join("–" if v is None else f"{v * 1000:.1f}" for v in rm) + " mm")
-            box.label(text=f"{len(res.get('points', {}))} points, {len(res.get('residuals', []))} image obs.")
-        else:
-            layout.label(text="No adjustment result yet", icon='INFO')
-        col = layout.column(align=True)
-        col.operator("pglab.show_rays", icon='LIGHT_SUN')
-        col.operator("pglab.show_residuals", icon='FORWARD')
-        col.operator("pglab.show_ellipsoids", icon='MESH_UVSPHERE')
-        col.operator("pglab.show_sparse_cloud", icon='POINTCLOUD_DATA')
-        col.operator("pglab.clear_inspect", icon='TRASH')
-
-
-CLASSES = (PGLAB_OT_show_rays, PGLAB_OT_show_residuals, PGLAB_OT_show_ellipsoids,
-           PGLAB_OT_show_sparse_cloud, PGLAB_OT_clear_inspect)
-#: sub-panels are registered by :func:`register` (after every module's CLASSES, so after the
-#: parent ``PGLAB_PT_main`` of ui.py whatever the module order) and removed first
-PANELS = (PGLAB_PT_inspect,)
-
-
-def register_panels(panels) -> None:
-    """Register sub-panels of ``PGLAB_PT_main`` (idempotent)."""
-    for cls in panels:
-        if getattr(cls, "is_registered", False):
-            bpy.utils.unregister_class(cls)
-        bpy.utils.register_class(cls)
-
-
-def unregister_panels(panels) -> None:
-    for cls in reversed(panels):
-        if getattr(cls, "is_registered", False):
-            bpy.utils.unregister_class(cls)
-
-
-def register():
-    register_panels(PANELS)
-
-
-def unregister():
-    unregister_panels(PANELS)
+        return guarded(self, context, work)

@@ -28,9 +28,9 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import Operator
 
-from .operators import guarded
+from .guard import UserError, guarded
 
-__all__ = ["PGLAB_OT_measure_point", "CLASSES", "photo_loader", "image_id_of"]
+__all__ = ["PGLAB_OT_measure_point", "photo_loader", "image_id_of"]
 
 PREDICTIONS_KEY = "pglab_predictions"
 
@@ -136,13 +136,13 @@ class PGLAB_OT_measure_point(Operator):
         image = getattr(space, "image", None) if space is not None and space.type == 'IMAGE_EDITOR' else None
         iid = self.image or image_id_of(scene, image)
         if not iid:
-            raise ValueError("No photo: show one of the project's photos in the Image Editor or set 'image'")
+            raise UserError("No photo: show one of the project's photos in the Image Editor or set 'image'")
         if iid not in scene.pglab.images:
-            raise KeyError(f"unknown image {iid!r}")
+            raise UserError(f"unknown image {iid!r}")
         uv = (self.u, self.v)
         if self.u < 0 or self.v < 0:
             if image is None:
-                raise ValueError("No position: click in the Image Editor or give u, v")
+                raise UserError("No position: click in the Image Editor or give u, v")
             x, y = space.cursor_location
             W, H = image.size
             uv = (x * W, (1.0 - y) * H)
@@ -153,8 +153,8 @@ class PGLAB_OT_measure_point(Operator):
 
         def work():
             import numpy as np
-            from engine.errors import DegenerateGeometryError, InputError
-            from engine.project import ObjectPoint, Observation
+            from .engine.errors import DegenerateGeometryError, InputError
+            from .engine.project import ObjectPoint, Observation
             from .scene_project import project_from_scene, store_project
 
             iid, uv = self._target(context)
@@ -173,7 +173,7 @@ class PGLAB_OT_measure_point(Operator):
             load = photo_loader(scene)
             sigma = np.array([self.sigma_px, self.sigma_px])
             if self.method == "circle":
-                from engine.measurement.matching import circular_target_center
+                from .engine.measurement.matching import circular_target_center
                 uv, std, _ = circular_target_center(load(iid), uv, (self.r_min, self.r_max))
                 uv = np.asarray(uv, float)
                 sigma = np.maximum(np.asarray(std, float), 0.05)
@@ -184,7 +184,7 @@ class PGLAB_OT_measure_point(Operator):
             msg = f"{pid} measured in {iid} at ({uv[0]:.2f}, {uv[1]:.2f})"
             rows = []
             if self.predict and project.images[iid].oriented:
-                from engine.measurement.measure import measure_point
+                from .engine.measurement.measure import measure_point
                 try:
                     r = measure_point(project, pid, load, reference=iid,
                                       method="circle" if self.method == "circle" else "lsm",
@@ -201,5 +201,3 @@ class PGLAB_OT_measure_point(Operator):
 
         return guarded(self, context, work)
 
-
-CLASSES = (PGLAB_OT_measure_point,)

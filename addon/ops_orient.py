@@ -12,81 +12,33 @@ the engine's, documented there — and stores the typed
 
 SfM runs on the photos linked to the scene's images and is georeferenced to the control points
 measured in them when there are at least three (policy ``auto``: else the free SfM frame with a
-warning).  SfM and bundle are long: in the UI they run as a modal operator (worker thread,
-progress bar and status text, ESC cancels and leaves the scene unchanged); in background mode
-(``bpy.app.background``) or with ``modal=False`` they run synchronously.
+warning).  SfM and bundle are long: invoked from the panel they run as a job of
+:mod:`addon.jobs` (worker thread, progress bar and status text, Esc cancels and leaves the
+scene unchanged); ``execute`` (scripts), background mode and ``modal=False`` run them
+synchronously.  The other methods always run synchronously.
 """
 from __future__ import annotations
 
-import threading
-
-import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import Operator
 
-from engine.adjustment.bundle import BundleOptions
-from engine.sfm.options import ROBUST_LOSSES, SfMOptions
-from engine.workflows.orient import METHOD_DESCRIPTIONS, OrientMethod, OrientOptions, option_default
+from .engine.adjustment.bundle import BundleOptions
+from .engine.sfm.options import ROBUST_LOSSES, SfMOptions
+from .engine.workflows.orient import METHOD_DESCRIPTIONS, OrientMethod, OrientOptions, option_default
+from .jobs import JobOperator
 
-from .operators import guarded
-
-__all__ = ["PGLAB_OT_orient", "CLASSES", "OrientJob", "METHOD_ITEMS", "ROBUST_ITEMS", "LONG_METHODS"]
+__all__ = ["PGLAB_OT_orient", "METHOD_ITEMS", "ROBUST_ITEMS", "LONG_METHODS"]
 
 _LABELS = {OrientMethod.RESECTION: "Resection", OrientMethod.DLT: "DLT", OrientMethod.STEPWISE: "Stepwise Stereo",
            OrientMethod.SFM: "SfM", OrientMethod.BUNDLE: "Bundle Adjustment"}
 #: the methods of the panel (EnumProperty items from the engine's enum)
 METHOD_ITEMS = [(m.value, _LABELS[m], METHOD_DESCRIPTIONS[m]) for m in OrientMethod if m in _LABELS]
 ROBUST_ITEMS = [(r, r.capitalize(), "") for r in ROBUST_LOSSES]
+#: the methods run as a modal job from the panel
 LONG_METHODS = (OrientMethod.SFM, OrientMethod.BUNDLE)
 
 
-# ============================================================================ modal job
-class OrientJob:
-    """A worker thread running :func:`engine.workflows.orient.orient_project`; progress and
-    cancellation are polled.
-
-    ``progress(fraction, message)`` (the engine callback) records the state and returns False
-    once :meth:`cancel` was called, which makes the engine raise ``Cancelled``.  ``output`` is
-    the :class:`~engine.workflows.orient.OrientationResult`.
-    """
-
-    def __init__(self, project, method, options=None, photos=None):
-        self.project, self.method, self.options, self.photos = project, method, options, photos
-        self.fraction, self.message = 0.0, "starting"
-        self.cancelled = False
-        self.done = False
-        self.output = None
-        self.error = None
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def progress(self, fraction, message):
-        self.fraction = float(fraction)
-        self.message = str(message)
-        return not self.cancelled
-
-    def _run(self):
-        from engine.workflows.orient import orient_project
-        try:
-            self.output = orient_project(self.project, self.method, self.options, self.progress, photos=self.photos)
-        except BaseException as err:  # noqa: BLE001 - handed to the main thread
-            self.error = err
-        finally:
-            self.done = True
-
-    def start(self):
-        self.thread.start()
-        return self
-
-    def cancel(self):
-        self.cancelled = True
-
-    def wait(self, timeout=None):
-        self.thread.join(timeout)
-        return self.done
-
-
-# ============================================================================ operator
-class PGLAB_OT_orient(Operator):
+class PGLAB_OT_orient(JobOperator, Operator):
     """Orient the photos (resection, DLT, stepwise stereo, SfM or bundle adjustment); updates cameras and points"""
 
     bl_idname = "pglab.orient"
@@ -111,16 +63,11 @@ class PGLAB_OT_orient(Operator):
                                   min=1e-4)
     max_image_size: IntProperty(name="SfM Image Size", default=option_default(SfMOptions, "max_image_size"), min=-1,
                                 description="SfM features on photos downscaled to this size (px, −1 = full)")
-    modal: BoolProperty(name="Run in Background", default=True, options={'SKIP_SAVE'},
-                        description="SfM / bundle: run in a worker thread with a progress bar (UI only)")
-
-    _job = None
-    _timer = None
 
     # ------------------------------------------------------------------ inputs
     def _options(self, context):
         """The operator's properties as (OrientOptions, photos for SfM or None)."""
-        from engine.workflows.orient import parse_self_calibrate
+        from .engine.workflows.orient import parse_self_calibrate
         calib = parse_self_calibrate(self.self_calibrate)
         bundle = BundleOptions(self_calibrate=calib, robust=self.robust, snoop=self.snoop or self.remove_blunders,
                                remove_blunders=self.remove_blunders, image_sigma_px=self.image_sigma_px)
@@ -138,7 +85,22 @@ class PGLAB_OT_orient(Operator):
                     photos[item.name] = p
         return opts, photos
 
-    def _finish(self, context, result):
+    def runs_modal(self, context) -> bool:
+        return self.method in LONG_METHODS and JobOperator.runs_modal(self, context)
+
+    def prepare(self, context):
+        from .engine.workflows.orient import orient_project
+        from .scene_project import project_from_scene
+        project = project_from_scene(context.scene)
+        opts, photos = self._options(context)
+        opts.validate(self.method, project)  # bad options fail now, not in the worker
+        method = self.method
+
+        def work(progress):
+            return orient_project(project, method, opts, progress, photos=photos)
+        return work
+
+    def finish(self, context, result):
         from .scene_project import store_project
         counts = store_project(context.scene, result.project, result)
         s0 = result.sigma0
@@ -150,78 +112,3 @@ class PGLAB_OT_orient(Operator):
         for w in result.warnings[:3]:
             self.report({'WARNING'}, str(w))
         return msg
-
-    def execute(self, context):
-        if self.method in LONG_METHODS and self.modal and not bpy.app.background and context.window is not None:
-            return self._start_modal(context)
-
-        def work():
-            from engine.workflows.orient import orient_project
-            from .scene_project import project_from_scene
-            project = project_from_scene(context.scene)
-            opts, photos = self._options(context)
-            return self._finish(context, orient_project(project, self.method, opts, photos=photos))
-
-        return guarded(self, context, work)
-
-    # ------------------------------------------------------------------ modal
-    def _start_modal(self, context):
-        def prepare():
-            from .scene_project import project_from_scene
-            project = project_from_scene(context.scene)
-            opts, photos = self._options(context)
-            opts.validate(self.method, project)  # bad options fail now, not in the thread
-            self._job = OrientJob(project, self.method, opts, photos).start()
-            return {'RUNNING_MODAL'}
-
-        out = guarded(self, context, prepare)
-        if out != {'RUNNING_MODAL'}:
-            return out
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.2, window=context.window)
-        wm.progress_begin(0, 100)
-        wm.modal_handler_add(self)
-        context.workspace.status_text_set(f"PGLab {self.method}: starting (Esc cancels)")
-        return {'RUNNING_MODAL'}
-
-    def _cleanup(self, context):
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        try:
-            context.workspace.status_text_set(None)
-        except (AttributeError, TypeError):
-            pass
-
-    def modal(self, context, event):
-        job = self._job
-        if event.type == 'ESC' and event.value == 'PRESS':
-            job.cancel()
-            context.workspace.status_text_set(f"PGLab {self.method}: cancelling…")
-            return {'RUNNING_MODAL'}
-        if event.type != 'TIMER':
-            return {'PASS_THROUGH'}
-        context.window_manager.progress_update(int(100 * job.fraction))
-        context.workspace.status_text_set(f"PGLab {self.method}: {100 * job.fraction:.0f} % {job.message}"
-                                          " (Esc cancels)")
-        if not job.done:
-            return {'RUNNING_MODAL'}
-        self._cleanup(context)
-
-        def finish():
-            if job.error is not None:
-                raise job.error
-            return self._finish(context, job.output)
-
-        return guarded(self, context, finish)
-
-    def cancel(self, context):
-        if self._job is not None:
-            self._job.cancel()
-            self._job.wait(30)
-        self._cleanup(context)
-
-
-CLASSES = (PGLAB_OT_orient,)

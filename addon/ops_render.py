@@ -49,14 +49,16 @@ import tempfile
 from dataclasses import dataclass
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, \
-    PointerProperty, StringProperty
-from bpy.types import Operator, Panel, PropertyGroup
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, StringProperty
+from bpy.types import Operator, PropertyGroup
 
 from . import scene_origin
-from .ops_inspect import UserError, output_path, register_panels, tagged_collection, unregister_panels
+from .engine.errors import Cancelled
+from .guard import UserError
+from .jobs import JobOperator
+from .ops_inspect import output_path, tagged_collection
 
-__all__ = ["PlaneFrame", "gsd_from_scale", "plane_frame", "view_window", "CLASSES", "PANELS",
+__all__ = ["PlaneFrame", "gsd_from_scale", "plane_frame", "view_window", "OrthoRender", "RenderJob",
            "PGLAB_OT_render_ortho", "PGLAB_PG_ortho", "ORTHO_COLLECTION"]
 
 ORTHO_COLLECTION = "PGLab Ortho"
@@ -292,7 +294,7 @@ class OrthoRender:
     :meth:`write` (files), :meth:`end` (settings restored; camera kept or removed).
 
     Split so that the operator can render synchronously (scripts, background mode) or as a
-    render job with Blender's progress bar and Esc (``render.render('INVOKE_DEFAULT')``).
+    :class:`RenderJob` with Blender's progress bar and Esc (``render.render('INVOKE_DEFAULT')``).
     """
 
     def __init__(self, context, frame: PlaneFrame, window: dict, gsd: float, filepath: str, formats,
@@ -378,19 +380,6 @@ class OrthoRender:
         meta["written"] = written
         return meta
 
-    def run(self) -> dict:
-        """Begin, render synchronously, write the files and end; returns the metadata
-        (on any failure the scene and render settings are restored and the error re-raised)."""
-        self.begin()
-        try:
-            bpy.ops.render.render(write_still=False)
-            meta = self.write()
-        except Exception:
-            self.end(ok=False)
-            raise
-        self.end(ok=True)
-        return meta
-
     def end(self, ok: bool) -> None:
         """Restore the render settings; keep (ok and keep_camera) or remove the camera."""
         if self.saved is not None:
@@ -414,14 +403,56 @@ class OrthoRender:
                 bpy.data.cameras.remove(data)
 
 
-def render_ortho(context, frame: PlaneFrame, window: dict, gsd: float, filepath: str, formats,
-                 samples: int = 4, transparent: bool = True, keep_camera: bool = True) -> dict:
-    """Render ``window`` of ``frame`` synchronously and write the files; returns the metadata.
+class RenderJob:
+    """Blender's own render job (``render.render('INVOKE_DEFAULT')``) as a job of :mod:`addon.jobs`.
 
-    Nothing is left in the scene except (with ``keep_camera``) the ortho camera in the
-    "PGLab Ortho" collection; render settings and the active camera are restored.
+    Blender renders on its side (its progress bar, Esc in its render window); the job is done
+    when the ``render_complete`` or ``render_cancel`` handler fires.  A cancelled render (or
+    Esc in the operator) gives ``Cancelled`` from :meth:`result`.
     """
-    return OrthoRender(context, frame, window, gsd, filepath, formats, samples, transparent, keep_camera).run()
+
+    def __init__(self):
+        self.done = False
+        self.cancelled = False
+        self._handlers = ((bpy.app.handlers.render_complete, self._on_complete),
+                          (bpy.app.handlers.render_cancel, self._on_cancel))
+
+    def _on_complete(self, *_args):
+        self.done = True
+
+    def _on_cancel(self, *_args):
+        self.cancelled = self.done = True
+
+    def start(self) -> "RenderJob":
+        for handlers, fn in self._handlers:
+            handlers.append(fn)
+        try:
+            res = bpy.ops.render.render('INVOKE_DEFAULT', write_still=False)
+        except BaseException:
+            self.close()
+            raise
+        if 'RUNNING_MODAL' not in res:
+            self.close()
+            raise UserError("the render could not start")
+        return self
+
+    def state(self) -> tuple[float, str]:
+        return 0.0, "rendering"
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+    def close(self) -> None:
+        """Remove the render handlers."""
+        for handlers, fn in self._handlers:
+            if fn in handlers:
+                handlers.remove(fn)
+
+    def result(self):
+        self.close()
+        if self.cancelled:
+            raise Cancelled("render cancelled")
+        return None
 
 
 # =============================================================================== settings
@@ -480,7 +511,7 @@ def _typed(v) -> float:
     return float(str(np.float32(v)))
 
 
-class PGLAB_OT_render_ortho(Operator):
+class PGLAB_OT_render_ortho(JobOperator, Operator):
     """Render an orthographic view on a plane at a given GSD or drawing scale with Cycles and
     write it as PNG/TIFF with a world file and a JSON side-car (plane frame)"""
 
@@ -491,101 +522,39 @@ class PGLAB_OT_render_ortho(Operator):
         name="Use Panel Settings", description="Take the settings from the Ortho panel (scene.pglab_ortho)",
         default=False, options={'SKIP_SAVE'}))
 
-    _timer = None
-    _job = None
-    _state = None
+    #: the render settings and the camera belong to the job: a failure restores the state before it
+    snapshot_at_start = True
+    _ortho = None
 
     def invoke(self, context, event):
         """From the panel: a render job with Blender's progress bar; Esc cancels it."""
         self.use_scene_settings = True
-        if bpy.app.background or context.window is None:
-            return self.execute(context)
-        from .engine.errors import PglabError
-        try:
-            job = self._make_job(context, self._opts(context))
-            job.begin()
-        except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
-            return self._fail(context, err)
-        state = {"done": False, "cancelled": False}
+        return JobOperator.invoke(self, context, event)
 
-        def on_complete(*_a):
-            state["done"] = True
+    def prepare(self, context):
+        self._ortho = ortho = self._make_job(context, self._opts(context))
 
-        def on_cancel(*_a):
-            state["cancelled"] = True
+        def work(progress):  # the synchronous path runs on the main thread
+            ortho.begin()
+            bpy.ops.render.render(write_still=False)
+        return work
 
-        self._handlers = (on_complete, on_cancel)
-        bpy.app.handlers.render_complete.append(on_complete)
-        bpy.app.handlers.render_cancel.append(on_cancel)
-        self._job, self._state = job, state
-        try:
-            res = bpy.ops.render.render('INVOKE_DEFAULT', write_still=False)
-        except RuntimeError as err:
-            self._remove_handlers()
-            job.end(ok=False)
-            return self._fail(context, err)
-        if 'RUNNING_MODAL' not in res:
-            self._remove_handlers()
-            job.end(ok=False)
-            return self._fail(context, UserError("the render could not start"))
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
+    def start_job(self, context, work):
+        self._ortho.begin()
+        return RenderJob().start()
 
-    def modal(self, context, event):
-        if event.type != 'TIMER':
-            return {'PASS_THROUGH'}
-        st = self._state
-        if not (st["done"] or st["cancelled"]):
-            return {'PASS_THROUGH'}
-        self._cleanup(context)
-        if st["cancelled"]:
-            self._job.end(ok=False)
-            self.report({'WARNING'}, "Ortho render cancelled")
-            context.scene.pglab.status = "Ortho render cancelled"
-            return {'CANCELLED'}
-        from .engine.errors import PglabError
-        try:
-            meta = self._job.write()
-        except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
-            self._job.end(ok=False)
-            return self._fail(context, err)
-        self._job.end(ok=True)
-        return self._done(context, meta)
+    def finish(self, context, _payload):
+        meta = self._ortho.write()
+        self._ortho.end(ok=True)
+        return (f"Ortho {meta['plane']}: {meta['width_px']} × {meta['height_px']} px at "
+                f"{meta['gsd_m'] * 1000:.3f} mm → {', '.join(meta['files'])}")
 
-    def cancel(self, context):
-        self._cleanup(context)
-        if self._job is not None:
-            self._job.end(ok=False)
-
-    def _remove_handlers(self):
-        for lst, fn in zip((bpy.app.handlers.render_complete, bpy.app.handlers.render_cancel),
-                           getattr(self, "_handlers", ())):
-            if fn in lst:
-                lst.remove(fn)
-
-    def _cleanup(self, context):
-        self._remove_handlers()
-        if self._timer is not None:
-            context.window_manager.event_timer_remove(self._timer)
-            self._timer = None
-
-    def _fail(self, context, err):
-        self.report({'ERROR'}, str(err))
-        context.scene.pglab.status = f"Ortho failed: {err}"
-        return {'CANCELLED'}
-
-    def _done(self, context, meta):
-        msg = (f"Ortho {meta['plane']}: {meta['width_px']} × {meta['height_px']} px at "
-               f"{meta['gsd_m'] * 1000:.3f} mm → {', '.join(meta['files'])}")
-        context.scene.pglab.status = msg
-        self.report({'INFO'}, msg)
-        return {'FINISHED'}
+    def abort(self, context):
+        if self._ortho is not None:
+            self._ortho.end(ok=False)
 
     def _opts(self, context):
-        src = getattr(context.scene, "pglab_ortho", None) if self.use_scene_settings else None
-        src = src if src is not None else self
+        src = context.scene.pglab_ortho if self.use_scene_settings else self
         o = {k: getattr(src, k) for k in _settings_props()}
         # Blender float properties are float32: 0.005 comes back as 0.0049999999; take the
         # shortest decimal that round-trips in float32 (what the user typed)
@@ -594,14 +563,6 @@ class PGLAB_OT_render_ortho(Operator):
         for k in ("box_min", "box_max"):
             o[k] = [_typed(v) for v in o[k]]
         return o
-
-    def execute(self, context):
-        from .engine.errors import PglabError
-        try:
-            meta = self._make_job(context, self._opts(context)).run()
-        except (UserError, PglabError, OSError, ValueError, RuntimeError) as err:
-            return self._fail(context, err)
-        return self._done(context, meta)
 
     def _make_job(self, context, o) -> "OrthoRender":
         import numpy as np
@@ -654,55 +615,3 @@ class PGLAB_OT_render_ortho(Operator):
             raise UserError("choose PNG and/or TIFF output")
         return OrthoRender(context, frame, window, gsd, o["filepath"], formats, samples=o["samples"],
                            transparent=o["transparent"], keep_camera=o["keep_camera"])
-
-
-class PGLAB_PT_ortho(Panel):
-    bl_idname = "PGLAB_PT_ortho"
-    bl_label = "Ortho"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "PGLab"
-    bl_parent_id = "PGLAB_PT_main"
-    bl_order = 60
-
-    def draw(self, context):
-        layout = self.layout
-        s = getattr(context.scene, "pglab_ortho", None)
-        if s is None:
-            layout.operator("pglab.render_ortho", icon='RENDER_STILL')
-            return
-        layout.prop(s, "plane")
-        layout.prop(s, "resolution_mode")
-        if s.resolution_mode == 'GSD':
-            layout.prop(s, "gsd")
-        else:
-            row = layout.row(align=True)
-            row.prop(s, "scale")
-            row.prop(s, "dpi")
-            layout.label(text=f"gsd = {gsd_from_scale(s.scale, s.dpi) * 1000:.3f} mm")
-        layout.prop(s, "limits")
-        if s.limits == 'BOX':
-            layout.prop(s, "box_min")
-            layout.prop(s, "box_max")
-        layout.prop(s, "margin")
-        row = layout.row(align=True)
-        row.prop(s, "png")
-        row.prop(s, "tiff")
-        layout.prop(s, "samples")
-        layout.prop(s, "filepath")
-        layout.operator("pglab.render_ortho", icon='RENDER_STILL')
-
-
-CLASSES = (PGLAB_PG_ortho, PGLAB_OT_render_ortho)
-PANELS = (PGLAB_PT_ortho,)
-
-
-def register():
-    bpy.types.Scene.pglab_ortho = PointerProperty(type=PGLAB_PG_ortho)
-    register_panels(PANELS)
-
-
-def unregister():
-    unregister_panels(PANELS)
-    if hasattr(bpy.types.Scene, "pglab_ortho"):
-        del bpy.types.Scene.pglab_ortho

@@ -11,12 +11,13 @@ Thin wrappers over the engine (no photogrammetry here):
 * ``pglab.texture``: :func:`engine.surface.texture.bake_texture` from the oriented photos into an
   ``S × S`` image (packed into the .blend) + a material "PGLab Texture" on the object.
 
-``build_mesh`` and ``texture`` are long: invoked from the panel they run as modal operators
-(the engine in a worker thread that never touches ``bpy``, a timer updating the progress bar
-and the status text, ESC cancels through the engine's progress callback → ``Cancelled``); from
-``bpy.ops`` in a script (EXEC) and in background mode they run synchronously.  Blender data
-is created only at the very end on the main thread, so a failed or cancelled run leaves the
-scene unchanged.
+``build_mesh`` and ``texture`` are long: invoked from the panel they run as jobs of
+:mod:`addon.jobs` (the engine in a worker thread that never touches ``bpy``, a timer updating
+the progress bar and the status text, Esc cancels through the engine's progress callback →
+``Cancelled``); from ``bpy.ops`` in a script (EXEC), in background mode and with
+``modal=False`` they run synchronously.  Blender data is created only at the very end on the
+main thread, under the one guarded runner (:func:`addon.guard.guarded`): a failed or cancelled
+run leaves the scene unchanged.
 
 Coordinates: the engine works in world coordinates (float64); Blender meshes get
 ``world − scene origin`` with the object placed at its bounding-box centre (vertices stay small
@@ -24,17 +25,17 @@ in float32, see :func:`addon.ops_inspect.local_mesh`).
 """
 from __future__ import annotations
 
-import threading
-
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
-from bpy.types import Operator, Panel, PropertyGroup
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
+from bpy.types import Operator, PropertyGroup
 
 from . import scene_origin
-from .ops_inspect import (UserError, local_mesh, register_panels, remove_object, replace_tagged_object,
-                          scene_project, tagged_collection, unregister_panels)
+from .guard import UserError, guarded
+from .jobs import JobOperator
+from .ops_inspect import local_mesh, replace_tagged_object, scene_project, tagged_collection
+from .scene_project import json_text
 
-__all__ = ["CLASSES", "PANELS", "SURFACE_COLLECTION", "PGLAB_OT_build_mesh", "PGLAB_OT_uv_unwrap",
+__all__ = ["SURFACE_COLLECTION", "PGLAB_PG_surface", "PGLAB_OT_build_mesh", "PGLAB_OT_uv_unwrap",
            "PGLAB_OT_texture", "trimesh_from_object", "photo_loader", "surface_options"]
 
 SURFACE_COLLECTION = "PGLab Surface"
@@ -48,7 +49,7 @@ def photo_loader(context, project):
     (:func:`addon.scene_project.scene_photos`), done now (main thread); reading happens lazily
     in the worker.  Raises UserError when no oriented image has a photo.
     """
-    from engine.errors import InputError
+    from .engine.errors import InputError
     from .scene_project import scene_photos
     photos = scene_photos(context.scene, project)
     paths = {}
@@ -117,152 +118,17 @@ def _mesh_data(name, vertices_world, faces, origin, uv=None, colors=None):
     """Blender mesh (local to its bbox centre) from world vertices; returns ``(mesh, centre)``."""
     import numpy as np
     me, centre = local_mesh(name, np.asarray(vertices_world, float) - origin, faces=faces)
-    try:
-        F = np.asarray(faces, np.int64).reshape(-1, 3)
-        if uv is not None:
-            layer = me.uv_layers.new(name="UVMap")
-            layer.data.foreach_set("uv", np.asarray(uv, np.float32)[F.ravel()].ravel())
-        if colors is not None:
-            col = me.color_attributes.new("Col", 'BYTE_COLOR', 'POINT')
-            rgba = np.column_stack([np.asarray(colors)[:, :3] / 255.0, np.ones(len(colors))])
-            col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
-        for poly in me.polygons:
-            poly.use_smooth = False
-    except Exception:
-        bpy.data.meshes.remove(me)
-        raise
+    F = np.asarray(faces, np.int64).reshape(-1, 3)
+    if uv is not None:
+        layer = me.uv_layers.new(name="UVMap")
+        layer.data.foreach_set("uv", np.asarray(uv, np.float32)[F.ravel()].ravel())
+    if colors is not None:
+        col = me.color_attributes.new("Col", 'BYTE_COLOR', 'POINT')
+        rgba = np.column_stack([np.asarray(colors)[:, :3] / 255.0, np.ones(len(colors))])
+        col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
+    for poly in me.polygons:
+        poly.use_smooth = False
     return me, centre
-
-
-class _State:
-    """Shared between the worker thread and the modal timer (no bpy access in the worker)."""
-
-    def __init__(self):
-        self.fraction = 0.0
-        self.message = ""
-        self.cancel = False
-        self.done = False
-        self.payload = None
-        self.error = None
-        self.lock = threading.Lock()
-
-    def progress(self, fraction, message):
-        with self.lock:
-            self.fraction = float(fraction)
-            self.message = str(message)
-        return not self.cancel
-
-
-class _JobOperator:
-    """Mix-in: ``prepare(context) → job(progress) → payload`` (job runs without bpy) and
-    ``finish(context, payload) → message``; modal with progress when invoked from the UI."""
-
-    _timer = None
-    _thread = None
-    _state = None
-
-    # -- synchronous (scripts, background mode)
-    def execute(self, context):
-        from .engine_access import ensure_engine
-        ensure_engine()
-        from engine.errors import Cancelled
-        from engine.errors import PglabError
-        try:
-            job = self.prepare(context)
-            payload = job(lambda f, m: None)
-            msg = self.finish(context, payload)
-        except Cancelled:
-            self.report({'WARNING'}, f"{self.bl_label} cancelled")
-            return {'CANCELLED'}
-        except (UserError, PglabError, OSError, ValueError, ImportError, MemoryError) as err:
-            return self._fail(context, err)
-        return self._done(context, msg)
-
-    # -- modal (UI)
-    def invoke(self, context, event):
-        if bpy.app.background or context.window is None:
-            return self.execute(context)
-        from .engine_access import ensure_engine
-        ensure_engine()
-        from engine.errors import PglabError
-        try:
-            job = self.prepare(context)
-        except (UserError, PglabError, OSError, ValueError, ImportError) as err:
-            return self._fail(context, err)
-        state = _State()
-        self._state = state
-
-        def work():
-            try:
-                state.payload = job(state.progress)
-            except BaseException as err:  # noqa: BLE001 — handed to the main thread
-                state.error = err
-            finally:
-                state.done = True
-
-        self._thread = threading.Thread(target=work, name=f"pglab-{self.bl_idname}", daemon=True)
-        self._thread.start()
-        wm = context.window_manager
-        self._timer = wm.event_timer_add(0.25, window=context.window)
-        wm.progress_begin(0.0, 1.0)
-        wm.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
-
-    def modal(self, context, event):
-        state = self._state
-        if event.type == 'ESC' and event.value == 'PRESS':
-            state.cancel = True
-        if event.type != 'TIMER':
-            return {'PASS_THROUGH'}
-        wm = context.window_manager
-        with state.lock:
-            frac, msg = state.fraction, state.message
-        wm.progress_update(frac)
-        if context.workspace is not None:
-            context.workspace.status_text_set(f"{self.bl_label}: {msg}  ({frac * 100:.0f} %, Esc cancels)"
-                                              if not state.cancel else f"{self.bl_label}: cancelling…")
-        if not state.done:
-            return {'PASS_THROUGH'}
-        self._end(context)
-        from engine.errors import Cancelled
-        from engine.errors import PglabError
-        if isinstance(state.error, Cancelled) or (state.cancel and state.error is not None):
-            self.report({'WARNING'}, f"{self.bl_label} cancelled")
-            context.scene.pglab.status = f"{self.bl_label} cancelled"
-            return {'CANCELLED'}
-        if state.error is not None:
-            if isinstance(state.error, (UserError, PglabError, OSError, ValueError, MemoryError)):
-                return self._fail(context, state.error)
-            raise state.error
-        try:
-            msg = self.finish(context, state.payload)
-        except (UserError, PglabError, ValueError) as err:
-            return self._fail(context, err)
-        return self._done(context, msg)
-
-    def cancel(self, context):
-        if self._state is not None:
-            self._state.cancel = True
-        self._end(context)
-
-    def _end(self, context):
-        wm = context.window_manager
-        if self._timer is not None:
-            wm.event_timer_remove(self._timer)
-            self._timer = None
-        wm.progress_end()
-        if context.workspace is not None:
-            context.workspace.status_text_set(None)
-
-    def _fail(self, context, err):
-        self.report({'ERROR'}, str(err))
-        context.scene.pglab.status = f"{self.bl_label} failed: {err}"
-        return {'CANCELLED'}
-
-    def _done(self, context, msg):
-        context.scene.pglab.status = msg
-        self.report({'INFO'}, msg)
-        return {'FINISHED'}
 
 
 def _link_surface(context, kind, name, me, centre, replace: bool = True):
@@ -296,14 +162,14 @@ _SETTING_OF = {"target_faces": ("target_faces", None), "max_image_size": ("dense
 
 def _defaults() -> dict:
     """Property defaults: the engine's default profile (engine.workflows.surface.PROFILES)."""
-    from engine.workflows.surface import SurfaceOptions
+    from .engine.workflows.surface import SurfaceOptions
     st = SurfaceOptions().settings()
     return {prop: (none if st[name] is None else st[name]) for prop, (name, none) in _SETTING_OF.items()}
 
 
 def _apply_profile(self, context):
     """``profile`` update: the profile's settings into the panel (like choosing a preset)."""
-    from engine.workflows.surface import PROFILES
+    from .engine.workflows.surface import PROFILES
     by_setting = {name: prop for prop, (name, _none) in _SETTING_OF.items()}
     for name, value in PROFILES[self.profile].items():
         if name in by_setting:
@@ -313,7 +179,7 @@ def _apply_profile(self, context):
 def surface_options(values: dict):
     """:class:`engine.workflows.surface.SurfaceOptions` of the add-on's property values (``0`` /
     ``−1`` where a property means "automatic" or "off" give None)."""
-    from engine.workflows.surface import SurfaceOptions
+    from .engine.workflows.surface import SurfaceOptions
     opt = SurfaceOptions.from_profile(values.get("profile"))
     for prop, (name, none) in _SETTING_OF.items():
         if prop in values:
@@ -324,7 +190,7 @@ def surface_options(values: dict):
 
 
 def _surface_props(keys=None):
-    from engine.workflows.surface import DEFAULT_PROFILE, Profile
+    from .engine.workflows.surface import DEFAULT_PROFILE, Profile
     dv = _defaults()
     d = dict(
         profile=EnumProperty(name="Profile", description="Quality profile: sets the fields below "
@@ -356,8 +222,8 @@ PGLAB_PG_surface = type("PGLAB_PG_surface", (PropertyGroup,), {
 
 
 def _use_scene(op, context, keys):
-    src = getattr(context.scene, "pglab_surface", None) if op.use_scene_settings else None
-    src = src if src is not None else op
+    """The settings ``keys`` of the operator, or of the Surface panel (``use_scene_settings``)."""
+    src = context.scene.pglab_surface if op.use_scene_settings else op
     return {k: getattr(src, k) for k in keys}
 
 
@@ -366,7 +232,7 @@ _USE_SCENE = BoolProperty(name="Use Panel Settings", description="Take the setti
 
 
 # =============================================================================== operators
-class PGLAB_OT_build_mesh(_JobOperator, Operator):
+class PGLAB_OT_build_mesh(JobOperator, Operator):
     """Dense matching of the oriented photos and Poisson meshing to a target face count
     (runs in the background with a progress bar; Esc cancels)"""
 
@@ -378,10 +244,10 @@ class PGLAB_OT_build_mesh(_JobOperator, Operator):
 
     def invoke(self, context, event):
         self.use_scene_settings = True
-        return _JobOperator.invoke(self, context, event)
+        return JobOperator.invoke(self, context, event)
 
     def prepare(self, context):
-        from engine.workflows.surface import build_surface
+        from .engine.workflows.surface import build_surface
         o = _use_scene(self, context, self._KEYS)
         self._opts = o
         opt = surface_options(o)
@@ -397,38 +263,20 @@ class PGLAB_OT_build_mesh(_JobOperator, Operator):
         import numpy as np
         dense, res = payload
         origin = scene_origin.get_origin(context.scene)
-        made = []
-        try:
-            me, centre = _mesh_data("PGLab Mesh", res.vertices, res.faces, origin, colors=res.vertex_colors)
-            made.append(me)
-            obj = _link_surface(context, "mesh", "PGLab Mesh", me, centre)
-            made.append(obj)
-            obj["pglab_mesh_stats"] = _json(res.to_dict())
-            if self._opts["show_cloud"]:
-                c = dense.cloud
-                cm, cc = local_mesh("PGLab Dense Cloud", c.xyz - origin)
-                made.append(cm)
-                if c.rgb is not None:
-                    col = cm.color_attributes.new("Col", 'BYTE_COLOR', 'POINT')
-                    rgba = np.column_stack([c.rgb / 255.0, np.ones(len(c))])
-                    col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
-                made.append(_link_surface(context, "dense_cloud", "PGLab Dense Cloud", cm, cc))
-        except Exception:
-            for d in reversed(made):
-                if isinstance(d, bpy.types.Object):
-                    remove_object(d)
-                elif d.users == 0:
-                    bpy.data.meshes.remove(d)
-            raise
+        me, centre = _mesh_data("PGLab Mesh", res.vertices, res.faces, origin, colors=res.vertex_colors)
+        obj = _link_surface(context, "mesh", "PGLab Mesh", me, centre)
+        obj["pglab_mesh_stats"] = json_text(res.to_dict())
+        if self._opts["show_cloud"]:
+            c = dense.cloud
+            cm, cc = local_mesh("PGLab Dense Cloud", c.xyz - origin)
+            if c.rgb is not None:
+                col = cm.color_attributes.new("Col", 'BYTE_COLOR', 'POINT')
+                rgba = np.column_stack([c.rgb / 255.0, np.ones(len(c))])
+                col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
+            _link_surface(context, "dense_cloud", "PGLab Dense Cloud", cm, cc)
         _set_active(context, obj)
         return (f"Mesh: {len(res.faces)} faces, {len(res.vertices)} vertices from {len(dense.cloud)} dense points "
                 f"({len(dense.pairs)} pairs)")
-
-
-def _json(d):
-    import json
-    from .ops_inspect import _json_default
-    return json.dumps(d, default=_json_default)
 
 
 def _active_mesh(context):
@@ -454,22 +302,11 @@ class PGLAB_OT_uv_unwrap(Operator):
         return self.execute(context)
 
     def execute(self, context):
-        from .engine_access import ensure_engine
-        ensure_engine()
-        from engine.errors import PglabError
-        try:
-            msg = self._do(context)
-        except (UserError, PglabError, ValueError, ImportError) as err:
-            self.report({'ERROR'}, str(err))
-            context.scene.pglab.status = f"UV unwrap failed: {err}"
-            return {'CANCELLED'}
-        context.scene.pglab.status = msg
-        self.report({'INFO'}, msg)
-        return {'FINISHED'}
+        return guarded(self, context, lambda: self._do(context))
 
     def _do(self, context):
         import numpy as np
-        from engine.workflows.surface import uv_stage
+        from .engine.workflows.surface import uv_stage
         o = _use_scene(self, context, ("texture_size", "padding"))
         opt = surface_options(o)
         obj = _active_mesh(context)
@@ -499,17 +336,18 @@ class PGLAB_OT_uv_unwrap(Operator):
             local = P @ Minv[:3, :3].T + Minv[:3, 3]
             me.vertices.foreach_set("co", local.astype(np.float32).ravel())
             me.update()
+        obj["pglab_uv_atlas"] = json_text({"size": int(o["texture_size"]),
+                                           "utilization": out.metadata.get("atlas_utilization"),
+                                           "vertices": len(out.vertices), "faces": len(out.faces)})
         obj.data = me
-        if old.users == 0:
+        if old.users == 0:  # last: a failure before leaves the old mesh for the guard to put back
             bpy.data.meshes.remove(old)
-        me.name = "PGLab Mesh" if obj.get("pglab_surface") == "mesh" else me.name
-        obj["pglab_uv_atlas"] = _json({"size": int(o["texture_size"]),
-                                       "utilization": out.metadata.get("atlas_utilization"),
-                                       "vertices": len(out.vertices), "faces": len(out.faces)})
+        if obj.get("pglab_surface") == "mesh":
+            me.name = "PGLab Mesh"
         return f"UV atlas: {len(out.faces)} faces, {len(out.vertices)} vertices ({o['texture_size']} px)"
 
 
-class PGLAB_OT_texture(_JobOperator, Operator):
+class PGLAB_OT_texture(JobOperator, Operator):
     """Bake a texture for the active UV-mapped mesh from the oriented photos (image texture +
     material); runs in the background with a progress bar, Esc cancels"""
 
@@ -520,10 +358,10 @@ class PGLAB_OT_texture(_JobOperator, Operator):
 
     def invoke(self, context, event):
         self.use_scene_settings = True
-        return _JobOperator.invoke(self, context, event)
+        return JobOperator.invoke(self, context, event)
 
     def prepare(self, context):
-        from engine.workflows.surface import texture_stage
+        from .engine.workflows.surface import texture_stage
         o = _use_scene(self, context, ("texture_size",))
         opt = surface_options(o)
         obj = _active_mesh(context)
@@ -547,36 +385,34 @@ class PGLAB_OT_texture(_JobOperator, Operator):
             raise UserError(f"object {self._obj_name} was removed during texturing")
         S = int(tex.texture.shape[0])
         img = bpy.data.images.new(f"{obj.name} Texture", S, S, alpha=False)
-        mat = None
-        try:
-            rgba = np.ones((S, S, 4), np.float32)
-            rgba[..., :3] = tex.texture[::-1].astype(np.float32) / 255.0  # Blender rows go up
-            img.pixels.foreach_set(rgba.ravel())
-            img.pack()
-            img["pglab_texture"] = _json(tex.to_dict())
-            mat = bpy.data.materials.new(f"{obj.name} Texture")
-            if mat.node_tree is None:  # Blender < 5: node trees are opt-in
-                mat.use_nodes = True
-            nt = mat.node_tree
-            bsdf = next((n for n in nt.nodes if n.type == 'BSDF_PRINCIPLED'), None)
-            if bsdf is None:
-                bsdf = nt.nodes.new("ShaderNodeBsdfPrincipled")
-            node = nt.nodes.new("ShaderNodeTexImage")
-            node.image = img
-            node.interpolation = 'Linear'
-            node.location = (bsdf.location.x - 400, bsdf.location.y)
-            nt.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
-            if "Roughness" in bsdf.inputs:
-                bsdf.inputs["Roughness"].default_value = 1.0
-            for name in ("Specular IOR Level", "Specular"):
-                if name in bsdf.inputs:
-                    bsdf.inputs[name].default_value = 0.0
-            mat["pglab_texture"] = True
-        except Exception:
-            if mat is not None:
-                bpy.data.materials.remove(mat)
-            bpy.data.images.remove(img)
-            raise
+        rgba = np.ones((S, S, 4), np.float32)
+        rgba[..., :3] = tex.texture[::-1].astype(np.float32) / 255.0  # Blender rows go up
+        img.pixels.foreach_set(rgba.ravel())
+        img.pack()
+        img["pglab_texture"] = json_text(tex.to_dict())
+        mat = bpy.data.materials.new(f"{obj.name} Texture")
+        if mat.node_tree is None:  # Blender < 5: node trees are opt-in
+            mat.use_nodes = True
+        nt = mat.node_tree
+        bsdf = next((n for n in nt.nodes if n.type == 'BSDF_PRINCIPLED'), None)
+        if bsdf is None:
+            bsdf = nt.nodes.new("ShaderNodeBsdfPrincipled")
+        node = nt.nodes.new("ShaderNodeTexImage")
+        node.image = img
+        node.interpolation = 'Linear'
+        node.location = (bsdf.location.x - 400, bsdf.location.y)
+        nt.links.new(node.outputs["Color"], bsdf.inputs["Base Color"])
+        if "Roughness" in bsdf.inputs:
+            bsdf.inputs["Roughness"].default_value = 1.0
+        for name in ("Specular IOR Level", "Specular"):
+            if name in bsdf.inputs:
+                bsdf.inputs[name].default_value = 0.0
+        mat["pglab_texture"] = True
+        cov = float(np.mean(tex.coverage)) if tex.coverage is not None else 0.0
+        seen = int(np.sum(tex.face_view >= 0))
+        msg = (f"Texture {S} × {S}: {seen}/{len(tex.face_view)} faces from {len(tex.view_ids)} photos "
+               f"({cov * 100:.0f} % of the atlas covered)")
+        # last: the old PGLab texture goes (a failure before leaves it for the guard to put back)
         old = [m for m in obj.data.materials if m is not None]
         obj.data.materials.clear()
         obj.data.materials.append(mat)
@@ -587,58 +423,4 @@ class PGLAB_OT_texture(_JobOperator, Operator):
                     if im is not None and im.users <= 1 and im.get("pglab_texture"):
                         bpy.data.images.remove(im)
                 bpy.data.materials.remove(m)
-        cov = float(np.mean(tex.coverage)) if tex.coverage is not None else 0.0
-        seen = int(np.sum(tex.face_view >= 0))
-        return (f"Texture {S} × {S}: {seen}/{len(tex.face_view)} faces from {len(tex.view_ids)} photos "
-                f"({cov * 100:.0f} % of the atlas covered)")
-
-
-# =============================================================================== panel
-class PGLAB_PT_surface(Panel):
-    bl_idname = "PGLAB_PT_surface"
-    bl_label = "Surface"
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "PGLab"
-    bl_parent_id = "PGLAB_PT_main"
-    bl_order = 50
-
-    def draw(self, context):
-        layout = self.layout
-        s = getattr(context.scene, "pglab_surface", None)
-        if s is not None:
-            layout.prop(s, "profile")
-            col = layout.column(align=True)
-            col.prop(s, "target_faces")
-            col.prop(s, "max_image_size")
-            col.prop(s, "pairs_per_image")
-            col.prop(s, "octree_depth")
-            col.prop(s, "voxel_size")
-            col.prop(s, "show_cloud")
-        layout.operator("pglab.build_mesh", icon='MESH_DATA')
-        if s is not None:
-            row = layout.row(align=True)
-            row.prop(s, "texture_size")
-            row.prop(s, "padding")
-        layout.operator("pglab.uv_unwrap", icon='UV')
-        layout.operator("pglab.texture", icon='TEXTURE')
-        meshes = [o for o in bpy.data.objects if o.get("pglab_surface") == "mesh"]
-        for o in meshes[:1]:
-            layout.label(text=f"{o.name}: {len(o.data.polygons)} faces, "
-                              f"{'UV' if o.data.uv_layers else 'no UV'}, "
-                              f"{'textured' if any(m and m.get('pglab_texture') for m in o.data.materials) else 'untextured'}")
-
-
-CLASSES = (PGLAB_PG_surface, PGLAB_OT_build_mesh, PGLAB_OT_uv_unwrap, PGLAB_OT_texture)
-PANELS = (PGLAB_PT_surface,)
-
-
-def register():
-    bpy.types.Scene.pglab_surface = PointerProperty(type=PGLAB_PG_surface)
-    register_panels(PANELS)
-
-
-def unregister():
-    unregister_panels(PANELS)
-    if hasattr(bpy.types.Scene, "pglab_surface"):
-        del bpy.types.Scene.pglab_surface
+        return msg

@@ -39,8 +39,8 @@ from bpy.types import PropertyGroup
 
 __all__ = ["PGLAB_PG_scene", "PGLAB_PG_camera", "PGLAB_PG_image", "PGLAB_PG_point",
            "PGLAB_PG_observation", "PGLAB_PG_distance", "PGLAB_PG_settings", "PGLAB_PG_result",
-           "PGLAB_PG_object", "set_sigma0", "encode_floats", "decode_floats", "CLASSES", "self_calibrate_text",
-           "ROLE_ITEMS", "register", "unregister"]
+           "PGLAB_PG_object", "set_sigma0", "encode_floats", "decode_floats", "self_calibrate_text",
+           "ROLE_ITEMS"]
 
 # Backing ID-property key of the read-only ``sigma0`` display value (an ID-property double).
 _SIGMA0_KEY = "pglab_sigma0_value"
@@ -195,8 +195,8 @@ from .ops_orient import METHOD_ITEMS as _METHOD_ITEMS, ROBUST_ITEMS as _ROBUST_I
 
 
 def _option_default(name):
-    from engine.adjustment.bundle import BundleOptions
-    from engine.sfm.options import option_default
+    from .engine.adjustment.bundle import BundleOptions
+    from .engine.sfm.options import option_default
     return option_default(BundleOptions, name)
 
 
@@ -320,18 +320,3 @@ class PGLAB_PG_object(PropertyGroup):
     role: EnumProperty(name="Role", items=ROLE_ITEMS, get=_get_obj_role, set=_set_obj_role,
                        description="Role of this point in the orientation (stored on the scene's point)")
 
-
-CLASSES = (PGLAB_PG_camera, PGLAB_PG_image, PGLAB_PG_point, PGLAB_PG_observation, PGLAB_PG_distance,
-           PGLAB_PG_image_residual, PGLAB_PG_point_residual, PGLAB_PG_result, PGLAB_PG_settings,
-           PGLAB_PG_scene, PGLAB_PG_object)
-
-
-def register():
-    bpy.types.Scene.pglab = PointerProperty(type=PGLAB_PG_scene)
-    bpy.types.Object.pglab = PointerProperty(type=PGLAB_PG_object)
-
-
-def unregister():
-    for owner in (bpy.types.Object, bpy.types.Scene):
-        if hasattr(owner, "pglab"):
-            del owner.pglab

@@ -42,7 +42,7 @@ from .properties import decode_floats, encode_floats, set_sigma0
 
 __all__ = ["project_from_scene", "store_project", "store_result", "clear_result", "result_details",
            "write_result_details", "result_rmse", "update_objects", "photo_path", "photo_project", "scene_photos",
-           "find_collection", "clear_objects", "scene_counts",
+           "find_collection", "clear_objects", "scene_counts", "json_text",
            "CAMERAS_COLLECTION", "CONTROL_COLLECTION", "TIE_COLLECTION", "MAX_TIE_EMPTIES"]
 
 CAMERAS_COLLECTION = "PGLab Cameras"
@@ -52,17 +52,13 @@ MAX_TIE_EMPTIES = 500
 _NAMES = {"cameras": CAMERAS_COLLECTION, "control": CONTROL_COLLECTION, "tie": TIE_COLLECTION}
 # custom property on the collections, so that renamed collections are still found
 _COLLECTION_TAG = "pglab_collection"
-#: incremented by every store_project call (lets the error handler see a started store)
-STORE_COUNT = 0
 
 
 # ============================================================================ PG ↔ Project
 def project_from_scene(scene):
     """The scene's project as an :class:`engine.project.Project` (float64, radians)."""
-    from .engine_access import ensure_engine
-    ensure_engine()
-    from engine.geometry.camera import Camera
-    from engine.project import Distance, Image, ObjectPoint, Observation, Project
+    from .engine.geometry.camera import Camera
+    from .engine.project import Distance, Image, ObjectPoint, Observation, Project
 
     pg = scene.pglab
     p = Project(path=bpy.path.abspath(pg.project_path) if pg.project_path else None)
@@ -156,10 +152,8 @@ def store_project(scene, project, result=None, *, image_planes: bool | None = No
         Object counts ``{"cameras", "control", "tie", "tie_hidden", "origin"}``.
     """
     import numpy as np
-    from engine.geometry.blender_frame import choose_origin
+    from .engine.geometry.blender_frame import choose_origin
 
-    global STORE_COUNT
-    STORE_COUNT += 1
     if not scene_origin.has_origin(scene):
         xyz = [np.asarray(p.XYZ, float) for p in project.points.values() if p.XYZ is not None]
         xyz += [np.asarray(im.X0, float) for im in project.images.values() if im.X0 is not None]
@@ -188,6 +182,11 @@ def scene_counts(scene) -> dict:
 
 
 # ============================================================================ results
+def json_text(d) -> str:
+    """``d`` as JSON text (numpy arrays and scalars as lists / numbers, objects by ``to_dict()``)."""
+    return json.dumps(d, default=_json_default)
+
+
 def _json_default(o):
     import numpy as np
     if isinstance(o, np.ndarray):
@@ -374,19 +373,15 @@ def photo_project(scene, project=None):
 
 def scene_photos(scene, project=None, max_side=None):
     """The scene's photos: :class:`engine.workflows.photos.Photos` of :func:`photo_project`."""
-    from .engine_access import ensure_engine
-    ensure_engine()
-    from engine.workflows.photos import Photos
+    from .engine.workflows.photos import Photos
     return Photos(photo_project(scene, project), max_side=max_side)
 
 
 def photo_path(scene, image_item) -> str | None:
     """The photo file of an image item by the engine's one rule (as :func:`scene_photos`), or None."""
-    from .engine_access import ensure_engine
-    ensure_engine()
-    from engine.errors import InputError
-    from engine.project import Image, Project
-    from engine.workflows.photos import photo_path as find
+    from .engine.errors import InputError
+    from .engine.project import Image, Project
+    from .engine.workflows.photos import photo_path as find
     folder = bpy.path.abspath(scene.pglab.project_path) if scene.pglab.project_path else None
     one = Project(path=folder, images={image_item.name: Image(image_item.name, image_item.camera,
                                                                _photo_file(scene, image_item))})
@@ -456,7 +451,7 @@ def _image_plane(cam_obj, cam, photo, distance: float, image_id: str):
 def update_objects(scene, project, image_planes: bool = False) -> dict:
     """Bring the camera and point objects in line with ``project`` (see the module docstring)."""
     import numpy as np
-    from engine.geometry.blender_frame import blender_matrix_world, world_to_blender
+    from .engine.geometry.blender_frame import blender_matrix_world, world_to_blender
 
     origin = scene_origin.get_origin(scene)
     size = _extent(project)

@@ -1,21 +1,25 @@
-"""Sidebar panels of Photogrammetry Lab (3D View ▸ N panel ▸ PGLab).
+"""Every panel of Photogrammetry Lab (3D View ▸ sidebar ▸ PGLab; Image Editor ▸ sidebar ▸ PGLab).
 
 ``PGLAB_PT_main`` holds the project (folder, import/export, scene origin, status); the
-workflow sections are sub-panels in order (``bl_order``): Images 10, Control 20, Orient 30
-(here), Inspect 40, Surface 50, Ortho 60, Export 70 (their own modules).  Panels only draw;
-every button is a ``pglab.*`` operator that also works from ``bpy.ops`` (headless).
+workflow sections are its sub-panels in order (``bl_order``): 1 Images 10, 2 Control 20,
+3 Orient 30, Inspect 40, Surface 50, Ortho 60, Export 70.  ``PGLAB_PT_image_measure`` is the
+measuring panel of the Image Editor.  Every panel is on the one sidebar definition
+:class:`_PGLabPanel`.  Panels only draw; every button is a ``pglab.*`` operator that also
+works from ``bpy.ops`` (headless).
 """
 from __future__ import annotations
 
+import json
 import math
 
+import bpy
 from bpy.types import Panel, UIList
 
 from . import scene_origin
 
-__all__ = ["PGLAB_PT_main", "PGLAB_PT_images", "PGLAB_PT_control", "PGLAB_PT_orient",
-           "PGLAB_PT_image_measure", "CLASSES",
-           "format_rmse"]
+__all__ = ["PGLAB_UL_images", "PGLAB_UL_points", "PGLAB_PT_main", "PGLAB_PT_images", "PGLAB_PT_control",
+           "PGLAB_PT_orient", "PGLAB_PT_inspect", "PGLAB_PT_surface", "PGLAB_PT_ortho", "PGLAB_PT_export",
+           "PGLAB_PT_image_measure", "format_rmse"]
 
 
 def format_rmse(values) -> str:
@@ -47,9 +51,17 @@ class PGLAB_UL_points(UIList):
 
 
 class _PGLabPanel:
+    """The sidebar tab of every panel (the Image Editor panel changes the space only)."""
+
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "PGLab"
+
+
+class _Section(_PGLabPanel):
+    """A workflow section: a sub-panel of the main panel."""
+
+    bl_parent_id = "PGLAB_PT_main"
 
 
 class PGLAB_PT_main(_PGLabPanel, Panel):
@@ -79,10 +91,9 @@ class PGLAB_PT_main(_PGLabPanel, Panel):
             layout.label(text=pg.status, icon='INFO')
 
 
-class PGLAB_PT_images(_PGLabPanel, Panel):
+class PGLAB_PT_images(_Section, Panel):
     bl_idname = "PGLAB_PT_images"
     bl_label = "1 Images"
-    bl_parent_id = "PGLAB_PT_main"
     bl_order = 10
 
     def draw(self, context):
@@ -98,10 +109,9 @@ class PGLAB_PT_images(_PGLabPanel, Panel):
             layout.template_list("PGLAB_UL_images", "", pg, "images", pg, "active_image_index", rows=4)
 
 
-class PGLAB_PT_control(_PGLabPanel, Panel):
+class PGLAB_PT_control(_Section, Panel):
     bl_idname = "PGLAB_PT_control"
     bl_label = "2 Control"
-    bl_parent_id = "PGLAB_PT_main"
     bl_order = 20
 
     def draw(self, context):
@@ -124,10 +134,9 @@ class PGLAB_PT_control(_PGLabPanel, Panel):
             layout.prop(obj.pglab, "role", text=f"Role of {obj['pglab_point']}")
 
 
-class PGLAB_PT_orient(_PGLabPanel, Panel):
+class PGLAB_PT_orient(_Section, Panel):
     bl_idname = "PGLAB_PT_orient"
     bl_label = "3 Orient"
-    bl_parent_id = "PGLAB_PT_main"
     bl_order = 30
 
     def draw(self, context):
@@ -180,17 +189,113 @@ class PGLAB_PT_orient(_PGLabPanel, Panel):
             box.label(text=w, icon='ERROR')
 
 
-class PGLAB_PT_image_measure(Panel):
+class PGLAB_PT_inspect(_Section, Panel):
+    bl_idname = "PGLAB_PT_inspect"
+    bl_label = "Inspect"
+    bl_order = 40
+
+    def draw(self, context):
+        from .ops_inspect import stored_result
+        layout = self.layout
+        res = stored_result(context.scene)
+        if res is not None:
+            box = layout.box()
+            s0 = res.get("sigma0")
+            box.label(text=f"σ0 = {s0:.3f}" if s0 is not None else "σ0: –")
+            rm = (res.get("check") or {}).get("rmse")
+            if rm:
+                box.label(text="check RMSE " + " ".join("–" if v is None else f"{v * 1000:.1f}" for v in rm) + " mm")
+            box.label(text=f"{len(res.get('points', {}))} points, {len(res.get('residuals', []))} image obs.")
+        else:
+            layout.label(text="No adjustment result yet", icon='INFO')
+        col = layout.column(align=True)
+        col.operator("pglab.show_rays", icon='LIGHT_SUN')
+        col.operator("pglab.show_residuals", icon='FORWARD')
+        col.operator("pglab.show_ellipsoids", icon='MESH_UVSPHERE')
+        col.operator("pglab.show_sparse_cloud", icon='POINTCLOUD_DATA')
+        col.operator("pglab.clear_inspect", icon='TRASH')
+
+
+class PGLAB_PT_surface(_Section, Panel):
+    bl_idname = "PGLAB_PT_surface"
+    bl_label = "Surface"
+    bl_order = 50
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.pglab_surface
+        layout.prop(s, "profile")
+        col = layout.column(align=True)
+        for name in ("target_faces", "max_image_size", "pairs_per_image", "octree_depth", "voxel_size",
+                     "show_cloud"):
+            col.prop(s, name)
+        layout.operator("pglab.build_mesh", icon='MESH_DATA')
+        row = layout.row(align=True)
+        row.prop(s, "texture_size")
+        row.prop(s, "padding")
+        layout.operator("pglab.uv_unwrap", icon='UV')
+        layout.operator("pglab.texture", icon='TEXTURE')
+        meshes = [o for o in bpy.data.objects if o.get("pglab_surface") == "mesh"]
+        for o in meshes[:1]:
+            textured = any(m and m.get("pglab_texture") for m in o.data.materials)
+            layout.label(text=f"{o.name}: {len(o.data.polygons)} faces, {'UV' if o.data.uv_layers else 'no UV'}, "
+                              f"{'textured' if textured else 'untextured'}")
+
+
+class PGLAB_PT_ortho(_Section, Panel):
+    bl_idname = "PGLAB_PT_ortho"
+    bl_label = "Ortho"
+    bl_order = 60
+
+    def draw(self, context):
+        from .engine.ortho.orthophoto import gsd_from_scale
+        layout = self.layout
+        s = context.scene.pglab_ortho
+        layout.prop(s, "plane")
+        layout.prop(s, "resolution_mode")
+        if s.resolution_mode == 'GSD':
+            layout.prop(s, "gsd")
+        else:
+            row = layout.row(align=True)
+            row.prop(s, "scale")
+            row.prop(s, "dpi")
+            layout.label(text=f"gsd = {gsd_from_scale(s.scale, s.dpi) * 1000:.3f} mm")
+        layout.prop(s, "limits")
+        if s.limits == 'BOX':
+            layout.prop(s, "box_min")
+            layout.prop(s, "box_max")
+        layout.prop(s, "margin")
+        row = layout.row(align=True)
+        row.prop(s, "png")
+        row.prop(s, "tiff")
+        layout.prop(s, "samples")
+        layout.prop(s, "filepath")
+        layout.operator("pglab.render_ortho", icon='RENDER_STILL')
+
+
+class PGLAB_PT_export(_Section, Panel):
+    bl_idname = "PGLAB_PT_export"
+    bl_label = "Export"
+    bl_order = 70
+
+    def draw(self, context):
+        layout = self.layout
+        s = context.scene.pglab_export
+        for name in ("format", "coordinates", "filepath", "write_report"):
+            layout.prop(s, name)
+        layout.operator("pglab.export_model", icon='EXPORT')
+        layout.operator("pglab.export_report", icon='TEXT')
+
+
+class PGLAB_PT_image_measure(_PGLabPanel, Panel):
     """Image Editor ▸ sidebar ▸ PGLab: measure the point under the 2D cursor on the shown photo."""
 
     bl_idname = "PGLAB_PT_image_measure"
     bl_label = "Photogrammetry Lab"
     bl_space_type = 'IMAGE_EDITOR'
-    bl_region_type = 'UI'
-    bl_category = "PGLab"
 
     def draw(self, context):
-        from .ops_measure import image_id_of
+        from .ops_measure import PREDICTIONS_KEY, image_id_of
         layout = self.layout
         st = context.scene.pglab.settings
         space = getattr(context, "space_data", None)
@@ -201,8 +306,7 @@ class PGLAB_PT_image_measure(Panel):
         op = layout.operator("pglab.measure_point", icon='PIVOT_CURSOR')
         op.point = st.measure_point_id
         op.method = st.measure_method
-        import json
-        raw = context.scene.pglab.get("pglab_predictions")
+        raw = context.scene.pglab.get(PREDICTIONS_KEY)
         if raw:
             pred = json.loads(raw)
             box = layout.box()
@@ -211,6 +315,3 @@ class PGLAB_PT_image_measure(Panel):
                 uv = row.get("uv") or row.get("predicted_uv")
                 where = "-" if uv is None else f"{uv[0]:.1f}, {uv[1]:.1f}"
                 box.label(text=f"{row['image']}: {where} {'ok' if row['ok'] else row['reason']}")
-
-
-CLASSES = (PGLAB_UL_images, PGLAB_UL_points, PGLAB_PT_main, PGLAB_PT_images, PGLAB_PT_control, PGLAB_PT_orient, PGLAB_PT_image_measure)

@@ -361,12 +361,21 @@ def test_register_unregister_cycle(blender):
 
     names = _pglab_type_names()
     assert set(CORE_OPERATORS + CORE_PANELS) <= set(names)
-    mods = addon.loaded_modules()
-    assert [m.__name__.split(".")[-1] for m in mods][:3] == ["properties", "operators", "ops_import"]
-    assert mods[-1].__name__ == "addon.ui"
-    for mod in mods:
-        assert all(cls.is_registered for cls in getattr(mod, "CLASSES", ()))
-    assert hasattr(bpy.types.Scene, "pglab") and hasattr(bpy.types.Object, "pglab")
+    # one class list: every PGLAB_ type of Blender is in it (property groups are not in bpy.types), once
+    assert sorted(c.__name__ for c in addon.CLASSES if not issubclass(c, bpy.types.PropertyGroup)) == names
+    assert len(set(addon.CLASSES)) == len(addon.CLASSES)
+    assert all(cls.is_registered for cls in addon.CLASSES)
+    for owner, attr, group in addon.POINTERS:
+        assert isinstance(getattr(bpy.context.scene if owner is bpy.types.Scene else bpy.data.objects.new("o", None),
+                                  attr), group)
+    assert {a for o, a, _ in addon.POINTERS if o is bpy.types.Scene} == \
+        {"pglab", "pglab_surface", "pglab_ortho", "pglab_export"}
+    # every panel is on the one sidebar definition, sub-panels after their parent
+    panels = [c for c in addon.CLASSES if issubclass(c, bpy.types.Panel)]
+    assert all(issubclass(c, ui._PGLabPanel) and c.bl_category == "PGLab" and c.bl_region_type == 'UI'
+               for c in panels)
+    order = [c.bl_idname for c in panels]
+    assert all(order.index(c.bl_parent_id) < order.index(c.bl_idname) for c in panels if getattr(c, "bl_parent_id", ""))
     assert bpy.context.scene.pglab.origin_repr == ""
     assert ui.PGLAB_PT_main.bl_category == "PGLab"
     assert ui.PGLAB_PT_main.bl_space_type == 'VIEW_3D' and ui.PGLAB_PT_main.bl_region_type == 'UI'
@@ -375,9 +384,8 @@ def test_register_unregister_cycle(blender):
 
     addon_utils.disable(ADDON, default_set=True)
     assert _pglab_type_names() == []
-    assert not hasattr(bpy.types.Scene, "pglab") and not hasattr(bpy.types.Object, "pglab")
-    for mod in mods:
-        assert not any(cls.is_registered for cls in getattr(mod, "CLASSES", ()))
+    assert not any(hasattr(owner, attr) for owner, attr, _ in addon.POINTERS)
+    assert not any(cls.is_registered for cls in addon.CLASSES)
 
     # re-enabling works and the property group is usable again
     assert addon_utils.enable(ADDON, default_set=True) is not None
@@ -386,29 +394,17 @@ def test_register_unregister_cycle(blender):
     assert bpy.context.scene.pglab.status == "again"
 
 
-def test_missing_module_is_skipped_only_when_it_is_the_missing_one(monkeypatch):
-    import importlib
-    import addon
-
-    real = importlib.import_module
-
-    def fake(name, *a, **k):
-        if name == "addon.ops_surface":
-            err = ModuleNotFoundError(f"No module named {name!r}")
-            err.name = name
-            raise err
-        if name == "addon.ops_export":
-            err = ModuleNotFoundError("No module named 'somelib'")
-            err.name = "somelib"
-            raise err
-        return real(name, *a, **k)
-
-    monkeypatch.setattr(addon.importlib, "import_module", fake)
-    monkeypatch.setattr(addon, "_MODULE_NAMES", ("properties", "ops_surface"))
-    assert [m.__name__ for m in addon._import_modules()] == ["addon.properties"]
-    monkeypatch.setattr(addon, "_MODULE_NAMES", ("properties", "ops_export"))
-    with pytest.raises(ModuleNotFoundError, match="somelib"):
-        addon._import_modules()
+def test_addon_imports_the_engine_as_its_own_subpackage():
+    """No add-on module imports the global ``engine`` (in the installed extension there is none):
+    every engine import is relative, ``from .engine… import``."""
+    import ast
+    for path in sorted((ROOT / "addon").glob("*.py")):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                assert not any(a.name == "engine" or a.name.startswith("engine.") for a in node.names), path
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                assert not (node.module == "engine" or node.module.startswith("engine.")), (path, node.module)
 
 
 def test_sigma0_is_read_only(blender):
@@ -926,9 +922,10 @@ def test_orient_sfm_georeferenced_with_mocked_colmap(blender, tmp_path, monkeypa
 def test_sfm_job_reports_progress_and_cancels(blender, tmp_path, monkeypatch):
     """The modal path's worker: progress is recorded, cancel → engine Cancelled, scene unchanged."""
     import threading
-    import addon.ops_orient as oo
     import engine.sfm.reconstruction as rec
     from engine.errors import Cancelled
+    from engine.workflows.orient import orient_project
+    from addon.jobs import Job
     from addon.scene_project import project_from_scene, store_project
 
     p, truth = _synthetic()
@@ -945,23 +942,26 @@ def test_sfm_job_reports_progress_and_cancels(blender, tmp_path, monkeypatch):
         raise AssertionError("not cancelled")
 
     monkeypatch.setattr(rec, "run_sfm", slow_sfm)
-    job = oo.OrientJob(project_from_scene(bpy.context.scene), "sfm", photos=paths).start()
+    project = project_from_scene(bpy.context.scene)
+    job = Job(lambda progress: orient_project(project, "sfm", None, progress, photos=paths)).start()
     assert started.wait(5)
     # SfM reports on [0, 0.9] of the job (the georeferencing to the 10 control points follows)
-    assert job.fraction == pytest.approx(0.25 * 0.9) and job.message == "features" and not job.done
+    assert job.state() == (pytest.approx(0.25 * 0.9), "features") and not job.done
     job.cancel()
     release.set()
     assert job.wait(5)
     assert isinstance(job.error, Cancelled) and job.output is None
+    with pytest.raises(Cancelled):
+        job.result()
 
-    # through the operator (synchronous in background mode): cancelled → CANCELLED, unchanged
+    # through the operator (synchronous in background mode): cancelled → a warning, CANCELLED, unchanged
     before = (_data_counts(), _pg_state(bpy.context.scene))
 
     def cancelled_sfm(paths, options):
         raise Cancelled("cancelled by the user")
     monkeypatch.setattr(rec, "run_sfm", cancelled_sfm)
-    with pytest.raises(RuntimeError, match="Cancelled"):
-        bpy.ops.pglab.orient(method="sfm")
+    assert bpy.ops.pglab.orient(method="sfm") == {'CANCELLED'}
+    assert bpy.context.scene.pglab.status == "Cancelled: Orient (by the user)"
     assert (_data_counts(), _pg_state(bpy.context.scene)) == before
 
 
@@ -1238,97 +1238,12 @@ def test_import_images_from_file_list(blender, tmp_path):
     assert [im.name for im in pg.images] == ["A1.jpg", "A0.jpg"] and len(pg.cameras) == 1
 
 
-class _FakeWM:
-    def __init__(self):
-        self.progress = []
-        self.ended = False
-
-    def progress_update(self, v):
-        self.progress.append(v)
-
-    def progress_end(self):
-        self.ended = True
-
-    def event_timer_remove(self, timer):
-        pass
-
-
 class _FakeWorkspace:
     def __init__(self):
         self.texts = []
 
     def status_text_set(self, text):
         self.texts.append(text)
-
-
-def _modal_operator(job, method="sfm"):
-    from addon.ops_orient import PGLAB_OT_orient
-    reports = []
-    op = SimpleNamespace(_job=job, _timer=object(), method=method,
-                         report=lambda kind, msg: reports.append((kind, msg)))
-    op._cleanup = lambda ctx: PGLAB_OT_orient._cleanup(op, ctx)
-    op._finish = lambda ctx, result: PGLAB_OT_orient._finish(op, ctx, result)
-    ctx = SimpleNamespace(scene=bpy.context.scene, window_manager=_FakeWM(), workspace=_FakeWorkspace())
-    return PGLAB_OT_orient.modal, op, ctx, reports
-
-
-def test_modal_orient_progress_finish_and_escape(blender, tmp_path):
-    """The modal path driven with stand-in events: progress bar + status text, the result is
-    stored on completion; ESC cancels through the engine's callback and changes nothing."""
-    import threading
-    import time
-    import addon.ops_orient as oo
-    import engine.workflows.orient as wo
-    from engine.errors import Cancelled
-    from addon.scene_project import project_from_scene
-
-    p, truth = _synthetic(noise_px=0.2)
-    _store(p)
-    gate = threading.Event()
-    real = wo.orient_project
-
-    def slow_orient(project, method, options=None, progress=None, **kw):
-        progress(0.4, "iteration 3")
-        gate.wait(5)
-        if progress(0.9, "iteration 7") is False:
-            raise Cancelled("bundle cancelled")
-        return real(project, method, options, progress, **kw)
-
-    # ---------------------------------------------------------------- run to completion
-    oo_patch = pytest.MonkeyPatch()
-    oo_patch.setattr(wo, "orient_project", slow_orient)
-    try:
-        job = oo.OrientJob(project_from_scene(bpy.context.scene), "bundle").start()
-        modal, op, ctx, reports = _modal_operator(job, "bundle")
-        timer = SimpleNamespace(type='TIMER', value='NOTHING')
-        for _ in range(100):
-            if job.fraction == 0.4:
-                break
-            time.sleep(0.01)
-        assert modal(op, ctx, timer) == {'RUNNING_MODAL'}
-        assert ctx.window_manager.progress[-1] == 40 and "iteration 3" in ctx.workspace.texts[-1]
-        assert modal(op, ctx, SimpleNamespace(type='MOUSEMOVE', value='NOTHING')) == {'PASS_THROUGH'}
-        gate.set()
-        assert job.wait(10)
-        assert modal(op, ctx, timer) == {'FINISHED'}
-        assert ctx.window_manager.ended and ctx.workspace.texts[-1] is None
-        assert bpy.context.scene.pglab.result.method == "bundle"
-        assert _assert_cameras_match_engine(bpy.context.scene, project_from_scene(bpy.context.scene)) == 3
-
-        # ------------------------------------------------------------ ESC cancels
-        gate.clear()
-        before = (_data_counts(), _pg_state(bpy.context.scene), bpy.context.scene.pglab.result.sigma0)
-        job = oo.OrientJob(project_from_scene(bpy.context.scene), "bundle").start()
-        modal, op, ctx, reports = _modal_operator(job, "bundle")
-        assert modal(op, ctx, SimpleNamespace(type='ESC', value='PRESS')) == {'RUNNING_MODAL'}
-        assert job.cancelled and "cancelling" in ctx.workspace.texts[-1]
-        gate.set()
-        assert job.wait(10)
-        assert modal(op, ctx, timer) == {'CANCELLED'}
-        assert reports and reports[-1][0] == {'ERROR'} and "bundle cancelled" in reports[-1][1]
-        assert (_data_counts(), _pg_state(bpy.context.scene), bpy.context.scene.pglab.result.sigma0) == before
-    finally:
-        oo_patch.undo()
 
 
 @pytest.mark.pycolmap

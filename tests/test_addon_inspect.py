@@ -253,7 +253,7 @@ def test_failure_leaves_the_scene_unchanged(blender):
 
 
 def test_inspect_panel_is_a_sub_panel(blender):
-    from addon.ops_inspect import PGLAB_PT_inspect
+    from addon.ui import PGLAB_PT_inspect
     assert PGLAB_PT_inspect.bl_parent_id == "PGLAB_PT_main" and PGLAB_PT_inspect.bl_order == 40
     assert PGLAB_PT_inspect.is_registered
 
@@ -311,21 +311,21 @@ class _Layout:
 
 def test_section_panels_draw(blender, block_dir):
     from types import SimpleNamespace
-    from addon import ops_export, ops_inspect, ops_render, ops_surface
+    from addon import ui
     _import(block_dir)
     assert bpy.ops.pglab.show_rays() == {'FINISHED'}
     bpy.context.scene.pglab_ortho.resolution_mode = 'SCALE'
-    for mod, ops in ((ops_inspect, {"pglab.show_rays", "pglab.show_residuals", "pglab.show_ellipsoids",
-                                    "pglab.show_sparse_cloud"}),
-                     (ops_surface, {"pglab.build_mesh", "pglab.uv_unwrap", "pglab.texture"}),
-                     (ops_render, {"pglab.render_ortho"}),
-                     (ops_export, {"pglab.export_model", "pglab.export_report"})):
+    for panel, ops in ((ui.PGLAB_PT_inspect, {"pglab.show_rays", "pglab.show_residuals", "pglab.show_ellipsoids",
+                                              "pglab.show_sparse_cloud"}),
+                       (ui.PGLAB_PT_surface, {"pglab.build_mesh", "pglab.uv_unwrap", "pglab.texture"}),
+                       (ui.PGLAB_PT_ortho, {"pglab.render_ortho"}),
+                       (ui.PGLAB_PT_export, {"pglab.export_model", "pglab.export_report"})):
         log = []
-        mod.PANELS[0].draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
-        assert ops <= {v for k, v in log if k == "operator"}, mod.__name__
-        if mod is ops_inspect:
+        panel.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+        assert ops <= {v for k, v in log if k == "operator"}, panel.__name__
+        if panel is ui.PGLAB_PT_inspect:
             assert any(k == "label" and v.startswith("σ0 = ") for k, v in log)
-        if mod is ops_render:
+        if panel is ui.PGLAB_PT_ortho:
             assert ("label", "gsd = 4.233 mm") in log
 
 

@@ -383,12 +383,15 @@ def test_headless_pipeline_help_runs_as_plain_python():
 
 
 def test_sub_panels_order(blender):
-    from addon import ops_export, ops_inspect, ops_render, ops_surface
-    got = {m.PANELS[0].bl_label: (m.PANELS[0].bl_parent_id, m.PANELS[0].bl_order)
-           for m in (ops_inspect, ops_surface, ops_render, ops_export)}
-    assert got == {"Inspect": ("PGLAB_PT_main", 40), "Surface": ("PGLAB_PT_main", 50),
-                   "Ortho": ("PGLAB_PT_main", 60), "Export": ("PGLAB_PT_main", 70)}
-    assert all(m.PANELS[0].is_registered for m in (ops_inspect, ops_surface, ops_render, ops_export))
+    from addon import ui
+    panels = (ui.PGLAB_PT_images, ui.PGLAB_PT_control, ui.PGLAB_PT_orient, ui.PGLAB_PT_inspect,
+              ui.PGLAB_PT_surface, ui.PGLAB_PT_ortho, ui.PGLAB_PT_export)
+    got = {p.bl_label: (p.bl_parent_id, p.bl_order) for p in panels}
+    assert got == {"1 Images": ("PGLAB_PT_main", 10), "2 Control": ("PGLAB_PT_main", 20),
+                   "3 Orient": ("PGLAB_PT_main", 30), "Inspect": ("PGLAB_PT_main", 40),
+                   "Surface": ("PGLAB_PT_main", 50), "Ortho": ("PGLAB_PT_main", 60),
+                   "Export": ("PGLAB_PT_main", 70)}
+    assert all(p.is_registered and p.bl_category == "PGLab" for p in panels)
 
 
 def test_replacing_a_textured_mesh_leaves_no_orphans(blender):
@@ -409,106 +412,3 @@ def test_replacing_a_textured_mesh_leaves_no_orphans(blender):
     assert obj.name == "PGLab Mesh" and obj.data == me2
     assert (len(bpy.data.meshes), len(bpy.data.materials), len(bpy.data.images), len(bpy.data.objects)) == \
         (counts[0], counts[1] - 1, counts[2] - 1, counts[3])
-
-
-class _FakeWM:
-    def __init__(self):
-        self.progress = []
-        self.timers = 0
-
-    def event_timer_add(self, step, window=None):
-        self.timers += 1
-        return object()
-
-    def event_timer_remove(self, t):
-        self.timers -= 1
-
-    def progress_begin(self, a, b):
-        self.progress.append("begin")
-
-    def progress_update(self, f):
-        self.progress.append(f)
-
-    def progress_end(self):
-        self.progress.append("end")
-
-    def modal_handler_add(self, op):
-        pass
-
-
-def _fake_job_operator(job_fn):
-    """A _JobOperator driven by a fake window manager (modal mode cannot run in background)."""
-    from types import SimpleNamespace
-    from addon.ops_surface import _JobOperator
-
-    class Job(_JobOperator):
-        bl_label = "Job"
-        bl_idname = "pglab.fake_job"
-        reports = []
-        finished = []
-
-        def prepare(self, context):
-            return job_fn
-
-        def finish(self, context, payload):
-            self.finished.append(payload)
-            return f"done {payload}"
-
-        def report(self, kind, msg):
-            self.reports.append((next(iter(kind)), msg))
-
-    status = []
-    ws = SimpleNamespace(status_text_set=status.append)
-    ctx = SimpleNamespace(window=object(), window_manager=_FakeWM(), workspace=ws,
-                          scene=SimpleNamespace(pglab=SimpleNamespace(status="")))
-    return Job(), ctx, status
-
-
-def _drive(op, ctx, esc_after=None, limit=400):
-    import time
-    from types import SimpleNamespace
-    res = op.invoke(ctx, None)
-    assert res == {'RUNNING_MODAL'}
-    for n in range(limit):
-        if esc_after is not None and n == esc_after:
-            assert op.modal(ctx, SimpleNamespace(type='ESC', value='PRESS')) == {'PASS_THROUGH'}
-        out = op.modal(ctx, SimpleNamespace(type='TIMER', value='NOTHING'))
-        if out != {'PASS_THROUGH'}:
-            return out
-        time.sleep(0.01)
-    raise AssertionError("the job did not end")
-
-
-def test_modal_job_progress_and_escape(monkeypatch):
-    """The modal machinery of build_mesh/texture: the worker's progress reaches the progress
-    bar and status text; Esc makes the progress callback return False → Cancelled → CANCELLED
-    without finish(); a normal run calls finish() on the main thread."""
-    import time
-    from engine.errors import Cancelled
-
-    def endless(progress):
-        k = 0
-        while True:
-            if progress(min(k / 100, 0.99), f"step {k}") is False:
-                raise Cancelled("stopped")
-            k += 1
-            time.sleep(0.005)
-
-    import addon.ops_surface as S
-    from types import SimpleNamespace
-    monkeypatch.setattr(S, "bpy", SimpleNamespace(app=SimpleNamespace(background=False)))  # a UI session
-    op, ctx, status = _fake_job_operator(endless)
-    assert _drive(op, ctx, esc_after=5) == {'CANCELLED'}
-    assert op.finished == [] and ("WARNING", "Job cancelled") in op.reports
-    assert ctx.window_manager.timers == 0 and ctx.window_manager.progress[-1] == "end"
-    assert any(isinstance(s, str) and s.startswith("Job: step") for s in status) and status[-1] is None
-
-    def quick(progress):
-        for k in range(5):
-            progress(k / 5, f"k={k}")
-        return 42
-
-    op, ctx, status = _fake_job_operator(quick)
-    assert _drive(op, ctx) == {'FINISHED'}
-    assert op.finished == [42] and ctx.scene.pglab.status == "done 42"
-    assert all(0.0 <= f <= 1.0 for f in ctx.window_manager.progress if not isinstance(f, str))

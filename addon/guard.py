@@ -1,0 +1,380 @@
+"""The one guarded runner of the add-on: every operator's work runs through :func:`guarded`.
+
+Contract
+--------
+Before the work, :class:`SceneSnapshot` records the scene state an operator may change:
+
+* every PGLab property group attached to the scene (``scene.pglab``, ``scene.pglab_surface``,
+  …: all writable values, every collection item, the custom keys such as the σ0 backing value);
+* the data blocks that exist (objects, collections, cameras, meshes, materials, images, …);
+* every object's transform (``matrix_basis``), visibility, object data, custom keys,
+  collections and the material slots of its data; the selection and the active object;
+* the scene's camera and world and the render resolution (set by the project import).
+
+The work then runs and returns its message (or a set of operator return flags, passed
+through).  On **any** exception the scene is put back exactly: the new data blocks are removed,
+the property groups and object states restored, and when the project objects (camera objects,
+point empties, image planes) were touched they are rebuilt from the restored project
+(:func:`addon.scene_project.update_objects`).  Then the operator reports:
+
+* :class:`engine.errors.Cancelled` → ``{'WARNING'}`` ``Cancelled: <operator> (<stage>)``;
+* any other :class:`engine.errors.PglabError` (the engine's ``InputError`` as
+  ``file:line: field: problem``, ``DegenerateGeometryError``, the add-on's :class:`UserError`)
+  and ``OSError`` → ``{'ERROR'}`` with the message;
+* anything else (a bug, ``MemoryError``, a missing module …) → ``{'ERROR'}``
+  ``<TypeName>: <message>`` and the traceback printed to the console;
+
+and returns ``{'CANCELLED'}``.  ``scene.pglab.status`` — the one field recording the last
+operation — is set to the report line.  ``KeyboardInterrupt`` / ``SystemExit`` restore the
+scene and propagate.
+"""
+from __future__ import annotations
+
+import traceback
+
+import bpy
+
+from .engine.errors import Cancelled, PglabError
+
+__all__ = ["UserError", "SceneSnapshot", "guarded", "dump_group", "failure_report"]
+
+#: bpy.data collections whose new data blocks a failed operator removes (objects first)
+DATA_KINDS = ("objects", "collections", "cameras", "lights", "meshes", "materials", "node_groups",
+              "textures", "images", "worlds")
+#: custom keys that mark the objects built from the project (:mod:`addon.scene_project`)
+_PROJECT_KEYS = ("pglab_image", "pglab_point", "pglab_plane")
+_RENDER_ATTRS = ("resolution_x", "resolution_y", "resolution_percentage", "pixel_aspect_x", "pixel_aspect_y")
+_CUSTOM = "\0custom"
+
+
+class UserError(PglabError):
+    """A problem the user can fix (nothing selected, no project, unsaved .blend …): reported as
+    its message, like every engine error."""
+
+
+# ============================================================================ property groups
+_SCHEMAS: dict = {}
+
+
+def _schema(group) -> tuple:
+    """``((identifier, kind), …)`` of a property group type: kind 'group', 'collection',
+    'array', 'flag' or 'value'; read-only values (getters) are left out."""
+    rna = group.bl_rna
+    key = rna.identifier
+    out = _SCHEMAS.get(key)
+    if out is None:
+        fields = []
+        for prop in rna.properties:
+            k = prop.identifier
+            if k == "rna_type":
+                continue
+            if prop.type == 'POINTER':
+                fields.append((k, "group"))
+            elif prop.type == 'COLLECTION':
+                fields.append((k, "collection"))
+            elif not prop.is_readonly:
+                if getattr(prop, "array_length", 0):
+                    fields.append((k, "array"))
+                elif prop.type == 'ENUM' and prop.is_enum_flag:
+                    fields.append((k, "flag"))
+                else:
+                    fields.append((k, "value"))
+        out = _SCHEMAS[key] = (tuple(fields), frozenset(p.identifier for p in rna.properties))
+    return out
+
+
+def _plain(v):
+    """An ID-property value as plain Python (groups → dict, arrays → list)."""
+    if hasattr(v, "to_dict"):
+        return v.to_dict()
+    if hasattr(v, "to_list"):
+        return v.to_list()
+    return v
+
+
+def _custom_keys(struct, registered) -> dict:
+    return {k: _plain(struct[k]) for k in struct.keys() if k not in registered}
+
+
+def dump_group(group) -> dict:
+    """Every writable value of a property group (nested groups, collection items and custom
+    keys included) as plain Python; :func:`load_group` puts it back."""
+    fields, registered = _schema(group)
+    out = {}
+    for k, kind in fields:
+        v = getattr(group, k)
+        if kind == "group":
+            if isinstance(v, bpy.types.PropertyGroup):
+                out[k] = dump_group(v)
+        elif kind == "collection":
+            out[k] = [dump_group(item) for item in v]
+        elif kind == "array":
+            out[k] = tuple(v)
+        elif kind == "flag":
+            out[k] = set(v)
+        else:
+            out[k] = v
+    out[_CUSTOM] = _custom_keys(group, registered)
+    return out
+
+
+def load_group(group, data: dict) -> None:
+    """Put a :func:`dump_group` back (only what differs is written)."""
+    fields, registered = _schema(group)
+    for k, kind in fields:
+        if k not in data:
+            continue
+        want = data[k]
+        if kind == "group":
+            load_group(getattr(group, k), want)
+        elif kind == "collection":
+            coll = getattr(group, k)
+            if [dump_group(item) for item in coll] != want:
+                coll.clear()
+                for item in want:
+                    load_group(coll.add(), item)
+        elif kind == "array":
+            if tuple(getattr(group, k)) != want:
+                setattr(group, k, want)
+        elif getattr(group, k) != want:
+            setattr(group, k, want)
+    custom = data.get(_CUSTOM, {})
+    for key in [k for k in group.keys() if k not in registered and k not in custom]:
+        del group[key]
+    for key, value in custom.items():
+        if key not in group.keys() or _plain(group[key]) != value:
+            group[key] = value
+
+
+def _scene_groups(scene) -> dict:
+    """``{attribute: group}`` of the PGLab property groups attached to the scene."""
+    out = {}
+    for prop in bpy.types.Scene.bl_rna.properties:
+        if prop.identifier.startswith("pglab") and prop.type == 'POINTER':
+            group = getattr(scene, prop.identifier, None)
+            if isinstance(group, bpy.types.PropertyGroup):
+                out[prop.identifier] = group
+    return out
+
+
+# ============================================================================ snapshot
+_OBJECT_REGISTERED = None
+
+
+def _object_registered():
+    global _OBJECT_REGISTERED
+    if _OBJECT_REGISTERED is None:
+        _OBJECT_REGISTERED = frozenset(p.identifier for p in bpy.types.Object.bl_rna.properties)
+    return _OBJECT_REGISTERED
+
+
+def _ptr(idblock):
+    return None if idblock is None else idblock.as_pointer()
+
+
+class _ObjectState:
+    __slots__ = ("obj", "matrix", "hide_viewport", "hide_render", "data", "custom", "collections",
+                 "materials", "project")
+
+    def __init__(self, obj):
+        self.obj = obj
+        self.matrix = obj.matrix_basis.copy()
+        self.hide_viewport, self.hide_render = obj.hide_viewport, obj.hide_render
+        self.data = obj.data
+        self.custom = _custom_keys(obj, _object_registered())
+        self.collections = {c.as_pointer(): c for c in obj.users_collection}
+        mats = getattr(obj.data, "materials", None)
+        self.materials = None if mats is None else [_ptr(m) for m in mats]
+        self.project = any(k in self.custom for k in _PROJECT_KEYS)
+
+    def restore(self, alive: dict) -> None:
+        obj = self.obj
+        if self.data is not None and _ptr(obj.data) != _ptr(self.data) and _ptr(self.data) in alive["data"]:
+            obj.data = self.data
+        if obj.matrix_basis != self.matrix:
+            obj.matrix_basis = self.matrix
+        if obj.hide_viewport != self.hide_viewport:
+            obj.hide_viewport = self.hide_viewport
+        if obj.hide_render != self.hide_render:
+            obj.hide_render = self.hide_render
+        registered = _object_registered()
+        for key in [k for k in obj.keys() if k not in registered and k not in self.custom]:
+            del obj[key]
+        for key, value in self.custom.items():
+            if key not in obj.keys() or _plain(obj[key]) != value:
+                obj[key] = value
+        now = {c.as_pointer(): c for c in obj.users_collection}
+        for p, coll in self.collections.items():
+            if p not in now:
+                try:
+                    coll.objects.link(obj)
+                except (ReferenceError, RuntimeError):
+                    pass  # the collection is gone
+        for p, coll in now.items():
+            if p not in self.collections:
+                coll.objects.unlink(obj)
+        mats = getattr(obj.data, "materials", None)
+        if self.materials is not None and mats is not None and [_ptr(m) for m in mats] != self.materials \
+                and _ptr(obj.data) == _ptr(self.data):
+            by_ptr = {m.as_pointer(): m for m in bpy.data.materials}
+            mats.clear()
+            for p in self.materials:
+                mats.append(by_ptr.get(p) if p is not None else None)
+
+
+class SceneSnapshot:
+    """The scene state an operator may change (see the module docstring); :meth:`restore` puts it
+    back.  ``SceneSnapshot(context)`` takes it."""
+
+    def __init__(self, context):
+        scene = self.scene = context.scene
+        self.view_layer = getattr(context, "view_layer", None) or scene.view_layers[0]
+        self.groups = {k: dump_group(g) for k, g in _scene_groups(scene).items()}
+        self.blocks = {k: {x.as_pointer() for x in getattr(bpy.data, k)} for k in DATA_KINDS if hasattr(bpy.data, k)}
+        self.objects = {o.as_pointer(): _ObjectState(o) for o in bpy.data.objects}
+        self.image_planes = any(s.custom.get("pglab_plane") is not None for s in self.objects.values())
+        self.scene_attrs = {"camera": scene.camera, "world": scene.world}
+        self.render = {k: getattr(scene.render, k) for k in _RENDER_ATTRS}
+        vl = self.view_layer
+        self.selected = {o.as_pointer() for o in vl.objects if o.select_get(view_layer=vl)}
+        self.active = _ptr(vl.objects.active)
+
+    # ------------------------------------------------------------------ what changed
+    def new_blocks(self, kind: str) -> list:
+        """The data blocks of ``bpy.data.<kind>`` made since the snapshot."""
+        before = self.blocks[kind]
+        return [x for x in getattr(bpy.data, kind) if x.as_pointer() not in before]
+
+    def changed_groups(self) -> list:
+        """Names of the scene's PGLab property groups that differ from the snapshot."""
+        groups = _scene_groups(self.scene)
+        return [k for k, data in self.groups.items() if k in groups and dump_group(groups[k]) != data]
+
+    # ------------------------------------------------------------------ restore
+    def restore(self) -> None:
+        """Put the scene back as it was when the snapshot was taken."""
+        scene = self.scene
+        pg_changed = "pglab" in self.changed_groups()
+        new = {kind: self.new_blocks(kind) for kind in DATA_KINDS if kind in self.blocks}
+        _remove_blocks(new)
+        groups = _scene_groups(scene)
+        for k, data in self.groups.items():
+            if k in groups:
+                load_group(groups[k], data)
+        alive = {"objects": {o.as_pointer() for o in bpy.data.objects},
+                 "data": {x.as_pointer() for kind in ("cameras", "lights", "meshes", "curves")
+                          if hasattr(bpy.data, kind) for x in getattr(bpy.data, kind)}}
+        lost = any(s.project for p, s in self.objects.items() if p not in alive["objects"])
+        if pg_changed or lost:
+            self._rebuild_project_objects()
+            alive["objects"] = {o.as_pointer() for o in bpy.data.objects}
+        for p, state in self.objects.items():
+            if p in alive["objects"]:
+                try:
+                    state.restore(alive)
+                except (ReferenceError, RuntimeError, TypeError, AttributeError) as err:
+                    print(f"Photogrammetry Lab: could not restore {state.custom or ''} object: {err}")
+        for attr, value in self.scene_attrs.items():
+            if _ptr(getattr(scene, attr)) != _ptr(value):
+                try:
+                    setattr(scene, attr, value)
+                except (ReferenceError, RuntimeError, TypeError):
+                    pass
+        for attr, value in self.render.items():
+            if getattr(scene.render, attr) != value:
+                setattr(scene.render, attr, value)
+        vl = self.view_layer
+        for o in vl.objects:
+            want = o.as_pointer() in self.selected
+            if o.select_get(view_layer=vl) != want:
+                o.select_set(want, view_layer=vl)
+        active = next((o for o in vl.objects if o.as_pointer() == self.active), None)
+        if _ptr(vl.objects.active) != self.active:
+            vl.objects.active = active
+
+    def _rebuild_project_objects(self) -> None:
+        """Camera objects, image planes and point empties again from the restored project."""
+        from . import scene_project
+        try:
+            project = scene_project.project_from_scene(self.scene)
+            scene_project.update_objects(self.scene, project, self.image_planes)
+        except Exception as err:  # noqa: BLE001 - the user gets the original error
+            print(f"Photogrammetry Lab: could not rebuild the project objects: {err}")
+            traceback.print_exc()
+
+
+def _remove_blocks(by_kind: dict) -> None:
+    """Remove data blocks (``{bpy.data kind: [blocks]}``), all at once or one by one."""
+    blocks = [x for kind in DATA_KINDS for x in by_kind.get(kind, ())]
+    if not blocks:
+        return
+    try:
+        bpy.data.batch_remove(blocks)
+        return
+    except (ReferenceError, RuntimeError, TypeError):
+        pass
+    for kind in DATA_KINDS:
+        for x in by_kind.get(kind, ()):
+            try:
+                getattr(bpy.data, kind).remove(x)
+            except (ReferenceError, RuntimeError):
+                pass
+
+
+# ============================================================================ runner
+def failure_report(err: BaseException, label: str) -> tuple[set, str]:
+    """``(report type, line)`` of a failure (see the module docstring)."""
+    if isinstance(err, Cancelled):
+        what = str(err).strip()
+        if what.lower().startswith("cancelled"):
+            what = what[len("cancelled"):].lstrip(" :")
+        return {'WARNING'}, f"Cancelled: {label}" + (f" ({what})" if what else "")
+    if isinstance(err, (PglabError, OSError)):
+        return {'ERROR'}, str(err) or type(err).__name__
+    return {'ERROR'}, f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+
+
+def guarded(op, context, work, snapshot: SceneSnapshot | None = None) -> set:
+    """Run ``work()`` for the operator ``op`` under the contract of the module docstring.
+
+    Parameters
+    ----------
+    op : bpy.types.Operator
+        Reports go to it; ``op.bl_label`` names it in the messages.
+    context : bpy.types.Context
+    work : callable
+        ``work() -> str | set | None``: the message of a successful run (reported as INFO and
+        stored as ``scene.pglab.status``), or operator return flags (passed through).
+    snapshot : SceneSnapshot, optional
+        The state to restore on failure (default: taken now).
+
+    Returns
+    -------
+    set
+        ``{'FINISHED'}``, the flags ``work`` returned, or ``{'CANCELLED'}`` after a failure.
+    """
+    snap = snapshot if snapshot is not None else SceneSnapshot(context)
+    try:
+        out = work()
+    except BaseException as err:
+        try:
+            snap.restore()
+        except Exception as restore_err:  # noqa: BLE001 - never hide the original error
+            print(f"Photogrammetry Lab: restoring the scene failed: {restore_err}")
+            traceback.print_exc()
+        if not isinstance(err, Exception):
+            raise
+        label = getattr(op, "bl_label", "Photogrammetry Lab")
+        kind, line = failure_report(err, label)
+        if not isinstance(err, (PglabError, OSError)):
+            print(f"Photogrammetry Lab: {label} failed unexpectedly:")
+            traceback.print_exception(type(err), err, err.__traceback__)
+        op.report(kind, line)
+        context.scene.pglab.status = line if kind == {'WARNING'} else f"Failed: {line}"
+        return {'CANCELLED'}
+    if isinstance(out, set):
+        return out
+    if out:
+        context.scene.pglab.status = str(out)
+        op.report({'INFO'}, str(out))
+    return {'FINISHED'}
