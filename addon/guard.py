@@ -36,7 +36,7 @@ import bpy
 
 from .engine.errors import Cancelled, PglabError
 
-__all__ = ["UserError", "SceneSnapshot", "guarded", "dump_group", "failure_report"]
+__all__ = ["UserError", "SceneSnapshot", "guarded", "remove_later", "dump_group", "load_group", "failure_report"]
 
 #: bpy.data collections whose new data blocks a failed operator removes (objects first)
 DATA_KINDS = ("objects", "collections", "cameras", "lights", "meshes", "materials", "node_groups",
@@ -168,29 +168,54 @@ def _object_registered():
     return _OBJECT_REGISTERED
 
 
-def _ptr(idblock):
-    return None if idblock is None else idblock.as_pointer()
+def _uid(idblock):
+    """The session-unique id of a data block (never reused, unlike its memory address)."""
+    return None if idblock is None else idblock.session_uid
+
+
+def _name(idblock):
+    return None if idblock is None else idblock.name
+
+
+def _uids(kind: str) -> set:
+    return {x.session_uid for x in getattr(bpy.data, kind)}
+
+
+def _object_data() -> dict:
+    """``{session uid: data block}`` of the kinds of object data the add-on makes."""
+    return {x.session_uid: x for kind in ("cameras", "lights", "meshes", "curves")
+            if hasattr(bpy.data, kind) for x in getattr(bpy.data, kind)}
 
 
 class _ObjectState:
-    __slots__ = ("obj", "matrix", "hide_viewport", "hide_render", "data", "custom", "collections",
+    """What an operator may change on an existing object."""
+
+    __slots__ = ("obj", "name", "matrix", "hide_viewport", "hide_render", "data", "custom", "collections",
                  "materials", "project")
 
     def __init__(self, obj):
         self.obj = obj
+        self.name = obj.name
         self.matrix = obj.matrix_basis.copy()
         self.hide_viewport, self.hide_render = obj.hide_viewport, obj.hide_render
-        self.data = obj.data
+        self.data = _uid(obj.data)
         self.custom = _custom_keys(obj, _object_registered())
-        self.collections = {c.as_pointer(): c for c in obj.users_collection}
+        self.collections = {_uid(c): c for c in obj.users_collection}
         mats = getattr(obj.data, "materials", None)
-        self.materials = None if mats is None else [_ptr(m) for m in mats]
+        self.materials = None if mats is None else [_uid(m) for m in mats]
         self.project = any(k in self.custom for k in _PROJECT_KEYS)
 
-    def restore(self, alive: dict) -> None:
+    def restore_data(self, data_by_uid: dict) -> None:
+        """The object's data block back (when it was replaced and still exists)."""
         obj = self.obj
-        if self.data is not None and _ptr(obj.data) != _ptr(self.data) and _ptr(self.data) in alive["data"]:
-            obj.data = self.data
+        if _uid(obj.data) != self.data and self.data in data_by_uid:
+            obj.data = data_by_uid[self.data]
+
+    def restore(self, data_by_uid: dict) -> None:
+        obj = self.obj
+        if obj.name != self.name:
+            obj.name = self.name
+        self.restore_data(data_by_uid)
         if obj.matrix_basis != self.matrix:
             obj.matrix_basis = self.matrix
         if obj.hide_viewport != self.hide_viewport:
@@ -203,23 +228,23 @@ class _ObjectState:
         for key, value in self.custom.items():
             if key not in obj.keys() or _plain(obj[key]) != value:
                 obj[key] = value
-        now = {c.as_pointer(): c for c in obj.users_collection}
-        for p, coll in self.collections.items():
-            if p not in now:
+        now = {_uid(c): c for c in obj.users_collection}
+        for uid, coll in self.collections.items():
+            if uid not in now:
                 try:
                     coll.objects.link(obj)
                 except (ReferenceError, RuntimeError):
                     pass  # the collection is gone
-        for p, coll in now.items():
-            if p not in self.collections:
+        for uid, coll in now.items():
+            if uid not in self.collections:
                 coll.objects.unlink(obj)
         mats = getattr(obj.data, "materials", None)
-        if self.materials is not None and mats is not None and [_ptr(m) for m in mats] != self.materials \
-                and _ptr(obj.data) == _ptr(self.data):
-            by_ptr = {m.as_pointer(): m for m in bpy.data.materials}
+        if self.materials is not None and mats is not None and _uid(obj.data) == self.data \
+                and [_uid(m) for m in mats] != self.materials:
+            by_uid = {m.session_uid: m for m in bpy.data.materials}
             mats.clear()
-            for p in self.materials:
-                mats.append(by_ptr.get(p) if p is not None else None)
+            for uid in self.materials:
+                mats.append(by_uid.get(uid))
 
 
 class SceneSnapshot:
@@ -230,20 +255,21 @@ class SceneSnapshot:
         scene = self.scene = context.scene
         self.view_layer = getattr(context, "view_layer", None) or scene.view_layers[0]
         self.groups = {k: dump_group(g) for k, g in _scene_groups(scene).items()}
-        self.blocks = {k: {x.as_pointer() for x in getattr(bpy.data, k)} for k in DATA_KINDS if hasattr(bpy.data, k)}
-        self.objects = {o.as_pointer(): _ObjectState(o) for o in bpy.data.objects}
+        self.blocks = {k: _uids(k) for k in DATA_KINDS if hasattr(bpy.data, k)}
+        self.objects = {o.session_uid: _ObjectState(o) for o in bpy.data.objects}
         self.image_planes = any(s.custom.get("pglab_plane") is not None for s in self.objects.values())
-        self.scene_attrs = {"camera": scene.camera, "world": scene.world}
+        # by name: a removed project object comes back as a new object of the same name
+        self.scene_attrs = {"camera": _name(scene.camera), "world": _name(scene.world)}
         self.render = {k: getattr(scene.render, k) for k in _RENDER_ATTRS}
         vl = self.view_layer
-        self.selected = {o.as_pointer() for o in vl.objects if o.select_get(view_layer=vl)}
-        self.active = _ptr(vl.objects.active)
+        self.selected = {o.name for o in vl.objects if o.select_get(view_layer=vl)}
+        self.active = _name(vl.objects.active)
 
     # ------------------------------------------------------------------ what changed
     def new_blocks(self, kind: str) -> list:
         """The data blocks of ``bpy.data.<kind>`` made since the snapshot."""
         before = self.blocks[kind]
-        return [x for x in getattr(bpy.data, kind) if x.as_pointer() not in before]
+        return [x for x in getattr(bpy.data, kind) if x.session_uid not in before]
 
     def changed_groups(self) -> list:
         """Names of the scene's PGLab property groups that differ from the snapshot."""
@@ -255,42 +281,44 @@ class SceneSnapshot:
         """Put the scene back as it was when the snapshot was taken."""
         scene = self.scene
         pg_changed = "pglab" in self.changed_groups()
-        new = {kind: self.new_blocks(kind) for kind in DATA_KINDS if kind in self.blocks}
-        _remove_blocks(new)
+        data_by_uid = _object_data()
+        alive = _uids("objects")
+        for uid, state in self.objects.items():  # the old data back before the new is removed
+            if uid in alive:
+                state.restore_data(data_by_uid)
+        _remove_blocks({kind: self.new_blocks(kind) for kind in self.blocks})
         groups = _scene_groups(scene)
         for k, data in self.groups.items():
             if k in groups:
                 load_group(groups[k], data)
-        alive = {"objects": {o.as_pointer() for o in bpy.data.objects},
-                 "data": {x.as_pointer() for kind in ("cameras", "lights", "meshes", "curves")
-                          if hasattr(bpy.data, kind) for x in getattr(bpy.data, kind)}}
-        lost = any(s.project for p, s in self.objects.items() if p not in alive["objects"])
-        if pg_changed or lost:
+        alive = _uids("objects")
+        if pg_changed or any(s.project for uid, s in self.objects.items() if uid not in alive):
             self._rebuild_project_objects()
-            alive["objects"] = {o.as_pointer() for o in bpy.data.objects}
-        for p, state in self.objects.items():
-            if p in alive["objects"]:
+            alive = _uids("objects")
+        data_by_uid = _object_data()
+        for uid, state in self.objects.items():
+            if uid in alive:
                 try:
-                    state.restore(alive)
+                    state.restore(data_by_uid)
                 except (ReferenceError, RuntimeError, TypeError, AttributeError) as err:
-                    print(f"Photogrammetry Lab: could not restore {state.custom or ''} object: {err}")
-        for attr, value in self.scene_attrs.items():
-            if _ptr(getattr(scene, attr)) != _ptr(value):
-                try:
-                    setattr(scene, attr, value)
-                except (ReferenceError, RuntimeError, TypeError):
-                    pass
+                    print(f"Photogrammetry Lab: could not restore the object {state.name}: {err}")
+        for attr, coll in (("camera", bpy.data.objects), ("world", bpy.data.worlds)):
+            want = self.scene_attrs[attr]
+            if _name(getattr(scene, attr)) != want:
+                setattr(scene, attr, coll.get(want) if want is not None else None)
         for attr, value in self.render.items():
             if getattr(scene.render, attr) != value:
                 setattr(scene.render, attr, value)
         vl = self.view_layer
+        vl.update()  # the view layer's bases of removed / rebuilt objects
         for o in vl.objects:
-            want = o.as_pointer() in self.selected
+            if o is None:
+                continue
+            want = o.name in self.selected
             if o.select_get(view_layer=vl) != want:
                 o.select_set(want, view_layer=vl)
-        active = next((o for o in vl.objects if o.as_pointer() == self.active), None)
-        if _ptr(vl.objects.active) != self.active:
-            vl.objects.active = active
+        if _name(vl.objects.active) != self.active:
+            vl.objects.active = vl.objects.get(self.active) if self.active is not None else None
 
     def _rebuild_project_objects(self) -> None:
         """Camera objects, image planes and point empties again from the restored project."""
@@ -319,6 +347,41 @@ def _remove_blocks(by_kind: dict) -> None:
                 getattr(bpy.data, kind).remove(x)
             except (ReferenceError, RuntimeError):
                 pass
+
+
+# ============================================================================ deferred removal
+#: removals waiting for the end of the guarded runs in progress (innermost last)
+_PENDING: list[list] = []
+
+
+def remove_later(idblock, remove) -> None:
+    """Remove the data block ``idblock`` by ``remove(idblock)`` when the guarded run succeeds.
+
+    Until then an object is only unlinked from its collections and renamed out of the way (the
+    new object that replaces it gets its name), any other data block stays as it is; a failure
+    puts everything back exactly.  Outside a guarded run the removal happens at once.
+    """
+    if not _PENDING:
+        remove(idblock)
+        return
+    if isinstance(idblock, bpy.types.Object):
+        for coll in list(idblock.users_collection):
+            coll.objects.unlink(idblock)
+        idblock.name = f"{idblock.name} (removed)"
+    _PENDING[-1].append((idblock, remove))
+
+
+def _end_run(pending, commit: bool) -> None:
+    for k in range(len(_PENDING) - 1, -1, -1):
+        if _PENDING[k] is pending:
+            del _PENDING[k]
+            break
+    if commit:
+        for idblock, remove in pending:
+            try:
+                remove(idblock)
+            except ReferenceError:
+                pass  # removed meanwhile
 
 
 # ============================================================================ runner
@@ -354,9 +417,12 @@ def guarded(op, context, work, snapshot: SceneSnapshot | None = None) -> set:
         ``{'FINISHED'}``, the flags ``work`` returned, or ``{'CANCELLED'}`` after a failure.
     """
     snap = snapshot if snapshot is not None else SceneSnapshot(context)
+    pending = []
+    _PENDING.append(pending)
     try:
         out = work()
     except BaseException as err:
+        _end_run(pending, commit=False)
         try:
             snap.restore()
         except Exception as restore_err:  # noqa: BLE001 - never hide the original error
@@ -372,6 +438,7 @@ def guarded(op, context, work, snapshot: SceneSnapshot | None = None) -> set:
         op.report(kind, line)
         context.scene.pglab.status = line if kind == {'WARNING'} else f"Failed: {line}"
         return {'CANCELLED'}
+    _end_run(pending, commit=True)
     if isinstance(out, set):
         return out
     if out:

@@ -13,10 +13,10 @@ A long operator (orient SfM / bundle, build mesh, texture, ortho render) is spli
 
 :class:`JobOperator` runs the three under the one guarded runner (:func:`addon.guard.guarded`:
 a failure or a cancel anywhere leaves the scene as it was).  Invoked from the panel in the UI
-(and with ``modal`` on, the default) it runs ``work`` as a :class:`Job` in a worker thread with
-a timer, the window manager's progress bar and the stage in the status bar, Esc cancelling;
-``execute`` (scripts, ``bpy.ops`` with EXEC), background mode (``bpy.app.background``) and
-``modal=False`` run it synchronously.
+(and with ``use_job`` on, the default) it runs ``work`` as a :class:`Job` in a worker thread
+with a timer, the window manager's progress bar and the stage in the status bar, Esc
+cancelling; ``execute`` (scripts, ``bpy.ops`` with EXEC), background mode (``bpy.app.background``)
+and ``use_job=False`` run it synchronously.
 """
 from __future__ import annotations
 
@@ -103,9 +103,9 @@ class JobOperator:
     """Mixin of the long operators: ``prepare``, ``finish`` (and optionally ``abort``,
     ``start_job``, ``runs_modal``) as in the module docstring."""
 
-    modal: BoolProperty(name="Run in Background", default=True, options={'SKIP_SAVE'},
-                        description="From the panel: run in a worker thread with a progress bar "
-                                    "(Esc cancels); off: wait for the result")
+    use_job: BoolProperty(name="Run as Job", default=True, options={'SKIP_SAVE'},
+                          description="From the panel: run in a worker thread with a progress bar "
+                                      "(Esc cancels); off: wait for the result")
 
     #: seconds between two updates of the progress bar
     timer_step = 0.2
@@ -133,8 +133,8 @@ class JobOperator:
         return Job(work, name=f"pglab-{self.bl_idname}").start()
 
     def runs_modal(self, context) -> bool:
-        """Whether ``invoke`` runs as a modal job (the UI, ``modal`` on)."""
-        return bool(self.modal) and not bpy.app.background and getattr(context, "window", None) is not None
+        """Whether ``invoke`` runs as a modal job (the UI, ``use_job`` on)."""
+        return bool(self.use_job) and not bpy.app.background and getattr(context, "window", None) is not None
 
     def _finished(self, context, payload_of):
         try:

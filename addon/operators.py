@@ -15,7 +15,7 @@ from bpy.props import BoolProperty, EnumProperty, StringProperty
 from bpy.types import Operator
 
 from . import scene_origin
-from .guard import UserError, guarded
+from .guard import UserError, guarded, remove_later
 
 __all__ = ["PGLAB_OT_import_project", "PGLAB_OT_export_project", "PGLAB_OT_clear"]
 
@@ -155,7 +155,7 @@ class PGLAB_OT_clear(Operator):
             n = clear_objects()
             for coll in list(bpy.data.collections):  # empty PGLab collections of the other sections
                 if coll.get("pglab_collection") and not coll.all_objects and not coll.children:
-                    bpy.data.collections.remove(coll)
+                    remove_later(coll, bpy.data.collections.remove)
             if not self.keep_data:
                 for coll in (pg.cameras, pg.images, pg.points, pg.observations, pg.distances):
                     coll.clear()

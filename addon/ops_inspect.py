@@ -27,7 +27,7 @@ from bpy.props import BoolProperty, FloatProperty, IntProperty
 from bpy.types import Operator
 
 from . import scene_origin
-from .guard import UserError, guarded
+from .guard import UserError, guarded, remove_later
 
 __all__ = ["INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result", "stored_result",
            "world_points", "output_path", "mesh_from_arrays", "local_mesh", "tagged_collection",
@@ -286,13 +286,9 @@ def replace_tagged_object(context, coll_name: str, coll_tag: str, kind: str, obj
     obj[key] = kind
     if location is not None:
         obj.location = [float(v) for v in location]
-    try:
-        coll = tagged_collection(scene, coll_name, coll_tag)
-    except Exception:
-        bpy.data.objects.remove(obj)
-        raise
+    coll = tagged_collection(scene, coll_name, coll_tag)
     for old in [o for o in bpy.data.objects if o.get(key) == kind and o is not obj]:
-        remove_object(old)
+        remove_later(old, remove_object)
     coll.objects.link(obj)
     obj.name = obj_name
     return obj
@@ -670,10 +666,10 @@ class PGLAB_OT_clear_inspect(Operator):
         def work():
             objs = [o for o in bpy.data.objects if o.get("pglab_inspect")]
             for o in objs:
-                remove_object(o)
+                remove_later(o, remove_object)
             coll = tagged_collection(context.scene, INSPECT_COLLECTION, "inspect", create=False)
             if coll is not None and not coll.all_objects:
-                bpy.data.collections.remove(coll)
+                remove_later(coll, bpy.data.collections.remove)
             return f"Removed {len(objs)} objects"
 
         return guarded(self, context, work)

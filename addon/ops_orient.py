@@ -14,7 +14,7 @@ SfM runs on the photos linked to the scene's images and is georeferenced to the 
 measured in them when there are at least three (policy ``auto``: else the free SfM frame with a
 warning).  SfM and bundle are long: invoked from the panel they run as a job of
 :mod:`addon.jobs` (worker thread, progress bar and status text, Esc cancels and leaves the
-scene unchanged); ``execute`` (scripts), background mode and ``modal=False`` run them
+scene unchanged); ``execute`` (scripts), background mode and ``use_job=False`` run them
 synchronously.  The other methods always run synchronously.
 """
 from __future__ import annotations

@@ -15,7 +15,7 @@ Thin wrappers over the engine (no photogrammetry here):
 :mod:`addon.jobs` (the engine in a worker thread that never touches ``bpy``, a timer updating
 the progress bar and the status text, Esc cancels through the engine's progress callback →
 ``Cancelled``); from ``bpy.ops`` in a script (EXEC), in background mode and with
-``modal=False`` they run synchronously.  Blender data is created only at the very end on the
+``use_job=False`` they run synchronously.  Blender data is created only at the very end on the
 main thread, under the one guarded runner (:func:`addon.guard.guarded`): a failed or cancelled
 run leaves the scene unchanged.
 
@@ -30,7 +30,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 from bpy.types import Operator, PropertyGroup
 
 from . import scene_origin
-from .guard import UserError, guarded
+from .guard import UserError, guarded, remove_later
 from .jobs import JobOperator
 from .ops_inspect import local_mesh, replace_tagged_object, scene_project, tagged_collection
 from .scene_project import json_text
@@ -279,6 +279,18 @@ class PGLAB_OT_build_mesh(JobOperator, Operator):
                 f"({len(dense.pairs)} pairs)")
 
 
+def _remove_unused(idblock) -> None:
+    """Remove a mesh or a PGLab texture material (with its PGLab texture images) no longer used."""
+    if idblock.users:
+        return
+    if isinstance(idblock, bpy.types.Material):
+        for n in idblock.node_tree.nodes if idblock.node_tree else ():
+            im = getattr(n, "image", None)
+            if im is not None and im.users <= 1 and im.get("pglab_texture"):
+                bpy.data.images.remove(im)
+    bpy.data.batch_remove([idblock])
+
+
 def _active_mesh(context):
     obj = context.active_object
     if obj is None or obj.type != 'MESH':
@@ -340,8 +352,7 @@ class PGLAB_OT_uv_unwrap(Operator):
                                            "utilization": out.metadata.get("atlas_utilization"),
                                            "vertices": len(out.vertices), "faces": len(out.faces)})
         obj.data = me
-        if old.users == 0:  # last: a failure before leaves the old mesh for the guard to put back
-            bpy.data.meshes.remove(old)
+        remove_later(old, _remove_unused)
         if obj.get("pglab_surface") == "mesh":
             me.name = "PGLab Mesh"
         return f"UV atlas: {len(out.faces)} faces, {len(out.vertices)} vertices ({o['texture_size']} px)"
@@ -412,15 +423,9 @@ class PGLAB_OT_texture(JobOperator, Operator):
         seen = int(np.sum(tex.face_view >= 0))
         msg = (f"Texture {S} × {S}: {seen}/{len(tex.face_view)} faces from {len(tex.view_ids)} photos "
                f"({cov * 100:.0f} % of the atlas covered)")
-        # last: the old PGLab texture goes (a failure before leaves it for the guard to put back)
-        old = [m for m in obj.data.materials if m is not None]
+        old = [m for m in obj.data.materials if m is not None and m.get("pglab_texture")]
         obj.data.materials.clear()
         obj.data.materials.append(mat)
-        for m in old:
-            if m.users == 0 and m.get("pglab_texture"):
-                for n in m.node_tree.nodes if m.node_tree else ():
-                    im = getattr(n, "image", None)
-                    if im is not None and im.users <= 1 and im.get("pglab_texture"):
-                        bpy.data.images.remove(im)
-                bpy.data.materials.remove(m)
+        for m in old:  # the previous PGLab texture goes once the run has succeeded
+            remove_later(m, _remove_unused)
         return msg

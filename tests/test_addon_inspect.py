@@ -263,7 +263,7 @@ def test_uses_the_result_stored_by_orient(blender, block_dir):
     from addon.ops_inspect import stored_result
     from addon.scene_project import result_details
     _import(block_dir)
-    assert bpy.ops.pglab.orient(method="bundle", modal=False) == {'FINISHED'}
+    assert bpy.ops.pglab.orient(method="bundle") == {'FINISHED'}
     res = stored_result(bpy.context.scene)
     assert res is not None and res["sigma0"] == pytest.approx(1.0, abs=0.4)
     assert bpy.ops.pglab.show_residuals() == {'FINISHED'}
@@ -336,8 +336,8 @@ def test_embedded_sample_inspect(blender):
     sample = ROOT / "blend_samples" / "tombstone_targets"
     proj = read_project(sample)
     _import(sample)
-    assert bpy.ops.pglab.orient(method="resection", modal=False) == {'FINISHED'}
-    assert bpy.ops.pglab.orient(method="bundle", modal=False) == {'FINISHED'}
+    assert bpy.ops.pglab.orient(method="resection") == {'FINISHED'}
+    assert bpy.ops.pglab.orient(method="bundle") == {'FINISHED'}
     from addon.ops_inspect import point_covariance, stored_result
     res = stored_result(bpy.context.scene)
     assert res["sigma0"] == pytest.approx(1.0, abs=0.5)  # σ 0.3 px given, noise 0.25 px

@@ -1,0 +1,378 @@
+"""The one guarded runner (addon/guard.py): for every operator a failure injected after it has
+started changing the scene — the engine or an add-on step raising once the first Blender data
+exist — leaves the scene exactly as before (every PGLab property group value, every data block
+name, every object's transform / visibility / data / collections / custom keys, the mesh
+materials, the render resolution, the selection), reports ``{'ERROR'}`` with the exception's
+type for unexpected errors (the traceback on the console) and returns ``{'CANCELLED'}``.
+``Cancelled`` is a warning with the scene unchanged.
+
+The scene of every case: a synthetic survey block (12 targets, 3 photos, bundle-adjusted) with
+its rays drawn, a user's cube (selected, active, moved) and a small PGLab mesh with a UV map and
+a PGLab texture.
+"""
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.bpy
+
+bpy = pytest.importorskip("bpy")
+
+from test_addon import _exif_jpeg, _photos, _synthetic, write_project  # noqa: E402
+
+KINDS = ("objects", "collections", "cameras", "lights", "meshes", "materials", "node_groups", "textures",
+         "images", "worlds")
+INJECTED = "MemoryError: injected failure"
+
+
+# ------------------------------------------------------------------------ scene state
+def _value(v):
+    if isinstance(v, float):
+        return repr(v)  # NaN compares equal as text
+    if hasattr(v, "to_dict"):
+        return v.to_dict()
+    if hasattr(v, "to_list"):
+        return v.to_list()
+    return v
+
+
+def _group(g) -> dict:
+    """Every property (read-only views too) and custom key of a property group, recursively."""
+    out = {}
+    for p in g.bl_rna.properties:
+        k = p.identifier
+        if k == "rna_type":
+            continue
+        v = getattr(g, k)
+        if p.type == 'POINTER':
+            out[k] = _group(v) if isinstance(v, bpy.types.PropertyGroup) else v
+        elif p.type == 'COLLECTION':
+            out[k] = [_group(item) for item in v]
+        elif getattr(p, "array_length", 0):
+            out[k] = tuple(_value(x) for x in v)
+        else:
+            out[k] = _value(v)
+    registered = {p.identifier for p in g.bl_rna.properties}
+    for k in g.keys():
+        if k not in registered:
+            out["key:" + k] = _value(g[k])
+    return out
+
+
+def _scene_state() -> dict:
+    scene = bpy.context.scene
+    groups = {k: _group(getattr(scene, k)) for k in ("pglab", "pglab_surface", "pglab_ortho", "pglab_export")}
+    groups["pglab"].pop("status")  # the report line of the last operation
+    vl = bpy.context.view_layer
+    return {
+        "groups": groups,
+        "data": {k: sorted(x.name for x in getattr(bpy.data, k)) for k in KINDS},
+        "objects": {o.name: (tuple(tuple(r) for r in o.matrix_world), o.hide_viewport, o.hide_render,
+                             o.data.name if o.data is not None else None, sorted(c.name for c in o.users_collection),
+                             {k: repr(_value(o[k])) for k in o.keys()}) for o in bpy.data.objects},
+        "materials": {m.name: [s.name if s else None for s in m.materials] for m in bpy.data.meshes},
+        "cameras": {c.name: (c.lens, c.shift_x, c.shift_y, [b.image.name for b in c.background_images if b.image])
+                    for c in bpy.data.cameras},
+        "scene": (scene.camera.name if scene.camera else None, scene.world.name if scene.world else None,
+                  scene.render.resolution_x, scene.render.resolution_y, scene.render.resolution_percentage,
+                  scene.render.engine),
+        "selection": (sorted(o.name for o in vl.objects if o.select_get()),
+                      vl.objects.active.name if vl.objects.active else None),
+    }
+
+
+def _diff(a, b, path=""):
+    """The first place where two nested states differ (for the assertion message)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in sorted(set(a) | set(b), key=str):
+            if a.get(k, "<missing>") != b.get(k, "<missing>"):
+                return _diff(a.get(k, "<missing>"), b.get(k, "<missing>"), f"{path}/{k}")
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        for k, (x, y) in enumerate(zip(a, b)):
+            if x != y:
+                return _diff(x, y, f"{path}[{k}]")
+    return f"{path}: {a!r} != {b!r}"
+
+
+def _assert_same(after, before):
+    assert after == before, _diff(after, before)
+
+
+# ------------------------------------------------------------------------ fixtures
+@pytest.fixture
+def scene(blender, tmp_path):
+    """The scene of every case (module docstring); returns the photo paths."""
+    from addon.ops_inspect import mesh_from_arrays
+    from addon.ops_surface import _link_surface
+    from addon.scene_project import store_project
+    p, truth = _synthetic(noise_px=0.2)
+    paths = _photos(tmp_path / "photos", list(truth))
+    store_project(bpy.context.scene, p, filepaths=paths)
+    assert bpy.ops.pglab.orient(method="bundle") == {'FINISHED'}
+    me = mesh_from_arrays("PGLab Mesh", [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.2]],
+                          faces=[[0, 1, 2], [0, 2, 3]])
+    me.uv_layers.new(name="UVMap")
+    mat = bpy.data.materials.new("PGLab Mesh Texture")  # a texture from an earlier run
+    mat["pglab_texture"] = True
+    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    node.image = bpy.data.images.new("PGLab Mesh Texture", 8, 8)
+    node.image["pglab_texture"] = "{}"
+    me.materials.append(mat)
+    _link_surface(bpy.context, "mesh", "PGLab Mesh", me, (0.5, 0.5, 0.0))
+    assert bpy.ops.pglab.show_rays() == {'FINISHED'}
+    bpy.ops.mesh.primitive_cube_add(size=2.0, location=(1.0, 2.0, 3.0))
+    cube = bpy.context.active_object
+    cube.name = "User Cube"
+    assert bpy.context.view_layer.objects.active == cube and cube.select_get()
+    return paths
+
+
+def _fail_once_after(monkeypatch, owner, name, exc=MemoryError("injected failure")):
+    """``owner.name`` runs as before, then raises ``exc`` — the first time only (the rebuild of
+    the project objects after the failure calls it again)."""
+    real = getattr(owner, name)
+    calls = []
+
+    def wrapper(*args, **kwargs):
+        out = real(*args, **kwargs)
+        calls.append(name)
+        if len(calls) == 1:
+            raise exc
+        return out
+
+    monkeypatch.setattr(owner, name, wrapper)
+    return calls
+
+
+def _raise(exc):
+    def fail(*args, **kwargs):
+        raise exc
+    return fail
+
+
+# ------------------------------------------------------------------------ cases
+def _import_project(tmp, mp):
+    import addon.scene_project as sp
+    folder = write_project(tmp / "other_project")
+    _fail_once_after(mp, sp, "update_objects")
+    return lambda: bpy.ops.pglab.import_project(directory=str(folder))
+
+
+def _export_project(tmp, mp):
+    import engine.io.project_csv as pc
+    mp.setattr(pc, "write_project", _raise(MemoryError("injected failure")))
+    return lambda: bpy.ops.pglab.export_project(directory=str(tmp / "out"))
+
+
+def _clear(tmp, mp):
+    import addon.scene_project as sp
+    _fail_once_after(mp, sp, "clear_objects")  # the objects are gone, then the failure
+    return lambda: bpy.ops.pglab.clear()
+
+
+def _import_images(tmp, mp):
+    import addon.scene_project as sp
+    folder = tmp / "more_photos"
+    folder.mkdir()
+    _exif_jpeg(folder / "NEW_1.jpg")
+    _fail_once_after(mp, sp, "update_objects")
+    return lambda: bpy.ops.pglab.import_images(directory=str(folder))
+
+
+def _import_control_points(tmp, mp):
+    import addon.scene_project as sp
+    f = tmp / "gcp.csv"
+    f.write_text("Z1,4213001.0,3182002.0,251.0\nG01,4213002.0,3182003.0,252.0\n")
+    _fail_once_after(mp, sp, "update_objects")
+    return lambda: bpy.ops.pglab.import_control_points(filepath=str(f))
+
+
+def _import_observations(tmp, mp):
+    import addon.scene_project as sp
+    f = tmp / "observations.csv"
+    f.write_text("image,point,x,y,sx,sy\nIMG_1,G01,101.5,202.25,0.5,0.5\n")
+    _fail_once_after(mp, sp, "update_objects")
+    return lambda: bpy.ops.pglab.import_observations(filepath=str(f))
+
+
+def _measure_point(tmp, mp):
+    import addon.scene_project as sp
+    _fail_once_after(mp, sp, "update_objects")
+    return lambda: bpy.ops.pglab.measure_point(image="IMG_1", u=100.0, v=80.0, method="none", predict=False)
+
+
+def _orient(tmp, mp):
+    import addon.scene_project as sp
+    _fail_once_after(mp, sp, "update_objects")  # the cameras have moved, then the failure
+    return lambda: bpy.ops.pglab.orient(method="resection")
+
+
+def _inspect(idname):
+    def case(tmp, mp):
+        import addon.ops_inspect as oi
+        _fail_once_after(mp, oi, "replace_tagged_object")  # the mesh object is linked, then the failure
+        return lambda: getattr(bpy.ops.pglab, idname)()
+    return case
+
+
+def _clear_inspect(tmp, mp):
+    import addon.ops_inspect as oi
+    _fail_once_after(mp, oi, "remove_later")  # the rays are taken out of the scene, then the failure
+    return lambda: bpy.ops.pglab.clear_inspect()
+
+
+def _build_mesh(tmp, mp):
+    import engine.workflows.surface as ws
+
+    def fake_build_surface(project, options, progress=None, photos=None, stages=()):
+        V = np.array([[4213010.0, 3182030.0, 250.0], [4213011.0, 3182030.0, 250.0], [4213010.0, 3182031.0, 250.5]])
+        mesh = SimpleNamespace(vertices=V, faces=np.array([[0, 1, 2]]), vertex_colors=None,
+                               to_dict=_raise(MemoryError("injected failure")))
+        return SimpleNamespace(dense=SimpleNamespace(cloud=None, pairs=[]), mesh=mesh)
+
+    mp.setattr(ws, "build_surface", fake_build_surface)
+    return lambda: bpy.ops.pglab.build_mesh(target_faces=1000)
+
+
+def _activate(name):
+    from addon.api import select
+    select([bpy.data.objects[name]])
+
+
+def _uv_unwrap(tmp, mp):
+    import addon.ops_surface as S
+    _activate("PGLab Mesh")
+    mp.setattr(S, "json_text", _raise(MemoryError("injected failure")))  # after the atlas mesh is made
+    return lambda: bpy.ops.pglab.uv_unwrap(texture_size=64)
+
+
+def _uv_unwrap_late(tmp, mp):
+    import addon.ops_surface as S
+    _activate("PGLab Mesh")
+    _fail_once_after(mp, S, "remove_later")  # the object holds the atlas mesh, then the failure
+    return lambda: bpy.ops.pglab.uv_unwrap(texture_size=64)
+
+
+def _texture(late):
+    def case(tmp, mp):
+        import addon.ops_surface as S
+        import engine.workflows.surface as ws
+
+        def fake_texture_stage(mesh, project, photos, options, progress=None, image_ids=None):
+            return SimpleNamespace(texture=np.zeros((8, 8, 3), np.uint8), to_dict=lambda: {"size": 8},
+                                   coverage=np.ones((8, 8)), face_view=np.zeros(2, int), view_ids=["IMG_1"])
+
+        mp.setattr(ws, "texture_stage", fake_texture_stage)
+        _activate("PGLab Mesh")
+        if late:  # the new material is on the mesh, the old one is going, then the failure
+            _fail_once_after(mp, S, "remove_later")
+        else:  # the image exists, then the failure
+            mp.setattr(S, "json_text", _raise(MemoryError("injected failure")))
+        return lambda: bpy.ops.pglab.texture(texture_size=8)
+    return case
+
+
+def _render_ortho(tmp, mp):
+    import addon.ops_render as R
+    mp.setattr(R.OrthoRender, "write", _raise(MemoryError("injected failure")))  # rendered, camera made
+    return lambda: bpy.ops.pglab.render_ortho(plane='TOP', gsd=0.2, samples=1, filepath=str(tmp / "ortho"))
+
+
+def _export_model(tmp, mp):
+    import addon.ops_export as E
+    _fail_once_after(mp, E, "export_model")  # the files are written, the selection changed, then the failure
+    return lambda: bpy.ops.pglab.export_model(filepath=str(tmp / "model.obj"), selected_only=True)
+
+
+def _export_report(tmp, mp):
+    import engine.report.html as html
+    mp.setattr(html, "write_html_report", _raise(MemoryError("injected failure")))
+    return lambda: bpy.ops.pglab.export_report(filepath=str(tmp / "report"))
+
+
+CASES = {
+    "import_project": _import_project, "export_project": _export_project, "clear": _clear,
+    "import_images": _import_images, "import_control_points": _import_control_points,
+    "import_observations": _import_observations, "measure_point": _measure_point, "orient": _orient,
+    "show_rays": _inspect("show_rays"), "show_residuals": _inspect("show_residuals"),
+    "show_ellipsoids": _inspect("show_ellipsoids"), "show_sparse_cloud": _inspect("show_sparse_cloud"),
+    "clear_inspect": _clear_inspect, "build_mesh": _build_mesh, "uv_unwrap": _uv_unwrap,
+    "uv_unwrap_late": _uv_unwrap_late, "texture": _texture(False), "texture_late": _texture(True),
+    "render_ortho": _render_ortho,
+    "export_model": _export_model, "export_report": _export_report,
+}
+
+
+def test_every_operator_has_a_case():
+    import addon
+    ops = {c.bl_idname.split(".")[1] for c in addon.CLASSES if issubclass(c, bpy.types.Operator)}
+    assert ops <= set(CASES)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_failure_after_the_operator_started_leaves_the_scene_unchanged(scene, tmp_path, monkeypatch, capsys, name):
+    call = CASES[name](tmp_path, monkeypatch)
+    capsys.readouterr()
+    before = _scene_state()
+    with pytest.raises(RuntimeError, match=INJECTED):
+        call()
+    _assert_same(_scene_state(), before)
+    assert bpy.context.scene.pglab.status == f"Failed: {INJECTED}"
+    err = capsys.readouterr().err
+    assert "Traceback" in err and "injected failure" in err
+
+
+def test_engine_errors_are_reported_by_their_message_without_traceback(scene, tmp_path, capsys):
+    folder = write_project(tmp_path / "bad")
+    (folder / "cameras.csv").write_text((folder / "cameras.csv").read_text().replace("3500.0", "abc"))
+    before = _scene_state()
+    capsys.readouterr()
+    with pytest.raises(RuntimeError, match=r"cameras\.csv:2: f: ") as info:
+        bpy.ops.pglab.import_project(directory=str(folder))
+    assert "InputError" not in str(info.value) and "Traceback" not in capsys.readouterr().err
+    _assert_same(_scene_state(), before)
+    with pytest.raises(RuntimeError, match="No photo: show one of the project's photos"):
+        bpy.ops.pglab.measure_point(u=10.0, v=10.0)  # a UserError (a PglabError): its message only
+    _assert_same(_scene_state(), before)
+
+
+def test_cancelled_is_a_warning_and_changes_nothing(scene, monkeypatch):
+    import engine.workflows.orient as wo
+    import engine.workflows.surface as ws
+    from engine.errors import Cancelled, PglabError
+    assert issubclass(Cancelled, PglabError)
+    before = _scene_state()
+    monkeypatch.setattr(wo, "orient_project", _raise(Cancelled("cancelled: iteration 4")))
+    assert bpy.ops.pglab.orient(method="bundle") == {'CANCELLED'}
+    assert bpy.context.scene.pglab.status == "Cancelled: Orient (iteration 4)"
+    monkeypatch.setattr(ws, "build_surface", _raise(Cancelled("cancelled: dense matching")))
+    assert bpy.ops.pglab.build_mesh() == {'CANCELLED'}
+    assert bpy.context.scene.pglab.status == "Cancelled: Build Mesh (dense matching)"
+    _assert_same(_scene_state(), before)
+
+
+def test_snapshot_restores_every_property_group_value(scene):
+    """The snapshot of the guard round-trips every writable value (collections, nested groups,
+    custom keys) of the scene's PGLab groups."""
+    from addon.guard import SceneSnapshot
+    snap = SceneSnapshot(bpy.context)
+    before = _scene_state()
+    pg = bpy.context.scene.pglab
+    pg.points["G01"].xyz_repr = "1.0 2.0 3.0"
+    pg.observations.remove(0)
+    pg.settings.robust = pg.settings.bl_rna.properties["robust"].enum_items[-1].identifier
+    pg["pglab_predictions"] = "{}"
+    bpy.context.scene.pglab_ortho.box_min = (5.0, 6.0, 7.0)
+    bpy.context.scene.pglab_surface.profile = "draft"  # its update callback changes the sizes too
+    bpy.data.objects["User Cube"].location.x += 1.0
+    bpy.data.objects["User Cube"].hide_render = True
+    bpy.data.objects["IMG_1"]["pglab_oriented"] = False
+    assert snap.changed_groups() == ["pglab", "pglab_surface", "pglab_ortho"]
+    snap.restore()
+    assert snap.changed_groups() == []
+    _assert_same(_scene_state(), before)
+    assert math.isclose(bpy.data.objects["User Cube"].location.x, 1.0)
