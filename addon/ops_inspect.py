@@ -31,7 +31,7 @@ from .guard import UserError, guarded, remove_later
 
 __all__ = ["INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result", "stored_result",
            "world_points", "output_path", "mesh_from_arrays", "local_mesh", "tagged_collection",
-           "replace_tagged_object", "remove_object", "PGLAB_OT_show_rays",
+           "replace_tagged_object", "remove_object", "remove_unused", "PGLAB_OT_show_rays",
            "PGLAB_OT_show_residuals", "PGLAB_OT_show_ellipsoids", "PGLAB_OT_show_sparse_cloud",
            "PGLAB_OT_clear_inspect"]
 
@@ -261,20 +261,28 @@ def tagged_collection(scene, name: str, tag: str, create: bool = True):
     return coll
 
 
+def remove_unused(idblock) -> None:
+    """Remove a data block nothing uses any more; a PGLab texture material (made by
+    ``pglab.texture``) takes its PGLab texture images along."""
+    if idblock is None or idblock.users:
+        return
+    images = []
+    if isinstance(idblock, bpy.types.Material) and idblock.node_tree is not None:
+        images = [n.image for n in idblock.node_tree.nodes
+                  if getattr(n, "image", None) is not None and n.image.get("pglab_texture")]
+    bpy.data.batch_remove([idblock])
+    for im in images:
+        remove_unused(im)
+
+
 def remove_object(obj) -> None:
-    """Remove an object and its (then unused) data block."""
+    """Remove an object, its data and its PGLab texture when nothing else uses them."""
     data = obj.data
-    mats = [m for m in getattr(data, "materials", ()) if m is not None]
+    textures = {m for m in getattr(data, "materials", ()) if m is not None and m.get("pglab_texture")}
     bpy.data.objects.remove(obj, do_unlink=True)
-    if data is not None and data.users == 0:
-        bpy.data.batch_remove([data])
-    for m in set(mats):  # textures made by pglab.texture go with their mesh
-        if m.users == 0 and m.get("pglab_texture"):
-            imgs = [n.image for n in (m.node_tree.nodes if m.node_tree else ()) if getattr(n, "image", None)]
-            bpy.data.materials.remove(m)
-            for im in imgs:
-                if im.users == 0 and im.get("pglab_texture"):
-                    bpy.data.images.remove(im)
+    remove_unused(data)
+    for m in textures:
+        remove_unused(m)
 
 
 def replace_tagged_object(context, coll_name: str, coll_tag: str, kind: str, obj_name: str, data,
@@ -464,22 +472,16 @@ class PGLAB_OT_show_residuals(_InspectOperator, Operator):
                 msg.append(f"{len(E)} image residuals (×{self.scale_image:g})")
         if self.points:
             V, E, mag = [], [], []
-            for row in result.get("control", {}).get("residuals", []):
-                p = project.points.get(row["point"])
-                if p is None or p.XYZ is None:
-                    continue
-                v = np.array([row.get(k) or 0.0 for k in ("vX", "vY", "vZ")], float)
-                E.append([len(V), len(V) + 1])
-                V += [p.XYZ, p.XYZ + self.scale_object * v]
-                mag.append(float(np.linalg.norm(v)))
-            for row in result.get("check", {}).get("residuals", []):
-                p = project.points.get(row["point"])
-                if p is None or p.XYZ is None:
-                    continue
-                v = np.array([row.get(k) or 0.0 for k in ("dX", "dY", "dZ")], float)
-                E.append([len(V), len(V) + 1])
-                V += [p.XYZ, p.XYZ + self.scale_object * v]
-                mag.append(float(np.linalg.norm(v)))
+            # control: adjusted − given (vX vY vZ); check: estimated − surveyed (dX dY dZ)
+            for kind, keys in (("control", ("vX", "vY", "vZ")), ("check", ("dX", "dY", "dZ"))):
+                for row in result.get(kind, {}).get("residuals", []):
+                    p = project.points.get(row["point"])
+                    if p is None or p.XYZ is None:
+                        continue
+                    v = np.array([row.get(k) or 0.0 for k in keys], float)
+                    E.append([len(V), len(V) + 1])
+                    V += [p.XYZ, p.XYZ + self.scale_object * v]
+                    mag.append(float(np.linalg.norm(v)))
             if V:
                 me, c = local_mesh("PGLab Point Residuals", np.array(V, float) - origin, edges=E)
                 _add_edge_attribute(me, "residual_m", mag)

@@ -32,7 +32,7 @@ from bpy.types import Operator, PropertyGroup
 from . import scene_origin
 from .guard import UserError, guarded, remove_later
 from .jobs import JobOperator
-from .ops_inspect import local_mesh, replace_tagged_object, scene_project, tagged_collection
+from .ops_inspect import local_mesh, remove_unused, replace_tagged_object, scene_project, tagged_collection
 from .scene_project import json_text
 
 __all__ = ["SURFACE_COLLECTION", "PGLAB_PG_surface", "PGLAB_OT_build_mesh", "PGLAB_OT_uv_unwrap",
@@ -279,18 +279,6 @@ class PGLAB_OT_build_mesh(JobOperator, Operator):
                 f"({len(dense.pairs)} pairs)")
 
 
-def _remove_unused(idblock) -> None:
-    """Remove a mesh or a PGLab texture material (with its PGLab texture images) no longer used."""
-    if idblock.users:
-        return
-    if isinstance(idblock, bpy.types.Material):
-        for n in idblock.node_tree.nodes if idblock.node_tree else ():
-            im = getattr(n, "image", None)
-            if im is not None and im.users <= 1 and im.get("pglab_texture"):
-                bpy.data.images.remove(im)
-    bpy.data.batch_remove([idblock])
-
-
 def _active_mesh(context):
     obj = context.active_object
     if obj is None or obj.type != 'MESH':
@@ -352,7 +340,7 @@ class PGLAB_OT_uv_unwrap(Operator):
                                            "utilization": out.metadata.get("atlas_utilization"),
                                            "vertices": len(out.vertices), "faces": len(out.faces)})
         obj.data = me
-        remove_later(old, _remove_unused)
+        remove_later(old, remove_unused)
         if obj.get("pglab_surface") == "mesh":
             me.name = "PGLab Mesh"
         return f"UV atlas: {len(out.faces)} faces, {len(out.vertices)} vertices ({o['texture_size']} px)"
@@ -427,5 +415,5 @@ class PGLAB_OT_texture(JobOperator, Operator):
         obj.data.materials.clear()
         obj.data.materials.append(mat)
         for m in old:  # the previous PGLab texture goes once the run has succeeded
-            remove_later(m, _remove_unused)
+            remove_later(m, remove_unused)
         return msg

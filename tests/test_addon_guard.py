@@ -23,6 +23,7 @@ pytestmark = pytest.mark.bpy
 bpy = pytest.importorskip("bpy")
 
 from test_addon import _exif_jpeg, _photos, _synthetic, write_project  # noqa: E402
+from test_addon_surface import textured_mesh  # noqa: E402
 
 KINDS = ("objects", "collections", "cameras", "lights", "meshes", "materials", "node_groups", "textures",
          "images", "worlds")
@@ -106,23 +107,12 @@ def _assert_same(after, before):
 @pytest.fixture
 def scene(blender, tmp_path):
     """The scene of every case (module docstring); returns the photo paths."""
-    from addon.ops_inspect import mesh_from_arrays
-    from addon.ops_surface import _link_surface
     from addon.scene_project import store_project
     p, truth = _synthetic(noise_px=0.2)
     paths = _photos(tmp_path / "photos", list(truth))
     store_project(bpy.context.scene, p, filepaths=paths)
     assert bpy.ops.pglab.orient(method="bundle") == {'FINISHED'}
-    me = mesh_from_arrays("PGLab Mesh", [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.2]],
-                          faces=[[0, 1, 2], [0, 2, 3]])
-    me.uv_layers.new(name="UVMap")
-    mat = bpy.data.materials.new("PGLab Mesh Texture")  # a texture from an earlier run
-    mat["pglab_texture"] = True
-    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
-    node.image = bpy.data.images.new("PGLab Mesh Texture", 8, 8)
-    node.image["pglab_texture"] = "{}"
-    me.materials.append(mat)
-    _link_surface(bpy.context, "mesh", "PGLab Mesh", me, (0.5, 0.5, 0.0))
+    textured_mesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.2]], [[0, 1, 2], [0, 2, 3]], (0.5, 0.5, 0.0))
     assert bpy.ops.pglab.show_rays() == {'FINISHED'}
     bpy.ops.mesh.primitive_cube_add(size=2.0, location=(1.0, 2.0, 3.0))
     cube = bpy.context.active_object

@@ -394,18 +394,27 @@ def test_sub_panels_order(blender):
     assert all(p.is_registered and p.bl_category == "PGLab" for p in panels)
 
 
+def textured_mesh(vertices, faces, centre=(0.0, 0.0, 0.0)):
+    """A "PGLab Mesh" object with a UV map and a PGLab texture (material + image), as
+    pglab.texture leaves it."""
+    from addon.ops_inspect import mesh_from_arrays
+    from addon.ops_surface import _link_surface
+    me = mesh_from_arrays("PGLab Mesh", vertices, faces=faces)
+    me.uv_layers.new(name="UVMap")
+    mat = bpy.data.materials.new("PGLab Mesh Texture")
+    mat["pglab_texture"] = True
+    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
+    node.image = bpy.data.images.new("PGLab Mesh Texture", 8, 8)
+    node.image["pglab_texture"] = "{}"
+    me.materials.append(mat)
+    return _link_surface(bpy.context, "mesh", "PGLab Mesh", me, centre)
+
+
 def test_replacing_a_textured_mesh_leaves_no_orphans(blender):
     """A new PGLab Mesh replaces the old one together with its PGLab texture material/image."""
     from addon.ops_inspect import mesh_from_arrays
     from addon.ops_surface import _link_surface
-    me = mesh_from_arrays("m", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], faces=[[0, 1, 2]])
-    mat = bpy.data.materials.new("t")
-    mat["pglab_texture"] = True
-    node = mat.node_tree.nodes.new("ShaderNodeTexImage")
-    node.image = bpy.data.images.new("tex", 8, 8)
-    node.image["pglab_texture"] = "{}"
-    me.materials.append(mat)
-    _link_surface(bpy.context, "mesh", "PGLab Mesh", me, (0, 0, 0))
+    textured_mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
     counts = (len(bpy.data.meshes), len(bpy.data.materials), len(bpy.data.images), len(bpy.data.objects))
     me2 = mesh_from_arrays("m2", [[0, 0, 0], [1, 0, 0], [0, 1, 0]], faces=[[0, 1, 2]])
     obj = _link_surface(bpy.context, "mesh", "PGLab Mesh", me2, (0, 0, 0))
