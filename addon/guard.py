@@ -5,15 +5,19 @@ Contract
 Before the work, :class:`SceneSnapshot` records the scene state an operator may change:
 
 * every PGLab property group attached to the scene (``scene.pglab``, ``scene.pglab_surface``,
-  …: all writable values, every collection item, the custom keys such as the σ0 backing value);
-* the data blocks that exist (objects, collections, cameras, meshes, materials, images, …);
-* every object's transform (``matrix_basis``), visibility, object data, custom keys,
+  …) as Blender stores it: every value set, every collection item, the custom keys such as the
+  σ0 backing value (:func:`dump_groups`; put back without running update callbacks);
+* the data blocks that exist (objects, collections, cameras, meshes, materials, images, …, by
+  their session uid);
+* every object's name, transform (``matrix_basis``), visibility, object data, custom keys,
   collections and the material slots of its data; the selection and the active object;
 * the scene's camera and world and the render resolution (set by the project import).
 
 The work then runs and returns its message (or a set of operator return flags, passed
-through).  On **any** exception the scene is put back exactly: the new data blocks are removed,
-the property groups and object states restored, and when the project objects (camera objects,
+through).  Data blocks it wants to delete go through :func:`remove_later`: they leave the scene
+at once but are only removed when the run succeeds.  On **any** exception the scene is put
+back exactly: the new data blocks are removed, the property groups and object states restored
+(the objects waiting for removal come back), and when the project objects (camera objects,
 point empties, image planes) were touched they are rebuilt from the restored project
 (:func:`addon.scene_project.update_objects`).  Then the operator reports:
 
@@ -36,7 +40,7 @@ import bpy
 
 from .engine.errors import Cancelled, PglabError
 
-__all__ = ["UserError", "SceneSnapshot", "guarded", "remove_later", "dump_group", "load_group", "failure_report"]
+__all__ = ["UserError", "SceneSnapshot", "guarded", "remove_later", "dump_groups", "load_groups", "failure_report"]
 
 #: bpy.data collections whose new data blocks a failed operator removes (objects first)
 DATA_KINDS = ("objects", "collections", "cameras", "lights", "meshes", "materials", "node_groups",
@@ -44,7 +48,6 @@ DATA_KINDS = ("objects", "collections", "cameras", "lights", "meshes", "material
 #: custom keys that mark the objects built from the project (:mod:`addon.scene_project`)
 _PROJECT_KEYS = ("pglab_image", "pglab_point", "pglab_plane")
 _RENDER_ATTRS = ("resolution_x", "resolution_y", "resolution_percentage", "pixel_aspect_x", "pixel_aspect_y")
-_CUSTOM = "\0custom"
 
 
 class UserError(PglabError):
@@ -53,36 +56,6 @@ class UserError(PglabError):
 
 
 # ============================================================================ property groups
-_SCHEMAS: dict = {}
-
-
-def _schema(group) -> tuple:
-    """``((identifier, kind), …)`` of a property group type: kind 'group', 'collection',
-    'array', 'flag' or 'value'; read-only values (getters) are left out."""
-    rna = group.bl_rna
-    key = rna.identifier
-    out = _SCHEMAS.get(key)
-    if out is None:
-        fields = []
-        for prop in rna.properties:
-            k = prop.identifier
-            if k == "rna_type":
-                continue
-            if prop.type == 'POINTER':
-                fields.append((k, "group"))
-            elif prop.type == 'COLLECTION':
-                fields.append((k, "collection"))
-            elif not prop.is_readonly:
-                if getattr(prop, "array_length", 0):
-                    fields.append((k, "array"))
-                elif prop.type == 'ENUM' and prop.is_enum_flag:
-                    fields.append((k, "flag"))
-                else:
-                    fields.append((k, "value"))
-        out = _SCHEMAS[key] = (tuple(fields), frozenset(p.identifier for p in rna.properties))
-    return out
-
-
 def _plain(v):
     """An ID-property value as plain Python (groups → dict, arrays → list)."""
     if hasattr(v, "to_dict"):
@@ -96,65 +69,41 @@ def _custom_keys(struct, registered) -> dict:
     return {k: _plain(struct[k]) for k in struct.keys() if k not in registered}
 
 
-def dump_group(group) -> dict:
-    """Every writable value of a property group (nested groups, collection items and custom
-    keys included) as plain Python; :func:`load_group` puts it back."""
-    fields, registered = _schema(group)
-    out = {}
-    for k, kind in fields:
-        v = getattr(group, k)
-        if kind == "group":
-            if isinstance(v, bpy.types.PropertyGroup):
-                out[k] = dump_group(v)
-        elif kind == "collection":
-            out[k] = [dump_group(item) for item in v]
-        elif kind == "array":
-            out[k] = tuple(v)
-        elif kind == "flag":
-            out[k] = set(v)
-        else:
-            out[k] = v
-    out[_CUSTOM] = _custom_keys(group, registered)
-    return out
+def _group_names() -> list:
+    """The scene's PGLab pointer properties (``pglab``, ``pglab_surface``, …)."""
+    return [p.identifier for p in bpy.types.Scene.bl_rna.properties
+            if p.identifier.startswith("pglab") and p.type == 'POINTER']
 
 
-def load_group(group, data: dict) -> None:
-    """Put a :func:`dump_group` back (only what differs is written)."""
-    fields, registered = _schema(group)
-    for k, kind in fields:
-        if k not in data:
+def _storage(scene, create: bool = False):
+    """The ID properties holding the values of the scene's registered properties: Blender 5's
+    system properties, the scene's own ID properties before (None: nothing stored yet)."""
+    get = getattr(scene, "bl_system_properties_get", None)
+    return scene if get is None else get(do_create=create)
+
+
+def dump_groups(scene) -> dict:
+    """``{group name: its stored values as plain Python}`` of the scene's PGLab property groups
+    — every value set, collection item and custom key, exactly as Blender stores them (``{}``:
+    all defaults); :func:`load_groups` puts them back."""
+    storage = _storage(scene)
+    keys = set(storage.keys()) if storage is not None else set()
+    return {k: storage[k].to_dict() if k in keys else {} for k in _group_names()}
+
+
+def load_groups(scene, saved: dict) -> None:
+    """Put a :func:`dump_groups` back (groups that differ only; no update callbacks run)."""
+    now = dump_groups(scene)
+    for name, values in saved.items():
+        if now.get(name) == values:
             continue
-        want = data[k]
-        if kind == "group":
-            load_group(getattr(group, k), want)
-        elif kind == "collection":
-            coll = getattr(group, k)
-            if [dump_group(item) for item in coll] != want:
-                coll.clear()
-                for item in want:
-                    load_group(coll.add(), item)
-        elif kind == "array":
-            if tuple(getattr(group, k)) != want:
-                setattr(group, k, want)
-        elif getattr(group, k) != want:
-            setattr(group, k, want)
-    custom = data.get(_CUSTOM, {})
-    for key in [k for k in group.keys() if k not in registered and k not in custom]:
-        del group[key]
-    for key, value in custom.items():
-        if key not in group.keys() or _plain(group[key]) != value:
-            group[key] = value
-
-
-def _scene_groups(scene) -> dict:
-    """``{attribute: group}`` of the PGLab property groups attached to the scene."""
-    out = {}
-    for prop in bpy.types.Scene.bl_rna.properties:
-        if prop.identifier.startswith("pglab") and prop.type == 'POINTER':
-            group = getattr(scene, prop.identifier, None)
-            if isinstance(group, bpy.types.PropertyGroup):
-                out[prop.identifier] = group
-    return out
+        storage = _storage(scene, create=True)
+        if name in storage.keys():
+            group = storage[name]
+            group.clear()
+            group.update(values)
+        else:
+            storage[name] = values
 
 
 # ============================================================================ snapshot
@@ -254,7 +203,7 @@ class SceneSnapshot:
     def __init__(self, context):
         scene = self.scene = context.scene
         self.view_layer = getattr(context, "view_layer", None) or scene.view_layers[0]
-        self.groups = {k: dump_group(g) for k, g in _scene_groups(scene).items()}
+        self.groups = dump_groups(scene)
         self.blocks = {k: _uids(k) for k in DATA_KINDS if hasattr(bpy.data, k)}
         self.objects = {o.session_uid: _ObjectState(o) for o in bpy.data.objects}
         self.image_planes = any(s.custom.get("pglab_plane") is not None for s in self.objects.values())
@@ -273,8 +222,8 @@ class SceneSnapshot:
 
     def changed_groups(self) -> list:
         """Names of the scene's PGLab property groups that differ from the snapshot."""
-        groups = _scene_groups(self.scene)
-        return [k for k, data in self.groups.items() if k in groups and dump_group(groups[k]) != data]
+        now = dump_groups(self.scene)
+        return [k for k, values in self.groups.items() if now.get(k) != values]
 
     # ------------------------------------------------------------------ restore
     def restore(self) -> None:
@@ -287,10 +236,7 @@ class SceneSnapshot:
             if uid in alive:
                 state.restore_data(data_by_uid)
         _remove_blocks({kind: self.new_blocks(kind) for kind in self.blocks})
-        groups = _scene_groups(scene)
-        for k, data in self.groups.items():
-            if k in groups:
-                load_group(groups[k], data)
+        load_groups(scene, self.groups)
         alive = _uids("objects")
         if pg_changed or any(s.project for uid, s in self.objects.items() if uid not in alive):
             self._rebuild_project_objects()
