@@ -102,6 +102,7 @@ def export_report(context, base: str) -> list[str]:
     """Write ``<base>_adjustment.json`` (+ ``.html`` through engine.report.html) of the scene's
     last bundle result; returns the written paths (raises UserError without a result)."""
     from .engine.io.atomic import write_files_atomically
+    from .engine.report.html import write_html_report
     scene = context.scene
     res = stored_result(scene)
     if res is None:
@@ -113,10 +114,6 @@ def export_report(context, base: str) -> list[str]:
     doc = {"scene_origin": [float(v) for v in scene_origin.get_origin(scene)],
            "project": project.summary() if project is not None else None, "result": res}
     written = write_files_atomically({base + "_adjustment.json": json.dumps(doc, indent=1, allow_nan=False)})
-    try:
-        from .engine.report.html import write_html_report
-    except ImportError:
-        return written
     written.append(write_html_report(base + "_adjustment.html", project, res))
     return written
 
