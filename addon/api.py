@@ -1,9 +1,11 @@
 """Scripting API of Photogrammetry Lab: thin functions over the ``pglab.*`` operators.
 
-Everything here calls the same operators as the sidebar panel (``bpy.ops.pglab.*``), so a
-script, ``blender --background --python script.py`` and plain ``python`` with the pip ``bpy``
-module behave exactly like the UI.  A failing operator raises :class:`OperatorError` with the
-operator's report text (the engine's ``file:line: field: problem`` for bad files).
+Everything here calls the same operators as the sidebar panel (``bpy.ops.pglab.*``; one
+function per operator), so a script, ``blender --background --python script.py`` and plain
+``python`` with the pip ``bpy`` module behave exactly like the UI.  The operators run
+synchronously (``EXEC``: long ones return when done).  A failing operator raises
+:class:`OperatorError` with the operator's report text (the engine's ``file:line: field:
+problem`` for bad files) and leaves the scene unchanged; a cancelled one raises it too.
 
 Example (see ``blend_samples/headless_pipeline.py`` for the full pipeline)::
 

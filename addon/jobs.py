@@ -129,7 +129,9 @@ class JobOperator:
         ``start_job`` did outside the data blocks, e.g. render settings)."""
 
     def start_job(self, context, work):
-        """Start ``work`` without blocking; the default is a :class:`Job` thread."""
+        """Start ``work`` without blocking; the default is a :class:`Job` thread.  Any object
+        with ``done``, ``cancelled``, ``state()``, ``cancel()``, ``close()`` and ``result()``
+        as :class:`Job` will do (the ortho render returns Blender's render job)."""
         return Job(work, name=f"pglab-{self.bl_idname}").start()
 
     def runs_modal(self, context) -> bool:
@@ -199,7 +201,10 @@ class JobOperator:
             self._job.cancel()
             self._job.close()
         self._end(context)
-        self.abort(context)
+        try:
+            self.abort(context)
+        except ReferenceError:
+            pass  # the file (and its scene) is already gone
 
     def _status(self, context, text):
         workspace = getattr(context, "workspace", None)

@@ -394,6 +394,26 @@ def test_register_unregister_cycle(blender):
     assert bpy.context.scene.pglab.status == "again"
 
 
+def test_api_has_a_function_per_operator(blender, tmp_path):
+    import addon
+    from addon import api
+    ops = {c.bl_idname.split(".")[1] for c in addon.CLASSES if issubclass(c, bpy.types.Operator)}
+    assert ops <= set(api.__all__) and all(callable(getattr(api, name)) for name in ops)
+    p, _ = _synthetic()
+    _store(p)
+    pred = api.measure_point("IMG_1", 1500.0, 1000.0, point="NEW", method="none")
+    assert pred["point"] == "NEW" and pred["image"] == "IMG_1" and "NEW" in bpy.context.scene.pglab.points
+    api.export_project(tmp_path / "out")
+    assert (tmp_path / "out" / "observations.csv").is_file()
+    api.show_rays()
+    api.clear_inspect()
+    assert not [o for o in bpy.data.objects if o.get("pglab_inspect")]
+    api.clear(reset_origin=True)
+    assert len(bpy.context.scene.pglab.images) == 0 and bpy.context.scene.pglab.origin_repr == ""
+    with pytest.raises(api.OperatorError, match="the scene holds no project to export"):
+        api.export_project(tmp_path / "empty")
+
+
 def test_addon_imports_the_engine_as_its_own_subpackage():
     """No add-on module imports the global ``engine`` (in the installed extension there is none):
     every engine import is relative, ``from .engine… import``."""
