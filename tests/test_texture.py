@@ -217,8 +217,11 @@ def test_exports_reload_with_trimesh(tmp_path, scene):
     tex[..., 1] = np.arange(256)[:, None]
     files = export_model(tmp_path / "out", m, tex, formats=("obj", "glb", "ply"), name="model", origin="auto")
     names = sorted(os.path.basename(p) for v in files.values() for p in v)
-    assert {"model.obj", "model.mtl", "model.png", "model.glb", "model.ply", "model.origin.json"} <= set(names)
-    origin = np.array(json.loads((tmp_path / "out" / "model.origin.json").read_text())["origin"])
+    assert {"model.obj", "model.mtl", "model.png", "model.glb", "model.ply", "model.obj.json", "model.glb.json",
+            "model.ply.json"} <= set(names)
+    origin = np.array(json.loads((tmp_path / "out" / "model.obj.json").read_text())["origin"])
+    for f in ("model.glb.json", "model.ply.json"):  # one origin for every format of this export
+        assert json.loads((tmp_path / "out" / f).read_text())["origin"] == origin.tolist()
     centre = 0.5 * (m.vertices.min(0) + m.vertices.max(0))
     assert np.all(np.abs(origin - centre) <= 0.5 + 1e-9) and np.allclose(origin, np.round(origin))  # round, central
     assert "map_Kd model.png" in (tmp_path / "out" / "model.mtl").read_text()
@@ -286,7 +289,7 @@ def test_cli_mesh_and_texture(tmp_path, scene, capsys):
     assert ts["faces_textured"] >= 0.98 * ts["faces"]
     assert Image.open(out / "model.png").size == (512, 512)
     # the exported model (Poisson mesh of the samples, baked texture) against the true texture
-    origin = np.array(json.loads((out / "model.origin.json").read_text())["origin"])
+    origin = np.array(json.loads((out / "model.obj.json").read_text())["origin"])
     o = trimesh.load(out / "model.obj", process=False, maintain_order=True)
     tex = np.asarray(Image.open(out / "model.png").convert("RGB"))
     UV = np.asarray(o.visual.uv)

@@ -11,8 +11,8 @@
     UV atlas (xatlas), texture baked from the project's oriented photos (found where
     ``images.csv`` says, :mod:`engine.workflows.photos`; ``--image-dir`` only to override)
     (:func:`engine.surface.texture.bake_texture`) and exports (:mod:`engine.io.mesh_export`);
-    writes ``OUT/model.{obj,mtl,png,glb,ply}``, ``OUT/model.origin.json`` and
-    ``OUT/texture_stats.json``.
+    writes ``OUT/model.{obj,mtl,png,glb,ply}``, one origin side-car per model file
+    ``OUT/model.<format>.json`` (:mod:`engine.io.sidecar`) and ``OUT/texture_stats.json``.
 
 The work is :mod:`engine.workflows.surface` (stage functions, profiles); this module parses
 and prints.  Progress lines go to stderr (``[mesh] 42% message``) unless ``--quiet``.

@@ -10,9 +10,15 @@ significant digits), so survey coordinates such as ``(654321.123, 5123456.789, 2
 centimetres.  With ``origin=(X, Y, Z)`` the exported vertices are ``world − origin`` and the
 origin is recorded in
 
-* a side-car JSON ``<name>.origin.json`` ``{"origin": [X, Y, Z], "world_from_file": "add origin"}``
-  for every format,
+* the origin side-car of each model file, ``<file>.json`` (``model.obj.json``, ``model.glb.json``,
+  ``model.ply.json``; :mod:`engine.io.sidecar`): ``world = file + origin``.  Every file gets its
+  own side-car, also without an origin (``origin`` [0, 0, 0], ``world_coordinates`` true), so a
+  glTF shifted automatically (:data:`GLB_MAX_ABS_COORD`) next to an OBJ in world coordinates is
+  described exactly;
 * a comment in the OBJ and MTL (``# origin X Y Z``) and in the PLY header (``comment origin X Y Z``).
+
+Axes: every format keeps the world axes (Z up), the glTF included (trimesh writes the positions
+as given; side-car ``"axes": "world"``).
 
 ``origin="auto"`` picks a round number near the centre (:func:`engine.geometry.blender_frame.choose_origin`,
 the same rule as the Blender scene origin), so a model at 1 km from its origin keeps 0.1 mm.
@@ -22,13 +28,13 @@ UV convention: OBJ / trimesh (``v`` up, texture row 0 = ``v = 1``); trimesh flip
 from __future__ import annotations
 
 import io
-import json
 import os
 
 import numpy as np
 
 from ..errors import InputError
 from .atomic import write_files_atomically
+from .sidecar import Axes, origin_sidecar_files
 
 __all__ = ["export_obj", "export_glb", "export_ply", "export_model", "resolve_origin", "sample_texture"]
 
@@ -67,16 +73,6 @@ def _png_bytes(texture) -> bytes:
     return buf.getvalue()
 
 
-def _origin_sidecar(path_base: str, origin, extra=None) -> dict:
-    if origin is None:
-        return {}
-    d = {"origin": [float(x) for x in origin], "world_from_file": "world = file coordinates + origin",
-         "units": "m"}
-    if extra:
-        d.update(extra)
-    return {path_base + ".origin.json": json.dumps(d, indent=2) + "\n"}
-
-
 def _uv_of(mesh):
     uv = getattr(getattr(mesh, "visual", None), "uv", None)
     if uv is None or len(uv) != len(mesh.vertices):
@@ -90,7 +86,8 @@ def _shifted(mesh, origin):
 
 
 def export_obj(path, mesh, texture, origin=None, digits: int = 6) -> list[str]:
-    """Write ``path`` (.obj), ``<name>.mtl`` and ``<name>.png`` (texture referenced relatively).
+    """Write ``path`` (.obj), ``<name>.mtl``, ``<name>.png`` (texture referenced relatively) and
+    the origin side-car ``path + ".json"``; returns the paths.
 
     Parameters
     ----------
@@ -126,7 +123,7 @@ def export_obj(path, mesh, texture, origin=None, digits: int = 6) -> list[str]:
            f"newmtl {mname}\nKa 1.000000 1.000000 1.000000\nKd 1.000000 1.000000 1.000000\n"
            f"Ks 0.000000 0.000000 0.000000\nd 1.0\nillum 1\nmap_Kd {name}.png\n")
     files = {path: head + text, base + ".mtl": mtl, base + ".png": _png_bytes(texture)}
-    files.update(_origin_sidecar(base, o))
+    files.update(origin_sidecar_files(path, o, files=list(files), axes=Axes.WORLD))
     return write_files_atomically(files)
 
 
@@ -161,7 +158,7 @@ def export_glb(path, mesh, texture, origin=None) -> list[str]:
         scene.metadata["pglab_origin"] = [float(x) for x in o]
     data = _tm_export_glb(scene, include_normals=True)
     files = {path: data}
-    files.update(_origin_sidecar(base, o))
+    files.update(origin_sidecar_files(path, o, axes=Axes.WORLD))
     return write_files_atomically(files)
 
 
@@ -184,7 +181,6 @@ def export_ply(path, mesh, texture=None, origin=None, binary: bool = True) -> li
     from .ply import write_mesh_ply
 
     path = os.fspath(path)
-    base = os.path.splitext(path)[0]
     o = resolve_origin(mesh.vertices, origin)
     colors = None
     if texture is not None:
@@ -195,14 +191,15 @@ def export_ply(path, mesh, texture=None, origin=None, binary: bool = True) -> li
             colors = np.asarray(vis.vertex_colors)[:, :3]
     comments = [f"origin {o[0]:.6f} {o[1]:.6f} {o[2]:.6f} (world = vertex + origin)"] if o is not None else []
     written = [write_mesh_ply(path, _shifted(mesh, o), mesh.faces, colors=colors, binary=binary, comments=comments)]
-    side = _origin_sidecar(base, o)
-    if side:
-        written += write_files_atomically(side)
+    written += write_files_atomically(origin_sidecar_files(path, o, axes=Axes.WORLD))
     return written
 
 
 def export_model(out_dir, mesh, texture, formats=("obj", "glb", "ply"), name: str = "model", origin=None) -> dict:
-    """Export in several formats into ``out_dir``; returns ``{format: [paths]}``."""
+    """Export in several formats into ``out_dir``; returns ``{format: [paths]}``.
+
+    Every model file comes with its own origin side-car ``<name>.<format>.json`` (module
+    docstring), listed among that format's paths."""
     out = {}
     o = resolve_origin(mesh.vertices, origin)
     for fmt in formats:
