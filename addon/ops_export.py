@@ -11,16 +11,17 @@ Blender holds every location as ``world − scene origin`` (float32, see
 :mod:`engine.geometry.blender_frame`).  Two choices:
 
 * ``SCENE`` (default): the file holds Blender scene coordinates, i.e. world minus the scene
-  origin; the origin (float64) is written to the JSON side-car ``<file>.json`` (e.g.
-  ``model.obj.json``)
-  (``"scene_origin"``): ``world = file + scene_origin``.  This is what viewers and other DCC
-  tools handle best (small numbers, float32-safe).
+  origin; the origin (float64) is written to the file's origin side-car ``<file>.json`` (e.g.
+  ``model.obj.json``; the one schema of :mod:`engine.io.sidecar`, ``"origin"``):
+  ``world = file + origin``.  This is what viewers and other DCC tools handle best (small
+  numbers, float32-safe).
 * ``WORLD``: the scene origin is added back in float64 while the file is written — OBJ vertex
   lines (recomputed from the float32 mesh data with the float64 object matrix, ~1e-7 m) and an
   ASCII PLY with ``double`` coordinates (exporter's float32 world transform + origin: ~3e-5 m
-  at 300 m from the scene origin) carry the full survey coordinates.  glTF
-  stores float32 positions only and is always exported in scene coordinates (its side-car
-  holds the origin).
+  at 300 m from the scene origin) carry the full survey coordinates (text rewriting:
+  :mod:`engine.io.obj`, :func:`engine.io.ply.offset_ply_ascii`); the side-car states origin
+  [0, 0, 0], ``"world_coordinates": true``.  glTF stores float32 positions only and is always
+  exported in scene coordinates (its side-car holds the origin).
 
 Axes: OBJ and PLY are written Z-up as in the scene (``forward_axis='Y', up_axis='Z'``: file
 axes = scene axes).  glTF is Y-up by specification: the exporter maps scene (X, Y, Z) to glTF
@@ -46,54 +47,9 @@ from bpy.types import Operator, Panel, PropertyGroup
 from . import scene_origin
 from .ops_inspect import UserError, output_path, register_panels, scene_project, stored_result, unregister_panels
 
-__all__ = ["CLASSES", "PANELS", "PGLAB_OT_export_model", "PGLAB_OT_export_report", "export_report", "model_path",
-           "offset_obj_text", "offset_ply_ascii"]
+__all__ = ["CLASSES", "PANELS", "PGLAB_OT_export_model", "PGLAB_OT_export_report", "export_report", "model_path"]
 
 _EXT = {"OBJ": ".obj", "PLY": ".ply", "GLTF": ".glb"}
-
-
-# =============================================================================== text rewriting
-def offset_obj_text(text: str, origin) -> str:
-    """Add ``origin (3,)`` to every ``v x y z`` line of an OBJ file (float64, 6 decimals)."""
-    ox, oy, oz = (float(v) for v in origin)
-    out = []
-    for line in text.splitlines(keepends=True):
-        if line.startswith("v "):
-            parts = line.split()
-            x, y, z = (float(p) for p in parts[1:4])
-            rest = " ".join(parts[4:])
-            line = f"v {x + ox:.6f} {y + oy:.6f} {z + oz:.6f}{' ' + rest if rest else ''}\n"
-        out.append(line)
-    return "".join(out)
-
-
-def offset_ply_ascii(text: str, origin) -> str:
-    """Add ``origin`` to the x, y, z of the vertex element of an ASCII PLY; coordinates become
-    ``double`` (float64)."""
-    lines = text.splitlines()
-    ox = [float(v) for v in origin]
-    end = lines.index("end_header")
-    n_vert, order, in_vertex = 0, [], False
-    for k in range(end):
-        parts = lines[k].split()
-        if parts[:1] == ["element"]:
-            in_vertex = parts[1] == "vertex"
-            if in_vertex:
-                n_vert = int(parts[2])
-                vertex_first = not any(l.startswith("element") for l in lines[:k])
-                if not vertex_first:
-                    raise UserError("PLY: the vertex element is not the first element")
-        elif parts[:1] == ["property"] and in_vertex:
-            order.append(parts[-1])
-            if parts[-1] in ("x", "y", "z"):
-                lines[k] = f"property double {parts[-1]}"
-    idx = [order.index(a) for a in ("x", "y", "z")]
-    for k in range(end + 1, end + 1 + n_vert):
-        vals = lines[k].split()
-        for axis, col in enumerate(idx):
-            vals[col] = f"{float(vals[col]) + ox[axis]:.6f}"
-        lines[k] = " ".join(vals)
-    return "\n".join(lines) + "\n"
 
 
 # =============================================================================== report
@@ -207,34 +163,21 @@ def _fill_missing_textures(folder, mtl_path, images) -> list[str]:
     return written
 
 
-def _world_obj_vertices(text: str, objs, origin):
-    """OBJ text with every object's ``v`` lines recomputed in float64 from the mesh data
-    (local float32 coordinates × float64 matrix_world + origin), which is more precise than the
-    exporter's float32 world transform; None when the vertex counts do not match."""
+def _world_obj_vertices(objs, origin):
+    """``{object name: (N, 3) float64}`` world coordinates of the objects' mesh vertices (local
+    float32 coordinates × float64 matrix_world + origin: more precise than the exporter's float32
+    world transform) for :func:`engine.io.obj.replace_obj_vertices`; None when an object has
+    modifiers (the exported vertices are then not the mesh data's)."""
     import numpy as np
-    by_name = {o.name.replace(" ", "_"): o for o in objs}  # the exporter writes spaces as _
-    lines = text.splitlines(keepends=True)
-    sections, current = {}, None
-    for k, line in enumerate(lines):
-        if line.startswith("o "):
-            current = line[2:].strip().replace(" ", "_")
-            sections.setdefault(current, [])
-        elif line.startswith("v ") and current is not None:
-            sections[current].append(k)
-    if set(sections) != set(by_name):
-        return None
-    for name, idx in sections.items():
-        obj = by_name[name]
-        if obj.modifiers or len(idx) != len(obj.data.vertices):
+    out = {}
+    for obj in objs:
+        if obj.modifiers:
             return None
         co = np.zeros(3 * len(obj.data.vertices), np.float32)
         obj.data.vertices.foreach_get("co", co)
         M = np.array(obj.matrix_world, float)
-        W = co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3] + np.asarray(origin, float)
-        for k, (x, y, z) in zip(idx, W):
-            rest = lines[k].split()[4:]
-            lines[k] = f"v {x:.6f} {y:.6f} {z:.6f}{' ' + ' '.join(rest) if rest else ''}\n"
-    return "".join(lines)
+        out[obj.name] = co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3] + np.asarray(origin, float)
+    return out
 
 
 def model_path(filepath: str, fmt: str) -> str:
@@ -285,26 +228,26 @@ def export_model(context, objs, filepath: str, fmt: str, coordinates: str = "SCE
         if coordinates == "WORLD":
             with open(out, encoding="utf-8", errors="surrogateescape") as fh:
                 text = fh.read()
+            from engine.io.obj import offset_obj_text, replace_obj_vertices
+            from engine.io.ply import offset_ply_ascii
             if fmt == "OBJ":
-                text = _world_obj_vertices(text, objs, origin) or offset_obj_text(text, origin)
+                world = _world_obj_vertices(objs, origin)
+                text = ((replace_obj_vertices(text, world, target_name) if world is not None else None)
+                        or offset_obj_text(text, origin, target_name))
             else:
-                text = offset_ply_ascii(text, origin)
+                text = offset_ply_ascii(text, origin, target_name)
             with open(out, "w", encoding="utf-8", errors="surrogateescape") as fh:
                 fh.write(text)
         if fmt == "OBJ":
             _fill_missing_textures(tmp, os.path.splitext(out)[0] + ".mtl", _texture_images(objs))
 
-        meta = {"format": fmt, "file": target_name, "coordinates": coordinates,
-                "scene_origin": [float(v) for v in origin],
-                "world_from_file": ("world = file + scene_origin" if coordinates == "SCENE" else "world = file"),
-                "axes": ("glTF Y-up: glTF (x, y, z) = scene (X, Z, −Y)" if fmt == "GLTF"
-                         else "file axes = scene axes (Z up)"),
-                "objects": [o.name for o in objs],
-                "faces": int(sum(len(o.data.polygons) for o in objs))}
-        files = sorted(os.listdir(tmp))
-        meta["files"] = files
-        with open(os.path.join(tmp, target_name + ".json"), "w") as fh:
-            json.dump(meta, fh, indent=1)
+        from engine.io.sidecar import Axes, write_origin_sidecar
+        side = write_origin_sidecar(
+            os.path.join(tmp, target_name), origin if coordinates == "SCENE" else None, files=os.listdir(tmp),
+            axes=Axes.GLTF_Y_UP if fmt == "GLTF" else Axes.WORLD,
+            extra={"format": fmt, "coordinates": coordinates, "scene_origin": [float(v) for v in origin],
+                   "objects": [o.name for o in objs], "faces": int(sum(len(o.data.polygons) for o in objs))})
+        meta = side.to_dict()
         written = []
         for name in sorted(os.listdir(tmp)):
             dst = os.path.join(folder, name)

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import InputError
 from .atomic import write_files_atomically
-from .sidecar import Axes, origin_sidecar_files
+from .sidecar import Axes, finite_origin, origin_sidecar_files
 
 __all__ = ["export_obj", "export_glb", "export_ply", "export_model", "resolve_origin", "sample_texture"]
 
@@ -56,10 +56,7 @@ def resolve_origin(vertices, origin) -> np.ndarray | None:
             origin = [float(x) for x in origin.split(",")]
         except ValueError:
             raise InputError("<arguments>", None, "origin", f"'{origin}': expected X,Y,Z, 'auto' or 'none'") from None
-    o = np.asarray(origin, float).reshape(-1)
-    if o.shape != (3,) or not np.all(np.isfinite(o)):
-        raise InputError("<arguments>", None, "origin", f"{origin}: expected three finite numbers")
-    return o
+    return finite_origin(origin, "<arguments>")
 
 
 def _png_bytes(texture) -> bytes:

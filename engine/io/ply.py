@@ -27,7 +27,7 @@ from ..errors import InputError
 from ..pointcloud import PointCloud
 from .atomic import write_files_atomically
 
-__all__ = ["write_ply", "read_ply", "write_mesh_ply", "read_mesh_ply", "PlyMesh", "read_ply_elements"]
+__all__ = ["write_ply", "read_ply", "write_mesh_ply", "read_mesh_ply", "PlyMesh", "read_ply_elements", "offset_ply_ascii"]
 
 # PLY scalar type names (both the classic and the sized spellings) → numpy type codes
 _TYPES = {
@@ -465,3 +465,75 @@ def write_mesh_ply(path, vertices, faces, colors=None, normals=None, binary: boo
                     ("face", len(F), ["list uchar int vertex_indices"])])
     write_files_atomically({path: head + _encode(cols, len(V), binary, F)})
     return path
+
+
+# ----------------------------------------------------------------------------- ASCII rewriting
+def offset_ply_ascii(text: str, origin, source: str = "<ply>") -> str:
+    """Add ``origin (3,)`` to ``x, y, z`` of the vertex element of an ASCII PLY (float64 text).
+
+    The header is checked by the reader's parser (malformed headers raise the same
+    :class:`InputError`); the three coordinate properties become ``double``, their values are
+    written with 6 decimals; every other line (comments, other properties, other elements
+    before or after the vertices) is kept.  Line endings become ``\\n``.
+
+    Parameters
+    ----------
+    text : str
+        Content of an ``ascii 1.0`` PLY file.
+    origin : (3,)
+        Added to every vertex (e.g. the Blender scene origin: world = scene + origin).
+    source : str
+        File name for error messages.
+    """
+    import io
+
+    from .sidecar import finite_origin
+    o = finite_origin(origin)
+    try:
+        raw = text.encode("utf-8", "surrogateescape")
+    except UnicodeEncodeError:
+        raise InputError(source, None, "text", "not encodable text") from None
+    fmt, elements, n_header = _parse_header(source, io.BytesIO(raw))
+    if fmt != "ascii":
+        raise InputError(source, 2, "format", f"'{fmt}': only ASCII PLY text can be offset")
+    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in text.split("\n")]
+    if lines and lines[-1] == "":
+        lines.pop()
+    vertex = next((el for el in elements if el.name == "vertex"), None)
+    if vertex is None:
+        raise InputError(source, None, "vertex", "no vertex element in the header")
+    names = [p.name for p in vertex.props]
+    for axis in ("x", "y", "z"):
+        if names.count(axis) != 1:
+            raise InputError(source, vertex.line, axis, f"the vertex element declares '{axis}' "
+                             f"{names.count(axis)} times (expected once)")
+    if any(p.is_list for p in vertex.props):
+        raise InputError(source, vertex.line, "vertex", "list properties in the vertex element are not supported")
+    cols = [names.index(a) for a in ("x", "y", "z")]
+    for p in vertex.props:
+        if p.name in ("x", "y", "z"):
+            lines[p.line - 1] = f"property double {p.name}"
+    # records: one non-blank line each (as the reader), elements in header order
+    skip = sum(el.count for el in elements[:elements.index(vertex)])
+    k, seen = n_header, 0
+    while seen < skip + vertex.count:
+        if k >= len(lines):
+            done = max(0, seen - skip)
+            raise InputError(source, k + 1, "vertex", f"file ends after {done} of {vertex.count} vertex records")
+        if lines[k].strip():
+            if seen >= skip:
+                vals = lines[k].split()
+                if len(vals) != len(names):
+                    raise InputError(source, k + 1, "vertex", f"expected {len(names)} values, found {len(vals)}")
+                for axis, col in enumerate(cols):
+                    try:
+                        v = float(vals[col]) + o[axis]
+                    except ValueError:
+                        raise InputError(source, k + 1, names[col], f"'{vals[col][:40]}' is not a number") from None
+                    if not np.isfinite(v):
+                        raise InputError(source, k + 1, names[col], f"'{vals[col][:40]}' is not finite")
+                    vals[col] = f"{v:.6f}"
+                lines[k] = " ".join(vals)
+            seen += 1
+        k += 1
+    return "\n".join(lines) + "\n"

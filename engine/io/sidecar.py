@@ -48,7 +48,7 @@ from ..errors import InputError
 from .atomic import write_files_atomically
 
 __all__ = ["Axes", "OriginSidecar", "SCHEMA", "VERSION", "sidecar_path", "origin_sidecar_files",
-           "write_origin_sidecar", "read_origin_sidecar"]
+           "write_origin_sidecar", "read_origin_sidecar", "finite_origin"]
 
 #: value of the ``"schema"`` key
 SCHEMA = "pglab.origin"
@@ -78,7 +78,18 @@ _RULE = {
 _KEYS = ("schema", "version", "file", "files", "origin", "world_coordinates", "axes", "world_from_file", "units")
 
 
-@dataclass
+def finite_origin(origin, source: str = "<origin>", field: str = "origin") -> np.ndarray:
+    """``origin`` as a finite (3,) float64 array; :class:`InputError` (``source``, ``field``) otherwise."""
+    try:
+        o = np.asarray(origin, float).reshape(-1)
+    except (TypeError, ValueError):
+        o = np.zeros(0)
+    if o.shape != (3,) or not np.all(np.isfinite(o)):
+        raise InputError(source, None, field, f"{origin!r}: expected three finite numbers")
+    return o
+
+
+@dataclass(eq=False)
 class OriginSidecar:
     """The content of one origin side-car (module docstring).
 
@@ -120,6 +131,9 @@ class OriginSidecar:
         X = np.asarray(points, float).reshape(-1, 3)
         return (X - self.origin) @ _WORLD_FROM_FILE[self.axes]
 
+    def __eq__(self, other) -> bool:
+        return isinstance(other, OriginSidecar) and self.to_dict() == other.to_dict()
+
     def to_dict(self) -> dict:
         d = {"schema": SCHEMA, "version": VERSION, "file": self.file, "files": sorted(self.files),
              "origin": [float(v) for v in self.origin], "world_coordinates": self.world_coordinates,
@@ -147,12 +161,7 @@ class OriginSidecar:
             raise fail("file", f"{d['file']!r}: expected a file name")
         if not isinstance(d["files"], list) or not all(isinstance(f, str) for f in d["files"]):
             raise fail("files", "expected a list of file names")
-        try:
-            o = np.array(d["origin"], dtype=float)
-        except (TypeError, ValueError):
-            o = np.zeros(0)
-        if o.shape != (3,) or not np.all(np.isfinite(o)):
-            raise fail("origin", f"{d['origin']!r}: expected three finite numbers")
+        o = finite_origin(d["origin"], source)
         try:
             axes = Axes(d["axes"])
         except ValueError:
@@ -174,11 +183,13 @@ def sidecar_path(model_path) -> str:
 
 def _sidecar(model_path, origin, files, axes, units, extra) -> OriginSidecar:
     name = os.path.basename(os.fspath(model_path))
-    o = np.zeros(3) if origin is None else np.asarray(origin, float).reshape(-1)
-    if o.shape != (3,) or not np.all(np.isfinite(o)):
-        raise InputError("<origin side-car>", None, "origin", f"{origin!r}: expected three finite numbers")
+    o = np.zeros(3) if origin is None else finite_origin(origin, "<origin side-car>")
     names = sorted({name, *(os.path.basename(os.fspath(f)) for f in (files or ()))})
     return OriginSidecar(file=name, origin=o, files=names, axes=Axes(axes), units=units, extra=dict(extra or {}))
+
+
+def _text(sc: OriginSidecar) -> str:
+    return json.dumps(sc.to_dict(), indent=2, allow_nan=False) + "\n"
 
 
 def origin_sidecar_files(model_path, origin, *, files=None, axes: Axes = Axes.WORLD, units: str = "m",
@@ -198,15 +209,16 @@ def origin_sidecar_files(model_path, origin, *, files=None, axes: Axes = Axes.WO
     extra : dict, optional
         Free extra fields (may not reuse a schema key).
     """
-    sc = _sidecar(model_path, origin, files, axes, units, extra)
-    return {sidecar_path(model_path): json.dumps(sc.to_dict(), indent=2, allow_nan=False) + "\n"}
+    return {sidecar_path(model_path): _text(_sidecar(model_path, origin, files, axes, units, extra))}
 
 
 def write_origin_sidecar(model_path, origin, *, files=None, axes: Axes = Axes.WORLD, units: str = "m",
-                         extra: dict | None = None) -> str:
-    """Write the side-car of ``model_path`` (atomically, :func:`origin_sidecar_files`); returns its path."""
-    return write_files_atomically(origin_sidecar_files(model_path, origin, files=files, axes=axes, units=units,
-                                                       extra=extra))[0]
+                         extra: dict | None = None) -> OriginSidecar:
+    """Write the side-car of ``model_path`` (atomically; arguments of :func:`origin_sidecar_files`)
+    to :func:`sidecar_path` and return what was written."""
+    sc = _sidecar(model_path, origin, files, axes, units, extra)
+    write_files_atomically({sidecar_path(model_path): _text(sc)})
+    return sc
 
 
 def read_origin_sidecar(path) -> OriginSidecar:
