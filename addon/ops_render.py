@@ -3,176 +3,46 @@
 An orthographic camera is put on a *plane frame* and the scene is rendered with Cycles; the
 image is written as PNG and/or TIFF (GeoTIFF tags) with a world file and a JSON side-car.
 
-Plane frame
------------
-A right-handed frame ``(o, e1, e2, n)`` in **world** coordinates (float64, scene origin offset
-added back): ``e1`` = image right, ``e2`` = image up, ``n = e1 × e2`` points towards the viewer
-(the camera looks along −n).  A world point X has plane coordinates
-``a = (X − o)·e1, b = (X − o)·e2, c = (X − o)·n``.  The world file (``.pgw`` / ``.tfw``, ESRI
-six lines ``gsd, 0, 0, −gsd, a, b`` of the centre of the upper-left pixel) holds **(a, b)**:
-
-=============  ===========  ===========  ====  ==============================================
-plane          e1 (right)   e2 (up)      n     o (so that a, b are …)
-=============  ===========  ===========  ====  ==============================================
-TOP            +X           +Y           +Z    0 → a = X, b = Y (world, a normal north-up map)
-FRONT          +X           +Z           −Y    0 → a = X, b = Z (seen from −Y)
-BACK           −X           +Z           +Y    0 → a = −X, b = Z (seen from +Y)
-RIGHT          +Y           +Z           +X    0 → a = Y, b = Z (seen from +X)
-LEFT           −Y           +Z           −X    0 → a = −Y, b = Z (seen from −X)
-THREE_POINTS   see below                       the first point (by name)
-FACE           see below                       the centre of the active face
-=============  ===========  ===========  ====  ==============================================
-
-For THREE_POINTS (three selected objects, sorted by name: p1, p2, p3) n ∥ (p2 − p1) × (p3 − p1),
-flipped to face the PGLab cameras when there are any (else upwards); for FACE n is the active
-face's normal.  The frame is :class:`engine.ortho.orthophoto.OrthoPlane` (``from_points`` /
-``from_normal``): ``e2`` is world +Z projected into the plane (drawing up = world up; for a
-tilted floor the uphill direction), for an exactly horizontal plane world +Y (north up; −Y for
-a ceiling seen from below); ``e1 = e2 × n``.  Only for TOP are (a, b) map coordinates; for every
-other plane they are coordinates *in that plane* — the JSON side-car (``<name>.json``) holds the
-full frame (``o``, ``e1``, ``e2``, ``n`` in world coordinates, gsd, size, the corners in 3D and
-the pixel → world formula) so that any pixel can be put back into 3D:
+Plane frame, window and world file
+----------------------------------
+The geometry is :mod:`engine.ortho.frames` (the table of the named planes TOP, FRONT, BACK,
+RIGHT, LEFT and the THREE_POINTS / FACE rules are there): a right-handed frame ``(o, e1, e2, n)``
+in **world** coordinates (float64, scene origin offset added back), ``e1`` = image right,
+``e2`` = image up, ``n`` towards the viewer; the world file (``.pgw`` / ``.tfw``) holds the
+plane coordinates **(a, b)** of the centre of the upper-left pixel (map coordinates for TOP).
+This operator supplies the points: for THREE_POINTS three selected objects sorted by name
+(normal flipped to face the PGLab cameras when there are any, else upwards), for FACE the active
+face of the active mesh; the view limits are the selection's / visible meshes' vertices or a box.
+The JSON side-car (``<name>.json``, :func:`engine.ortho.frames.ortho_metadata`) holds the full
+frame, gsd, size, the corners in 3D and the pixel → world formula
 ``X = o + a·e1 + b·e2`` with ``a = a_ul + (col + ½)·gsd``, ``b = b_ul − (row + ½)·gsd``.
 The TIFF carries the same numbers as GeoTIFF tags (pixel scale + tie point, no CRS).
 
 Resolution: ``gsd`` directly, or from a drawing scale and printer resolution,
 ``gsd = 0.0254 m · scale / dpi`` (1:50 at 300 dpi → 4.233 mm).  With ``snap`` the upper-left
 corner is moved outwards to a multiple of the gsd so that renders of neighbouring areas share
-one pixel grid.
+one pixel grid (:meth:`engine.ortho.orthophoto.OrthoGrid.covering`).
 """
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
-from dataclasses import dataclass
 
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, \
     PointerProperty, StringProperty
 from bpy.types import Operator, Panel, PropertyGroup
 
+from engine.ortho.frames import PlaneFrame, RenderWindow, ortho_camera, ortho_metadata, plane_frame, view_window
+from engine.ortho.orthophoto import gsd_from_scale
+
 from . import scene_origin
 from .ops_inspect import UserError, output_path, register_panels, tagged_collection, unregister_panels
 
-__all__ = ["PlaneFrame", "gsd_from_scale", "plane_frame", "view_window", "CLASSES", "PANELS",
-           "PGLAB_OT_render_ortho", "PGLAB_PG_ortho", "ORTHO_COLLECTION"]
+__all__ = ["gsd_from_scale", "CLASSES", "PANELS", "PGLAB_OT_render_ortho", "PGLAB_PG_ortho", "ORTHO_COLLECTION"]
 
 ORTHO_COLLECTION = "PGLab Ortho"
-MAX_PIXELS = 20000
-_AXES = {  # plane → (e1, e2)
-    "TOP": ((1, 0, 0), (0, 1, 0)),
-    "FRONT": ((1, 0, 0), (0, 0, 1)),
-    "BACK": ((-1, 0, 0), (0, 0, 1)),
-    "RIGHT": ((0, 1, 0), (0, 0, 1)),
-    "LEFT": ((0, -1, 0), (0, 0, 1)),
-}
-
-
-# =============================================================================== geometry (engine)
-def gsd_from_scale(scale: float, dpi: float) -> float:
-    """Ground sampling distance (m/px) of a print at ``1:scale`` with ``dpi`` dots per inch
-    (:func:`engine.ortho.orthophoto.gsd_from_scale`)."""
-    from engine.ortho.orthophoto import gsd_from_scale as _gsd
-    try:
-        return _gsd(scale, dpi)
-    except ValueError as err:
-        raise UserError(str(err)) from err
-
-
-@dataclass
-class PlaneFrame:
-    """A named :class:`engine.ortho.orthophoto.OrthoPlane` (world coordinates, see the module docstring)."""
-
-    name: str
-    plane: object  # engine.ortho.orthophoto.OrthoPlane
-
-    def arrays(self):
-        p = self.plane
-        return p.origin, p.e1, p.e2, p.normal
-
-    def to_plane(self, X):
-        """World ``(N, 3)`` → plane coordinates ``(N, 3)`` = (a, b, c)."""
-        return self.plane.to_map(X)
-
-    def to_world(self, abc):
-        return self.plane.to_world(abc)
-
-
-def plane_frame(kind: str, points=None, normal=None, centre=None, towards=None) -> PlaneFrame:
-    """The plane frame of ``kind`` (TOP, FRONT, BACK, RIGHT, LEFT, THREE_POINTS, FACE).
-
-    ``points (3, 3)`` world points for THREE_POINTS; ``normal``/``centre`` for FACE;
-    ``towards (3,)`` a world point on the viewer's side (mean camera centre) or None.
-    Built by :class:`engine.ortho.orthophoto.OrthoPlane` (``from_points`` / ``from_normal``, up = +Z).
-    """
-    import numpy as np
-    from engine.ortho.orthophoto import OrthoPlane
-    if kind in _AXES:
-        e1, e2 = _AXES[kind]
-        return PlaneFrame(kind, OrthoPlane(origin=np.zeros(3), e1=e1, e2=e2))
-    if kind == "THREE_POINTS":
-        P = np.asarray(points, float).reshape(-1, 3)
-        if len(P) != 3:
-            raise UserError(f"select exactly three points (objects) for the plane, got {len(P)}")
-        if towards is None:  # no cameras: the upper side of the plane
-            n = np.cross(P[1] - P[0], P[2] - P[0])
-            towards = P[0] + (n if n[2] >= 0 else -n)
-        return PlaneFrame(kind, OrthoPlane.from_points(P[0], P[1], P[2], toward=towards))
-    if kind == "FACE":
-        return PlaneFrame(kind, OrthoPlane.from_normal(centre, normal))
-    raise UserError(f"unknown plane {kind!r}")
-
-
-def view_window(frame: PlaneFrame, world_points, gsd: float, margin: float = 0.0, snap: bool = True):
-    """Image window on ``frame`` covering ``world_points (N, 3)``.
-
-    Returns ``dict(a_ul, b_ul, width, height, c_min, c_max)``: the upper-left corner (plane
-    coordinates), the size in pixels and the depth range of the points along n.
-    """
-    import numpy as np
-    if not gsd > 0:
-        raise UserError(f"the ground sampling distance must be positive, got {gsd}")
-    abc = frame.to_plane(world_points)
-    abc = abc[np.all(np.isfinite(abc), axis=1)]
-    if len(abc) == 0:
-        raise UserError("nothing to render: the view limits are empty")
-    a0, b0, c0 = abc.min(axis=0) - margin
-    a1, b1, c1 = abc.max(axis=0) + margin
-    if snap:
-        a0 = math.floor(a0 / gsd + 1e-9) * gsd
-        b1 = math.ceil(b1 / gsd - 1e-9) * gsd
-    width = max(1, int(math.ceil((a1 - a0) / gsd - 1e-6)))
-    height = max(1, int(math.ceil((b1 - b0) / gsd - 1e-6)))
-    if width > MAX_PIXELS or height > MAX_PIXELS:
-        raise UserError(f"the ortho would be {width} × {height} px (limit {MAX_PIXELS}): "
-                        "increase the gsd / scale or reduce the view limits")
-    return {"a_ul": float(a0), "b_ul": float(b1), "width": width, "height": height,
-            "c_min": float(c0), "c_max": float(c1)}
-
-
-def ortho_metadata(frame: PlaneFrame, window: dict, gsd: float, origin) -> dict:
-    """JSON side-car content: frame, window, world file numbers and the corner in 3D."""
-    import numpy as np
-    a, b = window["a_ul"], window["b_ul"]
-    W, H = window["width"], window["height"]
-    corners = frame.to_world([[a, b, 0], [a + W * gsd, b, 0], [a + W * gsd, b - H * gsd, 0],
-                              [a, b - H * gsd, 0]])
-    return {
-        "plane": frame.name,
-        "frame": {"o": frame.plane.origin.tolist(), "e1": frame.plane.e1.tolist(),
-                  "e2": frame.plane.e2.tolist(), "n": frame.plane.normal.tolist()},
-        "gsd_m": float(gsd),
-        "width_px": int(W), "height_px": int(H),
-        "upper_left_ab": [a, b],
-        "world_file": [gsd, 0.0, 0.0, -gsd, a + 0.5 * gsd, b - 0.5 * gsd],
-        "corners_world": corners.tolist(),  # UL, UR, LR, LL at c = 0
-        "depth_range_c": [window["c_min"], window["c_max"]],
-        "scene_origin": [float(v) for v in np.asarray(origin, float)],
-        "pixel_to_world": "X = o + a·e1 + b·e2, a = a_ul + (col + 0.5)·gsd, b = b_ul − (row + 0.5)·gsd "
-                          "(col right, row down, pixel corners at integers); Blender = world − scene_origin",
-    }
 
 
 # =============================================================================== Blender side
@@ -261,28 +131,23 @@ def _setup_render(scene, cam_obj, width, height, samples, transparent):
     return saved
 
 
-def _make_camera(context, frame: PlaneFrame, window: dict, gsd: float):
-    """A new (unlinked) orthographic camera object on ``frame`` framing ``window``."""
+def _make_camera(context, frame: PlaneFrame, window: RenderWindow):
+    """A new (unlinked) orthographic camera object on ``frame`` framing ``window``
+    (:func:`engine.ortho.frames.ortho_camera`)."""
     import numpy as np
     from mathutils import Matrix
-    origin = scene_origin.get_origin(context.scene)
-    o, e1, e2, n = frame.arrays()
-    W, H = window["width"], window["height"]
-    depth = window["c_max"] - window["c_min"]
-    m = max(0.01 * depth, 0.01 * max(W, H) * gsd, 1e-3)
-    a_c = window["a_ul"] + 0.5 * W * gsd
-    b_c = window["b_ul"] - 0.5 * H * gsd
-    loc = o - origin + a_c * e1 + b_c * e2 + (window["c_max"] + m) * n
+    cam = ortho_camera(frame, window)
     data = bpy.data.cameras.new(f"Ortho {frame.name}")
     data.type = 'ORTHO'
     data.sensor_fit = 'AUTO'
-    data.ortho_scale = float(max(W, H) * gsd)
+    data.ortho_scale = cam.ortho_scale
     data.shift_x = data.shift_y = 0.0
-    data.clip_start = float(0.5 * m)
-    data.clip_end = float(depth + 2.0 * m)
+    data.clip_start = cam.clip_start
+    data.clip_end = cam.clip_end
     obj = bpy.data.objects.new(f"Ortho {frame.name}", data)
     M = np.eye(4)
-    M[:3, 0], M[:3, 1], M[:3, 2], M[:3, 3] = e1, e2, n, loc
+    M[:3, :3] = cam.world_from_camera
+    M[:3, 3] = cam.location - scene_origin.get_origin(context.scene)
     obj.matrix_world = Matrix([[float(v) for v in row] for row in M])
     return obj
 
@@ -295,7 +160,7 @@ class OrthoRender:
     render job with Blender's progress bar and Esc (``render.render('INVOKE_DEFAULT')``).
     """
 
-    def __init__(self, context, frame: PlaneFrame, window: dict, gsd: float, filepath: str, formats,
+    def __init__(self, context, frame: PlaneFrame, window: RenderWindow, gsd: float, filepath: str, formats,
                  samples: int = 4, transparent: bool = True, keep_camera: bool = True):
         self.scene = context.scene
         self.context = context
@@ -307,14 +172,14 @@ class OrthoRender:
         self.base = base if ext.lower() in (".png", ".tif", ".tiff", ".json") else path
         self.formats = set(formats) or {"PNG"}
         self.samples, self.transparent, self.keep_camera = int(samples), bool(transparent), bool(keep_camera)
-        self.meta = ortho_metadata(frame, window, gsd, scene_origin.get_origin(self.scene))
+        self.meta = ortho_metadata(frame, window, scene_origin.get_origin(self.scene))
         self.cam = None
         self.temp_world = None
         self.saved = None
 
     def begin(self):
         scene = self.scene
-        self.cam = _make_camera(self.context, self.frame, self.window, self.gsd)
+        self.cam = _make_camera(self.context, self.frame, self.window)
         scene.collection.objects.link(self.cam)
         try:
             if scene.world is None:  # uniform white light, removed afterwards
@@ -325,7 +190,7 @@ class OrthoRender:
                         if node.type == 'BACKGROUND':
                             node.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
                             node.inputs["Strength"].default_value = 1.0
-            self.saved = _setup_render(scene, self.cam, self.window["width"], self.window["height"],
+            self.saved = _setup_render(scene, self.cam, self.window.width, self.window.height,
                                        self.samples, self.transparent)
             if self.temp_world is not None:
                 self.saved.set(scene, "world", self.temp_world)
@@ -349,11 +214,11 @@ class OrthoRender:
             with open(png_tmp, "rb") as fh:
                 png_bytes = fh.read()
         arr = np.asarray(PILImage.open(io.BytesIO(png_bytes)))
-        W, H = self.window["width"], self.window["height"]
+        W, H = self.window.width, self.window.height
         if arr.shape[:2] != (H, W):
             raise UserError(f"render size {arr.shape[1]} × {arr.shape[0]} differs from the requested {W} × {H}")
         base, meta, gsd = self.base, self.meta, self.gsd
-        x_min, y_max = self.window["a_ul"], self.window["b_ul"]
+        x_min, y_max = self.window.a_ul, self.window.b_ul
         files = {}
         if "PNG" in self.formats:
             files[base + ".png"] = png_bytes
@@ -414,7 +279,7 @@ class OrthoRender:
                 bpy.data.cameras.remove(data)
 
 
-def render_ortho(context, frame: PlaneFrame, window: dict, gsd: float, filepath: str, formats,
+def render_ortho(context, frame: PlaneFrame, window: RenderWindow, gsd: float, filepath: str, formats,
                  samples: int = 4, transparent: bool = True, keep_camera: bool = True) -> dict:
     """Render ``window`` of ``frame`` synchronously and write the files; returns the metadata.
 

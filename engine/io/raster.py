@@ -45,7 +45,7 @@ from ..geometry.collinearity import DEM
 from ..errors import InputError
 from .atomic import write_files_atomically
 
-__all__ = ["GeoRef", "read_geotiff", "write_geotiff", "write_world_file", "world_file_text",
+__all__ = ["GeoRef", "read_geotiff", "write_geotiff", "write_world_file", "world_file_text", "world_file_numbers",
            "wkt_for", "write_png_preview", "read_image", "georef_of_dem"]
 
 # TIFF tag codes
@@ -332,10 +332,14 @@ def read_image(path) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ writing
+def world_file_numbers(x_min, y_max, dx, dy) -> list[float]:
+    """The six ESRI world-file numbers: dx, 0, 0, −dy, centre of the upper-left pixel (X, Y)."""
+    return [float(v) for v in (dx, 0.0, 0.0, -dy, x_min + 0.5 * dx, y_max - 0.5 * dy)]
+
+
 def world_file_text(x_min, y_max, dx, dy) -> str:
-    """ESRI world file: dx, 0, 0, −dy, centre of the upper-left pixel (X, Y)."""
-    vals = [dx, 0.0, 0.0, -dy, x_min + 0.5 * dx, y_max - 0.5 * dy]
-    return "".join(f"{float(v):.10f}\n" for v in vals)
+    """ESRI world file text of :func:`world_file_numbers` (10 decimals, one number a line)."""
+    return "".join(f"{v:.10f}\n" for v in world_file_numbers(x_min, y_max, dx, dy))
 
 
 def _world_path(path) -> str:

@@ -63,7 +63,7 @@ from ..geometry.camera import Camera
 from ..geometry.collinearity import DEM, rays_from_pixels
 from ..errors import CollinearPointsError, DegenerateGeometryError, InputError, TooFewPointsError
 
-__all__ = ["OrthoGrid", "OrthoResult", "OrthoPlane", "OrthoView", "orthorectify", "orthomosaic",
+__all__ = ["GRID_SLACK_CELLS", "OrthoGrid", "OrthoResult", "OrthoPlane", "OrthoView", "orthorectify", "orthomosaic",
            "iter_ortho_tiles", "write_orthophoto", "ortho_grid", "footprint", "visible_from",
            "gsd_from_scale", "RESAMPLING", "Resampling", "OrthoOptions"]
 
@@ -130,10 +130,12 @@ def gsd_from_scale(scale_denominator: float, dpi: float) -> float:
     """Ground sample distance in metres for a drawing at 1:``scale_denominator`` printed at ``dpi``.
 
     One printed dot is ``0.0254 / dpi`` m on paper, i.e. ``0.0254 / dpi · scale`` m in the
-    object: 1:50 at 300 dpi → 4.233 mm.
+    object: 1:50 at 300 dpi → 4.233 mm.  Raises :class:`InputError` (a ValueError) for a
+    scale or dpi that is not a positive number.
     """
-    if scale_denominator <= 0 or dpi <= 0:
-        raise ValueError("scale denominator and dpi must be positive")
+    for name, v in (("scale", scale_denominator), ("dpi", dpi)):
+        if not (isinstance(v, (int, float, np.integer, np.floating)) and np.isfinite(v) and v > 0):
+            raise InputError("<ortho resolution>", None, name, f"{v!r}: must be a positive number")
     return 0.0254 / float(dpi) * float(scale_denominator)
 
 
@@ -233,15 +235,51 @@ class OrthoPlane:
 
 
 # --------------------------------------------------------------------------------- grid
+#: cells of rounding slack when a grid covers an extent: survey coordinates / gsd reach ~1e8
+#: cells, where float64 rounding is ~1e-8 cell; an extent within 1e-6 cell of a whole number of
+#: cells is that number (no extra row or column of empty cells)
+GRID_SLACK_CELLS = 1e-6
+
+
 @dataclass
 class OrthoGrid:
-    """North-up raster in the map frame: upper-left corner, cell size, size in cells."""
+    """North-up raster in the map frame: upper-left corner, cell size, size in cells.
+
+    Cell ``(row, col)`` covers ``a`` in ``[x_min + col·gsd, x_min + (col + 1)·gsd]`` and ``b`` in
+    ``[y_max − (row + 1)·gsd, y_max − row·gsd]``; its centre is at ``+½`` of that.
+    """
 
     x_min: float
     y_max: float
     gsd: float
     width: int
     height: int
+
+    @classmethod
+    def covering(cls, x0: float, y0: float, x1: float, y1: float, gsd: float, snap: bool = True) -> "OrthoGrid":
+        """The grid of cell size ``gsd`` covering ``[x0, x1] × [y0, y1]`` (the one window rule of
+        the orthophotos, photoplans and the add-on's ortho renders).
+
+        With ``snap`` the upper-left corner moves outwards onto a multiple of ``gsd`` (``x_min =
+        ⌊x0/gsd⌋·gsd``, ``y_max = ⌈y1/gsd⌉·gsd``) so neighbouring areas share one pixel grid.  The
+        size is ``⌈extent/gsd − slack⌉`` cells (:data:`GRID_SLACK_CELLS`), at least 1.
+        """
+        if not gsd > 0:
+            raise InputError("<ortho grid>", None, "gsd", f"{gsd}: the cell size must be positive")
+        if not (np.isfinite([x0, y0, x1, y1]).all() and x1 >= x0 and y1 >= y0):
+            raise DegenerateGeometryError(f"the ortho area [{x0}, {x1}] × [{y0}, {y1}] is empty or not finite")
+        if snap:
+            x0 = np.floor(x0 / gsd + 1e-9) * gsd
+            y1 = np.ceil(y1 / gsd - 1e-9) * gsd
+        W = int(np.ceil((x1 - x0) / gsd - GRID_SLACK_CELLS))
+        H = int(np.ceil((y1 - y0) / gsd - GRID_SLACK_CELLS))
+        return cls(float(x0), float(y1), float(gsd), max(W, 1), max(H, 1))
+
+    def world_file(self) -> list[float]:
+        """The six ESRI world-file numbers ``[gsd, 0, 0, −gsd, a, b]`` (centre of the upper-left
+        cell; :func:`engine.io.raster.world_file_numbers`)."""
+        from ..io.raster import world_file_numbers
+        return world_file_numbers(self.x_min, self.y_max, self.gsd, self.gsd)
 
     @property
     def x_max(self) -> float:
@@ -270,12 +308,7 @@ def _dem_extent(dem: DEM):
 def _snap_grid(x0, y0, x1, y1, gsd, align=True) -> OrthoGrid:
     if not (x1 > x0 and y1 > y0):
         raise DegenerateGeometryError("the orthophoto area is empty (photo footprint outside the DEM/plane)")
-    if align:
-        x0 = np.floor(x0 / gsd + 1e-9) * gsd
-        y1 = np.ceil(y1 / gsd - 1e-9) * gsd
-    W = int(np.ceil((x1 - x0) / gsd - 1e-9))
-    H = int(np.ceil((y1 - y0) / gsd - 1e-9))
-    return OrthoGrid(float(x0), float(y1), float(gsd), max(W, 1), max(H, 1))
+    return OrthoGrid.covering(x0, y0, x1, y1, gsd, snap=align)
 
 
 # ------------------------------------------------------------------------ surfaces/views
