@@ -17,6 +17,7 @@ from PIL import Image as PILImage
 from engine.cli import main
 from engine.errors import Cancelled, InputError
 from engine.io.project_csv import read_project, write_project
+from engine.io.sidecar import read_origin_sidecar
 from engine.ortho.orthophoto import OrthoOptions, Resampling
 from engine.surface.dense import DenseOptions, Refine, SGBMMode
 from engine.surface.mesh import MeshOptions
@@ -124,6 +125,10 @@ def test_cli_chain_without_image_dir(scene, tmp_path, capsys):
     t = json.loads((tmp_path / "t.json").read_text())
     assert t["size"] == 256 and t["faces_textured"] >= 0.95 * t["faces"] and len(t["views"]) == 4
     assert (P / "texture" / "model.obj").is_file() and (P / "texture" / "model.ply").is_file()
+    # --origin auto (default): one round origin, stated by each file's own side-car
+    sides = [read_origin_sidecar(P / "texture" / f"model.{f}") for f in ("obj", "ply")]
+    assert sides[0].origin.tolist() == sides[1].origin.tolist() and not sides[0].world_coordinates
+    assert np.abs(sides[0].origin - ORIGIN).max() < 3.0
     tex = np.asarray(PILImage.open(P / "texture" / "model.png"))
     assert tex.shape == (256, 256, 3)
 
@@ -146,8 +151,18 @@ def test_cli_chain_without_image_dir(scene, tmp_path, capsys):
     import shutil
     moved = tmp_path / "moved"
     shutil.copytree(scene["site"], moved)
-    assert main(["texture", str(moved / "P"), "--size", "64", "--formats", "ply", "--quiet",
-                 "--out", str(tmp_path / "t2")]) == 0, capsys.readouterr().err
+    capsys.readouterr()
+    assert main(["texture", str(moved / "P"), "--size", "64", "--formats", "obj,glb,ply", "--origin", "none",
+                 "--quiet", "--out", str(tmp_path / "t2")]) == 0, capsys.readouterr().err
+    # --origin none: OBJ and PLY in world coordinates, the float32 glTF shifted anyway — each
+    # side-car states its own file's origin (there used to be one shared model.origin.json)
+    out = capsys.readouterr().out
+    side = {f: read_origin_sidecar(tmp_path / "t2" / f"model.{f}") for f in ("obj", "glb", "ply")}
+    assert side["obj"].world_coordinates and side["ply"].world_coordinates and not side["glb"].world_coordinates
+    assert not (tmp_path / "t2" / "model.origin.json").exists()
+    assert "model.obj: world coordinates" in out and "model.glb: world = file + (" in out
+    V = read_mesh_ply(tmp_path / "t2" / "model.ply").vertices
+    assert np.abs(np.median(V, axis=0) - ORIGIN).max() < 3.0  # world coordinates, as its side-car says
     # ... and without them it fails naming images.csv (exit code 2)
     shutil.rmtree(moved / "photos")
     assert main(["texture", str(moved / "P"), "--size", "64", "--quiet", "--out", str(tmp_path / "t3")]) == 2

@@ -151,7 +151,22 @@ def cmd_texture(a):
           f"{len(views)} images, {d['seam_edges']} seam edges, {d['time_total_s']:.1f} s")
     for fmt, paths in files.items():
         print(f"wrote {', '.join(paths)}")
+        print(_origin_line(paths, fmt))
     return json.loads(json.dumps(d, default=float))
+
+
+def _origin_line(paths, fmt) -> str:
+    """What the origin side-car of one format's model file says, for the user (the rule of
+    :mod:`engine.io.sidecar`: world = file + origin)."""
+    from ..io.sidecar import read_origin_sidecar
+    model = next((p for p in paths if p.endswith("." + str(fmt))), None)
+    if model is None:
+        return f"  {fmt}: no origin side-car"
+    sc = read_origin_sidecar(model)
+    if sc.world_coordinates:
+        return f"  {sc.file}: world coordinates (origin 0, {sc.file}.json)"
+    X, Y, Z = sc.origin
+    return f"  {sc.file}: world = file + ({X:.3f}, {Y:.3f}, {Z:.3f}) {sc.units} ({sc.file}.json)"
 
 
 def add_commands(add):
