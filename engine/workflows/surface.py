@@ -327,8 +327,12 @@ def texture_stage(mesh_uv, project, photos: Photos, options: SurfaceOptions | No
 def export_stage(out, mesh_uv, texture, options: SurfaceOptions | None = None, cloud=None) -> dict:
     """Write the textured model into folder ``out`` (:mod:`engine.io.mesh_export`).
 
-    Returns ``{format: [paths]}`` (plus ``"dense_cloud"`` with ``options.export.dense_cloud``
-    and a ``cloud``).
+    Each model file ``<name>.<format>`` comes with its own origin side-car
+    ``<name>.<format>.json`` (:mod:`engine.io.sidecar`) stating that file's origin
+    (:meth:`ExportOptions.origin_for`; a glTF far from 0 is shifted even without one).
+
+    Returns ``{format: [paths]}`` (side-cars included; plus ``"dense_cloud"`` with
+    ``options.export.dense_cloud`` and a ``cloud``).
     """
     from ..io.mesh_export import export_model
     ex = _options(options).export
