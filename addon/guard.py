@@ -328,6 +328,9 @@ def _end_run(pending, commit: bool) -> None:
                 remove(idblock)
             except ReferenceError:
                 pass  # removed meanwhile
+            except Exception as err:  # noqa: BLE001 - the work succeeded: a leftover, not a failure
+                print(f"Photogrammetry Lab: could not remove a replaced data block: {err}")
+                traceback.print_exc()
 
 
 # ============================================================================ runner
