@@ -2,7 +2,7 @@
 
 Dependency direction (docs/architecture.md), lowest layer first::
 
-    core (errors, project, pointcloud, progress)
+    core (errors, options, project, pointcloud, progress)
       ← geometry
       ← io                       (io may use only core and geometry)
       ← orientation
@@ -45,7 +45,7 @@ RANK = {
     "workflows": 7,
     "cli": 8,
 }
-CORE = {"errors", "project", "pointcloud", "progress"}
+CORE = {"errors", "options", "project", "pointcloud", "progress"}
 #: engine.synthetic may import up to this rank; no other component may import it
 SYNTHETIC_MAX_RANK = 5
 #: top-level names the engine must never import (the add-on, Blender, the repository's scripts)

@@ -11,7 +11,7 @@ from ..errors import InputError
 from ..report.text import table  # noqa: F401  (re-exported for the command modules and scripts)
 
 __all__ = ["table", "write_json", "load_project", "require_image", "fmt_sigma0", "parse_selfcal",
-           "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options"]
+           "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle"]
 
 def write_json(path: str, data) -> None:
     """Write JSON atomically (a temporary file renamed into place)."""
@@ -42,14 +42,9 @@ def require_image(project, image_id, path):
 
 
 def parse_selfcal(text):
-    from ..geometry.camera import IO_PARAMS
-    if not text:
-        return ()
-    names = tuple(n.strip() for n in text.split(",") if n.strip())
-    bad = [n for n in names if n not in IO_PARAMS]
-    if bad:
-        raise InputError("--self-calibrate", None, "parameter", f"unknown {bad} (expected {', '.join(IO_PARAMS)})")
-    return names
+    """``--self-calibrate f,cx,k1`` → ``("f", "cx", "k1")`` (:func:`engine.workflows.orient.parse_self_calibrate`)."""
+    from ..workflows.orient import parse_self_calibrate
+    return parse_self_calibrate(text, "--self-calibrate")
 
 
 def progress_printer(enabled):
@@ -65,23 +60,24 @@ def progress_printer(enabled):
 def bundle_default(name: str):
     """The default of field ``name`` of :class:`engine.adjustment.bundle.BundleOptions` (the
     command-line defaults are taken from there)."""
-    from ..adjustment.bundle import BundleOptions
-    f = BundleOptions.__dataclass_fields__[name]
-    return f.default_factory() if callable(f.default_factory) else f.default
+    from ..adjustment.bundle.options import BundleOptions
+    from ..options import option_default
+    return option_default(BundleOptions, name)
 
 
 def add_bundle_arguments(p) -> None:
     """The bundle adjustment options of ``adjust`` and ``report`` (read by :func:`bundle_options`);
     defaults and choices are those of :class:`engine.adjustment.bundle.BundleOptions`."""
     from ..adjustment.bundle.options import Datum, RobustLoss
+    from ..options import choices
     default = bundle_default
     p.add_argument("--self-calibrate", default=",".join(default("self_calibrate")), metavar="f,cx,cy,k1,...",
                    help="IO parameters to estimate")
-    p.add_argument("--robust", default=str(default("robust")), choices=[m.value for m in RobustLoss])
+    p.add_argument("--robust", default=str(default("robust")), choices=choices(RobustLoss))
     p.add_argument("--snoop", action="store_true", help="Baarda data snooping (w-test) report")
     p.add_argument("--remove-blunders", action="store_true",
                    help=f"remove the worst |w| > {default('w_critical')} and re-adjust")
-    p.add_argument("--datum", default=str(default("datum")), choices=[m.value for m in Datum],
+    p.add_argument("--datum", default=str(default("datum")), choices=choices(Datum),
                    help="auto (control, else GNSS), control, gnss, free (inner constraints), fixed_image, "
                         "none (no parameter precision)")
     p.add_argument("--fixed-image", default=default("fixed_image"), help="image held fixed for --datum fixed_image")
@@ -90,9 +86,19 @@ def add_bundle_arguments(p) -> None:
 
 
 def bundle_options(a):
-    """``BundleOptions`` from the arguments of :func:`add_bundle_arguments` (and ``--progress``)."""
-    from ..adjustment.bundle import BundleOptions
+    """``BundleOptions`` from the arguments of :func:`add_bundle_arguments` (no progress: the
+    command passes ``progress_printer(a.progress)`` to the workflow)."""
+    from ..adjustment.bundle.options import BundleOptions
     return BundleOptions(self_calibrate=parse_selfcal(a.self_calibrate), robust=a.robust,
                          snoop=a.snoop or a.remove_blunders, remove_blunders=a.remove_blunders, datum=a.datum,
-                         fixed_image=a.fixed_image, image_sigma_px=a.sigma_px,
+                         fixed_image=a.fixed_image, image_sigma_px=a.sigma_px)
+
+
+def orient_bundle(a):
+    """Load ``a.project`` and run the bundle method of :func:`engine.workflows.orient.orient_project`
+    with the options of :func:`add_bundle_arguments`; returns ``(project, OrientationResult)``."""
+    from ..workflows.orient import OrientMethod, OrientOptions, orient_project
+    p = load_project(a.project)
+    res = orient_project(p, OrientMethod.BUNDLE, OrientOptions(bundle=bundle_options(a)),
                          progress=progress_printer(a.progress))
+    return p, res

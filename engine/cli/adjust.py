@@ -1,15 +1,14 @@
 """``pglab adjust`` (bundle block adjustment of a project) and ``pglab bal`` (BAL problems)."""
 from __future__ import annotations
 
-from ._common import add_bundle_arguments, bundle_default, bundle_options, load_project, progress_printer, table
+from ._common import add_bundle_arguments, bundle_default, orient_bundle, progress_printer, table
 
 
 def cmd_adjust(a):
-    from ..adjustment.bundle import bundle_adjust
+    """The bundle method of :func:`engine.workflows.orient.orient_project`; prints its BundleResult."""
     from ..report.text import bundle_report_text
-    p = load_project(a.project)
-    r = bundle_adjust(p, bundle_options(a))
-    d = r.to_dict()
+    p, res = orient_bundle(a)
+    d = res.bundle.to_dict()
     print(bundle_report_text(d))
     if a.out:
         from ..io.project_csv import write_project

@@ -195,6 +195,11 @@ def cmd_absolute(a):
     return d
 
 
+#: ``pglab block --method`` → the function of :mod:`engine.adjustment.block_models`
+_BLOCK_METHODS = {"planimetric": "planimetric_block_adjustment", "height": "height_block_adjustment",
+                  "iterate": "iterate_planimetric_height", "spatial": "spatial_block_adjustment"}
+
+
 def cmd_block(a):
     from ..adjustment import block_models as bm
     from ..io.project_csv import read_point_list
@@ -209,9 +214,8 @@ def cmd_block(a):
     ids, XYZ, sig = read_point_list(a.control, 3)
     control = {i: (tuple(x) + ((float(s_),) if sig is not None else ())) for i, x, s_ in
                zip(ids, XYZ, sig if sig is not None else [None] * len(ids))}
-    fn = {"planimetric": bm.planimetric_block_adjustment, "height": bm.height_block_adjustment,
-          "iterate": bm.iterate_planimetric_height, "spatial": bm.spatial_block_adjustment}[a.method]
-    r = fn(models, control, sigma_model=a.sigma)
+    fn = getattr(bm, _BLOCK_METHODS[a.method])
+    r = fn(models, control, **({} if a.sigma is None else {"sigma_model": a.sigma}))
     d = r.to_dict()
     print(f"Block adjustment by independent models ({a.method}): {len(models)} models")
     for k in ("n_unknowns", "n_observations", "redundancy", "sigma0", "iterations"):
@@ -225,7 +229,8 @@ def cmd_block(a):
 
 
 def add_commands(add) -> None:
-    from ..workflows.orient import AbsoluteKind, OrientOptions, RelativeMethod, option_default
+    from ..options import choices, option_default
+    from ..workflows.orient import AbsoluteKind, OrientOptions, RelativeMethod
     roles = ",".join(option_default(OrientOptions, "roles"))
     p = add("resection", cmd_resection, "space resection of one image from control points")
     p.add_argument("project")
@@ -247,20 +252,21 @@ def add_commands(add) -> None:
         p.add_argument("--left", required=True)
         p.add_argument("--right", required=True)
         p.add_argument("--method", default=str(option_default(OrientOptions, "relative_method")),
-                       choices=[m.value for m in RelativeMethod])
+                       choices=choices(RelativeMethod))
         p.add_argument("--bx", type=float, default=option_default(OrientOptions, "bx"),
                        help="fixed base component (model scale)")
         if name == "model":
             p.add_argument("--model-csv", help="write id,x,y,z model coordinates here")
-            p.add_argument("--absolute", choices=[k.value for k in AbsoluteKind],
+            p.add_argument("--absolute", choices=choices(AbsoluteKind),
                            help="then orient the model on the project's control points (stepwise solution)")
     p = add("absolute", cmd_absolute, "absolute orientation of a model to control (7 or 9 parameters)")
     p.add_argument("model", help="model point list id,x,y,z")
     p.add_argument("control", help="object point list id,X,Y,Z[,sigma]")
-    p.add_argument("--type", default="similarity", choices=["similarity", "affine9"])
+    p.add_argument("--type", default=str(option_default(OrientOptions, "absolute_kind")), choices=choices(AbsoluteKind))
     p.add_argument("--check", help="comma-separated ids used as check points")
     p = add("block", cmd_block, "block adjustment by independent models")
     p.add_argument("models", help="folder of model files <model>.csv with id,x,y,z (projection centres as PC:<image>)")
     p.add_argument("control", help="control point list id,X,Y,Z[,sigma]")
-    p.add_argument("--method", default="spatial", choices=["planimetric", "height", "iterate", "spatial"])
-    p.add_argument("--sigma", type=float, default=1.0, help="σ of the model coordinates (object units)")
+    p.add_argument("--method", default="spatial", choices=list(_BLOCK_METHODS))
+    p.add_argument("--sigma", type=float, default=None,
+                   help="σ of the model coordinates (object units; default: the block adjustment's)")

@@ -19,9 +19,10 @@ def cmd_plan(a):
             area = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
     else:
         raise InputError("--area", None, "area", "missing")
-    plan = plan_flight(cam, area, scale=a.scale, gsd_m=a.gsd, forward_overlap=a.p, side_overlap=a.q,
-                       speed_m_s=a.speed, image_motion_px=a.image_motion_px, terrain_height_m=a.terrain,
-                       direction_deg=a.direction)
+    given = {"forward_overlap": a.p, "side_overlap": a.q, "terrain_height_m": a.terrain,
+             "direction_deg": a.direction}  # None = plan_flight's own default
+    plan = plan_flight(cam, area, scale=a.scale, gsd_m=a.gsd, speed_m_s=a.speed, image_motion_px=a.image_motion_px,
+                       **{k: v for k, v in given.items() if v is not None})
     print(plan.table())
     if a.out:
         write_photo_centres_csv(plan, a.out)
@@ -39,10 +40,11 @@ def add_commands(add) -> None:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--gsd", type=float, help="ground sample distance [m]")
     g.add_argument("--scale", help="photo scale, e.g. 1:10000")
-    p.add_argument("--p", type=float, default=0.6, help="forward overlap")
-    p.add_argument("--q", type=float, default=0.3, help="side overlap")
+    # default None = plan_flight's own (engine.planning.flight_plan.plan_flight), written there once
+    p.add_argument("--p", type=float, default=None, help="forward overlap")
+    p.add_argument("--q", type=float, default=None, help="side overlap")
     p.add_argument("--speed", type=float, default=None, help="ground speed [m/s]")
     p.add_argument("--image-motion-px", type=float, default=None, help="allowed image motion [px]")
-    p.add_argument("--terrain", type=float, default=0.0, help="mean terrain height [m]")
-    p.add_argument("--direction", type=float, default=0.0, help="flight direction [deg from X]")
+    p.add_argument("--terrain", type=float, default=None, help="mean terrain height [m]")
+    p.add_argument("--direction", type=float, default=None, help="flight direction [deg from X]")
     p.add_argument("--out", help="write the photo centres as images.csv here")

@@ -55,17 +55,16 @@ def _load_truth(path):
 
 
 def cmd_report(a):
-    from ._common import bundle_options as _bundle_options, load_project as _load_project
+    from ._common import load_project as _load_project, orient_bundle as _orient_bundle
     from ..report.html import FMT_SIGMA0, rmse_3d, write_html_report, write_pdf_report
 
-    p = _load_project(a.project)
     if a.result:
+        p = _load_project(a.project)
         d = load_result_json(a.result)
         print(f"reporting the result {a.result}")
-    else:
-        from ..adjustment.bundle import bundle_adjust
-
-        d = bundle_adjust(p, _bundle_options(a)).to_dict()
+    else:  # the bundle method of the orientation workflow
+        p, res = _orient_bundle(a)
+        d = res.bundle.to_dict()
     truth = _load_truth(a.truth)
     kw = dict(title=a.title, truth=truth, angle_std_unit=a.angle_unit, plots=not a.no_plots)
     html_path = write_html_report(a.out, p, d, **kw)

@@ -60,7 +60,8 @@ def cmd_sfm(a):
 
 
 def add_commands(add) -> None:
-    from ..sfm.options import Matcher, SfMOptions, option_default
+    from ..options import choices, option_default
+    from ..sfm.options import Matcher, SfMOptions
     from ..workflows.orient import OrientOptions
     p = add("sfm", cmd_sfm, "structure from motion (pycolmap) + bundle adjustment [+ georeferencing to GCPs]")
     p.add_argument("images", help="folder of photos")
@@ -73,7 +74,7 @@ def add_commands(add) -> None:
     p.add_argument("--geo", help="without --gcp: georeference to the camera positions of an ODM geo.txt")
     p.add_argument("--max-size", type=int, default=option_default(SfMOptions, "max_image_size"),
                    help="largest image side for SIFT")
-    p.add_argument("--matcher", default=str(option_default(SfMOptions, "matcher")), choices=[m.value for m in Matcher])
+    p.add_argument("--matcher", default=str(option_default(SfMOptions, "matcher")), choices=choices(Matcher))
     p.add_argument("--self-calibrate", default=",".join(option_default(SfMOptions, "self_calibrate")),
                    help="IO parameters estimated by our bundle")
     p.add_argument("--verbose", action="store_true", help="show COLMAP's log lines")

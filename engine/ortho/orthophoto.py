@@ -62,6 +62,7 @@ from ..progress import report as report_progress
 from ..geometry.camera import Camera
 from ..geometry.collinearity import DEM, rays_from_pixels
 from ..errors import CollinearPointsError, DegenerateGeometryError, InputError, TooFewPointsError
+from ..options import check as _check, enum_option
 
 __all__ = ["OrthoGrid", "OrthoResult", "OrthoPlane", "OrthoView", "orthorectify", "orthomosaic",
            "iter_ortho_tiles", "write_orthophoto", "ortho_grid", "footprint", "visible_from",
@@ -100,12 +101,11 @@ class OrthoOptions:
         return d
 
     def validate(self) -> None:
-        """Raise ``InputError("<ortho options>", None, field, problem)`` for a bad value."""
+        """Raise ``InputError("<ortho options>", None, field, problem)`` for a bad value; the
+        choice becomes its enum."""
         def check(cond, name, problem):
-            if not cond:
-                raise InputError("<ortho options>", None, name, problem)
-        check(self.resampling in RESAMPLING, "resampling",
-              f"{self.resampling!r}: expected one of {', '.join(RESAMPLING)}")
+            _check(cond, "ortho options", name, problem)
+        self.resampling = enum_option(Resampling, self.resampling, "ortho options", "resampling")
         check(int(self.feather_px) >= 0, "feather_px", f"{self.feather_px}: must be ≥ 0 cells")
         check(int(self.tile_px) >= 16 and int(self.tile_px) % 16 == 0, "tile_px",
               f"{self.tile_px}: must be a positive multiple of 16")

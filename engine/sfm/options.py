@@ -1,21 +1,23 @@
 """Options of structure from motion (:func:`engine.sfm.reconstruction.run_sfm`): the one table of
 its defaults.
 
-This module is light on purpose (no numpy, no pycolmap): front ends read the defaults and the
+This module is light on purpose (no pycolmap, no scipy): front ends read the defaults and the
 choices of their widgets from :class:`SfMOptions` and the enums here (``pglab sfm`` argparse,
 the add-on's operator properties, the sample pipeline, the benchmarks) without importing the
-SfM machinery.
+SfM machinery.  The helpers of the options contract are :mod:`engine.options`.
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from enum import StrEnum
 
-from ..errors import InputError
+from ..adjustment.bundle.options import RobustLoss, check_io_names
+from ..options import check, enum_option, is_int, is_real, option_default
 
-__all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "ROBUST_LOSSES", "option_default", "options_error",
-           "enum_option"]
+__all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "ROBUST_LOSSES", "option_default"]
+
+#: owner of the errors of :meth:`SfMOptions.validate` (``<options>: field: problem``)
+_OWNER = "options"
 
 
 class Matcher(StrEnum):
@@ -44,36 +46,8 @@ class SfMDatum(StrEnum):
     FIXED_IMAGE = "fixed_image"  #: the first image held fixed
 
 
-#: robust losses of the bundle (``BundleOptions.robust``)
-ROBUST_LOSSES = ("none", "huber", "cauchy")
-
-
-def option_default(cls, name: str):
-    """The default of field ``name`` of the dataclass ``cls`` (also for ``default_factory`` fields).
-
-    Front ends take their widget defaults from here, never from copies.
-    """
-    for f in dataclasses.fields(cls):
-        if f.name == name:
-            if f.default is not dataclasses.MISSING:
-                return f.default
-            if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
-                return f.default_factory()  # type: ignore[misc]
-            raise KeyError(f"{cls.__name__}.{name} has no default")
-    raise KeyError(f"{cls.__name__} has no field {name!r}")
-
-
-def options_error(field: str, problem: str) -> InputError:
-    """The error of a bad option: ``InputError("<options>", None, field, problem)``."""
-    return InputError("<options>", None, field, problem)
-
-
-def enum_option(enum, value, field: str):
-    """``enum(value)``, or the :func:`options_error` of ``field`` listing the choices."""
-    try:
-        return enum(value)
-    except ValueError:
-        raise options_error(field, f"unknown value {value!r} (one of {', '.join(m.value for m in enum)})") from None
+#: robust losses of the bundle (``SfMOptions.robust``, ``BundleOptions.robust``): the bundle's enum
+ROBUST_LOSSES = RobustLoss
 
 
 @dataclass
@@ -103,8 +77,8 @@ class SfMOptions:
         Datum of the final bundle (the SfM frame has no external reference).
     image_sigma_px : float
         A-priori σ of a keypoint (px).
-    robust : {"none", "huber", "cauchy"}
-        Robust loss of our bundle.
+    robust : RobustLoss
+        Robust loss of our bundle (:class:`engine.adjustment.bundle.RobustLoss`).
     run_bundle : bool
         Run our bundle after mapping (False: keep COLMAP's values).
     seed : int
@@ -136,7 +110,7 @@ class SfMOptions:
     self_calibrate: tuple = ("f", "k1")     # IO parameters estimated by our bundle
     datum: SfMDatum = SfMDatum.FREE         # datum of our bundle
     image_sigma_px: float = 1.0             # px, a-priori σ of a keypoint
-    robust: str = "none"                    # robust loss of our bundle (ROBUST_LOSSES)
+    robust: RobustLoss = RobustLoss.NONE    # robust loss of our bundle
     run_bundle: bool = True                 # run our bundle after mapping
     seed: int = 0                           # COLMAP random seed (reproducible runs)
     mapping_attempts: int = 8               # unseeded mapping retries while < half the photos register
@@ -153,39 +127,30 @@ class SfMOptions:
         InputError
             ``<options>: <field>: <problem>`` for the first bad field.
         """
-        from ..geometry.camera import IO_PARAMS
-
-        if not isinstance(self.max_image_size, int) or not (self.max_image_size == -1 or self.max_image_size > 0):
-            raise options_error("max_image_size", f"must be a positive number of pixels or -1 (full size), got "
-                       f"{self.max_image_size!r}")
-        if not isinstance(self.max_num_features, int) or self.max_num_features < 1:
-            raise options_error("max_num_features", f"must be a positive integer, got {self.max_num_features!r}")
-        self.matcher = enum_option(Matcher, self.matcher, "matcher")
-        if not isinstance(self.sequential_overlap, int) or self.sequential_overlap < 1:
-            raise options_error("sequential_overlap", f"must be a positive integer, got {self.sequential_overlap!r}")
-        self.camera_model = enum_option(CameraModel, self.camera_model, "camera_model")
-        if self.single_camera is not None and not isinstance(self.single_camera, bool):
-            raise options_error("single_camera", f"must be True, False or None, got {self.single_camera!r}")
-        if not isinstance(self.num_threads, int) or not (self.num_threads == -1 or self.num_threads > 0):
-            raise options_error("num_threads", f"must be a positive integer or -1 (all cores), got {self.num_threads!r}")
-        if isinstance(self.self_calibrate, str):
-            raise options_error("self_calibrate", "must be a tuple of IO parameter names, not a string")
-        bad = [n for n in self.self_calibrate if n not in IO_PARAMS]
-        if bad:
-            raise options_error("self_calibrate", f"unknown {', '.join(map(str, bad))} (expected some of "
-                       f"{', '.join(IO_PARAMS)})")
+        o = _OWNER
+        check(is_int(self.max_image_size) and (self.max_image_size == -1 or self.max_image_size > 0), o,
+              "max_image_size", f"must be a positive number of pixels or -1 (full size), got {self.max_image_size!r}")
+        check(is_int(self.max_num_features) and self.max_num_features >= 1, o, "max_num_features",
+              f"must be a positive integer, got {self.max_num_features!r}")
+        self.matcher = enum_option(Matcher, self.matcher, o, "matcher")
+        check(is_int(self.sequential_overlap) and self.sequential_overlap >= 1, o, "sequential_overlap",
+              f"must be a positive integer, got {self.sequential_overlap!r}")
+        self.camera_model = enum_option(CameraModel, self.camera_model, o, "camera_model")
+        check(self.single_camera is None or isinstance(self.single_camera, bool), o, "single_camera",
+              f"must be True, False or None, got {self.single_camera!r}")
+        check(is_int(self.num_threads) and (self.num_threads == -1 or self.num_threads > 0), o, "num_threads",
+              f"must be a positive integer or -1 (all cores), got {self.num_threads!r}")
+        check_io_names(self.self_calibrate, o, "self_calibrate")
         self.self_calibrate = tuple(self.self_calibrate)
-        self.datum = enum_option(SfMDatum, self.datum, "datum")
-        if not (isinstance(self.image_sigma_px, (int, float)) and self.image_sigma_px > 0):
-            raise options_error("image_sigma_px", f"must be a positive number of pixels, got {self.image_sigma_px!r}")
-        if self.robust not in ROBUST_LOSSES:
-            raise options_error("robust", f"unknown value {self.robust!r} (one of {', '.join(ROBUST_LOSSES)})")
-        if not isinstance(self.seed, int):
-            raise options_error("seed", f"must be an integer, got {self.seed!r}")
-        if not isinstance(self.mapping_attempts, int) or self.mapping_attempts < 1:
-            raise options_error("mapping_attempts", f"must be a positive integer, got {self.mapping_attempts!r}")
-        if not (isinstance(self.min_ray_angle_deg, (int, float)) and self.min_ray_angle_deg >= 0):
-            raise options_error("min_ray_angle_deg", f"must be ≥ 0 degrees, got {self.min_ray_angle_deg!r}")
-        if self.progress is not None and not callable(self.progress):
-            raise options_error("progress", "must be a callable progress(fraction, message) or None")
+        self.datum = enum_option(SfMDatum, self.datum, o, "datum")
+        check(is_real(self.image_sigma_px) and self.image_sigma_px > 0, o, "image_sigma_px",
+              f"must be a positive number of pixels, got {self.image_sigma_px!r}")
+        self.robust = enum_option(RobustLoss, self.robust, o, "robust")
+        check(is_int(self.seed), o, "seed", f"must be an integer, got {self.seed!r}")
+        check(is_int(self.mapping_attempts) and self.mapping_attempts >= 1, o, "mapping_attempts",
+              f"must be a positive integer, got {self.mapping_attempts!r}")
+        check(is_real(self.min_ray_angle_deg) and self.min_ray_angle_deg >= 0, o, "min_ray_angle_deg",
+              f"must be ≥ 0 degrees, got {self.min_ray_angle_deg!r}")
+        check(self.progress is None or callable(self.progress), o, "progress",
+              "must be a callable progress(fraction, message) or None")
         return self

@@ -49,7 +49,8 @@ import numpy as np
 from ..progress import report as report_progress
 from ..geometry.camera import Camera
 from ..geometry.collinearity import project_with_depth, rays_from_pixels
-from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
+from ..errors import DegenerateGeometryError, TooFewPointsError
+from ..options import check as _check, enum_option
 from ..pointcloud import PointCloud
 
 if TYPE_CHECKING:  # the epipolar module (scipy) is imported where it is used: light option imports
@@ -78,11 +79,6 @@ class Refine(StrEnum):
 
     NONE = "none"        #: SGBM's own 1/16 px parabola
     NCC = "ncc"          #: NCC parabola through d−1, d, d+1 (seed 1390-1400)
-
-
-def _check(cond: bool, owner: str, field_name: str, problem: str) -> None:
-    if not cond:
-        raise InputError(f"<{owner}>", None, field_name, problem)
 
 
 @dataclass
@@ -157,7 +153,8 @@ class DenseOptions:
         return d
 
     def validate(self) -> None:
-        """Raise ``InputError("<dense options>", None, field, problem)`` for a bad value."""
+        """Raise ``InputError("<dense options>", None, field, problem)`` for a bad value; the
+        choices become their enums."""
         o = "dense options"
         _check(self.max_image_size is None or self.max_image_size >= 32, o, "max_image_size",
                f"{self.max_image_size}: must be ≥ 32 px (or None for full size)")
@@ -166,9 +163,8 @@ class DenseOptions:
                f"{self.block_size}: must be odd and ≥ 1")
         _check(0 < self.base_ratio_min < self.base_ratio_max, o, "base_ratio_min",
                f"need 0 < base_ratio_min < base_ratio_max (got {self.base_ratio_min}, {self.base_ratio_max})")
-        _check(self.sgbm_mode in set(SGBMMode), o, "sgbm_mode",
-               f"{self.sgbm_mode!r}: expected one of {', '.join(SGBMMode)}")
-        _check(self.refine in set(Refine), o, "refine", f"{self.refine!r}: expected one of {', '.join(Refine)}")
+        self.sgbm_mode = enum_option(SGBMMode, self.sgbm_mode, o, "sgbm_mode")
+        self.refine = enum_option(Refine, self.refine, o, "refine")
         _check(self.min_views >= 1, o, "min_views", f"{self.min_views}: must be ≥ 1")
         _check(self.depth_tolerance > 0, o, "depth_tolerance", f"{self.depth_tolerance}: must be > 0")
         _check(self.voxel_size is None or self.voxel_size > 0, o, "voxel_size",

@@ -26,7 +26,8 @@ from enum import StrEnum
 import numpy as np
 
 from ..geometry.collinearity import DEM
-from ..errors import DegenerateGeometryError, InputError
+from ..errors import DegenerateGeometryError
+from ..options import enum_option
 
 __all__ = ["CellStat", "dsm_from_cloud", "fill_holes", "GroundFilterOptions", "GroundFilterResult", "dtm_from_dsm"]
 
@@ -39,10 +40,7 @@ class CellStat(StrEnum):
     MIN = "min"          #: the lowest point (towards the ground)
 
 
-_STATS = tuple(str(s) for s in CellStat)
-
-
-def dsm_from_cloud(cloud, gsd_m: float, stat: str = "max", bounds=None, fill_max_cells: float = 3.0) -> DEM:
+def dsm_from_cloud(cloud, gsd_m: float, stat: CellStat | str = CellStat.MAX, bounds=None, fill_max_cells: float = 3.0) -> DEM:
     """Grid a point cloud to a DSM.
 
     Parameters
@@ -64,8 +62,7 @@ def dsm_from_cloud(cloud, gsd_m: float, stat: str = "max", bounds=None, fill_max
     DEM
     """
     xyz = np.asarray(getattr(cloud, "xyz", cloud), float).reshape(-1, 3)
-    if stat not in _STATS:
-        raise InputError("<dsm options>", None, "stat", f"{stat!r}: expected one of {', '.join(_STATS)}")
+    stat = enum_option(CellStat, stat, "dsm options", "stat")
     if not gsd_m > 0:
         raise ValueError("gsd_m must be > 0")
     xyz = xyz[np.isfinite(xyz).all(axis=1)]

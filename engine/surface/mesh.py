@@ -46,6 +46,7 @@ import numpy as np
 
 from ..progress import report as report_progress
 from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
+from ..options import check as _check
 from ..pointcloud import PointCloud
 
 __all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_from_dem", "EmptyMeshError",
@@ -112,8 +113,7 @@ class MeshOptions:
     def validate(self) -> None:
         """Raise ``InputError("<mesh options>", None, field, problem)`` for a bad value."""
         def check(cond, name, problem):
-            if not cond:
-                raise InputError("<mesh options>", None, name, problem)
+            _check(cond, "mesh options", name, problem)
         check(self.depth is None or 1 <= int(self.depth) <= 16, "depth",
               f"{self.depth}: must be 1 to 16 (or None for automatic)")
         check(1 <= self.min_depth <= self.max_depth <= 16, "min_depth",

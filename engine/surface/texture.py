@@ -66,6 +66,7 @@ import numpy as np
 from ..progress import report as report_progress
 from ..geometry.collinearity import project
 from ..errors import DegenerateGeometryError, InputError
+from ..options import check as _check, enum_option
 
 __all__ = ["uv_atlas", "UVOptions", "GainAnchor", "TextureOptions", "TextureResult", "bake_texture", "rasterize_triangles",
            "NoTextureViewsError", "mesh_uv"]
@@ -224,11 +225,6 @@ class GainAnchor(StrEnum):
     LARGEST = "largest"    #: the view used by most faces keeps g = 1
 
 
-def _check(cond: bool, owner: str, name: str, problem: str) -> None:
-    if not cond:
-        raise InputError(f"<{owner}>", None, name, problem)
-
-
 @dataclass
 class UVOptions:
     """Options of the UV atlas (:func:`uv_atlas`); the atlas size is the texture size."""
@@ -277,7 +273,8 @@ class TextureOptions:
                 for k, v in self.__dict__.items()}
 
     def validate(self) -> None:
-        """Raise ``InputError("<texture options>", None, field, problem)`` for a bad value."""
+        """Raise ``InputError("<texture options>", None, field, problem)`` for a bad value; the
+        choice becomes its enum."""
         o = "texture options"
         _check(-1.0 <= self.min_cos <= 1.0, o, "min_cos", f"{self.min_cos}: must be in [-1, 1]")
         _check(self.zbuffer_max_side >= 16, o, "zbuffer_max_side", f"{self.zbuffer_max_side}: must be ≥ 16 px")
@@ -286,8 +283,7 @@ class TextureOptions:
                f"{self.min_visible_fraction}: must be in [0, 1]")
         _check(self.smooth_iterations >= 0, o, "smooth_iterations", f"{self.smooth_iterations}: must be ≥ 0")
         _check(0.0 < self.keep_ratio <= 1.0, o, "keep_ratio", f"{self.keep_ratio}: must be in (0, 1]")
-        _check(self.gain_anchor in set(GainAnchor), o, "gain_anchor",
-               f"{self.gain_anchor!r}: expected one of {', '.join(GainAnchor)}")
+        self.gain_anchor = enum_option(GainAnchor, self.gain_anchor, o, "gain_anchor")
         _check(self.gain_limit >= 1.0, o, "gain_limit", f"{self.gain_limit}: must be ≥ 1")
         _check(self.padding >= 0, o, "padding", f"{self.padding}: must be ≥ 0 texels")
         _check(len(self.fill_color) == 3 and all(0 <= float(c) <= 255 for c in self.fill_color), o,
@@ -552,12 +548,10 @@ def _level_gains(views, V, F, label, opt: TextureOptions):
         gains[:, ch] = np.exp(sol)
     # gauge: a common factor is not observable from the seams
     n = np.bincount(label[seen], minlength=nv).astype(float)
-    if opt.gain_anchor == "largest":
+    if opt.gain_anchor == GainAnchor.LARGEST:
         gains /= gains[int(np.argmax(n))]
-    elif opt.gain_anchor == "mean":
+    else:  # GainAnchor.MEAN (TextureOptions.validate checked the choice)
         gains /= np.exp((n[:, None] * np.log(gains)).sum(0) / n.sum())
-    else:
-        raise InputError("<options>", None, "gain_anchor", f"'{opt.gain_anchor}': expected 'mean' or 'largest'")
     return np.clip(gains, 1.0 / opt.gain_limit, opt.gain_limit)
 
 

@@ -53,7 +53,8 @@ from enum import StrEnum
 
 from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
 from ..progress import report, scaled
-from ..sfm.options import SfMOptions, enum_option as _enum, option_default, options_error as _bad
+from ..options import enum_option, option_default, options_error
+from ..sfm.options import SfMOptions
 
 __all__ = ["OrientMethod", "GeoreferencePolicy", "RelativeMethod", "AbsoluteKind", "OrientOptions",
            "ImageResidual", "PointResidual", "PerImageDetail", "StepwiseDetail", "GeoreferenceDetail",
@@ -109,6 +110,15 @@ class AbsoluteKind(StrEnum):
 
     SIMILARITY = "similarity"
     AFFINE9 = "affine9"
+
+
+def _bad(field: str, problem: str):
+    """The error of a bad :class:`OrientOptions` field (``<options>: field: problem``)."""
+    return options_error("options", field, problem)
+
+
+def _enum(enum_cls, value, field: str):
+    return enum_option(enum_cls, value, "options", field)
 
 
 def _default_bundle_options():

@@ -35,6 +35,7 @@ from enum import StrEnum
 import numpy as np
 
 from ..errors import InputError
+from ..options import enum_option, options_error
 from ..progress import report, scaled
 from ..surface.dense import DenseOptions
 from ..surface.mesh import MeshOptions
@@ -105,7 +106,7 @@ def _profile_fields(stage: str, profile=DEFAULT_PROFILE) -> dict:
 
 
 def _fail(name: str, problem: str) -> InputError:
-    return InputError("<surface options>", None, name, problem)
+    return options_error("surface options", name, problem)
 
 
 @dataclass
@@ -126,13 +127,13 @@ class ExportOptions:
         """Raise ``InputError("<export options>", None, field, problem)`` for a bad value."""
         for f in self.formats:
             if f not in set(ExportFormat):
-                raise InputError("<export options>", None, "formats",
-                                 f"unknown format '{f}' (expected {', '.join(ExportFormat)})")
+                raise options_error("export options", "formats",
+                                    f"unknown format '{f}' (expected {', '.join(ExportFormat)})")
         if not self.formats:
-            raise InputError("<export options>", None, "formats", "no format given")
+            raise options_error("export options", "formats", "no format given")
         self.origin_for(ExportFormat.OBJ, np.zeros((1, 3)))
         if not self.name or os.sep in self.name or "/" in self.name:
-            raise InputError("<export options>", None, "name", f"{self.name!r}: expected a plain file name")
+            raise options_error("export options", "name", f"{self.name!r}: expected a plain file name")
 
     def origin_for(self, fmt, vertices) -> np.ndarray | None:
         """The origin of one format's file (None = world coordinates) for these vertices."""
@@ -186,12 +187,9 @@ class SurfaceOptions:
         InputError
             Unknown profile or setting name, or a value that fails :meth:`validate`.
         """
-        if profile is None:
-            profile = DEFAULT_PROFILE
-        if profile not in set(Profile):
-            raise _fail("profile", f"unknown profile '{profile}' (expected {', '.join(Profile)})")
-        opt = cls(profile=Profile(profile))
-        opt.set(**PROFILES[Profile(profile)])
+        profile = enum_option(Profile, DEFAULT_PROFILE if profile is None else profile, "surface options", "profile")
+        opt = cls(profile=profile)
+        opt.set(**PROFILES[profile])
         opt.set(**settings)
         opt.validate()
         return opt

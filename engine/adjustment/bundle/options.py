@@ -3,15 +3,18 @@ from __future__ import annotations
 
 import enum
 import math
-import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...errors import InputError
 from ...geometry.camera import IO_PARAMS
+from ...options import check_positive, enum_option, is_int, is_real, options_error
 
-__all__ = ["BundleOptions", "RobustLoss", "Datum", "SchurMode", "W_TEST_CRITICAL", "FIXED_SIGMA_M"]
+__all__ = ["BundleOptions", "RobustLoss", "Datum", "SchurMode", "W_TEST_CRITICAL", "FIXED_SIGMA_M",
+           "check_io_names"]
+
+#: owner of the errors of :meth:`BundleOptions.validate` (``<options>: field: problem``)
+_OWNER = "options"
 
 #: two-sided critical value of Baarda's w-test, α0 = 0.1 % (normal distribution)
 W_TEST_CRITICAL = 3.29
@@ -132,29 +135,25 @@ class BundleOptions:
             ``<options>: <field>: <problem>`` for the first bad field.
         """
         for name, kind in _CHOICES.items():
-            value = getattr(self, name)
-            try:
-                setattr(self, name, kind(value))
-            except ValueError:
-                _bad(name, f"unknown choice {value!r} (expected one of {', '.join(m.value for m in kind)})")
+            setattr(self, name, enum_option(kind, getattr(self, name), _OWNER, name))
         sc = self.self_calibrate
         if isinstance(sc, dict):
             for cid, names in sc.items():
-                _check_io_names("self_calibrate", names, f"camera {cid!r}: ")
+                check_io_names(names, _OWNER, "self_calibrate", f"camera {cid!r}: ")
         else:
-            _check_io_names("self_calibrate", sc)
+            check_io_names(sc, _OWNER, "self_calibrate")
         if not isinstance(self.io_prior_sigma, dict):
             _bad("io_prior_sigma", "expected a dict parameter name → σ")
-        _check_io_names("io_prior_sigma", self.io_prior_sigma)
+        check_io_names(self.io_prior_sigma, _OWNER, "io_prior_sigma")
         for name, s in self.io_prior_sigma.items():
-            _check_positive("io_prior_sigma", s, f"{name}: ")
+            check_positive(s, _OWNER, "io_prior_sigma", f"{name}: ")
         for name in ("image_sigma_px", "robust_scale", "w_critical"):
-            _check_positive(name, getattr(self, name))
-        if not _is_real(self.tol) or not (math.isfinite(self.tol) and self.tol >= 0):
+            check_positive(getattr(self, name), _OWNER, name)
+        if not is_real(self.tol) or not (math.isfinite(self.tol) and self.tol >= 0):
             _bad("tol", f"expected a finite number ≥ 0, got {self.tol!r}")
         for name, low in (("max_iterations", 1), ("max_removed", 0), ("dense_limit", 0)):
             v = getattr(self, name)
-            if not (isinstance(v, numbers.Integral) and not isinstance(v, bool)) or v < low:
+            if not is_int(v) or v < low:
                 _bad(name, f"expected an integer ≥ {low}, got {v!r}")
         for name in ("use_gnss", "use_ins", "estimate_lever_arm", "snoop", "remove_blunders", "compute_covariance"):
             v = getattr(self, name)
@@ -169,7 +168,7 @@ class BundleOptions:
                 _bad("lever_arm", "expected a dict camera id → (3,) lever arm [m]")
             for cid, a in self.lever_arm.items():
                 try:
-                    ok = len(a) == 3 and all(_is_real(x) and math.isfinite(x) for x in a)
+                    ok = len(a) == 3 and all(is_real(x) and math.isfinite(x) for x in a)
                 except TypeError:
                     ok = False
                 if not ok:
@@ -180,24 +179,18 @@ class BundleOptions:
 
 
 def _bad(name: str, problem: str):
-    raise InputError("<options>", None, name, problem)
+    raise options_error(_OWNER, name, problem)
 
 
-def _is_real(x) -> bool:
-    return isinstance(x, numbers.Real) and not isinstance(x, bool)
-
-
-def _check_positive(name: str, v, prefix: str = "") -> None:
-    if not _is_real(v) or not (math.isfinite(v) and v > 0):
-        _bad(name, f"{prefix}expected a finite number > 0, got {v!r}")
-
-
-def _check_io_names(name: str, names, prefix: str = "") -> None:
+def check_io_names(names, owner: str, field: str, prefix: str = "") -> None:
+    """``names`` is a sequence of :data:`engine.geometry.camera.IO_PARAMS` names, else the
+    :func:`engine.options.options_error` of ``field``."""
     if isinstance(names, str):
-        _bad(name, f"{prefix}expected a tuple of parameter names, got the string {names!r}")
+        raise options_error(owner, field, f"{prefix}expected a tuple of parameter names, got the string {names!r}")
     try:
         bad = [n for n in names if n not in IO_PARAMS]
     except TypeError:
-        _bad(name, f"{prefix}expected a tuple of parameter names, got {names!r}")
+        raise options_error(owner, field, f"{prefix}expected a tuple of parameter names, got {names!r}") from None
     if bad:
-        _bad(name, f"{prefix}unknown interior-orientation parameter(s) {bad} (expected {', '.join(IO_PARAMS)})")
+        raise options_error(owner, field, f"{prefix}unknown interior-orientation parameter(s) {bad} "
+                                          f"(expected {', '.join(IO_PARAMS)})")

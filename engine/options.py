@@ -1,0 +1,104 @@
+"""The options contract of every stage: defaults, choices and errors written once.
+
+Every stage has one options dataclass (``SfMOptions``, ``BundleOptions``, ``DenseOptions``,
+``MeshOptions``, ``TextureOptions``, ``OrthoOptions``, ``OrientOptions``, ``SurfaceOptions`` …)
+whose fields hold the one table of its defaults, with the choices as :class:`enum.StrEnum`.
+Its ``validate()`` checks every field and raises
+``InputError("<owner>", None, "<field>", "<problem>")`` naming the field.  Front ends (the
+``pglab`` argparse, the add-on's properties, the sample pipeline) take their defaults from
+:func:`option_default` and their choices from :func:`choices`, never from copies.
+
+This module is core (it imports only :mod:`engine.errors`): light enough for a parser.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+
+from .errors import InputError
+
+__all__ = ["option_default", "param_default", "choices", "options_error", "check", "enum_option", "is_real", "is_int",
+           "check_positive"]
+
+
+def option_default(cls, name: str):
+    """The default of field ``name`` of the dataclass ``cls`` (also for ``default_factory`` fields).
+
+    Raises
+    ------
+    KeyError
+        ``cls`` has no field ``name``, or the field has no default.
+    """
+    for f in dataclasses.fields(cls):
+        if f.name == name:
+            if f.default is not dataclasses.MISSING:
+                return f.default
+            if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
+                return f.default_factory()  # type: ignore[misc]
+            raise KeyError(f"{cls.__name__}.{name} has no default")
+    raise KeyError(f"{cls.__name__} has no field {name!r}")
+
+
+def choices(enum_cls) -> list[str]:
+    """The values of a :class:`enum.StrEnum`, in definition order (argparse ``choices``, UI items)."""
+    return [str(m.value) for m in enum_cls]
+
+
+def options_error(owner: str, field: str, problem: str) -> InputError:
+    """The error of a bad option: ``InputError("<owner>", None, field, problem)``.
+
+    ``owner`` names the options object, e.g. ``"options"``, ``"dense options"``.
+    """
+    return InputError(f"<{owner}>", None, field, problem)
+
+
+def check(cond, owner: str, field: str, problem: str) -> None:
+    """Raise :func:`options_error` ``(owner, field, problem)`` unless ``cond``."""
+    if not cond:
+        raise options_error(owner, field, problem)
+
+
+def enum_option(enum_cls, value, owner: str, field: str):
+    """``enum_cls(value)`` (a member or its string), else the :func:`options_error` of ``field``
+    listing the choices."""
+    try:
+        return enum_cls(value)
+    except ValueError:
+        raise options_error(owner, field, f"unknown value {value!r} (expected one of "
+                                          f"{', '.join(choices(enum_cls))})") from None
+
+
+def is_real(x) -> bool:
+    """A real number that is not a bool (numpy scalars included)."""
+    return isinstance(x, numbers.Real) and not isinstance(x, bool)
+
+
+def is_int(x) -> bool:
+    """An integer that is not a bool (numpy integers included)."""
+    return isinstance(x, numbers.Integral) and not isinstance(x, bool)
+
+
+def check_positive(value, owner: str, field: str, prefix: str = "") -> None:
+    """A finite real number > 0, else the :func:`options_error` of ``field``."""
+    check(is_real(value) and math.isfinite(value) and value > 0, owner, field,
+          f"{prefix}expected a finite number > 0, got {value!r}")
+
+
+def param_default(func, name: str):
+    """The default of keyword parameter ``name`` of ``func`` (front ends of a stage function
+    without an options dataclass take their defaults from here).
+
+    Raises
+    ------
+    KeyError
+        ``func`` has no parameter ``name``, or it has no default.
+    """
+    import inspect
+
+    p = inspect.signature(func).parameters.get(name)
+    if p is None:
+        raise KeyError(f"{func.__qualname__} has no parameter {name!r}")
+    if p.default is inspect.Parameter.empty:
+        raise KeyError(f"{func.__qualname__}({name}) has no default")
+    return p.default
