@@ -2,9 +2,10 @@
 
 Dependency direction (docs/architecture.md), lowest layer first::
 
-    core (errors, options, project, pointcloud, progress)
+    core (errors, options, pointcloud, progress)
       ← geometry
-      ← io                       (io may use only core and geometry)
+      ← project                  (the data model: Project holds Camera objects, R from ω φ κ)
+      ← io                       (io may use only core, geometry and project)
       ← orientation
       ← adjustment
       ← measurement | sfm | surface | ortho | planning   (stage packages: no imports between them)
@@ -37,30 +38,26 @@ from import_graph import BLENDER_MODULES, ENGINE, engine_files, imports_of, modu
 RANK = {
     "core": 0,
     "geometry": 1,
-    "io": 2,
-    "orientation": 3,
-    "adjustment": 4,
-    "measurement": 5, "sfm": 5, "surface": 5, "ortho": 5, "planning": 5,
-    "report": 6,
-    "workflows": 7,
-    "cli": 8,
+    "project": 2,
+    "io": 3,
+    "orientation": 4,
+    "adjustment": 5,
+    "measurement": 6, "sfm": 6, "surface": 6, "ortho": 6, "planning": 6,
+    "report": 7,
+    "workflows": 8,
+    "cli": 9,
 }
-CORE = {"errors", "options", "project", "pointcloud", "progress"}
-#: engine.synthetic may import up to this rank; no other component may import it
-SYNTHETIC_MAX_RANK = 5
+#: the top-level modules of the core layer (engine.project is a layer of its own, above geometry)
+CORE = {"errors", "options", "pointcloud", "progress"}
+#: engine.synthetic may import up to this rank (the stage packages); no other component may import it
+SYNTHETIC_MAX_RANK = RANK["measurement"]
 #: top-level names the engine must never import (the add-on, Blender, the repository's scripts)
 FORBIDDEN = {"addon", "tests", "blend_samples", "benchmarks", "tools"} | BLENDER_MODULES
 
-#: Known violations, (importing module, imported module).  Each is reported to the lead and
-#: listed here instead of being restructured by the tests' part; the test below fails when one
-#: is no longer needed, so the list only shrinks.
-KNOWN_EXCEPTIONS = {
-    # engine.project (core) holds Camera objects and computes R from ω φ κ, so the project data
-    # model depends on geometry.camera / geometry.rotation: either Camera and the rotation
-    # helpers move into the core, or project moves above geometry in the rule.
-    ("engine.project", "engine.geometry.camera"),
-    ("engine.project", "engine.geometry.rotation"),
-}
+#: Known violations, (importing module, imported module).  A new one is reported to the lead
+#: and listed here instead of being restructured on the spot; the test below fails when one is
+#: no longer needed, so the list only shrinks.  Empty: keep it so.
+KNOWN_EXCEPTIONS: set[tuple[str, str]] = set()
 
 
 # ------------------------------------------------------------------------------ the checker
@@ -140,7 +137,7 @@ def test_every_engine_package_is_in_a_layer():
     packages = {p.name for p in ENGINE.iterdir() if (p / "__init__.py").is_file()}
     modules = {p.stem for p in ENGINE.glob("*.py")} - {"__init__", "__main__"}
     assert packages - set(RANK) - {"synthetic"} == set(), "a subpackage missing from RANK"
-    assert modules - CORE == set(), "a top-level engine module that is not in the core"
+    assert modules - CORE - set(RANK) == set(), "a top-level engine module in no layer"
 
 
 def test_checker_finds_violations(tmp_path):
@@ -212,10 +209,9 @@ def test_import_engine_costs_under_0_15_s():
     assert best < 0.15, f"import engine took {best:.3f} s"
 
 
-#: subpackage __init__s known to import their modules (reported to the lead): engine/io/__init__
-#: re-exports read_project/write_project/read_point_list (used by tests/test_project_io.py), so
-#: ``import engine.io`` loads numpy; the test below fails when the exception is no longer needed
-KNOWN_EAGER_INITS = {"io"}
+#: subpackage __init__s known to import their modules (reported to the lead); the test below
+#: fails when an exception is no longer needed.  Empty: keep it so.
+KNOWN_EAGER_INITS: set[str] = set()
 
 
 def _subpackages() -> list[str]:

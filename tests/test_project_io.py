@@ -11,7 +11,7 @@ import pytest
 
 from engine.geometry.camera import Camera
 from engine.errors import InputError
-from engine.io import read_point_list, read_project, write_project
+from engine.io.project_csv import read_point_list, read_project, write_project
 from engine.project import Distance, Image, ObjectPoint, Observation, Project
 
 CAMERAS = """\

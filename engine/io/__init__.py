@@ -1,4 +1,2 @@
-"""File input/output of the engine (no bpy)."""
-from .project_csv import read_project, write_project, read_point_list  # noqa: F401
-
-__all__ = ["read_project", "write_project", "read_point_list"]
+"""File input/output of the engine (no bpy): one module per format (``engine.io.project_csv``
+for the project folder, ``engine.io.ply``, ``engine.io.raster`` …); import them directly."""
