@@ -25,7 +25,7 @@ pytestmark = pytest.mark.bpy
 
 bpy = pytest.importorskip("bpy")
 
-from relief_synth import ORIGIN as SURF_ORIGIN, relief_scene  # noqa: E402
+from engine.synthetic.relief_scene import ORIGIN as SURF_ORIGIN, relief_scene  # noqa: E402
 
 ADDON = "addon"
 ORIGIN = np.array([468000.0, 5552000.0, 200.0])
@@ -178,7 +178,7 @@ def test_render_ortho_errors_leave_scene_unchanged(blender, tmp_path):
 @pytest.fixture(scope="module")
 def relief_project(tmp_path_factory):
     """4 photos of the relief at UTM-sized coordinates + 30 surface points (8 control, 2 check,
-    20 tie; 0.2 px noise) as a folder with the photos in ``images/`` (tests/relief_synth.py)."""
+    20 tie; 0.2 px noise) as a folder with the photos in ``images/`` (engine/synthetic/relief_scene.py)."""
     from PIL import Image as PILImage
     from engine.io.project_csv import write_project
     proj, photos, surf = relief_scene(noise_px=0.2, control=True)

@@ -1,6 +1,6 @@
 """The one surface chain (engine.workflows.surface): profiles, options, stages, the CLI chain.
 
-Truth: the relief scene of tests/relief_synth.py (``engine.synthetic.relief_surface``, a
+Truth: the relief scene of engine/synthetic/relief_scene.py (``engine.synthetic.relief_surface``, a
 1.0 × 1.4 m slab with ±4 cm relief at UTM-sized coordinates, 4 exact photos 320 × 240 px,
 GSD ≈ 7 mm, 30 sparse points), also used by tests/test_addon_surface.py.  The project is written like
 ``pglab sfm`` writes it: photo paths absolute in memory, the photos in their own folder next
@@ -25,7 +25,7 @@ from engine.workflows.photos import Photos
 from engine.workflows.surface import (PROFILES, SETTINGS, ExportFormat, ExportOptions, OriginMode, Profile,
                                       SurfaceOptions, build_surface)
 
-from relief_synth import ORIGIN, relief_scene  # noqa: E402
+from engine.synthetic.relief_scene import ORIGIN, relief_scene  # noqa: E402
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
