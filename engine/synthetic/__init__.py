@@ -9,6 +9,9 @@ Modules (each imported on first use; ``import engine.synthetic`` loads none of t
   cameras, the project), written by ``blend_samples/make_sample_project.py``;
 * :mod:`~engine.synthetic.relief_sample` — the embedded relief sample's slab, targets and truth
   cameras, rendered by ``blend_samples/generate_sample.py``;
+* :mod:`~engine.synthetic.relief_scene` — the relief slab of the surface tests at UTM-sized
+  coordinates, photographed exactly by 4 small cameras (tests of the surface workflow and of
+  the add-on's Surface section);
 * :mod:`~engine.synthetic.mesh_distance` — distance of points to a (true) triangle mesh;
 * :mod:`~engine.synthetic.compare` — generated files against committed ones, number by number
   within stated tolerances (never float text).

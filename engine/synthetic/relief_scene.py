@@ -1,5 +1,5 @@
 """The synthetic relief scene of the surface tests (tests/test_addon_surface.py,
-tests/test_workflows_surface.py): ``engine.synthetic.relief_surface`` (a 1.0 × 1.4 m slab with
+tests/test_workflows_surface.py): :func:`engine.synthetic.scenes.relief_surface` (a 1.0 × 1.4 m slab with
 ±4 cm relief and a rich noise texture) at UTM-sized coordinates, photographed exactly by 4
 cameras 320 × 240 px from 2.2 m (GSD ≈ 7 mm), with 30 surface points observed in the photos.
 """
@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from engine.geometry.camera import Camera
-from engine.geometry.collinearity import project_pixels
-from engine.project import ObjectPoint, Observation
-from engine.synthetic import look_at, relief_surface, render, synthetic_project
+from ..geometry.camera import Camera
+from ..geometry.collinearity import project_pixels
+from ..project import ObjectPoint, Observation
+from .scenes import look_at, relief_surface, render, synthetic_project
+
+__all__ = ["ORIGIN", "CAM", "relief_scene"]
 
 ORIGIN = np.array([468200.0, 5552300.0, 240.0])
 CAM = Camera("C", 320, 240, 310.0, 161.0, 119.0)
