@@ -345,7 +345,7 @@ _WEIGHTS = {"dense": 0.5, "mesh": 0.2, "uv": 0.05, "texture": 0.2, "export": 0.0
 
 
 def build_surface(project, options: SurfaceOptions | None = None, out=None, progress=None, *,
-                  photos: Photos | None = None, stages=STAGES) -> SurfaceResult:
+                  photos: Photos | None = None, stages=STAGES, texture_images=None) -> SurfaceResult:
     """The whole chain: dense → mesh → UV → texture → export (into ``out``; skipped without).
 
     Parameters
@@ -363,6 +363,9 @@ def build_surface(project, options: SurfaceOptions | None = None, out=None, prog
         The loader (default ``Photos(project)``).
     stages : sequence of str
         The first stages to run, a prefix of :data:`STAGES` (e.g. ``("dense", "mesh")``).
+    texture_images : sequence of str, optional
+        The image ids the texture is baked from (default every oriented image; the dense cloud
+        uses every oriented image in any case).
 
     Returns
     -------
@@ -393,7 +396,7 @@ def build_surface(project, options: SurfaceOptions | None = None, out=None, prog
         elif name == "uv":
             res.mesh_uv, _ = uv_stage(res.mesh.mesh, opt, p)
         elif name == "texture":
-            res.texture = texture_stage(res.mesh_uv, project, photos, opt, p)
+            res.texture = texture_stage(res.mesh_uv, project, photos, opt, p, image_ids=texture_images)
         else:
             report(p, 0.0, f"writing {', '.join(map(str, opt.export.formats))}")
             res.files = export_stage(out, res.mesh_uv, res.texture.texture, opt, cloud=res.dense.cloud)
