@@ -17,8 +17,8 @@ photos (``DIR/images/`` or ``DIR`` itself) and optionally
 Without control (e.g. the Sceaux castle photos in ``/work/shared/data/sceaux_castle``) the
 result stays in the free SfM frame (arbitrary scale) and the summary says so.
 
-Stages (each timed, logged, and recorded in ``OUT/pipeline.json``; a stage whose engine module
-does not exist is reported as ``skipped (module missing)``):
+Stages (each timed, logged, and recorded in ``OUT/pipeline.json`` as ``ok``, ``skipped (why)``
+or ``failed: …``; ``blend`` is skipped where Blender's ``bpy`` module is not installed):
 
 1. ``sfm`` — SIFT + matching + incremental mapping (pycolmap) + our bundle
    (engine.workflows.orient.orient_photos, free frame);
@@ -117,17 +117,6 @@ class Stages:
 
 class _Skip(Exception):
     pass
-
-
-def _need(module: str):
-    """Import an engine module or skip the stage ("module missing")."""
-    import importlib
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as e:
-        if e.name and (e.name == module or module.startswith(e.name + ".") or e.name.startswith(module)):
-            raise _Skip(f"module missing: {module}") from None
-        raise
 
 
 def _progress(prefix):
@@ -396,7 +385,7 @@ def surface_options(ds: Dataset, a):
     metric voxel size).  The export keeps world coordinates in OBJ / PLY (double) and shifts
     only the float32 glTF, and adds the dense cloud.
     """
-    wf = _need("engine.workflows.surface")
+    import engine.workflows.surface as wf
     own = {} if a.profile else dict(ds.hints.get("surface") or {})
     profile = a.profile or own.pop("profile", None)
     given = {k: getattr(a, k) for k in wf.SETTINGS if getattr(a, k, None) is not None}
@@ -412,27 +401,27 @@ def surface_options(ds: Dataset, a):
 
 
 def stage_dense(project, photos, opt):
-    wf = _need("engine.workflows.surface")
+    import engine.workflows.surface as wf
     res = wf.dense_stage(project, photos, opt, progress=_progress("dense"))
     log(f"  dense: {len(res.cloud.xyz)} points from {len(res.pairs)} pair candidates")
     return res
 
 
 def stage_mesh(cloud, opt):
-    wf = _need("engine.workflows.surface")
+    import engine.workflows.surface as wf
     res = wf.mesh_stage(cloud, opt, progress=_progress("mesh"))
     log(f"  mesh: {len(res.faces)} faces, {len(res.vertices)} vertices (cloud {res.stats['points']} points)")
     return res
 
 
 def stage_uv(mesh_result, opt):
-    wf = _need("engine.workflows.surface")
+    import engine.workflows.surface as wf
     mesh_uv, _ = wf.uv_stage(mesh_result.mesh, opt, progress=_progress("uv"))
     return mesh_uv
 
 
 def stage_texture(mesh_uv, project, photos, opt):
-    wf = _need("engine.workflows.surface")
+    import engine.workflows.surface as wf
     return wf.texture_stage(mesh_uv, project, photos, opt, progress=_progress("texture"))
 
 
@@ -465,8 +454,8 @@ def _relief_plane(ds: Dataset, project, cloud, georeferenced: bool = True):
 
 
 def stage_ortho(ds: Dataset, project, cloud, photos, out, a, georeferenced=True):
-    ortho = _need("engine.ortho.orthophoto")
-    raster = _need("engine.io.raster")
+    import engine.io.raster as raster
+    import engine.ortho.orthophoto as ortho
     from engine.surface.dsm import dsm_from_cloud
     plane, P = _relief_plane(ds, project, cloud, georeferenced)
     abh_p = plane.to_map(P)
@@ -505,7 +494,7 @@ def stage_ortho(ds: Dataset, project, cloud, photos, out, a, georeferenced=True)
 
 
 def stage_export(out, mesh_uv, texture, cloud, opt):
-    wf = _need("engine.workflows.surface")
+    import engine.workflows.surface as wf
     return wf.export_stage(out, mesh_uv, texture, opt, cloud=cloud)
 
 
@@ -623,7 +612,7 @@ def check_bounds(acc, size):
 
 # ============================================================================ report / blend
 def stage_report(out, project, bundle, ds, summary):
-    rh = _need("engine.report.html")
+    import engine.report.html as rh
     truth = None
     if ds.truth:
         truth = {"images": {}, "points": {k: {"XYZ": v["XYZ"]} for k, v in (ds.truth.get("targets") or {}).items()}}
@@ -660,31 +649,18 @@ def stage_blend(out, project, mesh_uv, texture, ds, a, render_planes):
     try:
         import bpy
     except ImportError:
-        raise _Skip("module missing: bpy") from None
+        raise _Skip("bpy not installed") from None
     from engine.io.project_csv import write_project
     for k, im in project.images.items():
         if not im.file:
             im.file = k
     pdir = os.path.join(out, "work", "project_blend")
     write_project(_targets_only(project), pdir)
-    try:
-        import addon.api as api
-    except ModuleNotFoundError:
-        api = None
+    import addon.api as api
     info = {}
-    if api is not None:
-        api.new_scene()
-        api.import_project(pdir, image_dir=ds.image_dir)
-        origin = np.asarray(api.scene_origin(), float)
-    else:
-        import addon_utils
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        bpy.context.preferences.use_preferences_save = False
-        addon_utils.enable("addon", default_set=True)
-        if bpy.ops.pglab.import_project(directory=pdir, image_dir=ds.image_dir) != {"FINISHED"}:
-            raise RuntimeError("pglab.import_project failed")
-        from addon import scene_origin as so
-        origin = np.asarray(so.get_origin(bpy.context.scene), float)
+    api.new_scene()
+    api.import_project(pdir, image_dir=ds.image_dir)
+    origin = np.asarray(api.scene_origin(), float)
     obj = None
     if mesh_uv is not None:
         V = np.asarray(mesh_uv.vertices, float) - origin
@@ -717,7 +693,7 @@ def stage_blend(out, project, mesh_uv, texture, ds, a, render_planes):
         bpy.context.scene.collection.objects.link(obj)
         info["mesh_object"] = obj.name
     renders = {}
-    if api is not None and obj is not None and hasattr(bpy.ops.pglab, "render_ortho") and render_planes:
+    if obj is not None and render_planes:
         for pl in render_planes:
             try:
                 meta = api.render_ortho(os.path.join(out, f"render_{pl}"), plane=pl, gsd=a.render_gsd, objects=[obj],
@@ -728,10 +704,7 @@ def stage_blend(out, project, mesh_uv, texture, ds, a, render_planes):
                 log(f"  render {pl} failed: {e}")
     info["renders"] = renders
     path = os.path.abspath(os.path.join(out, "sample.blend"))
-    if api is not None:
-        api.save(path)
-    else:
-        bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
+    api.save(path)
     info["blend"] = path
     return info
 

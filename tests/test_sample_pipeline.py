@@ -3,8 +3,8 @@
 Six of the 16 photos at half resolution (800×600): SfM → approximate georeference → circle fit
 of the targets → georeference + bundle with self-calibration → check points; then a small dense
 cloud, mesh, UV atlas, texture and plane orthophoto.  The ``blend`` and ``report`` stages are
-left out (covered by the add-on and report tests).  Stages whose engine module does not exist
-are reported by the pipeline as "skipped (module missing)" and the dependent asserts skip.
+left out (covered by the add-on and report tests).  A stage the pipeline reports as skipped
+makes the dependent asserts skip.
 
 Bounds (half-resolution photos: ground pixel ≈ 2.9 mm at 2 m, twice the full run's):
 check-point RMSE (3D) < 0.6 mm, camera positions < 3 mm RMSE against the truth, f within

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["add_commands", "cmd_dense"]
+__all__ = ["add_commands", "cmd_dense", "surface_options"]
 
 
 def add_profile_argument(p) -> None:
@@ -71,16 +71,10 @@ def add_commands(add) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
-def cmd_dense(a):
-    from ..io.atomic import write_files_atomically
-    from ..io.project_csv import read_project
-    from ..workflows.photos import Photos
-    from ..workflows.surface import SurfaceOptions, dense_stage
-
-    p = read_project(a.project)
-    out = a.out or os.path.join(a.project, "dense")
-    if (a.dsm or a.dtm) and not (a.gsd and a.gsd > 0):
-        raise InputError("<command line>", None, "--gsd", "--dsm/--dtm need a positive --gsd")
+def surface_options(a):
+    """The :class:`~engine.workflows.surface.SurfaceOptions` of ``pglab dense``'s arguments (the
+    profile's settings where a flag is not given)."""
+    from ..workflows.surface import SurfaceOptions
     depth_range = None
     if a.depth_range:
         try:
@@ -88,13 +82,27 @@ def cmd_dense(a):
             assert len(depth_range) == 2 and min(depth_range) > 0
         except (ValueError, AssertionError):
             raise InputError("<command line>", None, "--depth-range",
-                             f"expected D_MIN,D_MAX > 0, got {a.depth_range!r}")
+                             f"expected D_MIN,D_MAX > 0, got {a.depth_range!r}") from None
     opt = SurfaceOptions.from_profile(a.profile, dense_image_size=a.max_size, pairs_per_image=a.pairs_per_image)
     d = opt.dense
     d.min_views, d.depth_tolerance, d.depth_range, d.block_size = \
         a.min_views, a.depth_tolerance, depth_range, a.block_size
     d.sgbm_mode, d.refine, d.lr_check, d.voxel_size = a.mode, a.refine, not a.no_lr_check, a.voxel
     opt.validate()
+    return opt
+
+
+def cmd_dense(a):
+    from ..io.atomic import write_files_atomically
+    from ..io.project_csv import read_project
+    from ..workflows.photos import Photos
+    from ..workflows.surface import dense_stage
+
+    if (a.dsm or a.dtm) and not (a.gsd and a.gsd > 0):
+        raise InputError("<command line>", None, "--gsd", "--dsm/--dtm need a positive --gsd")
+    opt = surface_options(a)
+    p = read_project(a.project)
+    out = a.out or os.path.join(a.project, "dense")
     photos = Photos(p, a.image_dir)
     t_start = time.perf_counter()
 

@@ -25,7 +25,7 @@ import sys
 
 from ..errors import InputError
 
-__all__ = ["add_commands", "cmd_mesh", "cmd_texture"]
+__all__ = ["add_commands", "cmd_mesh", "cmd_texture", "mesh_options", "texture_options"]
 
 
 def _progress(tag, quiet):
@@ -69,9 +69,22 @@ def _mesh_from_dsm(a):
     return d
 
 
+def mesh_options(a):
+    """The :class:`~engine.workflows.surface.SurfaceOptions` of ``pglab mesh``'s arguments (the
+    profile's settings where a flag is not given; ``--faces 0`` keeps every face)."""
+    from ..workflows.surface import SurfaceOptions
+    opt = SurfaceOptions.from_profile(a.profile, target_faces=a.faces if a.faces and a.faces > 0 else None,
+                                      octree_depth=a.depth, mesh_voxel=a.voxel)
+    if a.faces == 0:
+        opt.mesh.target_faces = None
+    opt.mesh.trim_factor, opt.mesh.num_threads = a.trim, a.threads
+    opt.validate()
+    return opt
+
+
 def cmd_mesh(a):
     from ..io.ply import read_ply, write_mesh_ply
-    from ..workflows.surface import SurfaceOptions, mesh_stage
+    from ..workflows.surface import mesh_stage
 
     if a.dsm:
         return _mesh_from_dsm(a)
@@ -79,12 +92,7 @@ def cmd_mesh(a):
     if not os.path.exists(cloud_path):
         raise InputError(cloud_path, None, "cloud", "point cloud not found (run pglab dense first or give --cloud)")
     out = a.out or os.path.join(a.project, "mesh")
-    opt = SurfaceOptions.from_profile(a.profile, target_faces=a.faces if a.faces and a.faces > 0 else None,
-                                      octree_depth=a.depth, mesh_voxel=a.voxel)
-    if a.faces == 0:
-        opt.mesh.target_faces = None
-    opt.mesh.trim_factor, opt.mesh.num_threads = a.trim, a.threads
-    opt.validate()
+    opt = mesh_options(a)
     prog = _progress("mesh", a.quiet)
     cloud = read_ply(cloud_path)
     if prog:
@@ -107,17 +115,10 @@ _TEXTURE_FLAGS = {"texture_size": "--size", "formats": "--formats", "origin": "-
                   "texture_photo_max_side": "--max-image-side"}
 
 
-def cmd_texture(a):
-    import trimesh
-
-    from ..io.ply import read_mesh_ply
-    from ..io.project_csv import read_project
-    from ..workflows.photos import Photos
-    from ..workflows.surface import SurfaceOptions, export_stage, texture_stage, uv_stage
-
-    mesh_path = a.mesh or os.path.join(a.project, "mesh", "mesh.ply")
-    if not os.path.exists(mesh_path):
-        raise InputError(mesh_path, None, "mesh", "mesh not found (run pglab mesh first or give --mesh)")
+def texture_options(a):
+    """The :class:`~engine.workflows.surface.SurfaceOptions` of ``pglab texture``'s arguments (the
+    profile's settings where a flag is not given); a bad value names the command-line option."""
+    from ..workflows.surface import SurfaceOptions
     try:
         opt = SurfaceOptions.from_profile(a.profile, texture_size=a.size, texture_photo_max_side=a.max_image_side,
                                           uv_padding=a.uv_padding)
@@ -127,6 +128,21 @@ def cmd_texture(a):
         opt.validate()
     except InputError as e:  # name the command-line option
         raise InputError("<arguments>", None, _TEXTURE_FLAGS.get(e.field, e.field), e.problem) from None
+    return opt
+
+
+def cmd_texture(a):
+    import trimesh
+
+    from ..io.ply import read_mesh_ply
+    from ..io.project_csv import read_project
+    from ..workflows.photos import Photos
+    from ..workflows.surface import export_stage, texture_stage, uv_stage
+
+    mesh_path = a.mesh or os.path.join(a.project, "mesh", "mesh.ply")
+    if not os.path.exists(mesh_path):
+        raise InputError(mesh_path, None, "mesh", "mesh not found (run pglab mesh first or give --mesh)")
+    opt = texture_options(a)
     out = a.out or os.path.join(a.project, "texture")
     prog = _progress("texture", a.quiet)
     project = read_project(a.project)

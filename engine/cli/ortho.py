@@ -25,7 +25,7 @@ import numpy as np
 
 from ..errors import DegenerateGeometryError, InputError
 
-__all__ = ["add_commands", "cmd_ortho", "cmd_rectify"]
+__all__ = ["add_commands", "cmd_ortho", "cmd_rectify", "ortho_options"]
 
 
 def _plane_from_arg(arg, project, views):
@@ -57,19 +57,27 @@ def _plane_from_arg(arg, project, views):
     return OrthoPlane.fit(np.array(pts), up=(0.0, 0.0, 1.0), toward=toward)
 
 
-def cmd_ortho(a):
-    from ..io.project_csv import read_project
-    from ..io.raster import read_geotiff, write_geotiff, write_png_preview
-    from ..ortho.orthophoto import OrthoOptions, OrthoView, gsd_from_scale, orthomosaic, write_orthophoto
-    from ..workflows.photos import Photos
-
-    project = read_project(a.project)
+def ortho_options(a):
+    """The :class:`~engine.ortho.orthophoto.OrthoOptions` of ``pglab ortho``'s arguments; a bad
+    value names the command-line option."""
+    from ..ortho.orthophoto import OrthoOptions
     opt = OrthoOptions(resampling=a.resampling, true_ortho=a.true_ortho, feather_px=a.feather, tile_px=a.tile)
     try:
         opt.validate()
     except InputError as e:
         raise InputError("<command line>", None, {"feather_px": "--feather", "tile_px": "--tile"}.get(
             e.field, f"--{e.field}"), e.problem) from None
+    return opt
+
+
+def cmd_ortho(a):
+    from ..io.project_csv import read_project
+    from ..io.raster import read_geotiff, write_geotiff, write_png_preview
+    from ..ortho.orthophoto import OrthoView, gsd_from_scale, orthomosaic, write_orthophoto
+    from ..workflows.photos import Photos
+
+    project = read_project(a.project)
+    opt = ortho_options(a)
     if (a.dem is None) == (a.plane is None):
         raise InputError("<command line>", None, "--dem/--plane", "give exactly one of --dem or --plane")
     gsd = a.gsd

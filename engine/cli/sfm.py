@@ -16,20 +16,25 @@ def _policy(a):
     return G.EXIF_GPS if a.gps else G.NONE
 
 
-def cmd_sfm(a):
-    from ..adjustment.bundle import BundleOptions
-    from ..io.project_csv import write_project
+def orient_options(a):
+    """The :class:`~engine.workflows.orient.OrientOptions` of ``pglab sfm``'s arguments."""
+    from ..adjustment.bundle.options import BundleOptions
     from ..sfm.options import SfMOptions
-    from ..workflows.orient import GeoreferencePolicy as G, OrientOptions, orient_photos
-    if not a.verbose:  # COLMAP's own INFO lines; warnings and errors still show
-        import pycolmap
-        pycolmap.logging.minloglevel = 1
+    from ..workflows.orient import OrientOptions
     calib = parse_selfcal(a.self_calibrate)
-    opts = OrientOptions(sfm=SfMOptions(max_image_size=a.max_size, matcher=a.matcher, self_calibrate=calib),
+    return OrientOptions(sfm=SfMOptions(max_image_size=a.max_size, matcher=a.matcher, self_calibrate=calib),
                          bundle=BundleOptions(self_calibrate=calib), georeference=_policy(a), gcp_file=a.gcp,
                          geo_file=a.geo, check_ids=tuple(a.check.split(",")) if a.check else (),
                          control_sigma_m=a.gcp_sigma)
-    res = orient_photos(a.images, opts, progress=progress_printer(True))
+
+
+def cmd_sfm(a):
+    from ..io.project_csv import write_project
+    from ..workflows.orient import GeoreferencePolicy as G, orient_photos
+    if not a.verbose:  # COLMAP's own INFO lines; warnings and errors still show
+        import pycolmap
+        pycolmap.logging.minloglevel = 1
+    res = orient_photos(a.images, orient_options(a), progress=progress_printer(True))
     r, geo = res.detail.sfm, res.detail.georeference
     d = {"sfm": r.to_dict()}
     st = r.stats
