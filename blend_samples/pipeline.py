@@ -751,7 +751,16 @@ def parse_args(argv=None):
     ap.add_argument("--skip", default="", help="comma-separated stages to skip: dense,mesh,uv,texture,ortho,export,"
                                                "report,blend")
     ap.add_argument("--no-blend", action="store_true")
+    ap.add_argument("--print-options", action="store_true",
+                    help="print the SfM and surface options this run would use (JSON) and exit")
     return ap.parse_args(argv)
+
+
+def options_json(ds: Dataset, a) -> dict:
+    """The SfM and surface options of this run as JSON (``--print-options``; tests/test_defaults.py)."""
+    sfm = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(sfm_options(ds, a)).items()
+           if k != "progress"}
+    return {"sfm": json.loads(json.dumps(sfm, default=str)), "surface": surface_options(ds, a).to_dict()}
 
 
 def run(a) -> dict:
@@ -918,6 +927,9 @@ def main(argv=None) -> int:
         argv = sys.argv[sys.argv.index("--") + 1:]
     a = parse_args(argv)
     try:
+        if a.print_options:
+            print(json.dumps(options_json(Dataset(a.data), a), indent=1))
+            return 0
         s = run(a)
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)

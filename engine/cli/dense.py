@@ -28,7 +28,8 @@ __all__ = ["add_commands", "cmd_dense", "surface_options"]
 def add_profile_argument(p) -> None:
     """``--profile draft|standard|high`` of the surface commands (engine.workflows.surface.PROFILES)."""
     from ..workflows.surface import DEFAULT_PROFILE, Profile
-    p.add_argument("--profile", default=str(DEFAULT_PROFILE), choices=[str(v) for v in Profile],
+    from ..options import choices
+    p.add_argument("--profile", default=str(DEFAULT_PROFILE), choices=choices(Profile),
                    help="quality profile of the settings not given (docs/mesh_texture.md)")
 
 
@@ -40,7 +41,8 @@ def profile_help(name: str, unit: str = "") -> str:
 
 def add_commands(add) -> None:
     from ..surface.dense import DenseOptions, Refine, SGBMMode
-    from ..surface.dsm import CellStat, GroundFilterOptions
+    from ..options import choices, param_default
+    from ..surface.dsm import CellStat, GroundFilterOptions, dsm_from_cloud
     d = DenseOptions()
     p = add("dense", cmd_dense, "dense matching (SGM on epipolar pairs) + depth-map fusion → fused.ply [+ DSM]")
     p.add_argument("project")
@@ -54,16 +56,16 @@ def add_commands(add) -> None:
                    help="relative depth agreement in the fusion")
     p.add_argument("--depth-range", help="D_MIN,D_MAX search depth range instead of the sparse points")
     p.add_argument("--block-size", type=int, default=d.block_size)
-    p.add_argument("--mode", default=str(d.sgbm_mode), choices=[str(m) for m in SGBMMode],
+    p.add_argument("--mode", default=str(d.sgbm_mode), choices=choices(SGBMMode),
                    help="OpenCV StereoSGBM mode")
-    p.add_argument("--refine", default=str(d.refine), choices=[str(r) for r in Refine], help="subpixel refinement")
+    p.add_argument("--refine", default=str(d.refine), choices=choices(Refine), help="subpixel refinement")
     p.add_argument("--no-lr-check", action="store_true", help="skip the left–right consistency check")
     p.add_argument("--voxel", type=float, default=d.voxel_size, help="voxel down-sampling of the fused cloud")
     p.add_argument("--no-depth-maps", action="store_true", help="do not write depth/<image>.npz")
     p.add_argument("--dsm", help="also write a DSM GeoTIFF here (needs --gsd)")
     p.add_argument("--dtm", help="also write a ground-filtered DTM GeoTIFF here (needs --gsd)")
     p.add_argument("--gsd", type=float, help="DSM/DTM cell size [object units]")
-    p.add_argument("--dsm-stat", default=str(CellStat.MAX), choices=[str(c) for c in CellStat],
+    p.add_argument("--dsm-stat", default=str(param_default(dsm_from_cloud, "stat")), choices=choices(CellStat),
                    help="height of a DSM cell from its points")
     p.add_argument("--max-window", type=float, default=GroundFilterOptions().max_window_m,
                    help="DTM filter: largest object size [m]")

@@ -171,7 +171,8 @@ def cmd_texture(a):
 
 
 def add_commands(add):
-    from ..surface.mesh import MeshOptions
+    from ..options import param_default
+    from ..surface.mesh import MeshOptions, mesh_from_dem
     from ..surface.texture import TextureOptions
     from ..workflows.surface import ExportFormat, ExportOptions, OriginMode
     from .dense import add_profile_argument, profile_help
@@ -188,7 +189,8 @@ def add_commands(add):
                    help="remove faces farther than TRIM × spacing from the points")
     p.add_argument("--threads", type=int, default=m.num_threads, help="Poisson threads (-1 = all)")
     p.add_argument("--dsm", help="instead of the cloud: 2.5D mesh of this DSM/DEM GeoTIFF")
-    p.add_argument("--dsm-step", type=int, default=1, help="DSM cells per mesh vertex step")
+    p.add_argument("--dsm-step", type=int, default=param_default(mesh_from_dem, "step"),
+                   help="DSM cells per mesh vertex step")
     p.add_argument("--out", help="output folder (default PROJECT/mesh)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p = add("texture", cmd_texture, "UV atlas + texture from the oriented photos + OBJ/GLB/PLY export")

@@ -70,14 +70,17 @@ def cmd_interior(a):
 
 
 def add_commands(add) -> None:
+    from ..geometry.transform2d import KINDS
+    from ..options import param_default
+    from ..orientation.interior import FIDUCIAL_MODELS, fit_fiducials
     p = add("transform2d", cmd_transform2d, "2D transformation between two point lists")
     p.add_argument("source")
     p.add_argument("target")
-    p.add_argument("--type", default="affine", choices=["similarity", "affine", "projective", "poly2", "poly3"])
+    p.add_argument("--type", default="affine", choices=KINDS)
     p = add("transform3d", cmd_transform3d, "3D transformation between two point lists")
     p.add_argument("source")
     p.add_argument("target")
     p.add_argument("--type", default="similarity", choices=["similarity", "affine9", "affine12"])
     p = add("interior", cmd_interior, "fiducial-mark interior orientation")
     p.add_argument("fiducials", help="CSV: name, measured_x, measured_y, calibrated_x_mm, calibrated_y_mm")
-    p.add_argument("--model", default="affine", choices=["similarity", "affine", "projective"])
+    p.add_argument("--model", default=param_default(fit_fiducials, "model"), choices=FIDUCIAL_MODELS)
