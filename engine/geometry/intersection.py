@@ -312,6 +312,39 @@ def intersect_batch(point_index, xy, R, X0, f, n_points=None, sigma=None, max_it
     return BatchIntersection(X, cov, s0, n_rays, np.degrees(max_ang), res, ok, reason)
 
 
+def observation_rays(project, observations):
+    """The rays of pixel measurements in oriented images, as :func:`intersect` and
+    :func:`intersect_batch` take them.
+
+    Parameters
+    ----------
+    project : engine.project.Project
+    observations : sequence of engine.project.Observation
+        Measurements in oriented images of ``project``.
+
+    Returns
+    -------
+    xy : (N, 2) distortion-corrected photo coordinates [px] (x right, y up; through each
+        image's camera, vectorised over the observations of one image)
+    R : (N, 3, 3) rotation of each observation's image
+    X0 : (N, 3) its projection centre
+    f : (N,) its principal distance [px]
+    """
+    n = len(observations)
+    xy, R, X0, f = np.empty((n, 2)), np.empty((n, 3, 3)), np.empty((n, 3)), np.empty(n)
+    by_image: dict[str, list] = {}
+    for k, o in enumerate(observations):
+        by_image.setdefault(o.image, []).append(k)
+    for iid, ks in by_image.items():
+        img = project.images[iid]
+        cam = project.cameras[img.camera]
+        xy[ks] = cam.pixel_to_photo_corrected(np.array([observations[k].uv for k in ks], float))
+        R[ks] = img.R()
+        X0[ks] = img.X0
+        f[ks] = cam.f
+    return xy, R, X0, f
+
+
 def intersect_project(project, point_ids=None, min_rays: int = 2) -> dict:
     """Intersect every point of a project seen in ≥ ``min_rays`` oriented images.
 
@@ -328,21 +361,7 @@ def intersect_project(project, point_ids=None, min_rays: int = 2) -> dict:
     pids = list(dict.fromkeys(o.point for o in obs))
     pnum = {p: i for i, p in enumerate(pids)}
     idx = np.array([pnum[o.point] for o in obs])
-    xy = np.empty((len(obs), 2))
-    # distortion correction per image, vectorised over that image's observations
-    by_image: dict[str, list] = {}
-    for k, o in enumerate(obs):
-        by_image.setdefault(o.image, []).append(k)
-    Rk = np.empty((len(obs), 3, 3))
-    X0k = np.empty((len(obs), 3))
-    fk = np.empty(len(obs))
-    for iid, ks in by_image.items():
-        img = project.images[iid]
-        cam = project.cameras[img.camera]
-        xy[ks] = cam.pixel_to_photo_corrected(np.array([obs[k].uv for k in ks]))
-        Rk[ks] = img.R()
-        X0k[ks] = img.X0
-        fk[ks] = cam.f
+    xy, Rk, X0k, fk = observation_rays(project, obs)
     sig = np.array([o.sigma if o.sigma is not None else [1.0, 1.0] for o in obs], float)
     b = intersect_batch(idx, xy, Rk, X0k, fk, n_points=len(pids), sigma=sig)
     out = {}

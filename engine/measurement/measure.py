@@ -64,21 +64,13 @@ def _point_xyz(project, point_id):
     pt = project.points.get(point_id)
     if pt is not None and pt.XYZ is not None and np.all(np.isfinite(pt.XYZ)):
         return np.asarray(pt.XYZ, float)
-    from ..geometry.intersection import intersect
+    from ..geometry.intersection import intersect, observation_rays
 
     obs = [o for o in project.observations_of_point(point_id) if project.images[o.image].oriented]
     if len(obs) < 2:
         raise TooFewPointsError(f"point {point_id!r} has no surveyed coordinates and is measured in "
                                 f"{len(obs)} oriented image(s): measure it in at least two")
-    xy, Rs, Cs, fs = [], [], [], []
-    for o in obs:
-        img = project.images[o.image]
-        cam = project.cameras[img.camera]
-        xy.append(cam.pixel_to_photo_corrected(o.uv[None])[0])
-        Rs.append(img.R())
-        Cs.append(img.X0)
-        fs.append(cam.f)
-    return intersect(xy, Rs, Cs, fs).XYZ
+    return intersect(*observation_rays(project, obs)).XYZ
 
 
 def predict_point(project, XYZ, margin_px: float = 0.0) -> dict:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from ...errors import DegenerateGeometryError
-from ...geometry.intersection import intersect_batch
+from ...geometry.intersection import intersect_batch, observation_rays
 from ...orientation.resection import resection
 
 __all__ = ["initialize"]
@@ -71,15 +71,8 @@ def initialize(project, min_points: int = 4, progress=None) -> dict:
             pids = list(todo)
             flat = [(i, o) for i, p in enumerate(pids) for o in todo[p]]
             idx = np.array([i for i, _ in flat])
-            xy, Rk, Ck, fk = [], [], [], []
-            for _, o in flat:
-                img = project.images[o.image]
-                cam = project.cameras[img.camera]
-                xy.append(cam.pixel_to_photo_corrected(o.uv[None])[0])
-                Rk.append(img.R())
-                Ck.append(img.X0)
-                fk.append(cam.f)
-            b = intersect_batch(idx, np.array(xy), np.array(Rk), np.array(Ck), np.array(fk), n_points=len(pids))
+            xy, Rk, Ck, fk = observation_rays(project, [o for _, o in flat])
+            b = intersect_batch(idx, xy, Rk, Ck, fk, n_points=len(pids))
             from ...project import ObjectPoint
 
             for i, pid in enumerate(pids):
