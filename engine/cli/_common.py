@@ -11,7 +11,7 @@ from ..errors import InputError
 from ..report.text import table  # noqa: F401  (re-exported for the command modules and scripts)
 
 __all__ = ["table", "write_json", "load_project", "require_image", "fmt_sigma0", "parse_selfcal",
-           "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle"]
+           "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle"]
 
 def write_json(path: str, data) -> None:
     """Write JSON atomically (a temporary file renamed into place)."""
@@ -45,6 +45,12 @@ def parse_selfcal(text):
     """``--self-calibrate f,cx,k1`` → ``("f", "cx", "k1")`` (:func:`engine.workflows.orient.parse_self_calibrate`)."""
     from ..workflows.orient import parse_self_calibrate
     return parse_self_calibrate(text, "--self-calibrate")
+
+
+def given(**kw) -> dict:
+    """The keyword arguments that were given (not None): an option left out keeps the engine
+    function's own default."""
+    return {k: v for k, v in kw.items() if v is not None}
 
 
 def progress_printer(enabled):

@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 
 from ..errors import InputError
-from ._common import load_project, table
+from ._common import given, load_project, table
 
 
 def cmd_measure(a):
@@ -15,8 +15,7 @@ def cmd_measure(a):
     photos = Photos(p, a.image_dir)
     if a.point not in p.points and not p.observations_of_point(a.point):
         raise InputError(os.path.join(a.project, "points.csv"), None, "point", f"unknown point '{a.point}'")
-    kw = {k: v for k, v in (("method", a.method), ("half_size", a.half_size), ("max_move_px", a.max_move))
-          if v is not None}
+    kw = given(method=a.method, half_size=a.half_size, max_move_px=a.max_move)
     if a.r_min is not None or a.r_max is not None:
         r_min, r_max = param_default(measure_point, "radius_px_range")
         kw["radius_px_range"] = (r_min if a.r_min is None else a.r_min, r_max if a.r_max is None else a.r_max)

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 from ..errors import DegenerateGeometryError, InputError
-from ._common import fmt_sigma0, load_project, require_image, table
+from ._common import fmt_sigma0, given, load_project, require_image, table
 from .transforms import _read_pair
 
 
@@ -215,7 +215,7 @@ def cmd_block(a):
     control = {i: (tuple(x) + ((float(s_),) if sig is not None else ())) for i, x, s_ in
                zip(ids, XYZ, sig if sig is not None else [None] * len(ids))}
     fn = getattr(bm, _BLOCK_METHODS[a.method])
-    r = fn(models, control, **({} if a.sigma is None else {"sigma_model": a.sigma}))
+    r = fn(models, control, **given(sigma_model=a.sigma))
     d = r.to_dict()
     print(f"Block adjustment by independent models ({a.method}): {len(models)} models")
     for k in ("n_unknowns", "n_observations", "redundancy", "sigma0", "iterations"):

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import InputError
+from ._common import given
 
 
 def cmd_plan(a):
@@ -19,10 +20,9 @@ def cmd_plan(a):
             area = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
     else:
         raise InputError("--area", None, "area", "missing")
-    given = {"forward_overlap": a.p, "side_overlap": a.q, "terrain_height_m": a.terrain,
-             "direction_deg": a.direction}  # None = plan_flight's own default
     plan = plan_flight(cam, area, scale=a.scale, gsd_m=a.gsd, speed_m_s=a.speed, image_motion_px=a.image_motion_px,
-                       **{k: v for k, v in given.items() if v is not None})
+                       **given(forward_overlap=a.p, side_overlap=a.q, terrain_height_m=a.terrain,
+                               direction_deg=a.direction))
     print(plan.table())
     if a.out:
         write_photo_centres_csv(plan, a.out)

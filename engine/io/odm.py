@@ -189,6 +189,17 @@ def _check_wgs84(file, line, crs, lon, lat):
 
 
 # ================================================================================ gcp_list
+def _projection_header(path: str):
+    """The data lines of an ODM file whose first line is the projection: ``(iterator over the
+    remaining (line number, text), projection text, parsed CRS)``."""
+    it = _lines(path)
+    first = next(it, None)
+    if first is None:
+        raise InputError(path, None, "projection", "empty file: the first line must be the projection")
+    pline, ptext = first
+    return it, ptext, parse_projection(ptext, path, pline)
+
+
 def read_gcp_list(path) -> GcpList:
     """Read an ODM / OpenSfM ``gcp_list.txt``.
 
@@ -209,12 +220,7 @@ def read_gcp_list(path) -> GcpList:
         in one image.
     """
     path = os.fspath(path)
-    it = _lines(path)
-    first = next(it, None)
-    if first is None:
-        raise InputError(path, None, "projection", "empty file: the first line must be the projection")
-    pline, ptext = first
-    crs = parse_projection(ptext, path, pline)
+    it, ptext, crs = _projection_header(path)
     out = GcpList(path=path, projection=ptext, crs=crs)
     names_fields = ("geo_x", "geo_y", "geo_z", "im_x", "im_y")
     unnamed: dict[tuple[float, float, float], str] = {}
@@ -339,12 +345,8 @@ def read_geo_txt(path) -> GeoTxt:
         Wrong field count, bad number, negative accuracy, duplicate image.
     """
     path = os.fspath(path)
-    it = _lines(path)
-    first = next(it, None)
-    if first is None:
-        raise InputError(path, None, "projection", "empty file: the first line must be the projection")
-    pline, ptext = first
-    out = GeoTxt(path=path, projection=ptext, crs=parse_projection(ptext, path, pline))
+    it, ptext, crs = _projection_header(path)
+    out = GeoTxt(path=path, projection=ptext, crs=crs)
     names = ("geo_x", "geo_y", "geo_z", "omega", "phi", "kappa", "horz_accuracy", "vert_accuracy")
     for number, raw in it:
         words = raw.split()
