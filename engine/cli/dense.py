@@ -98,6 +98,7 @@ def cmd_dense(a):
     from ..io.atomic import write_files_atomically
     from ..io.project_csv import read_project
     from ..workflows.photos import Photos
+    from ._common import json_default
     from ..workflows.surface import dense_stage
 
     if (a.dsm or a.dtm) and not (a.gsd and a.gsd > 0):
@@ -145,7 +146,7 @@ def cmd_dense(a):
     summary["stats"]["seconds"]["writing"] = time.perf_counter() - t_w
     summary["stats"]["seconds"]["command"] = time.perf_counter() - t_start
     summary["output"] = out
-    files[os.path.join(out, "summary.json")] = json.dumps(summary, indent=1, default=_json_default)
+    files[os.path.join(out, "summary.json")] = json.dumps(summary, indent=1, default=json_default)
     written += write_files_atomically(files)
     s = res.stats
     print(f"dense: {len(cloud)} points from {len(res.depth_maps)} depth maps, "
@@ -159,10 +160,3 @@ def cmd_dense(a):
 def _safe(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(name))
 
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
