@@ -22,13 +22,14 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["add_commands", "cmd_dense"]
+__all__ = ["add_commands", "cmd_dense", "surface_options"]
 
 
 def add_profile_argument(p) -> None:
     """``--profile draft|standard|high`` of the surface commands (engine.workflows.surface.PROFILES)."""
     from ..workflows.surface import DEFAULT_PROFILE, Profile
-    p.add_argument("--profile", default=str(DEFAULT_PROFILE), choices=[str(v) for v in Profile],
+    from ..options import choices
+    p.add_argument("--profile", default=str(DEFAULT_PROFILE), choices=choices(Profile),
                    help="quality profile of the settings not given (docs/mesh_texture.md)")
 
 
@@ -40,7 +41,8 @@ def profile_help(name: str, unit: str = "") -> str:
 
 def add_commands(add) -> None:
     from ..surface.dense import DenseOptions, Refine, SGBMMode
-    from ..surface.dsm import CellStat, GroundFilterOptions
+    from ..options import choices, param_default
+    from ..surface.dsm import CellStat, GroundFilterOptions, dsm_from_cloud
     d = DenseOptions()
     p = add("dense", cmd_dense, "dense matching (SGM on epipolar pairs) + depth-map fusion → fused.ply [+ DSM]")
     p.add_argument("project")
@@ -54,16 +56,16 @@ def add_commands(add) -> None:
                    help="relative depth agreement in the fusion")
     p.add_argument("--depth-range", help="D_MIN,D_MAX search depth range instead of the sparse points")
     p.add_argument("--block-size", type=int, default=d.block_size)
-    p.add_argument("--mode", default=str(d.sgbm_mode), choices=[str(m) for m in SGBMMode],
+    p.add_argument("--mode", default=str(d.sgbm_mode), choices=choices(SGBMMode),
                    help="OpenCV StereoSGBM mode")
-    p.add_argument("--refine", default=str(d.refine), choices=[str(r) for r in Refine], help="subpixel refinement")
+    p.add_argument("--refine", default=str(d.refine), choices=choices(Refine), help="subpixel refinement")
     p.add_argument("--no-lr-check", action="store_true", help="skip the left–right consistency check")
     p.add_argument("--voxel", type=float, default=d.voxel_size, help="voxel down-sampling of the fused cloud")
     p.add_argument("--no-depth-maps", action="store_true", help="do not write depth/<image>.npz")
     p.add_argument("--dsm", help="also write a DSM GeoTIFF here (needs --gsd)")
     p.add_argument("--dtm", help="also write a ground-filtered DTM GeoTIFF here (needs --gsd)")
     p.add_argument("--gsd", type=float, help="DSM/DTM cell size [object units]")
-    p.add_argument("--dsm-stat", default=str(CellStat.MAX), choices=[str(c) for c in CellStat],
+    p.add_argument("--dsm-stat", default=str(param_default(dsm_from_cloud, "stat")), choices=choices(CellStat),
                    help="height of a DSM cell from its points")
     p.add_argument("--max-window", type=float, default=GroundFilterOptions().max_window_m,
                    help="DTM filter: largest object size [m]")
@@ -71,16 +73,10 @@ def add_commands(add) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
-def cmd_dense(a):
-    from ..io.atomic import write_files_atomically
-    from ..io.project_csv import read_project
-    from ..workflows.photos import Photos
-    from ..workflows.surface import SurfaceOptions, dense_stage
-
-    p = read_project(a.project)
-    out = a.out or os.path.join(a.project, "dense")
-    if (a.dsm or a.dtm) and not (a.gsd and a.gsd > 0):
-        raise InputError("<command line>", None, "--gsd", "--dsm/--dtm need a positive --gsd")
+def surface_options(a):
+    """The :class:`~engine.workflows.surface.SurfaceOptions` of ``pglab dense``'s arguments (the
+    profile's settings where a flag is not given)."""
+    from ..workflows.surface import SurfaceOptions
     depth_range = None
     if a.depth_range:
         try:
@@ -88,13 +84,28 @@ def cmd_dense(a):
             assert len(depth_range) == 2 and min(depth_range) > 0
         except (ValueError, AssertionError):
             raise InputError("<command line>", None, "--depth-range",
-                             f"expected D_MIN,D_MAX > 0, got {a.depth_range!r}")
+                             f"expected D_MIN,D_MAX > 0, got {a.depth_range!r}") from None
     opt = SurfaceOptions.from_profile(a.profile, dense_image_size=a.max_size, pairs_per_image=a.pairs_per_image)
     d = opt.dense
     d.min_views, d.depth_tolerance, d.depth_range, d.block_size = \
         a.min_views, a.depth_tolerance, depth_range, a.block_size
     d.sgbm_mode, d.refine, d.lr_check, d.voxel_size = a.mode, a.refine, not a.no_lr_check, a.voxel
     opt.validate()
+    return opt
+
+
+def cmd_dense(a):
+    from ..io.atomic import write_files_atomically
+    from ..io.project_csv import read_project
+    from ..workflows.photos import Photos
+    from ._common import json_default
+    from ..workflows.surface import dense_stage
+
+    if (a.dsm or a.dtm) and not (a.gsd and a.gsd > 0):
+        raise InputError("<command line>", None, "--gsd", "--dsm/--dtm need a positive --gsd")
+    opt = surface_options(a)
+    p = read_project(a.project)
+    out = a.out or os.path.join(a.project, "dense")
     photos = Photos(p, a.image_dir)
     t_start = time.perf_counter()
 
@@ -135,7 +146,7 @@ def cmd_dense(a):
     summary["stats"]["seconds"]["writing"] = time.perf_counter() - t_w
     summary["stats"]["seconds"]["command"] = time.perf_counter() - t_start
     summary["output"] = out
-    files[os.path.join(out, "summary.json")] = json.dumps(summary, indent=1, default=_json_default)
+    files[os.path.join(out, "summary.json")] = json.dumps(summary, indent=1, default=json_default)
     written += write_files_atomically(files)
     s = res.stats
     print(f"dense: {len(cloud)} points from {len(res.depth_maps)} depth maps, "
@@ -149,10 +160,3 @@ def cmd_dense(a):
 def _safe(name: str) -> str:
     return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(name))
 
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

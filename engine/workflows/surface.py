@@ -35,6 +35,7 @@ from enum import StrEnum
 import numpy as np
 
 from ..errors import InputError
+from ..options import enum_option, options_error
 from ..progress import report, scaled
 from ..surface.dense import DenseOptions
 from ..surface.mesh import MeshOptions
@@ -105,7 +106,7 @@ def _profile_fields(stage: str, profile=DEFAULT_PROFILE) -> dict:
 
 
 def _fail(name: str, problem: str) -> InputError:
-    return InputError("<surface options>", None, name, problem)
+    return options_error("surface options", name, problem)
 
 
 @dataclass
@@ -126,13 +127,13 @@ class ExportOptions:
         """Raise ``InputError("<export options>", None, field, problem)`` for a bad value."""
         for f in self.formats:
             if f not in set(ExportFormat):
-                raise InputError("<export options>", None, "formats",
-                                 f"unknown format '{f}' (expected {', '.join(ExportFormat)})")
+                raise options_error("export options", "formats",
+                                    f"unknown format '{f}' (expected {', '.join(ExportFormat)})")
         if not self.formats:
-            raise InputError("<export options>", None, "formats", "no format given")
+            raise options_error("export options", "formats", "no format given")
         self.origin_for(ExportFormat.OBJ, np.zeros((1, 3)))
         if not self.name or os.sep in self.name or "/" in self.name:
-            raise InputError("<export options>", None, "name", f"{self.name!r}: expected a plain file name")
+            raise options_error("export options", "name", f"{self.name!r}: expected a plain file name")
 
     def origin_for(self, fmt, vertices) -> np.ndarray | None:
         """The origin of one format's file (None = world coordinates) for these vertices."""
@@ -186,12 +187,9 @@ class SurfaceOptions:
         InputError
             Unknown profile or setting name, or a value that fails :meth:`validate`.
         """
-        if profile is None:
-            profile = DEFAULT_PROFILE
-        if profile not in set(Profile):
-            raise _fail("profile", f"unknown profile '{profile}' (expected {', '.join(Profile)})")
-        opt = cls(profile=Profile(profile))
-        opt.set(**PROFILES[Profile(profile)])
+        profile = enum_option(Profile, DEFAULT_PROFILE if profile is None else profile, "surface options", "profile")
+        opt = cls(profile=profile)
+        opt.set(**PROFILES[profile])
         opt.set(**settings)
         opt.validate()
         return opt
@@ -351,7 +349,7 @@ _WEIGHTS = {"dense": 0.5, "mesh": 0.2, "uv": 0.05, "texture": 0.2, "export": 0.0
 
 
 def build_surface(project, options: SurfaceOptions | None = None, out=None, progress=None, *,
-                  photos: Photos | None = None, stages=STAGES) -> SurfaceResult:
+                  photos: Photos | None = None, stages=STAGES, texture_images=None) -> SurfaceResult:
     """The whole chain: dense → mesh → UV → texture → export (into ``out``; skipped without).
 
     Parameters
@@ -369,6 +367,9 @@ def build_surface(project, options: SurfaceOptions | None = None, out=None, prog
         The loader (default ``Photos(project)``).
     stages : sequence of str
         The first stages to run, a prefix of :data:`STAGES` (e.g. ``("dense", "mesh")``).
+    texture_images : sequence of str, optional
+        The image ids the texture is baked from (default every oriented image; the dense cloud
+        uses every oriented image in any case).
 
     Returns
     -------
@@ -399,7 +400,7 @@ def build_surface(project, options: SurfaceOptions | None = None, out=None, prog
         elif name == "uv":
             res.mesh_uv, _ = uv_stage(res.mesh.mesh, opt, p)
         elif name == "texture":
-            res.texture = texture_stage(res.mesh_uv, project, photos, opt, p)
+            res.texture = texture_stage(res.mesh_uv, project, photos, opt, p, image_ids=texture_images)
         else:
             report(p, 0.0, f"writing {', '.join(map(str, opt.export.formats))}")
             res.files = export_stage(out, res.mesh_uv, res.texture.texture, opt, cloud=res.dense.cloud)
