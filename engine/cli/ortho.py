@@ -9,52 +9,47 @@
                 [--scale 50 --dpi 300] --out DIR
     pglab rectify IMAGE CONTROL.csv --gsd R --out OUT.tif [--resampling ...]
 
-``ortho`` writes ``DIR/<image id>_ortho.tif`` per image (or ``DIR/mosaic.tif``) in the DEM's CRS
-(GeoKeys copied) with a world file and ``.prj``, no-data outside the photo, plus a PNG preview.
-With ``--plane`` the raster is in the plane frame (``a`` right, ``b`` up, metres; no CRS). A
-plane file is JSON ``{"origin": [..], "e1": [..], "e2": [..]}`` or ``{"points": [[..], ..]}``
-(best-fit plane, up = +Z).  ``rectify`` reads control points ``id,u,v,X,Y`` and prints the
-residual table of the projective transform (seed 1262-1280).
+``ortho`` writes ``DIR/<image id>_ortho.tif`` per image (or ``DIR/mosaic.tif`` with a PNG
+preview) in the DEM's CRS (GeoKeys copied) with a world file and ``.prj``, no-data outside the
+photo.  With ``--plane`` the raster is in the plane frame (``a`` right, ``b`` up, metres; no
+CRS). A plane file is JSON ``{"origin": [..], "e1": [..], "e2": [..]}`` or ``{"points": [[..],
+..]}`` (best-fit plane, up = +Z).  ``rectify`` reads control points ``id,u,v,X,Y`` and prints
+the residual table of the projective transform (seed 1262-1280).
+
+Argparse and printing only: the work is :mod:`engine.workflows.ortho` (``load_surface``,
+``ortho_gsd``, ``orthophotos``, ``photoplan``); an option error of the workflow is reported
+as the error of its flag.
 """
 from __future__ import annotations
 
-import json
 import os
 
-import numpy as np
-
-from ..errors import DegenerateGeometryError, InputError
+from ..errors import InputError
 
 __all__ = ["add_commands", "cmd_ortho", "cmd_rectify", "ortho_options"]
 
+#: the options' fields that are command-line flags of their own name
+_FLAGS = {"feather_px": "--feather", "tile_px": "--tile", "gsd": "--gsd", "scale": "--scale", "dpi": "--dpi",
+          "dem/plane": "--dem/--plane", "relief": "--relief", "plane": "--plane", "resampling": "--resampling"}
+#: the owners of the workflow's option errors (other errors name a file and stay as they are)
+_OWNERS = ("<ortho options>", "<ortho resolution>", "<ortho surface>")
 
-def _plane_from_arg(arg, project, views):
-    from ..ortho.orthophoto import OrthoPlane
 
-    toward = np.mean([v.X0 for v in views], axis=0) if views else None
-    if os.path.exists(arg):
-        try:
-            with open(arg, encoding="utf-8") as fh:
-                d = json.load(fh)
-        except (OSError, ValueError) as e:
-            raise InputError(arg, None, "plane", f"not a JSON plane file ({e})") from None
-        if "points" in d:
-            return OrthoPlane.fit(np.asarray(d["points"], float), up=d.get("up", (0, 0, 1)), toward=toward)
-        try:
-            return OrthoPlane(origin=d["origin"], e1=d["e1"], e2=d["e2"])
-        except KeyError as e:
-            raise InputError(arg, None, str(e.args[0]), "missing key (origin, e1, e2 or points)") from None
-    ids = [s.strip() for s in arg.split(",") if s.strip()]
-    pts = []
-    for pid in ids:
-        pt = project.points.get(pid)
-        if pt is None or pt.XYZ is None or not np.all(np.isfinite(pt.XYZ)):
-            raise InputError(os.path.join(project.path or ".", "points.csv"), None, "id",
-                             f"plane point '{pid}' unknown or without XYZ")
-        pts.append(np.asarray(pt.XYZ, float))
-    if len(pts) == 3:
-        return OrthoPlane.from_points(*pts, up=(0.0, 0.0, 1.0), toward=toward)
-    return OrthoPlane.fit(np.array(pts), up=(0.0, 0.0, 1.0), toward=toward)
+def _flag_error(e: InputError) -> InputError:
+    """An option error of the workflow as the error of the command-line flag."""
+    if e.file not in _OWNERS:
+        return e
+    return InputError("<command line>", None, _FLAGS.get(e.field, f"--{e.field}"), e.problem)
+
+
+def _args_call(fn, *args, **kw):
+    try:
+        return fn(*args, **kw)
+    except InputError as e:
+        err = _flag_error(e)
+        if err is e:
+            raise
+        raise err from None
 
 
 def ortho_options(a):
@@ -62,109 +57,58 @@ def ortho_options(a):
     value names the command-line option."""
     from ..ortho.orthophoto import OrthoOptions
     opt = OrthoOptions(resampling=a.resampling, true_ortho=a.true_ortho, feather_px=a.feather, tile_px=a.tile)
-    try:
-        opt.validate()
-    except InputError as e:
-        raise InputError("<command line>", None, {"feather_px": "--feather", "tile_px": "--tile"}.get(
-            e.field, f"--{e.field}"), e.problem) from None
+    _args_call(opt.validate)
     return opt
+
+
+def _plane_arg(text):
+    """``--plane``: a JSON plane file when it exists, else comma-separated point ids."""
+    if text is None or os.path.exists(text):
+        return text
+    return [s.strip() for s in text.split(",") if s.strip()]
 
 
 def cmd_ortho(a):
     from ..io.project_csv import read_project
-    from ..io.raster import read_geotiff, write_geotiff, write_png_preview
-    from ..ortho.orthophoto import OrthoView, gsd_from_scale, orthomosaic, write_orthophoto
+    from ..workflows import ortho as wf
     from ..workflows.photos import Photos
 
     project = read_project(a.project)
     opt = ortho_options(a)
-    if (a.dem is None) == (a.plane is None):
-        raise InputError("<command line>", None, "--dem/--plane", "give exactly one of --dem or --plane")
-    gsd = a.gsd
-    if gsd is None:
-        if a.scale is None or a.dpi is None:
-            raise InputError("<command line>", None, "--gsd", "give --gsd or --scale and --dpi")
-        gsd = gsd_from_scale(a.scale, a.dpi)
-    if not gsd > 0:
-        raise InputError("<command line>", None, "--gsd", "must be positive")
-    ids = [s.strip() for s in a.images.split(",")] if a.images else \
-        [i for i, im in project.images.items() if im.oriented]
-    views = []
-    for iid in ids:
-        im = project.images.get(iid)
-        if im is None:
-            raise InputError(os.path.join(a.project, "images.csv"), None, "id", f"unknown image '{iid}'")
-        if not im.oriented:
-            raise DegenerateGeometryError(f"image {iid} is not oriented (run pglab adjust first)")
-        views.append(OrthoView(None, project.camera_of(iid), im.R(), np.asarray(im.X0, float), iid))
-    if not views:
-        raise DegenerateGeometryError("no oriented images to orthorectify")
-    georef = None
-    relief = None
-    dsm = None
-    if a.dem is not None:
-        surface, georef = read_geotiff(a.dem, as_dem=True)
-    else:
-        surface = _plane_from_arg(a.plane, project, views)
-        if a.relief:
-            relief, _ = read_geotiff(a.relief, as_dem=True)
-    if a.dsm:
-        dsm, _ = read_geotiff(a.dsm, as_dem=True)
-    os.makedirs(a.out, exist_ok=True)
-    out = {"gsd_m": gsd, "resampling": a.resampling, "outputs": []}
-    epsg = georef.epsg if georef is not None else None
-    photos = Photos(project, a.image_dir)
-    photos.paths([v.id for v in views])  # every photo found before the long work starts
-    for v in views:
-        v.image = photos.pixels(v.id)
-    if a.mosaic:
-        res = orthomosaic(views, surface, gsd, relief=relief, dsm=dsm, **opt.kwargs(mosaic=True))
-        path = os.path.join(a.out, "mosaic.tif")
-        g = res.grid
-        files = write_geotiff(path, res.image, g.x_min, g.y_max, g.gsd, g.gsd, epsg=epsg, nodata=res.nodata,
-                              geokeys=None if georef is None else georef.geokeys,
-                              wkt=None if georef is None else georef.wkt, tile=256)
-        files += write_png_preview(os.path.join(a.out, "mosaic.png"), res.image, res.valid)
-        d = res.to_dict()
-        d["files"] = files
-        out["outputs"].append(d)
-        print(f"mosaic of {len(views)} images: {g.width} x {g.height} cells, coverage {res.coverage:.1%} -> {path}")
-    else:
-        for v in views:
-            path = os.path.join(a.out, f"{v.id}_ortho.tif")
-            res = write_orthophoto(path, v.image, v.camera, v.R, v.X0, surface, gsd, relief=relief, dsm=dsm,
-                                   georef=georef, **opt.kwargs())
-            d = res.to_dict()
-            d["image"] = v.id
-            out["outputs"].append(d)
-            print(f"{v.id}: {res.grid.width} x {res.grid.height} cells, coverage {res.coverage:.1%}"
-                  f"{f', occluded {res.n_occluded}' if a.true_ortho else ''} -> {path}")
-    return out
+    gsd = _args_call(wf.ortho_gsd, a.gsd, a.scale, a.dpi)
+    ids = [s.strip() for s in a.images.split(",")] if a.images else None
+    surface = _args_call(wf.load_surface, project, dem=a.dem, plane=_plane_arg(a.plane), relief=a.relief,
+                         dsm=a.dsm, image_ids=ids)
+    res = wf.orthophotos(project, Photos(project, a.image_dir), surface, gsd, a.out, opt, mosaic=a.mosaic,
+                         image_ids=ids)
+    for o in res.outputs:
+        r, g = o.result, o.result.grid
+        if o.image_id is None:
+            print(f"mosaic of {len(r.views)} images: {g.width} x {g.height} cells, coverage {r.coverage:.1%} "
+                  f"-> {o.files[0]}")
+        else:
+            print(f"{o.image_id}: {g.width} x {g.height} cells, coverage {r.coverage:.1%}"
+                  f"{f', occluded {r.n_occluded}' if opt.true_ortho else ''} -> {o.files[0]}")
+    return res.to_dict()
 
 
 def cmd_rectify(a):
-    from ..io.raster import read_image, write_geotiff, write_png_preview
-    from ..ortho.rectify import read_control_csv, rectify
+    from ..workflows.ortho import photoplan
 
-    img = read_image(a.image)
-    ids, uv, XY = read_control_csv(a.control)
-    res = rectify(img, uv, XY, a.gsd, ids=ids, resampling=a.resampling)
-    g = res.grid
-    files = write_geotiff(a.out, res.image, g.x_min, g.y_max, g.gsd, g.gsd, epsg=a.epsg, nodata=res.nodata)
-    if a.out.lower().endswith((".tif", ".tiff")):
-        files += write_png_preview(os.path.splitext(a.out)[0] + ".png", res.image, res.valid)
-    print(f"photoplan {g.width} x {g.height} cells at {g.gsd} m; projective fit of {len(ids)} points, "
-          f"RMS {res.transform.rms if res.transform.rms is not None else float('nan'):.4f}")
+    res = _args_call(photoplan, a.image, a.control, a.gsd, a.out, resampling=a.resampling, epsg=a.epsg)
+    r, g = res.result, res.result.grid
+    print(f"photoplan {g.width} x {g.height} cells at {g.gsd} m; projective fit of {len(r.residual_table)} points, "
+          f"RMS {r.rms:.4f}")
     print(f"{'id':>10} {'vx':>10} {'vy':>10} {'v':>10}")
-    for r in res.residual_table:
-        print(f"{str(r['id']):>10} {r['vx']:10.4f} {r['vy']:10.4f} {r['v']:10.4f}")
-    d = res.to_dict()
-    d["files"] = files
-    return d
+    for row in r.residual_table:
+        print(f"{str(row['id']):>10} {row['vx']:10.4f} {row['vy']:10.4f} {row['v']:10.4f}")
+    return res.to_dict()
 
 
 def add_commands(add):
+    from ..options import param_default
     from ..ortho.orthophoto import RESAMPLING, OrthoOptions
+    from ..ortho.rectify import rectify
     o = OrthoOptions()
     p = add("ortho", cmd_ortho, "orthophoto(s) of oriented images on a DEM/DSM or a plane; mosaic, true ortho")
     p.add_argument("project")
@@ -188,5 +132,5 @@ def add_commands(add):
     p.add_argument("control", help="CSV id,u,v,X,Y")
     p.add_argument("--gsd", type=float, required=True)
     p.add_argument("--out", required=True, help="output GeoTIFF")
-    p.add_argument("--resampling", default=str(o.resampling), choices=RESAMPLING)
+    p.add_argument("--resampling", default=str(param_default(rectify, "resampling")), choices=RESAMPLING)
     p.add_argument("--epsg", type=int, help="CRS of X, Y (optional)")
