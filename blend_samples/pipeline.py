@@ -34,8 +34,9 @@ or ``failed: …``; ``blend`` is skipped where Blender's ``bpy`` module is not i
 4. ``dense`` → ``mesh`` (Poisson) → ``uv`` → ``texture``: the stage functions of the one surface
    chain, engine.workflows.surface (dense_stage, mesh_stage, uv_stage, texture_stage), with the
    photos of engine.workflows.photos.Photos;
-5. ``ortho`` — orthophoto on the relief plane (engine.ortho.orthophoto.orthomosaic on an OrthoPlane with
-   the relief of the dense cloud in the plane frame, true ortho), GeoTIFF + world file + PNG;
+5. ``ortho`` — orthophoto on the relief plane (the mosaic of engine.workflows.ortho.orthophotos on an
+   OrthoPlane with the relief of the dense cloud in the plane frame, true ortho), GeoTIFF + world
+   file + PNG;
 6. ``export`` — OBJ / GLB (texture) / PLY and the dense cloud PLY (engine.workflows.surface.export_stage);
 7. ``report`` — HTML report (engine.report.html) with the pipeline and accuracy sections;
 8. ``blend`` — ``OUT/sample.blend`` with the oriented cameras and targets (add-on
@@ -454,8 +455,8 @@ def _relief_plane(ds: Dataset, project, cloud, georeferenced: bool = True):
 
 
 def stage_ortho(ds: Dataset, project, cloud, photos, out, a, georeferenced=True):
-    import engine.io.raster as raster
     import engine.ortho.orthophoto as ortho
+    import engine.workflows.ortho as wf
     from engine.surface.dsm import dsm_from_cloud
     plane, P = _relief_plane(ds, project, cloud, georeferenced)
     abh_p = plane.to_map(P)
@@ -470,20 +471,16 @@ def stage_ortho(ds: Dataset, project, cloud, photos, out, a, georeferenced=True)
     if sel.sum() < 100:
         raise RuntimeError(f"only {int(sel.sum())} dense points on the ortho plane")
     relief = dsm_from_cloud(abh[sel], gsd_dem, stat="median", bounds=(a0, b0, a1, b1), fill_max_cells=6.0)
-    views = [ortho.OrthoView(photos.rgb(k), project.camera_of(k), im.R(), im.X0, id=k)
-             for k, im in project.images.items() if im.oriented]
     # true ortho (occlusion test through the relief) where the relief is shallow and known to be
     # metric; in a free frame the relief band is deep and the occlusion marching slow
     true_ortho = bool(ds.hints.get("true_ortho", georeferenced))
     opt = ortho.OrthoOptions(true_ortho=true_ortho)  # the engine's defaults otherwise (as pglab ortho)
-    res = ortho.orthomosaic(views, plane, gsd, bounds=(a0, b0, a1, b1), relief=relief, progress=_progress("ortho"),
-                            **opt.kwargs(mosaic=True))
+    name = "ortho_relief_plane"
+    run = wf.orthophotos(project, photos, wf.OrthoSurface(plane, relief=relief), gsd, out, opt, mosaic=True,
+                         bounds=(a0, b0, a1, b1), name=name, preview_max_size=None, progress=_progress("ortho"))
+    res, files = run.outputs[0].result, run.outputs[0].files
     g = res.grid
-    base = os.path.join(out, "ortho_relief_plane")
-    files = raster.write_geotiff(base + ".tif", res.image, g.x_min, g.y_max, g.gsd, g.gsd,
-                                 nodata=None, world_file=True, prj=False)
-    files += raster.write_png_preview(base + ".png", res.image, valid=res.valid, max_size=None,
-                                      x_min=g.x_min, y_max=g.y_max, dx=g.gsd, dy=g.gsd)
+    base = os.path.join(out, name)
     with open(base + ".json", "w", encoding="utf-8") as fh:
         json.dump({"plane": plane.to_dict(), "true_ortho": true_ortho, "frame": "plane coordinates a (right), b (up), metres; "
                    "world = origin + a·e1 + b·e2 + h·normal", "ortho": res.to_dict()}, fh, indent=1)
