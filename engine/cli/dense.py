@@ -41,9 +41,11 @@ def profile_help(name: str, unit: str = "") -> str:
 
 def add_commands(add) -> None:
     from ..surface.dense import DenseOptions, Refine, SGBMMode
-    from ..options import choices, param_default
-    from ..surface.dsm import CellStat, GroundFilterOptions, dsm_from_cloud
+    from ..options import choices
+    from ..surface.dsm import CellStat
+    from ..workflows.surface import DSMOptions
     d = DenseOptions()
+    dsm = DSMOptions()
     p = add("dense", cmd_dense, "dense matching (SGM on epipolar pairs) + depth-map fusion → fused.ply [+ DSM]")
     p.add_argument("project")
     p.add_argument("--image-dir", help="photo folder tried first (default: where images.csv says)")
@@ -65,9 +67,9 @@ def add_commands(add) -> None:
     p.add_argument("--dsm", help="also write a DSM GeoTIFF here (needs --gsd)")
     p.add_argument("--dtm", help="also write a ground-filtered DTM GeoTIFF here (needs --gsd)")
     p.add_argument("--gsd", type=float, help="DSM/DTM cell size [object units]")
-    p.add_argument("--dsm-stat", default=str(param_default(dsm_from_cloud, "stat")), choices=choices(CellStat),
+    p.add_argument("--dsm-stat", default=str(dsm.stat), choices=choices(CellStat),
                    help="height of a DSM cell from its points")
-    p.add_argument("--max-window", type=float, default=GroundFilterOptions().max_window_m,
+    p.add_argument("--max-window", type=float, default=dsm.ground.max_window_m,
                    help="DTM filter: largest object size [m]")
     p.add_argument("--epsg", type=int, default=None, help="CRS of the DSM/DTM GeoTIFF")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
@@ -94,15 +96,34 @@ def surface_options(a):
     return opt
 
 
+#: DSMOptions fields → the flags of ``pglab dense``
+_DSM_FLAGS = {"gsd_m": "--gsd", "stat": "--dsm-stat", "max_window_m": "--max-window", "epsg": "--epsg"}
+
+
+def dsm_options(a):
+    """The :class:`~engine.workflows.surface.DSMOptions` of ``pglab dense --dsm/--dtm`` (None
+    without them); a bad value names the command-line option."""
+    from dataclasses import replace
+
+    from ..workflows.surface import DSMOptions
+    if not (a.dsm or a.dtm):
+        return None
+    opt = DSMOptions(gsd_m=a.gsd, stat=a.dsm_stat, epsg=a.epsg)
+    opt.ground = replace(opt.ground, max_window_m=a.max_window)
+    try:
+        return opt.validate()
+    except InputError as e:
+        raise InputError("<command line>", None, _DSM_FLAGS.get(e.field, e.field), e.problem) from None
+
+
 def cmd_dense(a):
     from ..io.atomic import write_files_atomically
     from ..io.project_csv import read_project
     from ..workflows.photos import Photos
     from ._common import json_default
-    from ..workflows.surface import dense_stage
+    from ..workflows.surface import dense_stage, dsm_stage
 
-    if (a.dsm or a.dtm) and not (a.gsd and a.gsd > 0):
-        raise InputError("<command line>", None, "--gsd", "--dsm/--dtm need a positive --gsd")
+    dsm_opt = dsm_options(a)  # checked before the long work
     opt = surface_options(a)
     p = read_project(a.project)
     out = a.out or os.path.join(a.project, "dense")
@@ -129,20 +150,10 @@ def cmd_dense(a):
             np.savez_compressed(buf, **dm.to_npz_dict())
             files[os.path.join(out, "depth", f"{_safe(iid)}.npz")] = buf.getvalue()
     summary = res.to_dict()
-    if a.dsm or a.dtm:
-        from ..surface.dsm import GroundFilterOptions, dsm_from_cloud, dtm_from_dsm
-        from ..io.raster import write_geotiff
-        dsm = dsm_from_cloud(cloud, a.gsd, stat=a.dsm_stat)
-        summary["dsm"] = {"path": a.dsm, "shape": list(dsm.z.shape), "gsd": a.gsd, "x_min": dsm.x_min,
-                          "y_max": dsm.y_max, "valid_fraction": float(np.isfinite(dsm.z).mean())}
-        if a.dsm:
-            written += write_geotiff(a.dsm, dsm.z.astype(np.float32), dsm.x_min, dsm.y_max, dsm.dx, dsm.dy,
-                                     epsg=a.epsg, nodata=float("nan"))
-        if a.dtm:
-            g = dtm_from_dsm(dsm, GroundFilterOptions(max_window_m=a.max_window))
-            summary["dtm"] = {"path": a.dtm, **g.to_dict()}
-            written += write_geotiff(a.dtm, g.dtm.z.astype(np.float32), dsm.x_min, dsm.y_max, dsm.dx, dsm.dy,
-                                     epsg=a.epsg, nodata=float("nan"))
+    if dsm_opt is not None:
+        d = dsm_stage(cloud, dsm_opt, a.dsm, a.dtm)
+        summary.update(d.to_dict())
+        written += d.files
     summary["stats"]["seconds"]["writing"] = time.perf_counter() - t_w
     summary["stats"]["seconds"]["command"] = time.perf_counter() - t_start
     summary["output"] = out

@@ -3,7 +3,9 @@
 One chain for every front end (``pglab dense/mesh/texture``, the add-on's Surface section,
 the sample pipeline, the Sceaux benchmark): the stage functions :func:`dense_stage`,
 :func:`mesh_stage`, :func:`uv_stage`, :func:`texture_stage`, :func:`export_stage` and the
-whole chain :func:`build_surface`, all driven by one :class:`SurfaceOptions`.
+whole chain :func:`build_surface`, all driven by one :class:`SurfaceOptions`; and
+:func:`dsm_stage` (:class:`DSMOptions`): the DSM of the dense cloud, optionally the DTM, as
+GeoTIFFs (``pglab dense --dsm/--dtm``).
 
 Profiles (docs/mesh_texture.md, "Profiles")
 -------------------------------------------
@@ -27,6 +29,7 @@ Photos come from :class:`engine.workflows.photos.Photos` (the one lookup rule an
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -35,16 +38,17 @@ from enum import StrEnum
 import numpy as np
 
 from ..errors import InputError
-from ..options import enum_option, options_error
+from ..options import check, check_positive, enum_option, is_int, is_real, options_error, param_default
 from ..progress import report, scaled
 from ..surface.dense import DenseOptions
+from ..surface.dsm import CellStat, GroundFilterOptions, dsm_from_cloud, dtm_from_dsm
 from ..surface.mesh import MeshOptions
 from ..surface.texture import TextureOptions, UVOptions
 from .photos import Photos
 
 __all__ = ["Profile", "ExportFormat", "OriginMode", "ExportOptions", "SurfaceOptions", "SurfaceResult",
            "PROFILES", "SETTINGS", "DEFAULT_PROFILE", "STAGES", "dense_stage", "mesh_stage", "uv_stage",
-           "texture_stage", "export_stage", "build_surface"]
+           "texture_stage", "export_stage", "build_surface", "DSMOptions", "DSMResult", "dsm_stage"]
 
 
 class Profile(StrEnum):
@@ -342,6 +346,112 @@ def export_stage(out, mesh_uv, texture, options: SurfaceOptions | None = None, c
         from ..io.ply import write_ply
         files["dense_cloud"] = [write_ply(os.path.join(os.fspath(out), "dense_cloud.ply"), cloud)]
     return files
+
+
+# ========================================================================== DSM / DTM
+@dataclass
+class DSMOptions:
+    """Options of :func:`dsm_stage`: a DSM gridded from the dense cloud, optionally the DTM.
+
+    The defaults of ``stat`` and ``fill_max_cells`` are those of
+    :func:`engine.surface.dsm.dsm_from_cloud`; ``ground`` is the ground filter of
+    :func:`engine.surface.dsm.dtm_from_dsm`.
+    """
+
+    #: cell size [object units]; required (it depends on the object: no default)
+    gsd_m: float | None = None
+    #: height of a cell from its points
+    stat: CellStat = param_default(dsm_from_cloud, "stat")
+    #: empty cells within this distance of a filled cell are interpolated [cells]; 0 = none
+    fill_max_cells: float = param_default(dsm_from_cloud, "fill_max_cells")
+    #: progressive morphological filter of the DTM
+    ground: GroundFilterOptions = field(default_factory=GroundFilterOptions)
+    #: EPSG code of the GeoTIFFs' CRS (None: no CRS written)
+    epsg: int | None = None
+
+    def validate(self) -> "DSMOptions":
+        """Raise ``InputError("<dsm options>", None, field, problem)`` for a bad value (the
+        ground filter's fields by their own names); the choice becomes its enum.  Returns ``self``."""
+        owner = "dsm options"
+        check_positive(self.gsd_m, owner, "gsd_m", "a DSM needs a cell size: ")
+        self.stat = enum_option(CellStat, self.stat, owner, "stat")
+        check(is_real(self.fill_max_cells) and self.fill_max_cells >= 0, owner, "fill_max_cells",
+              f"{self.fill_max_cells!r}: must be ≥ 0 cells")
+        g = self.ground
+        check_positive(g.max_window_m, owner, "max_window_m")
+        for name in ("dh0", "dh_max"):
+            check_positive(getattr(g, name), owner, name)
+        check(is_real(g.slope) and math.isfinite(g.slope) and g.slope >= 0, owner, "slope",
+              f"{g.slope!r}: must be ≥ 0 (rise / run)")
+        check(is_int(g.window_base) and g.window_base >= 2, owner, "window_base",
+              f"{g.window_base!r}: must be an integer ≥ 2")
+        check(self.epsg is None or (is_int(self.epsg) and self.epsg > 0), owner, "epsg",
+              f"{self.epsg!r}: expected a positive EPSG code")
+        return self
+
+    def to_dict(self) -> dict:
+        return {"gsd_m": self.gsd_m, "stat": str(self.stat), "fill_max_cells": self.fill_max_cells,
+                "ground": self.ground.to_dict(), "epsg": self.epsg}
+
+
+@dataclass
+class DSMResult:
+    """What :func:`dsm_stage` made."""
+
+    options: DSMOptions           #: the options used (validated)
+    dsm: object                   #: engine.geometry.collinearity.DEM of the cloud (NaN = no data)
+    dtm: object = None            #: engine.surface.dsm.GroundFilterResult (None: no DTM made)
+    dsm_path: str | None = None   #: the DSM GeoTIFF (None: not written)
+    dtm_path: str | None = None   #: the DTM GeoTIFF (None: not written)
+    files: list = field(default_factory=list)  #: paths written (GeoTIFFs with world files, .prj)
+
+    def to_dict(self) -> dict:
+        d = self.dsm
+        out = {"dsm": {"path": self.dsm_path, "shape": list(d.z.shape), "gsd": self.options.gsd_m,
+                       "x_min": d.x_min, "y_max": d.y_max, "valid_fraction": float(np.isfinite(d.z).mean())}}
+        if self.dtm is not None:
+            out["dtm"] = {"path": self.dtm_path, **self.dtm.to_dict()}
+        return out
+
+
+def dsm_stage(cloud, options: DSMOptions, dsm_path=None, dtm_path=None, *, dtm: bool = False,
+              progress=None) -> DSMResult:
+    """DSM of a dense cloud (:func:`engine.surface.dsm.dsm_from_cloud`), optionally the DTM
+    (:func:`engine.surface.dsm.dtm_from_dsm`), written as float32 GeoTIFFs (NaN no-data, world
+    file, ``.prj`` when the EPSG code has one).
+
+    Parameters
+    ----------
+    cloud : engine.pointcloud.PointCloud or (N, 3) array
+        Object points (X, Y, Z; Z up).
+    options : DSMOptions
+    dsm_path, dtm_path : str or os.PathLike, optional
+        Where to write the DSM / the DTM (a ``dtm_path`` makes the DTM).
+    dtm : bool
+        Make the DTM also without writing it.
+    progress : callable, optional
+        ``progress(fraction, message)``; False raises :class:`~engine.errors.Cancelled`.
+
+    Returns
+    -------
+    DSMResult
+    """
+    from ..io.raster import write_geotiff
+    opt = options.validate()
+    report(progress, 0.0, "DSM")
+    dsm = dsm_from_cloud(cloud, opt.gsd_m, stat=opt.stat, fill_max_cells=opt.fill_max_cells)
+    res = DSMResult(options=opt, dsm=dsm, dsm_path=None if dsm_path is None else os.fspath(dsm_path),
+                    dtm_path=None if dtm_path is None else os.fspath(dtm_path))
+    if dtm or dtm_path is not None:
+        report(progress, 0.4, "DTM (ground filter)")
+        res.dtm = dtm_from_dsm(dsm, opt.ground)
+    report(progress, 0.8, "writing")
+    for path, model in ((res.dsm_path, dsm), (res.dtm_path, None if res.dtm is None else res.dtm.dtm)):
+        if path is not None:
+            res.files += write_geotiff(path, model.z.astype(np.float32), model.x_min, model.y_max, model.dx,
+                                       model.dy, epsg=opt.epsg, nodata=float("nan"))
+    report(progress, 1.0, "DSM done")
+    return res
 
 
 #: share of the whole chain's progress per stage
