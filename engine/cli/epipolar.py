@@ -62,6 +62,8 @@ def cmd_epipolar(a):
 
 
 def add_commands(add) -> None:
+    from ..options import choices, param_default
+    from ..orientation import epipolar as ep
     p = add("epipolar", cmd_epipolar, "fundamental matrix and normal-case (epipolar) images of a pair")
     p.add_argument("project")
     p.add_argument("--left", required=True)
@@ -69,4 +71,5 @@ def add_commands(add) -> None:
     p.add_argument("--robust", action="store_true", help="RANSAC when F comes from points")
     p.add_argument("--out", help="write the two normal-case images (PNG) here")
     p.add_argument("--image-dir", help="photo folder tried first (default: where images.csv says)")
-    p.add_argument("--resampling", default="bilinear", choices=["nearest", "bilinear", "bicubic"])
+    p.add_argument("--resampling", default=str(param_default(ep.resample_normal_case, "method")),
+                   choices=choices(ep.NormalCaseResampling))

@@ -40,10 +40,9 @@ def cmd_transform2d(a):
 
 
 def cmd_transform3d(a):
-    from ..geometry import transform3d as t3
+    from ..geometry.transform3d import fit_transform3d
     ids, src, dst, w = _read_pair(a.source, a.target, 3)
-    fn = {"similarity": t3.fit_similarity3d, "affine9": t3.fit_affine3d, "affine12": t3.fit_affine12}[a.type]
-    t = fn(src, dst, weights=w)
+    t = fit_transform3d(a.type, src, dst, weights=w)
     d = t.to_dict()
     print(f"3D {a.type} transformation from {len(ids)} points")
     std = t.std if getattr(t, "std", None) is not None else [None] * len(t.params)
@@ -71,16 +70,17 @@ def cmd_interior(a):
 
 def add_commands(add) -> None:
     from ..geometry.transform2d import KINDS
+    from ..geometry.transform3d import KINDS as KINDS3D
     from ..options import param_default
     from ..orientation.interior import FIDUCIAL_MODELS, fit_fiducials
     p = add("transform2d", cmd_transform2d, "2D transformation between two point lists")
     p.add_argument("source")
     p.add_argument("target")
-    p.add_argument("--type", default="affine", choices=KINDS)
+    p.add_argument("--type", default="affine", choices=KINDS)  # the command's choice (fit_transform2d has none)
     p = add("transform3d", cmd_transform3d, "3D transformation between two point lists")
     p.add_argument("source")
     p.add_argument("target")
-    p.add_argument("--type", default="similarity", choices=["similarity", "affine9", "affine12"])
+    p.add_argument("--type", default="similarity", choices=KINDS3D)  # the command's choice (fit_transform3d has none)
     p = add("interior", cmd_interior, "fiducial-mark interior orientation")
     p.add_argument("fiducials", help="CSV: name, measured_x, measured_y, calibrated_x_mm, calibrated_y_mm")
     p.add_argument("--model", default=param_default(fit_fiducials, "model"), choices=FIDUCIAL_MODELS)

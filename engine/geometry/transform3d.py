@@ -46,8 +46,12 @@ from .rotation import matrix_from_opk, opk_derivatives, opk_from_matrix, orthono
 
 __all__ = [
     "Transform3D", "fit_similarity3d", "fit_similarity3d_linearized", "fit_affine3d",
-    "fit_affine12", "similarity_closed_form",
+    "fit_affine12", "similarity_closed_form", "KINDS", "fit_transform3d",
 ]
+
+#: the 3D transformations of :func:`fit_transform3d`: 7-parameter similarity, 9-parameter affine
+#: (three scales, rotation, translation), 12-parameter general affine
+KINDS = ("similarity", "affine9", "affine12")
 
 #: singular-value ratio below which points count as collinear (σ2/σ1) or coplanar (σ3/σ1)
 GEOMETRY_RATIO_TOL = 1e-9
@@ -859,3 +863,18 @@ def fit_affine12(src, dst, weights=None) -> Transform3D:
     X0 = D.cd + t - A @ D.cs
     return _make_result("affine12", D, X0, A, v, Q, np.r_[X0, A.ravel()], _AFF12_NAMES, 1, True,
                         "affine12: linear least squares")
+
+
+# ---------------------------------------------------------------------- dispatcher
+def fit_transform3d(kind: str, src, dst, weights=None) -> Transform3D:
+    """Fit a 3D transformation by name: one of :data:`KINDS`.
+
+    ``"similarity"`` → :func:`fit_similarity3d`, ``"affine9"`` → :func:`fit_affine3d`,
+    ``"affine12"`` → :func:`fit_affine12`.  An unknown name raises
+    ``InputError("<input>", None, "kind", …)``.
+    """
+    k = str(kind).strip().lower()
+    if k not in KINDS:
+        raise InputError("<input>", None, "kind", f"unknown 3D transformation {kind!r}; use one of {', '.join(KINDS)}")
+    fit = {"similarity": fit_similarity3d, "affine9": fit_affine3d, "affine12": fit_affine12}[k]
+    return fit(src, dst, weights=weights)

@@ -34,19 +34,21 @@ Epipolar line of ``x1`` in image 2: ``l2 = F x1``; of ``x2`` in image 1: ``l1 = 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 from scipy import ndimage, optimize
 
 from ..geometry.camera import Camera
 from ..errors import DegenerateGeometryError, TooFewPointsError
+from ..options import enum_option
 from ..geometry.rotation import matrix_from_rotvec, skew
 
 __all__ = [
     "essential_from_orientation", "fundamental_from_orientation", "fundamental_from_points",
     "essential_from_points", "sampson_distances", "epipolar_distances", "epipolar_lines",
     "epipoles", "Rectification", "normal_case_rectification", "rectify_points",
-    "unrectify_points", "resample_normal_case", "SearchInterval", "search_interval",
+    "unrectify_points", "resample_normal_case", "NormalCaseResampling", "SearchInterval", "search_interval",
 ]
 
 _S = np.diag([1.0, -1.0, -1.0])
@@ -668,7 +670,16 @@ def _cubic_convolution(img, r, c):
     return out
 
 
-_ORDERS = {"nearest": 0, "bilinear": 1, "bicubic": 3}
+class NormalCaseResampling(StrEnum):
+    """Resampling of :func:`resample_normal_case`."""
+
+    NEAREST = "nearest"                       #: nearest neighbour (``map_coordinates`` order 0)
+    BILINEAR = "bilinear"                     #: bilinear (order 1)
+    BICUBIC = "bicubic"                       #: interpolating cubic B-spline (order 3, with prefilter)
+    CUBIC_CONVOLUTION = "cubic_convolution"   #: the seed's 16-pixel cubic convolution (Keys, a = −0.5)
+
+
+_ORDERS = {NormalCaseResampling.NEAREST: 0, NormalCaseResampling.BILINEAR: 1, NormalCaseResampling.BICUBIC: 3}
 
 
 def resample_normal_case(image, rect: Rectification, which: int = 1, method: str = "bilinear",
@@ -688,10 +699,11 @@ def resample_normal_case(image, rect: Rectification, which: int = 1, method: str
         ``(col + 0.5, row + 0.5)``.
     rect : Rectification
     which : {1, 2}
-    method : {"nearest", "bilinear", "bicubic", "cubic_convolution"}
+    method : NormalCaseResampling or its name
         ``scipy.ndimage.map_coordinates`` with ``order`` 0 / 1 / 3 (order 3 is the
         interpolating cubic B-spline, with prefilter), or the seed's 16-pixel cubic
-        convolution (Keys kernel, a = −0.5) implemented here.
+        convolution (Keys kernel, a = −0.5) implemented here.  An unknown name raises
+        ``InputError("<epipolar options>", None, "method", …)`` (a ValueError).
     out_shape : (rows, cols), optional
         Defaults to ``(rect.height, rect.width)``.
     fill : float
@@ -701,8 +713,7 @@ def resample_normal_case(image, rect: Rectification, which: int = 1, method: str
     -------
     float64 array of shape ``out_shape`` (+ ``(C,)``).
     """
-    if method not in _ORDERS and method != "cubic_convolution":
-        raise ValueError(f"unknown method {method!r}")
+    method = enum_option(NormalCaseResampling, method, "epipolar options", "method")
     cam, _, _, _ = rect._pick(which)
     img = np.asarray(image, dtype=float)
     if img.ndim not in (2, 3):
