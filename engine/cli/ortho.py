@@ -28,7 +28,7 @@ from ..errors import InputError
 
 __all__ = ["add_commands", "cmd_ortho", "cmd_rectify", "ortho_options"]
 
-#: the options' fields that are command-line flags of their own name
+#: field of a workflow option error → its command-line flag (default ``--<field>``)
 _FLAGS = {"feather_px": "--feather", "tile_px": "--tile", "gsd": "--gsd", "scale": "--scale", "dpi": "--dpi",
           "dem/plane": "--dem/--plane", "relief": "--relief", "plane": "--plane", "resampling": "--resampling"}
 #: the owners of the workflow's option errors (other errors name a file and stay as they are)
