@@ -430,7 +430,8 @@ def dsm_stage(cloud, options: DSMOptions, dsm_path=None, dtm_path=None, *, dtm: 
     dtm : bool
         Make the DTM also without writing it.
     progress : callable, optional
-        ``progress(fraction, message)``; False raises :class:`~engine.errors.Cancelled`.
+        :mod:`engine.progress` callback (DSM, DTM, writing); a False return cancels before the
+        files are written.
 
     Returns
     -------
