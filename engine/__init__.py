@@ -83,6 +83,10 @@ _EXPORTS_BY_MODULE = {
         "uv_atlas",),
     "io.ply": ("read_mesh_ply", "read_ply", "write_mesh_ply", "write_ply",),
     "io.mesh_export": ("export_glb", "export_model", "export_obj", "export_ply",),
+    "workflows.orient": ("GeoreferencePolicy", "OrientMethod", "OrientOptions", "OrientationResult",
+        "orient_photos", "orient_project",),
+    "workflows.photos": ("Photos", "photo_path",),
+    "workflows.surface": ("PROFILES", "SurfaceOptions", "build_surface",),
 }
 
 # (``collinearity.project`` is not exported: ``engine.project`` is the project data module)
