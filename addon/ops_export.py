@@ -35,7 +35,6 @@ moved into place only when the export succeeded (a failed export leaves no parti
 """
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import tempfile
@@ -57,7 +56,7 @@ _EXT = {"OBJ": ".obj", "PLY": ".ply", "GLTF": ".glb"}
 def export_report(context, base: str) -> list[str]:
     """Write ``<base>_adjustment.json`` (+ ``.html`` through engine.report.html) of the scene's
     last bundle result; returns the written paths (raises UserError without a result)."""
-    from .engine.io.atomic import write_files_atomically
+    from .engine.io.jsonio import write_json
     from .engine.report.html import write_html_report
     scene = context.scene
     res = stored_result(scene)
@@ -69,7 +68,7 @@ def export_report(context, base: str) -> list[str]:
         project = None
     doc = {"scene_origin": [float(v) for v in scene_origin.get_origin(scene)],
            "project": project.summary() if project is not None else None, "result": res}
-    written = write_files_atomically({base + "_adjustment.json": json.dumps(doc, indent=1, allow_nan=False)})
+    written = [write_json(base + "_adjustment.json", doc, indent=1, strict=True)]
     written.append(write_html_report(base + "_adjustment.html", project, res))
     return written
 

@@ -183,30 +183,10 @@ def scene_counts(scene) -> dict:
 
 # ============================================================================ results
 def json_text(d) -> str:
-    """``d`` as JSON text (numpy arrays and scalars as lists / numbers, objects by ``to_dict()``)."""
-    return json.dumps(d, default=_json_default)
-
-
-def _json_default(o):
-    import numpy as np
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    if hasattr(o, "to_dict"):
-        return o.to_dict()
-    return str(o)
-
-
-def _clean_json(o):
-    """Replace non-finite floats by None (strict JSON)."""
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {str(k): _clean_json(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean_json(v) for v in o]
-    return o
+    """``d`` as JSON text by the engine's one converter (:func:`engine.io.jsonio.dumps`: numpy
+    arrays and scalars as lists / numbers, objects by ``to_dict()``)."""
+    from .engine.io.jsonio import dumps
+    return dumps(d)
 
 
 def _f32(v) -> float:
@@ -248,8 +228,8 @@ def store_result(scene, result, *, fingerprint: str | None = None) -> None:
 
 def write_result_details(scene, details: dict | None) -> None:
     """Replace the JSON details of the scene's result (strict JSON: NaN → null)."""
-    scene.pglab.result.details_json = "" if details is None else json.dumps(
-        _clean_json(json.loads(json.dumps(details, default=_json_default, allow_nan=True))))
+    from .engine.io.jsonio import dumps
+    scene.pglab.result.details_json = "" if details is None else dumps(details, strict=True)
 
 
 def result_details(scene) -> dict | None:

@@ -61,6 +61,7 @@ import traceback
 import numpy as np
 
 from engine.errors import InputError
+from engine.io.jsonio import write_json
 from engine.synthetic.mesh_distance import point_mesh_distance
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -871,23 +872,12 @@ def _finish(out, ds, S, acc, parts, notes, t_start, project, bundle, georef=Fals
             S.skip("report", "--skip")
     summary["seconds_total"] = round(time.time() - t_start, 1)
     summary["ok"] = not S.failed and all(b["ok"] for b in bounds.values())
-    with open(os.path.join(out, "pipeline.json"), "w", encoding="utf-8") as fh:
-        json.dump(summary, fh, indent=1, default=_json_default)
+    write_json(os.path.join(out, "pipeline.json"), summary, indent=1)
     text = summary_text(summary)
     with open(os.path.join(out, "summary.txt"), "w", encoding="utf-8") as fh:
         fh.write(text + "\n")
     print(text, flush=True)
     return summary
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if hasattr(o, "to_dict"):
-        return o.to_dict()
-    return str(o)
 
 
 def summary_text(s) -> str:

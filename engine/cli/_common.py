@@ -1,31 +1,15 @@
 """Helpers shared by the command modules: JSON output, project loading, bundle options."""
 from __future__ import annotations
 
-import json
 import os
 import sys
 
-import numpy as np
-
 from ..errors import InputError
+from ..io.jsonio import json_default, write_json  # noqa: F401  (the one JSON converter / writer)
 from ..report.text import table  # noqa: F401  (re-exported for the command modules and scripts)
 
 __all__ = ["table", "write_json", "json_default", "load_project", "require_image", "fmt_sigma0", "parse_selfcal",
            "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle"]
-
-def write_json(path: str, data) -> None:
-    """Write JSON atomically (a temporary file renamed into place)."""
-    from ..io.atomic import write_files_atomically
-    write_files_atomically({path: json.dumps(data, indent=2, default=json_default) + "\n"})
-
-
-def json_default(o):
-    """``json.dumps(default=…)`` for numpy arrays and scalars."""
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
 def fmt_sigma0(s):

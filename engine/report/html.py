@@ -31,7 +31,6 @@ from __future__ import annotations
 import base64
 import datetime
 import html
-import json
 import math
 import os
 from dataclasses import dataclass
@@ -39,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..adjustment.bundle import W_TEST_CRITICAL
+from ..io.jsonio import dumps as json_text
 from .text import result_dict, table
 from .plots import residual_rows
 
@@ -467,7 +467,7 @@ def _extra_blocks(content):
 
 def _kv_value(v):
     if isinstance(v, (dict, list, tuple)):
-        return json.dumps(v, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+        return json_text(v)
     return _fmt(v, ".6g")
 
 
