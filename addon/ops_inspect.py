@@ -7,8 +7,11 @@ in the "PGLab Inspect" collection.  Every number comes from the engine: the scen
 ``engine.adjustment.bundle.BundleResult.to_dict()`` of the scene's last orientation result
 ``scene.pglab.result``, the add-on's one result cache; if it holds no bundle, the bundle is run
 on a copy of the scene project and stored there as the scene's result, tagged with the
-fingerprint of that project).  The
-add-on only converts world coordinates to Blender coordinates (``world − scene origin``,
+fingerprint of that project, ``engine.project.Project.fingerprint``).  The adjusted values are
+the engine's accessors (:func:`adjusted_result`: ``BundleResult.from_dict`` and its
+``image_orientations``, ``point_coordinates``, ``point_covariance``, ``camera_of``); point
+colours come from ``engine.workflows.photos.observation_colours``.  The add-on only converts
+world coordinates to Blender coordinates (``world − scene origin``,
 :mod:`engine.geometry.blender_frame`) and builds meshes.
 
 This module also holds the helpers shared by the other surface-side modules
@@ -30,7 +33,7 @@ from . import scene_origin
 from .guard import UserError, guarded, remove_later
 
 __all__ = ["INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result", "stored_result",
-           "world_points", "output_path", "mesh_from_arrays", "local_mesh", "tagged_collection",
+           "adjusted_result", "output_path", "mesh_from_arrays", "local_mesh", "tagged_collection",
            "replace_tagged_object", "remove_object", "remove_unused", "PGLAB_OT_show_rays",
            "PGLAB_OT_show_residuals", "PGLAB_OT_show_ellipsoids", "PGLAB_OT_show_sparse_cloud",
            "PGLAB_OT_clear_inspect"]
@@ -66,22 +69,6 @@ def _copy_project(project):
     return copy.deepcopy(project)
 
 
-def project_fingerprint(project) -> str:
-    """Hash of what a bundle result depends on (orientations, points, observations)."""
-    import hashlib
-    h = hashlib.sha1()
-    for iid, im in project.images.items():
-        h.update(repr((iid, im.camera, None if im.X0 is None else [float(v) for v in im.X0],
-                       None if im.opk is None else [float(v) for v in im.opk])).encode())
-    for pid, p in project.points.items():
-        h.update(repr((pid, p.role, None if p.XYZ is None else [float(v) for v in p.XYZ])).encode())
-    for o in project.observations:
-        h.update(repr((o.image, o.point, [float(v) for v in o.uv])).encode())
-    for c in project.cameras.values():
-        h.update(repr(c.to_dict()).encode())
-    return h.hexdigest()
-
-
 def store_result(scene, result_dict: dict, project=None) -> None:
     """Put a ``BundleResult.to_dict()`` into the scene's result (``scene.pglab.result``,
     details only), tagged with the fingerprint of ``project`` when given."""
@@ -90,7 +77,7 @@ def store_result(scene, result_dict: dict, project=None) -> None:
     doc["bundle"] = dict(result_dict)
     doc.pop("fingerprint", None)
     if project is not None:
-        doc["fingerprint"] = project_fingerprint(project)
+        doc["fingerprint"] = project.fingerprint()
     write_result_details(scene, doc)
 
 
@@ -108,7 +95,7 @@ def stored_result(scene, project=None) -> dict | None:
     if not (isinstance(res, dict) and isinstance(res.get("points"), dict) and "residuals" in res):
         return None
     fp = doc.get("fingerprint")
-    if fp is not None and project is not None and fp != project_fingerprint(project):
+    if fp is not None and project is not None and fp != project.fingerprint():
         return None  # computed for a project that has changed since
     return res
 
@@ -137,55 +124,16 @@ def bundle_result(context, project=None, run: bool = True) -> dict:
     except PglabError as err:
         raise UserError(f"Bundle adjustment failed ({err}): orient the images first") from err
     out.warnings.append("computed for Inspect on a copy: the scene's orientations are unchanged")
-    store_orientation(context.scene, out, fingerprint=project_fingerprint(project))
+    store_orientation(context.scene, out, fingerprint=project.fingerprint())
     return stored_result(context.scene, project)
 
 
-def world_points(project, result: dict | None):
-    """``{point id: (3,) world XYZ}``: adjusted coordinates from ``result`` where present,
-    else the project's coordinates (unknown tie points are left out)."""
-    import numpy as np
-    out = {}
-    for pid, p in project.points.items():
-        if p.XYZ is not None and np.all(np.isfinite(p.XYZ)):
-            out[pid] = np.asarray(p.XYZ, float)
-    if result:
-        for pid, d in result.get("points", {}).items():
-            xyz = np.array([d.get("X"), d.get("Y"), d.get("Z")], dtype=float)
-            if np.all(np.isfinite(xyz)):
-                out[pid] = xyz
-    return out
-
-
-def image_orientations(project, result: dict | None):
-    """``{image id: (R (3, 3) world_from_photo, X0 (3,))}`` of the oriented images (adjusted
-    values of ``result`` where present)."""
-    import numpy as np
-    from .engine.geometry.rotation import matrix_from_opk
-    out = {}
-    for iid, im in project.images.items():
-        if im.oriented:
-            out[iid] = (im.R(), np.asarray(im.X0, float))
-    if result:
-        for iid, d in result.get("images", {}).items():
-            try:
-                X0 = np.array([d["X0"], d["Y0"], d["Z0"]], float)
-                R = matrix_from_opk(*np.radians([d["omega_deg"], d["phi_deg"], d["kappa_deg"]]))
-            except (KeyError, TypeError):
-                continue
-            out[iid] = (R, X0)
-    return out
-
-
-def camera_of(project, result: dict | None, image_id: str):
-    """The (adjusted) ``engine.geometry.camera.Camera`` of an image."""
-    from dataclasses import replace
-    cam = project.camera_of(image_id)
-    if result and cam.id in result.get("cameras", {}):
-        d = result["cameras"][cam.id]
-        from .engine.geometry.camera import IO_PARAMS
-        cam = replace(cam, **{k: float(d[k]) for k in IO_PARAMS if k in d})
-    return cam
+def adjusted_result(context, project, run: bool = True):
+    """The scene's bundle result (:func:`bundle_result`) as an
+    ``engine.adjustment.bundle.BundleResult``: its accessors give the adjusted orientations,
+    points, covariances and cameras."""
+    from .engine.adjustment.bundle.result import BundleResult
+    return BundleResult.from_dict(bundle_result(context, project, run))
 
 
 def output_path(path: str) -> str:
@@ -371,9 +319,9 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
         import numpy as np
         from .engine.geometry.collinearity import rays_from_pixels
         project = scene_project(context)
-        result = bundle_result(context, project) if self.use_result else None
-        ori = image_orientations(project, result)
-        pts = world_points(project, result)
+        result = adjusted_result(context, project) if self.use_result else None
+        ori = result.image_orientations(project) if result else project.image_orientations()
+        pts = result.point_coordinates(project) if result else project.point_coordinates()
         origin = scene_origin.get_origin(context.scene)
         starts, dirs, t = [], [], []
         by_image = {}
@@ -383,7 +331,7 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
         order = []
         for iid, ks in by_image.items():  # vectorised per image (SfM blocks: 10⁵ observations)
             R, X0 = ori[iid]
-            cam = camera_of(project, result, iid)
+            cam = result.camera_of(project, iid) if result else project.camera_of(iid)
             obs = [project.observations[k] for k in ks]
             d = rays_from_pixels(cam, R, np.array([o.uv for o in obs], float).reshape(-1, 2), unit=True)
             X = np.array([pts.get(o.point, np.full(3, np.nan)) for o in obs], float).reshape(-1, 3)
@@ -432,21 +380,21 @@ class PGLAB_OT_show_residuals(_InspectOperator, Operator):
     def _do(self, context):
         import numpy as np
         project = scene_project(context)
-        result = bundle_result(context, project)
+        result = adjusted_result(context, project)
         origin = scene_origin.get_origin(context.scene)
-        ori = image_orientations(project, result)
+        ori = result.image_orientations(project)
         msg = []
         if self.image:
             obs = {(o.image, o.point): o for o in project.observations}
             by_image = {}
-            for r in result.get("residuals", []):
+            for r in result.residuals:
                 o = obs.get((r["image"], r["point"]))
                 if o is not None and r["image"] in ori:
                     by_image.setdefault(r["image"], []).append((o.uv, r["vx"], r["vy"]))
             V, E, mag = [], [], []
             for iid, rows in by_image.items():  # vectorised per image
                 R, X0 = ori[iid]
-                cam = camera_of(project, result, iid)
+                cam = result.camera_of(project, iid)
                 cam_obj = _camera_object(iid)
                 if self.plane_distance > 0:
                     dist = self.plane_distance
@@ -473,8 +421,8 @@ class PGLAB_OT_show_residuals(_InspectOperator, Operator):
         if self.points:
             V, E, mag = [], [], []
             # control: adjusted − given (vX vY vZ); check: estimated − surveyed (dX dY dZ)
-            for kind, keys in (("control", ("vX", "vY", "vZ")), ("check", ("dX", "dY", "dZ"))):
-                for row in result.get(kind, {}).get("residuals", []):
+            for rows, keys in ((result.control, ("vX", "vY", "vZ")), (result.check, ("dX", "dY", "dZ"))):
+                for row in rows:
                     p = project.points.get(row["point"])
                     if p is None or p.XYZ is None:
                         continue
@@ -498,29 +446,6 @@ def _add_edge_attribute(me, name, values):
     attr.data.foreach_set("value", np.asarray(values, dtype=np.float32))
 
 
-def point_covariance(d: dict):
-    """3×3 covariance (m²) of a result point entry: the full ``cov`` when the bundle provides it,
-    else the diagonal from ``sX, sY, sZ``; None for fixed points / no precision."""
-    import numpy as np
-    if d.get("fixed"):
-        return None
-    cov = d.get("cov")
-    if cov is not None:
-        C = np.asarray(cov, float)
-        if C.shape == (6,):  # upper triangle xx xy xz yy yz zz
-            xx, xy, xz, yy, yz, zz = C
-            C = np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
-        if C.shape == (3, 3) and np.all(np.isfinite(C)):
-            return C
-    s = [d.get(k) for k in ("sX", "sY", "sZ")]
-    if any(v is None for v in s):
-        return None
-    s = np.asarray(s, float)
-    if not np.all(np.isfinite(s)):
-        return None
-    return np.diag(s ** 2)
-
-
 class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
     """Draw the error ellipsoids of the adjusted points (eigen decomposition of each point's
     covariance matrix from the bundle adjustment), exaggerated"""
@@ -540,18 +465,19 @@ class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
     def _do(self, context):
         import numpy as np
         project = scene_project(context)
-        result = bundle_result(context, project)
+        result = adjusted_result(context, project)
         origin = scene_origin.get_origin(context.scene)
+        coords = result.point_coordinates()
         Vs, Fs = _unit_sphere(self.segments, max(3, self.segments // 2))
         verts, faces, axes = [], [], []
-        for pid, d in result.get("points", {}).items():
-            C = point_covariance(d)
-            if C is None:
+        for pid in result.points:
+            C = result.point_covariance(pid)
+            if C is None or pid not in coords:
                 continue
             w, U = np.linalg.eigh(0.5 * (C + C.T))
             semi = np.sqrt(np.maximum(w, 0.0)) * self.sigma_level * self.exaggeration
             A = U * semi  # columns = semi-axis vectors
-            centre = np.array([d["X"], d["Y"], d["Z"]], float) - origin
+            centre = coords[pid] - origin
             faces.append(Fs + len(verts) * len(Vs))
             verts.append(Vs @ A.T + centre)
             axes.append(semi[::-1])
@@ -573,40 +499,18 @@ class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
 _ROLE_RGB = {"control": (230, 40, 40), "check": (40, 110, 230), "tie": (200, 200, 200)}
 
 
-def _observation_colours(project, scene, pids):
-    """RGB (uint8) per point id sampled from the first photo that sees it, or None.
-
-    The photos are found by the engine's one rule on the scene's photo paths
-    (:func:`addon.scene_project.scene_photos`: the paths Import Images / Import Project
-    recorded, else ``file`` against the project folder); a photo that is missing or unreadable
-    leaves its points to the role colours.
-    """
-    import numpy as np
-    from .engine.errors import InputError
+def _photo_colours(project, scene, point_ids) -> dict:
+    """RGB (0–255) of the points sampled in the scene's photos
+    (:func:`engine.workflows.photos.observation_colours` on :func:`addon.scene_project.scene_photos`:
+    the paths Import Images / Import Project recorded, else ``file`` against the project folder);
+    points whose photo is missing keep their role colour."""
+    from .engine.workflows.photos import observation_colours
     from .scene_project import scene_photos
-    first = {}
-    for o in project.observations:
-        if o.point in pids and o.point not in first:
-            first[o.point] = o
-    by_image = {}
-    for pid, o in first.items():
-        by_image.setdefault(o.image, []).append((pid, o.uv))
-    out = {}
     photos = scene_photos(scene, project)
-    for iid, rows in by_image.items():
-        if iid not in project.images:
-            continue
-        try:
-            a = photos.rgb(iid)
-        except InputError:
-            continue
-        H, W = a.shape[:2]
-        for pid, uv in rows:
-            c = int(np.clip(np.floor(uv[0]), 0, W - 1))
-            r = int(np.clip(np.floor(uv[1]), 0, H - 1))
-            out[pid] = a[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2].reshape(-1, 3).mean(axis=0)
-    photos.drop()
-    return out
+    try:
+        return observation_colours(project, photos, point_ids)
+    finally:
+        photos.drop()
 
 
 class PGLAB_OT_show_sparse_cloud(_InspectOperator, Operator):
@@ -627,8 +531,8 @@ class PGLAB_OT_show_sparse_cloud(_InspectOperator, Operator):
     def _do(self, context):
         import numpy as np
         project = scene_project(context)
-        result = bundle_result(context, project) if self.use_result else None
-        pts = world_points(project, result)
+        result = adjusted_result(context, project) if self.use_result else None
+        pts = result.point_coordinates(project) if result else project.point_coordinates()
         if not pts:
             raise UserError("No object point with coordinates: orient the images first")
         origin = scene_origin.get_origin(context.scene)
@@ -636,9 +540,9 @@ class PGLAB_OT_show_sparse_cloud(_InspectOperator, Operator):
         roles = {}
         for pid in ids:
             p = project.points.get(pid)
-            role = p.role if p is not None else (result or {}).get("points", {}).get(pid, {}).get("role", "tie")
+            role = p.role if p is not None else result.points.get(pid, {}).get("role", "tie")
             roles[pid] = role
-        sampled = _observation_colours(project, context.scene, set(ids)) if self.colour_from_photos else {}
+        sampled = _photo_colours(project, context.scene, ids) if self.colour_from_photos else {}
         rgb = np.array([sampled.get(pid, _ROLE_RGB.get(roles[pid], _ROLE_RGB["tie"])) for pid in ids], float)
         V = np.array([pts[pid] for pid in ids]) - origin
         me, c = local_mesh("PGLab Sparse Cloud", V)

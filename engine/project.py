@@ -140,6 +140,47 @@ class Project:
             XYZ.append(p.XYZ)
         return ids, np.array(uv, dtype=float).reshape(-1, 2), np.array(XYZ, dtype=float).reshape(-1, 3)
 
+    def point_coordinates(self) -> dict[str, np.ndarray]:
+        """``{point id: (3,) XYZ [m]}`` of the points with finite coordinates (unknown tie points
+        and XY- or Z-only control left out), in project order."""
+        out = {}
+        for pid, p in self.points.items():
+            if p.XYZ is not None and np.all(np.isfinite(p.XYZ)):
+                out[pid] = np.asarray(p.XYZ, dtype=float)
+        return out
+
+    def image_orientations(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """``{image id: (R (3, 3) world_from_photo, X0 (3,) [m])}`` of the oriented images."""
+        return {iid: (im.R(), np.asarray(im.X0, dtype=float)) for iid, im in self.images.items() if im.oriented}
+
+    def fingerprint(self) -> str:
+        """SHA-1 (hex) of what an adjustment of the project depends on: the cameras, the images'
+        cameras, orientations, GNSS/INS observations and their σ, the points' roles,
+        coordinates and σ, the observations with their σ, and the distances.
+
+        Equal projects give equal fingerprints (photo files, the folder and source lines do not
+        count); a result tagged with the fingerprint of the project it was computed for is
+        recognised as stale once the project changed.
+        """
+        import hashlib
+
+        def floats(v):
+            return None if v is None else [float(a) for a in np.ravel(v)]
+
+        h = hashlib.sha1()
+        for iid, im in self.images.items():
+            h.update(repr((iid, im.camera, floats(im.X0), floats(im.opk), floats(im.sigma_X0),
+                           floats(im.sigma_opk), floats(im.X0_gnss))).encode())
+        for pid, p in self.points.items():
+            h.update(repr((pid, p.role, floats(p.XYZ), floats(p.sigma))).encode())
+        for o in self.observations:
+            h.update(repr((o.image, o.point, floats(o.uv), floats(o.sigma))).encode())
+        for d in self.distances:
+            h.update(repr((d.point1, d.point2, float(d.distance), None if d.sigma is None else float(d.sigma))).encode())
+        for c in self.cameras.values():
+            h.update(repr(c.to_dict()).encode())
+        return h.hexdigest()
+
     def summary(self) -> dict:
         roles = {r: sum(1 for p in self.points.values() if p.role == r) for r in ROLES}
         return {"cameras": len(self.cameras), "images": len(self.images), "points": len(self.points),

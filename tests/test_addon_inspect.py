@@ -184,7 +184,8 @@ def test_show_ellipsoids_semi_axes(blender, block_dir, block_result):
     ex = 500.0
     assert bpy.ops.pglab.show_ellipsoids(exaggeration=ex, segments=12) == {'FINISHED'}
     obj = _obj("ellipsoids")
-    from addon.ops_inspect import _unit_sphere, point_covariance
+    from addon.ops_inspect import _unit_sphere
+    from engine.adjustment.bundle.result import point_covariance
     nv = len(_unit_sphere(12, 6)[0])
     V = _verts(obj)
     with_sigma = [(pid, d) for pid, d in block_result["points"].items() if point_covariance(d) is not None]
@@ -338,7 +339,8 @@ def test_embedded_sample_inspect(blender):
     _import(sample)
     assert bpy.ops.pglab.orient(method="resection") == {'FINISHED'}
     assert bpy.ops.pglab.orient(method="bundle") == {'FINISHED'}
-    from addon.ops_inspect import point_covariance, stored_result
+    from addon.ops_inspect import stored_result
+    from engine.adjustment.bundle.result import point_covariance
     res = stored_result(bpy.context.scene)
     assert res["sigma0"] == pytest.approx(1.0, abs=0.5)  # σ 0.3 px given, noise 0.25 px
     for op in (bpy.ops.pglab.show_rays, bpy.ops.pglab.show_residuals, bpy.ops.pglab.show_ellipsoids,
@@ -363,7 +365,8 @@ def test_rc30_aerial_pair_residuals_and_ellipsoids(blender, rc30):
     from test_bundle import _rc30_project
     from addon.scene_project import store_project
     from addon.scene_origin import get_origin
-    from addon.ops_inspect import point_covariance, stored_result
+    from addon.ops_inspect import stored_result
+    from engine.adjustment.bundle.result import point_covariance
     store_project(bpy.context.scene, _rc30_project(rc30))
     assert bpy.ops.pglab.orient(method="stepwise", left="P62_15", right="P63_15") == {'FINISHED'}
     assert bpy.ops.pglab.orient(method="bundle") == {'FINISHED'}

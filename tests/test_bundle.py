@@ -545,3 +545,68 @@ def test_undetermined_point_raises_parallel_rays_with_all_ids():
         bundle_adjust(p, BundleOptions(datum="free"))
     assert sorted(e.value.point_ids) == [f"dup{k}" for k in range(7)]
     assert "…" in str(e.value)  # the message names the first five
+
+
+def test_result_accessors_give_the_adjusted_values_of_the_stored_dict():
+    """``BundleResult.from_dict`` of the JSON a front end stores, and the typed accessors the
+    add-on draws with: exactly the dict's numbers (angles from ``*_deg`` back to radians)."""
+    import json
+
+    from engine.adjustment.bundle.result import BundleResult, point_covariance
+    from engine.io.jsonio import dumps
+
+    p, _, _ = aerial_block(seed=2, strips=2, per_strip=4, n_tie=60, n_gcp=6)
+    first_gcp = next(pid for pid, pt in p.points.items() if pt.role == "control")
+    p.points[first_gcp].sigma = None  # a fixed control point: no covariance
+    r = bundle_adjust(p, BundleOptions(self_calibrate=("f",)))
+    d = json.loads(dumps(r.to_dict(), strict=True))  # as the add-on stores it
+    back = BundleResult.from_dict(d)
+    assert back.datum == r.datum and back.sigma0 == r.sigma0 and back.redundancy == r.redundancy
+    assert back.control == d["control"]["residuals"] and back.check_rmse == d["check"]["rmse"]
+    assert back.residuals == d["residuals"] and back.final_cost == d["final_cost"]
+    # in memory: the radians of the result; from the dict: radians of the *_deg values
+    for res, deg in ((r, False), (back, True)):
+        ori = res.image_orientations()
+        assert list(ori) == list(d["images"])
+        for iid, e in d["images"].items():
+            R, X0 = ori[iid]
+            opk = (np.radians([e["omega_deg"], e["phi_deg"], e["kappa_deg"]]) if deg
+                   else [r.images[iid][k] for k in ("omega", "phi", "kappa")])
+            assert np.array_equal(R, matrix_from_opk(*opk))
+            assert np.array_equal(X0, [e["X0"], e["Y0"], e["Z0"]])
+    for iid, e in d["images"].items():  # σ of the angles back in radians
+        assert back.images[iid]["somega"] == np.radians(e["somega_deg"])
+    pts = back.point_coordinates()
+    assert list(pts) == list(d["points"]) and all(
+        np.array_equal(pts[pid], [e["X"], e["Y"], e["Z"]]) for pid, e in d["points"].items())
+    assert back.point_covariance(first_gcp) is None and point_covariance(d["points"][first_gcp]) is None
+    n_cov = 0
+    for pid, e in d["points"].items():
+        if "cov" in e:
+            assert np.array_equal(back.point_covariance(pid), np.array(e["cov"]))
+            n_cov += 1
+    assert n_cov == len(d["points"]) - 1
+    assert np.array_equal(point_covariance({"sX": 0.002, "sY": 0.003, "sZ": 0.004}),
+                          np.diag([0.002 ** 2, 0.003 ** 2, 0.004 ** 2]))
+    assert point_covariance({"sX": 0.002, "sY": None, "sZ": 0.004}) is None
+    assert back.point_covariance("no such point") is None
+    cam = back.camera_of(p, "S0_00")
+    assert cam.f == d["cameras"]["dmc"]["f"] != 8000.0 and cam.cx == d["cameras"]["dmc"]["cx"]
+    # with a project: its own values for what the result does not hold, adjusted values first
+    extra = copy.deepcopy(p)
+    extra.images["NEW"] = Image("NEW", "dmc", "", np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.2, 0.3]))
+    extra.points["Q"] = ObjectPoint("Q", np.array([4.0, 5.0, 6.0]))
+    extra.points["U"] = ObjectPoint("U")  # unknown: left out
+    ori = back.image_orientations(extra)
+    assert np.array_equal(ori["NEW"][0], matrix_from_opk(0.1, 0.2, 0.3)) and np.array_equal(ori["NEW"][1], [1, 2, 3])
+    assert np.array_equal(ori["S0_00"][1], back.image_orientations()["S0_00"][1])
+    pts = back.point_coordinates(extra)
+    assert np.array_equal(pts["Q"], [4, 5, 6]) and "U" not in pts
+    assert np.array_equal(pts[first_gcp], back.point_coordinates()[first_gcp])
+    # the round trip: to_dict() again gives the stored dict (angles to 1e-12 relative)
+    again = json.loads(dumps(back.to_dict(), strict=True))
+    assert {k: v for k, v in again.items() if k != "images"} == {k: v for k, v in d.items() if k != "images"}
+    for iid, e in d["images"].items():
+        assert again["images"][iid] == pytest.approx(e, rel=1e-12)
+    with pytest.raises(InputError, match="datum"):
+        BundleResult.from_dict({**d, "datum": "nonsense"})

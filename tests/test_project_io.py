@@ -446,3 +446,48 @@ def test_read_observations_names_its_own_file(tmp_path):
     with pytest.raises(InputError) as e:
         read_observations(f, prj)
     assert str(e.value).startswith(f"{f}:2: y:")
+
+
+def test_fingerprint_follows_what_an_adjustment_depends_on(tmp_path):
+    import copy
+
+    p = sample_project()
+    assert p.fingerprint() == FINGERPRINT
+    assert copy.deepcopy(p).fingerprint() == p.fingerprint()
+    write_project(p, tmp_path)
+    assert read_project(tmp_path).fingerprint() == p.fingerprint()  # exact round trip
+    changes = [lambda q: q.images["I0"].X0.__setitem__(0, q.images["I0"].X0[0] + 1e-9),
+               lambda q: setattr(q.images["#4"], "opk", np.zeros(3)),
+               lambda q: setattr(q.images["I1"], "sigma_X0", None),
+               lambda q: setattr(q.images["I2"], "X0_gnss", np.ones(3)),
+               lambda q: setattr(q.points["tie1"], "role", "check"),
+               lambda q: setattr(q.points["007"], "sigma", np.array([0.01, 0.01, 0.02])),
+               lambda q: q.observations[0].uv.__setitem__(1, q.observations[0].uv[1] + 0.001),
+               lambda q: setattr(q.observations[1], "sigma", None),
+               lambda q: q.observations.pop(),
+               lambda q: setattr(q.distances[1], "sigma", 0.002),
+               lambda q: setattr(q.cameras["C1"], "k1", 0.0)]
+    for change in changes:
+        q = copy.deepcopy(p)
+        change(q)
+        assert q.fingerprint() != p.fingerprint()
+    q = copy.deepcopy(p)
+    q.path, q.images["I0"].file, q.images["I0"].line = "elsewhere", "other.jpg", 99
+    assert q.fingerprint() == p.fingerprint()  # where the files are does not count
+
+
+#: ``sample_project().fingerprint()``: a change of the rule makes stored results stale
+FINGERPRINT = "364db1a6a570741a39acca95e19c4bf5a0f12d53"
+
+
+def test_point_coordinates_and_image_orientations():
+    from engine.geometry.rotation import matrix_from_opk
+
+    p = sample_project()
+    pts = p.point_coordinates()
+    assert list(pts) == ["007", "chk", "tie1"]  # XY-only, Z-only and unknown left out
+    assert np.array_equal(pts["007"], [5432120.001, 321080.002, 402.003]) and pts["007"].dtype == np.float64
+    ori = p.image_orientations()
+    assert list(ori) == ["I0", "I1", "I2"]
+    R, X0 = ori["I2"]
+    assert np.array_equal(R, matrix_from_opk(*p.images["I2"].opk)) and np.array_equal(X0, p.images["I2"].X0)

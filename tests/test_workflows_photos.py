@@ -8,7 +8,8 @@
 * the loader: RGB uint8, the one grey scale (0.299 R + 0.587 G + 0.114 B on 0–255, bit for bit
   the sample's float32 arithmetic), grey / RGBA / 16-bit photos, downscaling, the byte-bounded
   cache, and unreadable files as InputError;
-* the add-on colours the sparse cloud from photos that came in through Import Images.
+* the colours of observed points (:func:`observation_colours`, the sparse cloud's colours), and
+  the add-on colouring its sparse cloud from photos that came in through Import Images.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ from engine.errors import InputError
 from engine.geometry.camera import Camera
 from engine.io.project_csv import read_project, write_project
 from engine.project import Image, Project
-from engine.workflows.photos import Photos, grey_from_rgb, photo_candidates, photo_path
+from engine.workflows.photos import Photos, grey_from_rgb, observation_colours, photo_candidates, photo_path
 
 CAM = Camera("C", 40, 30, 50.0, 20.0, 15.0)
 
@@ -207,6 +208,33 @@ def test_unreadable_photo_is_input_error(tmp_path, content, problem):
         Photos(_project(tmp_path, A="a.jpg")).rgb("A")
     assert (e.value.file, e.value.line, e.value.field) == (str(path), None, "file")
     assert e.value.problem.startswith(problem)
+
+
+# ------------------------------------------------------------------------------ point colours
+def test_observation_colours_are_the_mean_3x3_rgb_at_the_first_observation(tmp_path):
+    from engine.project import Observation
+
+    r, c = np.mgrid[0:30, 0:40]
+    a = np.stack([5 * c, 7 * r, np.full_like(r, 100)], axis=-1).astype(np.uint8)  # R = 5 col, G = 7 row
+    (tmp_path / "a.png").parent.mkdir(parents=True, exist_ok=True)
+    PILImage.fromarray(a).save(tmp_path / "a.png")  # lossless
+    p = _project(tmp_path, A="a.png", B="missing.png")
+    obs = [("A", "P1", (10.3, 5.7)),     # pixel (col 10, row 5): window cols 9–11, rows 4–6
+           ("A", "P2", (0.2, 0.9)),      # the corner pixel: a 2 × 2 window
+           ("B", "P3", (5.0, 5.0)),      # first seen in a photo that is missing: left out …
+           ("A", "P3", (5.0, 5.0)),      # … not sampled in the next photo
+           ("A", "P4", (45.0, -3.0)),    # outside: the nearest edge pixel (col 39, row 0)
+           ("A", "P5", (1.0, 1.0)),      # not asked for
+           ("Z", "P6", (1.0, 1.0)),      # an image the project does not have
+           ("A", "P1", (30.0, 20.0))]    # a second observation of P1: not used
+    p.observations = [Observation(i, pt, np.array(uv)) for i, pt, uv in obs]
+    got = observation_colours(p, Photos(p), ["P1", "P2", "P3", "P4", "P6"])
+    assert list(got) == ["P1", "P2", "P4"]
+    assert np.array_equal(got["P1"], [50.0, 35.0, 100.0])
+    assert np.array_equal(got["P2"], [2.5, 3.5, 100.0])
+    assert np.array_equal(got["P4"], [192.5, 3.5, 100.0])
+    assert got["P1"].dtype == np.float64
+    assert list(observation_colours(p, Photos(p))) == ["P1", "P2", "P4", "P5"]  # default: every point
 
 
 # ------------------------------------------------------------------------------ add-on

@@ -29,6 +29,8 @@ the stored raster, no EXIF rotation: the engine's pixel frame) and gives
 * :meth:`Photos.pixels`: the stored raster as read (any channels / bit depth; orthophotos keep
   16-bit radiometry).
 
+:func:`observation_colours` samples the colour of observed points (a sparse cloud's colours).
+
 With ``max_side`` the photos are downscaled (Pillow bilinear) to that longest side.  Arrays
 are cached in a least-recently-used cache bounded in bytes and are read-only.  An unreadable
 file (empty, truncated, not an image) raises ``InputError(<photo>, None, "file", …)``.
@@ -44,7 +46,7 @@ import numpy as np
 from ..errors import InputError
 
 __all__ = ["IMAGE_EXTENSIONS", "GREY_WEIGHTS", "DEFAULT_CACHE_BYTES", "photo_candidates", "photo_path",
-           "grey_from_rgb", "rgb8", "Photos"]
+           "grey_from_rgb", "rgb8", "Photos", "observation_colours"]
 
 #: photo file name endings tried after ``<id>`` (each also in upper case)
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
@@ -304,3 +306,52 @@ class Photos:
     def drop(self) -> None:
         """Empty the cache."""
         self._cache.clear()
+
+
+def observation_colours(project, photos: Photos, point_ids=None) -> dict[str, np.ndarray]:
+    """The colour of observed points, sampled in the photo of each point's first observation.
+
+    For every point (of ``point_ids``, default all) its first observation in
+    ``project.observations`` is taken; the colour is the mean RGB of the 3 × 3 pixels around the
+    pixel holding ``(u, v)`` (pixel ``(floor u, floor v)``, docs/conventions.md; the window is
+    cut at the photo's edges, a position outside the photo takes the nearest edge pixel).
+    Each photo is read once.  A photo that is missing or unreadable (``InputError``) leaves
+    its points out.
+
+    Parameters
+    ----------
+    project : engine.project.Project
+    photos : Photos
+        The photos of ``project`` (:meth:`Photos.rgb` at full size: ``max_side`` None, else the
+        pixel positions do not match).
+    point_ids : iterable of str, optional
+        The points to colour.
+
+    Returns
+    -------
+    dict
+        ``{point id: (3,) float64 RGB on 0–255}``, grouped by photo (photos in the order of the
+        first observations).
+    """
+    wanted = None if point_ids is None else set(point_ids)
+    first = {}
+    for o in project.observations:
+        if (wanted is None or o.point in wanted) and o.point not in first:
+            first[o.point] = o
+    by_image: dict[str, list] = {}
+    for pid, o in first.items():
+        by_image.setdefault(o.image, []).append((pid, o.uv))
+    out = {}
+    for iid, rows in by_image.items():
+        if iid not in project.images:
+            continue
+        try:
+            a = photos.rgb(iid)
+        except InputError:
+            continue
+        H, W = a.shape[:2]
+        for pid, uv in rows:
+            c = int(np.clip(np.floor(uv[0]), 0, W - 1))
+            r = int(np.clip(np.floor(uv[1]), 0, H - 1))
+            out[pid] = a[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2].reshape(-1, 3).mean(axis=0)
+    return out
