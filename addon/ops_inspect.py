@@ -30,11 +30,12 @@ from bpy.props import BoolProperty, FloatProperty, IntProperty
 from bpy.types import Operator
 
 from . import scene_origin
+from .datablocks import remove_object
 from .guard import UserError, guarded, remove_later
 
 __all__ = ["INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result", "stored_result",
            "adjusted_result", "output_path", "mesh_from_arrays", "local_mesh", "tagged_collection",
-           "replace_tagged_object", "remove_object", "remove_unused", "PGLAB_OT_show_rays",
+           "replace_tagged_object", "PGLAB_OT_show_rays",
            "PGLAB_OT_show_residuals", "PGLAB_OT_show_ellipsoids", "PGLAB_OT_show_sparse_cloud",
            "PGLAB_OT_clear_inspect"]
 
@@ -207,30 +208,6 @@ def tagged_collection(scene, name: str, tag: str, create: bool = True):
     coll[_COLLECTION_TAG] = tag
     scene.collection.children.link(coll)
     return coll
-
-
-def remove_unused(idblock) -> None:
-    """Remove a data block nothing uses any more; a PGLab texture material (made by
-    ``pglab.texture``) takes its PGLab texture images along."""
-    if idblock is None or idblock.users:
-        return
-    images = []
-    if isinstance(idblock, bpy.types.Material) and idblock.node_tree is not None:
-        images = [n.image for n in idblock.node_tree.nodes
-                  if getattr(n, "image", None) is not None and n.image.get("pglab_texture")]
-    bpy.data.batch_remove([idblock])
-    for im in images:
-        remove_unused(im)
-
-
-def remove_object(obj) -> None:
-    """Remove an object, its data and its PGLab texture when nothing else uses them."""
-    data = obj.data
-    textures = {m for m in getattr(data, "materials", ()) if m is not None and m.get("pglab_texture")}
-    bpy.data.objects.remove(obj, do_unlink=True)
-    remove_unused(data)
-    for m in textures:
-        remove_unused(m)
 
 
 def replace_tagged_object(context, coll_name: str, coll_tag: str, kind: str, obj_name: str, data,

@@ -32,7 +32,8 @@ from bpy.types import Operator, PropertyGroup
 from . import scene_origin
 from .guard import UserError, guarded, remove_later
 from .jobs import JobOperator
-from .ops_inspect import local_mesh, remove_unused, replace_tagged_object, scene_project, tagged_collection
+from .datablocks import remove_unused
+from .ops_inspect import local_mesh, replace_tagged_object, scene_project, tagged_collection
 from .scene_project import json_text
 
 __all__ = ["SURFACE_COLLECTION", "PGLAB_PG_surface", "PGLAB_OT_build_mesh", "PGLAB_OT_uv_unwrap",
