@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import bpy
 
-__all__ = ["remove_unused", "remove_object"]
+__all__ = ["remove_unused", "remove_object", "PGLAB_MATERIAL_TAGS"]
 
 
 def remove_unused(idblock) -> None:
@@ -26,12 +26,23 @@ def remove_unused(idblock) -> None:
         remove_unused(im)
 
 
+#: custom properties that mark a material as made by PGLab (texture bake, image plane)
+PGLAB_MATERIAL_TAGS = ("pglab_texture", "pglab_plane")
+
+
+def _pglab_material(m) -> bool:
+    return m is not None and any(m.get(tag) is not None for tag in PGLAB_MATERIAL_TAGS)
+
+
 def remove_object(obj) -> None:
-    """Remove an object, its data and its PGLab texture when nothing else uses them."""
+    """Remove an object, its data (mesh, camera …) and the PGLab materials on it (texture,
+    image plane: :data:`PGLAB_MATERIAL_TAGS`) when nothing else uses them.  A material the user
+    made is left to Blender (an orphan, not saved)."""
     data = obj.data
-    textures = {m for m in getattr(data, "materials", ()) if m is not None and m.get("pglab_texture")}
+    mats = [s.material for s in getattr(obj, "material_slots", ())]
+    mats += list(getattr(data, "materials", ()))
+    mats = list(dict.fromkeys(m for m in mats if _pglab_material(m)))
     bpy.data.objects.remove(obj, do_unlink=True)
     remove_unused(data)
-    for m in textures:
+    for m in mats:
         remove_unused(m)
-

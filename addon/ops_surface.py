@@ -30,9 +30,9 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty
 from bpy.types import Operator, PropertyGroup
 
 from . import scene_origin
+from .datablocks import remove_unused
 from .guard import UserError, guarded, remove_later
 from .jobs import JobOperator
-from .datablocks import remove_unused
 from .ops_inspect import local_mesh, replace_tagged_object, scene_project, tagged_collection
 from .scene_project import json_text
 

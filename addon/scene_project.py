@@ -38,6 +38,7 @@ import bpy
 
 from . import scene_origin
 from .camera_params import blender_camera_params
+from .datablocks import remove_object
 from .properties import decode_floats, encode_floats, set_sigma0
 
 __all__ = ["project_from_scene", "store_project", "store_result", "clear_result", "result_details",
@@ -286,25 +287,10 @@ def _ensure_collection(scene, kind: str):
     return coll
 
 
-def _remove_object(obj) -> None:
-    data = obj.data
-    mats = [s.material for s in getattr(obj, "material_slots", ()) if s.material is not None]
-    bpy.data.objects.remove(obj, do_unlink=True)
-    if data is not None and data.users == 0:
-        if isinstance(data, bpy.types.Camera):
-            bpy.data.cameras.remove(data)
-        elif isinstance(data, bpy.types.Mesh):
-            mats += [m for m in data.materials if m is not None]
-            bpy.data.meshes.remove(data)
-    for m in set(mats):
-        if m.users == 0:
-            bpy.data.materials.remove(m)
-
-
 def _remove_collection(coll) -> int:
     n = 0
     for obj in list(coll.all_objects):
-        _remove_object(obj)
+        remove_object(obj)
         n += 1
     for child in list(coll.children):
         n += _remove_collection(child)
@@ -413,6 +399,7 @@ def _image_plane(cam_obj, cam, photo, distance: float, image_id: str):
     obj.parent = cam_obj
     if photo is not None:
         mat = bpy.data.materials.new(f"{image_id} photo")
+        mat["pglab_plane"] = image_id  # a PGLab material: removed with the plane
         if mat.node_tree is None:
             mat.use_nodes = True
         nt = mat.node_tree
@@ -447,13 +434,13 @@ def update_objects(scene, project, image_planes: bool = False) -> dict:
     if cam_coll is not None:
         for obj in list(cam_coll.all_objects):
             if obj.get("pglab_plane") is not None:
-                _remove_object(obj)  # rebuilt below
+                remove_object(obj)  # rebuilt below
             elif obj.type == 'CAMERA' and obj.get("pglab_image") is not None:
                 existing[obj["pglab_image"]] = obj
     keep = {im.id for im in shown}
     for iid, obj in list(existing.items()):
         if iid not in keep:
-            _remove_object(obj)
+            remove_object(obj)
             del existing[iid]
     first = None
     for im in shown:

@@ -1146,6 +1146,18 @@ def test_import_images_cameras_background_and_planes(blender, tmp_path):
     assert (_data_counts(), _pg_state(scene)) == before
     with pytest.raises(RuntimeError, match="folder of images is missing"):
         bpy.ops.pglab.import_images(directory=str(tmp_path / "nope"))
+    # the planes' photo materials are PGLab's: rebuilt without leftovers, removed by Clear; a
+    # material of the user's on a plane stays
+    from addon.scene_project import store_project
+    plane_mats = {m.name for m in bpy.data.materials if m.get("pglab_plane")}
+    assert len(plane_mats) == 3
+    store_project(scene, project_from_scene(scene), image_planes=True)
+    assert len([m for m in bpy.data.materials if m.get("pglab_plane")]) == 3
+    assert len(bpy.data.materials) == 3
+    mine = bpy.data.materials.new("mine")
+    next(o for o in coll.objects if o.get("pglab_plane")).data.materials.append(mine)
+    assert bpy.ops.pglab.clear() == {'FINISHED'}
+    assert [m.name for m in bpy.data.materials] == ["mine"]
 
 
 # ------------------------------------------------------------------------------ measure
