@@ -237,7 +237,8 @@ def render_ortho(filepath, plane: str = "TOP", gsd: float | None = None, scale: 
         props.update(resolution_mode='GSD', gsd=float(gsd if gsd is not None else 0.005))
     base = os.path.splitext(os.path.abspath(os.fspath(filepath)))[0]
     call("pglab.render_ortho", filepath=base, plane=plane, png=png, tiff=tiff, **props)
-    with _open(base + ".json") as fh:
+    from .ops_render import metadata_path
+    with _open(metadata_path(base)) as fh:
         return json.load(fh)
 
 
@@ -257,9 +258,9 @@ def export_model(filepath, objects=None, format: str | None = None, coordinates:
         select(objects)
     call("pglab.export_model", filepath=path, format=fmt, coordinates=coordinates,
          write_report=write_report, **props)
+    from .engine.io.sidecar import read_origin_sidecar
     from .ops_export import model_path
-    with _open(model_path(path, fmt) + ".json") as fh:
-        return json.load(fh)
+    return read_origin_sidecar(model_path(path, fmt)).to_dict()
 
 
 def export_report(filepath) -> None:

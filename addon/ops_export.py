@@ -178,7 +178,8 @@ def _world_obj_vertices(objs, origin):
 
 
 def model_path(filepath: str, fmt: str) -> str:
-    """The model file written for ``filepath`` (the format's extension added when missing)."""
+    """The model file written for ``filepath`` (the format's extension added when missing);
+    its origin side-car is ``engine.io.sidecar.sidecar_path`` of it."""
     base, ext = os.path.splitext(filepath)
     return base + (ext.lower() if ext.lower() in (".obj", ".ply", ".glb", ".gltf") else _EXT[fmt])
 
@@ -189,15 +190,14 @@ def export_model(context, objs, filepath: str, fmt: str, coordinates: str = "SCE
     origin = scene_origin.get_origin(scene)
     if not filepath or filepath.rstrip().endswith(("/", os.sep)):
         raise UserError("give an output file for the model")
-    path = output_path(filepath)
-    base, ext = os.path.splitext(path)
-    ext = _EXT[fmt] if ext.lower() not in (".obj", ".ply", ".glb", ".gltf") else ext.lower()
+    target = model_path(output_path(filepath), fmt)
+    ext = os.path.splitext(target)[1]
     if fmt == "GLTF" and coordinates == "WORLD":
         coordinates = "SCENE"  # glTF positions are float32: full coordinates would lose mm
-    folder = os.path.dirname(base) or "."
+    folder = os.path.dirname(target) or "."
     os.makedirs(folder, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".pglab_export_", dir=folder)
-    target_name = os.path.basename(base) + ext
+    target_name = os.path.basename(target)
     renamed = []
     try:
         out = os.path.join(tmp, target_name)

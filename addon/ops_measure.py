@@ -28,11 +28,23 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import Operator
 
+from .engine.measurement.measure import measure_point
+from .engine.options import param_default
 from .guard import UserError, guarded
 
-__all__ = ["PGLAB_OT_measure_point", "photo_loader", "image_id_of"]
+__all__ = ["PGLAB_OT_measure_point", "photo_loader", "image_id_of", "METHOD_ITEMS", "METHOD_DEFAULT"]
 
 PREDICTIONS_KEY = "pglab_predictions"
+
+#: the refinements of the operator and of the panel setting: the engine's measure_point methods
+#: ("lsm", "circle") and "none" (keep the position, predictions not refined)
+METHOD_ITEMS = [
+    ("none", "None", "Keep the position; predictions are not refined"),
+    ("lsm", "LSM", "Keep the position; least-squares matching in the other photos"),
+    ("circle", "Circle Target", "Circular-target centre here and in the other photos")]
+#: the engine's default method (:func:`engine.measurement.measure.measure_point`)
+METHOD_DEFAULT = param_default(measure_point, "method")
+_R_MIN, _R_MAX = param_default(measure_point, "radius_px_range")
 
 
 def photo_loader(scene):
@@ -70,15 +82,12 @@ class PGLAB_OT_measure_point(Operator):
     point: StringProperty(name="Point", default="", description="Point id (default: a new id P1, P2, …)")
     u: FloatProperty(name="u [px]", default=-1.0, description="Column (px, right); −1 = 2D cursor")
     v: FloatProperty(name="v [px]", default=-1.0, description="Row (px, down); −1 = 2D cursor")
-    method: EnumProperty(name="Refine", default="lsm", items=[
-        ("none", "None", "Keep the position; predictions are not refined"),
-        ("lsm", "LSM", "Keep the position; least-squares matching in the other photos"),
-        ("circle", "Circle Target", "Circular-target centre here and in the other photos")])
+    method: EnumProperty(name="Refine", default=METHOD_DEFAULT, items=METHOD_ITEMS)
     sigma_px: FloatProperty(name="σ [px]", default=0.5, min=1e-3, description="σ of the manual measurement")
     predict: BoolProperty(name="Predict in Other Photos", default=True)
-    half_size: IntProperty(name="LSM Half Size", default=12, min=3)
-    r_min: FloatProperty(name="Min Radius [px]", default=4.0, min=0.5)
-    r_max: FloatProperty(name="Max Radius [px]", default=40.0, min=1.0)
+    half_size: IntProperty(name="LSM Half Size", default=param_default(measure_point, "half_size"), min=3)
+    r_min: FloatProperty(name="Min Radius [px]", default=_R_MIN, min=0.5)
+    r_max: FloatProperty(name="Max Radius [px]", default=_R_MAX, min=1.0)
 
     use_cursor: BoolProperty(name="At 2D Cursor", default=False, options={'SKIP_SAVE'},
                              description="Image Editor: measure at the 2D cursor instead of waiting for a click")
@@ -184,7 +193,6 @@ class PGLAB_OT_measure_point(Operator):
             msg = f"{pid} measured in {iid} at ({uv[0]:.2f}, {uv[1]:.2f})"
             rows = []
             if self.predict and project.images[iid].oriented:
-                from .engine.measurement.measure import measure_point
                 try:
                     r = measure_point(project, pid, load, reference=iid,
                                       method="circle" if self.method == "circle" else "lsm",

@@ -35,16 +35,22 @@ from bpy.types import Operator, PropertyGroup
 
 from . import scene_origin
 from .engine.errors import Cancelled
-from .engine.ortho.frames import PlaneFrame, RenderWindow, ortho_camera, ortho_metadata, plane_frame, view_window
+from .engine.ortho.frames import (PlaneFrame, PlaneKind, RenderWindow, ortho_camera, ortho_metadata, plane_frame,
+                                  view_window)
 from .engine.ortho.orthophoto import gsd_from_scale
 from .guard import UserError
 from .jobs import JobOperator
 from .ops_inspect import output_path, tagged_collection
 
 __all__ = ["gsd_from_scale", "OrthoRender", "RenderJob", "PGLAB_OT_render_ortho", "PGLAB_PG_ortho",
-           "ORTHO_COLLECTION"]
+           "ORTHO_COLLECTION", "metadata_path"]
 
 ORTHO_COLLECTION = "PGLab Ortho"
+
+
+def metadata_path(base: str) -> str:
+    """The JSON side-car of the render ``base`` (the output path without extension): ``<base>.json``."""
+    return base + ".json"
 
 
 # =============================================================================== Blender side
@@ -228,10 +234,10 @@ class OrthoRender:
         meta["files"] = sorted(os.path.basename(p) for p in files)
         if "TIFF" in self.formats:
             meta["files"] += [os.path.basename(base + ".tif"), os.path.basename(base + ".tfw")]
-        meta["files"].append(os.path.basename(base + ".json"))
+        meta["files"].append(os.path.basename(metadata_path(base)))
         meta["camera"] = self.cam.name if self.keep_camera else None
         meta["samples"] = self.samples
-        files[base + ".json"] = json.dumps(meta, indent=2) + "\n"
+        files[metadata_path(base)] = json.dumps(meta, indent=2) + "\n"
         written = []
         try:
             if "TIFF" in self.formats:
@@ -321,15 +327,18 @@ class RenderJob:
 
 
 # =============================================================================== settings
-_PLANES = [
-    ('TOP', "Top", "Horizontal plane seen from above (a = X, b = Y: a north-up map)"),
-    ('FRONT', "Front", "Vertical XZ plane seen from −Y (a = X, b = Z)"),
-    ('BACK', "Back", "Vertical XZ plane seen from +Y (a = −X, b = Z)"),
-    ('RIGHT', "Right", "Vertical YZ plane seen from +X (a = Y, b = Z)"),
-    ('LEFT', "Left", "Vertical YZ plane seen from −X (a = −Y, b = Z)"),
-    ('THREE_POINTS', "Three Points", "Plane through three selected objects (sorted by name)"),
-    ('FACE', "Active Face", "Plane of the active face of the active mesh object"),
-]
+#: the panel's text of the engine's planes (:class:`engine.ortho.frames.PlaneKind`)
+_PLANE_TEXT = {
+    PlaneKind.TOP: ("Top", "Horizontal plane seen from above (a = X, b = Y: a north-up map)"),
+    PlaneKind.FRONT: ("Front", "Vertical XZ plane seen from −Y (a = X, b = Z)"),
+    PlaneKind.BACK: ("Back", "Vertical XZ plane seen from +Y (a = −X, b = Z)"),
+    PlaneKind.RIGHT: ("Right", "Vertical YZ plane seen from +X (a = Y, b = Z)"),
+    PlaneKind.LEFT: ("Left", "Vertical YZ plane seen from −X (a = −Y, b = Z)"),
+    PlaneKind.THREE_POINTS: ("Three Points", "Plane through three selected objects (sorted by name)"),
+    PlaneKind.FACE: ("Active Face", "Plane of the active face of the active mesh object"),
+}
+#: the plane items: every engine plane, in the engine's order (a new one gets its name as text)
+_PLANES = [(k.value, *_PLANE_TEXT.get(k, (k.value.replace("_", " ").title(), ""))) for k in PlaneKind]
 _LIMITS = [
     ('SELECTION', "Selection", "Bounding box of the selected objects (mesh vertices)"),
     ('VISIBLE', "Visible Meshes", "All visible mesh objects of the scene"),
@@ -339,7 +348,7 @@ _LIMITS = [
 
 def _settings_props():
     return dict(
-        plane=EnumProperty(name="Plane", items=_PLANES, default='TOP'),
+        plane=EnumProperty(name="Plane", items=_PLANES, default=PlaneKind.TOP.value),
         resolution_mode=EnumProperty(name="Resolution", items=[
             ('GSD', "GSD", "Ground sampling distance in metres per pixel"),
             ('SCALE', "Scale + dpi", "Drawing scale 1:N printed at the given dpi: gsd = 0.0254·N/dpi")],
@@ -437,12 +446,12 @@ class PGLAB_OT_render_ortho(JobOperator, Operator):
         gsd = o["gsd"] if o["resolution_mode"] == 'GSD' else gsd_from_scale(o["scale"], o["dpi"])
         selected = [ob for ob in context.selected_objects] if hasattr(context, "selected_objects") else []
         plane = o["plane"]
-        if plane == "THREE_POINTS":
+        if plane == PlaneKind.THREE_POINTS:
             objs = sorted(selected, key=lambda ob: ob.name)
             P = np.array([np.array(ob.matrix_world.translation, float) for ob in objs]) + origin \
                 if objs else np.zeros((0, 3))
             frame = plane_frame(plane, points=P, towards=_camera_centre(context))
-        elif plane == "FACE":
+        elif plane == PlaneKind.FACE:
             ob = context.active_object
             if ob is None or ob.type != 'MESH':
                 raise UserError("make a mesh object active (with an active face) for the FACE plane")

@@ -190,13 +190,16 @@ class PGLAB_PG_result(PropertyGroup):
 
 
 # ============================================================================ settings
-# the orientation methods and bundle choices of the panel: the operator's (from the engine's enums)
+# the orientation methods and bundle choices of the panel: the operator's (from the engine's enums);
+# the defaults: the engine's (BundleOptions, OrientOptions, measure_point), as the operators'
+from .engine.adjustment.bundle.options import BundleOptions  # noqa: E402
+from .engine.options import option_default  # noqa: E402
+from .engine.workflows.orient import OrientOptions  # noqa: E402
+from .ops_measure import METHOD_DEFAULT as _MEASURE_DEFAULT, METHOD_ITEMS as _MEASURE_ITEMS  # noqa: E402
 from .ops_orient import METHOD_ITEMS as _METHOD_ITEMS, ROBUST_ITEMS as _ROBUST_ITEMS  # noqa: E402
 
 
-def _option_default(name):
-    from .engine.adjustment.bundle import BundleOptions
-    from .engine.sfm.options import option_default
+def _bundle_default(name):
     return option_default(BundleOptions, name)
 
 
@@ -215,17 +218,15 @@ class PGLAB_PG_settings(PropertyGroup):
     calib_k3: BoolProperty(name="k3", description="Estimate radial distortion k3")
     calib_p: BoolProperty(name="p1, p2", description="Estimate decentering distortion")
     calib_b: BoolProperty(name="b1, b2", description="Estimate affinity and shear")
-    robust: EnumProperty(name="Robust", items=_ROBUST_ITEMS, default="none")
-    snoop: BoolProperty(name="Data Snooping", default=False)
-    remove_blunders: BoolProperty(name="Remove Blunders", default=False)
-    image_sigma_px: FloatProperty(name="σ image [px]", default=_option_default("image_sigma_px"), min=1e-4)
+    robust: EnumProperty(name="Robust", items=_ROBUST_ITEMS, default=str(_bundle_default("robust")))
+    snoop: BoolProperty(name="Data Snooping", default=_bundle_default("snoop"))
+    remove_blunders: BoolProperty(name="Remove Blunders", default=_bundle_default("remove_blunders"))
+    image_sigma_px: FloatProperty(name="σ image [px]", default=_bundle_default("image_sigma_px"), min=1e-4)
     image_planes: BoolProperty(name="Image Planes", default=False,
                                description="Show each photo on a plane in front of its camera")
-    measure_method: EnumProperty(name="Refine", default="lsm", items=[
-        ("none", "None", "Keep the clicked position"),
-        ("lsm", "LSM", "Least-squares matching in the other photos"),
-        ("circle", "Circle Target", "Fit the centre of a circular target")])
-    gcp_sigma: FloatProperty(name="σ GCP [m]", default=0.01, min=0.0)
+    measure_method: EnumProperty(name="Refine", default=_MEASURE_DEFAULT, items=_MEASURE_ITEMS)
+    gcp_sigma: FloatProperty(name="σ GCP [m]", default=option_default(OrientOptions, "control_sigma_m"), min=0.0,
+                             description="σ of imported control coordinates that carry no σ of their own")
     measure_point_id: StringProperty(name="Point", default="",
                                      description="Id of the point to measure (empty: a new point P1, P2, …)")
 

@@ -252,6 +252,28 @@ def test_addon_defaults_are_the_engines(blender):
     assert not bad, "add-on defaults that differ from the engine's:\n" + "\n".join(bad)
 
 
+@pytest.mark.bpy
+def test_addon_choices_are_the_engines(blender):
+    """The ortho planes are the engine's PlaneKind (in its order); the measuring refinements are
+    measure_point's methods plus the add-on's "none"; the robust losses are RobustLoss."""
+    import bpy
+
+    from engine.adjustment.bundle.options import RobustLoss
+    from engine.options import choices
+    from engine.ortho.frames import PlaneKind
+
+    def items(rna, name):
+        return [i.identifier for i in rna.properties[name].enum_items]
+
+    settings = bpy.types.Scene.bl_rna.properties["pglab"].fixed_type.properties["settings"].fixed_type
+    ortho = bpy.types.Scene.bl_rna.properties["pglab_ortho"].fixed_type
+    assert items(ortho, "plane") == items(bpy.ops.pglab.render_ortho.get_rna_type(), "plane") == choices(PlaneKind)
+    measure = bpy.ops.pglab.measure_point.get_rna_type()
+    assert items(measure, "method") == items(settings, "measure_method") == ["none", "lsm", "circle"]
+    orient = bpy.ops.pglab.orient.get_rna_type()
+    assert items(orient, "robust") == items(settings, "robust") == choices(RobustLoss)
+
+
 # ------------------------------------------------------------------------------ the sample
 def test_sample_defaults_are_the_engines(tmp_path):
     """``pipeline.py`` on a dataset without hints: the engine's SfM and surface options, except
