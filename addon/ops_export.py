@@ -35,7 +35,6 @@ moved into place only when the export succeeded (a failed export leaves no parti
 """
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import tempfile
@@ -57,7 +56,7 @@ _EXT = {"OBJ": ".obj", "PLY": ".ply", "GLTF": ".glb"}
 def export_report(context, base: str) -> list[str]:
     """Write ``<base>_adjustment.json`` (+ ``.html`` through engine.report.html) of the scene's
     last bundle result; returns the written paths (raises UserError without a result)."""
-    from .engine.io.atomic import write_files_atomically
+    from .engine.io.jsonio import write_json
     from .engine.report.html import write_html_report
     scene = context.scene
     res = stored_result(scene)
@@ -69,7 +68,7 @@ def export_report(context, base: str) -> list[str]:
         project = None
     doc = {"scene_origin": [float(v) for v in scene_origin.get_origin(scene)],
            "project": project.summary() if project is not None else None, "result": res}
-    written = write_files_atomically({base + "_adjustment.json": json.dumps(doc, indent=1, allow_nan=False)})
+    written = [write_json(base + "_adjustment.json", doc, indent=1, strict=True)]
     written.append(write_html_report(base + "_adjustment.html", project, res))
     return written
 
@@ -179,7 +178,8 @@ def _world_obj_vertices(objs, origin):
 
 
 def model_path(filepath: str, fmt: str) -> str:
-    """The model file written for ``filepath`` (the format's extension added when missing)."""
+    """The model file written for ``filepath`` (the format's extension added when missing);
+    its origin side-car is ``engine.io.sidecar.sidecar_path`` of it."""
     base, ext = os.path.splitext(filepath)
     return base + (ext.lower() if ext.lower() in (".obj", ".ply", ".glb", ".gltf") else _EXT[fmt])
 
@@ -190,15 +190,14 @@ def export_model(context, objs, filepath: str, fmt: str, coordinates: str = "SCE
     origin = scene_origin.get_origin(scene)
     if not filepath or filepath.rstrip().endswith(("/", os.sep)):
         raise UserError("give an output file for the model")
-    path = output_path(filepath)
-    base, ext = os.path.splitext(path)
-    ext = _EXT[fmt] if ext.lower() not in (".obj", ".ply", ".glb", ".gltf") else ext.lower()
+    target = model_path(output_path(filepath), fmt)
+    ext = os.path.splitext(target)[1]
     if fmt == "GLTF" and coordinates == "WORLD":
         coordinates = "SCENE"  # glTF positions are float32: full coordinates would lose mm
-    folder = os.path.dirname(base) or "."
+    folder = os.path.dirname(target) or "."
     os.makedirs(folder, exist_ok=True)
     tmp = tempfile.mkdtemp(prefix=".pglab_export_", dir=folder)
-    target_name = os.path.basename(base) + ext
+    target_name = os.path.basename(target)
     renamed = []
     try:
         out = os.path.join(tmp, target_name)
