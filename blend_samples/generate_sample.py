@@ -120,6 +120,12 @@ def distort_image(ideal: np.ndarray, cam: Camera, m: int) -> np.ndarray:
 LIGHT_DIR = np.array([-0.45, -0.55, 0.70]) / np.linalg.norm([-0.45, -0.55, 0.70])
 
 
+def _link(nt, *pairs):
+    """Link each (output socket, input socket) pair in the node tree ``nt``."""
+    for a, b in pairs:
+        nt.links.new(a, b)
+
+
 def _shaded_emission(nt, color_socket, out):
     """Emission = colour × (0.30 + 0.70·max(0, n·L)): Lambert shading evaluated in the shader.
 
@@ -142,12 +148,15 @@ def _shaded_emission(nt, color_socket, out):
     mul.inputs["Factor"].default_value = 1.0
     em = nt.nodes.new("ShaderNodeEmission")
     em.inputs["Strength"].default_value = 1.0
-    nt.links.new(geo.outputs["Normal"], dot.inputs[0])
-    nt.links.new(dot.outputs["Value"], mr.inputs["Value"])
-    nt.links.new(color_socket, mul.inputs["A"])
-    nt.links.new(mr.outputs["Result"], mul.inputs["B"])
-    nt.links.new(mul.outputs["Result"], em.inputs["Color"])
-    nt.links.new(em.outputs["Emission"], out.inputs["Surface"])
+    _link(
+        nt,
+        (geo.outputs["Normal"], dot.inputs[0]),
+        (dot.outputs["Value"], mr.inputs["Value"]),
+        (color_socket, mul.inputs["A"]),
+        (mr.outputs["Result"], mul.inputs["B"]),
+        (mul.outputs["Result"], em.inputs["Color"]),
+        (em.outputs["Emission"], out.inputs["Surface"]),
+    )
 
 
 def _node_material(bpy, name):
@@ -182,12 +191,15 @@ def _stone_material(bpy):
     ramp2.color_ramp.elements[0].color = (0.45, 0.50, 0.38, 1.0)   # lichen-green spots
     ramp2.color_ramp.elements[1].position = 0.75
     ramp2.color_ramp.elements[1].color = (1.0, 1.0, 1.0, 1.0)
-    nt.links.new(tc.outputs["Object"], noise.inputs["Vector"])
-    nt.links.new(tc.outputs["Object"], vor.inputs["Vector"])
-    nt.links.new(noise.outputs["Fac"], ramp.inputs["Fac"])
-    nt.links.new(vor.outputs["Distance"], ramp2.inputs["Fac"])
-    nt.links.new(ramp.outputs["Color"], mix.inputs["A"])
-    nt.links.new(ramp2.outputs["Color"], mix.inputs["B"])
+    _link(
+        nt,
+        (tc.outputs["Object"], noise.inputs["Vector"]),
+        (tc.outputs["Object"], vor.inputs["Vector"]),
+        (noise.outputs["Fac"], ramp.inputs["Fac"]),
+        (vor.outputs["Distance"], ramp2.inputs["Fac"]),
+        (ramp.outputs["Color"], mix.inputs["A"]),
+        (ramp2.outputs["Color"], mix.inputs["B"]),
+    )
     _shaded_emission(nt, mix.outputs["Result"], out)
     return mat
 
@@ -206,11 +218,14 @@ def _ground_material(bpy):
     mix = nt.nodes.new("ShaderNodeMix")
     mix.data_type = "FLOAT"
     mix.inputs["Factor"].default_value = 0.5
-    nt.links.new(tc.outputs["Object"], vor.inputs["Vector"])
-    nt.links.new(tc.outputs["Object"], noise.inputs["Vector"])
-    nt.links.new(vor.outputs["Distance"], mix.inputs["A"])
-    nt.links.new(noise.outputs["Fac"], mix.inputs["B"])
-    nt.links.new(mix.outputs["Result"], ramp.inputs["Fac"])
+    _link(
+        nt,
+        (tc.outputs["Object"], vor.inputs["Vector"]),
+        (tc.outputs["Object"], noise.inputs["Vector"]),
+        (vor.outputs["Distance"], mix.inputs["A"]),
+        (noise.outputs["Fac"], mix.inputs["B"]),
+        (mix.outputs["Result"], ramp.inputs["Fac"]),
+    )
     _shaded_emission(nt, ramp.outputs["Color"], out)
     return mat
 
