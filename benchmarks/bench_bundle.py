@@ -72,6 +72,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
+from _common import peak_rss_mb, proc_status_mb  # noqa: E402
 from engine.adjustment.bal_adjust import solve_bal  # noqa: E402
 from engine.adjustment.bundle import BundleOptions, build_problem, solve  # noqa: E402
 from engine.errors import Cancelled  # noqa: E402
@@ -84,18 +85,7 @@ _FLIP = np.diag([1.0, -1.0, -1.0])  # BAL / engine photo frame ↔ COLMAP camera
 # ====================================================================== helpers
 def rss_mb() -> float:
     """Current resident set size (MB) from /proc (Linux)."""
-    try:
-        with open("/proc/self/status") as fh:
-            for ln in fh:
-                if ln.startswith("VmRSS:"):
-                    return int(ln.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("nan")
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+    return proc_status_mb("VmRSS")
 
 
 def best(runs: list) -> dict:

@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 from engine.geometry.collinearity import project  # noqa: E402
 from engine.geometry.intersection import intersect, intersect_batch  # noqa: E402
 from engine.orientation.resection import resection  # noqa: E402
-from engine.geometry.rotation import matrix_from_opk, opk_from_matrix  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk  # noqa: E402
 
 
 def cv_pose(R, X0):

@@ -19,6 +19,7 @@ import json
 import pathlib
 import time
 
+from _common import sceaux_images
 from engine.errors import Cancelled
 from engine.sfm.options import SfMOptions, option_default
 from engine.workflows.orient import GeoreferencePolicy, OrientOptions, orient_photos
@@ -36,9 +37,8 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=300.0)
     ap.add_argument("--json", default=None, help="also write the stats to this file")
     a = ap.parse_args(argv)
-    images = pathlib.Path(a.data) / "sceaux_castle" / "images"
-    if not images.is_dir():
-        print(f"no data: {images}")
+    images = sceaux_images(a.data)
+    if images is None:
         return 2
     t0 = time.perf_counter()
     last = {"msg": ""}

@@ -46,6 +46,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
+from _common import proc_status_mb, sceaux_images  # noqa: E402
 from engine.surface.quality import colour_agreement, sparse_to_dense  # noqa: E402
 from engine.workflows.surface import DEFAULT_PROFILE, PROFILES  # noqa: E402
 
@@ -88,14 +89,7 @@ class _Stage:
 
     @staticmethod
     def _hwm_mb():
-        try:
-            with open("/proc/self/status") as fh:
-                for line in fh:
-                    if line.startswith("VmHWM:"):
-                        return int(line.split()[1]) / 1024.0
-        except OSError:
-            pass
-        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        return proc_status_mb("VmHWM")
 
     def __enter__(self):
         self.reset = self._reset_hwm()
@@ -354,9 +348,8 @@ def main(argv=None) -> int:
     ap.add_argument("--formats", default="obj,glb")
     ap.add_argument("--json", default=None, help="JSON file (default OUT/surface_benchmark.json)")
     a = ap.parse_args(argv)
-    folder = pathlib.Path(a.data) / "sceaux_castle" / "images"
-    if not folder.is_dir():
-        print(f"no data: {folder}")
+    folder = sceaux_images(a.data)
+    if folder is None:
         return 2
     paths = sorted(folder.glob("*.JPG"))
     if a.photos:
