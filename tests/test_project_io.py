@@ -190,7 +190,7 @@ def sample_project() -> Project:
     prj.points["tie2"] = ObjectPoint("tie2")
     for img in ("I0", "I1", "#4"):
         for pid in prj.points:
-            uv = rng.uniform(0, 4000, 2)
+            uv = rng.uniform(0, 1000, 2)  # inside every photo (1920 × 1080 or larger)
             sigma = None if pid == "tie2" else np.array([0.5, 0.25])
             prj.observations.append(Observation(img, pid, uv, sigma))
     prj.distances = [Distance("007", "chk", 12.345678, 0.001), Distance("XY", "tie2", 3.0)]
@@ -477,7 +477,7 @@ def test_fingerprint_follows_what_an_adjustment_depends_on(tmp_path):
 
 
 #: ``sample_project().fingerprint()``: a change of the rule makes stored results stale
-FINGERPRINT = "364db1a6a570741a39acca95e19c4bf5a0f12d53"
+FINGERPRINT = "bdb46d8dcd9be7da6020cfadaf571d87a67838ae"
 
 
 def test_point_coordinates_and_image_orientations():

@@ -27,6 +27,8 @@ from fractions import Fraction
 import numpy as np
 
 from .atomic import write_files_atomically
+from . import limits
+from .limits import MAX_ANGLE_DEG, MAX_COORDINATE
 
 from ..geometry.camera import Camera, DISTORTION_PARAMS
 from ..errors import InputError
@@ -40,8 +42,9 @@ CAMERAS, IMAGES, POINTS, OBSERVATIONS, DISTANCES = (
 #: File names of a project folder, in reading order.
 PROJECT_FILES = (CAMERAS, IMAGES, POINTS, OBSERVATIONS, DISTANCES)
 
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
-_NONFINITE = re.compile(r"[+-]?(?:nan|inf|infinity)\Z", re.IGNORECASE)
+_NUMBER, _NONFINITE = limits.NUMBER_TEXT, limits.NONFINITE_TEXT
+#: accepted range of ``pixel_size_mm`` [mm]
+_PIXEL_SIZE_MM = (1e-6, 10.0)
 
 
 # =============================================================================== table layout
@@ -74,18 +77,16 @@ _LAYOUTS = {
 
 # =============================================================================== low level
 def _load_text(path: str, required: bool) -> str | None:
-    """Text of ``path`` (None when it is absent and not required)."""
+    """Text of ``path`` (None when it is absent and not required).
+
+    Only a regular file of at most ``limits.MAX_BYTES["csv"]`` bytes is read
+    (:func:`engine.io.limits.check_regular_file`).
+    """
     if not os.path.exists(path):
         if required:
             raise InputError(path, None, "file", "required file is missing")
         return None
-    if os.path.isdir(path):
-        raise InputError(path, None, "file", "is a directory, expected a CSV file")
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read()
-    except OSError as exc:
-        raise InputError(path, None, "file", f"cannot be read ({exc.strerror or exc})") from None
+    data = limits.read_bounded(path, limits.MAX_BYTES["csv"], "required file is missing")
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -121,14 +122,13 @@ def _records(file: str, text: str):
 
 
 def _parse_number(file: str, line: int, field: str, text: str) -> float:
-    if _NUMBER.match(text):
-        value = float(text)
-        if math.isfinite(value):
-            return value
-        raise InputError(file, line, field, f"'{text}' is not a finite number")
-    if _NONFINITE.match(text):
-        raise InputError(file, line, field, f"'{text}' is not a finite number")
-    raise InputError(file, line, field, f"'{text}' is not a number")
+    """Finite float of a number cell (:func:`engine.io.limits.parse_float`: at most
+    ``MAX_NUMBER_CHARS`` characters, an exponent of at most 3 digits)."""
+    return limits.parse_float(file, line, field, text)
+
+
+#: σ checks of :meth:`_Row.number`: unit of :data:`engine.io.limits.SIGMA_RANGE`, 0 allowed
+_SIGMA_CHECKS = {"sigma": ("m", True), "sigma_px": ("px", False), "sigma_deg": ("deg", True)}
 
 
 class _Row:
@@ -149,10 +149,13 @@ class _Row:
             raise self.error(col, "empty id")
         return value
 
-    def number(self, col: str, required: bool = False, check: str | None = None) -> float | None:
+    def number(self, col: str, required: bool = False, check: str | None = None,
+               bound: float | None = None) -> float | None:
         """Float value of a cell; None when blank (error if ``required``).
 
-        ``check``: ``"positive"`` (> 0) or ``"sigma"`` (>= 0).
+        ``check``: ``"positive"`` (> 0), or a σ: ``"sigma"`` (metres, 0 allowed = fixed),
+        ``"sigma_px"`` (pixels, > 0), ``"sigma_deg"`` (degrees, 0 allowed) — σ within the floors
+        and ceilings of :data:`engine.io.limits.SIGMA_RANGE`.  ``bound``: ``|value| ≤ bound``.
         """
         text = self.text(col)
         if not text:
@@ -162,8 +165,13 @@ class _Row:
         value = _parse_number(self.file, self.line, col, text)
         if check == "positive" and not value > 0:
             raise self.error(col, f"must be positive (got {text})")
-        if check == "sigma" and value < 0:
-            raise self.error(col, f"a standard deviation must not be negative (got {text})")
+        if check in _SIGMA_CHECKS:
+            if value < 0:
+                raise self.error(col, f"a standard deviation must not be negative (got {text})")
+            unit, zero_ok = _SIGMA_CHECKS[check]
+            limits.check_sigma(self.file, self.line, col, value, unit, zero_ok)
+        if bound is not None and not abs(value) <= bound:
+            raise self.error(col, f"{text} is outside the accepted range ±{bound:g}")
         return value
 
     def integer(self, col: str) -> int:
@@ -174,9 +182,10 @@ class _Row:
             raise self.error(col, f"must be positive (got {self.text(col)})")
         return int(value)
 
-    def group(self, cols: tuple[str, ...], check: str | None = None) -> list[float] | None:
+    def group(self, cols: tuple[str, ...], check: str | None = None,
+              bound: float | None = None) -> list[float] | None:
         """All-or-none group of numbers (e.g. X0, Y0, Z0): list of floats or None."""
-        values = [self.number(c, check=check) for c in cols]
+        values = [self.number(c, check=check, bound=bound) for c in cols]
         given = [v is not None for v in values]
         if not any(given):
             return None
@@ -235,8 +244,9 @@ def _deg_to_rad(text: str) -> float:
 
 
 def _angles(row: _Row, cols: tuple[str, ...], check: str | None = None) -> np.ndarray | None:
-    """All-or-none triple of angles in degrees → radians ``(3,)`` or None."""
-    if row.group(cols, check=check) is None:
+    """All-or-none triple of angles in degrees (``|angle| ≤ MAX_ANGLE_DEG``) → radians ``(3,)``
+    or None."""
+    if row.group(cols, check=check, bound=MAX_ANGLE_DEG) is None:
         return None
     return np.array([_deg_to_rad(row.text(c)) for c in cols], dtype=float)
 
@@ -260,7 +270,10 @@ def _parse_project(folder: str, texts: dict[str, str | None], paths: dict | None
         f = row.number("f", required=True, check="positive")
         cx, cy = row.number("cx", required=True), row.number("cy", required=True)
         dist = {n: row.number(n) or 0.0 for n in DISTORTION_PARAMS}
+        limits.check_camera(row.file, row.line, width, height, f, cx, cy, dist)
         pixel = row.number("pixel_size_mm", check="positive")
+        if pixel is not None:
+            limits.check_range(row.file, row.line, "pixel_size_mm", pixel, *_PIXEL_SIZE_MM, "mm")
         project.cameras[cid] = Camera(cid, width, height, f, cx, cy, **dist, pixel_size_mm=pixel)
 
     # -------------------------------------------------------------- images.csv
@@ -271,11 +284,11 @@ def _parse_project(folder: str, texts: dict[str, str | None], paths: dict | None
         cam = row.ident("camera")
         if cam not in project.cameras:
             raise row.error("camera", f"unknown camera '{cam}'")
-        X0 = row.group(("X0", "Y0", "Z0"))
+        X0 = row.group(("X0", "Y0", "Z0"), bound=MAX_COORDINATE)
         opk = _angles(row, ("omega", "phi", "kappa"))
         sX0 = row.group(("sX0", "sY0", "sZ0"), check="sigma")
-        sopk = _angles(row, ("somega", "sphi", "skappa"), check="sigma")
-        Xg = row.group(("Xg", "Yg", "Zg"))
+        sopk = _angles(row, ("somega", "sphi", "skappa"), check="sigma_deg")
+        Xg = row.group(("Xg", "Yg", "Zg"), bound=MAX_COORDINATE)
         if sX0 is not None and X0 is None and Xg is None:
             raise row.error("sX0", "sigma of the position given but X0, Y0, Z0 (and Xg, Yg, Zg) are blank")
         if Xg is not None and sX0 is None:
@@ -310,11 +323,14 @@ def _parse_project(folder: str, texts: dict[str, str | None], paths: dict | None
                                      f"(first on line {pairs[iid, pid]})")
         pairs[iid, pid] = row.line
         uv = np.array([row.number("x", required=True), row.number("y", required=True)], dtype=float)
+        cam = project.cameras[project.images[iid].camera]
+        limits.check_uv(row.file, row.line, ("x", "y"), uv, cam.width, cam.height)
         sig = row.group(("sx", "sy"), check="sigma")
         if sig is not None:
             for col, s in zip(("sx", "sy"), sig):
                 if s == 0:
                     raise row.error(col, "must be positive (got 0): an observation needs a finite weight")
+                limits.check_sigma(row.file, row.line, col, s, "px")
         if pid not in project.points:  # tie points need not be listed in points.csv
             project.points[pid] = ObjectPoint(pid)
         project.observations.append(Observation(
@@ -331,7 +347,7 @@ def _parse_project(folder: str, texts: dict[str, str | None], paths: dict | None
                 ends.append(pid)
             if ends[0] == ends[1]:
                 raise row.error("point2", f"same point as point1 ('{ends[0]}')")
-            d = row.number("distance", required=True, check="positive")
+            d = row.number("distance", required=True, check="positive", bound=MAX_COORDINATE)
             project.distances.append(Distance(ends[0], ends[1], d, row.number("sigma", check="sigma")))
     return project
 
@@ -342,7 +358,7 @@ def _parse_point(row: _Row, pid: str) -> ObjectPoint:
     if role not in ROLES:
         raise row.error("role", f"unknown role '{raw_role}' (expected control, check or tie)")
     axes, scols = ("X", "Y", "Z"), ("sX", "sY", "sZ")
-    xyz = [row.number(c) for c in axes]
+    xyz = [row.number(c, bound=MAX_COORDINATE) for c in axes]
     sig = [row.number(c, check="sigma") for c in scols]
     given = [v is not None for v in xyz]
     for a, s, v in zip(axes, scols, xyz):
@@ -687,9 +703,12 @@ def read_point_list(path, dims: int) -> tuple[list[str], np.ndarray, np.ndarray 
             raise row.error(names[0], f"duplicate point id '{pid}' (first on line {first_lines[pid]})")
         first_lines[pid] = line
         ids.append(pid)
-        coords.append([row.number(n, required=True) for n in names[1:dims + 1]])
+        coords.append([row.number(n, required=True, bound=MAX_COORDINATE) for n in names[1:dims + 1]])
         if ncells == dims + 2:
-            sigma.append((row, row.number(names[-1], check="positive")))
+            s = row.number(names[-1], check="positive")
+            if s is not None:
+                limits.check_sigma(path, line, names[-1], s, "m")
+            sigma.append((row, s))
     xyz = np.array(coords, dtype=float).reshape(-1, dims)
     if not sigma or all(s is None for _, s in sigma):
         return ids, xyz, None
