@@ -43,15 +43,14 @@ point parameters may be laid out in any number of values per line.
 """
 from __future__ import annotations
 
-import bz2
-import gzip
-import lzma
 import math
 import os
+import re
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import limits
 from .atomic import write_files_atomically
 
 from ..geometry.camera import Camera
@@ -69,37 +68,27 @@ __all__ = [
 CAMERA_PARAMS = ("rx", "ry", "rz", "tx", "ty", "tz", "f", "k1", "k2")
 _POINT_PARAMS = ("X", "Y", "Z")
 _OBS_FIELDS = ("camera", "point", "x", "y")
+_INT_TOKEN = re.compile(r"[+-]?[0-9]+\Z")
+#: largest |x|, |y| of a BAL / Bundler image measurement [px from the centre]: the nominal
+#: frame ``2·ceil(max |x|, |y|) + 2`` then stays within ``limits.MAX_IMAGE_SIDE``
+MAX_CENTRED_PX = limits.MAX_IMAGE_SIDE // 2 - 1
 
 
 # ================================================================ shared low-level helpers
 # (also used by engine.io.bundler and engine.io.colmap_text)
 def _read_bytes(path: str) -> bytes:
-    if not os.path.exists(path):
-        raise InputError(path, None, "file", "file does not exist")
-    if os.path.isdir(path):
-        raise InputError(path, None, "file", "is a directory, expected a file")
-    try:
-        with open(path, "rb") as fh:
-            return fh.read()
-    except OSError as exc:
-        raise InputError(path, None, "file", f"cannot be read ({exc.strerror or exc})") from None
+    """Bytes of a regular file within ``limits.MAX_BYTES["bundle"]``."""
+    return limits.read_bounded(path, limits.MAX_BYTES["bundle"])
 
 
 def _read_text(path) -> str:
     """Text of a (possibly bzip2/gzip/xz compressed) file, newlines normalised to ``\\n``.
 
-    Compression is recognised from the file's magic bytes, not its name.
+    Compression is recognised from the file's magic bytes, not its name; the decompressed size
+    is limited like the file's (``limits.MAX_BYTES["bundle"]``).
     """
     path = os.fspath(path)
-    data = _read_bytes(path)
-    for magic, name, mod in ((b"BZh", "bzip2", bz2), (b"\x1f\x8b", "gzip", gzip),
-                             (b"\xfd7zXZ\x00", "xz", lzma)):
-        if data.startswith(magic):
-            try:
-                data = mod.decompress(data)
-            except (OSError, EOFError, ValueError, lzma.LZMAError) as exc:
-                raise InputError(path, None, "file", f"corrupt {name} data ({exc})") from None
-            break
+    data = limits.decompress_bounded(path, _read_bytes(path), limits.MAX_BYTES["bundle"])
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -124,31 +113,18 @@ def _atomic_write(files: dict[str, str | bytes]) -> None:
 
 
 def _is_float_token(tok: str) -> bool:
-    """True if ``tok`` is a finite decimal number (rejects nan, inf, ``1_000``, hex)."""
-    if "_" in tok or not tok.isascii():
-        return False
-    try:
-        return math.isfinite(float(tok))
-    except ValueError:
-        return False
+    """True if ``tok`` is a finite decimal number within the limits of
+    :func:`engine.io.limits.is_number_text` (rejects nan, inf, ``1_000``, hex, 65+ characters)."""
+    return limits.is_number_text(tok) and math.isfinite(float(tok))
 
 
 def _is_int_token(tok: str) -> bool:
-    if "_" in tok or not tok.isascii():
-        return False
-    try:
-        int(tok)
-    except ValueError:
-        return False
-    return True
+    """True if ``tok`` is a decimal integer of at most ``MAX_NUMBER_CHARS`` characters."""
+    return len(tok) <= limits.MAX_NUMBER_CHARS and _INT_TOKEN.match(tok) is not None
 
 
 def _float_problem(tok: str) -> str:
-    try:
-        float(tok)
-    except ValueError:
-        return f"'{tok}' is not a number"
-    return f"'{tok}' is not a finite decimal number"
+    return limits.number_problem(tok)
 
 
 def _snavely_to_ours(Rcw: np.ndarray, t: np.ndarray, f: float) -> tuple[float, np.ndarray, np.ndarray]:
@@ -335,6 +311,8 @@ def read_bal(path) -> BALProblem:
     for name, tok in zip(("num_cameras", "num_points", "num_observations"), htoks):
         if not _is_int_token(tok) or int(tok) < 0:
             raise InputError(file, hline, name, f"'{tok}' is not a non-negative integer")
+        if int(tok) > limits.MAX_COUNT:
+            raise InputError(file, hline, name, f"{tok} is more than the limit of {limits.MAX_COUNT}")
         counts.append(int(tok))
     C, P, K = counts
     if K and (C == 0 or P == 0):
@@ -375,6 +353,12 @@ def read_bal(path) -> BALProblem:
                     raise InputError(file, r + 1, name, f"index {tok} out of range 0..{size - 1}")
         raise AssertionError("unlocated parse error")  # pragma: no cover
     if K:
+        bad = np.flatnonzero(np.any(np.abs(obs) > MAX_CENTRED_PX, axis=1))
+        if len(bad):
+            k = int(bad[0])
+            a = int(np.abs(obs[k, 1]) > MAX_CENTRED_PX)
+            raise InputError(file, obs_rows[k] + 1, _OBS_FIELDS[2 + a],
+                             f"{obs[k, a]!r} px is outside ±{MAX_CENTRED_PX} px (the largest image)")
         bad = np.flatnonzero((cam_idx < 0) | (cam_idx >= C))
         if len(bad):
             k = int(bad[0])
@@ -423,9 +407,31 @@ def read_bal(path) -> BALProblem:
     if not ok:
         _check_param_tokens(file, ptoks, prow, split, C)
         raise AssertionError("unlocated parse error")  # pragma: no cover
+    _check_param_ranges(file, vals, prow, split, C)
     cameras = vals[:9 * C].reshape(C, 9)
     points = vals[9 * C:].reshape(P, 3)
     return BALProblem(cameras, points, cam_idx, pt_idx, obs, path=file)
+
+
+#: bound of |value| per camera parameter (rotation vector [rad], t [m], f [px], k1, k2) of
+#: :func:`read_bal`; points within ±``limits.MAX_COORDINATE`` m
+_CAMERA_BOUNDS = np.array([1e3] * 3 + [limits.MAX_COORDINATE] * 3
+                          + [limits.MAX_F_FACTOR * limits.MAX_IMAGE_SIDE] + [limits.MAX_DISTORTION] * 2)
+
+
+def _check_param_ranges(file, vals, prow, split, C) -> None:
+    """Raise for the first camera or point value beyond its bound, or a zero focal length."""
+    bound = np.concatenate([np.tile(_CAMERA_BOUNDS, C), np.full(len(vals) - 9 * C, limits.MAX_COORDINATE)])
+    bad = np.abs(vals) > bound
+    bad[6:9 * C:9] |= vals[6:9 * C:9] == 0
+    if not bad.any():
+        return
+    k = int(np.flatnonzero(bad)[0])
+    cum = np.cumsum([len(split[r]) for r in prow])
+    line = prow[int(np.searchsorted(cum, k, side="right"))] + 1
+    problem = (f"{vals[k]!r} is outside ±{bound[k]:g}" if vals[k] != 0
+               else "a focal length of 0 is not a camera")
+    raise InputError(file, line, _param_field(k, C), problem)
 
 
 def _reject_unclean(file, lines) -> None:

@@ -51,7 +51,8 @@ from ..geometry.camera import Camera
 from ..errors import InputError
 from ..project import Image, ObjectPoint, Observation, Project
 from ..geometry.rotation import orthonormalize
-from .bal import (_atomic_write, _float_problem, _fmt, _is_float_token, _is_int_token,
+from . import limits
+from .bal import (MAX_CENTRED_PX, _atomic_write, _float_problem, _fmt, _is_float_token, _is_int_token,
                   _ours_to_snavely, _read_text, _snavely_to_ours, nominal_image_sizes)
 
 __all__ = ["read_bundler", "write_bundler", "read_image_list"]
@@ -87,6 +88,16 @@ class _Lines:
                 raise InputError(self.file, line, f"{what} {name}", _float_problem(tok))
             out.append(float(tok))
         return line, out
+
+
+_MAX_F = limits.MAX_F_FACTOR * limits.MAX_IMAGE_SIDE
+
+
+def _bounded(file, line, what, names, values, bounds) -> None:
+    """Raise for the first ``|value| > bound`` of one line."""
+    for name, v, b in zip(names, values, bounds):
+        if not abs(v) <= b:
+            raise InputError(file, line, f"{what} {name}", f"{v!r} is outside ±{b:g}")
 
 
 # =============================================================================== image list
@@ -133,12 +144,19 @@ def _image_size(list_file: str | None, line: int | None, path: str) -> tuple[int
     except ImportError:  # pragma: no cover
         raise ImportError("reading image sizes needs Pillow; install it or pass image_sizes") from None
     try:
+        limits.check_regular_file(path, limits.MAX_BYTES["photo"])
         with PILImage.open(path) as im:
-            return int(im.size[0]), int(im.size[1])
-    except (OSError, ValueError) as exc:
+            W, H = int(im.size[0]), int(im.size[1])
+        if not (1 <= W <= limits.MAX_IMAGE_SIDE and 1 <= H <= limits.MAX_IMAGE_SIDE):
+            raise InputError(path, None, "file", f"image size {W} × {H} outside 1..{limits.MAX_IMAGE_SIDE} px")
+        return W, H
+    except (OSError, ValueError, SyntaxError, PILImage.DecompressionBombError) as exc:
+        problem = exc.problem if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
         if list_file is not None:
-            raise InputError(list_file, line, "image", f"cannot open '{path}' ({exc})") from None
-        raise InputError(path, None, "file", f"cannot open image ({exc})") from None
+            raise InputError(list_file, line, "image", f"cannot open '{path}' ({problem})") from None
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(path, None, "file", f"cannot open image ({problem})") from None
 
 
 # =============================================================================== reading
@@ -205,6 +223,8 @@ def read_bundler(path, image_list=None, image_sizes=None, *, return_extras: bool
     for name, tok in zip(("num_cameras", "num_points"), htoks):
         if not _is_int_token(tok) or int(tok) < 0:
             raise InputError(file, hline, name, f"'{tok}' is not a non-negative integer")
+        if int(tok) > limits.MAX_COUNT:
+            raise InputError(file, hline, name, f"{tok} is more than the limit of {limits.MAX_COUNT}")
         counts.append(int(tok))
     C, P = counts
 
@@ -215,7 +235,10 @@ def read_bundler(path, image_list=None, image_sizes=None, *, return_extras: bool
         rows = []
         for r in range(3):
             rows.append(lines.floats(f"camera {c} R row {r + 1}", ("r1", "r2", "r3"))[1])
-        _, t = lines.floats(f"camera {c} t", ("tx", "ty", "tz"))
+        tl, t = lines.floats(f"camera {c} t", ("tx", "ty", "tz"))
+        _bounded(file, fl, f"camera {c}", ("f", "k1", "k2"), (f, k1, k2),
+                 (_MAX_F, limits.MAX_DISTORTION, limits.MAX_DISTORTION))
+        _bounded(file, tl, f"camera {c} t", ("tx", "ty", "tz"), t, (limits.MAX_COORDINATE,) * 3)
         Rcw = np.array(rows)
         if f != 0:
             err = float(np.abs(Rcw @ Rcw.T - np.eye(3)).max())
@@ -231,7 +254,8 @@ def read_bundler(path, image_list=None, image_sizes=None, *, return_extras: bool
     colors = np.zeros((P, 3), dtype=np.int64)
     views: list[tuple[int, int, int, float, float, int]] = []  # cam, point, key, x, y, line
     for j in range(P):
-        _, X = lines.floats(f"point {j}", ("X", "Y", "Z"))
+        pl, X = lines.floats(f"point {j}", ("X", "Y", "Z"))
+        _bounded(file, pl, f"point {j}", ("X", "Y", "Z"), X, (limits.MAX_COORDINATE,) * 3)
         XYZ[j] = X
         cl, ctoks = lines.next(f"point {j} colour")
         if len(ctoks) != 3:
@@ -259,6 +283,9 @@ def read_bundler(path, image_list=None, image_sizes=None, *, return_extras: bool
             for name, tok in (("x", xt), ("y", yt)):
                 if not _is_float_token(tok):
                     raise InputError(file, vl, f"{fld} {name}", _float_problem(tok))
+                if not abs(float(tok)) <= MAX_CENTRED_PX:
+                    raise InputError(file, vl, f"{fld} {name}",
+                                     f"{tok} px is outside ±{MAX_CENTRED_PX} px (the largest image)")
             cam = int(ct)
             if cam in seen:
                 raise InputError(file, vl, f"{fld} camera", f"camera {cam} is listed twice for this point")
@@ -291,6 +318,8 @@ def read_bundler(path, image_list=None, image_sizes=None, *, return_extras: bool
                 raise InputError(file, None, "image_sizes", f"need {C} (W, H) pairs, got shape {sizes.shape}")
             if (sizes <= 0).any():
                 raise InputError(file, None, "image_sizes", "sizes must be positive")
+            if (sizes > limits.MAX_IMAGE_SIDE).any():
+                raise InputError(file, None, "image_sizes", f"sizes must be at most {limits.MAX_IMAGE_SIDE} px")
             source = "given"
         else:
             sizes = nominal_image_sizes([v[0] for v in views], obs_xy, C)

@@ -53,6 +53,7 @@ from ..geometry.camera import Camera
 from ..errors import InputError
 from ..project import Image, ObjectPoint, Observation, Project
 from ..geometry.rotation import matrix_from_quaternion, opk_from_matrix, quaternion_from_matrix
+from . import limits
 from .bal import _atomic_write, _float_problem, _fmt, _is_float_token, _is_int_token, _read_text
 
 __all__ = ["read_colmap_text", "write_colmap_text", "COLMAP_MODELS"]
@@ -83,10 +84,14 @@ def _records(text: str):
             yield n, s.split()
 
 
-def _num(file, line, field, tok) -> float:
+def _num(file, line, field, tok, bound: float | None = None) -> float:
+    """Finite number of a token, ``|value| ≤ bound`` when given."""
     if not _is_float_token(tok):
         raise InputError(file, line, field, _float_problem(tok))
-    return float(tok)
+    v = float(tok)
+    if bound is not None and not abs(v) <= bound:
+        raise InputError(file, line, field, f"{tok} is outside the accepted range ±{bound:g}")
+    return v
 
 
 def _int(file, line, field, tok, minimum=0) -> int:
@@ -206,7 +211,11 @@ def read_colmap_text(folder, *, return_extras: bool = False):
             raise InputError(file, line, "PARAMS", f"{model} has {len(names)} parameters "
                              f"({', '.join(names)}), got {len(toks) - 4}")
         params = [_num(file, line, name, t) for name, t in zip(names, toks[4:])]
-        cameras[cid] = _camera_from_colmap(file, line, str(cid), model, W, H, params)
+        cam = cameras[cid] = _camera_from_colmap(file, line, str(cid), model, W, H, params)
+        limits.check_camera(file, line, W, H, cam.f, cam.cx, cam.cy,
+                            {n: getattr(cam, n) for n in ("k1", "k2", "k3", "p1", "p2", "b1")},
+                            {"width": "WIDTH", "height": "HEIGHT", "f": "f" if "f" in names else "fy",
+                             "b1": "fx", "k1": "k" if model == "SIMPLE_RADIAL" else "k1"})
         models[str(cid)] = model
         cam_lines[cid] = line
 
@@ -220,7 +229,7 @@ def read_colmap_text(folder, *, return_extras: bool = False):
         pid = _int(file, line, "POINT3D_ID", toks[0])
         if pid in points:
             raise InputError(file, line, "POINT3D_ID", f"duplicate point {pid} (first on line {points[pid][4]})")
-        XYZ = np.array([_num(file, line, n, t) for n, t in zip("XYZ", toks[1:4])])
+        XYZ = np.array([_num(file, line, n, t, limits.MAX_COORDINATE) for n, t in zip("XYZ", toks[1:4])])
         rgb = []
         for n, t in zip("RGB", toks[4:7]):
             if not _is_int_token(t) or not 0 <= int(t) <= 255:
@@ -255,7 +264,7 @@ def read_colmap_text(folder, *, return_extras: bool = False):
         if iid in id_lines:
             raise InputError(file, line, "IMAGE_ID", f"duplicate image {iid} (first on line {id_lines[iid]})")
         q = np.array([_num(file, line, n, t) for n, t in zip(("QW", "QX", "QY", "QZ"), toks[1:5])])
-        t = np.array([_num(file, line, n, t) for n, t in zip(("TX", "TY", "TZ"), toks[5:8])])
+        t = np.array([_num(file, line, n, t, limits.MAX_COORDINATE) for n, t in zip(("TX", "TY", "TZ"), toks[5:8])])
         nq = float(np.linalg.norm(q))
         if abs(nq - 1.0) > 1e-3:
             raise InputError(file, line, "QW", f"quaternion norm is {nq:.6g}, expected 1")
@@ -274,6 +283,11 @@ def read_colmap_text(folder, *, return_extras: bool = False):
             raise InputError(file, pline, "POINTS2D", f"expected (X, Y, POINT3D_ID) triples, got {len(ptoks)} values")
         xy = np.array([_num(file, pline, "X" if j % 3 == 0 else "Y", tk)
                        for j, tk in enumerate(ptoks) if j % 3 != 2], dtype=float).reshape(-1, 2)
+        cam = cameras[cid]
+        m = limits.OBSERVATION_MARGIN * max(cam.width, cam.height)
+        outside = np.any((xy < -m) | (xy > np.array([cam.width, cam.height]) + m), axis=1)
+        if outside.any():
+            limits.check_uv(file, pline, ("X", "Y"), xy[int(np.argmax(outside))], cam.width, cam.height)
         p3 = []
         for j in range(2, len(ptoks), 3):
             v = _int(file, pline, "POINT3D_ID", ptoks[j], -1)
