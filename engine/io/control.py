@@ -23,6 +23,7 @@ from enum import StrEnum
 import numpy as np
 
 from ..errors import InputError
+from . import limits
 
 __all__ = ["ControlFile", "MergePolicy", "MergeReport", "is_gcp_list", "read_control_file",
            "merge_measurements"]
@@ -82,22 +83,28 @@ class MergeReport:
         return ", ".join(parts)
 
 
+#: bytes read to tell a gcp list from a point list
+_SNIFF_BYTES = 1 << 16
+
+
 def is_gcp_list(path) -> bool:
     """True when ``path`` looks like an ODM gcp list: a projection line without commas (UTM,
     EPSG, +proj, WGS84 — or any text when the next line has ≥ 6 whitespace-separated fields)."""
     from .odm import parse_projection
 
-    lines = []
-    try:
-        with open(path, encoding="utf-8-sig", errors="replace") as fh:
-            for raw in fh:
-                s = raw.strip()
-                if s and not s.startswith("#"):
-                    lines.append(s)
-                if len(lines) == 2:
-                    break
-    except OSError:
+    try:  # a FIFO or device is not opened (it would block); the reader then reports it
+        limits.check_regular_file(path, limits.MAX_BYTES["csv"])
+        with open(path, "rb") as fh:
+            head = fh.read(_SNIFF_BYTES).decode("utf-8-sig", errors="replace")
+    except (OSError, InputError):
         return False
+    lines = []
+    for raw in head.splitlines():
+        s = raw.strip()
+        if s and not s.startswith("#"):
+            lines.append(s)
+        if len(lines) == 2:
+            break
     if not lines or "," in lines[0]:
         return False
     try:
@@ -148,6 +155,8 @@ def read_control_file(path, sigma_m: float | None = None, frame: dict | None = N
         ids, xyz, s = read_point_list(path, 3)
         sig = None if s is None else np.repeat(np.asarray(s, float)[:, None], 3, axis=1)
         gl, kind = None, "point_list"
+    if sigma_m:
+        limits.check_sigma(path, None, "sigma_m", float(sigma_m), "m")
     if sig is None and sigma_m:
         sig = np.full((len(ids), 3), float(sigma_m))
     return ControlFile(path, kind, list(ids), np.asarray(xyz, float).reshape(-1, 3), sig, gl)

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from . import limits
 from .atomic import write_files_atomically
 from .exif import utm_forward, utm_inverse, utm_zone, geodetic_to_ecef, ecef_to_enu
 from .project_csv import read_point_list, _load_text
@@ -49,7 +50,7 @@ ODM_PIXEL_OFFSET = 0.5
 #: σ (horizontal, vertical) in metres of a geo.txt position without accuracies (a GNSS fix)
 GEO_TXT_DEFAULT_ACCURACY = (5.0, 10.0)
 
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+_NUMBER = limits.NUMBER_TEXT
 
 
 @dataclass
@@ -131,6 +132,11 @@ def parse_projection(text: str, file: str = "<input>", line: int | None = 1) -> 
         raise InputError(file, line, "projection", "empty projection line")
     low = s.lower()
 
+    def number(digits: str) -> int:
+        if len(digits) > 6:  # int() of thousands of digits is refused by Python
+            raise InputError(file, line, "projection", f"number '{digits[:12]}…' is too long")
+        return int(digits)
+
     def utm(zone: int, north: bool) -> dict:
         if not 1 <= zone <= 60:
             raise InputError(file, line, "projection", f"UTM zone must be 1..60 (got {zone})")
@@ -138,10 +144,10 @@ def parse_projection(text: str, file: str = "<input>", line: int | None = 1) -> 
 
     m = re.fullmatch(r"wgs ?84 utm (\d+) ?([ns])", low)
     if m:
-        return utm(int(m.group(1)), m.group(2) == "n")
+        return utm(number(m.group(1)), m.group(2) == "n")
     m = re.fullmatch(r"epsg:(\d+)", low)
     if m:
-        code = int(m.group(1))
+        code = number(m.group(1))
         if 32601 <= code <= 32660 or 32701 <= code <= 32760:
             return utm(code % 100, code < 32700)
         if code == 4326:
@@ -153,7 +159,7 @@ def parse_projection(text: str, file: str = "<input>", line: int | None = 1) -> 
             raise InputError(file, line, "projection", "+proj=utm without +zone")
         if re.search(r"\+(ellps|datum)=(?!wgs84)", low):
             return {"type": "other", "text": s}
-        return utm(int(zm.group(1)), "+south" not in low)
+        return utm(number(zm.group(1)), "+south" not in low)
     if low in ("wgs84", "wgs 84", "+proj=longlat +datum=wgs84", "+proj=longlat +ellps=wgs84 +datum=wgs84 +no_defs"):
         return {"type": "wgs84"}
     return {"type": "other", "text": s}
@@ -170,22 +176,39 @@ def _lines(path: str):
 
 
 def _float(file: str, line: int, field: str, text: str) -> float:
-    if not _NUMBER.match(text):
-        if re.fullmatch(r"[+-]?(nan|inf|infinity)", text, re.IGNORECASE):
-            raise InputError(file, line, field, f"'{text}' is not a finite number")
-        raise InputError(file, line, field, f"'{text}' is not a number")
-    v = float(text)
-    if not math.isfinite(v):
-        raise InputError(file, line, field, f"'{text}' is not a finite number")
-    return v
+    """Finite number of a field within the limits of :func:`engine.io.limits.parse_float`."""
+    return limits.parse_float(file, line, field, text)
 
 
-def _check_wgs84(file, line, crs, lon, lat):
+#: accepted UTM easting and northing [m] (projected coordinates a little beyond a zone's edge
+#: included) and |height| [m] of the ODM files
+UTM_EASTING = (0.0, 1_000_000.0)
+UTM_NORTHING = (0.0, 10_000_000.0)
+MAX_HEIGHT = 1e5
+
+
+def _check_domain(file, line, crs, xyz, fields=("geo_x", "geo_y", "geo_z")) -> None:
+    """Map coordinates within their projection's domain.
+
+    WGS84: longitude in [−180, 180]°, latitude in [−90, 90]°; UTM: easting in
+    :data:`UTM_EASTING`, northing in :data:`UTM_NORTHING`; any other projection: within
+    ±``limits.MAX_COORDINATE``; heights within ±:data:`MAX_HEIGHT`.
+    """
     if crs["type"] == "wgs84":
-        if not -180.0 <= lon <= 180.0:
-            raise InputError(file, line, "geo_x", f"longitude {lon} outside -180..180")
-        if not -90.0 <= lat <= 90.0:
-            raise InputError(file, line, "geo_y", f"latitude {lat} outside -90..90")
+        if not -180.0 <= xyz[0] <= 180.0:
+            raise InputError(file, line, fields[0], f"longitude {xyz[0]} outside -180..180")
+        if not -90.0 <= xyz[1] <= 90.0:
+            raise InputError(file, line, fields[1], f"latitude {xyz[1]} outside -90..90")
+    elif crs["type"] == "utm":
+        for name, v, (lo, hi), what in ((fields[0], xyz[0], UTM_EASTING, "easting"),
+                                        (fields[1], xyz[1], UTM_NORTHING, "northing")):
+            if not lo <= v <= hi:
+                raise InputError(file, line, name, f"UTM {what} {v!r} m outside {lo:.0f}..{hi:.0f} m")
+    else:
+        for name, v in zip(fields[:2], xyz[:2]):
+            limits.check_range(file, line, name, v, -limits.MAX_COORDINATE, limits.MAX_COORDINATE, "m")
+    if len(xyz) > 2:
+        limits.check_range(file, line, fields[2], xyz[2], -MAX_HEIGHT, MAX_HEIGHT, "m")
 
 
 # ================================================================================ gcp_list
@@ -232,7 +255,9 @@ def read_gcp_list(path) -> GcpList:
                              f"expected 'geo_x geo_y geo_z im_x im_y image_name [gcp_name]', "
                              f"found {len(words)} field{'s' if len(words) != 1 else ''}")
         vals = [_float(path, number, f, w) for f, w in zip(names_fields, words[:5])]
-        _check_wgs84(path, number, crs, vals[0], vals[1])
+        _check_domain(path, number, crs, vals[:3])
+        for f, v in zip(names_fields[3:], vals[3:]):
+            limits.check_range(path, number, f, v, -limits.MAX_IMAGE_SIDE, limits.MAX_IMAGE_SIDE, "px")
         image = words[5]
         name = words[6] if len(words) > 6 else None
         rows.append((number, tuple(vals[:3]), np.array(vals[3:5]) + ODM_PIXEL_OFFSET, image, name,
@@ -356,7 +381,9 @@ def read_geo_txt(path) -> GeoTxt:
                              f"[horz_accuracy vert_accuracy]]' (3, 4, 7 or 9 fields), found {len(words)}")
         image = words[0]
         vals = [_float(path, number, f, w) for f, w in zip(names, words[1:])]
-        _check_wgs84(path, number, out.crs, vals[0], vals[1])
+        _check_domain(path, number, out.crs, vals[:3])
+        for f, v in zip(names[3:6], vals[3:6]):
+            limits.check_range(path, number, f, v, -limits.MAX_ANGLE_DEG, limits.MAX_ANGLE_DEG, "degrees")
         if image in out.images:
             raise InputError(path, number, "image_name",
                              f"duplicate image {image!r} (first on line {out.images[image].line})")
@@ -367,8 +394,11 @@ def read_geo_txt(path) -> GeoTxt:
             for f, v in zip(names[6:], vals[6:]):
                 if v < 0:
                     raise InputError(path, number, f, f"an accuracy must not be negative (got {v})")
+                limits.check_sigma(path, number, f, v, "m", zero_ok=True)
             acc = (vals[6], vals[7])
         out.images[image] = GeoEntry(image=image, xyz=xyz, opk_deg=opk, accuracy=acc, line=number)
+    if not out.images:
+        raise InputError(path, None, "image_name", "no image positions (only the projection line)")
     return out
 
 
@@ -449,11 +479,13 @@ def read_point_csv(path):
             raise InputError(path, number, "id", f"duplicate point id {pid!r} (first on line {first_line[pid]})")
         first_line[pid] = number
         ids.append(pid)
-        xyz.append([_float(path, number, f, w) for f, w in zip("XYZ", words[1:4])])
+        xyz.append([limits.check_range(path, number, f, _float(path, number, f, w), -limits.MAX_COORDINATE,
+                                       limits.MAX_COORDINATE, "m") for f, w in zip("XYZ", words[1:4])])
         if ncells == 5:
             s = _float(path, number, "sigma", words[4])
             if not s > 0:
                 raise InputError(path, number, "sigma", f"must be positive (got {words[4]})")
+            limits.check_sigma(path, number, "sigma", s, "m")
             sig.append(s)
     return ids, np.array(xyz, dtype=float).reshape(-1, 3), (np.array(sig) if ncells == 5 else None)
 

@@ -45,7 +45,9 @@ from enum import StrEnum
 import numpy as np
 
 from ..errors import InputError
+from . import limits
 from .atomic import write_files_atomically
+from .jsonio import read_json
 
 __all__ = ["Axes", "OriginSidecar", "SCHEMA", "VERSION", "sidecar_path", "origin_sidecar_files",
            "write_origin_sidecar", "read_origin_sidecar", "finite_origin"]
@@ -162,6 +164,8 @@ class OriginSidecar:
         if not isinstance(d["files"], list) or not all(isinstance(f, str) for f in d["files"]):
             raise fail("files", "expected a list of file names")
         o = finite_origin(d["origin"], source)
+        if not np.all(np.abs(o) <= limits.MAX_COORDINATE):
+            raise fail("origin", f"{o.tolist()}: beyond ±{limits.MAX_COORDINATE:g}")
         try:
             axes = Axes(d["axes"])
         except ValueError:
@@ -226,11 +230,4 @@ def read_origin_sidecar(path) -> OriginSidecar:
     path = os.fspath(path)
     if not path.endswith(SUFFIX):
         path = sidecar_path(path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            d = json.load(fh)
-    except FileNotFoundError:
-        raise InputError(path, None, "file", "origin side-car not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(path, getattr(e, "lineno", None), "json", f"not valid JSON ({e})") from None
-    return OriginSidecar.from_dict(d, path)
+    return OriginSidecar.from_dict(read_json(path, "origin side-car not found", allow_nan=True), path)
