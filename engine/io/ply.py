@@ -25,6 +25,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..pointcloud import PointCloud
+from . import limits
 from .atomic import write_files_atomically
 
 __all__ = ["write_ply", "read_ply", "write_mesh_ply", "read_mesh_ply", "PlyMesh", "read_ply_elements", "offset_ply_ascii"]
@@ -71,18 +72,26 @@ class PlyMesh:
 
 
 # ----------------------------------------------------------------------------- reading
+#: longest header line [bytes] and most header lines of a PLY file
+_MAX_HEADER_LINE = 4096
+_MAX_HEADER_LINES = 10_000
+
+
 def _parse_header(path: str, fh):
-    magic = fh.readline()
+    magic = fh.readline(_MAX_HEADER_LINE)
     if magic.strip() != b"ply":
         raise InputError(path, 1, "magic", "not a PLY file (the first line must be 'ply')")
     fmt = None
     elements: list[_Element] = []
     lineno = 1
     while True:
-        raw = fh.readline()
+        raw = fh.readline(_MAX_HEADER_LINE + 1)
         lineno += 1
         if not raw:
             raise InputError(path, lineno, "header", "file ends before 'end_header'")
+        if len(raw) > _MAX_HEADER_LINE or lineno > _MAX_HEADER_LINES:
+            raise InputError(path, lineno, "header", f"header line longer than {_MAX_HEADER_LINE} bytes "
+                             f"or more than {_MAX_HEADER_LINES} header lines")
         try:
             line = raw.decode("ascii").strip()
         except UnicodeDecodeError:
@@ -103,12 +112,16 @@ def _parse_header(path: str, fh):
         elif key == "element":
             if len(tok) != 3:
                 raise InputError(path, lineno, "element", f"expected 'element NAME COUNT', got '{line}'")
+            if len(tok[2]) > limits.MAX_NUMBER_CHARS or not tok[2].isascii():
+                raise InputError(path, lineno, "element", f"count '{tok[2][:20]}' is not an integer")
             try:
                 count = int(tok[2])
             except ValueError:
                 raise InputError(path, lineno, "element", f"count '{tok[2]}' is not an integer") from None
             if count < 0:
                 raise InputError(path, lineno, "element", f"negative count {count}")
+            if count > limits.MAX_COUNT:
+                raise InputError(path, lineno, "element", f"count {count} is more than the limit of {limits.MAX_COUNT}")
             elements.append(_Element(tok[1], count, lineno, []))
         elif key == "property":
             if not elements:
@@ -137,7 +150,9 @@ def _parse_header(path: str, fh):
 
 
 def _read_ascii(path, fh, elements, header_lines):
-    lines = fh.read().decode("ascii", errors="replace").splitlines()
+    body = fh.read()
+    _check_counts(path, elements, len(body), True)
+    lines = body.decode("ascii", errors="replace").splitlines()
     # drop blank lines but keep the original line numbers for messages
     numbered = [(header_lines + 1 + i, ln) for i, ln in enumerate(lines) if ln.strip()]
     pos = 0
@@ -166,6 +181,8 @@ def _read_ascii(path, fh, elements, header_lines):
                             raise InputError(path, lineno, p.name, f"'{v}' is not a number") from None
                 raise
             for k, p in enumerate(el.props):
+                if p.dtype[0] != "f":
+                    _check_integers(path, rows, el.name, p, arr[:, k])
                 data[p.name] = arr[:, k].astype(p.dtype) if p.dtype[0] != "f" else arr[:, k]
         else:
             cols = {p.name: [] for p in el.props}
@@ -195,8 +212,22 @@ def _read_ascii(path, fh, elements, header_lines):
     return out
 
 
+def _check_counts(path, elements, body_bytes: int, ascii_: bool) -> None:
+    """Every declared record needs at least one byte (ascii: two, a value and a line end) and a
+    binary record its scalar properties and list counts: refuse counts the body cannot hold."""
+    need = 0
+    for el in elements:
+        size = 2 if ascii_ else max(1, sum(np.dtype(p.count_dtype if p.is_list else p.dtype).itemsize
+                                           for p in el.props))
+        need += el.count * size
+        if need > body_bytes:
+            raise InputError(path, el.line, el.name, f"data truncated: {el.count} records declared, but the "
+                             f"file holds only {body_bytes} bytes after the header")
+
+
 def _read_binary(path, fh, elements, endian):
     buf = fh.read()
+    _check_counts(path, elements, len(buf), False)
     off = 0
     out = {}
     for el in elements:
@@ -230,6 +261,8 @@ def _read_binary(path, fh, elements, endian):
                     m = int(np.frombuffer(buf, cdt, 1, off)[0])
                     off += cdt.itemsize
                     vdt = np.dtype(endian + p.dtype)
+                    if m < 0:
+                        raise InputError(path, None, f"{el.name}[{rec}].{p.name}", f"negative list length {m}")
                     if off + m * vdt.itemsize > len(buf):
                         raise InputError(path, None, f"{el.name}[{rec}].{p.name}", "binary data truncated")
                     cols[p.name].append(np.frombuffer(buf, vdt, m, off).astype(float))
@@ -254,6 +287,8 @@ def _try_fixed_lists(buf, off, el, endian):
             if off + pre + cdt.itemsize > len(buf):
                 return None
             m = int(np.frombuffer(buf, cdt, 1, off + pre)[0])
+            if m < 0 or m > len(buf):
+                return None
             break
         pre += np.dtype(p.dtype).itemsize
     fields = []
@@ -275,10 +310,22 @@ def _try_fixed_lists(buf, off, el, endian):
             if not np.all(arr[f"n{k}"] == m):
                 return None
             ldt = np.int64 if np.issubdtype(np.dtype(p.dtype), np.integer) else np.float64
+            if ldt is np.int64 and p.dtype == "u8":  # pragma: no cover - no 64-bit PLY type
+                return None
             data[p.name] = (arr[f"p{k}"].astype(ldt) if m else np.zeros((el.count, 0), ldt))
         else:
             data[p.name] = arr[f"p{k}"].astype(p.dtype)
     return data, off + need
+
+
+def _check_integers(path, rows, element, prop, values) -> None:
+    """ASCII values of an integer-typed property: integers within the type's range."""
+    info = np.iinfo(prop.dtype)
+    bad = ~(np.isfinite(values) & (values == np.round(values)) & (values >= info.min) & (values <= info.max))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise InputError(path, rows[k][0], prop.name, f"{values[k]!r} is not an integer of type {prop.dtype} "
+                         f"({info.min}..{info.max})")
 
 
 def read_ply_elements(path) -> dict:
@@ -289,13 +336,15 @@ def read_ply_elements(path) -> dict:
     ``m`` (binary files), otherwise a list of 1-D arrays.
     """
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise InputError(path, None, "file", "file not found")
-    with open(path, "rb") as fh:
-        fmt, elements, header_lines = _parse_header(path, fh)
-        if fmt == "ascii":
-            return _read_ascii(path, fh, elements, header_lines)
-        return _read_binary(path, fh, elements, _FORMATS[fmt])
+    limits.check_regular_file(path, limits.MAX_BYTES["ply"], "file not found")
+    try:
+        with open(path, "rb") as fh:
+            fmt, elements, header_lines = _parse_header(path, fh)
+            if fmt == "ascii":
+                return _read_ascii(path, fh, elements, header_lines)
+            return _read_binary(path, fh, elements, _FORMATS[fmt])
+    except OSError as exc:
+        raise InputError(path, None, "file", f"cannot be read ({exc.strerror or exc})") from None
 
 
 def _vertex_arrays(path, els):
@@ -307,25 +356,54 @@ def _vertex_arrays(path, els):
             raise InputError(path, None, f"vertex.{k}", "missing coordinate property")
         if isinstance(v[k], list):
             raise InputError(path, None, f"vertex.{k}", "coordinate must be a scalar property, not a list")
+    for k in v:
+        if isinstance(v[k], list) or np.asarray(v[k]).ndim != 1:
+            if k in _VERTEX_SCALARS:
+                raise InputError(path, None, f"vertex.{k}", "must be a scalar property, not a list")
     xyz = np.column_stack([np.asarray(v[k], np.float64) for k in ("x", "y", "z")])
     if not np.all(np.isfinite(xyz)):
         bad = int(np.nonzero(~np.all(np.isfinite(xyz), axis=1))[0][0])
         raise InputError(path, None, f"vertex[{bad}]", "non-finite coordinate")
+    if xyz.size and np.abs(xyz).max() > limits.MAX_COORDINATE:
+        bad = int(np.nonzero(np.abs(xyz).max(axis=1) > limits.MAX_COORDINATE)[0][0])
+        raise InputError(path, None, f"vertex[{bad}]", f"coordinate beyond ±{limits.MAX_COORDINATE:g}")
     normals = None
     if all(k in v for k in ("nx", "ny", "nz")):
         normals = np.column_stack([np.asarray(v[k], np.float64) for k in ("nx", "ny", "nz")])
+        _finite(path, "vertex.nx", normals)
     rgb = None
     for names in (("red", "green", "blue"), ("r", "g", "b"), ("diffuse_red", "diffuse_green", "diffuse_blue")):
         if all(k in v for k in names):
             cols = [np.asarray(v[k]) for k in names]
             c = np.column_stack(cols).astype(np.float64)
+            _finite(path, f"vertex.{names[0]}", c)
             if cols[0].dtype.kind == "f" and c.size and c.max() <= 1.0:
                 c = c * 255.0
             rgb = np.clip(np.round(c), 0, 255).astype(np.uint8)
             break
-    n_views = np.round(np.asarray(v["n_views"], np.float64)).astype(np.int32) if "n_views" in v else None
+    n_views = None
+    if "n_views" in v:
+        nv = np.asarray(v["n_views"], np.float64)
+        _finite(path, "vertex.n_views", nv)
+        if nv.size and not (nv.min() >= 0 and nv.max() <= np.iinfo(np.int32).max):
+            raise InputError(path, None, "vertex.n_views", "view counts must lie in 0..2**31-1")
+        n_views = np.round(nv).astype(np.int32)
     sigma = np.asarray(v["sigma"], np.float64) if "sigma" in v else None
+    if sigma is not None:
+        _finite(path, "vertex.sigma", sigma)
     return xyz, normals, rgb, n_views, sigma
+
+
+_VERTEX_SCALARS = ("x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "r", "g", "b",
+                   "diffuse_red", "diffuse_green", "diffuse_blue", "n_views", "sigma")
+
+
+def _finite(path, field, a) -> None:
+    """Raise naming the first record whose values are not finite."""
+    ok = np.isfinite(a)
+    if not ok.all():
+        bad = int(np.nonzero(~ok.reshape(len(a), -1).all(axis=1))[0][0])
+        raise InputError(path, None, f"{field}[{bad}]", "non-finite value")
 
 
 def read_ply(path) -> PointCloud:
@@ -333,6 +411,14 @@ def read_ply(path) -> PointCloud:
     path = os.fspath(path)
     xyz, normals, rgb, n_views, sigma = _vertex_arrays(path, read_ply_elements(path))
     return PointCloud(xyz, rgb, normals, n_views, sigma)
+
+
+def _check_indices(path, key, idx, V) -> None:
+    """Face index array ``(F, m)``: integers in ``0..V-1`` (checked before any integer cast)."""
+    bad = ~((idx == np.round(idx)) & (idx >= 0) & (idx < V)) if idx.dtype.kind == "f" else (idx < 0) | (idx >= V)
+    if bad.any():
+        i = int(np.nonzero(bad.any(axis=1))[0][0])
+        raise InputError(path, None, f"face[{i}].{key}", f"vertex index out of range 0..{V - 1} (or not an integer)")
 
 
 def read_mesh_ply(path) -> PlyMesh:
@@ -347,10 +433,12 @@ def read_mesh_ply(path) -> PlyMesh:
     if key is None:
         raise InputError(path, None, "face.vertex_indices", "missing face index list")
     lists = fe[key]
+    V = len(xyz)
     if isinstance(lists, np.ndarray) and lists.ndim == 2:
         if lists.shape[1] < 3 and len(lists):
             raise InputError(path, None, f"face.{key}", f"faces with {lists.shape[1]} corners")
         idx = lists
+        _check_indices(path, key, idx, V)
         faces = np.concatenate([idx[:, [0, k, k + 1]] for k in range(1, idx.shape[1] - 1)]) if len(idx) else \
             np.zeros((0, 3), np.int64)
     else:
@@ -361,6 +449,8 @@ def read_mesh_ply(path) -> PlyMesh:
                 raise InputError(path, None, f"face[{i}].{key}", f"face with {len(poly)} corners")
             if np.any(poly != np.round(poly)):
                 raise InputError(path, None, f"face[{i}].{key}", "non-integer vertex index")
+            if np.any((poly < 0) | (poly >= V)):
+                raise InputError(path, None, f"face[{i}].{key}", f"vertex index out of range 0..{V - 1}")
             for k in range(1, len(poly) - 1):
                 tris.append((poly[0], poly[k], poly[k + 1]))
         faces = np.array(tris, dtype=np.int64).reshape(-1, 3)
