@@ -80,8 +80,9 @@ SIGMA_RANGE = {
     "deg": (1e-9, 360.0),   # angles (files: degrees)
     "rad": (1e-9 * math.pi / 180, 2 * math.pi),
 }
-#: Largest photo [pixels] the loader decodes (Pillow's decompression-bomb limit is set to it).
-MAX_PHOTO_PIXELS = 250_000_000
+#: Largest photo [pixels] the loader decodes: Pillow's decompression-bomb error limit
+#: (2 × its default ``MAX_IMAGE_PIXELS``), here for every format, TIFF included.
+MAX_PHOTO_PIXELS = 2 * 89_478_485
 #: Largest decoded GeoTIFF raster [bytes].
 MAX_RASTER_BYTES = 4096 * _MiB
 #: Largest element / record count announced by a header (a count is also checked against the

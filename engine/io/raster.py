@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import warnings
 from dataclasses import dataclass, field, asdict
 from typing import Iterable
 
@@ -43,6 +44,7 @@ import numpy as np
 
 from ..geometry.collinearity import DEM
 from ..errors import InputError
+from . import limits
 from .atomic import write_files_atomically
 
 __all__ = ["GeoRef", "read_geotiff", "write_geotiff", "write_world_file", "world_file_text", "world_file_numbers",
@@ -198,21 +200,90 @@ def _tag(page, code):
     return None if t is None else t.value
 
 
-def _read_pixels(path, tif):
-    """Pixel array of page 0: tifffile, or OpenCV/Pillow when the codec needs imagecodecs (JPEG)."""
+def _check_decoded_size(path, page, limit: int) -> None:
+    """Refuse a page whose decoded raster would exceed ``limit`` bytes (before decoding it)."""
     try:
-        return tif.pages[0].asarray()
-    except ValueError as e:  # e.g. "<COMPRESSION.JPEG: 7> requires the 'imagecodecs' package"
-        if "imagecodecs" not in str(e):
-            raise
+        shape = tuple(int(v) for v in page.shape)
+        nbytes = int(np.prod(shape, dtype=object)) * np.dtype(page.dtype).itemsize
+    except Exception as e:  # noqa: BLE001 - a corrupt header: tifffile raises many types
+        raise InputError(path, None, "file", f"not a readable TIFF ({type(e).__name__}: {e})") from None
+    if not shape or min(shape) < 1:
+        raise InputError(path, None, "file", f"empty raster (shape {shape})")
+    if nbytes > limit:
+        raise InputError(path, None, "file", f"raster {shape} of {nbytes} bytes exceeds the limit of {limit} bytes")
+
+
+def _read_pixels(path, tif, limit: int = limits.MAX_RASTER_BYTES):
+    """Pixel array of page 0: tifffile, or OpenCV/Pillow when the codec needs imagecodecs (JPEG).
+
+    Every decoding failure (truncated or corrupt tiles, a bad predictor, …) is an InputError
+    ``(path, None, "file", …)``; a raster larger than ``limit`` bytes is refused before decoding.
+    """
+    try:
+        page = tif.pages[0]
+    except Exception as e:  # noqa: BLE001
+        raise InputError(path, None, "file", f"not a readable TIFF ({type(e).__name__}: {e})") from None
+    _check_decoded_size(path, page, limit)
+    try:
+        return page.asarray()
+    except MemoryError:
+        raise InputError(path, None, "file", "raster too large to decode in memory") from None
+    except Exception as e:  # noqa: BLE001 - decoders raise zlib.error, ValueError, IndexError, …
+        if not (isinstance(e, ValueError) and "imagecodecs" in str(e)):
+            raise InputError(path, None, "file", f"pixel data cannot be decoded ({type(e).__name__}: {e})") from None
     import cv2
     arr = cv2.imread(os.fspath(path), cv2.IMREAD_UNCHANGED)
     if arr is None:
         from PIL import Image as PILImage
-        return np.asarray(PILImage.open(path))
+        try:
+            with PILImage.open(path) as im:
+                return np.asarray(im)
+        except Exception as e:  # noqa: BLE001
+            raise InputError(path, None, "file", f"pixel data cannot be decoded ({type(e).__name__}: {e})") from None
     if arr.ndim == 3 and arr.shape[2] in (3, 4):
         arr = cv2.cvtColor(arr, cv2.COLOR_BGR2RGB if arr.shape[2] == 3 else cv2.COLOR_BGRA2RGBA)
     return arr
+
+
+def _finite_values(path, name, value, n_min: int) -> np.ndarray:
+    """A numeric tag as a finite float array of at least ``n_min`` values."""
+    try:
+        a = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(path, None, name, f"not numbers: {str(value)[:60]!r}") from None
+    if a.size < n_min:
+        raise InputError(path, None, name, f"{a.size} values, at least {n_min} expected")
+    if not np.all(np.isfinite(a[:max(n_min, 1)])):
+        raise InputError(path, None, name, "non-finite value")
+    return a
+
+
+def _geokey_tags(path, directory, doubles, ascii_):
+    """The GeoKey tags checked: directory (ints, header + 4 per key), doubles finite, ASCII text."""
+    if directory is not None:
+        try:
+            d = [int(v) for v in np.asarray(directory).reshape(-1)]
+        except (TypeError, ValueError, OverflowError):
+            raise InputError(path, None, "GeoKeyDirectoryTag", "not integers") from None
+        if len(d) < 4 or len(d) < 4 + 4 * d[3] or d[3] < 0:
+            raise InputError(path, None, "GeoKeyDirectoryTag",
+                             f"{len(d)} values do not hold the {d[3] if len(d) >= 4 else '?'} keys it announces")
+        directory = d
+    if doubles is not None:
+        doubles = _finite_values(path, "GeoDoubleParamsTag", doubles, 0)
+        if not np.all(np.isfinite(doubles)):
+            raise InputError(path, None, "GeoDoubleParamsTag", "non-finite value")
+        doubles = doubles.tolist()
+    if ascii_ is not None:
+        if isinstance(ascii_, bytes):
+            try:
+                ascii_ = ascii_.decode("ascii")
+            except UnicodeDecodeError:
+                raise InputError(path, None, "GeoAsciiParamsTag", "non-ASCII text") from None
+        ascii_ = str(ascii_)
+        if not ascii_.isascii() or not all(ch.isprintable() or ch in "\x00\n" for ch in ascii_):
+            raise InputError(path, None, "GeoAsciiParamsTag", "non-ASCII or control characters (not copied)")
+    return directory, doubles, ascii_
 
 
 def read_geotiff(path, as_dem: bool | None = None, band: int = 0):
@@ -225,7 +296,7 @@ def read_geotiff(path, as_dem: bool | None = None, band: int = 0):
         Return a :class:`DEM` (band ``band`` as float, no-data → NaN) or the raw array.  None:
         a DEM for single-band floating-point or 16/32-bit integer files without photometric RGB.
     band : int
-        Band used for a DEM of a multi-band file.
+        Band used for a DEM of a multi-band (not RGB) file.
 
     Returns
     -------
@@ -235,33 +306,47 @@ def read_geotiff(path, as_dem: bool | None = None, band: int = 0):
     Raises
     ------
     InputError
-        Missing file, not a TIFF, no georeferencing, or a rotated grid requested as a DEM.
+        Missing file or not a regular file (or larger than ``limits.MAX_BYTES["tiff"]``), not a
+        TIFF, undecodable pixels (truncated or corrupt tiles, bad predictor), a decoded raster
+        beyond ``limits.MAX_RASTER_BYTES``, no or malformed georeferencing (short tie point,
+        non-finite values, pixel size not positive and finite, a GeoKey directory shorter than
+        it announces, non-ASCII GeoASCII text), a bad ``GDAL_NODATA``, a DEM that is not one band
+        of a real integer or float type (complex, bool, RGB) or a rotated grid requested as a
+        DEM.
     """
     import tifffile
 
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise InputError(path, None, "file", "GeoTIFF not found")
+    limits.check_regular_file(path, limits.MAX_BYTES["tiff"], "GeoTIFF not found")
     try:
         tif = tifffile.TiffFile(path)
     except Exception as e:  # noqa: BLE001 - any parse failure is an input problem
         raise InputError(path, None, "file", f"not a readable TIFF ({e})") from None
     with tif:
-        page = tif.pages[0]
-        scale, tie, mtx = _tag(page, _T_PIXSCALE), _tag(page, _T_TIEPOINT), _tag(page, _T_TRANSFORM)
-        directory, doubles, ascii_ = _tag(page, _T_GEOKEYS), _tag(page, _T_GEODOUBLE), _tag(page, _T_GEOASCII)
-        nodata_s = _tag(page, _T_NODATA)
+        try:
+            page = tif.pages[0]
+            scale, tie, mtx = _tag(page, _T_PIXSCALE), _tag(page, _T_TIEPOINT), _tag(page, _T_TRANSFORM)
+            directory, doubles, ascii_ = _tag(page, _T_GEOKEYS), _tag(page, _T_GEODOUBLE), _tag(page, _T_GEOASCII)
+            nodata_s = _tag(page, _T_NODATA)
+            photometric_rgb = int(page.photometric) == 2
+        except Exception as e:  # noqa: BLE001
+            raise InputError(path, None, "file", f"not a readable TIFF ({type(e).__name__}: {e})") from None
         arr = _read_pixels(path, tif)
-        photometric_rgb = int(page.photometric) == 2
-    keys = _parse_geokeys(directory, doubles, ascii_)
+    directory, doubles, ascii_ = _geokey_tags(path, directory, doubles, ascii_)
+    try:
+        keys = _parse_geokeys(directory, doubles, ascii_)
+    except (IndexError, TypeError, ValueError):
+        raise InputError(path, None, "GeoKeyDirectoryTag", "malformed key entries") from None
     is_area = keys.get(_K_RASTERTYPE, 1) != 2
     transform = None
     if scale is not None and tie is not None:
-        dx, dy = float(scale[0]), float(scale[1])
-        I, J, _, X, Y = (float(v) for v in tie[:5])
+        sc = _finite_values(path, "ModelPixelScaleTag", scale, 2)
+        tp = _finite_values(path, "ModelTiepointTag", tie, 6)
+        dx, dy = float(sc[0]), float(sc[1])
+        I, J, _, X, Y = (float(v) for v in tp[:5])
         x_min, y_max = X - I * dx, Y + J * dy
     elif mtx is not None:
-        m = np.asarray(mtx, float).reshape(4, 4)
+        m = _finite_values(path, "ModelTransformationTag", mtx, 16)[:16].reshape(4, 4)
         transform = (float(m[0, 3]), float(m[0, 0]), float(m[0, 1]), float(m[1, 3]), float(m[1, 0]), float(m[1, 1]))
         x_min, y_max = transform[0], transform[3]
         dx, dy = float(np.hypot(m[0, 0], m[1, 0])), float(np.hypot(m[0, 1], m[1, 1]))
@@ -270,8 +355,15 @@ def read_geotiff(path, as_dem: bool | None = None, band: int = 0):
     else:
         raise InputError(path, None, "ModelPixelScaleTag", "no georeferencing (ModelPixelScale/ModelTiepoint "
                          "or ModelTransformation tags missing)")
+    field_ = "ModelPixelScaleTag" if mtx is None or scale is not None else "ModelTransformationTag"
+    for v in (dx, dy):
+        if not (np.isfinite(v) and 0 < v <= limits.MAX_COORDINATE):
+            raise InputError(path, None, field_, f"pixel size {v!r} is not positive and finite (≤ {limits.MAX_COORDINATE:g})")
     if not is_area and transform is None:
         x_min, y_max = x_min - 0.5 * dx, y_max + 0.5 * dy
+    for v in (x_min, y_max):
+        if not (np.isfinite(v) and abs(v) <= limits.MAX_COORDINATE):
+            raise InputError(path, None, field_, f"grid origin {v!r} beyond ±{limits.MAX_COORDINATE:g}")
     epsg = None
     for kid in (_K_PROJECTED, _K_GEOGRAPHIC):
         v = keys.get(kid)
@@ -282,30 +374,35 @@ def read_geotiff(path, as_dem: bool | None = None, band: int = 0):
             break
     nodata = None
     if nodata_s is not None:
-        try:
-            nodata = float(str(nodata_s).strip().strip("\x00"))
-        except ValueError:
-            raise InputError(path, None, "GDAL_NODATA", f"not a number: {nodata_s!r}") from None
+        text = str(nodata_s).strip().strip("\x00").strip()
+        if not (limits.is_number_text(text) or limits.NONFINITE_TEXT.match(text)):
+            raise InputError(path, None, "GDAL_NODATA", f"not a number: {str(nodata_s)[:40]!r}")
+        nodata = float(text)
     geokeys = None
     if directory is not None:
-        geokeys = {"directory": [int(v) for v in directory],
-                   "double": None if doubles is None else [float(v) for v in doubles],
-                   "ascii": None if ascii_ is None else str(ascii_)}
+        geokeys = {"directory": list(directory), "double": doubles, "ascii": ascii_}
     prj = os.path.splitext(path)[0] + ".prj"
     wkt = None
     if os.path.exists(prj):
-        with open(prj, encoding="utf-8", errors="replace") as fh:
-            wkt = fh.read().strip() or None
+        wkt = limits.read_bounded(prj, limits.MAX_BYTES["world"]).decode("utf-8", errors="replace").strip() or None
     if wkt is None:
         wkt = wkt_for(epsg, geokeys)
     g = GeoRef(x_min=float(x_min), y_max=float(y_max), dx=dx, dy=dy, epsg=epsg, pixel_is_area=is_area,
                geokeys=geokeys, nodata=nodata, wkt=wkt, transform=transform,
                citation=keys.get(_K_CITATION) if isinstance(keys.get(_K_CITATION), str) else None)
+    real = arr.dtype.kind in "iuf"
     if as_dem is None:
-        as_dem = (arr.ndim == 2 or (arr.ndim == 3 and not photometric_rgb and arr.shape[2] == 1)) and \
+        as_dem = real and (arr.ndim == 2 or (arr.ndim == 3 and not photometric_rgb and arr.shape[2] == 1)) and \
             (np.issubdtype(arr.dtype, np.floating) or arr.dtype.itemsize >= 2)
     if not as_dem:
         return arr, g
+    if not real:
+        raise InputError(path, None, "file", f"a DEM must hold real integer or float heights (dtype {arr.dtype})")
+    if photometric_rgb or arr.ndim not in (2, 3):
+        raise InputError(path, None, "file", f"a DEM must be one band of heights (got a raster of shape "
+                                             f"{arr.shape}{', RGB' if photometric_rgb else ''})")
+    if arr.ndim == 3 and not 0 <= band < arr.shape[2]:
+        raise InputError(path, None, "band", f"band {band} of a raster with {arr.shape[2]} bands")
     if transform is not None:
         raise InputError(path, None, "ModelTransformationTag", "a DEM must be a north-up grid (rotated raster)")
     z = arr if arr.ndim == 2 else arr[..., band]
@@ -315,20 +412,43 @@ def read_geotiff(path, as_dem: bool | None = None, band: int = 0):
     return DEM(z=z, x_min=g.x_min, y_max=g.y_max, dx=g.dx, dy=g.dy), g
 
 
-def read_image(path) -> np.ndarray:
-    """Any photo (JPEG, PNG, TIFF incl. JPEG-in-TIFF) as ``(H, W)`` / ``(H, W, C)`` RGB array."""
+def read_image(path, max_pixels: int = limits.MAX_PHOTO_PIXELS) -> np.ndarray:
+    """Any photo (JPEG, PNG, TIFF incl. JPEG-in-TIFF) as ``(H, W)`` / ``(H, W, C)`` RGB array.
+
+    Only a regular file of at most ``limits.MAX_BYTES["photo"]`` bytes is read, and only a
+    raster of at most ``max_pixels`` pixels (and ``limits.MAX_IMAGE_SIDE`` per side) is decoded
+    (Pillow's decompression-bomb check is not relied on).  Every failure is an
+    ``InputError(path, None, "file", …)``.
+    """
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise InputError(path, None, "file", "image file not found")
+    limits.check_regular_file(path, limits.MAX_BYTES["photo"], "image file not found")
     if path.lower().endswith((".tif", ".tiff")):
         import tifffile
-        with tifffile.TiffFile(path) as tif:
-            return _read_pixels(path, tif)
+        try:
+            tif = tifffile.TiffFile(path)
+        except Exception as e:  # noqa: BLE001
+            raise InputError(path, None, "file", f"not a readable image ({type(e).__name__}: {e})") from None
+        with tif:
+            return _read_pixels(path, tif, min(limits.MAX_RASTER_BYTES, 8 * max_pixels))
     from PIL import Image as PILImage
-    im = PILImage.open(path)
-    if im.mode not in ("L", "RGB", "RGBA", "I;16", "F", "I"):
-        im = im.convert("RGB")
-    return np.asarray(im)
+    try:
+        with warnings.catch_warnings(), PILImage.open(path) as im:
+            warnings.simplefilter("ignore", PILImage.DecompressionBombWarning)  # the limit is ours
+            W, H = im.size
+            if not (1 <= W <= limits.MAX_IMAGE_SIDE and 1 <= H <= limits.MAX_IMAGE_SIDE) or W * H > max_pixels:
+                raise InputError(path, None, "file", f"image of {W} × {H} pixels exceeds the limit of "
+                                 f"{max_pixels} pixels ({limits.MAX_IMAGE_SIDE} per side)")
+            if im.mode not in ("L", "RGB", "RGBA", "I;16", "F", "I"):
+                im = im.convert("RGB")
+            return np.asarray(im)
+    except InputError:
+        raise
+    except PILImage.DecompressionBombError as e:
+        raise InputError(path, None, "file", f"image exceeds the decompression-bomb limit ({e})") from None
+    except MemoryError:
+        raise InputError(path, None, "file", "image too large to decode in memory") from None
+    except Exception as e:  # noqa: BLE001 - decoders raise OSError, ValueError, SyntaxError, …
+        raise InputError(path, None, "file", f"not a readable image ({type(e).__name__}: {e})") from None
 
 
 # ------------------------------------------------------------------------------ writing

@@ -158,24 +158,28 @@ def rgb8(pixels) -> np.ndarray:
 
 
 def _read(path: str) -> np.ndarray:
-    """The raster of a photo file; every failure as InputError naming the file."""
+    """The raster of a photo file; every failure as InputError naming the file.
+
+    Only a regular file (``limits.MAX_BYTES["photo"]``) is opened and only a raster of at most
+    ``limits.MAX_PHOTO_PIXELS`` pixels is decoded (:func:`engine.io.raster.read_image`).
+    """
+    from ..io import limits
     from ..io.raster import read_image
-    try:
-        size = os.path.getsize(path)
-    except OSError as e:
-        raise InputError(path, None, "file", f"cannot be read ({e.strerror or e})") from None
-    if size == 0:
+    if limits.check_regular_file(path, limits.MAX_BYTES["photo"], "photo file not found") == 0:
         raise InputError(path, None, "file", "not a readable image (empty file)")
     try:
         a = np.asarray(read_image(path))
     except InputError:
         raise
     except MemoryError:
-        raise
+        raise InputError(path, None, "file", "not a readable image (too large to decode in memory)") from None
     except Exception as e:  # noqa: BLE001 - decoders raise OSError, ValueError, SyntaxError, ...
         raise InputError(path, None, "file", f"not a readable image ({type(e).__name__}: {e})") from None
-    if a.ndim not in (2, 3) or a.size == 0:
+    if a.ndim not in (2, 3) or a.size == 0 or (a.ndim == 3 and a.shape[2] not in (1, 2, 3, 4)):
         raise InputError(path, None, "file", f"not a readable image (raster of shape {a.shape})")
+    if a.dtype.kind not in "uif" or (a.dtype.kind == "f" and not np.all(np.isfinite(a))):
+        raise InputError(path, None, "file", f"not a readable image (pixels of type {a.dtype}"
+                                             f"{'' if a.dtype.kind != 'f' else ' with non-finite values'})")
     return a
 
 
