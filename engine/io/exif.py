@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,7 @@ import numpy as np
 from ..geometry.camera import Camera
 from ..errors import InputError
 from ..project import Image, Project
+from . import limits
 
 __all__ = [
     "ExifInfo", "read_exif", "initial_camera", "group_cameras", "camera_key",
@@ -231,10 +233,10 @@ def read_exif(path) -> ExifInfo:
     from PIL import Image as PILImage, UnidentifiedImageError
 
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise InputError(path, None, "file", "image file is missing")
+    limits.check_regular_file(path, limits.MAX_BYTES["photo"], "image file is missing")
     try:
-        with PILImage.open(path) as im:
+        with warnings.catch_warnings(), PILImage.open(path) as im:
+            warnings.simplefilter("ignore")  # Pillow warns about odd tags and large images
             width, height = im.size
             ex = im.getexif()
             exif_ifd = ex.get_ifd(0x8769)
@@ -243,21 +245,35 @@ def read_exif(path) -> ExifInfo:
         raise InputError(path, None, "file", "is not an image file Pillow can read") from None
     except OSError as exc:
         raise InputError(path, None, "file", f"cannot be read ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - corrupt EXIF blocks raise SyntaxError, struct.error, …
+        raise InputError(path, None, "file", f"unreadable image or EXIF data ({type(exc).__name__}: {exc})") from None
+    if not (1 <= width <= limits.MAX_IMAGE_SIDE and 1 <= height <= limits.MAX_IMAGE_SIDE):
+        raise InputError(path, None, "file", f"image size {width} × {height} outside 1..{limits.MAX_IMAGE_SIDE} px")
+    try:
+        return _exif_info(path, width, height, ex, exif_ifd, gps)
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a tag of an unexpected type
+        raise InputError(path, None, "file", f"unreadable EXIF data ({type(exc).__name__}: {exc})") from None
 
+
+def _exif_info(path, width, height, ex, exif_ifd, gps) -> ExifInfo:
+    """The :class:`ExifInfo` of the tags read by :func:`read_exif`; implausible values (beyond
+    :data:`EXIF_RANGES`) are ignored like absent tags."""
     info = ExifInfo(path=path, file=os.path.basename(path), width=int(width), height=int(height))
     info.make = _text(ex.get(0x010F))
     info.model = _text(ex.get(0x0110))
     o = _num(ex.get(0x0112))
     info.orientation = int(o) if o is not None and int(o) in range(1, 9) else 1
-    ew, eh = _pos(exif_ifd.get(0xA002)), _pos(exif_ifd.get(0xA003))
+    ew, eh = _within("pixels", _pos(exif_ifd.get(0xA002))), _within("pixels", _pos(exif_ifd.get(0xA003)))
     info.exif_width = int(ew) if ew else None
     info.exif_height = int(eh) if eh else None
-    info.focal_mm = _pos(exif_ifd.get(0x920A))
-    info.focal_35mm = _pos(exif_ifd.get(0xA405))
-    info.focal_plane_xres = _pos(exif_ifd.get(0xA20E))
-    info.focal_plane_yres = _pos(exif_ifd.get(0xA20F))
+    info.focal_mm = _within("focal_mm", _pos(exif_ifd.get(0x920A)))
+    info.focal_35mm = _within("focal_mm", _pos(exif_ifd.get(0xA405)))
+    info.focal_plane_xres = _within("resolution", _pos(exif_ifd.get(0xA20E)))
+    info.focal_plane_yres = _within("resolution", _pos(exif_ifd.get(0xA20F)))
     u = _num(exif_ifd.get(0xA210))
-    info.focal_plane_unit = int(u) if u is not None else None
+    info.focal_plane_unit = int(u) if u is not None and u in (1, 2, 3, 4, 5) else None
     dt = _text(exif_ifd.get(0x9003)) or _text(ex.get(0x0132))
     info.datetime = dt or None
 
@@ -270,14 +286,26 @@ def read_exif(path) -> ExifInfo:
                 lon = -lon
             info.lat, info.lon = lat, lon
         alt = _num(gps.get(6))
-        if alt is not None:
+        if alt is not None and abs(alt) <= EXIF_RANGES["altitude"][1]:
             ref = gps.get(5)
             if isinstance(ref, (bytes, bytearray)):
                 ref = ref[0] if len(ref) else 0
             info.alt = -abs(alt) if _num(ref) == 1 else alt
-        info.dop = _pos(gps.get(11))
-        info.h_error = _pos(gps.get(31))
+        info.dop = _within("accuracy", _pos(gps.get(11)))
+        info.h_error = _within("accuracy", _pos(gps.get(31)))
     return info
+
+
+#: Accepted ranges of EXIF values (outside: ignored like an absent tag): pixel dimensions,
+#: focal lengths [mm], focal-plane resolution [pixels per unit], |GPS altitude| [m], GPS DOP
+#: and horizontal error [m] (they become σ of the position)
+EXIF_RANGES = {"pixels": (1, limits.MAX_IMAGE_SIDE), "focal_mm": (0.1, 1e4), "resolution": (1e-3, 1e7),
+               "altitude": (0, 1e5), "accuracy": (1e-3, 1e4)}
+
+
+def _within(kind: str, x: float | None) -> float | None:
+    lo, hi = EXIF_RANGES[kind]
+    return x if x is not None and lo <= x <= hi else None
 
 
 # ============================================================================ initial camera
