@@ -19,7 +19,6 @@ import csv
 import decimal
 import math
 import os
-import re
 from dataclasses import dataclass
 from decimal import Decimal
 from fractions import Fraction
