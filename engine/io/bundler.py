@@ -241,7 +241,8 @@ def read_bundler(path, image_list=None, image_sizes=None, *, return_extras: bool
         _bounded(file, tl, f"camera {c} t", ("tx", "ty", "tz"), t, (limits.MAX_COORDINATE,) * 3)
         Rcw = np.array(rows)
         if f != 0:
-            err = float(np.abs(Rcw @ Rcw.T - np.eye(3)).max())
+            with np.errstate(over="ignore", invalid="ignore"):  # huge entries: err = inf, refused
+                err = float(np.abs(Rcw @ Rcw.T - np.eye(3)).max())
             if err > 1e-5 or np.linalg.det(Rcw) <= 0:
                 raise InputError(file, fl + 1, f"camera {c} R",
                                  f"is not a rotation matrix (|R Rᵀ − I| = {err:.2g}, "

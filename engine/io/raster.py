@@ -409,6 +409,11 @@ def read_geotiff(path, as_dem: bool | None = None, band: int = 0):
     z = z.astype(np.float32 if z.dtype.itemsize <= 4 else np.float64)
     if nodata is not None and np.isfinite(nodata):
         z[z == z.dtype.type(nodata)] = np.nan  # nodata as the raster's own type stores it
+    beyond = np.abs(z) > limits.MAX_COORDINATE  # NaN (no data) compares False; ±inf is beyond
+    if beyond.any():
+        r, c = (int(v) for v in np.argwhere(beyond)[0])
+        raise InputError(path, None, "file", f"height {float(z[r, c])!r} at row {r}, column {c} is beyond "
+                         f"±{limits.MAX_COORDINATE:g} (a no-data value must be declared as GDAL_NODATA)")
     return DEM(z=z, x_min=g.x_min, y_max=g.y_max, dx=g.dx, dy=g.dy), g
 
 
