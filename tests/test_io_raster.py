@@ -9,7 +9,15 @@ from engine.errors import InputError
 from engine.io.raster import (GeoRef, read_geotiff, read_image, write_geotiff, write_png_preview, wkt_for,
                               world_file_text)
 
-DATA = "/work/shared/data/orthority_ngi_odm_testdata"
+
+
+@pytest.fixture
+def orthority(data_dir):
+    """The orthority NGI / ODM test data (skips when absent)."""
+    d = data_dir / "orthority_ngi_odm_testdata"
+    if not d.is_dir():
+        pytest.skip("orthority test data not available")
+    return d
 
 
 def test_round_trip_dem_epsg(tmp_path):
@@ -52,12 +60,8 @@ def test_pixel_is_point_converted_to_corner(tmp_path):
     assert (dem.x_min, dem.y_max) == (99.0, 201.5)  # tie point = centre of pixel (0, 0)
 
 
-@pytest.mark.data
-def test_copy_geokeys_keeps_user_defined_crs(tmp_path):
-    path = os.path.join(DATA, "ngi", "dem.tif")
-    if not os.path.exists(path):
-        pytest.skip("orthority test data not available")
-    dem, g = read_geotiff(path)
+def test_copy_geokeys_keeps_user_defined_crs(tmp_path, orthority):
+    dem, g = read_geotiff(orthority / "ngi" / "dem.tif")
     assert dem.z.shape == (508, 327) and (dem.dx, dem.dy) == (24.0, 24.0)
     assert (dem.x_min, dem.y_max) == (-60454.0, -3723500.0)
     assert g.epsg is None and g.citation.startswith("Lo25")
@@ -72,20 +76,16 @@ def test_copy_geokeys_keeps_user_defined_crs(tmp_path):
     assert open(tmp_path / "copy.prj").read().strip() == g.wkt
 
 
-@pytest.mark.data
-def test_odm_dsm_and_jpeg_frames():
-    p = os.path.join(DATA, "odm", "odm_dem", "dsm.tif")
-    if not os.path.exists(p):
-        pytest.skip("orthority test data not available")
-    dsm, g = read_geotiff(p)
+def test_odm_dsm_and_jpeg_frames(orthority):
+    dsm, g = read_geotiff(orthority / "odm" / "odm_dem" / "dsm.tif")
     assert g.epsg == 32651 and dsm.z.shape == (445, 488)
     assert np.isnan(dsm.z).sum() == 21316  # GDAL_NODATA nan
     assert abs(dsm.dx - 0.8) < 1e-9
     # JPEG-in-TIFF photo with a rotated ModelTransformation: pixels via OpenCV, transform kept
-    img, gi = read_geotiff(os.path.join(DATA, "ngi", "3324c_2015_1004_05_0182_RGB.tif"))
+    img, gi = read_geotiff(orthority / "ngi" / "3324c_2015_1004_05_0182_RGB.tif")
     assert img.shape == (1152, 640, 3) and img.dtype == np.uint8
     assert gi.transform is not None and abs(gi.dx - 5.639) < 1e-3
-    assert read_image(os.path.join(DATA, "odm", "images", "100_0005_0018.tif")).shape == (912, 1368, 3)
+    assert read_image(orthority / "odm" / "images" / "100_0005_0018.tif").shape == (912, 1368, 3)
 
 
 def test_errors_and_helpers(tmp_path):
