@@ -14,6 +14,8 @@ import pathlib
 
 import pytest
 
+from helpers import required_dir
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 
@@ -33,10 +35,7 @@ def data_dir():
 
 @pytest.fixture
 def rc30(data_dir):
-    d = data_dir / "aerial_rc30_pair_chula"
-    if not d.is_dir():
-        pytest.skip("aerial_rc30_pair_chula not present")
-    return d
+    return required_dir(data_dir / "aerial_rc30_pair_chula")
 
 
 @pytest.fixture

@@ -13,6 +13,17 @@ import sys
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
+def required_dir(path) -> pathlib.Path:
+    """``path`` as a Path if it is a folder; otherwise the calling test (or fixture) is skipped
+    ("<name> not present"): third-party data that a machine may lack."""
+    import pytest
+
+    path = pathlib.Path(path)
+    if not path.is_dir():
+        pytest.skip(f"{path.name} not present")
+    return path
+
+
 def script_env() -> dict:
     """The environment for a script run by a test: this checkout's ``engine`` and ``addon`` first."""
     env = dict(os.environ)

@@ -12,6 +12,7 @@ from engine.geometry.collinearity import project_pixels, project_with_depth
 from engine.errors import InputError
 from engine.io.bal import (BALProblem, bal_cost, bal_points_in_front, bal_project, bal_residuals,
                            bal_to_project, nominal_image_sizes, project_to_bal, read_bal, write_bal)
+from helpers import required_dir
 
 # header counts (cams, points, observations) as listed in shared/data/bal_problems/README.md
 README_COUNTS = {
@@ -32,10 +33,7 @@ LADYBUG = "ladybug/problem-49-7776-pre.txt"
 
 @pytest.fixture
 def bal_dir(data_dir):
-    d = data_dir / "bal_problems"
-    if not d.is_dir():
-        pytest.skip("bal_problems not present")
-    return d
+    return required_dir(data_dir / "bal_problems")
 
 
 @pytest.fixture

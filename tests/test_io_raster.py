@@ -6,6 +6,7 @@ import pytest
 
 from engine.geometry.collinearity import DEM
 from engine.errors import InputError
+from helpers import required_dir
 from engine.io.raster import (GeoRef, read_geotiff, read_image, write_geotiff, write_png_preview, wkt_for,
                               world_file_text)
 
@@ -14,10 +15,7 @@ from engine.io.raster import (GeoRef, read_geotiff, read_image, write_geotiff, w
 @pytest.fixture
 def orthority(data_dir):
     """The orthority NGI / ODM test data (skips when absent)."""
-    d = data_dir / "orthority_ngi_odm_testdata"
-    if not d.is_dir():
-        pytest.skip("orthority test data not available")
-    return d
+    return required_dir(data_dir / "orthority_ngi_odm_testdata")
 
 
 def test_round_trip_dem_epsg(tmp_path):
