@@ -206,24 +206,33 @@ def _replace_line(n, new):
     return "\n".join(ls)
 
 
+# one edited line of SMALL per row: line number | new text | line reported | field | problem
+_EDITS = """
+1  | # Bundle file v0.1          | 1  | header                 | unsupported Bundler version v0.1
+1  | # something else            | 1  | header                 | expected '# Bundle file v0.3'
+2  | 3                           | 2  | header                 | expected 2 values
+2  | 3 two                       | 2  | num_points             | not a non-negative integer
+3  | 500 -0.1                    | 3  | camera 0               | expected 3 values (f k1 k2), got 2
+4  | 1 0 zero                    | 4  | camera 0 R row 1 r3    | 'zero' is not a number
+4  | 2 0 0                       | 4  | camera 0 R             | is not a rotation matrix
+16 | 0 0 -1                      | 14 | camera 2 R             | det = -1
+12 | 1 0 nan                     | 12 | camera 1 t tz          | not a finite
+19 | 256 0 10                    | 19 | point 0 colour R       | 0..255
+19 | 255 0                       | 19 | point 0 colour         | expected 3 values
+20 | 2 0 5 10.5 -20.25 2 -1 3    | 20 | point 0 view list      | 2 views need 9 values
+20 | 2 0 5 10.5 -20.25 3 -1 3 4  | 20 | point 0 view 2 camera  | not a camera index 0..2
+20 | 2 0 5 10.5 -20.25 0 -1 3 4  | 20 | point 0 view 2 camera  | listed twice
+20 | 2 0 5 10.5 y 2 -1 3 4       | 20 | point 0 view 1 y       | 'y' is not a number
+20 | x                           | 20 | point 0 view list      | not a view count
+"""
+_EDITED = [(_replace_line(int(n), new), int(line), field, problem)
+           for n, new, line, field, problem in (map(str.strip, row.split("|")) for row in _EDITS.strip().split("\n"))]
+# (row 16 holds a reflection: det = -1)
+
+
 @pytest.mark.parametrize("text, line, field, problem", [
     ("", 1, "header", "empty"),
-    (_replace_line(1, "# Bundle file v0.1"), 1, "header", "unsupported Bundler version v0.1"),
-    (_replace_line(1, "# something else"), 1, "header", "expected '# Bundle file v0.3'"),
-    (_replace_line(2, "3"), 2, "header", "expected 2 values"),
-    (_replace_line(2, "3 two"), 2, "num_points", "not a non-negative integer"),
-    (_replace_line(3, "500 -0.1"), 3, "camera 0", "expected 3 values (f k1 k2), got 2"),
-    (_replace_line(4, "1 0 zero"), 4, "camera 0 R row 1 r3", "'zero' is not a number"),
-    (_replace_line(4, "2 0 0"), 4, "camera 0 R", "is not a rotation matrix"),
-    (_replace_line(16, "0 0 -1"), 14, "camera 2 R", "det = -1"),  # a reflection
-    (_replace_line(12, "1 0 nan"), 12, "camera 1 t tz", "not a finite"),
-    (_replace_line(19, "256 0 10"), 19, "point 0 colour R", "0..255"),
-    (_replace_line(19, "255 0"), 19, "point 0 colour", "expected 3 values"),
-    (_replace_line(20, "2 0 5 10.5 -20.25 2 -1 3"), 20, "point 0 view list", "2 views need 9 values"),
-    (_replace_line(20, "2 0 5 10.5 -20.25 3 -1 3 4"), 20, "point 0 view 2 camera", "not a camera index 0..2"),
-    (_replace_line(20, "2 0 5 10.5 -20.25 0 -1 3 4"), 20, "point 0 view 2 camera", "listed twice"),
-    (_replace_line(20, "2 0 5 10.5 y 2 -1 3 4"), 20, "point 0 view 1 y", "'y' is not a number"),
-    (_replace_line(20, "x"), 20, "point 0 view list", "not a view count"),
+    *_EDITED,
     (SMALL.replace("1 0 7 -30 40\n", ""), 23, "point 1 view list", "truncated"),
     (SMALL + "1 2 3\n", 24, "end of file", "unexpected data '1 2 3'"),
     (SMALL + "# late comment\n", 24, "line", "comment lines are allowed only as the first line"),

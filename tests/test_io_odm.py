@@ -128,10 +128,14 @@ def test_write_read_round_trip(tmp_path):
     ("WGS84 UTM 0N\n", r"g.txt:1: projection: UTM zone"),
 ])
 def test_gcp_list_errors(tmp_path, body, match):
-    f = tmp_path / "g.txt"
-    f.write_text(body)
+    _expect_error(tmp_path / "g.txt", body, read_gcp_list, match)
+
+
+def _expect_error(path, body, read, match):
+    """Write ``body`` to ``path``: ``read(path)`` raises an InputError matching ``match``."""
+    path.write_text(body)
     with pytest.raises(InputError, match=match):
-        read_gcp_list(f)
+        read(path)
 
 
 def test_gcps_to_project_errors(tmp_path):
@@ -169,9 +173,7 @@ def test_geo_txt(tmp_path):
                         ("EPSG:32617\na.jpg 1 2 3 0 0 0 -1 2\n", r"geo.txt:2: horz_accuracy: an accuracy must not be negative"),
                         ("EPSG:32617\na.jpg 1 2\na.jpg 1 2\n", r"geo.txt:3: image_name: duplicate image 'a.jpg' \(first on line 2\)"),
                         ("EPSG:32617\na.jpg 1 y\n", r"geo.txt:2: geo_y: 'y' is not a number")]:
-        f.write_text(body)
-        with pytest.raises(InputError, match=match):
-            read_geo_txt(f)
+        _expect_error(f, body, read_geo_txt, match)
 
 
 def test_read_point_csv(tmp_path):

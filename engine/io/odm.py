@@ -224,23 +224,19 @@ def _projection_header(path: str):
 
 
 def read_gcp_list(path) -> GcpList:
-    """Read an ODM / OpenSfM ``gcp_list.txt``.
-
-    Parameters
-    ----------
-    path : str or os.PathLike
-
-    Returns
-    -------
-    GcpList
-        Observations in engine pixel coordinates (ODM value + 0.5, see the module docstring).
+    """Read an ODM / OpenSfM ``gcp_list.txt`` (``path``: str or os.PathLike) as a
+    :class:`GcpList` whose observations are in engine pixel coordinates (ODM value + 0.5, see
+    the module docstring).
 
     Raises
     ------
     InputError
-        Missing file / projection line; a line with fewer than 6 fields; a non-numeric or
-        non-finite value; a named GCP repeated with different coordinates; the same GCP twice
-        in one image.
+        Missing file / projection line, or not a regular file within the size limit
+        (:mod:`engine.io.limits`); a line with fewer than 6 fields; a non-numeric, non-finite
+        or over-long value; coordinates outside the projection's domain (UTM easting
+        0–1 000 000 m, northing 0–10 000 000 m, longitude ±180°, latitude ±90°, other
+        projections ±1e8; heights ±1e5 m); image coordinates beyond ±1e6 px; a named GCP
+        repeated with different coordinates; the same GCP twice in one image.
     """
     path = os.fspath(path)
     it, ptext, crs = _projection_header(path)
@@ -367,7 +363,9 @@ def read_geo_txt(path) -> GeoTxt:
     Raises
     ------
     InputError
-        Wrong field count, bad number, negative accuracy, duplicate image.
+        Wrong field count, bad number, coordinates outside the projection's domain (as for
+        :func:`read_gcp_list`), angles beyond ±1e4°, a negative accuracy or one outside the σ
+        range of metres, a duplicate image, or no image line at all (field ``image_name``).
     """
     path = os.fspath(path)
     it, ptext, crs = _projection_header(path)
