@@ -13,8 +13,10 @@ raises :class:`engine.errors.InputError`, or returns and every float of the resu
 Every case runs under a watchdog (``signal.setitimer``): a case that takes longer than
 ``CASE_SECONDS`` fails the test with its seed.  The number of cases per reader is
 ``PGLAB_FUZZ_N`` (environment variable; default ``DEFAULT_N``, scaled per reader by its cost),
-e.g. ``PGLAB_FUZZ_N=20000 pytest tests/test_fuzz_readers.py`` for a longer run.  A failing case
-is reproduced by its reader name and case number (the seed is ``crc32(name) + case``).
+e.g. ``PGLAB_FUZZ_N=20000 pytest tests/test_fuzz_readers.py`` for a longer run;
+``PGLAB_FUZZ_SEED`` (default 0) shifts the seeds to explore other cases.  A failing case is
+reproduced by its reader name and case number (the seed is ``crc32(name) + PGLAB_FUZZ_SEED +
+case``).
 """
 from __future__ import annotations
 
@@ -433,7 +435,7 @@ def _alarm(signum, frame):
 def test_reader_raises_only_input_error(name, readers, tmp_path):
     run, text, weight = readers[name]
     n = max(1, int(int(os.environ.get("PGLAB_FUZZ_N", DEFAULT_N)) * weight))
-    base = zlib.crc32(name.encode())
+    base = zlib.crc32(name.encode()) + int(os.environ.get("PGLAB_FUZZ_SEED", 0))
     previous = signal.signal(signal.SIGALRM, _alarm)
     accepted = 0
     try:
