@@ -295,6 +295,7 @@ def read_bal(path) -> BALProblem:
         _reject_unclean(file, lines)
     split = [ln.split() for ln in lines]
     n = len(split)
+    _reject_long_tokens(file, split)
 
     # ---------------------------------------------------------------- header
     i = 0
@@ -432,6 +433,17 @@ def _check_param_ranges(file, vals, prow, split, C) -> None:
     problem = (f"{vals[k]!r} is outside ±{bound[k]:g}" if vals[k] != 0
                else "a focal length of 0 is not a camera")
     raise InputError(file, line, _param_field(k, C), problem)
+
+
+def _reject_long_tokens(file, split) -> None:
+    """Raise for the first token longer than ``limits.MAX_NUMBER_CHARS`` (the fast numpy
+    parse would accept it)."""
+    if max((len(t) for toks in split for t in toks), default=0) <= limits.MAX_NUMBER_CHARS:
+        return
+    for number, toks in enumerate(split, start=1):
+        for tok in toks:
+            if len(tok) > limits.MAX_NUMBER_CHARS:
+                raise InputError(file, number, "value", limits.number_problem(tok))
 
 
 def _reject_unclean(file, lines) -> None:

@@ -152,6 +152,10 @@ def _parse_header(path: str, fh):
 def _read_ascii(path, fh, elements, header_lines):
     body = fh.read()
     _check_counts(path, elements, len(body), True)
+    if max(map(len, body.split()), default=0) > limits.MAX_NUMBER_CHARS:
+        tok = next(t for t in body.split() if len(t) > limits.MAX_NUMBER_CHARS)
+        line = header_lines + 1 + body[:body.find(tok)].count(b"\n")
+        raise InputError(path, line, "value", limits.number_problem(tok.decode("ascii", "replace")))
     lines = body.decode("ascii", errors="replace").splitlines()
     # drop blank lines but keep the original line numbers for messages
     numbered = [(header_lines + 1 + i, ln) for i, ln in enumerate(lines) if ln.strip()]
