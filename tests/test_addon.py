@@ -986,8 +986,13 @@ def test_sfm_job_reports_progress_and_cancels(blender, tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------ control / observations
+# the synthetic block's coordinates (E ≈ 4.2e6 m) are no UTM eastings (0..1e6 m): a projection
+# kept as text, used unconverted
+SYNTHETIC_PROJECTION = "+proj=tmerc +lon_0=9 +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m"
+
+
 def _gcp_text(p, names, images=("IMG_1", "IMG_2")):
-    lines = ["WGS84 UTM 32N"]
+    lines = [SYNTHETIC_PROJECTION]
     obs = {(o.image, o.point): o for o in p.observations}
     for n in names:
         X = p.points[n].XYZ
@@ -1064,7 +1069,7 @@ def test_malformed_gcp_file_leaves_scene_unchanged(blender, tmp_path):
         bpy.ops.pglab.import_control_points(filepath=str(f2))
     f3 = tmp_path / "gcp_unknown.txt"
     X = p.points["G01"].XYZ
-    f3.write_text(f"WGS84 UTM 32N\n{X[0]!r} {X[1]!r} {X[2]!r} 100.0 200.0 IMG_9.jpg G01\n")
+    f3.write_text(f"{SYNTHETIC_PROJECTION}\n{X[0]!r} {X[1]!r} {X[2]!r} 100.0 200.0 IMG_9.jpg G01\n")
     with pytest.raises(RuntimeError, match=r"gcp_unknown\.txt:2: image_name: unknown image 'IMG_9.jpg'"):
         bpy.ops.pglab.import_control_points(filepath=str(f3))
     assert (_data_counts(), _pg_state(scene)) == before
