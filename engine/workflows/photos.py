@@ -33,7 +33,10 @@ the stored raster, no EXIF rotation: the engine's pixel frame) and gives
 
 With ``max_side`` the photos are downscaled (Pillow bilinear) to that longest side.  Arrays
 are cached in a least-recently-used cache bounded in bytes and are read-only.  An unreadable
-file (empty, truncated, not an image) raises ``InputError(<photo>, None, "file", …)``.
+file (empty, truncated, not an image, not a regular file, larger than
+``engine.io.limits.MAX_BYTES["photo"]``) or a raster announcing more than
+``engine.io.limits.MAX_PHOTO_PIXELS`` pixels (Pillow's decompression-bomb limit, TIFF
+included; checked before decoding) raises ``InputError(<photo>, None, "file", …)``.
 """
 from __future__ import annotations
 
