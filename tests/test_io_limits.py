@@ -217,33 +217,25 @@ def test_bundler_huge_coordinate(tmp_path):
     assert field_of(read_bundler, f) == "point 0 view 1 x"
 
 
-@pytest.mark.parametrize("old, new, field", [
-    ("\n1 1\n", f"\n1 {10 ** 10}\n", "num_points"),
-    ("500 0 0", "1e12 0 0", "camera 0 f"),
-    ("0 0 -10", "0 0 -1e9", "camera 0 t tz"),
-    ("0.1 0.2 1\n", "0.1 2e8 1\n", "point 0 Y"),
-])
-def test_bundler_ranges(tmp_path, old, new, field):
-    from engine.io.bundler import read_bundler
-    f = tmp_path / "b.out"
-    f.write_text(BUNDLE.replace(old, new))
-    assert field_of(read_bundler, f) == field
-
-
 BAL = "1 1 1\n0 0 -12.5 33.25\n0 0 0\n0 0 -10\n500 0 0\n0.1 0.2 1\n"
 
 
-@pytest.mark.parametrize("old, new, field", [
-    ("1 1 1\n", f"1 1 {10 ** 12}\n", "num_observations"),
-    ("-12.5", "1e300", "x"),
-    ("500 0 0", "0 0 0", "camera 0 f"),
-    ("0.1 0.2 1", "0.1 0.2 1e9", "point 0 Z"),
+@pytest.mark.parametrize("fmt, old, new, field", [
+    ("bundler", "\n1 1\n", f"\n1 {10 ** 10}\n", "num_points"),       # counts ≤ 1e9
+    ("bundler", "500 0 0", "1e12 0 0", "camera 0 f"),
+    ("bundler", "0 0 -10", "0 0 -1e9", "camera 0 t tz"),
+    ("bundler", "0.1 0.2 1\n", "0.1 2e8 1\n", "point 0 Y"),
+    ("bal", "1 1 1\n", f"1 1 {10 ** 12}\n", "num_observations"),
+    ("bal", "-12.5", "1e300", "x"),
+    ("bal", "500 0 0", "0 0 0", "camera 0 f"),
+    ("bal", "0.1 0.2 1", "0.1 0.2 1e9", "point 0 Z"),
 ])
-def test_bal_ranges(tmp_path, old, new, field):
+def test_bundle_file_ranges(tmp_path, fmt, old, new, field):
     from engine.io.bal import read_bal
-    f = tmp_path / "p.txt"
-    f.write_text(BAL.replace(old, new))
-    assert field_of(read_bal, f) == field
+    from engine.io.bundler import read_bundler
+    f = tmp_path / "b.txt"
+    f.write_text({"bundler": BUNDLE, "bal": BAL}[fmt].replace(old, new))
+    assert field_of({"bundler": read_bundler, "bal": read_bal}[fmt], f) == field
 
 
 def test_bal_decompression_bomb(tmp_path, monkeypatch):
