@@ -2,7 +2,8 @@
 
 Each reader starts from a small valid input written here (a project folder, a BAL problem, a
 Bundler file, a COLMAP model, ODM control files, point lists, PLY clouds and meshes, a GeoTIFF
-DEM, photos with EXIF, side-cars and JSON).  Every case applies one to three seeded mutations
+DEM, photos with EXIF, side-cars and JSON) and, when ../shared/data is present, from a few of
+its real files (:data:`DATA_SEEDS`; skipped when absent).  Every case applies one to three seeded mutations
 (byte flips, truncation, inserted bytes, extreme numbers such as ``1e308``, ``-0``,
 ``1e-100000000``, 5000-digit integers, ``nan``, ``inf``, huge and negative counts, non-ASCII
 text, deleted / duplicated lines and cells) and reads the result.  A case passes when the reader
@@ -407,19 +408,48 @@ def _binary_readers(tmp):
     return readers
 
 
+#: real files of ../shared/data used as further seeds when present (reader, relative path,
+#: text?, weight); absent ones skip
+DATA_SEEDS = {
+    "data_bal": ("bal", "bal_problems/gtsam_subsets/dubrovnik-3-7-pre.txt", True, 0.3),
+    "data_gcp_odm": ("gcp_list", "odm_test_data_drone_gcp/gcp_list.txt", True, 0.3),
+    "data_gcp_opensfm": ("gcp_list", "opensfm_berlin/gcp_list_legacy_04ac8afd.txt", True, 0.3),
+    "data_bundler": ("bundler", "gtsam_balbianello/Balbianello.out", True, 0.05),
+    "data_exif": ("exif", "odm_test_data_drone_gcp/images/DJI_0068.JPG", False, 0.05),
+}
+
+
+def _data_readers():
+    from conftest import DATA
+    from engine.io.bal import read_bal
+    from engine.io.bundler import read_bundler
+    from engine.io.exif import read_exif
+    from engine.io.odm import read_gcp_list
+
+    read = {"bal": read_bal, "gcp_list": read_gcp_list, "bundler": read_bundler, "exif": read_exif}
+    out = {}
+    for name, (kind, rel, text, weight) in DATA_SEEDS.items():
+        path = DATA / rel
+        if path.is_file():
+            out[name] = (_file_reader(path.read_bytes(), read[kind], path.name), text, weight)
+    return out
+
+
 @pytest.fixture(scope="module")
 def readers(tmp_path_factory):
     out = {}
     out.update(_project_readers())
     out.update(_interchange_readers())
     out.update(_binary_readers(str(tmp_path_factory.mktemp("seeds"))))
+    out.update(_data_readers())
     return out
 
 
 READER_NAMES = ["project", "point_list", "point_list_2d", "observations", "bal", "bal_bz2", "bundler",
                 "colmap_text", "gcp_list", "gcp_list_wgs84", "geo_txt", "point_csv", "control_gcp",
                 "ply_cloud_ascii", "ply_cloud_binary", "ply_mesh_ascii", "ply_mesh_binary", "geotiff_strips",
-                "geotiff_tiles", "geotiff_dem", "exif", "image", "photo", "sidecar", "json"]
+                "geotiff_tiles", "geotiff_dem", "exif", "image", "photo", "sidecar", "json",
+                *(pytest.param(n, marks=pytest.mark.data) for n in DATA_SEEDS)]
 
 
 class Hang(Exception):
@@ -433,6 +463,8 @@ def _alarm(signum, frame):
 @pytest.mark.fuzz
 @pytest.mark.parametrize("name", READER_NAMES)
 def test_reader_raises_only_input_error(name, readers, tmp_path):
+    if name not in readers:
+        pytest.skip(f"seed of {name} not present (../shared/data)")
     run, text, weight = readers[name]
     n = max(1, int(int(os.environ.get("PGLAB_FUZZ_N", DEFAULT_N)) * weight))
     base = zlib.crc32(name.encode()) + int(os.environ.get("PGLAB_FUZZ_SEED", 0))
@@ -466,6 +498,8 @@ def test_reader_raises_only_input_error(name, readers, tmp_path):
 @pytest.mark.parametrize("name", READER_NAMES)
 def test_seed_is_valid(name, readers, tmp_path):
     """Unmutated, each seed reads (so that the fuzz cases start from a valid input)."""
+    if name not in readers:
+        pytest.skip(f"seed of {name} not present (../shared/data)")
     run, text, _ = readers[name]
 
     class Same(random.Random):
