@@ -92,6 +92,13 @@ def test_fifo_is_refused(tmp_path):
     assert (e.value.file, e.value.field) == (str(d / "points.csv"), "file")
 
 
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs on this system")
+def test_control_file_fifo_is_not_opened(tmp_path):
+    from engine.io.control import read_control_file
+    os.mkfifo(tmp_path / "gcp.txt")                 # telling a gcp list from a point list opened it
+    assert field_of(read_control_file, tmp_path / "gcp.txt") == "file"
+
+
 @pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="no /dev/zero")
 def test_device_is_refused(tmp_path):
     d = project(tmp_path)
