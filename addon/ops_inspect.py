@@ -9,10 +9,12 @@ in the "PGLab Inspect" collection.  Every number comes from the engine: the scen
 on a copy of the scene project and stored there as the scene's result, tagged with the
 fingerprint of that project, ``engine.project.Project.fingerprint``).  The adjusted values are
 the engine's accessors (:func:`adjusted_result`: ``BundleResult.from_dict`` and its
-``image_orientations``, ``point_coordinates``, ``point_covariance``, ``camera_of``); point
-colours come from ``engine.workflows.photos.observation_colours``.  The add-on only converts
-world coordinates to Blender coordinates (``world − scene origin``,
-:mod:`engine.geometry.blender_frame`) and builds meshes.
+``image_orientations``, ``point_coordinates``, ``point_covariance``, ``camera_of``).  The
+geometry drawn — rays, residual vectors, error ellipsoids, the coloured sparse cloud — is
+:mod:`engine.workflows.inspect` (point colours sampled by
+``engine.workflows.photos.observation_colours``).  The add-on only converts world coordinates
+to Blender coordinates (``world − scene origin``, :mod:`engine.geometry.blender_frame`) and
+builds meshes.
 
 This module also holds the helpers shared by the other surface-side modules
 (:mod:`.ops_surface`, :mod:`.ops_render`, :mod:`.ops_export`): finding the project, the bundle
@@ -232,39 +234,6 @@ def _link_inspect(context, kind, name, data, location=None):
                                  location=location)
 
 
-def _camera_object(image_id):
-    for obj in bpy.data.objects:
-        if obj.type == 'CAMERA' and obj.get("pglab_image") == image_id:
-            return obj
-    return None
-
-
-def _unit_sphere(segments: int = 12, rings: int = 6):
-    """Vertices ``(V, 3)`` and triangles ``(F, 3)`` of a UV unit sphere."""
-    import numpy as np
-    th = np.linspace(0, np.pi, rings + 1)[1:-1]
-    ph = np.linspace(0, 2 * np.pi, segments, endpoint=False)
-    T, P = np.meshgrid(th, ph, indexing="ij")
-    ring = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
-    V = np.vstack([[0, 0, 1], ring, [0, 0, -1]])
-    F = []
-    s = segments
-    for j in range(s):  # top cap
-        F.append([0, 1 + j, 1 + (j + 1) % s])
-    for r in range(rings - 2):
-        for j in range(s):
-            a = 1 + r * s + j
-            b = 1 + r * s + (j + 1) % s
-            c = a + s
-            d = b + s
-            F += [[a, c, d], [a, d, b]]
-    last = len(V) - 1
-    base = 1 + (rings - 2) * s
-    for j in range(s):
-        F.append([base + j, last, base + (j + 1) % s])
-    return V, np.array(F, dtype=np.int64)
-
-
 # =============================================================================== operators
 class _InspectOperator:
     """Mixin of the drawing operators: ``execute`` runs ``self._do(context)`` (→ message) under
@@ -293,45 +262,15 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
         "(runs the bundle when the scene has none)", default=True)
 
     def _do(self, context):
-        import numpy as np
-        from .engine.geometry.collinearity import rays_from_pixels
+        from .engine.workflows.inspect import ray_geometry
         project = scene_project(context)
         result = adjusted_result(context, project) if self.use_result else None
-        ori = result.image_orientations(project) if result else project.image_orientations()
-        pts = result.point_coordinates(project) if result else project.point_coordinates()
-        origin = scene_origin.get_origin(context.scene)
-        starts, dirs, t = [], [], []
-        by_image = {}
-        for k, o in enumerate(project.observations):
-            if o.image in ori:
-                by_image.setdefault(o.image, []).append(k)
-        order = []
-        for iid, ks in by_image.items():  # vectorised per image (SfM blocks: 10⁵ observations)
-            R, X0 = ori[iid]
-            cam = result.camera_of(project, iid) if result else project.camera_of(iid)
-            obs = [project.observations[k] for k in ks]
-            d = rays_from_pixels(cam, R, np.array([o.uv for o in obs], float).reshape(-1, 2), unit=True)
-            X = np.array([pts.get(o.point, np.full(3, np.nan)) for o in obs], float).reshape(-1, 3)
-            starts.append(np.broadcast_to(X0, d.shape))
-            dirs.append(d)
-            t.append(np.einsum("ij,ij->i", X - X0, d))
-            order += ks
-        if not order:
+        rays = ray_geometry(project, result, extend=self.extend, length=self.length)
+        if not rays.n_rays:
             raise UserError("No observation in an oriented image: nothing to draw")
-        back = np.argsort(np.array(order), kind="stable")  # keep the observation order
-        starts, dirs, t = np.vstack(starts)[back], np.vstack(dirs)[back], np.concatenate(t)[back]
-        known = np.isfinite(t) & (t > 0)
-        default_len = self.length or (float(np.median(t[known])) if known.any() else 1.0)
-        t = np.where(known, t * self.extend, default_len)
-        ends = starts + dirs * t[:, None]
-        # shared vertex per camera centre
-        centres, inv = np.unique(np.round(starts, 9), axis=0, return_inverse=True)
-        inv = inv.reshape(-1)
-        V = np.vstack([centres, ends]) - origin
-        E = np.column_stack([inv, len(centres) + np.arange(len(ends))])
-        me, c = local_mesh("PGLab Rays", V, edges=E)
+        me, c = local_mesh("PGLab Rays", rays.vertices - scene_origin.get_origin(context.scene), edges=rays.edges)
         _link_inspect(context, "rays", "PGLab Rays", me, c)
-        return f"Drew {len(E)} rays from {len(centres)} cameras"
+        return f"Drew {rays.n_rays} rays from {rays.n_cameras} cameras"
 
 
 class PGLAB_OT_show_residuals(_InspectOperator, Operator):
@@ -355,66 +294,34 @@ class PGLAB_OT_show_residuals(_InspectOperator, Operator):
     points: BoolProperty(name="Point Residuals", default=True)
 
     def _do(self, context):
-        import numpy as np
+        from .engine.workflows.inspect import image_residual_vectors, point_residual_vectors
         project = scene_project(context)
         result = adjusted_result(context, project)
-        origin = scene_origin.get_origin(context.scene)
-        ori = result.image_orientations(project)
         msg = []
         if self.image:
-            obs = {(o.image, o.point): o for o in project.observations}
-            by_image = {}
-            for r in result.residuals:
-                o = obs.get((r["image"], r["point"]))
-                if o is not None and r["image"] in ori:
-                    by_image.setdefault(r["image"], []).append((o.uv, r["vx"], r["vy"]))
-            V, E, mag = [], [], []
-            for iid, rows in by_image.items():  # vectorised per image
-                R, X0 = ori[iid]
-                cam = result.camera_of(project, iid)
-                cam_obj = _camera_object(iid)
-                if self.plane_distance > 0:
-                    dist = self.plane_distance
-                elif cam_obj is not None:
-                    dist = cam_obj.data.display_size * cam.f / cam.width
-                else:
-                    dist = 1.0
-                k = dist / cam.f  # metres per photo pixel on the drawn plane
-                uv = np.array([r[0] for r in rows], float).reshape(-1, 2)
-                v = np.array([[r[1], r[2]] for r in rows], float).reshape(-1, 2)
-                xy = cam.pixel_to_photo_corrected(uv)
-                P = X0 + k * (np.column_stack([xy, np.full(len(xy), -cam.f)]) @ R.T)
-                dv = np.column_stack([v[:, 0], -v[:, 1], np.zeros(len(v))])  # pixel (v down) → photo
-                Q = P + k * self.scale_image * (dv @ R.T)
-                n0 = 2 * len(E)
-                E += [[n0 + 2 * j, n0 + 2 * j + 1] for j in range(len(P))]
-                V += list(np.stack([P, Q], axis=1).reshape(-1, 3))
-                mag += list(np.hypot(v[:, 0], v[:, 1]))
-            if V:
-                me, c = local_mesh("PGLab Image Residuals", np.array(V) - origin, edges=E)
-                _add_edge_attribute(me, "residual_px", mag)
-                _link_inspect(context, "image_residuals", "PGLab Image Residuals", me, c)
-                msg.append(f"{len(E)} image residuals (×{self.scale_image:g})")
+            frames = {}  # the camera frame Blender draws: display_size wide
+            for obj in bpy.data.objects:
+                if obj.type == 'CAMERA' and obj.get("pglab_image") is not None:
+                    frames.setdefault(obj["pglab_image"], obj.data.display_size)
+            vec = image_residual_vectors(project, result, scale=self.scale_image,
+                                         plane_distance=self.plane_distance, frame_width=frames)
+            if vec.n_vectors:
+                self._draw(context, vec, "image_residuals", "PGLab Image Residuals", "residual_px")
+                msg.append(f"{vec.n_vectors} image residuals (×{self.scale_image:g})")
         if self.points:
-            V, E, mag = [], [], []
-            # control: adjusted − given (vX vY vZ); check: estimated − surveyed (dX dY dZ)
-            for rows, keys in ((result.control, ("vX", "vY", "vZ")), (result.check, ("dX", "dY", "dZ"))):
-                for row in rows:
-                    p = project.points.get(row["point"])
-                    if p is None or p.XYZ is None:
-                        continue
-                    v = np.array([row.get(k) or 0.0 for k in keys], float)
-                    E.append([len(V), len(V) + 1])
-                    V += [p.XYZ, p.XYZ + self.scale_object * v]
-                    mag.append(float(np.linalg.norm(v)))
-            if V:
-                me, c = local_mesh("PGLab Point Residuals", np.array(V, float) - origin, edges=E)
-                _add_edge_attribute(me, "residual_m", mag)
-                _link_inspect(context, "point_residuals", "PGLab Point Residuals", me, c)
-                msg.append(f"{len(E)} point residuals (×{self.scale_object:g})")
+            vec = point_residual_vectors(project, result, scale=self.scale_object)
+            if vec.n_vectors:
+                self._draw(context, vec, "point_residuals", "PGLab Point Residuals", "residual_m")
+                msg.append(f"{vec.n_vectors} point residuals (×{self.scale_object:g})")
         if not msg:
             raise UserError("The adjustment result has no residuals to draw")
         return "Drew " + ", ".join(msg)
+
+    @staticmethod
+    def _draw(context, vec, kind, name, attribute):
+        me, c = local_mesh(name, vec.vertices - scene_origin.get_origin(context.scene), edges=vec.edges)
+        _add_edge_attribute(me, attribute, vec.magnitude)
+        _link_inspect(context, kind, name, me, c)
 
 
 def _add_edge_attribute(me, name, values):
@@ -441,39 +348,20 @@ class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
 
     def _do(self, context):
         import numpy as np
-        project = scene_project(context)
-        result = adjusted_result(context, project)
-        origin = scene_origin.get_origin(context.scene)
-        coords = result.point_coordinates()
-        Vs, Fs = _unit_sphere(self.segments, max(3, self.segments // 2))
-        verts, faces, axes = [], [], []
-        for pid in result.points:
-            C = result.point_covariance(pid)
-            if C is None or pid not in coords:
-                continue
-            w, U = np.linalg.eigh(0.5 * (C + C.T))
-            semi = np.sqrt(np.maximum(w, 0.0)) * self.sigma_level * self.exaggeration
-            A = U * semi  # columns = semi-axis vectors
-            centre = coords[pid] - origin
-            faces.append(Fs + len(verts) * len(Vs))
-            verts.append(Vs @ A.T + centre)
-            axes.append(semi[::-1])
-        if not verts:
+        from .engine.workflows.inspect import error_ellipsoids
+        result = adjusted_result(context, scene_project(context))
+        ell = error_ellipsoids(result, sigma_level=self.sigma_level, exaggeration=self.exaggeration,
+                               segments=self.segments)
+        if not ell.point_ids:
             raise UserError("The adjustment result has no point precision (σ) to draw; "
                             "adjust with covariance computation and a datum")
-        V = np.vstack(verts)
-        F = np.vstack(faces)
-        me, c = local_mesh("PGLab Ellipsoids", V, faces=F)
+        me, c = local_mesh("PGLab Ellipsoids", ell.vertices - scene_origin.get_origin(context.scene), faces=ell.faces)
         attr = me.attributes.new("semi_axis_max_m", 'FLOAT', 'POINT')
-        per_vertex = np.repeat([a[0] / max(self.exaggeration, 1e-300) for a in axes], len(Vs))
+        per_vertex = np.repeat(ell.semi_axes[:, 0], ell.vertices_per_ellipsoid)
         attr.data.foreach_set("value", per_vertex.astype(np.float32))
-        for poly in me.polygons:
-            poly.use_smooth = True
+        me.polygons.foreach_set("use_smooth", np.ones(len(me.polygons), bool))
         _link_inspect(context, "ellipsoids", "PGLab Ellipsoids", me, c)
-        return f"Drew {len(verts)} error ellipsoids (×{self.exaggeration:g}, {self.sigma_level:g}σ)"
-
-
-_ROLE_RGB = {"control": (230, 40, 40), "check": (40, 110, 230), "tie": (200, 200, 200)}
+        return f"Drew {len(ell.point_ids)} error ellipsoids (×{self.exaggeration:g}, {self.sigma_level:g}σ)"
 
 
 def _photo_colours(project, scene, point_ids) -> dict:
@@ -507,35 +395,22 @@ class PGLAB_OT_show_sparse_cloud(_InspectOperator, Operator):
 
     def _do(self, context):
         import numpy as np
+        from .engine.workflows.inspect import sparse_cloud, srgb_to_linear
         project = scene_project(context)
         result = adjusted_result(context, project) if self.use_result else None
-        pts = result.point_coordinates(project) if result else project.point_coordinates()
-        if not pts:
+        ids = list(result.point_coordinates(project) if result else project.point_coordinates())
+        if not ids:
             raise UserError("No object point with coordinates: orient the images first")
-        origin = scene_origin.get_origin(context.scene)
-        ids = list(pts)
-        roles = {}
-        for pid in ids:
-            p = project.points.get(pid)
-            role = p.role if p is not None else result.points.get(pid, {}).get("role", "tie")
-            roles[pid] = role
         sampled = _photo_colours(project, context.scene, ids) if self.colour_from_photos else {}
-        rgb = np.array([sampled.get(pid, _ROLE_RGB.get(roles[pid], _ROLE_RGB["tie"])) for pid in ids], float)
-        V = np.array([pts[pid] for pid in ids]) - origin
-        me, c = local_mesh("PGLab Sparse Cloud", V)
+        cloud = sparse_cloud(project, result, sampled)
+        me, c = local_mesh("PGLab Sparse Cloud", cloud.xyz - scene_origin.get_origin(context.scene))
         col = me.color_attributes.new("Col", 'FLOAT_COLOR', 'POINT')
-        rgba = np.column_stack([_srgb_to_linear(rgb / 255.0), np.ones(len(ids))])
+        rgba = np.column_stack([srgb_to_linear(cloud.rgb / 255.0), np.ones(len(cloud.point_ids))])
         col.data.foreach_set("color", rgba.astype(np.float32).ravel())
         me.color_attributes.active_color = col
         obj = _link_inspect(context, "sparse_cloud", "PGLab Sparse Cloud", me, c)
-        obj["pglab_point_ids"] = json.dumps(ids)
-        return f"Sparse cloud: {len(ids)} points ({len(sampled)} coloured from photos)"
-
-
-def _srgb_to_linear(c):
-    import numpy as np
-    c = np.asarray(c, float)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+        obj["pglab_point_ids"] = json.dumps(cloud.point_ids)
+        return f"Sparse cloud: {len(cloud.point_ids)} points ({cloud.n_from_photos} coloured from photos)"
 
 
 class PGLAB_OT_clear_inspect(Operator):

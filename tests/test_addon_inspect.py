@@ -184,9 +184,9 @@ def test_show_ellipsoids_semi_axes(blender, block_dir, block_result):
     ex = 500.0
     assert bpy.ops.pglab.show_ellipsoids(exaggeration=ex, segments=12) == {'FINISHED'}
     obj = _obj("ellipsoids")
-    from addon.ops_inspect import _unit_sphere
+    from engine.workflows.inspect import unit_sphere
     from engine.adjustment.bundle.result import point_covariance
-    nv = len(_unit_sphere(12, 6)[0])
+    nv = len(unit_sphere(12, 6)[0])
     V = _verts(obj)
     with_sigma = [(pid, d) for pid, d in block_result["points"].items() if point_covariance(d) is not None]
     assert len(V) == nv * len(with_sigma)
