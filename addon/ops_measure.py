@@ -7,9 +7,9 @@ Workflow (engine.measurement.measure, seed 1400-1423 for LSM):
    (the sidebar button waits for it; with the mouse over the photo the operator measures
    there at once), the Image Editor's 2D cursor (``use_cursor``), or the ``u, v`` properties
    (pixels, u right, v down — our pixel convention, docs/conventions.md);
-2. with ``method="circle"`` the position is refined by the circular-target centre operator
-   (:func:`engine.measurement.matching.circular_target_center`); otherwise it is kept;
-3. it is stored as an observation (replacing an earlier one of the same point in that photo);
+2. :func:`engine.measurement.manual.add_manual_measurement` checks it against the photo,
+   refines it with ``method="circle"`` to the circular target's centre and stores it as an
+   observation (replacing an earlier one of the same point in that photo: the report says so);
 4. with ``predict`` the point's object coordinates (surveyed, or intersected from ≥ 2 oriented
    measurements) are projected into every other oriented photo and refined there by LSM
    against this measurement (or the circle operator) — :func:`engine.measurement.measure.measure_point`;
@@ -161,36 +161,19 @@ class PGLAB_OT_measure_point(Operator):
         scene = context.scene
 
         def work():
-            import numpy as np
-            from .engine.errors import DegenerateGeometryError, InputError
-            from .engine.project import ObjectPoint, Observation
+            from .engine.errors import DegenerateGeometryError
+            from .engine.measurement.manual import add_manual_measurement
             from .scene_project import project_from_scene, store_project
 
             iid, uv = self._target(context)
             project = project_from_scene(scene)
-            cam = project.camera_of(iid)
-            uv = np.array(uv, float)
-            if not (0 <= uv[0] <= cam.width and 0 <= uv[1] <= cam.height):
-                raise InputError(iid, None, "uv", f"({uv[0]:.1f}, {uv[1]:.1f}) is outside the "
-                                                  f"{cam.width}x{cam.height} photo")
-            pid = self.point
-            if not pid:
-                n = 1
-                while f"P{n}" in project.points:
-                    n += 1
-                pid = f"P{n}"
             load = photo_loader(scene)
-            sigma = np.array([self.sigma_px, self.sigma_px])
-            if self.method == "circle":
-                from .engine.measurement.matching import circular_target_center
-                uv, std, _ = circular_target_center(load(iid), uv, (self.r_min, self.r_max))
-                uv = np.asarray(uv, float)
-                sigma = np.maximum(np.asarray(std, float), 0.05)
-            project.observations = [o for o in project.observations if not (o.image == iid and o.point == pid)]
-            project.observations.append(Observation(iid, pid, uv.copy(), sigma))
-            if pid not in project.points:
-                project.points[pid] = ObjectPoint(pid)
+            m = add_manual_measurement(project, iid, uv, point_id=self.point or None, sigma_px=self.sigma_px,
+                                       method=self.method, load=load, radius_px_range=(self.r_min, self.r_max))
+            pid, uv = m.point, m.uv
             msg = f"{pid} measured in {iid} at ({uv[0]:.2f}, {uv[1]:.2f})"
+            if m.replaced:
+                msg += " (replaced its earlier measurement there)"
             rows = []
             if self.predict and project.images[iid].oriented:
                 try:
