@@ -23,6 +23,7 @@ pytestmark = pytest.mark.bpy
 bpy = pytest.importorskip("bpy")
 
 from test_addon import _exif_jpeg, _photos, _synthetic, write_project  # noqa: E402
+from test_addon_jobs import ui_session  # noqa: E402,F401  (a fixture)
 from test_addon_surface import textured_mesh  # noqa: E402
 
 KINDS = ("objects", "collections", "cameras", "lights", "meshes", "materials", "node_groups", "textures",
@@ -64,7 +65,17 @@ def _group(g) -> dict:
     return out
 
 
+def _mesh_state(me) -> tuple:
+    """Counts and the vertex coordinates (float32, as stored) of a mesh."""
+    co = np.zeros(3 * len(me.vertices), np.float32)
+    me.vertices.foreach_get("co", co)
+    return len(me.vertices), len(me.edges), len(me.polygons), co.tobytes()
+
+
 def _scene_state() -> dict:
+    """The scene fingerprint: every PGLab property group value (the project, its path and
+    origin, the result), the data block names, every object's matrix / visibility / data /
+    collections / custom keys, the meshes, the cameras' data, render settings, the selection."""
     scene = bpy.context.scene
     groups = {k: _group(getattr(scene, k)) for k in ("pglab", "pglab_surface", "pglab_ortho", "pglab_export")}
     groups["pglab"].pop("status")  # the report line of the last operation
@@ -76,6 +87,7 @@ def _scene_state() -> dict:
                              o.data.name if o.data is not None else None, sorted(c.name for c in o.users_collection),
                              {k: repr(_value(o[k])) for k in o.keys()}) for o in bpy.data.objects},
         "materials": {m.name: [s.name if s else None for s in m.materials] for m in bpy.data.meshes},
+        "meshes": {m.name: _mesh_state(m) for m in bpy.data.meshes},
         "cameras": {c.name: (c.lens, c.shift_x, c.shift_y, [b.image.name for b in c.background_images if b.image])
                     for c in bpy.data.cameras},
         "scene": (scene.camera.name if scene.camera else None, scene.world.name if scene.world else None,
@@ -366,3 +378,188 @@ def test_snapshot_restores_every_property_group_value(scene):
     assert snap.changed_groups() == []
     _assert_same(_scene_state(), before)
     assert math.isclose(bpy.data.objects["User Cube"].location.x, 1.0)
+
+
+# ------------------------------------------------------------------------ engine failures
+# Every operator, with the engine call it makes raising a plain RuntimeError, a PglabError and
+# a MemoryError (once: the restore may call it again): the scene fingerprint is unchanged, the
+# report is the PglabError's message or ``<Type>: <message>`` (with the traceback on the
+# console).  "late" cases fail after the operator has changed the scene; clear and
+# clear_inspect make no engine call: an add-on step of theirs fails instead.
+def _patch_once(mp, dotted: str, exc):
+    import importlib
+    mod_name, _, attr = dotted.rpartition(".")
+    owner = importlib.import_module(mod_name)
+    real = getattr(owner, attr)
+    calls = []
+
+    def once(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise exc
+        return real(*args, **kwargs)
+
+    mp.setattr(owner, attr, once)
+    return calls
+
+
+def _other_project(tmp):
+    return write_project(tmp / "other_project")
+
+
+def _gcp_file(tmp):
+    f = tmp / "gcp.csv"
+    f.write_text("Z1,4213001.0,3182002.0,251.0\nG01,4213002.0,3182003.0,252.0\n")
+    return f
+
+
+def _obs_file(tmp):
+    f = tmp / "observations.csv"
+    f.write_text("image,point,x,y,sx,sy\nIMG_1,G01,101.5,202.25,0.5,0.5\n")
+    return f
+
+
+def _new_photo_folder(tmp):
+    folder = tmp / "more_photos"
+    folder.mkdir()
+    _exif_jpeg(folder / "NEW_1.jpg")
+    return folder
+
+
+def _fake_surface(project, options, progress=None, photos=None, stages=()):
+    V = np.array([[4213010.0, 3182030.0, 250.0], [4213011.0, 3182030.0, 250.0], [4213010.0, 3182031.0, 250.5]])
+    mesh = SimpleNamespace(vertices=V, faces=np.array([[0, 1, 2]]), vertex_colors=None, to_dict=lambda: {"faces": 1})
+    return SimpleNamespace(dense=SimpleNamespace(cloud=None, pairs=[]), mesh=mesh)
+
+
+def _fake_texture(mesh, project, photos, options, progress=None, image_ids=None):
+    return SimpleNamespace(texture=np.zeros((8, 8, 3), np.uint8), to_dict=lambda: {"size": 8},
+                           coverage=np.ones((8, 8)), face_view=np.zeros(2, int), view_ids=["IMG_1"])
+
+
+def _on_mesh(t, mp, fake=None):
+    _activate("PGLab Mesh")
+    if fake is not None:
+        mp.setattr("engine.workflows.surface.texture_stage", fake)
+
+
+#: case → (the call patched, the operator call of tmp, optional setup of tmp and monkeypatch)
+ENGINE_CASES = {
+    "import_project": ("engine.io.project_csv.read_project",
+                       lambda t: lambda: bpy.ops.pglab.import_project(directory=str(_other_project(t))), None),
+    "import_project_late": ("engine.geometry.blender_frame.blender_matrix_world",  # after clear + store
+                            lambda t: lambda: bpy.ops.pglab.import_project(directory=str(_other_project(t))), None),
+    "export_project": ("engine.io.project_csv.write_project",
+                       lambda t: lambda: bpy.ops.pglab.export_project(directory=str(t / "out")), None),
+    "clear": ("addon.scene_project.clear_result", lambda t: lambda: bpy.ops.pglab.clear(), None),
+    "import_images": ("engine.io.exif.images_from_exif",
+                      lambda t: lambda: bpy.ops.pglab.import_images(directory=str(_new_photo_folder(t))), None),
+    "import_images_late": ("engine.geometry.blender_frame.blender_matrix_world",
+                           lambda t: lambda: bpy.ops.pglab.import_images(directory=str(_new_photo_folder(t))), None),
+    "import_control_points": ("engine.io.control.read_control_file",
+                              lambda t: lambda: bpy.ops.pglab.import_control_points(filepath=str(_gcp_file(t))), None),
+    "import_control_points_late": ("engine.geometry.blender_frame.world_to_blender",
+                                   lambda t: lambda: bpy.ops.pglab.import_control_points(filepath=str(_gcp_file(t))),
+                                   None),
+    "import_observations": ("engine.io.control.merge_measurements",
+                            lambda t: lambda: bpy.ops.pglab.import_observations(filepath=str(_obs_file(t))), None),
+    "measure_point": ("engine.measurement.manual.add_manual_measurement",
+                      lambda t: lambda: bpy.ops.pglab.measure_point(image="IMG_1", u=100.0, v=80.0, method="none",
+                                                                    predict=False), None),
+    "measure_point_late": ("engine.geometry.blender_frame.blender_matrix_world",
+                           lambda t: lambda: bpy.ops.pglab.measure_point(image="IMG_1", u=100.0, v=80.0, method="none",
+                                                                         predict=False), None),
+    "orient": ("engine.workflows.orient.orient_project", lambda t: lambda: bpy.ops.pglab.orient(method="bundle"), None),
+    "orient_finish": ("engine.geometry.blender_frame.blender_matrix_world",
+                      lambda t: lambda: bpy.ops.pglab.orient(method="resection"), None),
+    "show_rays": ("engine.workflows.inspect.ray_geometry", lambda t: lambda: bpy.ops.pglab.show_rays(), None),
+    "show_residuals": ("engine.workflows.inspect.point_residual_vectors",  # the image residuals are drawn
+                       lambda t: lambda: bpy.ops.pglab.show_residuals(), None),
+    "show_ellipsoids": ("engine.workflows.inspect.error_ellipsoids",
+                        lambda t: lambda: bpy.ops.pglab.show_ellipsoids(), None),
+    "show_sparse_cloud": ("engine.workflows.inspect.sparse_cloud",
+                          lambda t: lambda: bpy.ops.pglab.show_sparse_cloud(), None),
+    "clear_inspect": ("addon.ops_inspect.remove_later", lambda t: lambda: bpy.ops.pglab.clear_inspect(), None),
+    "build_mesh": ("engine.workflows.surface.build_surface",
+                   lambda t: lambda: bpy.ops.pglab.build_mesh(target_faces=1000), None),
+    "build_mesh_finish": ("engine.io.jsonio.dumps",  # the mesh object is linked, then its stats fail
+                          lambda t: lambda: bpy.ops.pglab.build_mesh(target_faces=1000),
+                          lambda t, mp: mp.setattr("engine.workflows.surface.build_surface", _fake_surface)),
+    "uv_unwrap": ("engine.workflows.surface.uv_stage", lambda t: lambda: bpy.ops.pglab.uv_unwrap(texture_size=64),
+                  _on_mesh),
+    "texture": ("engine.workflows.surface.texture_stage", lambda t: lambda: bpy.ops.pglab.texture(texture_size=8),
+                _on_mesh),
+    "texture_finish": ("engine.io.jsonio.dumps", lambda t: lambda: bpy.ops.pglab.texture(texture_size=8),
+                       lambda t, mp: _on_mesh(t, mp, _fake_texture)),
+    "render_ortho": ("engine.io.raster.world_file_text",  # rendered, the camera made
+                     lambda t: lambda: bpy.ops.pglab.render_ortho(plane='TOP', gsd=0.2, samples=1,
+                                                                  filepath=str(t / "ortho")), None),
+    "export_model": ("engine.io.sidecar.write_origin_sidecar",  # the model written, the selection changed
+                     lambda t: lambda: bpy.ops.pglab.export_model(filepath=str(t / "model.obj"), selected_only=False),
+                     None),
+    "export_report": ("engine.report.html.write_html_report",
+                      lambda t: lambda: bpy.ops.pglab.export_report(filepath=str(t / "report")), None),
+}
+
+
+def _exceptions():
+    from engine.errors import DegenerateGeometryError
+    return {"RuntimeError": (RuntimeError("injected failure"), "RuntimeError: injected failure"),
+            "PglabError": (DegenerateGeometryError("injected failure"), "injected failure"),
+            "MemoryError": (MemoryError("injected failure"), "MemoryError: injected failure")}
+
+
+def test_every_operator_has_an_engine_failure_case():
+    import addon
+    ops = {c.bl_idname.split(".")[1] for c in addon.CLASSES if issubclass(c, bpy.types.Operator)}
+    assert ops <= set(ENGINE_CASES)
+
+
+@pytest.mark.parametrize("kind", ["RuntimeError", "PglabError", "MemoryError"])
+@pytest.mark.parametrize("name", list(ENGINE_CASES))
+def test_engine_failure_leaves_the_scene_unchanged(scene, tmp_path, monkeypatch, capsys, name, kind):
+    target, make_call, setup = ENGINE_CASES[name]
+    exc, line = _exceptions()[kind]
+    if setup is not None:
+        setup(tmp_path, monkeypatch)
+    call = make_call(tmp_path)
+    before = _scene_state()
+    calls = _patch_once(monkeypatch, target, exc)
+    capsys.readouterr()
+    with pytest.raises(RuntimeError) as info:
+        call()
+    assert calls, f"{target} was not called"
+    assert str(info.value).strip() == f"Error: {line}"
+    _assert_same(_scene_state(), before)
+    assert bpy.context.scene.pglab.status == f"Failed: {line}"
+    assert ("Traceback" in capsys.readouterr().err) == (kind != "PglabError")
+
+
+@pytest.mark.parametrize("kind", ["RuntimeError", "PglabError", "MemoryError"])
+@pytest.mark.parametrize("step", ["worker", "finish"])
+def test_modal_job_failure_leaves_the_scene_unchanged(scene, ui_session, monkeypatch, capsys, kind, step):
+    """The job operators as modal jobs (worker thread, then finish on the main thread): the
+    engine call of the worker (orient_project, build_surface) or of the finish step (the camera
+    matrices, the mesh statistics) raising leaves the scene as it was."""
+    from addon.ops_orient import PGLAB_OT_orient
+    from addon.ops_surface import PGLAB_OT_build_mesh
+    from test_addon_jobs import _drive, _plain
+    exc, line = _exceptions()[kind]
+    for cls, props, worker, finish in (
+            (PGLAB_OT_orient, dict(method="bundle"), "engine.workflows.orient.orient_project",
+             "engine.geometry.blender_frame.blender_matrix_world"),
+            (PGLAB_OT_build_mesh, dict(target_faces=1000), "engine.workflows.surface.build_surface",
+             "engine.io.jsonio.dumps")):
+        with monkeypatch.context() as mp:
+            if step == "finish" and cls is PGLAB_OT_build_mesh:
+                mp.setattr("engine.workflows.surface.build_surface", _fake_surface)
+            before = _scene_state()
+            calls = _patch_once(mp, worker if step == "worker" else finish, exc)
+            ctx, _ = ui_session()
+            op = _plain(cls, **props)
+            assert op.runs_modal(ctx)
+            capsys.readouterr()
+            assert _drive(op, ctx) == {'CANCELLED'}
+            assert calls and op.reports[-1] == ("ERROR", line), cls.bl_idname
+            _assert_same(_scene_state(), before)
+            assert ("Traceback" in capsys.readouterr().err) == (kind != "PglabError")

@@ -70,7 +70,8 @@ def _plain(cls, **props):
     """A plain-Python stand-in of the registered operator ``cls`` (its functions, its property
     defaults, a report recorder): Blender operator instances cannot be made from Python."""
     from addon.jobs import JobOperator
-    ns = {k: v for k, v in vars(cls).items() if inspect.isfunction(v)}
+    ns = {k: v for k, v in vars(cls).items() if inspect.isfunction(v)
+          or (k.startswith("_") and not k.startswith("__") and isinstance(v, (str, tuple, bool, int, float)))}
     ns.update(bl_idname=cls.bl_idname, bl_label=cls.bl_label,
               snapshot_at_start=getattr(cls, "snapshot_at_start", False),
               report=lambda self, kind, msg: self.reports.append((next(iter(kind)), msg)))
