@@ -56,7 +56,7 @@ class PGLAB_OT_import_project(Operator):
             from .engine.errors import InputError
             from .engine.io.project_csv import read_project
             from .engine.workflows.photos import photo_path
-            from .scene_project import clear_objects, clear_result, store_project
+            from .scene_project import check_project, clear_objects, clear_result, store_project
 
             if os.path.isfile(os.path.join(folder, "images.txt")) and not os.path.isfile(
                     os.path.join(folder, "images.csv")):
@@ -64,6 +64,7 @@ class PGLAB_OT_import_project(Operator):
                 project = read_colmap_text(folder)
             else:
                 project = read_project(folder)
+            check_project(context.scene, project)  # before the scene's project is cleared
             image_dir = bpy.path.abspath(self.image_dir) if self.image_dir else None
             paths = {}
             for iid in project.images:  # the engine's one photo rule; photos not found stay unlinked

@@ -41,7 +41,7 @@ from .camera_params import blender_camera_params
 from .datablocks import remove_object
 from .properties import decode_floats, encode_floats, set_sigma0
 
-__all__ = ["project_from_scene", "store_project", "store_result", "clear_result", "result_details",
+__all__ = ["project_from_scene", "store_project", "check_project", "scene_origin_for", "store_result", "clear_result", "result_details",
            "write_result_details", "result_rmse", "update_objects", "photo_path", "photo_project", "scene_photos",
            "find_collection", "clear_objects", "scene_counts", "json_text",
            "CAMERAS_COLLECTION", "CONTROL_COLLECTION", "TIE_COLLECTION", "MAX_TIE_EMPTIES"]
@@ -50,9 +50,111 @@ CAMERAS_COLLECTION = "PGLab Cameras"
 CONTROL_COLLECTION = "Control"
 TIE_COLLECTION = "PGLab Tie Points"
 MAX_TIE_EMPTIES = 500
+#: the largest distance [m] from the scene origin of anything put into Blender: object matrices
+#: are float32, whose spacing at 10⁷ m is 1 m (beyond 3.4·10³⁸ they overflow to inf)
+MAX_OFFSET_M = 1.0e7
+#: the largest photo side [px]: Blender's render resolution (and an image-size property in range)
+MAX_IMAGE_PX = 65536
 _NAMES = {"cameras": CAMERAS_COLLECTION, "control": CONTROL_COLLECTION, "tie": TIE_COLLECTION}
 # custom property on the collections, so that renamed collections are still found
 _COLLECTION_TAG = "pglab_collection"
+
+
+# ============================================================================ limits
+def _bad_floats(values, n: int, allow_nan: bool = False) -> str | None:
+    """Why ``values`` (n floats or None) cannot be stored, or None when they can."""
+    import numpy as np
+    if values is None:
+        return None
+    try:
+        v = np.asarray(values, dtype=float).reshape(n)
+    except (TypeError, ValueError):
+        return f"{values!r} is not {n} number(s)"
+    bad = np.isinf(v) | (np.isnan(v) & (not allow_nan))
+    if bad.any():
+        return f"({', '.join(f'{x:g}' for x in v)}) is not finite"
+    return None
+
+
+def scene_origin_for(scene, project):
+    """The scene origin :func:`store_project` uses for ``project``: the scene's, or the round
+    origin :func:`engine.geometry.blender_frame.choose_origin` picks near its finite points and
+    camera centres when the scene has none yet (``(3,)`` float64, or None: nothing to place)."""
+    import numpy as np
+    from .engine.geometry.blender_frame import choose_origin
+    if scene_origin.has_origin(scene):
+        return scene_origin.get_origin(scene)
+    xyz = [np.asarray(p.XYZ, float) for p in project.points.values() if p.XYZ is not None]
+    xyz += [np.asarray(im.X0, float) for im in project.images.values() if im.X0 is not None]
+    return choose_origin(np.array(xyz).reshape(-1, 3)) if xyz else None
+
+
+def check_project(scene, project) -> None:
+    """Refuse a project the scene cannot hold, before anything is written.
+
+    Every value must be finite (a control point's axis that is not surveyed may be NaN; σ are
+    not checked: ``inf`` / NaN σ mark axes that are not observed), photo sizes must be whole
+    numbers of 1 … :data:`MAX_IMAGE_PX` px, principal distances positive, and every camera
+    centre and point must lie within :data:`MAX_OFFSET_M` of the scene origin
+    (:func:`scene_origin_for`): Blender's float32 matrices keep less than a metre beyond it.
+
+    Raises
+    ------
+    UserError
+        Naming the items (the farthest first) and the limit.
+    """
+    import math
+    import numpy as np
+    from .guard import UserError
+
+    problems = []
+    for c in project.cameras.values():
+        for attr in ("width", "height"):
+            v = getattr(c, attr)
+            ok = isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v) and v == int(v)
+            if not ok or not 1 <= v <= MAX_IMAGE_PX:
+                shown = f"{v:g}" if ok or isinstance(v, (float, np.floating)) else repr(v)
+                problems.append(f"camera {c.id}: {attr} {shown} px is not a whole number of 1 … {MAX_IMAGE_PX} px")
+        why = _bad_floats(c.params(), len(c.params()))
+        if why:
+            problems.append(f"camera {c.id}: interior orientation {why}")
+        elif not c.f > 0:
+            problems.append(f"camera {c.id}: principal distance f = {c.f:g} px is not positive")
+    for im in project.images.values():
+        for attr, n in (("X0", 3), ("opk", 3), ("X0_gnss", 3)):
+            why = _bad_floats(getattr(im, attr, None), n)
+            if why:
+                problems.append(f"image {im.id}: {attr} {why}")
+    for pt in project.points.values():
+        for attr in ("XYZ", "XYZ_approx"):
+            why = _bad_floats(getattr(pt, attr, None), 3, allow_nan=attr == "XYZ" and pt.role != "tie")
+            if why:
+                problems.append(f"point {pt.id}: {attr} {why}")
+    for o in project.observations:
+        why = _bad_floats(o.uv, 2) or _bad_floats(o.sigma, 2, allow_nan=True)
+        if why:
+            problems.append(f"observation {o.image}/{o.point}: {why}")
+    for d in project.distances:
+        why = _bad_floats([d.distance], 1)
+        if why:
+            problems.append(f"distance {d.point1}-{d.point2}: {why}")
+    if not problems:
+        origin = scene_origin_for(scene, project)
+        far = []
+        if origin is not None:
+            places = [(f"image {im.id}: X0", im.X0) for im in project.images.values() if im.X0 is not None]
+            places += [(f"point {pt.id}: XYZ", pt.XYZ) for pt in project.points.values() if pt.XYZ is not None]
+            for what, xyz in places:
+                d = np.asarray(xyz, float) - origin
+                dist = float(np.max(np.abs(d[np.isfinite(d)]), initial=0.0))
+                if dist > MAX_OFFSET_M:
+                    far.append((dist, what))
+        far.sort(key=lambda t: -t[0])
+        problems = [f"{what} lies {dist:.3g} m from the scene origin ({', '.join(f'{v:.10g}' for v in origin)}), "
+                    f"more than the {MAX_OFFSET_M:g} m Blender can place" for dist, what in far]
+    if problems:
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise UserError("cannot put the project into the scene: " + "; ".join(problems[:3]) + more)
 
 
 # ============================================================================ PG ↔ Project
@@ -136,6 +238,9 @@ def store_project(scene, project, result=None, *, image_planes: bool | None = No
                   filepaths: dict | None = None, build_objects: bool = True) -> dict:
     """Write ``project`` to ``scene.pglab`` and update the camera / point objects.
 
+    A project the scene cannot hold (non-finite values, out-of-range sizes, positions too far
+    from the scene origin: :func:`check_project`) is refused before anything is written.
+
     Parameters
     ----------
     scene : bpy.types.Scene
@@ -152,14 +257,11 @@ def store_project(scene, project, result=None, *, image_planes: bool | None = No
     dict
         Object counts ``{"cameras", "control", "tie", "tie_hidden", "origin"}``.
     """
-    import numpy as np
-    from .engine.geometry.blender_frame import choose_origin
-
+    check_project(scene, project)
     if not scene_origin.has_origin(scene):
-        xyz = [np.asarray(p.XYZ, float) for p in project.points.values() if p.XYZ is not None]
-        xyz += [np.asarray(im.X0, float) for im in project.images.values() if im.X0 is not None]
-        if xyz:
-            scene_origin.set_origin(scene, choose_origin(np.array(xyz).reshape(-1, 3)))
+        origin = scene_origin_for(scene, project)
+        if origin is not None:
+            scene_origin.set_origin(scene, origin)
     _write_pg(scene, project, filepaths)
     if result is not None:
         store_result(scene, result)
