@@ -11,9 +11,11 @@ import json
 import os
 
 import bpy
-from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, StringProperty
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import Operator, OperatorFileListElement
 
+from .engine.io.control import MergePolicy, merge_measurements
+from .engine.options import param_default
 from .guard import UserError, guarded
 
 __all__ = ["PGLAB_OT_import_images", "PGLAB_OT_import_control_points", "PGLAB_OT_import_observations"]
@@ -24,11 +26,35 @@ def _store(context, project, **kw):
     return store_project(context.scene, project, **kw)
 
 
+#: what happens to a measurement of a photo/point pair the project already has (the engine's
+#: policies of :func:`engine.io.control.merge_measurements`, its default first)
+_EXISTING_ITEMS = [
+    (MergePolicy.REPLACE.value, "Replace", "A new measurement of a photo/point pair that already exists replaces it"),
+    (MergePolicy.KEEP.value, "Keep", "Existing measurements stay; new measurements of the same photo/point are dropped")]
+_EXISTING_DEFAULT = str(param_default(merge_measurements, "policy"))
+#: properties the file browser shows itself
+_BROWSER_PROPS = {"rna_type", "filepath", "directory", "files"}
+
+
 class _FileInput:
-    """Mixin of the single-file import operators (a ``filepath`` property): the file browser on
-    invoke, and the absolute input path (or an error report) in execute."""
+    """Mixin of the single-file import operators that add image measurements (a ``filepath``
+    property): the file browser on invoke, the absolute input path (or an error report) in
+    execute, and the ``existing`` policy for measurements the project already has.
+
+    Invoked from the UI the operator *asks*: the file browser shows ``existing``, and when the
+    file holds measurements of photo/point pairs that the project already has, :meth:`_ask`
+    opens a dialog (how many, replace or keep) before anything is stored; scripts (execute)
+    take the property.  The report says what was done (added / replaced / kept).
+    """
+
+    existing: EnumProperty(name="Existing Measurements", default=_EXISTING_DEFAULT, items=_EXISTING_ITEMS,
+                           description="A measurement of a photo/point pair the project already has")
+    ask: BoolProperty(default=False, options={'HIDDEN', 'SKIP_SAVE'},
+                      description="Ask before replacing or keeping existing measurements (set by invoke)")
+    n_existing: IntProperty(default=0, options={'HIDDEN', 'SKIP_SAVE'})
 
     def invoke(self, context, event):
+        self.ask = True
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
@@ -37,6 +63,31 @@ class _FileInput:
         if not path:
             self.report({'ERROR'}, f"No {what} file given")
         return path
+
+    def _merge(self, context, project, observations):
+        """``merge_measurements`` of ``observations`` into ``project`` with the ``existing``
+        policy — or, invoked from the UI and some measurements already exist, the question
+        first: ``(None, {'RUNNING_MODAL'})`` (the dialog runs execute again on OK)."""
+        from .engine.io.control import merge_measurements as merge  # the engine's one merge rule
+        merged = merge(project, observations, self.existing)
+        n = merged.replaced + merged.kept
+        if self.ask and n and getattr(context, "window", None) is not None:
+            self.ask = False
+            self.n_existing = n
+            return None, context.window_manager.invoke_props_dialog(
+                self, width=360, title="Existing Measurements", confirm_text="Import")
+        return merged, None
+
+    def draw(self, context):
+        layout = self.layout
+        if self.n_existing:
+            layout.label(text=f"{self.n_existing} measurement(s) of photo/point pairs the project already has:")
+            layout.prop(self, "existing", expand=True)
+            return
+        for p in self.properties.bl_rna.properties:
+            if p.identifier not in _BROWSER_PROPS and not p.is_hidden:
+                layout.prop(self, p.identifier)
+
 
 
 # ============================================================================ images
@@ -139,7 +190,6 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
                          description="σ of the coordinates when the file has none (−1: the scene setting, 0: fixed)")
     with_observations: BoolProperty(name="Image Measurements", default=True,
                                     description="gcp_list.txt: also import the image measurements of the GCPs")
-    existing: EnumProperty(name="Existing Measurements", default="replace", items=_EXISTING_ITEMS)
 
     def execute(self, context):
         path = self._input_path("control point")
@@ -155,7 +205,7 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
             s = context.scene.pglab.settings.gcp_sigma if self.sigma < 0 else self.sigma
             s = float(f"{s:.6g}")  # a float32 property: 0.01 is 0.009999999776…
             frame = json.loads(context.scene.pglab.frame_json) if context.scene.pglab.frame_json else None
-            from .engine.io.control import merge_measurements, read_control_file
+            from .engine.io.control import read_control_file
             from .engine.io.odm import gcp_observations
             cf = read_control_file(path, s, frame)
             ids, xyz, sig = cf.ids, cf.XYZ, cf.sigma
@@ -173,7 +223,9 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
                 project.points[pid] = ObjectPoint(pid, np.array(xyz[k], float), sg, role)
             merged = None
             if cf.gcp_list is not None and self.with_observations and project.images:
-                merged = merge_measurements(project, gcp_observations(project, cf.gcp_list), self.existing)
+                merged, asked = self._merge(context, project, gcp_observations(project, cf.gcp_list))
+                if asked is not None:
+                    return asked
             counts = _store(context, project)
             msg = f"Imported {len(ids)} control points ({updated} updated)"
             if merged is not None:
@@ -184,9 +236,6 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
 
 
 # ============================================================================ observations
-_EXISTING_ITEMS = [("replace", "Replace", "A new measurement of a photo/point pair that already exists replaces it"),
-                   ("keep", "Keep", "Existing measurements stay; new measurements of the same photo/point are dropped")]
-
 
 class PGLAB_OT_import_observations(_FileInput, Operator):
     """Import image measurements: a project folder / observations.csv, or the measurements of a gcp_list.txt"""
@@ -198,7 +247,6 @@ class PGLAB_OT_import_observations(_FileInput, Operator):
     filepath: StringProperty(name="File or Folder", subtype='FILE_PATH', default="",
                              description="observations.csv, a project folder, or an ODM gcp_list.txt")
     replace: BoolProperty(name="Replace All", default=False, description="Remove all existing observations first")
-    existing: EnumProperty(name="Existing Measurements", default="replace", items=_EXISTING_ITEMS)
 
     def execute(self, context):
         path = self._input_path("observation")
@@ -212,7 +260,7 @@ class PGLAB_OT_import_observations(_FileInput, Operator):
             project = project_from_scene(context.scene)
             if not project.images:
                 raise InputError(path, None, "image", "the scene has no images: import photos or a project first")
-            from .engine.io.control import is_gcp_list, merge_measurements
+            from .engine.io.control import is_gcp_list
             from .engine.io.project_csv import read_observations
             if self.replace:
                 project.observations = []
@@ -223,7 +271,9 @@ class PGLAB_OT_import_observations(_FileInput, Operator):
                 obs = gcp_observations(project, read_gcp_list(path))
             else:
                 obs = read_observations(path, project)
-            merged = merge_measurements(project, obs, self.existing)
+            merged, asked = self._merge(context, project, obs)
+            if asked is not None:
+                return asked
             _store(context, project)
             return f"Imported {len(obs)} image measurements: {merged.summary()}"
 
