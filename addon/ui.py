@@ -4,7 +4,8 @@
 workflow sections are its sub-panels in order (``bl_order``): 1 Images 10, 2 Control 20,
 3 Orient 30, Inspect 40, Surface 50, Ortho 60, Export 70.  ``PGLAB_PT_image_measure`` is the
 measuring panel of the Image Editor.  Every panel is on the one sidebar definition
-:class:`_PGLabPanel`.  Panels only draw; every button is a ``pglab.*`` operator that also
+:class:`_PGLabPanel`; a section is made by :func:`_section` from a list of items (properties of
+a settings group, operator buttons, counts, lists, conditions and a few drawing functions).  Panels only draw; every button is a ``pglab.*`` operator that also
 works from ``bpy.ops`` (headless).
 """
 from __future__ import annotations
@@ -59,10 +60,165 @@ class _PGLabPanel:
 
 
 class _Section(_PGLabPanel):
-    """A workflow section: a sub-panel of the main panel."""
+    """A workflow section: a sub-panel of the main panel (made by :func:`_section`)."""
 
     bl_parent_id = "PGLAB_PT_main"
 
+
+# ----------------------------------------------------------------------------- section items
+# A section is a sequence of items, each a function ``item(layout, context)`` made by these.
+def _group(context, path: str):
+    """The property group at ``path`` below the scene (``"pglab_surface"``, ``"pglab.settings"``)."""
+    data = context.scene
+    for attr in path.split("."):
+        data = getattr(data, attr)
+    return data
+
+
+def _props(path: str, *names, align: str | None = None):
+    """The properties ``names`` of the group at ``path``: one a line, or in one aligned
+    ``"row"`` / ``"column"``."""
+    def item(layout, context):
+        data = _group(context, path)
+        box = getattr(layout, align)(align=True) if align else layout
+        for name in names:
+            box.prop(data, name)
+    return item
+
+
+def _ops(*buttons, align: str | None = None):
+    """Operator buttons ``(idname, icon)``: one a line, or in one aligned ``"column"``."""
+    def item(layout, context):
+        box = getattr(layout, align)(align=True) if align else layout
+        for idname, icon in buttons:
+            box.operator(idname, icon=icon)
+    return item
+
+
+def _when(test, *then, otherwise=()):
+    """The items ``then`` when ``test(context)``, else ``otherwise``."""
+    def item(layout, context):
+        for sub in (then if test(context) else otherwise):
+            sub(layout, context)
+    return item
+
+
+def _counts(*lines):
+    """Labels of the scene's counts (:func:`addon.scene_project.scene_counts`), e.g.
+    ``"{images} images"``."""
+    def item(layout, context):
+        from .scene_project import scene_counts
+        c = scene_counts(context.scene)
+        for text in lines:
+            layout.label(text=text.format(**c))
+    return item
+
+
+def _list(listtype: str, prop: str, active: str):
+    """The UI list of ``scene.pglab.<prop>`` when it has items."""
+    def item(layout, context):
+        pg = context.scene.pglab
+        if len(getattr(pg, prop)):
+            layout.template_list(listtype, "", pg, prop, pg, active, rows=4)
+    return item
+
+
+def _section(idname: str, label: str, order: int, *items):
+    """A section panel class drawing ``items`` in order."""
+    def draw(self, context):
+        for item in items:
+            item(self.layout, context)
+    return type(idname, (_Section, Panel), {"bl_idname": idname, "bl_label": label, "bl_order": order,
+                                            "draw": draw, "__module__": __name__})
+
+
+# ----------------------------------------------------------------------------- custom items
+def _active_point_role(layout, context):
+    obj = context.active_object
+    if obj is not None and obj.get("pglab_point") is not None:
+        layout.prop(obj.pglab, "role", text=f"Role of {obj['pglab_point']}")
+
+
+#: the orient operator's properties copied from the panel settings of the same name
+_ORIENT_COPIED = ("robust", "snoop", "remove_blunders", "image_sigma_px")
+
+
+def _orient_settings(layout, context):
+    from .properties import self_calibrate_text
+    pg = context.scene.pglab
+    st = pg.settings
+    layout.prop(st, "orient_method")
+    if st.orient_method == "stepwise":
+        layout.prop_search(st, "left_image", pg, "images")
+        layout.prop_search(st, "right_image", pg, "images")
+    if st.orient_method in ("bundle", "sfm"):
+        box = layout.box()
+        box.label(text="Self-calibration:")
+        for flags in (("calib_f", "calib_pp", "calib_k1", "calib_k2"), ("calib_k3", "calib_p", "calib_b")):
+            row = box.row(align=True)
+            for flag in flags:
+                row.prop(st, flag, toggle=True)
+        box.prop(st, "self_calibrate", text="Other")
+    if st.orient_method == "bundle":
+        for name in _ORIENT_COPIED:
+            layout.prop(st, name)
+    op = layout.operator("pglab.orient", icon='ORIENTATION_GIMBAL')
+    op.method, op.left, op.right = st.orient_method, st.left_image, st.right_image
+    op.self_calibrate = self_calibrate_text(st)
+    for name in _ORIENT_COPIED:
+        setattr(op, name, getattr(st, name))
+
+
+def _orient_result(layout, context):
+    from .scene_project import result_rmse
+    res = context.scene.pglab.result
+    box = layout.box()
+    if not res.method:
+        box.label(text="No orientation yet")
+        return
+    box.label(text=f"Last: {res.method}")
+    box.label(text=("σ0 = " + (f"{res.sigma0:.4f}" if res.has_sigma0 else "-")
+                    + f"   redundancy {res.redundancy}"))
+    for kind in ("control", "check"):
+        box.label(text=f"{kind} RMSE " + format_rmse(result_rmse(context.scene, kind)))
+    box.label(text=f"{len(res.image_residuals)} image residuals, {len(res.point_residuals)} point residuals")
+    for w in res.warnings.splitlines()[:3]:
+        box.label(text=w, icon='ERROR')
+
+
+def _inspect_result(layout, context):
+    from .ops_inspect import stored_result
+    res = stored_result(context.scene)
+    if res is None:
+        layout.label(text="No adjustment result yet", icon='INFO')
+        return
+    box = layout.box()
+    s0 = res.get("sigma0")
+    box.label(text=f"σ0 = {s0:.3f}" if s0 is not None else "σ0: –")
+    rm = (res.get("check") or {}).get("rmse")
+    if rm:
+        box.label(text="check RMSE " + " ".join("–" if v is None else f"{v * 1000:.1f}" for v in rm) + " mm")
+    box.label(text=f"{len(res.get('points', {}))} points, {len(res.get('residuals', []))} image obs.")
+
+
+def _surface_mesh(layout, context):
+    for o in [o for o in bpy.data.objects if o.get("pglab_surface") == "mesh"][:1]:
+        textured = any(m and m.get("pglab_texture") for m in o.data.materials)
+        layout.label(text=f"{o.name}: {len(o.data.polygons)} faces, {'UV' if o.data.uv_layers else 'no UV'}, "
+                          f"{'textured' if textured else 'untextured'}")
+
+
+def _ortho_gsd(layout, context):
+    from .engine.ortho.orthophoto import gsd_from_scale
+    s = context.scene.pglab_ortho
+    layout.label(text=f"gsd = {gsd_from_scale(s.scale, s.dpi) * 1000:.3f} mm")
+
+
+def _ortho_is(attr: str, value: str):
+    return lambda context: getattr(context.scene.pglab_ortho, attr) == value
+
+
+_SURFACE, _ORTHO, _SETTINGS = "pglab_surface", "pglab_ortho", "pglab.settings"
 
 class PGLAB_PT_main(_PGLabPanel, Panel):
     bl_idname = "PGLAB_PT_main"
@@ -91,200 +247,56 @@ class PGLAB_PT_main(_PGLabPanel, Panel):
             layout.label(text=pg.status, icon='INFO')
 
 
-class PGLAB_PT_images(_Section, Panel):
-    bl_idname = "PGLAB_PT_images"
-    bl_label = "1 Images"
-    bl_order = 10
+PGLAB_PT_images = _section(
+    "PGLAB_PT_images", "1 Images", 10,
+    _counts("{images} images, {cameras} cameras, {oriented} oriented"),
+    _ops(("pglab.import_images", 'IMAGE_DATA')),
+    _props(_SETTINGS, "image_planes"),
+    _list("PGLAB_UL_images", "images", "active_image_index"))
 
-    def draw(self, context):
-        from .scene_project import scene_counts
-        layout = self.layout
-        pg = context.scene.pglab
-        c = scene_counts(context.scene)
-        layout.label(text=f"{c['images']} images, {c['cameras']} cameras, {c['oriented']} oriented")
-        row = layout.row(align=True)
-        row.operator("pglab.import_images", icon='IMAGE_DATA')
-        layout.prop(pg.settings, "image_planes")
-        if len(pg.images):
-            layout.template_list("PGLAB_UL_images", "", pg, "images", pg, "active_image_index", rows=4)
+PGLAB_PT_control = _section(
+    "PGLAB_PT_control", "2 Control", 20,
+    _counts("{control} control, {check} check, {tie} tie points", "{observations} image measurements"),
+    _list("PGLAB_UL_points", "points", "active_point_index"),
+    _ops(("pglab.import_control_points", 'EMPTY_AXIS'), ("pglab.import_observations", 'IMPORT'), align="column"),
+    _props(_SETTINGS, "gcp_sigma", "measure_method"),
+    _ops(("pglab.measure_point", 'PIVOT_CURSOR')),
+    _active_point_role)
 
+PGLAB_PT_orient = _section("PGLAB_PT_orient", "3 Orient", 30, _orient_settings, _orient_result)
 
-class PGLAB_PT_control(_Section, Panel):
-    bl_idname = "PGLAB_PT_control"
-    bl_label = "2 Control"
-    bl_order = 20
+PGLAB_PT_inspect = _section(
+    "PGLAB_PT_inspect", "Inspect", 40, _inspect_result,
+    _ops(("pglab.show_rays", 'LIGHT_SUN'), ("pglab.show_residuals", 'FORWARD'),
+         ("pglab.show_ellipsoids", 'MESH_UVSPHERE'), ("pglab.show_sparse_cloud", 'POINTCLOUD_DATA'),
+         ("pglab.clear_inspect", 'TRASH'), align="column"))
 
-    def draw(self, context):
-        from .scene_project import scene_counts
-        layout = self.layout
-        pg = context.scene.pglab
-        c = scene_counts(context.scene)
-        layout.label(text=f"{c['control']} control, {c['check']} check, {c['tie']} tie points")
-        layout.label(text=f"{c['observations']} image measurements")
-        if len(pg.points):
-            layout.template_list("PGLAB_UL_points", "", pg, "points", pg, "active_point_index", rows=4)
-        col = layout.column(align=True)
-        col.operator("pglab.import_control_points", icon='EMPTY_AXIS')
-        col.operator("pglab.import_observations", icon='IMPORT')
-        layout.prop(pg.settings, "gcp_sigma")
-        layout.prop(pg.settings, "measure_method")
-        layout.operator("pglab.measure_point", icon='PIVOT_CURSOR')
-        obj = context.active_object
-        if obj is not None and obj.get("pglab_point") is not None:
-            layout.prop(obj.pglab, "role", text=f"Role of {obj['pglab_point']}")
+PGLAB_PT_surface = _section(
+    "PGLAB_PT_surface", "Surface", 50,
+    _props(_SURFACE, "profile"),
+    _props(_SURFACE, "target_faces", "max_image_size", "pairs_per_image", "octree_depth", "voxel_size",
+           "show_cloud", align="column"),
+    _ops(("pglab.build_mesh", 'MESH_DATA')),
+    _props(_SURFACE, "texture_size", "padding", align="row"),
+    _ops(("pglab.uv_unwrap", 'UV'), ("pglab.texture", 'TEXTURE')),
+    _surface_mesh)
 
+PGLAB_PT_ortho = _section(
+    "PGLAB_PT_ortho", "Ortho", 60,
+    _props(_ORTHO, "plane", "resolution_mode"),
+    _when(_ortho_is("resolution_mode", 'GSD'), _props(_ORTHO, "gsd"),
+          otherwise=(_props(_ORTHO, "scale", "dpi", align="row"), _ortho_gsd)),
+    _props(_ORTHO, "limits"),
+    _when(_ortho_is("limits", 'BOX'), _props(_ORTHO, "box_min", "box_max")),
+    _props(_ORTHO, "margin"),
+    _props(_ORTHO, "png", "tiff", align="row"),
+    _props(_ORTHO, "samples", "filepath"),
+    _ops(("pglab.render_ortho", 'RENDER_STILL')))
 
-class PGLAB_PT_orient(_Section, Panel):
-    bl_idname = "PGLAB_PT_orient"
-    bl_label = "3 Orient"
-    bl_order = 30
-
-    def draw(self, context):
-        from .properties import self_calibrate_text
-        from .scene_project import result_rmse
-        layout = self.layout
-        pg = context.scene.pglab
-        st = pg.settings
-        layout.prop(st, "orient_method")
-        if st.orient_method == "stepwise":
-            layout.prop_search(st, "left_image", pg, "images")
-            layout.prop_search(st, "right_image", pg, "images")
-        if st.orient_method in ("bundle", "sfm"):
-            box = layout.box()
-            box.label(text="Self-calibration:")
-            row = box.row(align=True)
-            for flag in ("calib_f", "calib_pp", "calib_k1", "calib_k2"):
-                row.prop(st, flag, toggle=True)
-            row = box.row(align=True)
-            for flag in ("calib_k3", "calib_p", "calib_b"):
-                row.prop(st, flag, toggle=True)
-            box.prop(st, "self_calibrate", text="Other")
-        if st.orient_method == "bundle":
-            layout.prop(st, "robust")
-            layout.prop(st, "snoop")
-            layout.prop(st, "remove_blunders")
-            layout.prop(st, "image_sigma_px")
-        op = layout.operator("pglab.orient", icon='ORIENTATION_GIMBAL')
-        op.method = st.orient_method
-        op.left = st.left_image
-        op.right = st.right_image
-        op.self_calibrate = self_calibrate_text(st)
-        op.robust = st.robust
-        op.snoop = st.snoop
-        op.remove_blunders = st.remove_blunders
-        op.image_sigma_px = st.image_sigma_px
-
-        res = pg.result
-        box = layout.box()
-        if not res.method:
-            box.label(text="No orientation yet")
-            return
-        box.label(text=f"Last: {res.method}")
-        box.label(text=("σ0 = " + (f"{res.sigma0:.4f}" if res.has_sigma0 else "-")
-                        + f"   redundancy {res.redundancy}"))
-        box.label(text="control RMSE " + format_rmse(result_rmse(context.scene, "control")))
-        box.label(text="check RMSE " + format_rmse(result_rmse(context.scene, "check")))
-        box.label(text=f"{len(res.image_residuals)} image residuals, {len(res.point_residuals)} point residuals")
-        for w in res.warnings.splitlines()[:3]:
-            box.label(text=w, icon='ERROR')
-
-
-class PGLAB_PT_inspect(_Section, Panel):
-    bl_idname = "PGLAB_PT_inspect"
-    bl_label = "Inspect"
-    bl_order = 40
-
-    def draw(self, context):
-        from .ops_inspect import stored_result
-        layout = self.layout
-        res = stored_result(context.scene)
-        if res is not None:
-            box = layout.box()
-            s0 = res.get("sigma0")
-            box.label(text=f"σ0 = {s0:.3f}" if s0 is not None else "σ0: –")
-            rm = (res.get("check") or {}).get("rmse")
-            if rm:
-                box.label(text="check RMSE " + " ".join("–" if v is None else f"{v * 1000:.1f}" for v in rm) + " mm")
-            box.label(text=f"{len(res.get('points', {}))} points, {len(res.get('residuals', []))} image obs.")
-        else:
-            layout.label(text="No adjustment result yet", icon='INFO')
-        col = layout.column(align=True)
-        col.operator("pglab.show_rays", icon='LIGHT_SUN')
-        col.operator("pglab.show_residuals", icon='FORWARD')
-        col.operator("pglab.show_ellipsoids", icon='MESH_UVSPHERE')
-        col.operator("pglab.show_sparse_cloud", icon='POINTCLOUD_DATA')
-        col.operator("pglab.clear_inspect", icon='TRASH')
-
-
-class PGLAB_PT_surface(_Section, Panel):
-    bl_idname = "PGLAB_PT_surface"
-    bl_label = "Surface"
-    bl_order = 50
-
-    def draw(self, context):
-        layout = self.layout
-        s = context.scene.pglab_surface
-        layout.prop(s, "profile")
-        col = layout.column(align=True)
-        for name in ("target_faces", "max_image_size", "pairs_per_image", "octree_depth", "voxel_size",
-                     "show_cloud"):
-            col.prop(s, name)
-        layout.operator("pglab.build_mesh", icon='MESH_DATA')
-        row = layout.row(align=True)
-        row.prop(s, "texture_size")
-        row.prop(s, "padding")
-        layout.operator("pglab.uv_unwrap", icon='UV')
-        layout.operator("pglab.texture", icon='TEXTURE')
-        meshes = [o for o in bpy.data.objects if o.get("pglab_surface") == "mesh"]
-        for o in meshes[:1]:
-            textured = any(m and m.get("pglab_texture") for m in o.data.materials)
-            layout.label(text=f"{o.name}: {len(o.data.polygons)} faces, {'UV' if o.data.uv_layers else 'no UV'}, "
-                              f"{'textured' if textured else 'untextured'}")
-
-
-class PGLAB_PT_ortho(_Section, Panel):
-    bl_idname = "PGLAB_PT_ortho"
-    bl_label = "Ortho"
-    bl_order = 60
-
-    def draw(self, context):
-        from .engine.ortho.orthophoto import gsd_from_scale
-        layout = self.layout
-        s = context.scene.pglab_ortho
-        layout.prop(s, "plane")
-        layout.prop(s, "resolution_mode")
-        if s.resolution_mode == 'GSD':
-            layout.prop(s, "gsd")
-        else:
-            row = layout.row(align=True)
-            row.prop(s, "scale")
-            row.prop(s, "dpi")
-            layout.label(text=f"gsd = {gsd_from_scale(s.scale, s.dpi) * 1000:.3f} mm")
-        layout.prop(s, "limits")
-        if s.limits == 'BOX':
-            layout.prop(s, "box_min")
-            layout.prop(s, "box_max")
-        layout.prop(s, "margin")
-        row = layout.row(align=True)
-        row.prop(s, "png")
-        row.prop(s, "tiff")
-        layout.prop(s, "samples")
-        layout.prop(s, "filepath")
-        layout.operator("pglab.render_ortho", icon='RENDER_STILL')
-
-
-class PGLAB_PT_export(_Section, Panel):
-    bl_idname = "PGLAB_PT_export"
-    bl_label = "Export"
-    bl_order = 70
-
-    def draw(self, context):
-        layout = self.layout
-        s = context.scene.pglab_export
-        for name in ("format", "coordinates", "filepath", "write_report"):
-            layout.prop(s, name)
-        layout.operator("pglab.export_model", icon='EXPORT')
-        layout.operator("pglab.export_report", icon='TEXT')
+PGLAB_PT_export = _section(
+    "PGLAB_PT_export", "Export", 70,
+    _props("pglab_export", "format", "coordinates", "filepath", "write_report"),
+    _ops(("pglab.export_model", 'EXPORT'), ("pglab.export_report", 'TEXT')))
 
 
 class PGLAB_PT_image_measure(_PGLabPanel, Panel):
