@@ -32,26 +32,28 @@ from . import (ops_export, ops_import, ops_inspect, ops_measure, ops_orient, ops
 
 __all__ = ["CLASSES", "POINTERS", "register", "unregister"]
 
+
+def _named(module, kind: str, names: str) -> tuple:
+    """The classes ``PGLAB_<kind>_<name>`` of ``module`` for the space-separated ``names``."""
+    return tuple(getattr(module, f"PGLAB_{kind}_{name}") for name in names.split())
+
+
 #: every class of the add-on, in registration order
 CLASSES = (
     # property groups (items before the groups holding them)
-    properties.PGLAB_PG_camera, properties.PGLAB_PG_image, properties.PGLAB_PG_point,
-    properties.PGLAB_PG_observation, properties.PGLAB_PG_distance, properties.PGLAB_PG_image_residual,
-    properties.PGLAB_PG_point_residual, properties.PGLAB_PG_result, properties.PGLAB_PG_settings,
-    properties.PGLAB_PG_scene, properties.PGLAB_PG_object,
+    *_named(properties, "PG", "camera image point observation distance image_residual point_residual result "
+                              "settings scene object"),
     ops_surface.PGLAB_PG_surface, ops_render.PGLAB_PG_ortho, ops_export.PGLAB_PG_export,
     # operators, in workflow order
-    operators.PGLAB_OT_import_project, operators.PGLAB_OT_export_project, operators.PGLAB_OT_clear,
-    ops_import.PGLAB_OT_import_images, ops_import.PGLAB_OT_import_control_points,
-    ops_import.PGLAB_OT_import_observations, ops_measure.PGLAB_OT_measure_point, ops_orient.PGLAB_OT_orient,
-    ops_inspect.PGLAB_OT_show_rays, ops_inspect.PGLAB_OT_show_residuals, ops_inspect.PGLAB_OT_show_ellipsoids,
-    ops_inspect.PGLAB_OT_show_sparse_cloud, ops_inspect.PGLAB_OT_clear_inspect,
-    ops_surface.PGLAB_OT_build_mesh, ops_surface.PGLAB_OT_uv_unwrap, ops_surface.PGLAB_OT_texture,
-    ops_render.PGLAB_OT_render_ortho, ops_export.PGLAB_OT_export_model, ops_export.PGLAB_OT_export_report,
+    *_named(operators, "OT", "import_project export_project clear"),
+    *_named(ops_import, "OT", "import_images import_control_points import_observations"),
+    ops_measure.PGLAB_OT_measure_point, ops_orient.PGLAB_OT_orient,
+    *_named(ops_inspect, "OT", "show_rays show_residuals show_ellipsoids show_sparse_cloud clear_inspect"),
+    *_named(ops_surface, "OT", "build_mesh uv_unwrap texture"),
+    ops_render.PGLAB_OT_render_ortho, *_named(ops_export, "OT", "export_model export_report"),
     # UI lists and panels (the main panel before its sub-panels)
-    ui.PGLAB_UL_images, ui.PGLAB_UL_points,
-    ui.PGLAB_PT_main, ui.PGLAB_PT_images, ui.PGLAB_PT_control, ui.PGLAB_PT_orient, ui.PGLAB_PT_inspect,
-    ui.PGLAB_PT_surface, ui.PGLAB_PT_ortho, ui.PGLAB_PT_export, ui.PGLAB_PT_image_measure,
+    *_named(ui, "UL", "images points"),
+    *_named(ui, "PT", "main images control orient inspect surface ortho export image_measure"),
 )
 
 #: ``(owner type, attribute, property group)`` attached by :func:`register`
