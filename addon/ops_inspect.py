@@ -235,9 +235,22 @@ def _link_inspect(context, kind, name, data, location=None):
 
 
 # =============================================================================== operators
+def _exaggeration(name: str, description: str, default: float, soft_max: float):
+    """A scale factor property of the drawn vectors / ellipsoids (≥ 0)."""
+    return FloatProperty(name=name, description=description, default=default, min=0.0, soft_max=soft_max)
+
+
+def _use_result(what: str):
+    """The property choosing the adjusted values of the last adjustment over the project's."""
+    return BoolProperty(name="Use Adjusted Values", default=True, description=f"Take {what} from the adjustment "
+                        "result (runs the bundle when the scene has none)")
+
+
 class _InspectOperator:
     """Mixin of the drawing operators: ``execute`` runs ``self._do(context)`` (→ message) under
     the one guarded runner."""
+
+    bl_options = {'REGISTER', 'UNDO'}
 
     def execute(self, context):
         return guarded(self, context, lambda: self._do(context))
@@ -249,7 +262,6 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
 
     bl_idname = "pglab.show_rays"
     bl_label = "Show Rays"
-    bl_options = {'REGISTER', 'UNDO'}
 
     extend: FloatProperty(
         name="Extend", description="Ray length as a multiple of the distance to the object point",
@@ -257,9 +269,7 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
     length: FloatProperty(
         name="Length (unknown points)", description="Ray length in metres for points without coordinates "
         "(0 = median distance of the known points)", default=0.0, min=0.0, unit='LENGTH')
-    use_result: BoolProperty(
-        name="Use Adjusted Values", description="Take orientations and points from the adjustment result "
-        "(runs the bundle when the scene has none)", default=True)
+    use_result: _use_result("orientations and points")
 
     def _do(self, context):
         from .engine.workflows.inspect import ray_geometry
@@ -279,14 +289,11 @@ class PGLAB_OT_show_residuals(_InspectOperator, Operator):
 
     bl_idname = "pglab.show_residuals"
     bl_label = "Show Residuals"
-    bl_options = {'REGISTER', 'UNDO'}
 
-    scale_image: FloatProperty(
-        name="Image Scale", description="Exaggeration of the image residuals (pixels drawn per pixel)",
-        default=50.0, min=0.0, soft_max=10000.0)
-    scale_object: FloatProperty(
-        name="Object Scale", description="Exaggeration of the control/check point residual vectors",
-        default=100.0, min=0.0, soft_max=1e6)
+    scale_image: _exaggeration("Image Scale", "Exaggeration of the image residuals (pixels drawn per pixel)",
+                               50.0, 10000.0)
+    scale_object: _exaggeration("Object Scale", "Exaggeration of the control/check point residual vectors",
+                                100.0, 1e6)
     plane_distance: FloatProperty(
         name="Image Plane Distance", description="Distance of the drawn image plane from the camera centre "
         "(0 = the camera frame Blender draws: display size × f / width)", default=0.0, min=0.0, unit='LENGTH')
@@ -336,11 +343,8 @@ class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
 
     bl_idname = "pglab.show_ellipsoids"
     bl_label = "Show Error Ellipsoids"
-    bl_options = {'REGISTER', 'UNDO'}
 
-    exaggeration: FloatProperty(
-        name="Exaggeration", description="Scale factor applied to the 1σ semi-axes",
-        default=100.0, min=0.0, soft_max=1e6)
+    exaggeration: _exaggeration("Exaggeration", "Scale factor applied to the semi-axes", 100.0, 1e6)
     sigma_level: FloatProperty(
         name="σ Level", description="Semi-axes in multiples of σ (1 = standard ellipsoid)",
         default=1.0, min=0.01, max=10.0)
@@ -384,14 +388,11 @@ class PGLAB_OT_show_sparse_cloud(_InspectOperator, Operator):
 
     bl_idname = "pglab.show_sparse_cloud"
     bl_label = "Show Sparse Cloud"
-    bl_options = {'REGISTER', 'UNDO'}
 
     colour_from_photos: BoolProperty(
         name="Colours from Photos", description="Sample each point's colour in the first photo that sees it "
         "(else colour by role: control red, check blue, tie grey)", default=True)
-    use_result: BoolProperty(
-        name="Use Adjusted Values", description="Use the adjusted points of the last adjustment "
-        "(runs the bundle when the scene has none)", default=True)
+    use_result: _use_result("the points")
 
     def _do(self, context):
         import numpy as np
