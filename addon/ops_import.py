@@ -58,11 +58,14 @@ class _FileInput:
         context.window_manager.fileselect_add(self)
         return {'RUNNING_MODAL'}
 
-    def _input_path(self, what: str) -> str:
+    def execute(self, context):
+        """``self._run(context, absolute path)`` (→ message) under the one guarded runner, or
+        the report that no ``_what`` file was given."""
         path = bpy.path.abspath(self.filepath)
         if not path:
-            self.report({'ERROR'}, f"No {what} file given")
-        return path
+            self.report({'ERROR'}, f"No {self._what} file given")
+            return {'CANCELLED'}
+        return guarded(self, context, lambda: self._run(context, path))
 
     def _merge(self, context, project, observations):
         """``merge_measurements`` of ``observations`` into ``project`` with the ``existing``
@@ -178,6 +181,7 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
 
     bl_idname = "pglab.import_control_points"
     bl_label = "Import Control Points"
+    _what = "control point"
     bl_options = {'REGISTER', 'UNDO'}
 
     filepath: StringProperty(name="File", subtype='FILE_PATH', default="")
@@ -191,48 +195,41 @@ class PGLAB_OT_import_control_points(_FileInput, Operator):
     with_observations: BoolProperty(name="Image Measurements", default=True,
                                     description="gcp_list.txt: also import the image measurements of the GCPs")
 
-    def execute(self, context):
-        path = self._input_path("control point")
-        if not path:
-            return {'CANCELLED'}
+    def _run(self, context, path):
+        import numpy as np
+        from .engine.errors import InputError
+        from .engine.project import ObjectPoint
+        from .scene_project import project_from_scene
 
-        def work():
-            import numpy as np
-            from .engine.errors import InputError
-            from .engine.project import ObjectPoint
-            from .scene_project import project_from_scene
-
-            s = context.scene.pglab.settings.gcp_sigma if self.sigma < 0 else self.sigma
-            s = float(f"{s:.6g}")  # a float32 property: 0.01 is 0.009999999776…
-            frame = json.loads(context.scene.pglab.frame_json) if context.scene.pglab.frame_json else None
-            from .engine.io.control import read_control_file
-            from .engine.io.odm import gcp_observations
-            cf = read_control_file(path, s, frame)
-            ids, xyz, sig = cf.ids, cf.XYZ, cf.sigma
-            checks = {c.strip() for c in self.check_ids.split(",") if c.strip()}
-            unknown = sorted(checks - set(ids))
-            if unknown:
-                raise InputError(path, None, "check_ids", f"unknown point(s) {', '.join(unknown)}")
-            project = project_from_scene(context.scene)
-            updated = 0
-            for k, pid in enumerate(ids):
-                role = "check" if pid in checks else self.role
-                sg = None if sig is None else sig[k].copy()
-                if pid in project.points:
-                    updated += 1
-                project.points[pid] = ObjectPoint(pid, np.array(xyz[k], float), sg, role)
-            merged = None
-            if cf.gcp_list is not None and self.with_observations and project.images:
-                merged, asked = self._merge(context, project, gcp_observations(project, cf.gcp_list))
-                if asked is not None:
-                    return asked
-            counts = _store(context, project)
-            msg = f"Imported {len(ids)} control points ({updated} updated)"
-            if merged is not None:
-                msg += f"; image measurements: {merged.summary()}"
-            return msg + f"; {counts['control']} in 'Control'"
-
-        return guarded(self, context, work)
+        s = context.scene.pglab.settings.gcp_sigma if self.sigma < 0 else self.sigma
+        s = float(f"{s:.6g}")  # a float32 property: 0.01 is 0.009999999776…
+        frame = json.loads(context.scene.pglab.frame_json) if context.scene.pglab.frame_json else None
+        from .engine.io.control import read_control_file
+        from .engine.io.odm import gcp_observations
+        cf = read_control_file(path, s, frame)
+        ids, xyz, sig = cf.ids, cf.XYZ, cf.sigma
+        checks = {c.strip() for c in self.check_ids.split(",") if c.strip()}
+        unknown = sorted(checks - set(ids))
+        if unknown:
+            raise InputError(path, None, "check_ids", f"unknown point(s) {', '.join(unknown)}")
+        project = project_from_scene(context.scene)
+        updated = 0
+        for k, pid in enumerate(ids):
+            role = "check" if pid in checks else self.role
+            sg = None if sig is None else sig[k].copy()
+            if pid in project.points:
+                updated += 1
+            project.points[pid] = ObjectPoint(pid, np.array(xyz[k], float), sg, role)
+        merged = None
+        if cf.gcp_list is not None and self.with_observations and project.images:
+            merged, asked = self._merge(context, project, gcp_observations(project, cf.gcp_list))
+            if asked is not None:
+                return asked
+        counts = _store(context, project)
+        msg = f"Imported {len(ids)} control points ({updated} updated)"
+        if merged is not None:
+            msg += f"; image measurements: {merged.summary()}"
+        return msg + f"; {counts['control']} in 'Control'"
 
 
 # ============================================================================ observations
@@ -242,40 +239,34 @@ class PGLAB_OT_import_observations(_FileInput, Operator):
 
     bl_idname = "pglab.import_observations"
     bl_label = "Import Observations"
+    _what = "observation"
     bl_options = {'REGISTER', 'UNDO'}
 
     filepath: StringProperty(name="File or Folder", subtype='FILE_PATH', default="",
                              description="observations.csv, a project folder, or an ODM gcp_list.txt")
     replace: BoolProperty(name="Replace All", default=False, description="Remove all existing observations first")
 
-    def execute(self, context):
-        path = self._input_path("observation")
-        if not path:
-            return {'CANCELLED'}
+    def _run(self, context, path):
+        from .engine.errors import InputError
+        from .scene_project import project_from_scene
 
-        def work():
-            from .engine.errors import InputError
-            from .scene_project import project_from_scene
-
-            project = project_from_scene(context.scene)
-            if not project.images:
-                raise InputError(path, None, "image", "the scene has no images: import photos or a project first")
-            from .engine.io.control import is_gcp_list
-            from .engine.io.project_csv import read_observations
-            if self.replace:
-                project.observations = []
-            if os.path.isdir(path):
-                obs = read_observations(os.path.join(path, "observations.csv"), project)
-            elif is_gcp_list(path):
-                from .engine.io.odm import gcp_observations, read_gcp_list
-                obs = gcp_observations(project, read_gcp_list(path))
-            else:
-                obs = read_observations(path, project)
-            merged, asked = self._merge(context, project, obs)
-            if asked is not None:
-                return asked
-            _store(context, project)
-            return f"Imported {len(obs)} image measurements: {merged.summary()}"
-
-        return guarded(self, context, work)
+        project = project_from_scene(context.scene)
+        if not project.images:
+            raise InputError(path, None, "image", "the scene has no images: import photos or a project first")
+        from .engine.io.control import is_gcp_list
+        from .engine.io.project_csv import read_observations
+        if self.replace:
+            project.observations = []
+        if os.path.isdir(path):
+            obs = read_observations(os.path.join(path, "observations.csv"), project)
+        elif is_gcp_list(path):
+            from .engine.io.odm import gcp_observations, read_gcp_list
+            obs = gcp_observations(project, read_gcp_list(path))
+        else:
+            obs = read_observations(path, project)
+        merged, asked = self._merge(context, project, obs)
+        if asked is not None:
+            return asked
+        _store(context, project)
+        return f"Imported {len(obs)} image measurements: {merged.summary()}"
 

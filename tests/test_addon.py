@@ -266,7 +266,7 @@ class _RecordingLayout:
     def operator(self, idname, **kw):
         mod, _, op = idname.partition(".")
         cls = getattr(bpy.types, f"{mod.upper()}_OT_{op}", None)
-        assert hasattr(cls, "bl_idname"), idname
+        assert hasattr(cls, "bl_idname") and hasattr(getattr(bpy.ops, mod), op), idname
         self.log.append(("operator", idname))
         return SimpleNamespace()
 
@@ -683,8 +683,10 @@ def test_malformed_project_cancels_and_leaves_scene_unchanged(blender, tmp_path)
 
     # the return value itself, through execute() with a stand-in operator instance
     reports = []
-    fake = SimpleNamespace(directory=str(folder), image_dir="",
+    fake = SimpleNamespace(directory=str(folder), image_dir="", _what="project",
                            report=lambda kind, msg: reports.append((kind, msg)))
+    fake._default_folder = lambda context: ""
+    fake._run = lambda context, folder: PGLAB_OT_import_project._run(fake, context, folder)
     assert PGLAB_OT_import_project.execute(fake, bpy.context) == {'CANCELLED'}
     assert reports and reports[0][0] == {'ERROR'} and "cameras.csv:2" in reports[0][1]
     assert ": f: " in reports[0][1]
