@@ -285,34 +285,10 @@ def test_cached_result_is_dropped_when_the_project_changes(blender, block_dir):
     assert stored_result(bpy.context.scene, proj) is None
 
 
-class _Layout:
-    """Stand-in for bpy.types.UILayout (panels cannot draw in background mode)."""
-
-    def __init__(self, log):
-        self.log = log
-
-    def prop(self, data, name, **kw):
-        assert hasattr(data, name), name
-        self.log.append(("prop", name))
-
-    def operator(self, idname, **kw):
-        mod, _, op = idname.partition(".")
-        assert hasattr(getattr(bpy.ops, mod), op), idname
-        assert getattr(bpy.types, f"{mod.upper()}_OT_{op}", None) is not None, idname
-        self.log.append(("operator", idname))
-
-    def label(self, text="", **kw):
-        self.log.append(("label", text))
-
-    def row(self, **kw):
-        return self
-
-    box = column = row
-
-
 def test_section_panels_draw(blender, block_dir):
     from types import SimpleNamespace
     from addon import ui
+    from test_addon import _RecordingLayout
     _import(block_dir)
     assert bpy.ops.pglab.show_rays() == {'FINISHED'}
     bpy.context.scene.pglab_ortho.resolution_mode = 'SCALE'
@@ -322,7 +298,7 @@ def test_section_panels_draw(blender, block_dir):
                        (ui.PGLAB_PT_ortho, {"pglab.render_ortho"}),
                        (ui.PGLAB_PT_export, {"pglab.export_model", "pglab.export_report"})):
         log = []
-        panel.draw(SimpleNamespace(layout=_Layout(log)), bpy.context)
+        panel.draw(SimpleNamespace(layout=_RecordingLayout(log)), bpy.context)
         assert ops <= {v for k, v in log if k == "operator"}, panel.__name__
         if panel is ui.PGLAB_PT_inspect:
             assert any(k == "label" and v.startswith("σ0 = ") for k, v in log)
