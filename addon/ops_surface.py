@@ -33,7 +33,7 @@ from . import scene_origin
 from .datablocks import remove_unused
 from .guard import UserError, guarded, remove_later
 from .jobs import JobOperator
-from .ops_inspect import local_mesh, replace_tagged_object, scene_project, tagged_collection
+from .ops_inspect import local_mesh, replace_tagged_object, scene_project, tagged_collection, world_vertices
 from .scene_project import json_text
 
 __all__ = ["SURFACE_COLLECTION", "PGLAB_PG_surface", "PGLAB_OT_build_mesh", "PGLAB_OT_uv_unwrap",
@@ -85,30 +85,20 @@ def trimesh_from_object(context, obj):
     nv, nt = len(me.vertices), len(me.loop_triangles)
     if nt == 0:
         raise UserError(f"{obj.name} has no faces")
-    co = np.zeros(3 * nv, np.float32)
-    me.vertices.foreach_get("co", co)
     tri_v = np.zeros(3 * nt, np.int32)
     me.loop_triangles.foreach_get("vertices", tri_v)
     tri_l = np.zeros(3 * nt, np.int32)
     me.loop_triangles.foreach_get("loops", tri_l)
-    M = np.array(obj.matrix_world, float)
-    V = co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3] + origin
+    V = world_vertices(obj, origin)
     F = tri_v.reshape(-1, 3)
     uv = None
     vert_index = np.arange(nv)
-    if me.uv_layers.active is not None:
+    if me.uv_layers.active is not None:  # one vertex per distinct (vertex, uv) pair
+        from .engine.surface.seams import split_uv_seams
         luv = np.zeros(2 * len(me.loops), np.float32)
         me.uv_layers.active.data.foreach_get("uv", luv)
-        luv = luv.reshape(-1, 2).astype(float)
-        # one vertex per distinct (vertex, uv) pair
-        key = np.column_stack([tri_v, np.round(luv[tri_l] * 2 ** 20)])
-        uniq, inv = np.unique(key, axis=0, return_inverse=True)
-        inv = inv.reshape(-1)
-        vert_index = uniq[:, 0].astype(np.int64)
+        vert_index, F, uv = split_uv_seams(F, luv.reshape(-1, 2).astype(float)[tri_l])
         V = V[vert_index]
-        uv = np.zeros((len(uniq), 2))
-        uv[inv] = luv[tri_l]
-        F = inv.reshape(-1, 3)
     mesh = trimesh.Trimesh(V, F, process=False)
     if uv is not None:
         mesh.visual = trimesh.visual.TextureVisuals(uv=uv)
