@@ -45,7 +45,7 @@ from bpy.types import Operator, PropertyGroup
 
 from . import scene_origin
 from .guard import UserError, guarded
-from .ops_inspect import output_path, scene_project, stored_result
+from .ops_inspect import output_path, scene_project, stored_result, world_vertices
 
 __all__ = ["PGLAB_PG_export", "PGLAB_OT_export_model", "PGLAB_OT_export_report", "export_report", "model_path"]
 
@@ -165,15 +165,11 @@ def _world_obj_vertices(objs, origin):
     float32 coordinates × float64 matrix_world + origin: more precise than the exporter's float32
     world transform) for :func:`engine.io.obj.replace_obj_vertices`; None when an object has
     modifiers (the exported vertices are then not the mesh data's)."""
-    import numpy as np
     out = {}
     for obj in objs:
         if obj.modifiers:
             return None
-        co = np.zeros(3 * len(obj.data.vertices), np.float32)
-        obj.data.vertices.foreach_get("co", co)
-        M = np.array(obj.matrix_world, float)
-        out[obj.name] = co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3] + np.asarray(origin, float)
+        out[obj.name] = world_vertices(obj, origin)
     return out
 
 

@@ -36,7 +36,7 @@ from .datablocks import remove_object
 from .guard import UserError, guarded, remove_later
 
 __all__ = ["INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result", "stored_result",
-           "adjusted_result", "output_path", "mesh_from_arrays", "local_mesh", "tagged_collection",
+           "adjusted_result", "output_path", "mesh_from_arrays", "world_vertices", "local_mesh", "tagged_collection",
            "replace_tagged_object", "PGLAB_OT_show_rays",
            "PGLAB_OT_show_residuals", "PGLAB_OT_show_ellipsoids", "PGLAB_OT_show_sparse_cloud",
            "PGLAB_OT_clear_inspect"]
@@ -181,6 +181,18 @@ def mesh_from_arrays(name: str, verts, edges=None, faces=None):
         bpy.data.meshes.remove(me)
         raise
     return me
+
+
+def world_vertices(obj, origin, mesh=None):
+    """World coordinates ``(V, 3)`` float64 [m] of the vertices of ``mesh`` (default
+    ``obj.data``): Blender's float32 local coordinates through ``obj.matrix_world`` (float64),
+    plus the scene ``origin`` ``(3,)``."""
+    import numpy as np
+    me = obj.data if mesh is None else mesh
+    co = np.zeros(3 * len(me.vertices), np.float32)
+    me.vertices.foreach_get("co", co)
+    M = np.array(obj.matrix_world, float)
+    return co.reshape(-1, 3).astype(float) @ M[:3, :3].T + M[:3, 3] + np.asarray(origin, float)
 
 
 def local_mesh(name: str, verts, edges=None, faces=None):

@@ -40,7 +40,7 @@ from .engine.ortho.frames import (PlaneFrame, PlaneKind, RenderWindow, ortho_cam
 from .engine.ortho.orthophoto import gsd_from_scale
 from .guard import UserError
 from .jobs import JobOperator
-from .ops_inspect import output_path, tagged_collection
+from .ops_inspect import output_path, tagged_collection, world_vertices
 
 __all__ = ["gsd_from_scale", "OrthoRender", "RenderJob", "PGLAB_OT_render_ortho", "PGLAB_PG_ortho",
            "ORTHO_COLLECTION", "metadata_path"]
@@ -61,22 +61,17 @@ def _world_vertices(context, objs):
     depsgraph = context.evaluated_depsgraph_get()
     out = []
     for obj in objs:
-        M = np.array(obj.matrix_world, dtype=float)
         if obj.type == 'MESH':
             ev = obj.evaluated_get(depsgraph)
-            me = ev.to_mesh()
             try:
-                co = np.zeros(3 * len(me.vertices), np.float32)
-                me.vertices.foreach_get("co", co)
+                out.append(world_vertices(obj, origin, ev.to_mesh()))
             finally:
                 ev.to_mesh_clear()
-            P = co.reshape(-1, 3).astype(float)
-        elif obj.type in ('EMPTY', 'CAMERA', 'LIGHT'):
-            P = np.zeros((1, 3))
-        else:
-            P = np.array([list(c) for c in obj.bound_box], dtype=float)
-        if len(P):
-            out.append(P @ M[:3, :3].T + M[:3, 3] + origin)
+            continue
+        M = np.array(obj.matrix_world, dtype=float)
+        P = np.zeros((1, 3)) if obj.type in ('EMPTY', 'CAMERA', 'LIGHT') else \
+            np.array([list(c) for c in obj.bound_box], dtype=float)
+        out.append(P @ M[:3, :3].T + M[:3, 3] + origin)
     return np.vstack(out) if out else np.zeros((0, 3))
 
 
