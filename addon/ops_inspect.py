@@ -288,11 +288,11 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
         project = scene_project(context)
         result = adjusted_result(context, project) if self.use_result else None
         rays = ray_geometry(project, result, extend=self.extend, length=self.length)
-        if not rays.n_rays:
+        if not len(rays):
             raise UserError("No observation in an oriented image: nothing to draw")
         me, c = local_mesh("PGLab Rays", rays.vertices - scene_origin.get_origin(context.scene), edges=rays.edges)
         _link_inspect(context, "rays", "PGLab Rays", me, c)
-        return f"Drew {rays.n_rays} rays from {rays.n_cameras} cameras"
+        return f"Drew {len(rays)} rays from {rays.n_cameras} cameras"
 
 
 class PGLAB_OT_show_residuals(_InspectOperator, Operator):
@@ -324,14 +324,14 @@ class PGLAB_OT_show_residuals(_InspectOperator, Operator):
                     frames.setdefault(obj["pglab_image"], obj.data.display_size)
             vec = image_residual_vectors(project, result, scale=self.scale_image,
                                          plane_distance=self.plane_distance, frame_width=frames)
-            if vec.n_vectors:
+            if len(vec):
                 self._draw(context, vec, "image_residuals", "PGLab Image Residuals", "residual_px")
-                msg.append(f"{vec.n_vectors} image residuals (×{self.scale_image:g})")
+                msg.append(f"{len(vec)} image residuals (×{self.scale_image:g})")
         if self.points:
             vec = point_residual_vectors(project, result, scale=self.scale_object)
-            if vec.n_vectors:
+            if len(vec):
                 self._draw(context, vec, "point_residuals", "PGLab Point Residuals", "residual_m")
-                msg.append(f"{vec.n_vectors} point residuals (×{self.scale_object:g})")
+                msg.append(f"{len(vec)} point residuals (×{self.scale_object:g})")
         if not msg:
             raise UserError("The adjustment result has no residuals to draw")
         return "Drew " + ", ".join(msg)

@@ -59,7 +59,7 @@ def _result(project, points=None, **rows):
 def test_rays_end_at_the_object_points_through_the_distorted_pixels():
     p, XYZ = _block()
     rays = ray_geometry(p)
-    assert rays.n_rays == len(p.observations) == 24 and rays.n_cameras == 3
+    assert len(rays) == len(p.observations) == 24 and rays.n_cameras == 3
     V, E = rays.vertices, rays.edges
     centres = V[:3]
     for iid, im in p.images.items():  # every centre once
@@ -75,7 +75,7 @@ def test_rays_extend_and_default_length():
     p.images["I4"] = Image("I4", "cam", "I4.jpg")  # not oriented: its observation is left out
     p.observations.append(Observation("I4", "P0", np.array([10.0, 10.0])))
     rays = ray_geometry(p, extend=1.5)
-    assert rays.n_rays == 24
+    assert len(rays) == 24
     V, E = rays.vertices, rays.edges
     dist = []
     for k, o in enumerate(p.observations[:24]):
@@ -107,7 +107,7 @@ def test_rays_of_the_adjusted_result_and_nothing_to_draw():
     empty = Project(cameras={CAM.id: CAM}, images={"I": Image("I", "cam", "I.jpg")},
                     observations=[Observation("I", "P0", np.array([1.0, 2.0]))])
     none = ray_geometry(empty)
-    assert none.n_rays == 0 and none.vertices.shape == (0, 3) and none.edges.shape == (0, 2)
+    assert len(none) == 0 and none.vertices.shape == (0, 3) and none.edges.shape == (0, 2)
 
 
 # ------------------------------------------------------------------------ residual vectors
@@ -120,7 +120,7 @@ def test_image_residuals_lie_in_the_image_plane_and_scale():
     res = _result(p, residuals=rows)
     scale, dist = 40.0, 0.75
     vec = image_residual_vectors(p, res, scale=scale, plane_distance=dist)
-    assert vec.n_vectors == len(p.observations) and vec.unit == "px"
+    assert len(vec) == len(p.observations) and vec.unit == "px"
     obs = {(o.image, o.point): o for o in p.observations}
     for k, (key, row) in enumerate(zip(vec.keys, rows)):
         assert key == (row["image"], row["point"])
@@ -147,7 +147,7 @@ def test_image_residual_plane_from_the_drawn_frame_width():
     assert (vec.vertices[0] - X1) @ R1[:, 2] == pytest.approx(-0.4 * IDEAL.f / IDEAL.width, abs=1e-9)
     assert (vec.vertices[2] - X2) @ R2[:, 2] == pytest.approx(-1.0, abs=1e-9)  # no frame: 1 m
     none = image_residual_vectors(p, _result(p))
-    assert none.n_vectors == 0 and none.vertices.shape == (0, 3)
+    assert len(none) == 0 and none.vertices.shape == (0, 3)
 
 
 def test_point_residual_vectors():

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ROLE_RGB", "RayGeometry", "VectorGeometry", "EllipsoidGeometry", "SparseCloud",
+__all__ = ["ROLE_RGB", "LineSegments", "RayGeometry", "VectorGeometry", "EllipsoidGeometry", "SparseCloud",
            "ray_geometry", "image_residual_vectors", "point_residual_vectors", "unit_sphere",
            "error_ellipsoids", "sparse_cloud", "srgb_to_linear"]
 
@@ -39,8 +39,20 @@ ROLE_RGB = {"control": (230, 40, 40), "check": (40, 110, 230), "tie": (200, 200,
 
 
 @dataclass
-class RayGeometry:
-    """Image rays as line segments.
+class LineSegments:
+    """Line segments: ``vertices (V, 3)`` float64 world coordinates [m] and ``edges (E, 2)``
+    int64 vertex index pairs; ``len()`` is the number of segments."""
+
+    vertices: np.ndarray
+    edges: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.edges)
+
+
+@dataclass
+class RayGeometry(LineSegments):
+    """Image rays as line segments (``len()`` rays).
 
     Attributes
     ----------
@@ -54,19 +66,14 @@ class RayGeometry:
         Length [m] given to rays whose point has no coordinates (or lies behind the camera).
     """
 
-    vertices: np.ndarray
-    edges: np.ndarray
     n_cameras: int
     default_length: float
 
-    @property
-    def n_rays(self) -> int:
-        return len(self.edges)
-
 
 @dataclass
-class VectorGeometry:
-    """Vectors as line segments: vertex ``2k`` is the foot, ``2k + 1`` the tip of vector ``k``.
+class VectorGeometry(LineSegments):
+    """Vectors as line segments (``len()`` vectors): vertex ``2k`` is the foot, ``2k + 1`` the
+    tip of vector ``k``.
 
     Attributes
     ----------
@@ -82,15 +89,9 @@ class VectorGeometry:
         ``(image id, point id)`` (image residuals) or ``(point id, "control" | "check")``.
     """
 
-    vertices: np.ndarray
-    edges: np.ndarray
     magnitude: np.ndarray
     unit: str
     keys: list = field(default_factory=list)
-
-    @property
-    def n_vectors(self) -> int:
-        return len(self.edges)
 
 
 @dataclass
