@@ -55,6 +55,11 @@ MAX_TIE_EMPTIES = 500
 MAX_OFFSET_M = 1.0e7
 #: the largest photo side [px]: Blender's render resolution (and an image-size property in range)
 MAX_IMAGE_PX = 65536
+#: the focal lengths [mm] of a Blender camera (36 mm sensor width): Blender's minimum, and a
+#: 0.002° field of view
+MIN_LENS_MM, MAX_LENS_MM = 1.0, 1.0e6
+#: the largest lens shift (principal point off the photo centre, in photo widths)
+MAX_SHIFT = 100.0
 _NAMES = {"cameras": CAMERAS_COLLECTION, "control": CONTROL_COLLECTION, "tie": TIE_COLLECTION}
 # custom property on the collections, so that renamed collections are still found
 _COLLECTION_TAG = "pglab_collection"
@@ -89,40 +94,95 @@ def scene_origin_for(scene, project):
     return choose_origin(np.array(xyz).reshape(-1, 3)) if xyz else None
 
 
+def _camera_problems(c) -> list:
+    """Why the camera ``c`` cannot be a Blender camera (empty: it can)."""
+    import math
+    import numpy as np
+    out = []
+    for attr in ("width", "height"):
+        v = getattr(c, attr)
+        ok = isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v) and v == int(v)
+        if not ok or not 1 <= v <= MAX_IMAGE_PX:
+            shown = f"{v:g}" if ok or isinstance(v, (float, np.floating)) else repr(v)
+            out.append(f"camera {c.id}: {attr} {shown} px is not a whole number of 1 … {MAX_IMAGE_PX} px")
+    why = _bad_floats(c.params(), len(c.params()))
+    if why:
+        out.append(f"camera {c.id}: interior orientation {why}")
+    elif not c.f > 0:
+        out.append(f"camera {c.id}: principal distance f = {c.f:g} px is not positive")
+    if out:
+        return out
+    b = blender_camera_params(c.width, c.height, c.f, c.cx, c.cy)
+    if not MIN_LENS_MM <= b["lens"] <= MAX_LENS_MM:
+        out.append(f"camera {c.id}: f = {c.f:g} px on a {c.width} px wide photo is a {b['lens']:.3g} mm lens, "
+                   f"outside the {MIN_LENS_MM:g} … {MAX_LENS_MM:g} mm of a Blender camera")
+    if max(abs(b["shift_x"]), abs(b["shift_y"])) > MAX_SHIFT:
+        out.append(f"camera {c.id}: the principal point ({c.cx:g}, {c.cy:g}) px is more than {MAX_SHIFT:g} "
+                   "photo widths from the photo's centre")
+    return out
+
+
+def _observation_problems(observations) -> list:
+    """The observations whose ``uv`` is not two finite numbers (one array test for them all)."""
+    import numpy as np
+    try:
+        uv = np.array([o.uv for o in observations], dtype=float).reshape(len(observations), 2)
+        bad = np.flatnonzero(~np.isfinite(uv).all(axis=1))
+    except (TypeError, ValueError):  # a malformed one: find it
+        bad = range(len(observations))
+    out = []
+    for k in bad:
+        o = observations[k]
+        why = _bad_floats(o.uv, 2)
+        if why:
+            out.append(f"observation {o.image}/{o.point}: {why}")
+    return out
+
+
+def _far_problems(scene, project) -> list:
+    """The camera centres and points farther than :data:`MAX_OFFSET_M` from the scene origin,
+    the farthest first."""
+    import numpy as np
+    origin = scene_origin_for(scene, project)
+    if origin is None:
+        return []
+    places = [(f"image {im.id}: X0", im.X0) for im in project.images.values() if im.X0 is not None]
+    places += [(f"point {pt.id}: XYZ", pt.XYZ) for pt in project.points.values() if pt.XYZ is not None]
+    far = []
+    for what, xyz in places:
+        d = np.asarray(xyz, float) - origin
+        dist = float(np.max(np.abs(d[np.isfinite(d)]), initial=0.0))
+        if dist > MAX_OFFSET_M:
+            far.append((dist, what))
+    far.sort(key=lambda t: -t[0])
+    where = ", ".join(f"{v:.10g}" for v in origin)
+    return [f"{what} lies {dist:.3g} m from the scene origin ({where}), more than the {MAX_OFFSET_M:g} m "
+            "Blender can place" for dist, what in far]
+
+
 def check_project(scene, project) -> None:
     """Refuse a project the scene cannot hold, before anything is written.
 
-    Every value must be finite (a control point's axis that is not surveyed may be NaN; σ are
-    not checked: ``inf`` / NaN σ mark axes that are not observed), photo sizes must be whole
-    numbers of 1 … :data:`MAX_IMAGE_PX` px, principal distances positive, and every camera
-    centre and point must lie within :data:`MAX_OFFSET_M` of the scene origin
-    (:func:`scene_origin_for`): Blender's float32 matrices keep less than a metre beyond it.
+    Every coordinate, angle, interior orientation value, pixel position and distance must be
+    finite (a control point's axis that is not surveyed may be NaN; σ are stored as text and
+    not checked: ``inf`` / NaN σ mark axes that are not observed); photo sides must be whole
+    numbers of 1 … :data:`MAX_IMAGE_PX` px, principal distances positive and a Blender camera
+    possible (lens :data:`MIN_LENS_MM` … :data:`MAX_LENS_MM` mm, the principal point within
+    :data:`MAX_SHIFT` photo widths of the centre); every camera centre and point must lie within
+    :data:`MAX_OFFSET_M` of the scene origin (:func:`scene_origin_for`): Blender's float32
+    matrices keep less than a metre beyond it.
 
     Raises
     ------
     UserError
-        Naming the items (the farthest first) and the limit.
+        Naming the first three items (the farthest first) and the limit.
     """
-    import math
-    import numpy as np
     from .guard import UserError
 
-    problems = []
-    for c in project.cameras.values():
-        for attr in ("width", "height"):
-            v = getattr(c, attr)
-            ok = isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v) and v == int(v)
-            if not ok or not 1 <= v <= MAX_IMAGE_PX:
-                shown = f"{v:g}" if ok or isinstance(v, (float, np.floating)) else repr(v)
-                problems.append(f"camera {c.id}: {attr} {shown} px is not a whole number of 1 … {MAX_IMAGE_PX} px")
-        why = _bad_floats(c.params(), len(c.params()))
-        if why:
-            problems.append(f"camera {c.id}: interior orientation {why}")
-        elif not c.f > 0:
-            problems.append(f"camera {c.id}: principal distance f = {c.f:g} px is not positive")
+    problems = [p for c in project.cameras.values() for p in _camera_problems(c)]
     for im in project.images.values():
-        for attr, n in (("X0", 3), ("opk", 3), ("X0_gnss", 3)):
-            why = _bad_floats(getattr(im, attr, None), n)
+        for attr in ("X0", "opk", "X0_gnss"):
+            why = _bad_floats(getattr(im, attr, None), 3)
             if why:
                 problems.append(f"image {im.id}: {attr} {why}")
     for pt in project.points.values():
@@ -130,28 +190,12 @@ def check_project(scene, project) -> None:
             why = _bad_floats(getattr(pt, attr, None), 3, allow_nan=attr == "XYZ" and pt.role != "tie")
             if why:
                 problems.append(f"point {pt.id}: {attr} {why}")
-    for o in project.observations:
-        why = _bad_floats(o.uv, 2) or _bad_floats(o.sigma, 2, allow_nan=True)
-        if why:
-            problems.append(f"observation {o.image}/{o.point}: {why}")
+    problems += _observation_problems(project.observations)
     for d in project.distances:
         why = _bad_floats([d.distance], 1)
         if why:
             problems.append(f"distance {d.point1}-{d.point2}: {why}")
-    if not problems:
-        origin = scene_origin_for(scene, project)
-        far = []
-        if origin is not None:
-            places = [(f"image {im.id}: X0", im.X0) for im in project.images.values() if im.X0 is not None]
-            places += [(f"point {pt.id}: XYZ", pt.XYZ) for pt in project.points.values() if pt.XYZ is not None]
-            for what, xyz in places:
-                d = np.asarray(xyz, float) - origin
-                dist = float(np.max(np.abs(d[np.isfinite(d)]), initial=0.0))
-                if dist > MAX_OFFSET_M:
-                    far.append((dist, what))
-        far.sort(key=lambda t: -t[0])
-        problems = [f"{what} lies {dist:.3g} m from the scene origin ({', '.join(f'{v:.10g}' for v in origin)}), "
-                    f"more than the {MAX_OFFSET_M:g} m Blender can place" for dist, what in far]
+    problems = problems or _far_problems(scene, project)
     if problems:
         more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
         raise UserError("cannot put the project into the scene: " + "; ".join(problems[:3]) + more)

@@ -83,6 +83,12 @@ def _corrupt(what):
     def zero_f(p):
         p.cameras["cam"] = dataclasses.replace(p.cameras["cam"], f=0.0)
 
+    def lens(p):
+        p.cameras["cam"] = dataclasses.replace(p.cameras["cam"], f=50.0)  # 0.6 mm: a 176° view
+
+    def shift(p):
+        p.cameras["cam"] = dataclasses.replace(p.cameras["cam"], cx=4.0e5)
+
     def height(p):
         p.cameras["cam"] = dataclasses.replace(p.cameras["cam"], height=70000)
 
@@ -104,6 +110,9 @@ def _corrupt(what):
 
     cases = {"nan_f": (nan_f, r"camera cam: interior orientation \(nan, "),
              "zero_f": (zero_f, "camera cam: principal distance f = 0 px is not positive"),
+             "lens": (lens, "camera cam: f = 50 px on a 3000 px wide photo is a 0.6 mm lens, outside the "
+                            "1 … 1e[+]06 mm of a Blender camera"),
+             "shift": (shift, r"camera cam: the principal point \(400000, 990\.25\) px is more than 100 photo widths"),
              "height": (height, "camera cam: height 70000 px is not a whole number of 1 … 65536 px"),
              "opk": (opk, r"image IMG_1: opk \(0, nan, 0\) is not finite"),
              "x0_inf": (x0_inf, r"image IMG_1: X0 \(inf, 0, 0\) is not finite"),
@@ -113,7 +122,7 @@ def _corrupt(what):
     return cases[what]
 
 
-@pytest.mark.parametrize("what", ["nan_f", "zero_f", "height", "opk", "x0_inf", "tie_nan", "uv", "distance"])
+@pytest.mark.parametrize("what", ["nan_f", "zero_f", "lens", "shift", "height", "opk", "x0_inf", "tie_nan", "uv", "distance"])
 def test_non_finite_values_are_refused_before_blender_data(blender, what):
     from addon.guard import UserError
     from addon.scene_project import store_project
