@@ -28,6 +28,7 @@ import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 from bpy.types import Operator
 
+from .engine.measurement.manual import ManualMethod
 from .engine.measurement.measure import measure_point
 from .engine.options import param_default
 from .guard import UserError, guarded
@@ -36,12 +37,14 @@ __all__ = ["PGLAB_OT_measure_point", "photo_loader", "image_id_of", "METHOD_ITEM
 
 PREDICTIONS_KEY = "pglab_predictions"
 
-#: the refinements of the operator and of the panel setting: the engine's measure_point methods
-#: ("lsm", "circle") and "none" (keep the position, predictions not refined)
-METHOD_ITEMS = [
-    ("none", "None", "Keep the position; predictions are not refined"),
-    ("lsm", "LSM", "Keep the position; least-squares matching in the other photos"),
-    ("circle", "Circle Target", "Circular-target centre here and in the other photos")]
+#: the refinements of the operator and of the panel setting: the engine's manual-measurement
+#: methods (:class:`engine.measurement.manual.ManualMethod`; "lsm" and "circle" are also the
+#: methods of measure_point in the other photos, "none" does not refine the predictions)
+_METHOD_TEXT = {
+    ManualMethod.NONE: ("None", "Keep the position; predictions are not refined"),
+    ManualMethod.LSM: ("LSM", "Keep the position; least-squares matching in the other photos"),
+    ManualMethod.CIRCLE: ("Circle Target", "Circular-target centre here and in the other photos")}
+METHOD_ITEMS = [(m.value, *_METHOD_TEXT[m]) for m in ManualMethod]
 #: the engine's default method (:func:`engine.measurement.measure.measure_point`)
 METHOD_DEFAULT = param_default(measure_point, "method")
 _R_MIN, _R_MAX = param_default(measure_point, "radius_px_range")
