@@ -27,10 +27,11 @@ def _store(context, project, **kw):
 
 
 #: what happens to a measurement of a photo/point pair the project already has (the engine's
-#: policies of :func:`engine.io.control.merge_measurements`, its default first)
-_EXISTING_ITEMS = [
-    (MergePolicy.REPLACE.value, "Replace", "A new measurement of a photo/point pair that already exists replaces it"),
-    (MergePolicy.KEEP.value, "Keep", "Existing measurements stay; new measurements of the same photo/point are dropped")]
+#: policies of :func:`engine.io.control.merge_measurements` and its default)
+_EXISTING_TEXT = {
+    MergePolicy.REPLACE: ("Replace", "A new measurement of a photo/point pair that already exists replaces it"),
+    MergePolicy.KEEP: ("Keep", "Existing measurements stay; new measurements of the same photo/point are dropped")}
+_EXISTING_ITEMS = [(m.value, *_EXISTING_TEXT[m]) for m in MergePolicy]
 _EXISTING_DEFAULT = str(param_default(merge_measurements, "policy"))
 #: properties the file browser shows itself
 _BROWSER_PROPS = {"rna_type", "filepath", "directory", "files"}
@@ -42,7 +43,7 @@ class _FileInput:
     execute, and the ``existing`` policy for measurements the project already has.
 
     Invoked from the UI the operator *asks*: the file browser shows ``existing``, and when the
-    file holds measurements of photo/point pairs that the project already has, :meth:`_ask`
+    file holds measurements of photo/point pairs that the project already has, :meth:`_merge`
     opens a dialog (how many, replace or keep) before anything is stored; scripts (execute)
     take the property.  The report says what was done (added / replaced / kept).
     """
@@ -90,7 +91,6 @@ class _FileInput:
         for p in self.properties.bl_rna.properties:
             if p.identifier not in _BROWSER_PROPS and not p.is_hidden:
                 layout.prop(self, p.identifier)
-
 
 
 # ============================================================================ images
