@@ -535,31 +535,66 @@ def test_engine_failure_leaves_the_scene_unchanged(scene, tmp_path, monkeypatch,
     assert ("Traceback" in capsys.readouterr().err) == (kind != "PglabError")
 
 
-@pytest.mark.parametrize("kind", ["RuntimeError", "PglabError", "MemoryError"])
-@pytest.mark.parametrize("step", ["worker", "finish"])
-def test_modal_job_failure_leaves_the_scene_unchanged(scene, ui_session, monkeypatch, capsys, kind, step):
-    """The job operators as modal jobs (worker thread, then finish on the main thread): the
-    engine call of the worker (orient_project, build_surface) or of the finish step (the camera
-    matrices, the mesh statistics) raising leaves the scene as it was."""
+def _sync_render(tmp, mp):
+    """The ortho render as a job whose Blender render runs at once (background mode)."""
+    import addon.ops_render as R
+
+    class SyncRender(R.RenderJob):
+        def start(self):
+            bpy.ops.render.render(write_still=False)
+            self.done = True
+            return self
+
+    mp.setattr(R, "RenderJob", SyncRender)
+    o = bpy.context.scene.pglab_ortho  # invoked from the panel: its settings
+    o.plane, o.gsd, o.samples, o.filepath = 'TOP', 0.2, 1, str(tmp / "ortho")
+
+
+def _job_classes():
     from addon.ops_orient import PGLAB_OT_orient
-    from addon.ops_surface import PGLAB_OT_build_mesh
+    from addon.ops_render import PGLAB_OT_render_ortho
+    from addon.ops_surface import PGLAB_OT_build_mesh, PGLAB_OT_texture
+    return {"orient": PGLAB_OT_orient, "build_mesh": PGLAB_OT_build_mesh, "texture": PGLAB_OT_texture,
+            "render_ortho": PGLAB_OT_render_ortho}
+
+
+#: job → (operator properties, the worker's engine call, the finish step's engine call, setup
+#: before a finish failure (tmp, monkeypatch), setup for both); the ortho render's worker is
+#: Blender's render job (its cancel: tests/test_addon_jobs.py)
+MODAL_JOBS = {
+    "orient": (dict(method="bundle"), "engine.workflows.orient.orient_project",
+               "engine.geometry.blender_frame.blender_matrix_world", None, None),
+    "build_mesh": (dict(target_faces=1000), "engine.workflows.surface.build_surface", "engine.io.jsonio.dumps",
+                   lambda t, mp: mp.setattr("engine.workflows.surface.build_surface", _fake_surface), None),
+    "texture": (dict(texture_size=8), "engine.workflows.surface.texture_stage", "engine.io.jsonio.dumps",
+                lambda t, mp: mp.setattr("engine.workflows.surface.texture_stage", _fake_texture), _on_mesh),
+    "render_ortho": (dict(), None, "engine.io.raster.world_file_text", None, _sync_render),
+}
+
+
+@pytest.mark.parametrize("kind", ["RuntimeError", "PglabError", "MemoryError"])
+@pytest.mark.parametrize("job, step", [(j, s) for j in MODAL_JOBS for s in ("worker", "finish")
+                                       if MODAL_JOBS[j][1 if s == "worker" else 2]])
+def test_modal_job_failure_leaves_the_scene_unchanged(scene, ui_session, tmp_path, monkeypatch, capsys, job, step,
+                                                      kind):
+    """The job operators as modal jobs (worker thread, then finish on the main thread): the
+    engine call of the worker (orient_project, build_surface, texture_stage) or of the finish
+    step (the camera matrices, the mesh / texture statistics, the ortho's world file) raising
+    leaves the scene as it was."""
     from test_addon_jobs import _drive, _plain
+    props, worker, finish, fake, setup = MODAL_JOBS[job]
     exc, line = _exceptions()[kind]
-    for cls, props, worker, finish in (
-            (PGLAB_OT_orient, dict(method="bundle"), "engine.workflows.orient.orient_project",
-             "engine.geometry.blender_frame.blender_matrix_world"),
-            (PGLAB_OT_build_mesh, dict(target_faces=1000), "engine.workflows.surface.build_surface",
-             "engine.io.jsonio.dumps")):
-        with monkeypatch.context() as mp:
-            if step == "finish" and cls is PGLAB_OT_build_mesh:
-                mp.setattr("engine.workflows.surface.build_surface", _fake_surface)
-            before = _scene_state()
-            calls = _patch_once(mp, worker if step == "worker" else finish, exc)
-            ctx, _ = ui_session()
-            op = _plain(cls, **props)
-            assert op.runs_modal(ctx)
-            capsys.readouterr()
-            assert _drive(op, ctx) == {'CANCELLED'}
-            assert calls and op.reports[-1] == ("ERROR", line), cls.bl_idname
-            _assert_same(_scene_state(), before)
-            assert ("Traceback" in capsys.readouterr().err) == (kind != "PglabError")
+    if setup is not None:
+        setup(tmp_path, monkeypatch)
+    if step == "finish" and fake is not None:
+        fake(tmp_path, monkeypatch)
+    before = _scene_state()
+    calls = _patch_once(monkeypatch, worker if step == "worker" else finish, exc)
+    ctx, _ = ui_session()
+    op = _plain(_job_classes()[job], **props)
+    assert op.runs_modal(ctx)
+    capsys.readouterr()
+    assert _drive(op, ctx) == {'CANCELLED'}
+    assert calls and op.reports[-1] == ("ERROR", line)
+    _assert_same(_scene_state(), before)
+    assert ("Traceback" in capsys.readouterr().err) == (kind != "PglabError")
