@@ -40,28 +40,40 @@ def _state():
     return _scene_state()
 
 
-def _refused(call, match):
+def _refused(call, match, status="Failed: cannot put the project into the scene: "):
     before = _state()
     with pytest.raises(RuntimeError, match=match):
         call()
     _assert_same(_scene_state(), before)
-    assert bpy.context.scene.pglab.status.startswith("Failed: cannot put the project into the scene: ")
+    assert bpy.context.scene.pglab.status.startswith(status)
+
+
+# what the engine's reader already refuses (engine.io.limits) never reaches the add-on's check
+READ_REFUSED = "Failed: "
 
 
 def test_import_camera_width_1e20_is_refused(imported, tmp_path):
     cams = [("land", 1e20, 3000, 3500.0, 2123.5, 1422.25), CAMERAS[1]]
     folder = _variant(tmp_path, "wide", imported, cameras=cams)
     _refused(lambda: bpy.ops.pglab.import_project(directory=str(folder)),
-             r"camera land: width 1e\+20 px is not a whole number of 1 … 65536 px")
+             r"cameras\.csv:2: width: image size 100000000000000000000 is not an integer in \[1, 1000000\] px",
+             status=READ_REFUSED)
     assert bpy.path.abspath(bpy.context.scene.pglab.project_path) == str(imported)
 
 
-@pytest.mark.parametrize("X0, shown", [(1e308, r"1e\+308"), (4213000.0 + 1.2e7, r"1\.2e\+07")])
-def test_import_camera_far_from_the_origin_is_refused(imported, tmp_path, X0, shown):
-    ims = [("IMG_1", "land", "img1.jpg", X0, 3182020.75, 377.5, 2.5, -3.0, 30.0)] + list(IMAGES[1:])
+def test_import_camera_beyond_the_reader_limit_is_refused(imported, tmp_path):
+    ims = [("IMG_1", "land", "img1.jpg", 1e308, 3182020.75, 377.5, 2.5, -3.0, 30.0)] + list(IMAGES[1:])
     folder = _variant(tmp_path, "far", imported, images=ims)
     _refused(lambda: bpy.ops.pglab.import_project(directory=str(folder)),
-             rf"image IMG_1: X0 lies {shown} m from the scene origin \(4213000, 3182000, 0\), "
+             r"images\.csv:2: X0: 1e\+308 is outside the accepted range ±1e\+08", status=READ_REFUSED)
+    assert bpy.path.abspath(bpy.context.scene.pglab.project_path) == str(imported)
+
+
+def test_import_camera_far_from_the_origin_is_refused(imported, tmp_path):
+    ims = [("IMG_1", "land", "img1.jpg", 4213000.0 + 1.2e7, 3182020.75, 377.5, 2.5, -3.0, 30.0)] + list(IMAGES[1:])
+    folder = _variant(tmp_path, "far", imported, images=ims)
+    _refused(lambda: bpy.ops.pglab.import_project(directory=str(folder)),
+             r"image IMG_1: X0 lies 1\.2e\+07 m from the scene origin \(4213000, 3182000, 0\), "
              r"more than the 1e\+07 m Blender can place")
 
 
