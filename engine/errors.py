@@ -83,6 +83,13 @@ class ConvergenceError(DegenerateGeometryError):
     """An iterative adjustment did not converge (diverging or oscillating)."""
 
 
+class IllConditionedError(DegenerateGeometryError):
+    """Numbers a floating-point solution cannot carry: a non-finite or out-of-range input or
+    weight (1/σ²), a non-finite or (numerically) singular system, or a non-finite solution.
+    The message names the camera parameter, image or point involved (bounds:
+    :mod:`engine.geometry.guards`)."""
+
+
 class Cancelled(PglabError):
     """A long operation was stopped by its progress callback (see :mod:`engine.progress`)."""
 

@@ -20,11 +20,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .collinearity import collinearity_jacobian, project_with_depth, rays_from_photo
-from ..errors import TooFewPointsError, ParallelRaysError, DegenerateGeometryError
+from ..errors import DegenerateGeometryError, IllConditionedError, ParallelRaysError, TooFewPointsError
+from .guards import (MAX_CONDITION, MAX_COORD, SIGMA_MIN, LazyNames, check_camera, check_coordinates, check_finite,
+                     check_normal_matrix, check_pixels, check_result, check_sigma)
 
 __all__ = ["intersect_two_rays_closed", "IntersectionResult", "intersect", "closest_point_to_rays",
            "intersect_project", "intersect_batch", "BatchIntersection", "MIN_RAY_ANGLE_RAD"]
 
+#: names of the unknowns of a point (messages)
+XYZ_NAMES = ("X", "Y", "Z")
 #: rays meeting at less than this angle are treated as parallel (≈ 0.001°)
 MIN_RAY_ANGLE_RAD = 2e-5
 
@@ -64,9 +68,11 @@ def closest_point_to_rays(centres, directions) -> np.ndarray:
     centres : (M, 3) ray origins.
     directions : (M, 3) ray directions (normalised internally).
     """
-    C = np.asarray(centres, float)
-    D = np.asarray(directions, float)
-    D = D / np.linalg.norm(D, axis=1, keepdims=True)
+    C = check_coordinates(np.asarray(centres, float).reshape(-1, 3), "ray origin", None)
+    D = check_finite(np.asarray(directions, float).reshape(-1, 3), "ray direction", None)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        D = D / np.linalg.norm(D, axis=1, keepdims=True)
+    check_finite(D, "ray direction (zero length)", None)
     A = np.zeros((3, 3))
     b = np.zeros(3)
     for c, d in zip(C, D):
@@ -135,13 +141,23 @@ def intersect(xys, Rs, X0s, fs, pps=None, sigma=None, images=None, max_iter: int
     X0s = np.asarray(X0s, float).reshape(M, 3)
     fs = np.broadcast_to(np.asarray(fs, float), (M,))
     pps = np.zeros((M, 2)) if pps is None else np.asarray(pps, float).reshape(M, 2)
+    names = [f"image {images[i]}" if images is not None and i < len(images) else f"ray {i}" for i in range(M)]
+    check_finite(xys, "photo coordinates of", names, MAX_COORD)
+    check_finite(Rs.reshape(M, 9), "rotation of", names)
+    check_coordinates(X0s, "projection centre of", names)
+    check_finite(np.column_stack([fs, pps]), "interior orientation (f, x0, y0) of", names)
+    if not np.all(fs > 0):
+        raise IllConditionedError(f"intersection: principal distance of {names[int(np.argmin(fs))]} must be positive")
     if sigma is None:
         w = np.ones(2 * M)
     else:
         s = np.asarray(sigma, float)
         s = np.broadcast_to(s[:, None] if s.ndim == 1 else s, (M, 2))
+        check_sigma(s, "photo coordinates of", names)
         w = (1.0 / s ** 2).reshape(-1)
-    dirs = np.vstack([rays_from_photo(xys[i], Rs[i], fs[i], *pps[i]) for i in range(M)])
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        dirs = np.vstack([rays_from_photo(xys[i], Rs[i], fs[i], *pps[i]) for i in range(M)])
+    check_finite(dirs, "ray of", names)
     cosang = np.clip(dirs @ dirs.T, -1.0, 1.0)
     max_angle = float(np.max(np.arccos(cosang)))
     if max_angle < min_angle_rad:
@@ -161,8 +177,12 @@ def intersect(xys, Rs, X0s, fs, pps=None, sigma=None, images=None, max_iter: int
             A[2 * i:2 * i + 2] = JX[0]
             r[2 * i:2 * i + 2] = xy[0] - xys[i]
         N = A.T @ (w[:, None] * A)
-        dX = -np.linalg.solve(N, A.T @ (w * r))
+        g = A.T @ (w * r)
+        check_normal_matrix(N, XYZ_NAMES, "intersection", ParallelRaysError)
+        check_result("intersection", gradient=g)
+        dX = -np.linalg.solve(N, g)
         X = X + dX
+        check_result("intersection", XYZ=X)
         if np.linalg.norm(dX) < tol * max(1.0, np.linalg.norm(X)):
             break
     v = np.zeros((M, 2))
@@ -178,7 +198,9 @@ def intersect(xys, Rs, X0s, fs, pps=None, sigma=None, images=None, max_iter: int
     red = 2 * M - 3
     vtpv = float(np.sum(w * v.reshape(-1) ** 2))
     sigma0 = float(np.sqrt(vtpv / red)) if red > 0 else None
+    check_normal_matrix(N, XYZ_NAMES, "intersection", ParallelRaysError)
     cov = (sigma0 ** 2 if sigma0 is not None else 1.0) * np.linalg.inv(N)
+    check_result("intersection", XYZ=X, cov=cov, residuals=v, sigma0=sigma0)
     return IntersectionResult(X, cov, np.sqrt(np.diag(cov)), v, sigma0, red, float(np.degrees(max_angle)), it,
                               list(images) if images is not None else [])
 
@@ -234,10 +256,27 @@ def intersect_batch(point_index, xy, R, X0, f, n_points=None, sigma=None, max_it
         w = np.ones((K, 2))
     else:
         s = np.asarray(sigma, float)
-        w = 1.0 / np.broadcast_to(s[:, None] if s.ndim == 1 else s, (K, 2)) ** 2
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            w = 1.0 / np.broadcast_to(s[:, None] if s.ndim == 1 else s, (K, 2)) ** 2
+    # rays with a non-finite number (or σ) leave their point undetermined
+    with np.errstate(invalid="ignore", over="ignore"):
+        good = (np.all(np.isfinite(xy), axis=1) & np.all(np.isfinite(R.reshape(K, 9)), axis=1)
+                & np.all(np.isfinite(X0), axis=1) & np.isfinite(f) & (f > 0) & np.all(np.isfinite(w), axis=1)
+                & np.all(w > 0, axis=1) & np.all(w <= SIGMA_MIN ** -2, axis=1) & np.all(np.abs(X0) <= MAX_COORD, axis=1)
+                & np.all(np.abs(xy) <= MAX_COORD, axis=1))
+    bad_pt = np.zeros(P, dtype=bool)
+    if not np.all(good):
+        np.logical_or.at(bad_pt, idx, ~good)
+        xy, R, X0, f, w = (np.where(good.reshape((K,) + (1,) * (a.ndim - 1)), a, fill)
+                           for a, fill in ((xy, 0.0), (R, np.eye(3)), (X0, 0.0), (f, 1.0), (w, 1.0)))
     # ray directions and the linear start (closest point to the rays)
     v = np.einsum("kij,kj->ki", R, np.column_stack([xy, -f]))
-    d = v / np.linalg.norm(v, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        d = v / np.linalg.norm(v, axis=1, keepdims=True)
+    d_ok = np.all(np.isfinite(d), axis=1)
+    if not np.all(d_ok):
+        np.logical_or.at(bad_pt, idx, ~d_ok)
+        d[~d_ok] = [0.0, 0.0, -1.0]
     Pm = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
     A = np.zeros((P, 3, 3))
     b = np.zeros((P, 3))
@@ -261,6 +300,13 @@ def intersect_batch(point_index, xy, R, X0, f, n_points=None, sigma=None, max_it
     for p in np.where(par)[0]:
         reason[p] = "parallel rays"
     ok &= ~par
+    for p in np.where(ok & bad_pt)[0]:
+        reason[p] = "non-finite or out-of-range ray"
+    ok &= ~bad_pt
+    sing = ok & ~_regular3(A)
+    for p in np.where(sing)[0]:
+        reason[p] = "parallel rays"
+    ok &= ~sing
     X = np.full((P, 3), np.nan)
     if ok.any():
         X[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
@@ -284,20 +330,30 @@ def intersect_batch(point_index, xy, R, X0, f, n_points=None, sigma=None, max_it
         np.add.at(g, idx[okk], np.einsum("kai,ka->ki", JW[okk], r[okk]))
         return c, r, N, g
 
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         for _ in range(max_iter):
             _, _, N, g = normals(X)
+            sing = ok & ~(_regular3(N) & np.all(np.isfinite(g), axis=1))
+            for p in np.where(sing)[0]:
+                reason[p] = "singular normal matrix (weak or non-finite geometry)"
+            ok &= ~sing
+            okk = ok[idx]
             dX = np.zeros((P, 3))
-            dX[ok] = -np.linalg.solve(N[ok], g[ok][..., None])[..., 0]
+            if ok.any():
+                dX[ok] = -np.linalg.solve(N[ok], g[ok][..., None])[..., 0]
             X = X + dX
             if not np.any(np.abs(dX[ok]) > tol * np.maximum(1.0, np.abs(X[ok]))):
                 break
         c, res, N, _ = normals(X)
-    behind = np.zeros(P, dtype=bool)
-    np.logical_or.at(behind, idx, c[:, 2] >= 0)
+        behind = np.zeros(P, dtype=bool)
+        np.logical_or.at(behind, idx, ~(c[:, 2] < 0))
     for p in np.where(ok & behind)[0]:
         reason[p] = "behind a camera"
     ok &= ~behind
+    sing = ok & ~(_regular3(N) & np.all(np.isfinite(X), axis=1))
+    for p in np.where(sing)[0]:
+        reason[p] = "singular normal matrix (weak or non-finite geometry)"
+    ok &= ~sing
     vtpv = np.zeros(P)
     np.add.at(vtpv, idx, np.sum(w * res ** 2, axis=1))
     red = 2 * n_rays - 3
@@ -308,8 +364,29 @@ def intersect_batch(point_index, xy, R, X0, f, n_points=None, sigma=None, max_it
         Q = np.linalg.inv(N[ok])
         scale = np.where(np.isfinite(s0[ok]), s0[ok] ** 2, 1.0)
         cov[ok] = Q * scale[:, None, None]
+        fin = np.all(np.isfinite(cov.reshape(P, 9)), axis=1) & np.all(np.isfinite(X), axis=1)
+        for p in np.where(ok & ~fin)[0]:
+            reason[p] = "non-finite solution"
+        ok &= fin
     X[~ok] = np.nan
+    cov[~ok] = np.nan
     return BatchIntersection(X, cov, s0, n_rays, np.degrees(max_ang), res, ok, reason)
+
+
+def _regular3(M, max_condition: float = MAX_CONDITION):
+    """(P,) True where the symmetric 3×3 matrices ``M`` (P, 3, 3) are finite and positive
+    definite with a diagonally scaled condition number ≤ ``max_condition``."""
+    P = len(M)
+    out = np.zeros(P, dtype=bool)
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        fin = np.all(np.isfinite(M.reshape(P, 9)), axis=1)
+        d = np.einsum("pii->pi", M)
+        fin &= np.all(d > 0, axis=1)
+        if fin.any():
+            s = 1.0 / np.sqrt(d[fin])
+            ev = np.linalg.eigvalsh(M[fin] * s[:, :, None] * s[:, None, :])
+            out[fin] = (ev[:, 0] > 0) & (ev[:, -1] <= max_condition * ev[:, 0])
+    return out
 
 
 def observation_rays(project, observations):
@@ -337,10 +414,14 @@ def observation_rays(project, observations):
         by_image.setdefault(o.image, []).append(k)
     for iid, ks in by_image.items():
         img = project.images[iid]
-        cam = project.cameras[img.camera]
-        xy[ks] = cam.pixel_to_photo_corrected(np.array([observations[k].uv for k in ks], float))
-        R[ks] = img.R()
-        X0[ks] = img.X0
+        cam = check_camera(project.cameras[img.camera])
+        names = LazyNames(lambda j: f"image {iid}, point {observations[ks[j]].point}", len(ks))
+        uv = check_pixels(cam, np.array([observations[k].uv for k in ks], float), "observation", names)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            xy[ks] = check_finite(cam.pixel_to_photo_corrected(uv), "corrected photo coordinates of observation",
+                                  names)
+        X0[ks] = check_coordinates(np.asarray(img.X0, float).reshape(1, 3), "projection centre of image", [iid])
+        R[ks] = check_finite(img.R(), f"rotation of image {iid}", None).reshape(3, 3)
         f[ks] = cam.f
     return xy, R, X0, f
 

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import CoplanarControlError, TooFewPointsError, DegenerateGeometryError
+from ..geometry import guards
 from ..geometry.rotation import opk_from_matrix, orthonormalize
 
 __all__ = ["DLTResult", "dlt", "dlt_project", "decompose_dlt", "DLTDecomposition",
@@ -95,7 +96,7 @@ def decompose_dlt(L, origin_shift=None) -> DLTDecomposition:
     of the camera; :func:`dlt` therefore decomposes the coefficients computed for coordinates
     centred on the control and passes the centroid as ``origin_shift`` (added to X0).
     """
-    L = np.asarray(L, dtype=float)
+    L = guards.check_finite(np.asarray(L, dtype=float).reshape(1, 11), "DLT coefficients", ["L"])[0]
     a, b, c = L[0:3], L[4:7], L[8:11]
     a4, b4 = L[3], L[7]
     cc = c @ c
@@ -112,12 +113,18 @@ def decompose_dlt(L, origin_shift=None) -> DLTDecomposition:
     p = np.sqrt(cc)
     A = np.vstack([a, b, c])
     m = -np.linalg.det(A) / (p ** 3 * f2)
+    sv = np.linalg.svd(A, compute_uv=False)
+    if not (np.isfinite(den) and den != 0 and sv[-1] > 1e-12 * sv[0] and np.isfinite(m) and m != 0):
+        raise guards.IllConditionedError("DLT: the matrix [a b c] of the coefficients is singular: "
+                                         "the projection centre (X0, Y0, Z0) and the rotation are not determined")
     X0 = np.linalg.solve(A, np.array([-a4, -b4, -1.0]))
     Kp = np.array([[f, 0.0, -x0], [lam * f, m * f, -y0], [0.0, 0.0, -1.0]])
     # K'⁻¹ A = Rᵀ/(kᵀX0) with kᵀX0 = +1/p (origin in front of the camera, as the seed assumes)
     R_raw = (np.linalg.solve(Kp, A) / p).T
+    guards.check_result("DLT decomposition", X0=X0, R=R_raw, x0=x0, y0=y0, f=f, lam=lam, m=m)
     R = orthonormalize(R_raw)
     X0 = X0 + (np.zeros(3) if origin_shift is None else np.asarray(origin_shift, dtype=float))
+    guards.check_result("DLT decomposition", X0=X0, R=R)
     return DLTDecomposition(float(x0), float(y0), f, float(lam), float(m), X0, R,
                             np.array(opk_from_matrix(R)), float(np.linalg.norm(R_raw - R)))
 
@@ -178,11 +185,15 @@ def _linear_dlt(xy, XYZ):
     A[0::2, 8:12] = -xn[:, [0]] * Xn
     A[1::2, 4:8] = Xn
     A[1::2, 8:12] = -xn[:, [1]] * Xn
+    if not np.all(np.isfinite(A)):
+        raise guards.IllConditionedError("DLT: the design matrix is not finite (image or control coordinates "
+                                         "out of range)")
     _, s, Vt = np.linalg.svd(A)
-    if s[-2] < 1e-10 * s[0]:
+    if not s[-2] >= 1e-10 * s[0]:
         raise CoplanarControlError("DLT design matrix is rank deficient (coplanar or degenerate control)")
     Pn = Vt[-1].reshape(3, 4)
     P = np.linalg.inv(T2) @ Pn @ T3
+    guards.check_result("DLT", P=P)
     return P
 
 
@@ -190,7 +201,9 @@ def _P_to_L(P):
     if abs(P[2, 3]) < 1e-300:
         raise DegenerateGeometryError("object origin lies in the camera's principal plane; "
                                       "shift the object coordinates")
-    P = P / P[2, 3]
+    with np.errstate(over="ignore", invalid="ignore"):
+        P = P / P[2, 3]
+    guards.check_result("DLT: object origin near the camera's principal plane", P=P)
     return np.concatenate([P[0], P[1], P[2, :3]])
 
 
@@ -230,6 +243,8 @@ def dlt(xy, XYZ, ids=None, refine: bool = True, coplanar_tol: float = COPLANAR_T
     n = len(xy)
     if n < 6:
         raise TooFewPointsError(f"DLT needs at least 6 control points, got {n}")
+    guards.check_finite(xy, "image point", ids, guards.MAX_COORD)
+    guards.check_coordinates(XYZ, "control point", ids)
     flat = check_not_coplanar(XYZ, coplanar_tol)
     # Centre object coordinates for conditioning of the 11-parameter form (the constant 1 in
     # the denominator makes L depend on the object origin); shift back at the end.
@@ -237,14 +252,20 @@ def dlt(xy, XYZ, ids=None, refine: bool = True, coplanar_tol: float = COPLANAR_T
     Xc = XYZ - c
     L = _P_to_L(_linear_dlt(xy, Xc))
     if refine:
-        for _ in range(50):
-            r = (dlt_project(L, Xc) - xy).reshape(-1)
-            J = _jacobian_L(L, Xc)
-            dL, *_ = np.linalg.lstsq(J, -r, rcond=None)
-            L = L + dL
-            if np.max(np.abs(dL) / (np.abs(L) + 1e-12)) < 1e-12:
-                break
-    v = dlt_project(L, Xc) - xy
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            for _ in range(50):
+                r = (dlt_project(L, Xc) - xy).reshape(-1)
+                J = _jacobian_L(L, Xc)
+                if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+                    raise guards.IllConditionedError("DLT: a control point lies in the camera's principal plane "
+                                                     "during the refinement (the denominator c·X + 1 vanishes)")
+                dL, *_ = np.linalg.lstsq(J, -r, rcond=None)
+                L = L + dL
+                if np.max(np.abs(dL) / (np.abs(L) + 1e-12)) < 1e-12:
+                    break
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        v = dlt_project(L, Xc) - xy
+    guards.check_result("DLT", L=L, residuals=v)
     red = 2 * n - 11
     J = _jacobian_L(L, Xc)
     sigma0 = float(np.sqrt(np.sum(v ** 2) / red)) if red > 0 else None
@@ -252,12 +273,16 @@ def dlt(xy, XYZ, ids=None, refine: bool = True, coplanar_tol: float = COPLANAR_T
     L_world = _shift_L(L, c)
     std = None
     if sigma0 is not None:
-        Jw = _jacobian_L(L_world, XYZ)
-        try:
-            Q = np.linalg.inv(Jw.T @ Jw)
-            std = sigma0 * np.sqrt(np.abs(np.diag(Q)))
-        except np.linalg.LinAlgError:
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            Jw = _jacobian_L(L_world, XYZ)
+            try:
+                Q = np.linalg.inv(Jw.T @ Jw)
+                std = sigma0 * np.sqrt(np.abs(np.diag(Q)))
+            except np.linalg.LinAlgError:
+                std = None
+        if std is not None and not np.all(np.isfinite(std)):
             std = None
+    guards.check_result("DLT", L=L_world, sigma0=sigma0)
     dec = decompose_dlt(L, origin_shift=c)
     return DLTResult(L_world, std, v, sigma0, red, dec, flat, list(ids) if ids is not None else [])
 

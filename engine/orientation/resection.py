@@ -21,7 +21,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..geometry.collinearity import collinearity_jacobian, project_with_depth
-from ..errors import TooFewPointsError, DegenerateGeometryError, ConvergenceError, CoplanarControlError
+from ..errors import (ConvergenceError, CoplanarControlError, CriticalSurfaceError, DegenerateGeometryError,
+                      TooFewPointsError)
+from ..geometry import guards
 from ..geometry.rotation import matrix_from_opk, opk_from_matrix, orthonormalize
 
 __all__ = ["ResectionResult", "resection", "initial_exterior", "homography_exterior", "resect_image"]
@@ -74,8 +76,15 @@ class ResectionResult:
         }
 
 
-def _weights(sigma, n):
-    """Per-observation weights (2N,) from σ given as None, scalar, (N,) or (N, 2)."""
+#: parameter names of the six exterior elements (messages)
+EO_NAMES = ("X0", "Y0", "Z0", "ω", "φ", "κ")
+#: largest ray slope |x' − x'0| / f of a photo coordinate (≈ 89.99994° off the axis)
+MAX_RAY_SLOPE = 1e6
+
+
+def _weights(sigma, n, ids=None):
+    """Per-observation weights (2N,) from σ given as None, scalar, (N,) or (N, 2); σ checked
+    by :func:`engine.geometry.guards.check_sigma` (finite, ≥ ``SIGMA_MIN``)."""
     if sigma is None:
         return np.ones(2 * n)
     s = np.asarray(sigma, dtype=float)
@@ -83,9 +92,25 @@ def _weights(sigma, n):
         s = np.full((n, 2), float(s))
     elif s.ndim == 1:
         s = np.column_stack([s, s])
-    if np.any(~np.isfinite(s)) or np.any(s <= 0):
-        raise ValueError("image-point σ must be positive and finite")
+    guards.check_sigma(s, "image point", ids)
     return (1.0 / s ** 2).reshape(-1)
+
+
+def check_photo_inputs(xy, XYZ, f, x0, y0, ids=None):
+    """Finite photo coordinates, principal distance and control, in the solvers' range: f > 0,
+    ray slopes ``|x' − x'0| / f ≤ MAX_RAY_SLOPE``, ``|XYZ| ≤ MAX_COORD``
+    (:class:`engine.errors.IllConditionedError` naming the value or point)."""
+    guards.check_finite([f, x0, y0], "interior orientation (f, x0, y0)", ["(f, x0, y0)"])
+    if not f > 0:
+        raise guards.IllConditionedError(f"principal distance f = {f:g} must be positive")
+    guards.check_finite(xy, "image point", ids)
+    guards.check_coordinates(XYZ, "control point", ids)
+    if len(xy):
+        slope = np.abs(np.asarray(xy, float) - [x0, y0]).max() / f
+        if not slope <= MAX_RAY_SLOPE:
+            raise guards.IllConditionedError(
+                f"principal distance f = {f:g} is too small for the photo coordinates (ray slope {slope:.3g} > "
+                f"{MAX_RAY_SLOPE:g}): f is in another unit than the photo coordinates or wrong")
 
 
 def homography_exterior(xy, XYZ, f, x0=0.0, y0=0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -197,12 +222,19 @@ def _adjust(xy, XYZ, f, x0, y0, w, X0, opk, max_iter, tol):
         A = Je.reshape(-1, 6)
         N = A.T @ (w[:, None] * A)
         g = A.T @ (w * r)
+        if not (np.all(np.isfinite(N)) and np.all(np.isfinite(g))):
+            raise guards.IllConditionedError("resection: the normal equations are not finite (parameters "
+                                             + ", ".join(guards.weak_parameters(N, EO_NAMES)) + ")")
         while True:
             Nd = N + lam * np.diag(np.diag(N))
             try:
                 dx = -np.linalg.solve(Nd, g)
             except np.linalg.LinAlgError:
-                raise DegenerateGeometryError("resection normal matrix is singular (critical configuration)")
+                raise CriticalSurfaceError("resection normal matrix is singular (critical configuration); "
+                                           "weakest parameters: " + ", ".join(guards.weak_parameters(N, EO_NAMES)))
+            if not np.all(np.isfinite(dx)):
+                raise guards.IllConditionedError("resection: the correction is not finite (parameters "
+                                                 + ", ".join(guards.weak_parameters(N, EO_NAMES)) + ")")
             xn = x + dx
             c1, r1, _ = cost(xn)
             if np.isfinite(c1) and c1 <= c0 * (1 + 1e-12):
@@ -247,10 +279,14 @@ def resection(xy, XYZ, f, x0=0.0, y0=0.0, sigma=None, initial=None, ids=None,
     n = len(xy)
     if n < 3:
         raise TooFewPointsError(f"resection needs at least 3 control points, got {n}")
+    check_photo_inputs(xy, XYZ, f, x0, y0, ids)
+    if initial is not None:
+        guards.check_coordinates(np.asarray(initial[0], float).reshape(1, 3), "initial projection centre", ["X0"])
+        guards.check_finite(np.asarray(initial[1], float).reshape(1, 3), "initial attitude", ["(ω, φ, κ)"])
     if n >= 3 and np.linalg.svd(XYZ - XYZ.mean(axis=0), compute_uv=False)[1] < 1e-9 * max(
             np.ptp(XYZ, axis=0).max(), 1e-300):
         raise DegenerateGeometryError("control points are collinear: resection is undetermined")
-    w = _weights(sigma, n)
+    w = _weights(sigma, n, ids)
     if initial is not None:
         cands = [("given", np.asarray(initial[0], float), np.asarray(initial[1], float))]
     else:
@@ -283,17 +319,20 @@ def resection(xy, XYZ, f, x0=0.0, y0=0.0, sigma=None, initial=None, ids=None,
     A = Je.reshape(-1, 6)
     N = A.T @ (w[:, None] * A)
     # critical configuration check (danger cylinder): relative conditioning of the scaled N
+    guards.check_normal_matrix(N, EO_NAMES, "resection", guards.IllConditionedError, max_condition=np.inf)
     d = np.sqrt(np.diag(N))
     Ns = N / np.outer(d, d)
     ev = np.linalg.eigvalsh(Ns)
     if ev[0] < 1e-12 * ev[-1]:
-        raise DegenerateGeometryError(
+        raise CriticalSurfaceError(
             "resection normal matrix is numerically singular: control and projection centre "
-            "lie on or near a critical (danger) cylinder, or the control is too weak")
+            "lie on or near a critical (danger) cylinder, or the control is too weak (weakest parameters: "
+            + ", ".join(guards.weak_parameters(N, EO_NAMES)) + ")")
     Q = np.linalg.inv(N)
     red = 2 * n - 6
     sigma0 = float(np.sqrt(c / red)) if red > 0 else None
     cov = (sigma0 ** 2 if sigma0 is not None else 1.0) * Q
+    guards.check_result("resection", X0=x[:3], opk=x[3:], cov=cov, residuals=r, sigma0=sigma0)
     return ResectionResult(x[:3].copy(), x[3:].copy(), np.sqrt(np.diag(cov)), cov, r.reshape(-1, 2),
                            sigma0, red, it, conv, method, list(ids) if ids is not None else [], unit)
 
@@ -306,16 +345,29 @@ def resect_image(project, image_id: str, roles=("control",), use_initial: bool =
     used as the start when ``use_initial``.
     """
     img = project.images[image_id]
-    cam = project.cameras[img.camera]
+    cam = guards.check_camera(project.cameras[img.camera])
     ids, uv, XYZ = project.image_points(image_id, roles)
     mask = np.all(np.isfinite(XYZ), axis=1)
     ids = [i for i, m in zip(ids, mask) if m]
     uv, XYZ = uv[mask], XYZ[mask]
-    xy = cam.pixel_to_photo_corrected(uv)
+    names = [f"image {image_id}, point {i}" for i in ids]
+    guards.check_pixels(cam, uv, "observation", names)
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        xy = guards.check_finite(cam.pixel_to_photo_corrected(uv), "corrected photo coordinates of observation", names)
     sig = []
     for o in project.observations_of_image(image_id):
         if o.point in ids:
             sig.append(o.sigma if o.sigma is not None else [1.0, 1.0])
     sig = np.array(sig, dtype=float).reshape(-1, 2) if sig else None
     initial = (img.X0, img.opk) if (use_initial and img.oriented) else None
-    return resection(xy, XYZ, cam.f, sigma=sig, initial=initial, ids=ids, unit="px")
+    try:
+        return resection(xy, XYZ, cam.f, sigma=sig, initial=initial, ids=ids, unit="px")
+    except DegenerateGeometryError as err:
+        raise _named(err, f"image {image_id}") from err
+
+
+def _named(err, where: str):
+    """A copy of the DegenerateGeometryError ``err`` whose message starts with ``where``."""
+    new = type(err)(f"{where}: {err}")
+    new.__dict__.update(err.__dict__)
+    return new

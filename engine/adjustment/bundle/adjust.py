@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...geometry.guards import check_nonfinite, check_result
 from ...geometry.rotation import opk_from_matrix
 from .options import BundleOptions
 from .problem import build_problem
@@ -71,8 +72,11 @@ def bundle_adjust(project, options: BundleOptions | None = None) -> BundleResult
     if init is not None and init["unoriented"]:
         res["warnings"].append(f"{len(init['unoriented'])} image(s) could not be oriented and were left out: "
                                f"{init['unoriented'][:10]}")
+    out = BundleResult(**res)
+    check_nonfinite(out, "bundle adjustment")
+    check_result("bundle adjustment", X0=prob.X0, R=prob.R, io=prob.io, XYZ=prob.XYZ, lever=prob.lever)
     _write_back(project, prob)
-    return BundleResult(**res)
+    return out
 
 
 def _write_back(project, prob):

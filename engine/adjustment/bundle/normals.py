@@ -12,6 +12,11 @@ from .options import BundleOptions, RobustLoss, SchurMode
 from .problem import BundleProblem
 
 
+def _wsum(idx, weights, minlength):
+    """``np.bincount`` with weights, always float64 (numpy gives int64 for an empty ``idx``)."""
+    return np.bincount(idx, weights=weights, minlength=minlength).astype(float, copy=False)
+
+
 def _chol3_inv6(V6):
     """Inverse Cholesky factors of symmetric 3×3 matrices given planar by their 6 entries
     (v00, v01, v02, v11, v12, v22) (6, P): L⁻¹ entries (l00, l10, l11, l20, l21, l22) (6, P)
@@ -125,10 +130,10 @@ class _Normals:
         rk = rw[:, :Kng]
         V6 = np.empty((6, P))
         for q, (a, b) in enumerate(((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))):
-            V6[q] = np.bincount(pk, weights=J[a, 0] * J[b, 0] + J[a, 1] * J[b, 1], minlength=P)
+            V6[q] = _wsum(pk, weights=J[a, 0] * J[b, 0] + J[a, 1] * J[b, 1], minlength=P)
         gT = np.empty((3, P))
         for a in range(3):
-            gT[a] = np.bincount(pk, weights=J[a, 0] * rk[0] + J[a, 1] * rk[1], minlength=P)
+            gT[a] = _wsum(pk, weights=J[a, 0] * rk[0] + J[a, 1] * rk[1], minlength=P)
         V6[0] += pw[:, 0]
         V6[3] += pw[:, 1]
         V6[5] += pw[:, 2]
@@ -145,9 +150,9 @@ class _Normals:
             Ub[i] = Bq[:mi, :mi]
             gi[i] = Bq[:mi, mi]
         self._Ub = Ub
-        gc = np.bincount(lay.img_fold_dst, weights=gi.reshape(-1)[lay.img_fold_src], minlength=n) if n \
+        gc = _wsum(lay.img_fold_dst, weights=gi.reshape(-1)[lay.img_fold_src], minlength=n) if n \
             else np.zeros(0)
-        Udiag = np.bincount(lay.udiag_dst, weights=Ub.reshape(-1)[lay.udiag_src], minlength=n) if n \
+        Udiag = _wsum(lay.udiag_dst, weights=Ub.reshape(-1)[lay.udiag_src], minlength=n) if n \
             else np.zeros(0)
         # observations of points in the reduced system and the extra rows: per-observation products
         rows_u, cols_u, vals_u = [], [], []
@@ -163,7 +168,7 @@ class _Normals:
             rows_u.append(rr[vb]); cols_u.append(cc[vb]); vals_u.append(bl[vb])
             t = Jg[:, 0, :] * rwg[:, 0, None] + Jg[:, 1, :] * rwg[:, 1, None]
             v = cg >= 0
-            gc = gc + np.bincount(cg[v], weights=t[v], minlength=n)
+            gc = gc + _wsum(cg[v], weights=t[v], minlength=n)
         if n and len(er):
             Ae = sp.csr_matrix((evals, (erows, ecols)), shape=(len(er), n))
             gc = gc + Ae.T @ er
@@ -172,9 +177,9 @@ class _Normals:
         self._Urest = None
         if rows_u:
             ru, cu, vu = np.concatenate(rows_u), np.concatenate(cols_u), np.concatenate(vals_u)
-            Udiag = Udiag + np.bincount(ru[ru == cu], weights=vu[ru == cu], minlength=n)
+            Udiag = Udiag + _wsum(ru[ru == cu], weights=vu[ru == cu], minlength=n)
             if self.dense:
-                self._Urest = np.bincount(ru * n + cu, weights=vu, minlength=n * n).reshape(n, n)
+                self._Urest = _wsum(ru * n + cu, weights=vu, minlength=n * n).reshape(n, n)
             else:
                 self._Urest = sp.coo_matrix((vu, (ru, cu)), shape=(n, n)).tocsc()
         self.gc, self.Udiag = gc, Udiag
@@ -287,7 +292,7 @@ class _Normals:
             ti = np.zeros((lay.I, mi))
             for i, s, e in lay.img_ranges:
                 ti[i] = Jt[:mi, 0, s:e] @ z[0, s:e] + Jt[:mi, 1, s:e] @ z[1, s:e]
-            rhs = self.gc - np.bincount(lay.img_fold_dst, weights=ti.reshape(-1)[lay.img_fold_src], minlength=n)
+            rhs = self.gc - _wsum(lay.img_fold_dst, weights=ti.reshape(-1)[lay.img_fold_src], minlength=n)
             S = self._schur(WT, lam)
         else:
             S, rhs = np.zeros((0, 0)), np.zeros(0)
@@ -309,7 +314,7 @@ class _Normals:
             E4 = E.reshape(lay.I, mi, lay.I, mi)
             ar = np.arange(lay.I)
             E4[ar, :, ar, :] += self._Ub
-            S = np.bincount(lay.syrk_tgt, weights=E.reshape(-1)[lay.syrk_src], minlength=n * n).reshape(n, n)
+            S = _wsum(lay.syrk_tgt, weights=E.reshape(-1)[lay.syrk_src], minlength=n * n).reshape(n, n)
         else:
             WT2 = WT.reshape(len(WT), 3 * mi)
             Dg = np.empty((lay.I, mi, mi))
@@ -331,13 +336,13 @@ class _Normals:
                 np.negative(off, out=off)
             vals = np.concatenate([Dg.reshape(-1), off.reshape(-1)])[lay.blk_src]
             if not self.dense:
-                data = np.bincount(lay.sp_inv, weights=np.concatenate([vals, damp if damp is not None else np.zeros(n)]),
+                data = _wsum(lay.sp_inv, weights=np.concatenate([vals, damp if damp is not None else np.zeros(n)]),
                                    minlength=lay.sp_nnz)
                 S = sp.csc_matrix((data, lay.sp_indices, lay.sp_indptr), shape=(n, n))
                 if self._Urest is not None:
                     S = (S + self._Urest).tocsc()
                 return S
-            S = np.bincount(lay.blk_tgt, weights=vals, minlength=n * n).reshape(n, n)
+            S = _wsum(lay.blk_tgt, weights=vals, minlength=n * n).reshape(n, n)
         if self._Urest is not None:
             S += self._Urest
         if damp is not None:
@@ -436,7 +441,7 @@ class _Normals:
                         np.matmul(dxe[i], Jt[:mi, t, s:e], out=jd[t, s:e])
                 J = self._Jpw
                 pk = lay.pp[:Kng]
-                u = u + np.stack([np.bincount(pk, weights=J[a, 0] * jd[0] + J[a, 1] * jd[1], minlength=P)
+                u = u + np.stack([_wsum(pk, weights=J[a, 0] * jd[0] + J[a, 1] * jd[1], minlength=P)
                                   for a in range(3)])
             v = -_L6_apply_T(L6, _L6_apply(L6, u))
             dy[elim] = v.T[elim]

@@ -8,10 +8,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...errors import DatumError, TooFewPointsError
+from ...geometry import guards
 from ...geometry.camera import Camera, IO_PARAMS
 from .options import FIXED_SIGMA_M, BundleOptions, Datum
 
-__all__ = ["BundleProblem", "build_problem"]
+__all__ = ["BundleProblem", "build_problem", "param_names"]
 
 
 @dataclass
@@ -54,6 +55,29 @@ class BundleProblem:
     datum: Datum
     constraints: np.ndarray | None = None  # (n_red, k) inner-constraint matrix for datum="free"
     dropped_points: list = field(default_factory=list)  # tie points seen once: not adjusted
+
+
+def param_names(prob: BundleProblem) -> list:
+    """Name of every column of the reduced system (n_red,): ``"image I1: X0"``, ``"camera c1: f"``,
+    ``"camera c1: lever arm x"``, ``"point P7: X"`` (messages about singular systems)."""
+    names = [""] * prob.n_red
+    eo = ("X0", "Y0", "Z0", "δω", "δφ", "δκ")
+    for n, iid in enumerate(prob.image_ids):
+        for a in range(6):
+            if prob.eo_col[n, a] >= 0:
+                names[prob.eo_col[n, a]] = f"image {iid}: {eo[a]}"
+    for c, cid in enumerate(prob.camera_ids):
+        for j, name in enumerate(IO_PARAMS):
+            if prob.io_col[c, j] >= 0:
+                names[prob.io_col[c, j]] = f"camera {cid}: {name}"
+        for a in range(3):
+            if prob.lever_col[c, a] >= 0:
+                names[prob.lever_col[c, a]] = f"camera {cid}: lever arm {'xyz'[a]}"
+    for p, pid in enumerate(prob.point_ids):
+        for a in range(3):
+            if prob.pt_col[p, a] >= 0:
+                names[prob.pt_col[p, a]] = f"point {pid}: {'XYZ'[a]}"
+    return names
 
 
 def _cam_params(c: Camera) -> np.ndarray:
@@ -103,6 +127,9 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
                 XYZ[n] = np.where(np.isfinite(pt.XYZ), pt.XYZ, pt.XYZ_approx)
         if pt is not None and pt.role == "control" and pt.XYZ is not None:
             sig = pt.sigma if pt.sigma is not None else np.zeros(3)
+            sig = np.broadcast_to(np.asarray(sig, float), (3,))
+            guards.check_sigma(np.where(np.isnan(sig), np.inf, sig)[None], "control point", [pid], allow_inf=True,
+                               allow_zero=True)
             given = np.isfinite(pt.XYZ) & ~np.isinf(sig)
             if np.all(given & (sig == 0)):
                 pt_fixed[n] = True
@@ -115,6 +142,7 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
     if missing:
         raise TooFewPointsError(f"{len(missing)} point(s) have no approximate coordinates "
                                 f"(e.g. {missing[:5]}): run the initialisation first")
+    guards.check_coordinates(np.where(np.isnan(XYZ), 0.0, XYZ), "point", point_ids)
 
     obs = [o for o in obs if o.point in pt_index]
     K = len(obs)
@@ -127,11 +155,20 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
     else:
         obs_sigma = np.array([s if s is not None else [options.image_sigma_px] * 2 for s in sig_list],
                              dtype=float).reshape(K, 2)
+    cams = [guards.check_camera(project.cameras[c]) for c in camera_ids]
     img_cam = np.array([cam_index[project.images[i].camera] for i in image_ids], dtype=np.int64)
+    obs_names = guards.LazyNames(lambda k: f"image {obs[k].image}, point {obs[k].point}", K)
+    guards.check_sigma(obs_sigma, "observation", obs_names)
+    obs_cam = img_cam[obs_img]
+    for c in range(len(camera_ids)):
+        sel = np.flatnonzero(obs_cam == c)
+        guards.check_pixels(cams[c], obs_uv[sel], "observation", guards.LazyNames(lambda k: obs_names[sel[k]], len(sel)))
     I, C = len(image_ids), len(camera_ids)
-    X0 = np.array([project.images[i].X0 for i in image_ids], dtype=float)
+    X0 = guards.check_coordinates(np.array([project.images[i].X0 for i in image_ids], dtype=float).reshape(-1, 3),
+                                  "projection centre of image", image_ids)
+    guards.check_finite(np.array([project.images[i].opk for i in image_ids], dtype=float).reshape(-1, 3),
+                        "attitude (ω, φ, κ) of image", image_ids)
     R = np.array([project.images[i].R() for i in image_ids], dtype=float)
-    cams = [project.cameras[c] for c in camera_ids]
     io = np.array([_cam_params(c) for c in cams], dtype=float)
 
     # --- datum choice
@@ -143,12 +180,17 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
         for n, iid in enumerate(image_ids):
             img = project.images[iid]
             if img.sigma_X0 is not None and np.all(np.isfinite(img.sigma_X0)):
+                guards.check_sigma(np.asarray(img.sigma_X0, float).reshape(1, -1), "GNSS position of image", [iid],
+                                   allow_zero=True)
                 obs_X0 = img.X0_gnss if getattr(img, "X0_gnss", None) is not None else img.X0
+                guards.check_coordinates(np.asarray(obs_X0, float).reshape(1, 3), "GNSS position of image", [iid])
                 gnss.append((n, np.array(obs_X0, float), np.maximum(np.asarray(img.sigma_X0, float), FIXED_SIGMA_M)))
     if options.use_ins:
         for n, iid in enumerate(image_ids):
             img = project.images[iid]
             if img.sigma_opk is not None and np.all(np.isfinite(img.sigma_opk)):
+                guards.check_sigma(np.asarray(img.sigma_opk, float).reshape(1, -1), "INS attitude of image", [iid],
+                                   allow_zero=True)
                 ins.append((n, np.array(img.opk, float), np.maximum(np.asarray(img.sigma_opk, float), 1e-9)))
     if datum == Datum.AUTO and has_control:
         datum = Datum.CONTROL
@@ -214,6 +256,9 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
     dist_pts = set()
     for d in getattr(project, "distances", []):
         if d.point1 in pt_index and d.point2 in pt_index:
+            name = [f"{d.point1}–{d.point2}"]
+            guards.check_sigma([0.0 if d.sigma is None else d.sigma], "distance", name, allow_zero=True)
+            guards.check_finite([d.distance], "distance", name, guards.MAX_COORD)
             s = d.sigma if (d.sigma is not None and d.sigma > 0) else FIXED_SIGMA_M
             distances.append((pt_index[d.point1], pt_index[d.point2], float(d.distance), float(s)))
             dist_pts.update([pt_index[d.point1], pt_index[d.point2]])

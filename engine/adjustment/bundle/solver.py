@@ -5,12 +5,13 @@ import time
 
 import numpy as np
 
-from ...errors import Cancelled, DatumError, DegenerateGeometryError
+from ...errors import Cancelled, DatumError, DegenerateGeometryError, IllConditionedError
+from ...geometry.guards import weak_parameters
 from .layout import _layout
 from .model import _eval_residuals, _extra_rows, _point_priors, _robust_weights
 from .normals import _Normals
 from .options import BundleOptions
-from .problem import BundleProblem
+from .problem import BundleProblem, param_names
 from .result import SolveInfo
 
 __all__ = ["solve"]
@@ -88,6 +89,21 @@ class _LazyNormals:
         return getattr(self._N, name)
 
 
+def _raise_singular(N, prob, lam):
+    """The DatumError of a step that is not finite, naming the weakest parameters of the reduced
+    system (or the points whose blocks are singular)."""
+    names = ""
+    try:
+        S = N._system(lam)[0]
+        S = S if isinstance(S, np.ndarray) else S.toarray()
+        if S.size and S.shape[0] <= 4000:
+            names = "; weakest parameters: " + ", ".join(weak_parameters(S, param_names(prob)))
+    except (np.linalg.LinAlgError, DegenerateGeometryError):
+        pass
+    raise DatumError("the normal matrix is singular: the datum is insufficient or the geometry is degenerate"
+                     + names)
+
+
 def solve(prob: BundleProblem, options: BundleOptions) -> tuple[SolveInfo, _Normals]:
     """Levenberg-Marquardt on the bundle problem (state updated in place)."""
     options.validate()
@@ -97,6 +113,11 @@ def solve(prob: BundleProblem, options: BundleOptions) -> tuple[SolveInfo, _Norm
         raise DegenerateGeometryError(f"{N.behind} image observation(s) have their point behind the camera "
                                       "(wrong initial values?)")
     initial = N.cost
+    if not np.isfinite(initial):
+        raise IllConditionedError(f"the initial cost is not finite ({initial}): observations, σ or approximate "
+                                  "values out of range")
+    if initial == 0.0:  # nothing to adjust (e.g. every point left out)
+        return SolveInfo(0, True, "the initial cost is zero", initial, initial, time.perf_counter() - t0), N
     lam = 1e-4
     nu = 2.0
     converged, reason = False, "maximum iterations reached"
@@ -106,10 +127,12 @@ def solve(prob: BundleProblem, options: BundleOptions) -> tuple[SolveInfo, _Norm
         if options.progress is not None:
             if options.progress(min(it / options.max_iterations, 1.0), f"iteration {it}, cost {N.cost:.6g}") is False:
                 raise Cancelled("bundle adjustment cancelled")
-        dx, dy = N.solve(lam, G)
+        try:
+            dx, dy = N.solve(lam, G)
+        except np.linalg.LinAlgError:
+            dx = dy = np.full(1, np.nan)
         if not (np.all(np.isfinite(dx)) and np.all(np.isfinite(dy))):
-            raise DatumError("the normal matrix is singular: the datum is insufficient or the "
-                             "geometry is degenerate")
+            _raise_singular(N, prob, lam)
         pred = N.predicted_decrease_lm(dx, dy, lam)
         old = _apply(prob, dx, dy)
         c_new, ev = _cost(prob, options, _return_eval=True)

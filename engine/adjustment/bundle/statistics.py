@@ -10,9 +10,10 @@ from ...errors import DatumError, TooFewPointsError
 from ...geometry.camera import IO_PARAMS
 from ...geometry.rotation import opk_from_matrix
 from .model import _opk_jacobian
-from .normals import _Normals
+from .normals import _Normals, _wsum
 from .options import Datum, RobustLoss
-from .problem import BundleProblem
+from ...geometry.guards import weak_parameters
+from .problem import BundleProblem, param_names
 
 
 def _bincount_blocks(idx, vals, n):
@@ -21,7 +22,7 @@ def _bincount_blocks(idx, vals, n):
     shp = vals.shape[1:]
     w = int(np.prod(shp))
     flat = (idx[:, None] * w + np.arange(w)[None, :]).ravel()
-    out = np.bincount(flat, weights=vals.reshape(K, w).ravel(), minlength=n * w)
+    out = _wsum(flat, weights=vals.reshape(K, w).ravel(), minlength=n * w)
     return out.reshape((n,) + shp)
 
 
@@ -37,14 +38,21 @@ def _reduced_covariance(N: _Normals, prob: BundleProblem):
         A[:n, n:] = G
         A[n:, :n] = G.T
         return np.linalg.inv(A)[:n, :n]
+    if not np.all(np.isfinite(S)):
+        _singular(S, prob, "the reduced normal matrix is not finite")
     d = np.sqrt(np.maximum(np.diag(S), 1e-300))
     Ss = S / np.outer(d, d)
     ev = np.linalg.eigvalsh(Ss)
-    if ev[0] < 1e-12 * ev[-1]:
-        raise DatumError(f"the reduced normal matrix is numerically singular (condition {ev[-1] / max(ev[0], 1e-300):.2e}): "
-                         "the datum is missing or the self-calibration parameters are not determinable "
-                         "(too few or badly distributed points)")
+    if not ev[0] >= 1e-12 * ev[-1]:
+        _singular(S, prob, f"the reduced normal matrix is numerically singular (condition "
+                           f"{ev[-1] / max(ev[0], 1e-300):.2e}): the datum is missing or the self-calibration "
+                           "parameters are not determinable (too few or badly distributed points)")
     return np.linalg.inv(Ss) / np.outer(d, d)
+
+
+def _singular(S, prob, text):
+    """Raise the DatumError ``text`` naming the weakest parameters of the reduced matrix ``S``."""
+    raise DatumError(f"{text}; weakest parameters: {', '.join(weak_parameters(S, param_names(prob)))}")
 
 
 def _obs_point_blocks(N: _Normals, Q, chunk_points: int = 20000):
