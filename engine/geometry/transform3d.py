@@ -40,8 +40,9 @@ import numpy as np
 
 from ..errors import (
     CollinearPointsError, ConvergenceError, CoplanarControlError, DatumError,
-    DegenerateGeometryError, InputError, TooFewPointsError,
+    DegenerateGeometryError, IllConditionedError, InputError, TooFewPointsError,
 )
+from .guards import SIGMA_MIN, check_coordinates, check_result, weak_parameters
 from .rotation import matrix_from_opk, opk_derivatives, opk_from_matrix, orthonormalize, small_angle_dR
 
 __all__ = [
@@ -286,13 +287,19 @@ def _prepare(src, dst, weights, n_unknowns: int, min_points: int, what: str) -> 
         raise TooFewPointsError(f"{what} needs at least {min_points} points, got {n}")
     if not np.all(np.isfinite(src)):
         raise InputError("<input>", None, "src", "non-finite source coordinate")
+    check_coordinates(src, f"{what}: source point", None)
     W = weight_matrix(weights, n)
+    if np.any(W > SIGMA_MIN ** -2):
+        i = int(np.argwhere(W > SIGMA_MIN ** -2)[0][0])
+        raise IllConditionedError(f"{what}: point {i}: weight {W[i].max():g} exceeds {SIGMA_MIN ** -2:g} "
+                                  f"(σ below {SIGMA_MIN:g})")
     has = np.isfinite(dst)
     if np.any(~has & (W > 0)):
         i, a = np.argwhere(~has & (W > 0))[0]
         raise InputError("<input>", None, "dst",
                          f"point {i}: {_AXES[a]} is not finite but has a positive weight")
     dst = np.where(has, dst, 0.0)
+    check_coordinates(dst, f"{what}: target point", None)
     obs = W > 0
     n_obs = int(obs.sum())
     used = obs.any(axis=1)
@@ -337,6 +344,9 @@ def _solve_normal(J: np.ndarray, rhs_v: np.ndarray, p: np.ndarray, names, hint: 
     """
     N = J.T @ (p[:, None] * J)
     g = J.T @ (p * rhs_v)
+    if not (np.all(np.isfinite(N)) and np.all(np.isfinite(g))):
+        raise IllConditionedError(f"the normal equations are not finite (parameters "
+                                  f"{', '.join(weak_parameters(N, names))}){hint}")
     d = np.sqrt(np.diag(N))
     if np.any(d == 0):
         bad = [names[i] for i in np.flatnonzero(d == 0)]
@@ -345,7 +355,7 @@ def _solve_normal(J: np.ndarray, rhs_v: np.ndarray, p: np.ndarray, names, hint: 
     ev = np.linalg.eigvalsh(Ns)
     if ev[0] <= NORMAL_RCOND_TOL * ev[-1]:
         raise DatumError("the normal matrix is singular: the observed coordinates do not determine "
-                         f"all {len(names)} parameters{hint}")
+                         f"all {len(names)} parameters (weakest: {', '.join(weak_parameters(N, names))}){hint}")
     dx = -np.linalg.solve(Ns, g / d) / d
     return dx, N
 
@@ -383,6 +393,10 @@ def similarity_closed_form(src, dst, weights=None) -> tuple[np.ndarray, float, n
     w = np.ones(len(src)) if weights is None else np.asarray(weights, dtype=float)
     if len(src) < 3:
         raise TooFewPointsError(f"closed-form similarity needs at least 3 points, got {len(src)}")
+    check_coordinates(src.reshape(-1, 3), "closed-form similarity: source point", None)
+    check_coordinates(dst.reshape(-1, 3), "closed-form similarity: target point", None)
+    if not (np.all(np.isfinite(w)) and np.all(w >= 0)):
+        raise InputError("<input>", None, "weights", "weights must be finite and >= 0")
     sw = w.sum()
     if not sw > 0:
         raise TooFewPointsError("closed-form similarity: all weights are zero")
@@ -486,6 +500,8 @@ def _make_result(kind, D: _Data, X0, A, v, Q, params, names, iterations, converg
         sel = D.obs[:, a]
         rms.append(float(np.sqrt(np.mean(v[sel, a] ** 2))) if sel.any() else None)
     om, ph, ka = angles if angles is not None else (None, None, None)
+    check_result(f"3D {kind} transformation", X0=X0, matrix=A, params=params, cofactor=Q, cov=cov, residuals=v,
+                 sigma0=sigma0)
     return Transform3D(
         kind=kind, X0=np.asarray(X0, float), matrix=np.asarray(A, float), m=m,
         scales=None if scales is None else np.asarray(scales, float),

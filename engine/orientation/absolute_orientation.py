@@ -44,6 +44,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import CollinearPointsError, InputError, TooFewPointsError
+from ..geometry.guards import check_coordinates
 from ..geometry.rotation import matrix_from_opk, opk_from_matrix
 from ..geometry.transform3d import _sim_jacobian, _aff9_jacobian, weight_matrix, Transform3D, fit_affine3d, fit_similarity3d
 
@@ -227,6 +228,8 @@ def absolute_orientation(model_xyz, object_xyz, ids: Sequence | None = None, kin
     if unknown:
         raise InputError("<input>", None, "check_ids", f"point {unknown[0]!r} is not among the ids")
     is_check = np.array([i in set(check) for i in ids], dtype=bool)
+    check_coordinates(x, "model point", ids)
+    check_coordinates(np.where(np.isnan(X), 0.0, X), "object point", ids)  # NaN: an axis not known
     W = weight_matrix(weights, n)
     W[~np.isfinite(X)] = 0.0
     W[is_check] = 0.0
