@@ -75,6 +75,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .guards import check_coordinates, check_result
 from ..errors import (
     CollinearPointsError,
     ConvergenceError,
@@ -151,6 +152,7 @@ def _as_points(a, name: str) -> np.ndarray:
     if not np.all(np.isfinite(arr)):
         bad = int(np.argwhere(~np.isfinite(arr))[0, 0])
         raise InputError("<input>", None, name, f"non-finite coordinate in point {bad}")
+    check_coordinates(arr, f"{name} point", None)
     return arr
 
 
@@ -610,6 +612,10 @@ class Transform2D:
             self.std = np.sqrt(np.maximum(np.diag(self.covariance), 0.0))
         self.derived = _derived(self.kind, self.params)
         self.derived_std = _derived_std(self.kind, self.params, self.covariance)
+        check_result(f"2D {self.kind} transformation", params=self.params, cofactor=self.cofactor,
+                     covariance=self.covariance, std=self.std, residuals=self.residuals, sigma0=self.sigma0,
+                     derived=list(self.derived.values()) if self.derived else None,
+                     derived_std=list(self.derived_std.values()) if self.derived_std else None)
 
     # ----------------------------------------------------------------- output
     def residual_table(self, ids: Sequence | None = None) -> list[dict]:

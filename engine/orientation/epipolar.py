@@ -40,6 +40,7 @@ import numpy as np
 from scipy import ndimage, optimize
 
 from ..geometry.camera import Camera
+from ..geometry import guards
 from ..errors import DegenerateGeometryError, TooFewPointsError
 from ..options import enum_option
 from ..geometry.rotation import matrix_from_rotvec, skew
@@ -265,8 +266,8 @@ def _check_pairs(uv1, uv2, nmin):
     uv2 = np.atleast_2d(np.asarray(uv2, dtype=float))
     if uv1.shape != uv2.shape or uv1.ndim != 2 or uv1.shape[1] != 2:
         raise ValueError(f"uv1 and uv2 must both be (N, 2), got {uv1.shape} and {uv2.shape}")
-    if not (np.all(np.isfinite(uv1)) and np.all(np.isfinite(uv2))):
-        raise ValueError("image coordinates must be finite")
+    guards.check_finite(uv1, "image 1 point", None, guards.MAX_COORD)
+    guards.check_finite(uv2, "image 2 point", None, guards.MAX_COORD)
     if len(uv1) < nmin:
         raise TooFewPointsError(f"{len(uv1)} correspondences; the 8-point algorithm needs at least {nmin}")
     return uv1, uv2

@@ -139,6 +139,9 @@ def homography_exterior(xy, XYZ, f, x0=0.0, y0=0.0) -> tuple[np.ndarray, np.ndar
     A[0::2, 6:9] = m[:, 1:2] * p
     A[1::2, 0:3] = m[:, 2:3] * p
     A[1::2, 6:9] = -m[:, 0:1] * p
+    if not np.all(np.isfinite(A)):
+        raise DegenerateGeometryError("homography initial values: the plane coordinates of the control are "
+                                      "out of range (coincident or denormal points)")
     _, sv, Vh = np.linalg.svd(A)
     H = Vh[-1].reshape(3, 3)
     # undo the plane-coordinate scaling: p_n = diag(sc, sc, 1) p
