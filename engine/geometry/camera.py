@@ -135,25 +135,32 @@ class Camera:
         """Inverse of :meth:`distort_normalized` by Newton iteration (vectorised).
 
         Converges to ≪1e-4 px over the whole frame for any physically plausible lens
-        (tested to 1e-6 px with |k1| ≤ 0.3 on a full-frame grid, corners included).
+        (tested to 1e-6 px with |k1| ≤ 0.3 on a full-frame grid, corners included).  Where the
+        model cannot be inverted (far outside its range) the output is not finite: the solvers
+        check it (:mod:`engine.geometry.guards`).
         """
         xy_d = np.asarray(xy_d, dtype=float)
         if not (self.k1 or self.k2 or self.k3 or self.p1 or self.p2):
             return xy_d.copy()
         x = xy_d[..., 0].copy()
         y = xy_d[..., 1].copy()
-        for _ in range(iterations):
-            cur = self.distort_normalized(np.stack([x, y], axis=-1))
-            ex = cur[..., 0] - xy_d[..., 0]
-            ey = cur[..., 1] - xy_d[..., 1]
-            a, b, c, d = self._distortion_jacobian(x, y)
-            det = a * d - b * c
-            dx = (d * ex - b * ey) / det
-            dy = (-c * ex + a * ey) / det
-            x -= dx
-            y -= dy
-            if np.max(np.abs(dx), initial=0.0) < tol and np.max(np.abs(dy), initial=0.0) < tol:
-                break
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            for _ in range(iterations):
+                cur = self.distort_normalized(np.stack([x, y], axis=-1))
+                ex = cur[..., 0] - xy_d[..., 0]
+                ey = cur[..., 1] - xy_d[..., 1]
+                a, b, c, d = self._distortion_jacobian(x, y)
+                det = a * d - b * c
+                dx = (d * ex - b * ey) / det
+                dy = (-c * ex + a * ey) / det
+                x -= dx
+                y -= dy
+                # non-finite steps (a singular Jacobian: beyond the lens model's range) stay NaN /
+                # inf in the output; the solvers reject them by name (engine.geometry.guards)
+                fin = np.isfinite(dx) & np.isfinite(dy)
+                if not np.any(fin) or (np.max(np.abs(dx[fin]), initial=0.0) < tol
+                                       and np.max(np.abs(dy[fin]), initial=0.0) < tol):
+                    break
         return np.stack([x, y], axis=-1)
 
     # ------------------------------------------------- normalised <-> pixel (with distortion)

@@ -18,7 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import DegenerateGeometryError
+from ..errors import DegenerateGeometryError, ParallelRaysError
+from .guards import check_finite, check_result
 from .rotation import matrix_from_opk, opk_derivatives
 
 __all__ = [
@@ -152,13 +153,17 @@ def backproject_to_plane(xy, R, X0, f, Z, x0=0.0, y0=0.0) -> np.ndarray:
     X0 = np.asarray(X0, dtype=float)
     v = np.column_stack([xy[:, 0] - x0, xy[:, 1] - y0, np.full(len(xy), -float(f))]) @ R.T
     Z = np.broadcast_to(np.asarray(Z, dtype=float), (len(xy),))
-    if np.any(np.abs(v[:, 2]) < 1e-12 * np.linalg.norm(v, axis=1)):
-        raise DegenerateGeometryError("image ray parallel to the plane Z = const")
+    check_finite(v, "image ray", None)
+    check_finite(np.append(X0, Z), "projection centre / plane height", None)
+    if not np.all(np.abs(v[:, 2]) >= 1e-12 * np.linalg.norm(v, axis=1)):
+        raise ParallelRaysError("image ray parallel to the plane Z = const")
     m = (Z - X0[2]) / v[:, 2]
     if np.any(m <= 0):
         raise DegenerateGeometryError(
             f"{int(np.sum(m <= 0))} image ray(s) point away from the plane (plane behind the camera)")
-    return X0 + m[:, None] * v
+    out = X0 + m[:, None] * v
+    check_result("back-projection to a plane", XYZ=out)
+    return out
 
 
 @dataclass

@@ -40,6 +40,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import InputError
+from .guards import check_result
 
 __all__ = [
     "EARTH_RADIUS_KM", "refraction_k", "refraction_dr", "correct_refraction", "displace_refraction",
@@ -63,7 +64,16 @@ def _xy(xy_mm) -> np.ndarray:
     xy = np.asarray(xy_mm, dtype=float)
     if xy.shape[-1] != 2:
         raise InputError("<input>", None, "xy_mm", f"expected shape (N, 2) or (2,), got {xy.shape}")
+    if not np.all(np.isfinite(xy)):
+        raise InputError("<input>", None, "xy_mm", "non-finite photo coordinate")
     return xy
+
+
+def _finite(what: str, out):
+    """``out`` when every entry is finite, else :class:`IllConditionedError` (f far too small
+    for the coordinates, or a correction that reaches the principal distance)."""
+    check_result(what, xy=out)
+    return out
 
 
 # ============================================================================ refraction
@@ -143,7 +153,7 @@ def displace_refraction(xy_mm, f_mm, h_km, h0_km) -> np.ndarray:
     f = float(_positive("f_mm", f_mm))
     k = refraction_k(h_km, h0_km)
     r2 = np.sum(xy * xy, axis=-1, keepdims=True)
-    return xy * (1.0 + k * (1.0 + r2 / f ** 2))
+    return _finite("refraction", xy * (1.0 + k * (1.0 + r2 / f ** 2)))
 
 
 def correct_refraction(xy_mm, f_mm, h_km, h0_km) -> np.ndarray:
@@ -173,7 +183,7 @@ def correct_refraction(xy_mm, f_mm, h_km, h0_km) -> np.ndarray:
     for _ in range(4):
         r2 = np.sum(ideal * ideal, axis=-1, keepdims=True)
         ideal = xy / (1.0 + k * (1.0 + r2 / f ** 2))
-    return ideal
+    return _finite("refraction correction", ideal)
 
 
 # ============================================================================ earth curvature
@@ -226,7 +236,7 @@ def displace_earth_curvature(xy_mm, f_mm, h_km, R_km: float = EARTH_RADIUS_KM) -
     c = float(_positive("h_km", h_km)) / (2.0 * float(_positive("R_km", R_km)))
     f = float(_positive("f_mm", f_mm))
     r2 = np.sum(xy * xy, axis=-1, keepdims=True)
-    return xy * (1.0 - c * r2 / f ** 2)
+    return _finite("earth curvature", xy * (1.0 - c * r2 / f ** 2))
 
 
 def correct_earth_curvature(xy_mm, f_mm, h_km, R_km: float = EARTH_RADIUS_KM) -> np.ndarray:
@@ -264,7 +274,7 @@ def correct_earth_curvature(xy_mm, f_mm, h_km, R_km: float = EARTH_RADIUS_KM) ->
     for _ in range(6):
         r2 = np.sum(ideal * ideal, axis=-1, keepdims=True)
         ideal = xy / (1.0 - c * r2 / f ** 2)
-    return ideal
+    return _finite("earth-curvature correction", ideal)
 
 
 # ============================================================================ balanced distortion
