@@ -30,7 +30,8 @@ import numpy as np
 
 from .bundle import BundleOptions, bundle_adjust
 from ..geometry.camera import Camera
-from ..errors import DegenerateGeometryError, TooFewPointsError
+from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
+from ..geometry import guards
 from ..project import Image, ObjectPoint, Observation, Project
 from ..orientation.resection import resection
 
@@ -100,9 +101,13 @@ def _homography(src, dst):
     for (x, y, _), (u, v, _) in zip(a, b):
         A.append([-x, -y, -1, 0, 0, 0, u * x, u * y, u])
         A.append([0, 0, 0, -x, -y, -1, v * x, v * y, v])
-    H = np.linalg.svd(np.array(A))[2][-1].reshape(3, 3)
+    A = np.array(A)
+    if not np.all(np.isfinite(A)):
+        return np.full((3, 3), np.nan)  # the caller checks (zhang_focal: undetermined)
+    H = np.linalg.svd(A)[2][-1].reshape(3, 3)
     H = np.linalg.inv(Td) @ H @ Ts
-    return H / H[2, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return H / H[2, 2]
 
 
 def zhang_focal(board_xy_list, uv_list, cx, cy):
@@ -114,7 +119,11 @@ def zhang_focal(board_xy_list, uv_list, cx, cy):
     """
     A, b = [], []
     for XY, uv in zip(board_xy_list, uv_list):
+        if not (np.all(np.isfinite(XY)) and np.all(np.isfinite(uv))):
+            return None
         H = _homography(np.asarray(XY, float), np.asarray(uv, float) - [cx, cy])
+        if not np.all(np.isfinite(H)):
+            return None
         h1, h2 = H[:, 0], H[:, 1]
         A.append(h1[0] * h2[0] + h1[1] * h2[1]); b.append(-h1[2] * h2[2])
         A.append(h1[0] ** 2 + h1[1] ** 2 - h2[0] ** 2 - h2[1] ** 2); b.append(-(h1[2] ** 2 - h2[2] ** 2))
@@ -224,9 +233,15 @@ def calibrate_chessboard(images, pattern, square_size: float = 1.0,
         if uv is None or len(uv) != n_pts:
             rejected.append({"view": vid, "reason": "no corners"})
             continue
+        if not np.all(np.isfinite(uv)) or (W is not None and np.any(np.abs(uv - [W / 2.0, H / 2.0]) > 1.5 * max(W, H))):
+            rejected.append({"view": vid, "reason": "corners not finite or far outside the frame"})
+            continue
         corners[vid] = uv
     if W is None:
-        raise ValueError("image_size is required when corners are given instead of images")
+        raise InputError("<input>", None, "image_size", "required when corners are given instead of images")
+    if not (W > 0 and H > 0):
+        raise InputError("<input>", None, "image_size", f"must be positive, got {W} × {H}")
+    guards.check_sigma([sigma_px], "chessboard corner", ["sigma_px"])
     if len(corners) < 3:
         raise TooFewPointsError(f"chessboard calibration needs ≥ 3 views with corners, got {len(corners)}")
     cx0, cy0 = W / 2.0, H / 2.0

@@ -48,6 +48,7 @@ import numpy as np
 from ..adjustment.bundle import BundleOptions, BundleResult, bundle_adjust
 from ..errors import Cancelled
 from ..errors import InputError, ParallelRaysError, TooFewPointsError
+from ..geometry import guards
 from ..geometry.intersection import intersect_batch
 from ..project import Image, ObjectPoint, Observation, Project
 from ..geometry.rotation import opk_from_matrix
@@ -695,6 +696,8 @@ def georeference(project: Project, control_points: dict, observations, check_ids
     """
     check = {str(c) for c in check_ids}
     ctrl = {str(k): np.asarray(v, dtype=float).reshape(3) for k, v in control_points.items()}
+    for k, X in ctrl.items():
+        guards.check_coordinates(X[None], "control point", [k])
     for c in check:
         if c not in ctrl:
             raise InputError("<input>", None, "check_ids", f"check point {c!r} has no coordinates")
@@ -721,7 +724,8 @@ def georeference(project: Project, control_points: dict, observations, check_ids
     pidx, xy, Rs, X0s, fs = [], [], [], [], []
     for img, pid, u, v in rows:
         im = project.images[img]
-        cam = project.cameras[im.camera]
+        cam = guards.check_camera(project.cameras[im.camera])
+        guards.check_pixels(cam, [[u, v]], "control observation", [f"image {img}, point {pid}"])
         pidx.append(index[pid])
         xy.append(cam.pixel_to_photo_corrected(np.array([[u, v]]))[0])
         Rs.append(im.R())
@@ -742,6 +746,8 @@ def georeference(project: Project, control_points: dict, observations, check_ids
         return np.broadcast_to(np.asarray(s, dtype=float), (3,)).copy()
 
     # ---------------------------------------------------------------- 2. similarity
+    for k in ctl_ids:
+        guards.check_sigma(sig_of(k)[None], "control point", [k], allow_zero=True)
     src = np.array([sfm_xyz[k] for k in ctl_ids])
     dst = np.array([ctrl[k] for k in ctl_ids])
     w = np.array([1.0 / np.maximum(sig_of(k), 1e-9) ** 2 for k in ctl_ids])
