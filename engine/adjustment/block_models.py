@@ -69,9 +69,10 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from ..errors import (
-    ConvergenceError, DatumError, DegenerateGeometryError, InputError,
+    ConvergenceError, DatumError, DegenerateGeometryError, IllConditionedError, InputError,
     TooFewPointsError,
 )
+from ..geometry import guards
 from ..geometry.rotation import matrix_from_opk, opk_derivatives, opk_from_matrix, rot_x, rot_y, rot_z
 from ..geometry.transform3d import fit_similarity3d, similarity_closed_form
 
@@ -177,6 +178,7 @@ def _as_model_list(models) -> list[tuple[object, list, np.ndarray]]:
             if c.shape not in ((2,), (3,)) or not np.all(np.isfinite(c)):
                 raise InputError("<input>", None, f"models[{mid!r}][{pid!r}]",
                                  "expected 2 or 3 finite model coordinates")
+            guards.check_coordinates(c[None], f"model {mid}: point", [pid])
             arr[i, :len(c)] = c
         out.append((mid, ids, arr))
     return out
@@ -282,6 +284,8 @@ class _Block:
             if pid not in pidx:
                 continue
             i = pidx[pid]
+            guards.check_sigma(np.asarray(cp.sigma, float).reshape(1, -1), "control point", [pid], allow_zero=True)
+            guards.check_coordinates(np.where(np.isnan(cp.xyz), 0.0, cp.xyz).reshape(1, -1), "control point", [pid])
             for a in self.axes:
                 if np.isfinite(cp.xyz[a]):
                     self.known[i, a] = cp.xyz[a]
@@ -435,6 +439,9 @@ def _solve(J1, J2, l, w, p, model_ids, method, want_cov=True):
         raise DatumError(f"{method} block adjustment: the parameters of model {model_ids[k]!r} are "
                          "not determined by the observations")
     Ss = S / np.outer(dg, dg)
+    if not (np.all(np.isfinite(Ss)) and np.all(np.isfinite(b))):
+        raise IllConditionedError(f"{method} block adjustment: the reduced normal equations are not finite "
+                                  "(coordinates or weights out of range)")
     try:
         cf = scipy.linalg.cho_factor(Ss, lower=True)
     except np.linalg.LinAlgError:
