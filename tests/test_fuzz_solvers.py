@@ -31,7 +31,8 @@ from engine.geometry.intersection import intersect_project
 from engine.io.jsonio import dumps
 from engine.orientation.dlt import dlt
 from engine.orientation.resection import resect_image
-from engine.synthetic.blocks import close_range
+
+from _guard_block import control_block
 
 pytestmark = pytest.mark.fuzz
 
@@ -41,18 +42,7 @@ EXTREMES = (0.0, 1e-300, -1e-300, 1e26, -1e26, 1e308, -1e308, 5e-324, np.nan, np
 IO_NAMES = ("f", "cx", "cy", "k1", "k2", "k3", "p1", "p2", "b1", "b2")
 
 
-def _base():
-    p, _, pts = close_range(seed=5, n_img=5, n_pts=30, noise_px=0.3, scale_bar=True)
-    for k, (pid, X) in enumerate(pts.items()):
-        pt = p.points[pid]
-        if k < 10:
-            pt.XYZ, pt.role, pt.sigma = X.copy(), "control", np.full(3, 0.001)
-        elif k < 13:
-            pt.XYZ, pt.role = X.copy(), "check"
-    return p
-
-
-BASE = _base()
+BASE = control_block(seed=5, n_img=5, n_pts=30, tie_xyz=True)
 
 
 # ============================================================================ mutations

@@ -22,26 +22,14 @@ from engine.geometry.intersection import intersect, intersect_batch, intersect_p
 from engine.io.jsonio import dumps
 from engine.orientation.dlt import dlt
 from engine.orientation.resection import resect_image, resection
-from engine.synthetic.blocks import close_range
 from engine.workflows.orient import OrientOptions, orient_project
+
+from _guard_block import control_block
 
 CAM = "nikon"  # the camera of close_range
 
 
-def _block():
-    p, _, pts = close_range(seed=3, n_img=6, n_pts=40, noise_px=0.3, scale_bar=True)
-    for k, (pid, X) in enumerate(pts.items()):
-        pt = p.points[pid]
-        if k < 10:
-            pt.XYZ, pt.role, pt.sigma = X.copy(), "control", np.full(3, 0.001)
-        elif k < 13:
-            pt.XYZ, pt.role = X.copy(), "check"
-        else:
-            pt.XYZ = None
-    return p
-
-
-BLOCK = _block()
+BLOCK = control_block(seed=3, n_img=6, n_pts=40)
 
 
 def _with_camera(**kw):

@@ -80,6 +80,26 @@ def param_names(prob: BundleProblem) -> list:
     return names
 
 
+def _image_priors(project, image_ids, sigma_name: str, what: str, floor: float) -> list:
+    """``(image index, observed value (3,), σ (3,))`` of the images with a finite ``sigma_X0``
+    (GNSS positions: the observation is ``X0_gnss`` or ``X0``) or ``sigma_opk`` (INS attitudes:
+    ``opk``); σ checked by name, then floored at ``floor``."""
+    out = []
+    for n, iid in enumerate(image_ids):
+        img = project.images[iid]
+        sig = getattr(img, sigma_name)
+        if sig is None or not np.all(np.isfinite(sig)):
+            continue
+        guards.check_sigma(np.asarray(sig, float).reshape(1, -1), f"{what} of image", [iid], allow_zero=True)
+        if sigma_name == "sigma_X0":
+            obs = img.X0_gnss if getattr(img, "X0_gnss", None) is not None else img.X0
+            guards.check_coordinates(np.asarray(obs, float).reshape(1, 3), f"{what} of image", [iid])
+        else:
+            obs = img.opk
+        out.append((n, np.array(obs, float), np.maximum(np.asarray(sig, float), floor)))
+    return out
+
+
 def _cam_params(c: Camera) -> np.ndarray:
     return c.params()
 
@@ -174,24 +194,8 @@ def build_problem(project, options: BundleOptions) -> BundleProblem:
     # --- datum choice
     datum = options.datum
     has_control = bool(np.any(ctrl_w > 0))
-    gnss = []
-    ins = []
-    if options.use_gnss:
-        for n, iid in enumerate(image_ids):
-            img = project.images[iid]
-            if img.sigma_X0 is not None and np.all(np.isfinite(img.sigma_X0)):
-                guards.check_sigma(np.asarray(img.sigma_X0, float).reshape(1, -1), "GNSS position of image", [iid],
-                                   allow_zero=True)
-                obs_X0 = img.X0_gnss if getattr(img, "X0_gnss", None) is not None else img.X0
-                guards.check_coordinates(np.asarray(obs_X0, float).reshape(1, 3), "GNSS position of image", [iid])
-                gnss.append((n, np.array(obs_X0, float), np.maximum(np.asarray(img.sigma_X0, float), FIXED_SIGMA_M)))
-    if options.use_ins:
-        for n, iid in enumerate(image_ids):
-            img = project.images[iid]
-            if img.sigma_opk is not None and np.all(np.isfinite(img.sigma_opk)):
-                guards.check_sigma(np.asarray(img.sigma_opk, float).reshape(1, -1), "INS attitude of image", [iid],
-                                   allow_zero=True)
-                ins.append((n, np.array(img.opk, float), np.maximum(np.asarray(img.sigma_opk, float), 1e-9)))
+    gnss = _image_priors(project, image_ids, "sigma_X0", "GNSS position", FIXED_SIGMA_M) if options.use_gnss else []
+    ins = _image_priors(project, image_ids, "sigma_opk", "INS attitude", 1e-9) if options.use_ins else []
     if datum == Datum.AUTO and has_control:
         datum = Datum.CONTROL
     elif datum == Datum.AUTO and len(gnss) >= 3:
