@@ -69,11 +69,34 @@ def _xy(xy_mm) -> np.ndarray:
     return xy
 
 
-def _finite(what: str, out):
-    """``out`` when every entry is finite, else :class:`IllConditionedError` (f far too small
-    for the coordinates, or a correction that reaches the principal distance)."""
+def _radial_model(xy_mm, scale, steps: int, what: str) -> np.ndarray:
+    """A radial displacement ``xy_obs = xy · scale(r²)`` (``steps`` = 0, r the ideal radius) or
+    its inverse by ``steps`` fixed-point steps ``xy = xy_obs / scale(r²)``; the result checked
+    finite (:class:`IllConditionedError`: f far too small for the coordinates, or a correction
+    that reaches the principal distance)."""
+    xy = _xy(xy_mm)
+    if steps == 0:
+        out = xy * scale(np.sum(xy * xy, axis=-1, keepdims=True))
+    else:
+        out = xy.copy()
+        for _ in range(steps):
+            out = xy / scale(np.sum(out * out, axis=-1, keepdims=True))
     check_result(what, xy=out)
     return out
+
+
+def _refraction_scale(f_mm, h_km, h0_km):
+    """``r² ↦ 1 + k (1 + r²/f²)`` of the refraction displacement (seed 96)."""
+    f = float(_positive("f_mm", f_mm))
+    k = refraction_k(h_km, h0_km)
+    return lambda r2: 1.0 + k * (1.0 + r2 / f ** 2)
+
+
+def _curvature_scale(f_mm, h_km, R_km):
+    """``r² ↦ 1 − h/(2R) · r²/f²`` of the earth-curvature displacement (seed 121)."""
+    c = float(_positive("h_km", h_km)) / (2.0 * float(_positive("R_km", R_km)))
+    f = float(_positive("f_mm", f_mm))
+    return lambda r2: 1.0 - c * r2 / f ** 2
 
 
 # ============================================================================ refraction
@@ -149,11 +172,7 @@ def displace_refraction(xy_mm, f_mm, h_km, h0_km) -> np.ndarray:
     -------
     ndarray, same shape as ``xy_mm``
     """
-    xy = _xy(xy_mm)
-    f = float(_positive("f_mm", f_mm))
-    k = refraction_k(h_km, h0_km)
-    r2 = np.sum(xy * xy, axis=-1, keepdims=True)
-    return _finite("refraction", xy * (1.0 + k * (1.0 + r2 / f ** 2)))
+    return _radial_model(xy_mm, _refraction_scale(f_mm, h_km, h0_km), 0, "refraction")
 
 
 def correct_refraction(xy_mm, f_mm, h_km, h0_km) -> np.ndarray:
@@ -166,24 +185,15 @@ def correct_refraction(xy_mm, f_mm, h_km, h0_km) -> np.ndarray:
     ----------
     xy_mm : array_like, shape (N, 2) or (2,)
         Measured photo coordinates relative to the principal point [mm].
-    f_mm : float
-        Principal distance [mm].
-    h_km, h0_km : float
-        Flying height and terrain height above sea level [km].
+    f_mm, h_km, h0_km : float
+        As in :func:`refraction_dr`.
 
     Returns
     -------
     ndarray, same shape as ``xy_mm``
         Corrected coordinates, radius reduced by Δr'.
     """
-    xy = _xy(xy_mm)
-    f = float(_positive("f_mm", f_mm))
-    k = refraction_k(h_km, h0_km)
-    ideal = xy.copy()
-    for _ in range(4):
-        r2 = np.sum(ideal * ideal, axis=-1, keepdims=True)
-        ideal = xy / (1.0 + k * (1.0 + r2 / f ** 2))
-    return _finite("refraction correction", ideal)
+    return _radial_model(xy_mm, _refraction_scale(f_mm, h_km, h0_km), 4, "refraction correction")
 
 
 # ============================================================================ earth curvature
@@ -192,10 +202,8 @@ def earth_curvature_dr(r_mm, f_mm, h_km, R_km: float = EARTH_RADIUS_KM):
 
     Parameters
     ----------
-    r_mm : float or array_like
-        Radial distance from the principal point [mm].
-    f_mm : float
-        Principal distance [mm].
+    r_mm, f_mm : float or array_like, float
+        Radial distance from the principal point and the principal distance [mm].
     h_km : float
         Flying height **above the terrain** [km] (the seed's table uses h = m_s·f).
     R_km : float
@@ -232,11 +240,7 @@ def displace_earth_curvature(xy_mm, f_mm, h_km, R_km: float = EARTH_RADIUS_KM) -
     -------
     ndarray, same shape as ``xy_mm``
     """
-    xy = _xy(xy_mm)
-    c = float(_positive("h_km", h_km)) / (2.0 * float(_positive("R_km", R_km)))
-    f = float(_positive("f_mm", f_mm))
-    r2 = np.sum(xy * xy, axis=-1, keepdims=True)
-    return _finite("earth curvature", xy * (1.0 - c * r2 / f ** 2))
+    return _radial_model(xy_mm, _curvature_scale(f_mm, h_km, R_km), 0, "earth curvature")
 
 
 def correct_earth_curvature(xy_mm, f_mm, h_km, R_km: float = EARTH_RADIUS_KM) -> np.ndarray:
@@ -250,31 +254,22 @@ def correct_earth_curvature(xy_mm, f_mm, h_km, R_km: float = EARTH_RADIUS_KM) ->
     Parameters
     ----------
     xy_mm : array_like, shape (N, 2) or (2,)
-        Measured photo coordinates relative to the principal point [mm].
-    f_mm : float
-        Principal distance [mm].
-    h_km : float
-        Flying height above the terrain [km].
-    R_km : float
-        Earth radius [km].
+        Measured photo coordinates [mm] about the principal point.
+    f_mm, h_km, R_km : float
+        Principal distance [mm], flying height above the terrain [km] and earth radius [km]
+        (as in :func:`earth_curvature_dr`).
 
     Returns
     -------
     ndarray, same shape as ``xy_mm``
+        Corrected coordinates, radius increased by Δr'_Z.
 
     Notes
     -----
     The seed (seed 122-124) adds that in non-flat terrain a further correction Δr'_H acting
     against Δr'_Z applies; it is not modelled here.
     """
-    xy = _xy(xy_mm)
-    c = float(_positive("h_km", h_km)) / (2.0 * float(_positive("R_km", R_km)))
-    f = float(_positive("f_mm", f_mm))
-    ideal = xy.copy()
-    for _ in range(6):
-        r2 = np.sum(ideal * ideal, axis=-1, keepdims=True)
-        ideal = xy / (1.0 - c * r2 / f ** 2)
-    return _finite("earth-curvature correction", ideal)
+    return _radial_model(xy_mm, _curvature_scale(f_mm, h_km, R_km), 6, "earth-curvature correction")
 
 
 # ============================================================================ balanced distortion

@@ -461,6 +461,26 @@ def _sim_jacobian(xc, m, om, ph, ka):
     return J
 
 
+def _sim_data(src, dst, weights):
+    """The checked data of a 7-parameter fit and its centred frame: ``(D, xc, Xc, p, ext, floor)``
+    (source and target reduced to their centroids, the weights flat, the convergence scales)."""
+    D = _prepare(src, dst, weights, 7, 3, "3D similarity")
+    _check_geometry(D.src[D.obs.any(axis=1)], False, "3D similarity source points")
+    ext, floor = _extent(D)
+    return D, D.src - D.cs, D.dst - D.cd, D.W.ravel(), ext, floor
+
+
+def _sim_result(D, t, m, R, iterations, converged, step, what, max_iter, advice, method) -> Transform3D:
+    """The end of both 7-parameter iterations: convergence and scale checked, the angles of ``R``
+    (principal range), the result (:func:`_finish_similarity`)."""
+    if not converged:
+        raise ConvergenceError(f"{what} did not converge in {max_iter} iterations (last step {step:.3g}){advice}")
+    if not m > 0:
+        raise DegenerateGeometryError("3D similarity: the scale came out non-positive")
+    om, ph, ka = opk_from_matrix(R)
+    return _finish_similarity(D, t, m, om, ph, ka, iterations, converged, method)
+
+
 def _finish_similarity(D: _Data, t, m, om, ph, ka, iterations, converged, method) -> Transform3D:
     xc = D.src - D.cs
     Xc = D.dst - D.cd
@@ -575,14 +595,9 @@ def fit_similarity3d(src, dst, weights=None, *, method: str = "gauss-newton", ma
         return fit_similarity3d_linearized(src, dst, weights, max_iter=max_iter, tol=tol)
     if method != "gauss-newton":
         raise InputError("<input>", None, "method", f"unknown method {method!r}")
-    D = _prepare(src, dst, weights, 7, 3, "3D similarity")
-    _check_geometry(D.src[D.obs.any(axis=1)], False, "3D similarity source points")
+    D, xc, Xc, p, ext, floor = _sim_data(src, dst, weights)
     m, R, t = _initial_similarity(D)
     om, ph, ka = opk_from_matrix(R)
-    xc = D.src - D.cs
-    Xc = D.dst - D.cd
-    p = D.W.ravel()
-    ext, floor = _extent(D)
     step = np.inf
     names = ("tX", "tY", "tZ") + _SIM_NAMES[3:]
     converged = False
@@ -604,15 +619,11 @@ def fit_similarity3d(src, dst, weights=None, *, method: str = "gauss-newton", ma
         if _is_converged(step, prev, tol, ext, floor):
             converged = True
             break
-    if not converged:
-        raise ConvergenceError(f"3D similarity did not converge in {max_iter} iterations "
-                               f"(last step {step:.3g})")
-    if not m > 0:
-        raise DegenerateGeometryError("3D similarity: the scale came out non-positive")
-    om, ph, ka = _wrap(om), _wrap(ph), _wrap(ka)
-    # re-normalise to the principal range of opk_from_matrix (φ in [-90°, 90°])
-    om, ph, ka = opk_from_matrix(matrix_from_opk(om, ph, ka))
-    return _finish_similarity(D, t, m, om, ph, ka, it, converged, "similarity: closed form + Gauss-Newton")
+    # the rotation of the wrapped angles: re-normalised to the principal range of
+    # opk_from_matrix (φ in [-90°, 90°]) by _sim_result
+    R = matrix_from_opk(_wrap(om), _wrap(ph), _wrap(ka)) if converged else None
+    return _sim_result(D, t, m, R, it, converged, step, "3D similarity", max_iter, "",
+                       "similarity: closed form + Gauss-Newton")
 
 
 def fit_similarity3d_linearized(src, dst, weights=None, *, initial: str = "closed-form",
@@ -645,17 +656,15 @@ def fit_similarity3d_linearized(src, dst, weights=None, *, initial: str = "close
         ``"identity"`` is the seed's literal assumption (seed 597): model approximately aligned
         with the target system (``m = 1``, ``R = I``, ``X0`` = difference of the centroids);
         it converges only for small rotations and moderate scale differences.
-    max_iter : int
-    tol : float
-        Relative convergence threshold.
+    max_iter, tol : int, float
+        Iterations at most and the relative convergence threshold.
 
     Returns
     -------
     Transform3D
         As :func:`fit_similarity3d`, ``method`` says which path was used.
     """
-    D = _prepare(src, dst, weights, 7, 3, "3D similarity")
-    _check_geometry(D.src[D.obs.any(axis=1)], False, "3D similarity source points")
+    D, xc, Xc, p, ext, floor = _sim_data(src, dst, weights)
     if initial == "closed-form":
         m, R, t = _initial_similarity(D)
     elif initial == "identity":
@@ -665,10 +674,6 @@ def fit_similarity3d_linearized(src, dst, weights=None, *, initial: str = "close
                       if D.W[:, a].sum() > 0 else 0.0 for a in range(3)])
     else:
         raise InputError("<input>", None, "initial", f"unknown initial {initial!r}")
-    xc = D.src - D.cs
-    Xc = D.dst - D.cd
-    p = D.W.ravel()
-    ext, floor = _extent(D)
     step = np.inf
     names = ("dX0", "dY0", "dZ0", "dm", "dOmega", "dPhi", "dK")
     converged = False
@@ -696,14 +701,8 @@ def fit_similarity3d_linearized(src, dst, weights=None, *, initial: str = "close
         if _is_converged(step, prev, tol, ext, floor):
             converged = True
             break
-    if not converged:
-        raise ConvergenceError(f"3D similarity (seed linearisation) did not converge in {max_iter} "
-                               f"iterations (last step {step:.3g}); try initial='closed-form'")
-    if not m > 0:
-        raise DegenerateGeometryError("3D similarity: the scale came out non-positive")
-    om, ph, ka = opk_from_matrix(R)
-    return _finish_similarity(D, t, m, om, ph, ka, it, converged,
-                              f"similarity: seed linearisation ({initial} start)")
+    return _sim_result(D, t, m, R, it, converged, step, "3D similarity (seed linearisation)", max_iter,
+                       "; try initial='closed-form'", f"similarity: seed linearisation ({initial} start)")
 
 
 # ============================================================================ affine (9)
