@@ -29,12 +29,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import IllConditionedError
+from ..errors import IllConditionedError, InputError
 
 __all__ = ["SIGMA_MIN", "MAX_COORD", "MAX_CONDITION", "FRAME_MARGIN", "F_RANGE", "PP_RANGE",
            "MAX_DISTORTION", "check_sigma", "check_finite", "check_coordinates", "camera_problem",
            "check_camera", "check_pixels", "check_normal_matrix", "weak_parameters", "check_result",
-           "safe_inv", "LazyNames", "nonfinite_path", "check_nonfinite"]
+           "safe_inv", "LazyNames", "nonfinite_path", "check_nonfinite", "paired_points"]
 
 #: smallest standard deviation a solver accepts (any unit); 1/σ² stays ≤ 1e24
 SIGMA_MIN = 1e-12
@@ -294,3 +294,15 @@ def check_nonfinite(obj, what: str):
     if where is not None:
         raise IllConditionedError(f"{what}: the solution is not finite ({where})")
     return obj
+
+
+def paired_points(a, b, name_a: str, name_b: str, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two float arrays of the same N points, ``(N, dim)`` each (e.g. model and object
+    coordinates); :class:`engine.errors.InputError` naming the argument otherwise."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != dim:
+        raise InputError("<input>", None, name_a, f"expected shape (N, {dim}), got {a.shape}")
+    if b.shape != a.shape:
+        raise InputError("<input>", None, name_b, f"shape {b.shape} differs from {name_a} {a.shape}")
+    return a, b

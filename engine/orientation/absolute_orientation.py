@@ -44,8 +44,10 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import CollinearPointsError, InputError, TooFewPointsError
-from ..geometry.guards import check_coordinates
+from ..geometry.delegate import delegated
+from ..geometry.guards import check_coordinates, paired_points
 from ..geometry.rotation import matrix_from_opk, opk_from_matrix
+from .model import _PointTable
 from ..geometry.transform3d import _sim_jacobian, _aff9_jacobian, weight_matrix, Transform3D, fit_affine3d, fit_similarity3d
 
 __all__ = ["AbsoluteOrientationResult", "absolute_orientation", "OrientedModel", "orient_model",
@@ -113,18 +115,10 @@ class AbsoluteOrientationResult:
     model_xyz: np.ndarray = field(repr=False, default=None)
     object_xyz: np.ndarray = field(repr=False, default=None)
 
-    @property
-    def sigma0(self) -> float | None:
-        """A-posteriori σ0 of the fit (object units when the weights are 1); None if r = 0."""
-        return self.transform.sigma0
-
-    @property
-    def redundancy(self) -> int:
-        return self.transform.redundancy
-
-    @property
-    def X0(self) -> np.ndarray:
-        return self.transform.X0
+    sigma0 = delegated("transform", "sigma0",
+                       "A-posteriori σ0 of the fit (object units when the weights are 1); None if r = 0.")
+    redundancy = delegated("transform", "redundancy", "Redundancy r of the fit (int).")
+    X0 = delegated("transform", "X0", "Translation ``X0 (3,)`` of the transformation.")
 
     @property
     def m(self) -> float:
@@ -209,12 +203,7 @@ def absolute_orientation(model_xyz, object_xyz, ids: Sequence | None = None, kin
     """
     if kind not in _KINDS:
         raise InputError("<input>", None, "kind", f"unknown kind {kind!r}; use one of {', '.join(_KINDS)}")
-    x = np.asarray(model_xyz, dtype=np.float64)
-    X = np.asarray(object_xyz, dtype=np.float64)
-    if x.ndim != 2 or x.shape[1] != 3:
-        raise InputError("<input>", None, "model_xyz", f"expected shape (N, 3), got {x.shape}")
-    if X.shape != x.shape:
-        raise InputError("<input>", None, "object_xyz", f"shape {X.shape} differs from model_xyz {x.shape}")
+    x, X = paired_points(model_xyz, object_xyz, "model_xyz", "object_xyz", 3)
     if not np.all(np.isfinite(x)):
         raise InputError("<input>", None, "model_xyz", "non-finite model coordinate")
     n = len(x)
@@ -270,7 +259,7 @@ def absolute_orientation(model_xyz, object_xyz, ids: Sequence | None = None, kin
 
 # ============================================================================ EO of the model
 @dataclass
-class OrientedModel:
+class OrientedModel(_PointTable):
     """A model brought into object space by :func:`orient_model`.
 
     Attributes
@@ -292,19 +281,6 @@ class OrientedModel:
     covs: np.ndarray
     eo: dict
     absolute: AbsoluteOrientationResult
-
-    @property
-    def points(self) -> dict:
-        """Point id → object coordinates ``(3,)``."""
-        return {i: self.xyz[k].copy() for k, i in enumerate(self.ids)}
-
-    @property
-    def cov(self) -> dict:
-        return {i: self.covs[k].copy() for k, i in enumerate(self.ids)}
-
-    @property
-    def std(self) -> np.ndarray:
-        return np.sqrt(np.clip(np.einsum("nii->ni", self.covs), 0.0, None))
 
     def to_dict(self) -> dict:
         """JSON-serialisable summary (angles in degrees ``*_deg``)."""

@@ -38,6 +38,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.delegate import delegated
 from ..geometry.transform2d import Transform2D, fit_transform2d
 
 __all__ = ["InteriorOrientation", "fit_fiducials", "read_fiducials_csv", "fit_fiducials_csv",
@@ -82,14 +83,9 @@ class InteriorOrientation:
     residuals_mm: np.ndarray
 
     # ------------------------------------------------------------- statistics
-    @property
-    def sigma0(self) -> float | None:
-        """A-posteriori σ0 of the fit in measurement units (px); None when redundancy is 0."""
-        return self.transform.sigma0
-
-    @property
-    def redundancy(self) -> int:
-        return self.transform.redundancy
+    sigma0 = delegated("transform", "sigma0",
+                       "A-posteriori σ0 of the fit in measurement units (px); None when redundancy is 0.")
+    redundancy = delegated("transform", "redundancy", "Redundancy r of the fit (int).")
 
     @property
     def scale_px_per_mm(self) -> float:

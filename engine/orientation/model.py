@@ -63,6 +63,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import DegenerateGeometryError, InputError, ParallelRaysError, TooFewPointsError
+from ..geometry.guards import paired_points
 from ..geometry.intersection import intersect_batch
 from ..geometry.rotation import opk_from_matrix
 
@@ -146,8 +147,29 @@ def ray_scale_factors(base, xF_left, xF_right) -> tuple[np.ndarray, np.ndarray]:
 
 
 # ============================================================================ the model
+class _PointTable:
+    """Access to the points of a result with ``ids`` (N,), ``xyz`` (N, 3) and ``covs`` (N, 3, 3):
+    :class:`StereoModel` (model frame) and
+    :class:`engine.orientation.absolute_orientation.OrientedModel` (object frame)."""
+
+    @property
+    def points(self) -> dict:
+        """Point id → coordinates ``(3,)``."""
+        return {i: self.xyz[k].copy() for k, i in enumerate(self.ids)}
+
+    @property
+    def cov(self) -> dict:
+        """Point id → 3×3 covariance."""
+        return {i: self.covs[k].copy() for k, i in enumerate(self.ids)}
+
+    @property
+    def std(self) -> np.ndarray:
+        """``(N, 3)`` standard deviations of the coordinates."""
+        return np.sqrt(np.clip(np.einsum("nii->ni", self.covs), 0.0, None))
+
+
 @dataclass
-class StereoModel:
+class StereoModel(_PointTable):
     """A stereo model: the intersected points of one photo pair in its model frame.
 
     Attributes
@@ -204,21 +226,6 @@ class StereoModel:
     history: list = field(default_factory=list)
 
     # ------------------------------------------------------------------ access
-    @property
-    def points(self) -> dict:
-        """Point id → model coordinates ``(3,)``."""
-        return {i: self.xyz[k].copy() for k, i in enumerate(self.ids)}
-
-    @property
-    def cov(self) -> dict:
-        """Point id → 3×3 covariance."""
-        return {i: self.covs[k].copy() for k, i in enumerate(self.ids)}
-
-    @property
-    def std(self) -> np.ndarray:
-        """``(N, 3)`` standard deviations of the model coordinates."""
-        return np.sqrt(np.clip(np.einsum("nii->ni", self.covs), 0.0, None))
-
     @property
     def base(self) -> np.ndarray:
         """Base vector ``b = C_right − C_left`` in the model frame."""
@@ -338,12 +345,7 @@ def form_model(xy_left, xy_right, cam_left, cam_right, f_left: float, f_right: f
     DegenerateGeometryError
         A point intersected behind one of the cameras.
     """
-    a = np.asarray(xy_left, dtype=np.float64)
-    b = np.asarray(xy_right, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 2:
-        raise InputError("<input>", None, "xy_left", f"expected shape (N, 2), got {a.shape}")
-    if b.shape != a.shape:
-        raise InputError("<input>", None, "xy_right", f"shape {b.shape} differs from xy_left {a.shape}")
+    a, b = paired_points(xy_left, xy_right, "xy_left", "xy_right", 2)
     n = len(a)
     if n == 0:
         raise TooFewPointsError("form_model: no points")

@@ -45,6 +45,7 @@ from enum import StrEnum
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.delegate import delegated
 from .orthophoto import OrthoGrid, OrthoPlane
 
 __all__ = ["PlaneKind", "NAMED_PLANE_AXES", "MAX_RENDER_PIXELS", "PlaneFrame", "plane_frame", "RenderWindow",
@@ -152,25 +153,11 @@ class RenderWindow:
     c_min: float
     c_max: float
 
-    @property
-    def a_ul(self) -> float:
-        return self.grid.x_min
-
-    @property
-    def b_ul(self) -> float:
-        return self.grid.y_max
-
-    @property
-    def width(self) -> int:
-        return self.grid.width
-
-    @property
-    def height(self) -> int:
-        return self.grid.height
-
-    @property
-    def gsd(self) -> float:
-        return self.grid.gsd
+    a_ul = delegated("grid", "x_min", "Plane coordinate a of the upper-left corner (float).")
+    b_ul = delegated("grid", "y_max", "Plane coordinate b of the upper-left corner (float).")
+    width = delegated("grid", "width", "Width in pixels (int).")
+    height = delegated("grid", "height", "Height in pixels (int).")
+    gsd = delegated("grid", "gsd", "Pixel size in object units (float).")
 
 
 def view_window(frame: PlaneFrame, world_points, gsd: float, margin: float = 0.0, snap: bool = True,
