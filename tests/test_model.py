@@ -95,16 +95,24 @@ def test_noisy_pair_parallax_and_precision():
     assert mo.redundancy == len(X) - 5 and mo.sigma0 > m.sigma0
 
 
+def _pair_model(Cs, Rs, pts, i, rng=None, noise=0.0, **kw):
+    """The model of photos i, i + 1 of a strip (photo coordinates with normal noise σ = ``noise``
+    when ``rng`` is given, left photo first) and its true scale; ``kw`` go to form_model."""
+    sc, _, (camL, camR) = _dependent_model(Cs, Rs, i, i + 1)
+    sel = _visible(pts, Cs, Rs, [i, i + 1])
+    X = pts[sel]
+    ids = [f"p{k}" for k in np.flatnonzero(sel)]
+    xy = [project(X, Rs[j], Cs[j], F) for j in (i, i + 1)]
+    if rng is not None:
+        xy = [v + rng.normal(0, noise, (len(X), 2)) for v in xy]
+    return form_model(xy[0], xy[1], camL, camR, F, ids=ids, names=(str(i), str(i + 1)), **kw), sc
+
+
 def test_scale_transfer_recovers_scale_ratio_and_chains_a_strip():
     Cs, Rs, pts = _strip(4, seed=3)
     models, truths = [], []
     for i in range(3):
-        s, to_model, (camL, camR) = _dependent_model(Cs, Rs, i, i + 1)
-        sel = _visible(pts, Cs, Rs, [i, i + 1])
-        X = pts[sel]
-        ids = [f"p{k}" for k in np.flatnonzero(sel)]
-        m = form_model(project(X, Rs[i], Cs[i], F), project(X, Rs[i + 1], Cs[i + 1], F), camL, camR,
-                       F, ids=ids, names=(str(i), str(i + 1)), frame=f"model {i}{i + 1}")
+        m, s = _pair_model(Cs, Rs, pts, i, frame=f"model {i}{i + 1}")
         models.append(m)
         truths.append(s)
     st = scale_transfer(models[0], models[1])
@@ -134,13 +142,8 @@ def test_scale_transfer_with_noise_has_consistent_precision():
     s = 0.003
     models, scales = [], []
     for i in range(2):
-        sc, _, (camL, camR) = _dependent_model(Cs, Rs, i, i + 1)
-        sel = _visible(pts, Cs, Rs, [i, i + 1])
-        X = pts[sel]
-        ids = [f"p{k}" for k in np.flatnonzero(sel)]
-        xyL = project(X, Rs[i], Cs[i], F) + rng.normal(0, s, (len(X), 2))
-        xyR = project(X, Rs[i + 1], Cs[i + 1], F) + rng.normal(0, s, (len(X), 2))
-        models.append(form_model(xyL, xyR, camL, camR, F, ids=ids, sigma=s, names=(str(i), str(i + 1))))
+        m, sc = _pair_model(Cs, Rs, pts, i, rng=rng, noise=s, sigma=s)
+        models.append(m)
         scales.append(sc)
     k_true = scales[0] / scales[1]
     st = scale_transfer(models[0], models[1])

@@ -79,12 +79,17 @@ def test_exact_data_recovers_parameters(kind):
 
 
 # ------------------------------------------------------------------ noisy data
+def _noisy(kind, seed, noise_seed):
+    """The true transformation of ``kind``, source points (``seed``) and their images with
+    normal noise σ = NOISE (``noise_seed``)."""
+    t0 = _true(kind)
+    src = _src(seed=seed)
+    return t0, src, t0.apply(src) + np.random.default_rng(noise_seed).normal(0.0, NOISE, src.shape)
+
+
 @pytest.mark.parametrize("kind", KINDS)
 def test_noisy_recovery_and_sigma0(kind):
-    t0 = _true(kind)
-    src = _src(seed=1)
-    rng = np.random.default_rng(42)
-    dst = t0.apply(src) + rng.normal(0.0, NOISE, src.shape)
+    t0, src, dst = _noisy(kind, 1, 42)
     t = fit_transform2d(kind, src, dst)
     assert t.redundancy == 2 * len(src) - len(t.params)
     assert abs(t.sigma0 / NOISE - 1.0) < 0.3
@@ -210,9 +215,7 @@ def test_projective_is_rigorous_least_squares():
 # --------------------------------------------------------------------- inverse
 @pytest.mark.parametrize("kind", ["similarity", "affine", "projective"])
 def test_inverse_round_trip(kind):
-    t0 = _true(kind)
-    src = _src(seed=10)
-    dst = t0.apply(src) + np.random.default_rng(11).normal(0, NOISE, src.shape)
+    t0, src, dst = _noisy(kind, 10, 11)
     t = fit_transform2d(kind, src, dst)
     ti = t.inverse()
     assert ti.kind == kind and ti.is_inverse
@@ -316,10 +319,7 @@ def test_bad_input():
 # --------------------------------------------------------------------- weights
 @pytest.mark.parametrize("kind", KINDS)
 def test_heavy_weight_gives_near_zero_residual(kind):
-    t0 = _true(kind)
-    src = _src(seed=16)
-    rng = np.random.default_rng(17)
-    dst = t0.apply(src) + rng.normal(0, NOISE, src.shape)
+    t0, src, dst = _noisy(kind, 16, 17)
     dst[5] += [0.3, -0.2]  # disturb one point
     w = np.ones(len(src))
     w[5] = 1e8
