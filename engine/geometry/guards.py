@@ -34,7 +34,7 @@ from ..errors import IllConditionedError, InputError
 __all__ = ["SIGMA_MIN", "MAX_COORD", "MAX_CONDITION", "FRAME_MARGIN", "F_RANGE", "PP_RANGE",
            "MAX_DISTORTION", "check_sigma", "check_finite", "check_coordinates", "camera_problem",
            "check_camera", "check_pixels", "check_normal_matrix", "weak_parameters", "check_result",
-           "safe_inv", "LazyNames", "nonfinite_path", "check_nonfinite", "paired_points"]
+           "safe_inv", "LazyNames", "nonfinite_path", "check_nonfinite", "paired_points", "coordinate_weights"]
 
 #: smallest standard deviation a solver accepts (any unit); 1/σ² stays ≤ 1e24
 SIGMA_MIN = 1e-12
@@ -306,3 +306,19 @@ def paired_points(a, b, name_a: str, name_b: str, dim: int) -> tuple[np.ndarray,
     if b.shape != a.shape:
         raise InputError("<input>", None, name_b, f"shape {b.shape} differs from {name_a} {a.shape}")
     return a, b
+
+
+def coordinate_weights(weights, n: int, dim: int) -> np.ndarray:
+    """Per-coordinate weights ``(n, dim)`` (a copy) from None (all 1), one per point ``(n,)``
+    or ``(n, dim)``; :class:`engine.errors.InputError` for a wrong shape or negative /
+    non-finite weights."""
+    if weights is None:
+        return np.ones((n, dim))
+    W = np.asarray(weights, dtype=np.float64)
+    if W.shape == (n,):
+        W = np.repeat(W[:, None], dim, axis=1)
+    elif W.shape != (n, dim):
+        raise InputError("<input>", None, "weights", f"expected shape ({n},) or ({n}, {dim}), got {W.shape}")
+    if not np.all(np.isfinite(W)) or np.any(W < 0):
+        raise InputError("<input>", None, "weights", "weights must be finite and >= 0")
+    return W.copy()

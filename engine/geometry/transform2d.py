@@ -75,7 +75,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .guards import check_coordinates, check_result
+from .guards import check_coordinates, check_result, coordinate_weights
 from ..errors import (
     CollinearPointsError,
     ConvergenceError,
@@ -157,16 +157,7 @@ def _as_points(a, name: str) -> np.ndarray:
 
 
 def _as_weights(weights, n: int) -> np.ndarray:
-    if weights is None:
-        return np.ones((n, 2))
-    w = np.asarray(weights, dtype=np.float64)
-    if w.shape == (n,):
-        w = np.repeat(w[:, None], 2, axis=1)
-    elif w.shape != (n, 2):
-        raise InputError("<input>", None, "weights", f"expected shape ({n},) or ({n}, 2), got {w.shape}")
-    if not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise InputError("<input>", None, "weights", "weights must be finite and >= 0")
-    return w.copy()
+    return coordinate_weights(weights, n, 2)
 
 
 def _normalisation(pts: np.ndarray) -> tuple[np.ndarray, float]:
@@ -374,16 +365,17 @@ class Transform2D:
     kind: str
     params: np.ndarray
     param_names: tuple
+    # ---- statistics of the fit (None / 0 for a transformation that was not fitted)
+    sigma0: float | None = None
+    redundancy: int = 0
     std: np.ndarray | None = None
     cofactor: np.ndarray | None = None
     covariance: np.ndarray | None = None
-    residuals: np.ndarray | None = None
-    residual_norm: np.ndarray | None = None
     rms_x: float | None = None
     rms_y: float | None = None
     rms: float | None = None
-    sigma0: float | None = None
-    redundancy: int = 0
+    residuals: np.ndarray | None = None
+    residual_norm: np.ndarray | None = None
     n_points: int = 0
     n_used: int = 0
     src: np.ndarray | None = None
@@ -891,20 +883,20 @@ def fit_projective2d(src, dst, weights=None, *, ids=None, max_iter: int = 50) ->
 
     Parameters
     ----------
-    src, dst : array_like, shape (N, 2)
-        N ≥ 4, no three of four points collinear.
-    weights : array_like, shape (N,) or (N, 2), optional
-    ids : sequence, optional
+    src, dst, weights, ids
+        As in :func:`fit_affine2d`; N ≥ 4, no three of four points collinear.
     max_iter : int
         Gauss-Newton iteration limit.
 
     Returns
     -------
     Transform2D
+        ``kind="projective"``, ``params = [a1, a2, a3, b1, b2, b3, c1, c2]``.
 
     Raises
     ------
     TooFewPointsError
+        Fewer than 4 usable points.
     CollinearPointsError
         Collinear source or target points, or a configuration (e.g. three of four points on a
         line) that leaves the homography undetermined.

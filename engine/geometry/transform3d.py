@@ -42,7 +42,7 @@ from ..errors import (
     CollinearPointsError, ConvergenceError, CoplanarControlError, DatumError,
     DegenerateGeometryError, IllConditionedError, InputError, TooFewPointsError,
 )
-from .guards import SIGMA_MIN, check_coordinates, check_result, weak_parameters
+from .guards import SIGMA_MIN, check_coordinates, check_result, coordinate_weights, weak_parameters
 from .rotation import matrix_from_opk, opk_derivatives, opk_from_matrix, orthonormalize, small_angle_dR
 
 __all__ = [
@@ -63,16 +63,7 @@ def weight_matrix(weights, n: int) -> np.ndarray:
 
     Raises InputError for a wrong shape or negative / non-finite weights.  Returns a copy.
     """
-    if weights is None:
-        return np.ones((n, 3))
-    W = np.asarray(weights, dtype=float)
-    if W.shape == (n,):
-        W = np.repeat(W[:, None], 3, axis=1)
-    elif W.shape != (n, 3):
-        raise InputError("<input>", None, "weights", f"expected shape ({n},) or ({n}, 3), got {W.shape}")
-    if not np.all(np.isfinite(W)) or np.any(W < 0):
-        raise InputError("<input>", None, "weights", "weights must be finite and >= 0")
-    return W.copy()
+    return coordinate_weights(weights, n, 3)
 #: reciprocal condition of the (column-equilibrated) normal matrix below which it is singular
 NORMAL_RCOND_TOL = 1e-12
 _AXES = ("X", "Y", "Z")

@@ -371,6 +371,19 @@ def _reprojection_errors(project: Project) -> np.ndarray:
 
 
 # ============================================================================ the pipeline
+def _colmap_options(cls, **values):
+    """A pycolmap options object ``cls()`` with the given values set; ``a__b=v`` sets the
+    nested ``options.a.b = v``."""
+    o = cls()
+    for key, v in values.items():
+        *path, last = key.split("__")
+        target = o
+        for name in path:
+            target = getattr(target, name)
+        setattr(target, last, v)
+    return o
+
+
 def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
     """Orient a set of photos by structure from motion, then adjust them with our bundle.
 
@@ -414,10 +427,8 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         # ------------------------------------------------------------ 1. features
         t0 = time.perf_counter()
         token = pycolmap.CancellationToken()
-        eo = pycolmap.FeatureExtractionOptions()
-        eo.max_image_size = int(opt.max_image_size)
-        eo.num_threads = int(opt.num_threads)
-        eo.sift.max_num_features = int(opt.max_num_features)
+        eo = _colmap_options(pycolmap.FeatureExtractionOptions, max_image_size=int(opt.max_image_size),
+                             num_threads=int(opt.num_threads), sift__max_num_features=int(opt.max_num_features))
         ro = pycolmap.ImageReaderOptions()
         ro.camera_model = str(opt.camera_model)
         mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.PER_IMAGE
@@ -477,12 +488,9 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         # ------------------------------------------------------------ 3. mapping
         t0 = time.perf_counter()
         token = pycolmap.CancellationToken()
-        mp = pycolmap.IncrementalPipelineOptions()
-        mp.num_threads = int(opt.num_threads)
-        mp.random_seed = int(opt.seed)
-        mp.mapper.random_seed = int(opt.seed)
-        mp.triangulation.random_seed = int(opt.seed)
-        mp.extract_colors = False
+        mp = _colmap_options(pycolmap.IncrementalPipelineOptions, num_threads=int(opt.num_threads),
+                             random_seed=int(opt.seed), mapper__random_seed=int(opt.seed),
+                             triangulation__random_seed=int(opt.seed), extract_colors=False)
         model_dir = os.path.join(work, "sparse")
         os.makedirs(model_dir, exist_ok=True)
         n_reg = [0]
