@@ -210,7 +210,8 @@ class BatchIntersection:
     """Vectorised n-ray intersection of many points (see :func:`intersect_batch`).
 
     ``ok[p]`` is False for points that could not be intersected (too few rays, parallel rays,
-    behind a camera); their ``XYZ``/``cov`` rows are NaN and ``reason[p]`` says why.
+    behind a camera, non-finite or out-of-range numbers); their ``XYZ``/``cov`` rows are NaN
+    and ``reason[p]`` says why.
     """
 
     XYZ: np.ndarray  # (P, 3)
@@ -244,6 +245,11 @@ def intersect_batch(point_index, xy, R, X0, f, n_points=None, sigma=None, max_it
     X0 : (K, 3) projection centre of the observing image.
     f : scalar or (K,) principal distance.
     sigma : None, scalar, (K,) or (K, 2) image σ.
+
+    Never raises for bad numbers: a point with a non-finite or out-of-range ray (coordinates,
+    rotation, centre beyond ``MAX_COORD``, f ≤ 0, σ non-finite or below ``SIGMA_MIN``; see
+    :mod:`engine.geometry.guards`), a singular normal block or a non-finite solution is not
+    ``ok`` (NaN rows, ``reason`` says why).
     """
     idx = np.asarray(point_index, dtype=np.int64)
     xy = np.asarray(xy, float).reshape(-1, 2)
