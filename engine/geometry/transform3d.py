@@ -40,8 +40,9 @@ import numpy as np
 
 from ..errors import (
     CollinearPointsError, ConvergenceError, CoplanarControlError, DatumError,
-    DegenerateGeometryError, InputError, TooFewPointsError,
+    DegenerateGeometryError, IllConditionedError, InputError, TooFewPointsError,
 )
+from .guards import SIGMA_MIN, check_coordinates, check_result, coordinate_weights, weak_parameters
 from .rotation import matrix_from_opk, opk_derivatives, opk_from_matrix, orthonormalize, small_angle_dR
 
 __all__ = [
@@ -62,16 +63,7 @@ def weight_matrix(weights, n: int) -> np.ndarray:
 
     Raises InputError for a wrong shape or negative / non-finite weights.  Returns a copy.
     """
-    if weights is None:
-        return np.ones((n, 3))
-    W = np.asarray(weights, dtype=float)
-    if W.shape == (n,):
-        W = np.repeat(W[:, None], 3, axis=1)
-    elif W.shape != (n, 3):
-        raise InputError("<input>", None, "weights", f"expected shape ({n},) or ({n}, 3), got {W.shape}")
-    if not np.all(np.isfinite(W)) or np.any(W < 0):
-        raise InputError("<input>", None, "weights", "weights must be finite and >= 0")
-    return W.copy()
+    return coordinate_weights(weights, n, 3)
 #: reciprocal condition of the (column-equilibrated) normal matrix below which it is singular
 NORMAL_RCOND_TOL = 1e-12
 _AXES = ("X", "Y", "Z")
@@ -286,13 +278,19 @@ def _prepare(src, dst, weights, n_unknowns: int, min_points: int, what: str) -> 
         raise TooFewPointsError(f"{what} needs at least {min_points} points, got {n}")
     if not np.all(np.isfinite(src)):
         raise InputError("<input>", None, "src", "non-finite source coordinate")
+    check_coordinates(src, f"{what}: source point", None)
     W = weight_matrix(weights, n)
+    if np.any(W > SIGMA_MIN ** -2):
+        i = int(np.argwhere(W > SIGMA_MIN ** -2)[0][0])
+        raise IllConditionedError(f"{what}: point {i}: weight {W[i].max():g} exceeds {SIGMA_MIN ** -2:g} "
+                                  f"(σ below {SIGMA_MIN:g})")
     has = np.isfinite(dst)
     if np.any(~has & (W > 0)):
         i, a = np.argwhere(~has & (W > 0))[0]
         raise InputError("<input>", None, "dst",
                          f"point {i}: {_AXES[a]} is not finite but has a positive weight")
     dst = np.where(has, dst, 0.0)
+    check_coordinates(dst, f"{what}: target point", None)
     obs = W > 0
     n_obs = int(obs.sum())
     used = obs.any(axis=1)
@@ -337,6 +335,9 @@ def _solve_normal(J: np.ndarray, rhs_v: np.ndarray, p: np.ndarray, names, hint: 
     """
     N = J.T @ (p[:, None] * J)
     g = J.T @ (p * rhs_v)
+    if not (np.all(np.isfinite(N)) and np.all(np.isfinite(g))):
+        raise IllConditionedError(f"the normal equations are not finite (parameters "
+                                  f"{', '.join(weak_parameters(N, names))}){hint}")
     d = np.sqrt(np.diag(N))
     if np.any(d == 0):
         bad = [names[i] for i in np.flatnonzero(d == 0)]
@@ -345,7 +346,7 @@ def _solve_normal(J: np.ndarray, rhs_v: np.ndarray, p: np.ndarray, names, hint: 
     ev = np.linalg.eigvalsh(Ns)
     if ev[0] <= NORMAL_RCOND_TOL * ev[-1]:
         raise DatumError("the normal matrix is singular: the observed coordinates do not determine "
-                         f"all {len(names)} parameters{hint}")
+                         f"all {len(names)} parameters (weakest: {', '.join(weak_parameters(N, names))}){hint}")
     dx = -np.linalg.solve(Ns, g / d) / d
     return dx, N
 
@@ -383,6 +384,10 @@ def similarity_closed_form(src, dst, weights=None) -> tuple[np.ndarray, float, n
     w = np.ones(len(src)) if weights is None else np.asarray(weights, dtype=float)
     if len(src) < 3:
         raise TooFewPointsError(f"closed-form similarity needs at least 3 points, got {len(src)}")
+    check_coordinates(src.reshape(-1, 3), "closed-form similarity: source point", None)
+    check_coordinates(dst.reshape(-1, 3), "closed-form similarity: target point", None)
+    if not (np.all(np.isfinite(w)) and np.all(w >= 0)):
+        raise InputError("<input>", None, "weights", "weights must be finite and >= 0")
     sw = w.sum()
     if not sw > 0:
         raise TooFewPointsError("closed-form similarity: all weights are zero")
@@ -447,6 +452,26 @@ def _sim_jacobian(xc, m, om, ph, ka):
     return J
 
 
+def _sim_data(src, dst, weights):
+    """The checked data of a 7-parameter fit and its centred frame: ``(D, xc, Xc, p, ext, floor)``
+    (source and target reduced to their centroids, the weights flat, the convergence scales)."""
+    D = _prepare(src, dst, weights, 7, 3, "3D similarity")
+    _check_geometry(D.src[D.obs.any(axis=1)], False, "3D similarity source points")
+    ext, floor = _extent(D)
+    return D, D.src - D.cs, D.dst - D.cd, D.W.ravel(), ext, floor
+
+
+def _sim_result(D, t, m, R, iterations, converged, step, what, max_iter, advice, method) -> Transform3D:
+    """The end of both 7-parameter iterations: convergence and scale checked, the angles of ``R``
+    (principal range), the result (:func:`_finish_similarity`)."""
+    if not converged:
+        raise ConvergenceError(f"{what} did not converge in {max_iter} iterations (last step {step:.3g}){advice}")
+    if not m > 0:
+        raise DegenerateGeometryError("3D similarity: the scale came out non-positive")
+    om, ph, ka = opk_from_matrix(R)
+    return _finish_similarity(D, t, m, om, ph, ka, iterations, converged, method)
+
+
 def _finish_similarity(D: _Data, t, m, om, ph, ka, iterations, converged, method) -> Transform3D:
     xc = D.src - D.cs
     Xc = D.dst - D.cd
@@ -486,6 +511,8 @@ def _make_result(kind, D: _Data, X0, A, v, Q, params, names, iterations, converg
         sel = D.obs[:, a]
         rms.append(float(np.sqrt(np.mean(v[sel, a] ** 2))) if sel.any() else None)
     om, ph, ka = angles if angles is not None else (None, None, None)
+    check_result(f"3D {kind} transformation", X0=X0, matrix=A, params=params, cofactor=Q, cov=cov, residuals=v,
+                 sigma0=sigma0)
     return Transform3D(
         kind=kind, X0=np.asarray(X0, float), matrix=np.asarray(A, float), m=m,
         scales=None if scales is None else np.asarray(scales, float),
@@ -559,14 +586,9 @@ def fit_similarity3d(src, dst, weights=None, *, method: str = "gauss-newton", ma
         return fit_similarity3d_linearized(src, dst, weights, max_iter=max_iter, tol=tol)
     if method != "gauss-newton":
         raise InputError("<input>", None, "method", f"unknown method {method!r}")
-    D = _prepare(src, dst, weights, 7, 3, "3D similarity")
-    _check_geometry(D.src[D.obs.any(axis=1)], False, "3D similarity source points")
+    D, xc, Xc, p, ext, floor = _sim_data(src, dst, weights)
     m, R, t = _initial_similarity(D)
     om, ph, ka = opk_from_matrix(R)
-    xc = D.src - D.cs
-    Xc = D.dst - D.cd
-    p = D.W.ravel()
-    ext, floor = _extent(D)
     step = np.inf
     names = ("tX", "tY", "tZ") + _SIM_NAMES[3:]
     converged = False
@@ -588,15 +610,11 @@ def fit_similarity3d(src, dst, weights=None, *, method: str = "gauss-newton", ma
         if _is_converged(step, prev, tol, ext, floor):
             converged = True
             break
-    if not converged:
-        raise ConvergenceError(f"3D similarity did not converge in {max_iter} iterations "
-                               f"(last step {step:.3g})")
-    if not m > 0:
-        raise DegenerateGeometryError("3D similarity: the scale came out non-positive")
-    om, ph, ka = _wrap(om), _wrap(ph), _wrap(ka)
-    # re-normalise to the principal range of opk_from_matrix (φ in [-90°, 90°])
-    om, ph, ka = opk_from_matrix(matrix_from_opk(om, ph, ka))
-    return _finish_similarity(D, t, m, om, ph, ka, it, converged, "similarity: closed form + Gauss-Newton")
+    # the rotation of the wrapped angles: re-normalised to the principal range of
+    # opk_from_matrix (φ in [-90°, 90°]) by _sim_result
+    R = matrix_from_opk(_wrap(om), _wrap(ph), _wrap(ka)) if converged else None
+    return _sim_result(D, t, m, R, it, converged, step, "3D similarity", max_iter, "",
+                       "similarity: closed form + Gauss-Newton")
 
 
 def fit_similarity3d_linearized(src, dst, weights=None, *, initial: str = "closed-form",
@@ -629,17 +647,15 @@ def fit_similarity3d_linearized(src, dst, weights=None, *, initial: str = "close
         ``"identity"`` is the seed's literal assumption (seed 597): model approximately aligned
         with the target system (``m = 1``, ``R = I``, ``X0`` = difference of the centroids);
         it converges only for small rotations and moderate scale differences.
-    max_iter : int
-    tol : float
-        Relative convergence threshold.
+    max_iter, tol : int, float
+        Iterations at most and the relative convergence threshold.
 
     Returns
     -------
     Transform3D
         As :func:`fit_similarity3d`, ``method`` says which path was used.
     """
-    D = _prepare(src, dst, weights, 7, 3, "3D similarity")
-    _check_geometry(D.src[D.obs.any(axis=1)], False, "3D similarity source points")
+    D, xc, Xc, p, ext, floor = _sim_data(src, dst, weights)
     if initial == "closed-form":
         m, R, t = _initial_similarity(D)
     elif initial == "identity":
@@ -649,10 +665,6 @@ def fit_similarity3d_linearized(src, dst, weights=None, *, initial: str = "close
                       if D.W[:, a].sum() > 0 else 0.0 for a in range(3)])
     else:
         raise InputError("<input>", None, "initial", f"unknown initial {initial!r}")
-    xc = D.src - D.cs
-    Xc = D.dst - D.cd
-    p = D.W.ravel()
-    ext, floor = _extent(D)
     step = np.inf
     names = ("dX0", "dY0", "dZ0", "dm", "dOmega", "dPhi", "dK")
     converged = False
@@ -680,14 +692,8 @@ def fit_similarity3d_linearized(src, dst, weights=None, *, initial: str = "close
         if _is_converged(step, prev, tol, ext, floor):
             converged = True
             break
-    if not converged:
-        raise ConvergenceError(f"3D similarity (seed linearisation) did not converge in {max_iter} "
-                               f"iterations (last step {step:.3g}); try initial='closed-form'")
-    if not m > 0:
-        raise DegenerateGeometryError("3D similarity: the scale came out non-positive")
-    om, ph, ka = opk_from_matrix(R)
-    return _finish_similarity(D, t, m, om, ph, ka, it, converged,
-                              f"similarity: seed linearisation ({initial} start)")
+    return _sim_result(D, t, m, R, it, converged, step, "3D similarity (seed linearisation)", max_iter,
+                       "; try initial='closed-form'", f"similarity: seed linearisation ({initial} start)")
 
 
 # ============================================================================ affine (9)
