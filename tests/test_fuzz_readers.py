@@ -21,9 +21,7 @@ case``).
 """
 from __future__ import annotations
 
-import dataclasses
 import json
-import math
 import os
 import random
 import re
@@ -34,6 +32,7 @@ import numpy as np
 import pytest
 
 from engine.errors import InputError
+from engine.geometry.guards import nonfinite_path
 
 DEFAULT_N = 2000
 #: watchdog per case [s] (generous: the machine is shared; a hang is many orders longer)
@@ -118,27 +117,8 @@ def mutate(rng: random.Random, data: bytes, text: bool) -> bytes:
 # ================================================================================ finiteness
 def _nonfinite(x, path="result"):
     """Path of the first non-finite float in ``x`` (None when all are finite)."""
-    if isinstance(x, (float, np.floating)):
-        return None if math.isfinite(x) else path
-    if isinstance(x, np.ndarray):
-        if x.dtype.kind in "fc" and not np.all(np.isfinite(x)):
-            return path
-        return None
-    if isinstance(x, dict):
-        for k, v in x.items():
-            p = _nonfinite(v, f"{path}[{k!r}]")
-            if p:
-                return p
-        return None
-    if isinstance(x, (list, tuple)):
-        for k, v in enumerate(x):
-            p = _nonfinite(v, f"{path}[{k}]")
-            if p:
-                return p
-        return None
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return _nonfinite({f.name: getattr(x, f.name) for f in dataclasses.fields(x)}, path)
-    return None
+    found = nonfinite_path(x)
+    return None if found is None else f"{path}.{found}" if found else path
 
 
 def _project_nonfinite(prj):

@@ -27,6 +27,8 @@ what float64 cannot solve:
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ..errors import IllConditionedError, InputError
@@ -261,10 +263,12 @@ def check_result(what: str, **arrays):
 
 def nonfinite_path(obj, path: str = "") -> str | None:
     """Where the nested result ``obj`` (dicts, lists, tuples, numbers, numpy arrays, objects with
-    ``to_dict()``) holds a non-finite float, as ``"points.P17.sX"``; None when every number is
-    finite."""
+    ``to_dict()``, other dataclasses field by field) holds a non-finite float, as
+    ``"points.P17.sX"``; None when every number is finite."""
     if hasattr(obj, "to_dict") and not isinstance(obj, dict):
         obj = obj.to_dict()
+    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        obj = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
     if isinstance(obj, dict):
         for k, v in obj.items():
             found = nonfinite_path(v, f"{path}.{k}" if path else str(k))
