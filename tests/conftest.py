@@ -39,6 +39,12 @@ def rc30(data_dir):
 
 
 @pytest.fixture
+def sceaux_images(data_dir):
+    """The Sceaux castle photo folder (skips when absent)."""
+    return required_dir(data_dir / "sceaux_castle" / "images")
+
+
+@pytest.fixture
 def blender():
     """Factory-fresh empty Blender file with the add-on enabled (pip ``bpy``); disabled afterwards."""
     bpy = pytest.importorskip("bpy")

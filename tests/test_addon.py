@@ -1286,12 +1286,10 @@ class _FakeWorkspace:
 
 
 @pytest.mark.pycolmap
-def test_sfm_with_pycolmap_on_three_sceaux_photos(blender, data_dir):
+def test_sfm_with_pycolmap_on_three_sceaux_photos(blender, sceaux_images):
     """Real SfM (pycolmap) from the panel operator on a tiny input: 3 photos at 480 px."""
     pytest.importorskip("pycolmap")
-    folder = data_dir / "sceaux_castle" / "images"
-    if not folder.is_dir():
-        pytest.skip("sceaux_castle not present")
+    folder = sceaux_images
     import pycolmap
     from addon.scene_project import project_from_scene
     pycolmap.logging.minloglevel = 2

@@ -135,10 +135,8 @@ def test_input_errors(tmp_path):
         run_sfm(tmp_path, SfMOptions(matcher="vocab"))
 
 
-def test_cancel_on_first_call_writes_nothing(tmp_path, data_dir):
-    images = data_dir / "sceaux_castle" / "images"
-    if not images.is_dir():
-        pytest.skip("sceaux_castle not present")
+def test_cancel_on_first_call_writes_nothing(tmp_path, sceaux_images):
+    images = sceaux_images
     calls = []
 
     def stop(frac, msg):
@@ -154,17 +152,14 @@ def test_cancel_on_first_call_writes_nothing(tmp_path, data_dir):
     assert not (work / "database.db").exists()
 
 
-def test_cancel_during_matching(tmp_path, data_dir, monkeypatch):
+def test_cancel_during_matching(tmp_path, sceaux_images, monkeypatch):
     import tempfile
 
     # a private temporary root: other processes running SfM at the same time must not count
     tmp_root = tmp_path / "tmp"
     tmp_root.mkdir()
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_root))
-    images = data_dir / "sceaux_castle" / "images"
-    if not images.is_dir():
-        pytest.skip("sceaux_castle not present")
-    files = sorted(images.glob("*.JPG"))[:3]
+    files = sorted(sceaux_images.glob("*.JPG"))[:3]
     stages = []
 
     def stop_in_matching(frac, msg):
@@ -183,10 +178,8 @@ def test_cancel_during_matching(tmp_path, data_dir, monkeypatch):
 
 # ============================================================================ Sceaux Castle acceptance
 @pytest.mark.slow
-def test_sceaux_castle(tmp_path, data_dir):
-    images = data_dir / "sceaux_castle" / "images"
-    if not images.is_dir():
-        pytest.skip("sceaux_castle not present")
+def test_sceaux_castle(tmp_path, sceaux_images):
+    images = sceaux_images
     fractions = []
 
     def prog(frac, msg):
