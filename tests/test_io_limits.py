@@ -145,6 +145,12 @@ def test_observations(tmp_path, header, row, field):
     assert field_of(read, tmp_path, observations=obs) == field
 
 
+def test_observation_sigma_is_checked_in_pixels(tmp_path):
+    with pytest.raises(InputError, match=r"observations\.csv:2: sx: standard deviation 1e-300 px outside "
+                                         r"the accepted range \[1e-06, 1e\+06\] px"):
+        read(tmp_path, observations="image,point,x,y,sx,sy\nI1,P,10,20,1e-300,1\n")
+
+
 def test_margin_accepts_points_just_outside(tmp_path):
     prj = read(tmp_path, observations="image,point,x,y\nI1,P,-300,700\n")
     assert prj.observations[0].uv.tolist() == [-300.0, 700.0]

@@ -324,8 +324,8 @@ def _parse_project(folder: str, texts: dict[str, str | None], paths: dict | None
         uv = np.array([row.number("x", required=True), row.number("y", required=True)], dtype=float)
         cam = project.cameras[project.images[iid].camera]
         limits.check_uv(row.file, row.line, ("x", "y"), uv, cam.width, cam.height)
-        sig = row.group(("sx", "sy"), check="sigma")
-        if sig is not None:
+        sig = row.group(("sx", "sy"))
+        if sig is not None:  # an observation's σ is in pixels; 0 (an infinite weight) is refused
             for col, s in zip(("sx", "sy"), sig):
                 if s == 0:
                     raise row.error(col, "must be positive (got 0): an observation needs a finite weight")
