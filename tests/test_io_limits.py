@@ -124,6 +124,7 @@ def test_directory_is_refused(tmp_path):
     ("cameras", CAMERAS.replace("600,400", "0,400"), "width"),
     ("cameras", CAMERAS.replace("600,400", "600,1000001"), "height"),        # sides in [1, 1e6]
     ("cameras", CAMERAS.replace(",500,", ",600001,"), "f"),                  # f ≤ 1e3·max(W, H)
+    ("cameras", CAMERAS.replace(",500,", ",1e-300,"), "f"),                  # f ≥ 1e-3·max(W, H)
     ("cameras", CAMERAS.replace(",300,", ",6001,"), "cx"),                   # |cx| ≤ 10·W
     ("cameras", CAMERAS.replace(",200\n", ",-4001\n"), "cy"),
     ("cameras", "camera,width,height,f,cx,cy,k1\nC1,600,400,500,300,200,1e4\n", "k1"),  # |k| ≤ 1e3

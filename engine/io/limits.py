@@ -65,6 +65,9 @@ MAX_COORDINATE = 1e8
 MAX_IMAGE_SIDE = 10 ** 6
 #: ``f ≤ MAX_F_FACTOR · max(W, H)`` (and ``|b1|, |b2|`` likewise) [px].
 MAX_F_FACTOR = 1e3
+#: ``f ≥ MIN_F_FACTOR · max(W, H)`` [px]: a field of view below 180° by a margin (f = 0.64 px on
+#: a 640 px photo is already a 179.8° view).
+MIN_F_FACTOR = 1e-3
 #: ``|cx| ≤ MAX_PP_FACTOR · W``, ``|cy| ≤ MAX_PP_FACTOR · H``.
 MAX_PP_FACTOR = 10.0
 #: Largest |k1|, |k2|, |k3|, |p1|, |p2| (dimensionless).
@@ -251,7 +254,8 @@ def check_sigma(file, line, field: str, value: float, unit: str, zero_ok: bool =
 def check_camera(file, line, W, H, f, cx, cy, dist: dict | None = None, fields: dict | None = None) -> None:
     """Check a camera's size, principal distance, principal point and distortion.
 
-    ``W``, ``H`` integers in ``[1, MAX_IMAGE_SIDE]``; ``0 < f ≤ MAX_F_FACTOR·max(W, H)``;
+    ``W``, ``H`` integers in ``[1, MAX_IMAGE_SIDE]``;
+    ``MIN_F_FACTOR·max(W, H) ≤ f ≤ MAX_F_FACTOR·max(W, H)``;
     ``|cx| ≤ MAX_PP_FACTOR·W``, ``|cy| ≤ MAX_PP_FACTOR·H``; distortion coefficients ``k*``,
     ``p*`` within ±:data:`MAX_DISTORTION`, ``b1``, ``b2`` within ``±MAX_F_FACTOR·max(W, H)``.
     ``fields`` renames the reported fields (default ``width height f cx cy`` and the
@@ -264,10 +268,10 @@ def check_camera(file, line, W, H, f, cx, cy, dist: dict | None = None, fields: 
             raise InputError(file, line, name[key], f"image size {v!r} is not an integer in "
                                                     f"[1, {MAX_IMAGE_SIDE}] px")
     side = max(W, H)
-    fmax = MAX_F_FACTOR * side
-    if not (math.isfinite(f) and 0 < f <= fmax):
-        raise InputError(file, line, name["f"], f"principal distance {f!r} px outside (0, {fmax:g}] "
-                                                f"({MAX_F_FACTOR:g} × the larger image side)")
+    fmin, fmax = MIN_F_FACTOR * side, MAX_F_FACTOR * side
+    if not (math.isfinite(f) and fmin <= f <= fmax):
+        raise InputError(file, line, name["f"], f"principal distance {f!r} px outside [{fmin:g}, {fmax:g}] "
+                                                f"({MIN_F_FACTOR:g} … {MAX_F_FACTOR:g} × the larger image side)")
     check_range(file, line, name["cx"], cx, -MAX_PP_FACTOR * W, MAX_PP_FACTOR * W, "px")
     check_range(file, line, name["cy"], cy, -MAX_PP_FACTOR * H, MAX_PP_FACTOR * H, "px")
     for key, v in (dist or {}).items():
