@@ -1,6 +1,8 @@
 """Helpers shared by the command modules: JSON output, project loading, bundle options."""
 from __future__ import annotations
 
+import argparse
+import math
 import os
 import sys
 
@@ -9,7 +11,189 @@ from ..io.jsonio import json_default, write_json  # noqa: F401  (the one JSON co
 from ..report.text import table  # noqa: F401  (re-exported for the command modules and scripts)
 
 __all__ = ["table", "write_json", "json_default", "load_project", "require_image", "fmt_sigma0", "parse_selfcal",
-           "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle"]
+           "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle",
+           "real", "integer", "POSITIVE", "NONNEGATIVE", "FINITE", "POSITIVE_INT", "NONNEGATIVE_INT", "FRACTION",
+           "text", "id_list", "real_list", "arg_error", "guard_outputs", "add_in_place_argument", "stage_error"]
+
+
+# ================================================================ argument types (argparse type=)
+def arg_error(option: str, problem: str) -> InputError:
+    """The error of a bad command-line value: ``<command line>: <option>: <problem>`` (exit 2)."""
+    return InputError("<command line>", None, option, problem)
+
+
+def _range_text(lo, hi, lo_open, hi_open) -> str:
+    parts = []
+    if lo is not None:
+        parts.append(f"{'>' if lo_open else '≥'} {lo:g}")
+    if hi is not None:
+        parts.append(f"{'<' if hi_open else '≤'} {hi:g}")
+    return " and ".join(parts)
+
+
+def real(lo=None, hi=None, *, lo_open: bool = False, hi_open: bool = False):
+    """An argparse ``type=``: a finite number (never NaN or ±inf) in ``[lo, hi]`` (open ends with
+    ``lo_open`` / ``hi_open``); a bad value is the one-line argparse error naming the option."""
+    rng = _range_text(lo, hi, lo_open, hi_open)
+
+    def parse(value: str) -> float:
+        try:
+            x = float(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{value!r} is not a number") from None
+        bad = not math.isfinite(x) or (lo is not None and (x <= lo if lo_open else x < lo)) or \
+            (hi is not None and (x >= hi if hi_open else x > hi))
+        if bad:
+            raise argparse.ArgumentTypeError(f"{value!r}: expected a finite number{' ' + rng if rng else ''}")
+        return x
+    parse.__name__ = "number"
+    return parse
+
+
+def integer(lo=None, hi=None):
+    """An argparse ``type=``: an integer in ``[lo, hi]``."""
+    rng = _range_text(lo, hi, False, False)
+
+    def parse(value: str) -> int:
+        try:
+            x = int(value.strip())
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{value!r} is not an integer") from None
+        if (lo is not None and x < lo) or (hi is not None and x > hi):
+            raise argparse.ArgumentTypeError(f"{value!r}: expected an integer {rng}")
+        return x
+    parse.__name__ = "integer"
+    return parse
+
+
+#: the common argparse types
+FINITE = real()
+POSITIVE = real(0, lo_open=True)
+NONNEGATIVE = real(0)
+FRACTION = real(0, 1, hi_open=True)
+POSITIVE_INT = integer(1)
+NONNEGATIVE_INT = integer(0)
+
+
+def text(value: str) -> str:
+    """An argparse ``type=``: a non-empty text without control characters (ids, names)."""
+    if not value.strip():
+        raise argparse.ArgumentTypeError("empty value")
+    if any(ord(c) < 32 for c in value):
+        raise argparse.ArgumentTypeError(f"{value!r} contains control characters")
+    return value
+
+
+def id_list(value: str) -> tuple:
+    """An argparse ``type=``: comma-separated ids (blanks dropped, at least one)."""
+    ids = tuple(s.strip() for s in value.split(",") if s.strip())
+    if not ids:
+        raise argparse.ArgumentTypeError(f"{value!r}: expected comma-separated ids")
+    return tuple(text(i) for i in ids)
+
+
+def real_list(n: int | None = None, lo=None, *, lo_open: bool = False, increasing: bool = False):
+    """An argparse ``type=``: ``n`` comma-separated finite numbers (any count ≥ 1 when ``n`` is
+    None), each ≥ ``lo`` (> with ``lo_open``), strictly increasing with ``increasing``."""
+    one = real(lo, lo_open=lo_open)
+
+    def parse(value: str) -> tuple:
+        parts = [s for s in value.split(",")]
+        if (n is not None and len(parts) != n) or not value.strip():
+            raise argparse.ArgumentTypeError(f"{value!r}: expected {n or 'comma-separated'} numbers")
+        xs = tuple(one(s) for s in parts)
+        if increasing and any(b <= a for a, b in zip(xs, xs[1:])):
+            raise argparse.ArgumentTypeError(f"{value!r}: expected increasing numbers (min < max)")
+        return xs
+    parse.__name__ = "numbers"
+    return parse
+
+
+def stage_error(e: InputError, flags: dict, owners=None) -> InputError:
+    """An option error of an engine options object (``<… options>: field: problem``) as the
+    error of its command-line flag (``flags[field]``, default ``--field``); other errors (naming
+    a file) stay as they are."""
+    if not (e.file.startswith("<") and e.file.endswith(">")) or e.file == "<command line>":
+        return e
+    if owners is not None and e.file not in owners:
+        return e
+    return arg_error(flags.get(e.field, "--" + str(e.field).replace("_", "-")), e.problem)
+
+
+# ============================================================================ output folders
+def add_in_place_argument(p) -> None:
+    """``--in-place``: allow ``--out`` to be (or lie inside) an input folder and to replace input files."""
+    p.add_argument("--in-place", action="store_true",
+                   help="allow --out to be an input folder (its files are replaced); implies --overwrite there")
+
+
+def _is_dir_empty(path) -> bool:
+    try:
+        return not any(True for _ in os.scandir(path))
+    except OSError:
+        return True
+
+
+def guard_outputs(a, *, folders=(), files=(), inputs=(), project_out: bool = False) -> None:
+    """Check the outputs of a command before any work (docs/data_safety.md).
+
+    Parameters
+    ----------
+    a : argparse.Namespace
+        ``a.overwrite`` (every command) and ``a.in_place`` (commands with ``--in-place``).
+    folders : sequence of (path, option)
+        Output folders: must not be an existing file; a non-empty one needs ``--overwrite``.
+    files : sequence of (path, option)
+        Output files: must not be a folder; an existing one needs ``--overwrite``.
+    inputs : sequence of paths
+        Input files and folders: an output file equal to an input file, or an output folder equal
+        to an input folder (for ``project_out`` commands also one inside it), needs ``--in-place``.
+
+    Raises
+    ------
+    InputError
+        ``<command line>: <option>: <problem>`` (exit 2).
+    """
+    from ..io.names import inside
+    overwrite = getattr(a, "overwrite", False)
+    in_place = getattr(a, "in_place", False)
+    ins = [os.fspath(p) for p in inputs if p]
+    for path, opt in folders:
+        if not path:
+            continue
+        path = os.fspath(path)
+        if os.path.exists(path) and not os.path.isdir(path):
+            raise arg_error(opt, f"{path!r} is an existing file, expected a folder")
+        parent = os.path.dirname(os.path.abspath(path))
+        while parent and not os.path.exists(parent):
+            parent = os.path.dirname(parent)
+        if parent and not os.path.isdir(parent):
+            raise arg_error(opt, f"{path!r}: {parent!r} is a file, not a folder")
+        for src in ins:
+            if os.path.isdir(src) and (os.path.realpath(src) == os.path.realpath(path)
+                                       or (project_out and inside(src, path))):
+                if not in_place:
+                    raise arg_error(opt, f"{path!r} is (inside) the input {src!r}: its files would be replaced; "
+                                         "give --in-place to allow it")
+        if os.path.isdir(path) and not _is_dir_empty(path) and not (overwrite or in_place):
+            raise arg_error(opt, f"folder {path!r} is not empty: give --overwrite to write into it "
+                                 "(files the command does not write are kept)")
+    for path, opt in files:
+        if not path:
+            continue
+        path = os.fspath(path)
+        if os.path.isdir(path) or path.endswith(("/", os.sep)):
+            raise arg_error(opt, f"{path!r} is a folder, expected a file path")
+        parent = os.path.dirname(os.path.abspath(path))
+        while parent and not os.path.exists(parent):
+            parent = os.path.dirname(parent)
+        if parent and not os.path.isdir(parent):
+            raise arg_error(opt, f"{path!r}: {parent!r} is a file, not a folder")
+        for src in ins:
+            if os.path.isfile(src) and os.path.exists(path) and os.path.samefile(src, path) and not in_place:
+                raise arg_error(opt, f"{path!r} is the input {src!r}; give --in-place to replace it")
+        if os.path.exists(path) and not (overwrite or in_place):
+            raise arg_error(opt, f"{path!r} exists: give --overwrite to replace it")
 
 
 def fmt_sigma0(s):
@@ -71,9 +255,10 @@ def add_bundle_arguments(p) -> None:
     p.add_argument("--datum", default=str(default("datum")), choices=choices(Datum),
                    help="auto (control, else GNSS), control, gnss, free (inner constraints), fixed_image, "
                         "none (no parameter precision)")
-    p.add_argument("--fixed-image", default=default("fixed_image"), help="image held fixed for --datum fixed_image")
-    p.add_argument("--sigma-px", type=float, default=default("image_sigma_px"),
-                   help="σ of image points without their own σ")
+    p.add_argument("--fixed-image", default=default("fixed_image"), type=text,
+                   help="image held fixed for --datum fixed_image")
+    p.add_argument("--sigma-px", type=POSITIVE, default=default("image_sigma_px"),
+                   help="σ of image points without their own σ [px], > 0")
 
 
 def bundle_options(a):

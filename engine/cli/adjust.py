@@ -1,12 +1,14 @@
 """``pglab adjust`` (bundle block adjustment of a project) and ``pglab bal`` (BAL problems)."""
 from __future__ import annotations
 
-from ._common import add_bundle_arguments, bundle_default, orient_bundle, progress_printer, table
+from ._common import (add_bundle_arguments, add_in_place_argument, bundle_default, guard_outputs, integer,
+                      orient_bundle, progress_printer, table)
 
 
 def cmd_adjust(a):
     """The bundle method of :func:`engine.workflows.orient.orient_project`; prints its BundleResult."""
     from ..report.text import bundle_report_text
+    guard_outputs(a, folders=[(a.out, "--out"), (a.colmap, "--colmap")], inputs=[a.project], project_out=True)
     p, res = orient_bundle(a)
     d = res.bundle.to_dict()
     print(bundle_report_text(d))
@@ -33,11 +35,13 @@ def add_commands(add) -> None:
     p = add("adjust", cmd_adjust, "bundle block adjustment of a project folder")
     p.add_argument("project")
     add_bundle_arguments(p)
-    p.add_argument("--out", help="write the adjusted project folder here")
+    p.add_argument("--out", help="write the adjusted project folder here (not the input folder unless --in-place)")
     p.add_argument("--colmap", help="write the adjusted model as COLMAP text (cameras/images/points3D.txt) here")
     p.add_argument("--progress", action="store_true", help="print progress lines on stderr")
+    add_in_place_argument(p)
     p = add("bal", cmd_bal, "solve a BAL problem (Snavely camera model)")
     p.add_argument("file")
-    p.add_argument("--max-iterations", type=int, default=bundle_default("max_iterations"))
+    p.add_argument("--max-iterations", type=integer(1, 100_000), default=bundle_default("max_iterations"),
+                   help="Levenberg–Marquardt iterations, 1 to 100000")
     p.add_argument("--keep-behind", action="store_true", help="keep observations behind their camera")
     p.add_argument("--progress", action="store_true")

@@ -18,7 +18,7 @@ import sys
 
 from ..errors import Cancelled, DegenerateGeometryError, InputError, PglabError
 from . import adjust, dense, epipolar, measure, mesh, orient, ortho, plan, project, report, sfm, transforms
-from ._common import write_json
+from ._common import guard_outputs, write_json
 
 __all__ = ["main", "build_parser", "COMMAND_MODULES", "EXIT_OK", "EXIT_INPUT", "EXIT_GEOMETRY", "EXIT_CANCELLED"]
 
@@ -42,7 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
     def add(name, fn, help_):
         p = sub.add_parser(name, help=help_, description=help_)
         p.set_defaults(func=fn)
-        p.add_argument("--json", metavar="FILE", help="write machine-readable results to FILE")
+        p.add_argument("--json", metavar="FILE", help="write machine-readable results to FILE (strict JSON: "
+                                                      "NaN and infinity as null)")
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace existing output files and write into a non-empty output folder "
+                            "(files the command does not write are kept)")
         return p
 
     for mod in COMMAND_MODULES:
@@ -62,11 +66,15 @@ def _quiet_stdout() -> None:
 def main(argv=None) -> int:
     """Run one ``pglab`` command; returns its exit code (never raises for engine errors)."""
     ap = build_parser()
-    a = ap.parse_args(argv)
     try:
+        a = ap.parse_args(argv)
+    except SystemExit as e:  # argparse: --help (0) or a one-line argument error (2)
+        return e.code if isinstance(e.code, int) else EXIT_INPUT
+    try:
+        guard_outputs(a, files=[(a.json, "--json")])  # before any work
         result = a.func(a)
         if a.json:
-            write_json(a.json, result)
+            write_json(a.json, result, strict=True)
         sys.stdout.flush()
     except BrokenPipeError:
         _quiet_stdout()

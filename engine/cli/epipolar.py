@@ -5,12 +5,14 @@ import os
 
 import numpy as np
 
-from ..errors import DegenerateGeometryError
-from ._common import load_project, require_image, table
+from ..errors import DegenerateGeometryError, InputError
+from ._common import add_in_place_argument, guard_outputs, load_project, require_image, table, text
 
 
 def cmd_epipolar(a):
+    from ..io.names import output_path, safe_names
     from ..orientation import epipolar as ep
+    guard_outputs(a, folders=[(a.out, "--out")], inputs=[a.project, a.image_dir])
     p = load_project(a.project)
     for iid in (a.left, a.right):
         require_image(p, iid, a.project)
@@ -48,12 +50,15 @@ def cmd_epipolar(a):
             from ..workflows.photos import Photos
             photos = Photos(p, a.image_dir)
             photos.paths([a.left, a.right])  # both photos found before anything is written
+            names = safe_names([a.left, a.right], "image")
+            if a.left == a.right:
+                raise InputError("<command line>", None, "--right", "the pair needs two different images")
             os.makedirs(a.out, exist_ok=True)
             for which, iid in ((1, a.left), (2, a.right)):
                 arr = photos.grey(iid).astype(float)
                 out = ep.resample_normal_case(arr, rect, which=which, method=a.resampling)
                 out = np.nan_to_num(out, nan=0.0).clip(0, 255).astype(np.uint8)
-                dst = os.path.join(a.out, f"{iid}_normal.png")
+                dst = output_path(a.out, f"{names[iid]}_normal.png")
                 PILImage.fromarray(out).save(dst)
                 print(f"wrote {dst}")
     elif a.out:
@@ -66,10 +71,12 @@ def add_commands(add) -> None:
     from ..orientation import epipolar as ep
     p = add("epipolar", cmd_epipolar, "fundamental matrix and normal-case (epipolar) images of a pair")
     p.add_argument("project")
-    p.add_argument("--left", required=True)
-    p.add_argument("--right", required=True)
+    p.add_argument("--left", required=True, type=text)
+    p.add_argument("--right", required=True, type=text)
     p.add_argument("--robust", action="store_true", help="RANSAC when F comes from points")
-    p.add_argument("--out", help="write the two normal-case images (PNG) here")
+    p.add_argument("--out", help="write the two normal-case images <image>_normal.png here (the ids made safe "
+                                 "file names; a non-empty folder needs --overwrite)")
+    add_in_place_argument(p)
     p.add_argument("--image-dir", help="photo folder tried first (default: where images.csv says)")
     p.add_argument("--resampling", default=str(param_default(ep.resample_normal_case, "method")),
                    choices=choices(ep.NormalCaseResampling))

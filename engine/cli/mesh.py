@@ -24,6 +24,8 @@ import os
 import sys
 
 from ..errors import InputError
+from ._common import (POSITIVE, POSITIVE_INT, add_in_place_argument, guard_outputs, integer, stage_error,
+                      write_json as _write_json)
 
 __all__ = ["add_commands", "cmd_mesh", "cmd_texture", "mesh_options", "texture_options"]
 
@@ -39,31 +41,30 @@ def _progress(tag, quiet):
     return cb
 
 
-def _write_json(path, data):
-    from ._common import write_json
-    write_json(path, data)
-
-
 def _mesh_from_dsm(a):
     from ..io.ply import write_mesh_ply
     from ..io.raster import read_geotiff
     from ..surface.mesh import decimate, mesh_from_dem
-    from ..workflows.surface import SurfaceOptions
 
-    if not os.path.exists(a.dsm):
+    if not os.path.isfile(a.dsm):
         raise InputError(a.dsm, None, "dsm", "file not found")
-    dem, _ = read_geotiff(a.dsm, as_dem=True)
-    res = mesh_from_dem(dem, step=a.dsm_step)
-    n0 = len(res.faces)
-    faces = a.faces if a.faces is not None else SurfaceOptions.from_profile(a.profile).mesh.target_faces
-    if faces and faces > 0 and n0 > faces:
-        res.mesh = decimate(res.mesh, faces)
+    opt = mesh_options(a)
     out = a.out or os.path.join(a.project, "mesh")
+    guard_outputs(a, folders=[(out, "--out")], inputs=[a.project, a.dsm])
+    dem, _ = read_geotiff(a.dsm, as_dem=True)
+    try:
+        res = mesh_from_dem(dem, step=a.dsm_step, max_faces=opt.mesh.max_faces)
+    except InputError as e:
+        raise stage_error(e, _MESH_FLAGS) from None
+    n0 = len(res.faces)
+    faces = opt.mesh.target_faces
+    if faces and n0 > faces:
+        res.mesh = decimate(res.mesh, faces)
     mesh_path = os.path.join(out, "mesh.ply")
     write_mesh_ply(mesh_path, res.vertices, res.faces, comments=[f"2.5D mesh of {os.path.basename(a.dsm)}"])
     d = res.to_dict()
     d.update({"dsm": a.dsm, "mesh": mesh_path, "faces_before_decimation": n0})
-    _write_json(os.path.join(out, "mesh_stats.json"), d)
+    _write_json(os.path.join(out, "mesh_stats.json"), d, strict=True)
     print(f"2.5D mesh of {a.dsm}: {d['vertices']} vertices, {d['faces']} faces")
     print(f"wrote {mesh_path}")
     return d
@@ -73,13 +74,22 @@ def mesh_options(a):
     """The :class:`~engine.workflows.surface.SurfaceOptions` of ``pglab mesh``'s arguments (the
     profile's settings where a flag is not given; ``--faces 0`` keeps every face)."""
     from ..workflows.surface import SurfaceOptions
-    opt = SurfaceOptions.from_profile(a.profile, target_faces=a.faces if a.faces and a.faces > 0 else None,
-                                      octree_depth=a.depth, mesh_voxel=a.voxel)
-    if a.faces == 0:
-        opt.mesh.target_faces = None
-    opt.mesh.trim_factor, opt.mesh.num_threads = a.trim, a.threads
-    opt.validate()
+    try:
+        opt = SurfaceOptions.from_profile(a.profile, target_faces=a.faces if a.faces else None,
+                                          octree_depth=a.depth, mesh_voxel=a.voxel)
+        if a.faces == 0:
+            opt.mesh.target_faces = None
+        opt.mesh.trim_factor, opt.mesh.num_threads, opt.mesh.max_faces = a.trim, a.threads, a.max_faces
+        opt.validate()
+    except InputError as e:
+        raise stage_error(e, _MESH_FLAGS) from None
     return opt
+
+
+#: MeshOptions / SurfaceOptions field → the ``pglab mesh`` option that sets it (for error messages)
+_MESH_FLAGS = {"target_faces": "--faces", "depth": "--depth", "octree_depth": "--depth", "voxel_size": "--voxel",
+               "mesh_voxel": "--voxel", "trim_factor": "--trim", "num_threads": "--threads", "max_faces": "--max-faces",
+               "step": "--dsm-step", "profile": "--profile"}
 
 
 def cmd_mesh(a):
@@ -89,10 +99,12 @@ def cmd_mesh(a):
     if a.dsm:
         return _mesh_from_dsm(a)
     cloud_path = a.cloud or os.path.join(a.project, "dense", "fused.ply")
-    if not os.path.exists(cloud_path):
+    if not os.path.isfile(cloud_path):
         raise InputError(cloud_path, None, "cloud", "point cloud not found (run pglab dense first or give --cloud)")
     out = a.out or os.path.join(a.project, "mesh")
     opt = mesh_options(a)
+    guard_outputs(a, folders=[(out, "--out")], files=[(os.path.join(out, "mesh.ply"), "--out")],
+                  inputs=[a.project, cloud_path])
     prog = _progress("mesh", a.quiet)
     cloud = read_ply(cloud_path)
     if prog:
@@ -103,7 +115,7 @@ def cmd_mesh(a):
                    comments=[f"Poisson mesh of {os.path.basename(cloud_path)}"])
     d = res.to_dict()
     d.update({"cloud": cloud_path, "mesh": mesh_path, "options": opt.mesh.to_dict()})
-    _write_json(os.path.join(out, "mesh_stats.json"), d)
+    _write_json(os.path.join(out, "mesh_stats.json"), d, strict=True)
     print(f"mesh: {d['vertices']} vertices, {d['faces']} faces (Poisson depth {d['depth']}, "
           f"{d['faces_poisson']} faces before cleaning) in {d['time_total_s']:.1f} s")
     print(f"wrote {mesh_path}")
@@ -112,7 +124,8 @@ def cmd_mesh(a):
 
 #: SurfaceOptions field → the ``pglab texture`` option that sets it (for error messages)
 _TEXTURE_FLAGS = {"texture_size": "--size", "formats": "--formats", "origin": "--origin", "padding": "--padding",
-                  "texture_photo_max_side": "--max-image-side"}
+                  "texture_photo_max_side": "--max-image-side", "max_texture_pixels": "--max-pixels",
+                  "uv_padding": "--uv-padding", "profile": "--profile"}
 
 
 def texture_options(a):
@@ -125,9 +138,10 @@ def texture_options(a):
         opt.texture.padding = a.padding
         opt.export.formats = tuple(f.strip().lower() for f in a.formats.split(",") if f.strip())
         opt.export.origin = a.origin
+        opt.max_texture_pixels = a.max_pixels
         opt.validate()
     except InputError as e:  # name the command-line option
-        raise InputError("<arguments>", None, _TEXTURE_FLAGS.get(e.field, e.field), e.problem) from None
+        raise stage_error(e, _TEXTURE_FLAGS) from None
     return opt
 
 
@@ -140,10 +154,12 @@ def cmd_texture(a):
     from ..workflows.surface import export_stage, texture_stage, uv_stage
 
     mesh_path = a.mesh or os.path.join(a.project, "mesh", "mesh.ply")
-    if not os.path.exists(mesh_path):
+    if not os.path.isfile(mesh_path):
         raise InputError(mesh_path, None, "mesh", "mesh not found (run pglab mesh first or give --mesh)")
     opt = texture_options(a)
     out = a.out or os.path.join(a.project, "texture")
+    guard_outputs(a, folders=[(out, "--out")], inputs=[a.project, mesh_path, a.image_dir],
+                  files=[(os.path.join(out, f"{opt.export.name}.{f}"), "--out") for f in opt.export.formats])
     prog = _progress("texture", a.quiet)
     project = read_project(a.project)
     views = [i for i, im in project.images.items() if im.oriented]
@@ -161,7 +177,7 @@ def cmd_texture(a):
     d = res.to_dict()
     d.update({"mesh": mesh_path, "files": files, "atlas": {k: v for k, v in mesh_uv.metadata.items()
                                                             if k.startswith("atlas")}})
-    _write_json(os.path.join(out, "texture_stats.json"), d)
+    _write_json(os.path.join(out, "texture_stats.json"), d, strict=True)
     S = opt.texture_size
     print(f"texture {S}×{S}: {d['faces_textured']} of {d['faces']} faces textured from "
           f"{len(views)} images, {d['seam_edges']} seam edges, {d['time_total_s']:.1f} s")
@@ -189,36 +205,45 @@ def add_commands(add):
     from ..options import param_default
     from ..surface.mesh import MeshOptions, mesh_from_dem
     from ..surface.texture import TextureOptions
-    from ..workflows.surface import ExportFormat, ExportOptions, OriginMode
+    from ..workflows.surface import MAX_TEXTURE_PIXELS, ExportFormat, ExportOptions, OriginMode
     from .dense import add_profile_argument, profile_help
     m, t, e = MeshOptions(), TextureOptions(), ExportOptions()
     p = add("mesh", cmd_mesh, "Poisson mesh of the dense cloud, cleaned and decimated")
     p.add_argument("project")
     p.add_argument("--cloud", help="point cloud PLY with normals (default PROJECT/dense/fused.ply)")
     add_profile_argument(p)
-    p.add_argument("--faces", type=int, default=None, help=profile_help("target_faces") + "; 0 = keep all")
-    p.add_argument("--depth", type=int, default=m.depth, help="Poisson octree depth (default: from the point spacing)")
-    p.add_argument("--voxel", type=float, default=m.voxel_size,
+    p.add_argument("--faces", type=integer(0), default=None, help=profile_help("target_faces") + "; 0 = keep all")
+    p.add_argument("--depth", type=integer(1, 16), default=m.depth,
+                   help="Poisson octree depth, 1 to 16 (default: from the point spacing)")
+    p.add_argument("--voxel", type=POSITIVE, default=m.voxel_size,
                    help="voxel down-sampling of the cloud before meshing [object units]")
-    p.add_argument("--trim", type=float, default=m.trim_factor,
+    p.add_argument("--trim", type=POSITIVE, default=m.trim_factor,
                    help="remove faces farther than TRIM × spacing from the points")
-    p.add_argument("--threads", type=int, default=m.num_threads, help="Poisson threads (-1 = all)")
+    p.add_argument("--threads", type=integer(-1, 1024), default=m.num_threads, help="Poisson threads (-1 = all)")
+    p.add_argument("--max-faces", type=POSITIVE_INT, default=m.max_faces,
+                   help=f"largest mesh [faces]: --faces, the Poisson estimate 2·4^depth and the 2.5D mesh are "
+                        f"checked before meshing (default {m.max_faces})")
     p.add_argument("--dsm", help="instead of the cloud: 2.5D mesh of this DSM/DEM GeoTIFF")
-    p.add_argument("--dsm-step", type=int, default=param_default(mesh_from_dem, "step"),
+    p.add_argument("--dsm-step", type=POSITIVE_INT, default=param_default(mesh_from_dem, "step"),
                    help="DSM cells per mesh vertex step")
-    p.add_argument("--out", help="output folder (default PROJECT/mesh)")
+    p.add_argument("--out", help="output folder (default PROJECT/mesh; a non-empty one needs --overwrite)")
+    add_in_place_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     p = add("texture", cmd_texture, "UV atlas + texture from the oriented photos + OBJ/GLB/PLY export")
     p.add_argument("project")
     p.add_argument("--mesh", help="mesh PLY (default PROJECT/mesh/mesh.ply)")
     add_profile_argument(p)
-    p.add_argument("--size", type=int, default=None, help=profile_help("texture_size"))
+    p.add_argument("--size", type=integer(8, 65536), default=None, help=profile_help("texture_size"))
+    p.add_argument("--max-pixels", type=POSITIVE_INT, default=MAX_TEXTURE_PIXELS,
+                   help=f"largest texture [texels, side²]; a larger --size is refused before the atlas is made "
+                        f"(default {MAX_TEXTURE_PIXELS} = 8192²)")
     p.add_argument("--image-dir", help="photo folder tried first (default: where images.csv says)")
-    p.add_argument("--max-image-side", type=int, default=None, help="downscale photos to this longest side")
-    p.add_argument("--padding", type=int, default=t.padding, help="texels of chart dilation")
-    p.add_argument("--uv-padding", type=int, default=None,
+    p.add_argument("--max-image-side", type=POSITIVE_INT, default=None, help="downscale photos to this longest side")
+    p.add_argument("--padding", type=integer(0, 4096), default=t.padding, help="texels of chart dilation, ≥ 0")
+    p.add_argument("--uv-padding", type=integer(0, 1024), default=None,
                    help="texels between UV charts (default max(2, size // 1024 + 1))")
-    p.add_argument("--out", help="output folder (default PROJECT/texture)")
+    p.add_argument("--out", help="output folder (default PROJECT/texture; a non-empty one needs --overwrite)")
+    add_in_place_argument(p)
     p.add_argument("--formats", default=",".join(map(str, e.formats)),
                    help=f"comma-separated: {', '.join(ExportFormat)}")
     p.add_argument("--origin", default=str(e.origin),

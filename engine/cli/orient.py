@@ -8,12 +8,12 @@ import sys
 import numpy as np
 
 from ..errors import DegenerateGeometryError, InputError
-from ._common import fmt_sigma0, given, load_project, require_image, table
+from ._common import POSITIVE, fmt_sigma0, given, guard_outputs, id_list, load_project, require_image, table, text
 from .transforms import _read_pair
 
 
-def _roles(text):
-    return tuple(r.strip() for r in text.split(",") if r.strip())
+def _roles(value):
+    return tuple(value) if isinstance(value, (tuple, list)) else tuple(r.strip() for r in value.split(",") if r.strip())
 
 
 def _pixel_residual_table(res, cam):
@@ -82,7 +82,7 @@ def cmd_intersect(a):
     n_or = sum(1 for i in p.images.values() if i.oriented)
     if n_or < 2:
         raise DegenerateGeometryError(f"intersection needs ≥ 2 oriented images, the project has {n_or}")
-    ids = a.points.split(",") if a.points else None
+    ids = list(a.points) if a.points else None
     res = intersect_project(p, ids)
     rows, out = [], {}
     for pid, r in res.items():
@@ -140,6 +140,7 @@ def cmd_relative(a):
 
 def cmd_model(a):
     from ..workflows.orient import OrientOptions, orient_project, stereo_model
+    guard_outputs(a, files=[(a.model_csv, "--model-csv")], inputs=[a.project])
     p = load_project(a.project)
     for iid in (a.left, a.right):
         require_image(p, iid, a.project)
@@ -177,7 +178,7 @@ def cmd_model(a):
 def cmd_absolute(a):
     from ..orientation.absolute_orientation import absolute_orientation
     ids, src, dst, w = _read_pair(a.model, a.control, 3)
-    check = set(a.check.split(",")) if a.check else None
+    check = set(a.check) if a.check else None
     r = absolute_orientation(src, dst, ids=ids, kind=a.type, check_ids=check)
     d = r.to_dict()
     print(f"Absolute orientation ({a.type}) from {len(r.control_ids)} control points, {len(r.check_ids)} check points")
@@ -234,27 +235,27 @@ def add_commands(add) -> None:
     roles = ",".join(option_default(OrientOptions, "roles"))
     p = add("resection", cmd_resection, "space resection of one image from control points")
     p.add_argument("project")
-    p.add_argument("--image", required=True)
-    p.add_argument("--roles", default=roles, help=f"point roles used as control (default: {roles})")
+    p.add_argument("--image", required=True, type=text)
+    p.add_argument("--roles", default=roles, type=id_list, help=f"point roles used as control (default: {roles})")
     p.add_argument("--no-initial", action="store_true", help="ignore the approximate EO in images.csv")
     p = add("dlt", cmd_dlt, "DLT of one image (≥ 6 non-coplanar control points)")
     p.add_argument("project")
-    p.add_argument("--image", required=True)
-    p.add_argument("--roles", default=roles)
+    p.add_argument("--image", required=True, type=text)
+    p.add_argument("--roles", default=roles, type=id_list)
     p = add("intersect", cmd_intersect, "intersect all points seen in ≥ 2 oriented images")
     p.add_argument("project")
-    p.add_argument("--points", help="comma-separated point ids (default: all)")
+    p.add_argument("--points", type=id_list, help="comma-separated point ids (default: all)")
     p.add_argument("--resect", action="store_true", help="first resect every image from its control")
     for name, fn, hlp in (("relative", cmd_relative, "relative orientation of an image pair (coplanarity)"),
                           ("model", cmd_model, "relative orientation + model coordinates of a pair")):
         p = add(name, fn, hlp)
         p.add_argument("project")
-        p.add_argument("--left", required=True)
-        p.add_argument("--right", required=True)
+        p.add_argument("--left", required=True, type=text)
+        p.add_argument("--right", required=True, type=text)
         p.add_argument("--method", default=str(option_default(OrientOptions, "relative_method")),
                        choices=choices(RelativeMethod))
-        p.add_argument("--bx", type=float, default=option_default(OrientOptions, "bx"),
-                       help="fixed base component (model scale)")
+        p.add_argument("--bx", type=POSITIVE, default=option_default(OrientOptions, "bx"),
+                       help="fixed base component (model scale), > 0")
         if name == "model":
             p.add_argument("--model-csv", help="write id,x,y,z model coordinates here")
             p.add_argument("--absolute", choices=choices(AbsoluteKind),
@@ -263,10 +264,10 @@ def add_commands(add) -> None:
     p.add_argument("model", help="model point list id,x,y,z")
     p.add_argument("control", help="object point list id,X,Y,Z[,sigma]")
     p.add_argument("--type", default=str(option_default(OrientOptions, "absolute_kind")), choices=choices(AbsoluteKind))
-    p.add_argument("--check", help="comma-separated ids used as check points")
+    p.add_argument("--check", type=id_list, help="comma-separated ids used as check points")
     p = add("block", cmd_block, "block adjustment by independent models")
     p.add_argument("models", help="folder of model files <model>.csv with id,x,y,z (projection centres as PC:<image>)")
     p.add_argument("control", help="control point list id,X,Y,Z[,sigma]")
     p.add_argument("--method", default="spatial", choices=list(_BLOCK_METHODS))
-    p.add_argument("--sigma", type=float, default=None,
+    p.add_argument("--sigma", type=POSITIVE, default=None,
                    help="σ of the model coordinates (object units; default: the block adjustment's)")

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import os
 
-from ._common import parse_selfcal, progress_printer, write_json
+from ._common import (POSITIVE, add_in_place_argument, guard_outputs, id_list, integer, parse_selfcal, progress_printer,
+                      stage_error, write_json)
+
+#: field of an SfM / orientation options error → its flag
+_FLAGS = {"max_image_size": "--max-size", "control_sigma_m": "--gcp-sigma", "check_ids": "--check",
+          "gcp_file": "--gcp", "geo_file": "--geo", "georeference": "--gcp/--geo/--gps"}
 
 
 def _policy(a):
@@ -24,17 +29,25 @@ def orient_options(a):
     calib = parse_selfcal(a.self_calibrate)
     return OrientOptions(sfm=SfMOptions(max_image_size=a.max_size, matcher=a.matcher, self_calibrate=calib),
                          bundle=BundleOptions(self_calibrate=calib), georeference=_policy(a), gcp_file=a.gcp,
-                         geo_file=a.geo, check_ids=tuple(a.check.split(",")) if a.check else (),
+                         geo_file=a.geo, check_ids=tuple(a.check or ()),
                          control_sigma_m=a.gcp_sigma)
 
 
 def cmd_sfm(a):
     from ..io.project_csv import write_project
     from ..workflows.orient import GeoreferencePolicy as G, orient_photos
+    from ..errors import InputError
+    from ..workflows.orient import OrientMethod
+    guard_outputs(a, folders=[(a.out, "--out")], inputs=[a.images, a.gcp, a.geo])
+    opts = orient_options(a)
+    try:
+        opts.validate(OrientMethod.SFM)
+    except InputError as e:
+        raise stage_error(e, _FLAGS) from None
     if not a.verbose:  # COLMAP's own INFO lines; warnings and errors still show
         import pycolmap
         pycolmap.logging.minloglevel = 1
-    res = orient_photos(a.images, orient_options(a), progress=progress_printer(True))
+    res = orient_photos(a.images, opts, progress=progress_printer(True))
     r, geo = res.detail.sfm, res.detail.georeference
     d = {"sfm": r.to_dict()}
     st = r.stats
@@ -59,7 +72,7 @@ def cmd_sfm(a):
         print(f"georeferenced to the camera positions ({'geo.txt' if a.geo else 'EXIF GPS'}): "
               f"{len(g.used)} used, {len(g.rejected)} rejected, residual RMS {g.gps_rms:.3f} m")
     write_project(res.project, a.out)
-    write_json(os.path.join(a.out, "result.json"), d)
+    write_json(os.path.join(a.out, "result.json"), d, strict=True)
     print(f"project written to {a.out} (result.json inside)")
     return d
 
@@ -70,15 +83,16 @@ def add_commands(add) -> None:
     from ..workflows.orient import OrientOptions
     p = add("sfm", cmd_sfm, "structure from motion (pycolmap) + bundle adjustment [+ georeferencing to GCPs]")
     p.add_argument("images", help="folder of photos")
-    p.add_argument("--out", required=True, help="project folder to write")
+    p.add_argument("--out", required=True, help="project folder to write (a non-empty one needs --overwrite)")
+    add_in_place_argument(p)
     p.add_argument("--gcp", help="ODM/OpenSfM gcp_list.txt")
-    p.add_argument("--check", help="comma-separated GCP names used as check points")
-    p.add_argument("--gcp-sigma", type=float, default=option_default(OrientOptions, "control_sigma_m"),
+    p.add_argument("--check", type=id_list, help="comma-separated GCP names used as check points")
+    p.add_argument("--gcp-sigma", type=POSITIVE, default=option_default(OrientOptions, "control_sigma_m"),
                    help="σ of the GCP coordinates [m]")
     p.add_argument("--gps", action="store_true", help="without --gcp: georeference to the photos' EXIF GPS")
     p.add_argument("--geo", help="without --gcp: georeference to the camera positions of an ODM geo.txt")
-    p.add_argument("--max-size", type=int, default=option_default(SfMOptions, "max_image_size"),
-                   help="largest image side for SIFT")
+    p.add_argument("--max-size", type=integer(-1, 100_000), default=option_default(SfMOptions, "max_image_size"),
+                   help="largest image side for SIFT [px] (-1 = full size)")
     p.add_argument("--matcher", default=str(option_default(SfMOptions, "matcher")), choices=choices(Matcher))
     p.add_argument("--self-calibrate", default=",".join(option_default(SfMOptions, "self_calibrate")),
                    help="IO parameters estimated by our bundle")

@@ -195,13 +195,18 @@ def export_ply(path, mesh, texture=None, origin=None, binary: bool = True) -> li
 def export_model(out_dir, mesh, texture, formats=("obj", "glb", "ply"), name: str = "model", origin=None) -> dict:
     """Export in several formats into ``out_dir``; returns ``{format: [paths]}``.
 
+    ``name`` is made a safe file name (:func:`engine.io.names.safe_name`) and every path is
+    checked to stay inside ``out_dir``.
+
     Every model file comes with its own origin side-car ``<name>.<format>.json`` (module
     docstring), listed among that format's paths."""
+    from .names import output_path, safe_name
     out = {}
     o = resolve_origin(mesh.vertices, origin)
+    stem = safe_name(name, "name")
     for fmt in formats:
         fmt = fmt.strip().lower()
-        target = os.path.join(os.fspath(out_dir), f"{name}.{fmt}")
+        target = output_path(out_dir, f"{stem}.{fmt}")
         if fmt == "obj":
             out[fmt] = export_obj(target, mesh, texture, origin=o)
         elif fmt == "glb":

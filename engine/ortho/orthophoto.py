@@ -50,6 +50,7 @@ GeoTIFF so a 20000×20000 ortho never exists in memory (benchmarks/bench_ortho.p
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -62,9 +63,10 @@ from ..progress import report as report_progress
 from ..geometry.camera import Camera
 from ..geometry.collinearity import DEM, rays_from_pixels
 from ..errors import CollinearPointsError, DegenerateGeometryError, InputError, TooFewPointsError
-from ..options import check as _check, enum_option
+from ..options import check as _check, enum_option, is_int, is_real
 
-__all__ = ["GRID_SLACK_CELLS", "OrthoGrid", "OrthoResult", "OrthoPlane", "OrthoView", "orthorectify", "orthomosaic",
+__all__ = ["GRID_SLACK_CELLS", "MAX_PIXELS", "check_grid_size", "planned_grid",
+           "OrthoGrid", "OrthoResult", "OrthoPlane", "OrthoView", "orthorectify", "orthomosaic",
            "iter_ortho_tiles", "write_orthophoto", "ortho_grid", "footprint", "visible_from",
            "gsd_from_scale", "RESAMPLING", "Resampling", "OrthoOptions"]
 
@@ -79,6 +81,8 @@ class Resampling(StrEnum):
 
 #: the resampling names, in the order of the command-line choices
 RESAMPLING = tuple(str(r) for r in Resampling)
+#: default largest ortho grid [cells] (``OrthoOptions.max_pixels``; ``pglab ortho --max-pixels``): 250 Mpx
+MAX_PIXELS = 250_000_000
 
 
 @dataclass
@@ -94,6 +98,7 @@ class OrthoOptions:
     feather_px: int = 8         #: mosaic seam feathering radius [cells]
     tile_px: int = 1024         #: processing tile size [cells], a multiple of 16; results do not depend on it
     nodata: float | None = None  #: value of cells without data (None: 0 for integer, NaN for float photos)
+    max_pixels: int = MAX_PIXELS  #: largest ortho grid [cells]: estimated before allocation, a larger one refused
 
     def to_dict(self) -> dict:
         d = dict(self.__dict__)
@@ -106,15 +111,21 @@ class OrthoOptions:
         def check(cond, name, problem):
             _check(cond, "ortho options", name, problem)
         self.resampling = enum_option(Resampling, self.resampling, "ortho options", "resampling")
-        check(int(self.feather_px) >= 0, "feather_px", f"{self.feather_px}: must be ≥ 0 cells")
-        check(int(self.tile_px) >= 16 and int(self.tile_px) % 16 == 0, "tile_px",
-              f"{self.tile_px}: must be a positive multiple of 16")
+        check(isinstance(self.true_ortho, (bool, np.bool_)), "true_ortho", f"{self.true_ortho!r}: expected True/False")
+        check(is_int(self.feather_px) and 0 <= self.feather_px <= 4096, "feather_px",
+              f"{self.feather_px}: must be an integer 0 to 4096 cells")
+        check(is_int(self.tile_px) and 16 <= self.tile_px <= 16384 and self.tile_px % 16 == 0, "tile_px",
+              f"{self.tile_px}: must be a multiple of 16 from 16 to 16384")
+        check(self.nodata is None or (is_real(self.nodata) and not math.isinf(self.nodata)), "nodata",
+              f"{self.nodata!r}: expected a number, NaN or None")
+        check(is_int(self.max_pixels) and self.max_pixels >= 1, "max_pixels",
+              f"{self.max_pixels!r}: must be an integer ≥ 1")
 
     def kwargs(self, mosaic: bool = False) -> dict:
         """Keyword arguments of :func:`orthomosaic` (``mosaic``) or of :func:`write_orthophoto`."""
         self.validate()
         d = {"resampling": str(self.resampling), "nodata": self.nodata, "tile_px": int(self.tile_px),
-             "true_ortho": bool(self.true_ortho)}
+             "true_ortho": bool(self.true_ortho), "max_pixels": int(self.max_pixels)}
         if mosaic:
             d["feather_px"] = int(self.feather_px)
         return d
@@ -305,9 +316,31 @@ def _dem_extent(dem: DEM):
     return dem.x_min, dem.y_max - H * dem.dy, dem.x_min + W * dem.dx, dem.y_max
 
 
-def _snap_grid(x0, y0, x1, y1, gsd, align=True) -> OrthoGrid:
+def check_grid_size(x0, y0, x1, y1, gsd, max_pixels=None, bytes_per_cell: float | None = None) -> float:
+    """The number of cells of a grid of cell size ``gsd`` over ``[x0, x1] × [y0, y1]``, estimated
+    before anything is allocated; refused above ``max_pixels`` (None = no limit).
+
+    Raises
+    ------
+    InputError
+        ``<ortho options>: max_pixels:`` with the estimate (cells, and memory with
+        ``bytes_per_cell`` = bands × bytes per sample).
+    """
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        n = (abs(x1 - x0) / gsd + 2.0) * (abs(y1 - y0) / gsd + 2.0)
+    if max_pixels is not None and not n <= max_pixels:
+        mem = "" if bytes_per_cell is None else f", about {n * bytes_per_cell / 2 ** 30:.3g} GiB"
+        raise InputError("<ortho options>", None, "max_pixels",
+                         f"the ortho grid of {abs(x1 - x0):.4g} × {abs(y1 - y0):.4g} at cell size {gsd:g} would have "
+                         f"{n:.3g} cells{mem} > {max_pixels}: use a larger cell size, a smaller area or raise "
+                         "max_pixels")
+    return float(n)
+
+
+def _snap_grid(x0, y0, x1, y1, gsd, align=True, max_pixels=None, bytes_per_cell=None) -> OrthoGrid:
     if not (x1 > x0 and y1 > y0):
         raise DegenerateGeometryError("the orthophoto area is empty (photo footprint outside the DEM/plane)")
+    check_grid_size(x0, y0, x1, y1, gsd, max_pixels, bytes_per_cell)
     return OrthoGrid.covering(x0, y0, x1, y1, gsd, snap=align)
 
 
@@ -714,8 +747,10 @@ def footprint(camera: Camera, R, X0, surf: _Surface, n_side: int = 16):
     return float(P[:, 0].min()), float(P[:, 1].min()), float(P[:, 0].max()), float(P[:, 1].max())
 
 
-def ortho_grid(views: Sequence[OrthoView], surf: _Surface, gsd_m: float, bounds=None, align=True) -> OrthoGrid:
-    """Grid over ``bounds`` or the union of the views' footprints ∩ the relief's extent."""
+def ortho_grid(views: Sequence[OrthoView], surf: _Surface, gsd_m: float, bounds=None, align=True,
+               max_pixels: int | None = None, bytes_per_cell: float | None = None) -> OrthoGrid:
+    """Grid over ``bounds`` or the union of the views' footprints ∩ the relief's extent; a grid of
+    more than ``max_pixels`` cells is refused before it is made (:func:`check_grid_size`)."""
     if not (gsd_m > 0):
         raise ValueError("gsd_m must be positive")
     if bounds is None:
@@ -730,9 +765,17 @@ def ortho_grid(views: Sequence[OrthoView], surf: _Surface, gsd_m: float, bounds=
         x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
         if ext is not None:
             x0, y0, x1, y1 = max(x0, ext[0]), max(y0, ext[1]), min(x1, ext[2]), min(y1, ext[3])
-        return _snap_grid(x0, y0, x1, y1, gsd_m, align)
+        return _snap_grid(x0, y0, x1, y1, gsd_m, align, max_pixels, bytes_per_cell)
     x0, y0, x1, y1 = (float(v) for v in bounds)
-    return _snap_grid(x0, y0, x1, y1, gsd_m, align=False)
+    return _snap_grid(x0, y0, x1, y1, gsd_m, False, max_pixels, bytes_per_cell)
+
+
+def planned_grid(views: Sequence[OrthoView], dem, gsd_m: float, bounds=None, *, relief: DEM | None = None,
+                 align: bool = True, max_pixels: int | None = None, bytes_per_cell: float | None = None) -> OrthoGrid:
+    """The grid an orthophoto (one view) or a mosaic (all views) of ``dem`` will have, from the
+    cameras alone (the views' images are not read): a front end checks every size
+    (``max_pixels``, :func:`check_grid_size`) before the long work starts."""
+    return ortho_grid(views, _Surface(dem, relief), gsd_m, bounds, align, max_pixels, bytes_per_cell)
 
 
 # ------------------------------------------------------------------------ tile kernels
@@ -781,6 +824,11 @@ def _view_tile(view: OrthoView, surf: _Surface, tile: _Tile, method, C, dtype, n
     return out.reshape(h * w, C), ok, n_occ
 
 
+def _cell_bytes(C, dtype) -> float:
+    """Bytes of one output cell: bands × bytes per sample."""
+    return float(max(int(C or 1), 1) * np.dtype(dtype).itemsize)
+
+
 def _prep(image, resampling, nodata):
     if resampling not in RESAMPLING:
         raise InputError("<ortho options>", None, "resampling",
@@ -801,7 +849,8 @@ def _default_workers() -> int:
 def iter_ortho_tiles(image, camera: Camera, R, X0, dem, gsd_m: float | None = None, *, grid: OrthoGrid | None = None,
                      bounds=None, resampling: str = "bilinear", nodata=None, tile_px: int = 1024,
                      relief: DEM | None = None, occlusion: DEM | None = None, vis_kw=None, progress=None,
-                     stats: dict | None = None, workers: int | None = None, post: Callable | None = None):
+                     stats: dict | None = None, workers: int | None = None, post: Callable | None = None,
+                     max_pixels: int | None = None):
     """Generator of ``(r0, c0, values (h, w[, C]), valid (h, w))`` tiles in row-major order.
 
     Same parameters as :func:`orthorectify`; ``grid`` overrides ``gsd_m``/``bounds``.
@@ -816,7 +865,7 @@ def iter_ortho_tiles(image, camera: Camera, R, X0, dem, gsd_m: float | None = No
     surf = _Surface(dem, relief)
     view = OrthoView(image, camera, np.asarray(R, float), np.asarray(X0, float))
     if grid is None:
-        grid = ortho_grid([view], surf, gsd_m, bounds)
+        grid = ortho_grid([view], surf, gsd_m, bounds, max_pixels=max_pixels, bytes_per_cell=_cell_bytes(C, dtype))
     if stats is not None:
         stats.update(grid=grid, n_valid=0, n_occluded=0)
     T = int(tile_px)
@@ -879,7 +928,8 @@ def iter_ortho_tiles(image, camera: Camera, R, X0, dem, gsd_m: float | None = No
 def orthorectify(image, camera: Camera, R, X0, dem, gsd_m: float, bounds=None, resampling: str = "bilinear",
                  nodata=None, tile_px: int = 1024, progress: Callable | None = None, *, relief: DEM | None = None,
                  true_ortho: bool = False, dsm: DEM | None = None, occlusion_step: float | None = None,
-                 occlusion_tol_m: float | None = None, align: bool = True, workers: int | None = None) -> OrthoResult:
+                 occlusion_tol_m: float | None = None, align: bool = True, workers: int | None = None,
+                 max_pixels: int | None = None) -> OrthoResult:
     """Orthophoto of one photo by the indirect method (seed 1424-1455).
 
     Parameters
@@ -910,6 +960,9 @@ def orthorectify(image, camera: Camera, R, X0, dem, gsd_m: float, bounds=None, r
         See :func:`visible_from`.
     workers : int, optional
         Threads computing tiles (default ``min(4, cpu_count)``); results do not depend on it.
+    max_pixels : int, optional
+        Largest grid [cells] (None = no limit); estimated before the raster is allocated
+        (:func:`check_grid_size`, ``InputError`` naming ``max_pixels``).
 
     Returns
     -------
@@ -919,7 +972,7 @@ def orthorectify(image, camera: Camera, R, X0, dem, gsd_m: float, bounds=None, r
     C, dtype, nod = _prep(image, resampling, nodata)
     surf = _Surface(dem, relief)
     view = OrthoView(image, camera, np.asarray(R, float), np.asarray(X0, float))
-    grid = ortho_grid([view], surf, gsd_m, bounds, align)
+    grid = ortho_grid([view], surf, gsd_m, bounds, align, max_pixels, _cell_bytes(C, dtype) + 1)
     occ = None
     if true_ortho:
         occ = dsm if dsm is not None else surf.relief
@@ -945,7 +998,7 @@ def write_orthophoto(path, image, camera: Camera, R, X0, dem, gsd_m: float, boun
                      relief: DEM | None = None, true_ortho: bool = False, dsm: DEM | None = None,
                      georef=None, epsg=None, world_file=True, prj=True, align: bool = True,
                      compression: str | None = "zlib", workers: int | None = None,
-                     compression_level: int = 1) -> OrthoResult:
+                     compression_level: int = 1, max_pixels: int | None = None) -> OrthoResult:
     """Orthorectify and stream the tiles into a tiled GeoTIFF at ``path`` (bounded memory).
 
     ``georef`` (:class:`engine.io.raster.GeoRef` of the DEM) supplies the CRS (GeoKeys copied,
@@ -959,7 +1012,7 @@ def write_orthophoto(path, image, camera: Camera, R, X0, dem, gsd_m: float, boun
     C, dtype, nod = _prep(image, resampling, nodata)
     surf = _Surface(dem, relief)
     view = OrthoView(image, camera, np.asarray(R, float), np.asarray(X0, float))
-    grid = ortho_grid([view], surf, gsd_m, bounds, align)
+    grid = ortho_grid([view], surf, gsd_m, bounds, align, max_pixels, _cell_bytes(C, dtype))
     occ = (dsm if dsm is not None else surf.relief) if true_ortho else None
     T = int(tile_px)
     if T % 16:
@@ -1015,7 +1068,7 @@ def orthomosaic(views: Sequence[OrthoView], dem, gsd_m: float, bounds=None, resa
                 nodata=None, tile_px: int = 1024, progress: Callable | None = None, *,
                 relief: DEM | None = None, true_ortho: bool = True, dsm: DEM | None = None,
                 feather_px: int = 8, occlusion_step: float | None = None, occlusion_tol_m: float | None = None,
-                align: bool = True) -> OrthoResult:
+                align: bool = True, max_pixels: int | None = None) -> OrthoResult:
     """Mosaic of many photos: best view per cell, feathered seams, nodata where nothing sees.
 
     For every cell each photo gets a score ``cos(θ)/distance`` (θ = angle between the ray to the
@@ -1039,7 +1092,8 @@ def orthomosaic(views: Sequence[OrthoView], dem, gsd_m: float, bounds=None, resa
         raise TooFewPointsError("a mosaic needs at least one photo")
     C, dtype, nod = _prep(views[0].image, resampling, nodata)
     surf = _Surface(dem, relief)
-    grid = ortho_grid(views, surf, gsd_m, bounds, align)
+    # the mosaic, its validity, weights and scores are held in memory: ~ (C·bytes + 1 + 16) per cell
+    grid = ortho_grid(views, surf, gsd_m, bounds, align, max_pixels, _cell_bytes(C, dtype) + 17)
     occ = None
     if true_ortho:
         occ = dsm if dsm is not None else surf.relief

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, TooFewPointsError
-from .orthophoto import RESAMPLING, OrthoGrid, _default_nodata, _sample_image, _snap_grid
+from .orthophoto import MAX_PIXELS, RESAMPLING, OrthoGrid, _default_nodata, _sample_image, _snap_grid
 from ..geometry.transform2d import Transform2D, fit_projective2d
 
 __all__ = ["RectifyResult", "rectify", "read_control_csv"]
@@ -90,7 +90,7 @@ def read_control_csv(path) -> tuple[list[str], np.ndarray, np.ndarray]:
 
 
 def rectify(image, uv, XY, gsd_m: float, ids=None, bounds=None, resampling: str = "bilinear", nodata=None,
-            weights=None, tile_px: int = 1024) -> RectifyResult:
+            weights=None, tile_px: int = 1024, max_pixels: int | None = MAX_PIXELS) -> RectifyResult:
     """Photoplan of a plane from control points (seed 1262-1280).
 
     Parameters
@@ -106,9 +106,14 @@ def rectify(image, uv, XY, gsd_m: float, ids=None, bounds=None, resampling: str 
         the photo cannot make the raster infinite).
     resampling : {"nearest", "bilinear", "bicubic", "keys"}
     weights : (N,) optional; 0 makes a check point (residual reported, not adjusted).
+    max_pixels : int or None
+        Largest raster [cells] (default :data:`~engine.ortho.orthophoto.MAX_PIXELS`; None = no
+        limit): estimated before allocation, a larger one refused.
 
     Raises
     ------
+    InputError
+        ``<ortho options>: max_pixels:`` a raster larger than ``max_pixels`` (with the estimate).
     TooFewPointsError
         Fewer than 4 (positively weighted) control points.
     """
@@ -140,7 +145,8 @@ def rectify(image, uv, XY, gsd_m: float, ids=None, bounds=None, resampling: str 
         span = np.maximum(hi - lo, gsd_m)
         P = np.clip(P, lo - span, hi + span)
         bounds = (P[:, 0].min(), P[:, 1].min(), P[:, 0].max(), P[:, 1].max())
-    grid = _snap_grid(*bounds, gsd_m, align=True)
+    grid = _snap_grid(*bounds, gsd_m, align=True, max_pixels=max_pixels,
+                      bytes_per_cell=(img.shape[2] if img.ndim == 3 else 1) * img.dtype.itemsize + 1)
     shape = (grid.height, grid.width) + ((C,) if img.ndim == 3 else ())
     out = np.empty(shape, dtype)
     valid = np.zeros((grid.height, grid.width), bool)

@@ -69,7 +69,7 @@ from ..errors import DegenerateGeometryError, InputError
 
 __all__ = [
     "RHO_ARCSEC", "INS_ACCURACY_CLASSES", "FlightCamera", "FlightPlan", "plan_flight",
-    "write_photo_centres_csv", "parse_scale", "flying_height_m", "scale_from_height",
+    "write_photo_centres_csv", "MAX_IMAGES", "parse_scale", "flying_height_m", "scale_from_height",
     "gsd_from_scale", "scale_from_gsd", "image_motion_um", "max_exposure_time_s",
     "planimetric_accuracy_m", "height_accuracy_m", "bundle_block_accuracy_m",
     "required_attitude_accuracy_arcsec", "attitude_ground_error_m", "ins_classes_sufficient",
@@ -93,6 +93,9 @@ INS_ACCURACY_CLASSES = {
             "1 min": ((30.0, 50.0), (0.2, 0.3)),
             "1 s": ((0.3, 0.5), (0.01, 0.03))},
 }
+
+#: default largest number of photos of :func:`plan_flight` (a block is refused above it)
+MAX_IMAGES = 100_000
 
 _EPS = 1e-9   # relative slack of the ceil() rules: 2000 m / 400 m is 5 bases, not 6
 
@@ -796,7 +799,7 @@ def plan_flight(camera: FlightCamera, area, scale=None, gsd_m=None, forward_over
                 side_overlap=0.3, speed_m_s=None, image_motion_px=None, image_motion_um=None,
                 terrain_height_m=0.0, direction_deg=0.0, along_track="width", extra_images=1,
                 serpentine=True, image_precision_um=3.0, parallax_precision_um=None,
-                ins_ground_accuracy_m=0.10) -> FlightPlan:
+                ins_ground_accuracy_m=0.10, max_images=MAX_IMAGES) -> FlightPlan:
     """Plan a block of parallel strips of vertical photos over an area.
 
     Parameters
@@ -834,6 +837,10 @@ def plan_flight(camera: FlightCamera, area, scale=None, gsd_m=None, forward_over
         m_p for m_Z (default: ``image_precision_um``).
     ins_ground_accuracy_m : float
         Ground accuracy for the required INS attitude accuracy (seed: 0.10 m).
+    max_images : int
+        Largest number of photos planned (default :data:`MAX_IMAGES`): the count is estimated
+        from the area, the footprint and the overlaps before anything is allocated, and a
+        larger block is refused (``InputError`` naming ``max_images``, with the estimate).
 
     Returns
     -------
@@ -882,6 +889,8 @@ def plan_flight(camera: FlightCamera, area, scale=None, gsd_m=None, forward_over
         if camera.pixel_size_mm is None:
             raise InputError("<input>", None, "image_motion_px", "pixels need the camera's pixel_size_mm")
         ds_um = _positive("image_motion_px", image_motion_px) * camera.pixel_size_mm * 1000.0
+    if isinstance(max_images, bool) or not isinstance(max_images, (int, np.integer)) or max_images < 1:
+        raise InputError("<input>", None, "max_images", f"must be an integer ≥ 1, got {max_images!r}")
     poly = _area_polygon(area)
 
     # ---------------------------------------------------------------- scalar design
@@ -903,6 +912,13 @@ def plan_flight(camera: FlightCamera, area, scale=None, gsd_m=None, forward_over
     uv = np.column_stack([rel @ d, rel @ n])
     v_min, v_max = uv[:, 1].min(), uv[:, 1].max()
     W = v_max - v_min
+    u_len = float(uv[:, 0].max() - uv[:, 0].min())
+    with np.errstate(divide="ignore", over="ignore"):
+        n_est = (W / a + 1.0 if a > 0 else math.inf) * ((u_len / b if b > 0 else math.inf) + 1.0 + 2.0 * extra_images)
+    if not n_est <= max_images:
+        raise InputError("<input>", None, "max_images",
+                         f"the block would have about {n_est:.3g} photos (base {b:.3g} m, strip spacing {a:.3g} m) "
+                         f"> {max_images}: check the scale / GSD or raise max_images")
     n_s = 1 if W <= L_across * (1.0 + _EPS) else _count_steps(W - L_across, a) + 1
     v_c = 0.5 * (v_min + v_max)
     ids, strips, centres, kappas, counts = [], [], [], [], []

@@ -39,6 +39,7 @@ of the pixel centred at ``(c + 0.5, r + 0.5)`` of that camera, NaN where unknown
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field, asdict, replace
 from enum import StrEnum
@@ -50,7 +51,7 @@ from ..progress import report as report_progress
 from ..geometry.camera import Camera
 from ..geometry.collinearity import project_with_depth, rays_from_pixels
 from ..errors import DegenerateGeometryError, TooFewPointsError
-from ..options import check as _check, enum_option
+from ..options import check as _check, enum_option, is_int, is_real
 from ..pointcloud import PointCloud
 
 if TYPE_CHECKING:  # the epipolar module (scipy) is imported where it is used: light option imports
@@ -143,6 +144,7 @@ class DenseOptions:
     voxel_size: float | None = None     #: voxel down-sampling of the fused cloud [object units] (None = off)
     normal_smoothing_px: int = 2        #: half size of the depth smoothing before the normals [px]
     sigma_disparity_px: float = 0.3     #: a-priori disparity precision for the point σ [px]
+    max_pixels: int = 100_000_000       #: largest depth map [pixels]; a larger one is refused before matching
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -153,28 +155,86 @@ class DenseOptions:
         return d
 
     def validate(self) -> None:
-        """Raise ``InputError("<dense options>", None, field, problem)`` for a bad value; the
-        choices become their enums."""
+        """Raise ``InputError("<dense options>", None, field, problem)`` for a bad value (wrong
+        type, NaN, ±inf, out of range, min ≥ max); the choices become their enums."""
         o = "dense options"
-        _check(self.max_image_size is None or self.max_image_size >= 32, o, "max_image_size",
-               f"{self.max_image_size}: must be ≥ 32 px (or None for full size)")
-        _check(self.pairs_per_image >= 1, o, "pairs_per_image", f"{self.pairs_per_image}: must be ≥ 1")
-        _check(self.block_size >= 1 and self.block_size % 2 == 1, o, "block_size",
+
+        def integer(name, lo, hi=None, none=False):
+            v = getattr(self, name)
+            ok = (none and v is None) or (is_int(v) and v >= lo and (hi is None or v <= hi))
+            _check(ok, o, name, f"{v!r}: must be an integer ≥ {lo}{'' if hi is None else f' and ≤ {hi}'}"
+                                f"{' (or None)' if none else ''}")
+
+        def real(name, lo=None, lo_open=False, hi=None, hi_open=False, none=False):
+            v = getattr(self, name)
+            ok = (none and v is None) or (is_real(v) and math.isfinite(v)
+                                          and (lo is None or (v > lo if lo_open else v >= lo))
+                                          and (hi is None or (v < hi if hi_open else v <= hi)))
+            rng = []
+            if lo is not None:
+                rng.append(f"{'>' if lo_open else '≥'} {lo}")
+            if hi is not None:
+                rng.append(f"{'<' if hi_open else '≤'} {hi}")
+            rng = " and ".join(rng)
+            _check(ok, o, name, f"{v!r}: must be a finite number {rng}{' (or None)' if none else ''}")
+
+        integer("max_image_size", 32, none=True)
+        integer("pairs_per_image", 1)
+        _check(is_int(self.block_size) and 1 <= self.block_size <= 255 and self.block_size % 2 == 1, o, "block_size",
                f"{self.block_size}: must be odd and ≥ 1")
-        _check(0 < self.base_ratio_min < self.base_ratio_max, o, "base_ratio_min",
+        for name in ("base_ratio_min", "base_ratio_max", "base_ratio_opt"):
+            real(name, 0, lo_open=True)
+        _check(self.base_ratio_min < self.base_ratio_max, o, "base_ratio_min",
                f"need 0 < base_ratio_min < base_ratio_max (got {self.base_ratio_min}, {self.base_ratio_max})")
+        real("max_angle_deg", 0, lo_open=True, hi=180)
+        integer("min_common_points", 1)
+        real("disparity_margin_px", 0)
+        real("disparity_margin_rel", 0)
+        integer("p1", 0, none=True)
+        integer("p2", 0, none=True)
+        integer("uniqueness", 0, 100)
+        integer("speckle_window", 0)
+        integer("speckle_range", 0)
         self.sgbm_mode = enum_option(SGBMMode, self.sgbm_mode, o, "sgbm_mode")
+        real("min_texture", 0)
+        _check(isinstance(self.lr_check, (bool, np.bool_)), o, "lr_check", f"{self.lr_check!r}: expected True/False")
+        real("lr_tolerance_px", 0)
         self.refine = enum_option(Refine, self.refine, o, "refine")
-        _check(self.min_views >= 1, o, "min_views", f"{self.min_views}: must be ≥ 1")
-        _check(self.depth_tolerance > 0, o, "depth_tolerance", f"{self.depth_tolerance}: must be > 0")
-        _check(self.voxel_size is None or self.voxel_size > 0, o, "voxel_size",
-               f"{self.voxel_size}: must be > 0 (or None for no down-sampling)")
+        integer("ncc_half_size", 1, 64)
+        integer("max_rectified_size", 32, 65536)
+        integer("max_disparities", 16, 4096)
+        integer("min_views", 1)
+        real("depth_tolerance", 0, lo_open=True)
+        real("voxel_size", 0, lo_open=True, none=True)
+        integer("normal_smoothing_px", 0, 64)
+        real("sigma_disparity_px", 0, lo_open=True)
+        integer("max_pixels", 1)
         if self.depth_range is not None:
             try:
                 ok = len(self.depth_range) == 2 and all(0 < float(v) < float("inf") for v in self.depth_range)
+                ok = ok and float(self.depth_range[0]) < float(self.depth_range[1])
             except (TypeError, ValueError):
                 ok = False
-            _check(ok, o, "depth_range", f"{self.depth_range!r}: expected (D_min, D_max), both > 0")
+            _check(ok, o, "depth_range", f"{self.depth_range!r}: expected (D_min, D_max), 0 < D_min < D_max")
+
+    def check_size(self, cameras) -> None:
+        """Refuse depth maps larger than :attr:`max_pixels` before any is computed.
+
+        ``cameras``: the cameras of the images to match (their ``width``, ``height`` [px]); a
+        depth map has the photo's size scaled to :attr:`max_image_size`.
+
+        Raises
+        ------
+        InputError
+            ``<dense options>: max_pixels:`` with the estimate.
+        """
+        for cam in cameras:
+            W, H = float(cam.width), float(cam.height)
+            s = 1.0 if self.max_image_size is None else min(1.0, self.max_image_size / max(W, H, 1.0))
+            n = W * H * s * s
+            _check(n <= self.max_pixels, "dense options", "max_pixels",
+                   f"a depth map of camera {cam.id} would have {n:.3g} pixels ({W * s:.0f} × {H * s:.0f}) "
+                   f"> {self.max_pixels}: lower the dense image size or raise max_pixels")
 
 
 _SGBM_MODES = {SGBMMode.SGBM: "STEREO_SGBM_MODE_SGBM", SGBMMode.HH: "STEREO_SGBM_MODE_HH",

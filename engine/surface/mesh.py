@@ -46,11 +46,15 @@ import numpy as np
 
 from ..progress import report as report_progress
 from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
-from ..options import check as _check
+from ..options import check as _check, is_int, is_real
 from ..pointcloud import PointCloud
 
-__all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_from_dem", "EmptyMeshError",
+__all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_from_dem", "EmptyMeshError", "MAX_FACES",
+           "poisson_faces_estimate",
            "point_spacing", "clean_mesh", "decimate"]
+
+#: default largest mesh [faces] (``MeshOptions.max_faces``; ``pglab mesh --max-faces``)
+MAX_FACES = 50_000_000
 
 
 class EmptyMeshError(DegenerateGeometryError):
@@ -106,25 +110,56 @@ class MeshOptions:
     colors: bool = True               #: vertex colours from the cloud's rgb
     num_threads: int = -1             #: Poisson threads (-1 = all)
     voxel_size: float | None = None   #: voxel down-sampling of the cloud before meshing [object units] (None = off)
+    max_faces: int = MAX_FACES        #: largest mesh allowed [faces] (target, Poisson estimate, 2.5D mesh)
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
 
     def validate(self) -> None:
-        """Raise ``InputError("<mesh options>", None, field, problem)`` for a bad value."""
+        """Raise ``InputError("<mesh options>", None, field, problem)`` for a bad value (wrong
+        type, NaN, ±inf, out of range) and for a mesh estimated larger than :attr:`max_faces`."""
         def check(cond, name, problem):
             _check(cond, "mesh options", name, problem)
-        check(self.depth is None or 1 <= int(self.depth) <= 16, "depth",
+
+        def real(name, lo, lo_open=True):
+            v = getattr(self, name)
+            check(is_real(v) and math.isfinite(v) and (v > lo if lo_open else v >= lo), name,
+                  f"{v!r}: must be a finite number {'>' if lo_open else '≥'} {lo}")
+
+        check(is_int(self.max_faces) and self.max_faces >= 1, "max_faces", f"{self.max_faces!r}: must be an integer ≥ 1")
+        check(self.depth is None or (is_int(self.depth) and 1 <= self.depth <= 16), "depth",
               f"{self.depth}: must be 1 to 16 (or None for automatic)")
-        check(1 <= self.min_depth <= self.max_depth <= 16, "min_depth",
-              f"need 1 ≤ min_depth ≤ max_depth ≤ 16 (got {self.min_depth}, {self.max_depth})")
-        check(self.cell_factor > 0, "cell_factor", f"{self.cell_factor}: must be > 0")
-        check(self.trim_factor > 0, "trim_factor", f"{self.trim_factor}: must be > 0")
-        check(self.trim_neighbours >= 1, "trim_neighbours", f"{self.trim_neighbours}: must be ≥ 1")
-        check(self.target_faces is None or self.target_faces >= 1, "target_faces",
+        check(is_int(self.min_depth) and is_int(self.max_depth) and 1 <= self.min_depth <= self.max_depth <= 16,
+              "min_depth", f"need 1 ≤ min_depth ≤ max_depth ≤ 16 (got {self.min_depth}, {self.max_depth})")
+        real("cell_factor", 0)
+        real("point_weight", 0, lo_open=False)
+        real("poisson_trim", 0, lo_open=False)
+        real("trim_factor", 0)
+        check(is_int(self.trim_neighbours) and self.trim_neighbours >= 1, "trim_neighbours",
+              f"{self.trim_neighbours}: must be ≥ 1")
+        check(is_int(self.min_component_faces) and self.min_component_faces >= 0, "min_component_faces",
+              f"{self.min_component_faces!r}: must be an integer ≥ 0")
+        check(is_real(self.min_component_fraction) and 0 <= self.min_component_fraction <= 1,
+              "min_component_fraction", f"{self.min_component_fraction!r}: must be in [0, 1]")
+        check(self.target_faces is None or (is_int(self.target_faces) and self.target_faces >= 1), "target_faces",
               f"{self.target_faces}: must be ≥ 1 (or None to keep every face)")
-        check(self.voxel_size is None or self.voxel_size > 0, "voxel_size",
+        check(self.target_faces is None or self.target_faces <= self.max_faces, "target_faces",
+              f"{self.target_faces} faces > max_faces {self.max_faces}: raise max_faces to allow such a mesh")
+        if self.depth is not None:
+            est = poisson_faces_estimate(self.depth)
+            check(est <= self.max_faces, "depth", f"a Poisson mesh of depth {self.depth} may have about {est:.3g} "
+                                                  f"faces > max_faces {self.max_faces}: lower the depth or raise max_faces")
+        check(is_int(self.num_threads) and (self.num_threads == -1 or 1 <= self.num_threads <= 1024), "num_threads",
+              f"{self.num_threads!r}: must be -1 (all) or 1 to 1024")
+        check(self.voxel_size is None or (is_real(self.voxel_size) and math.isfinite(self.voxel_size)
+                                          and self.voxel_size > 0), "voxel_size",
               f"{self.voxel_size}: must be > 0 (or None for no down-sampling)")
+
+
+def poisson_faces_estimate(depth: int) -> float:
+    """Upper estimate of the faces of a Poisson mesh of octree ``depth``: a surface crossing the
+    whole octree cube, ``2 · 4^depth`` triangles (two per finest cell of a plane through it)."""
+    return 2.0 * 4.0 ** int(depth)
 
 
 @dataclass
@@ -372,7 +407,7 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     return MeshResult(mesh=mesh, stats=stats)
 
 
-def mesh_from_dem(dem, step: int = 1, colors=None) -> MeshResult:
+def mesh_from_dem(dem, step: int = 1, colors=None, max_faces: int = MAX_FACES) -> MeshResult:
     """2.5D triangle mesh of a height grid (:class:`engine.geometry.collinearity.DEM`).
 
     Vertices at the centres of every ``step``-th cell (``X = x_min + (c + 0.5)·dx``,
@@ -387,15 +422,23 @@ def mesh_from_dem(dem, step: int = 1, colors=None) -> MeshResult:
         Stride in cells (1 = every cell).
     colors : (H, W, 3) uint8 array or None
         Optional colour raster on the same grid (e.g. an orthophoto), sampled at the vertices.
+    max_faces : int
+        Largest mesh allowed: ``2 · (rows − 1) · (cols − 1)`` of the sampled grid is estimated
+        first and a larger mesh refused (``InputError`` naming ``max_faces``).
     """
     import trimesh
 
+    if not is_int(step) or step < 1:
+        raise InputError("<options>", None, "step", f"{step!r}: must be a positive integer")
     step = int(step)
-    if step < 1:
-        raise InputError("<options>", None, "step", f"{step}: must be a positive integer")
+    if np.ndim(dem.z) != 2:
+        raise InputError("<dem>", None, "z", f"expected a 2-D grid, got shape {np.shape(dem.z)}")
+    est = 2.0 * max(0, -(-dem.z.shape[0] // step) - 1) * max(0, -(-dem.z.shape[1] // step) - 1)
+    if not (is_int(max_faces) and est <= max_faces):
+        raise InputError("<options>", None, "max_faces", f"the 2.5D mesh of a {dem.z.shape[0]} × {dem.z.shape[1]} grid "
+                                                         f"at step {step} has up to {est:.3g} faces > {max_faces}: "
+                                                         "raise the step or max_faces")
     z = np.asarray(dem.z, float)
-    if z.ndim != 2:
-        raise InputError("<dem>", None, "z", f"expected a 2-D grid, got shape {z.shape}")
     rows = np.arange(0, z.shape[0], step)
     cols = np.arange(0, z.shape[1], step)
     zs = z[np.ix_(rows, cols)]

@@ -66,7 +66,7 @@ import numpy as np
 from ..progress import report as report_progress
 from ..geometry.collinearity import project
 from ..errors import DegenerateGeometryError, InputError
-from ..options import check as _check, enum_option
+from ..options import check as _check, enum_option, is_int, is_real
 
 __all__ = ["uv_atlas", "UVOptions", "GainAnchor", "TextureOptions", "TextureResult", "bake_texture", "rasterize_triangles",
            "NoTextureViewsError", "mesh_uv"]
@@ -241,10 +241,10 @@ class UVOptions:
 
     def validate(self) -> None:
         """Raise ``InputError("<uv options>", None, field, problem)`` for a bad value."""
-        _check(self.padding is None or self.padding >= 0, "uv options", "padding",
+        _check(self.padding is None or (is_int(self.padding) and 0 <= self.padding <= 1024), "uv options", "padding",
                f"{self.padding}: must be ≥ 0 (or None for automatic)")
-        _check(self.max_chart_faces is None or self.max_chart_faces >= 1, "uv options", "max_chart_faces",
-               f"{self.max_chart_faces}: must be ≥ 1 (or None for no limit)")
+        _check(self.max_chart_faces is None or (is_int(self.max_chart_faces) and self.max_chart_faces >= 1),
+               "uv options", "max_chart_faces", f"{self.max_chart_faces}: must be ≥ 1 (or None for no limit)")
 
 
 @dataclass
@@ -273,21 +273,40 @@ class TextureOptions:
                 for k, v in self.__dict__.items()}
 
     def validate(self) -> None:
-        """Raise ``InputError("<texture options>", None, field, problem)`` for a bad value; the
-        choice becomes its enum."""
+        """Raise ``InputError("<texture options>", None, field, problem)`` for a bad value (wrong
+        type, NaN, ±inf, out of range); the choice becomes its enum."""
         o = "texture options"
-        _check(-1.0 <= self.min_cos <= 1.0, o, "min_cos", f"{self.min_cos}: must be in [-1, 1]")
-        _check(self.zbuffer_max_side >= 16, o, "zbuffer_max_side", f"{self.zbuffer_max_side}: must be ≥ 16 px")
-        _check(self.depth_tol_rel >= 0, o, "depth_tol_rel", f"{self.depth_tol_rel}: must be ≥ 0")
-        _check(0.0 <= self.min_visible_fraction <= 1.0, o, "min_visible_fraction",
-               f"{self.min_visible_fraction}: must be in [0, 1]")
-        _check(self.smooth_iterations >= 0, o, "smooth_iterations", f"{self.smooth_iterations}: must be ≥ 0")
-        _check(0.0 < self.keep_ratio <= 1.0, o, "keep_ratio", f"{self.keep_ratio}: must be in (0, 1]")
+
+        def real(name, lo, hi=None, lo_open=False, hi_open=False):
+            v = getattr(self, name)
+            ok = is_real(v) and math.isfinite(v) and (v > lo if lo_open else v >= lo) and \
+                (hi is None or (v < hi if hi_open else v <= hi))
+            rng = f"{'(' if lo_open else '['}{lo}, {'∞)' if hi is None else str(hi) + (')' if hi_open else ']')}"
+            _check(ok, o, name, f"{v!r}: must be a finite number in {rng}")
+
+        def integer(name, lo, hi=None):
+            v = getattr(self, name)
+            _check(is_int(v) and v >= lo and (hi is None or v <= hi), o, name,
+                   f"{v!r}: must be an integer ≥ {lo}{'' if hi is None else f' and ≤ {hi}'}")
+
+        real("min_cos", -1.0, 1.0)
+        real("angle_weight", 0.0)
+        integer("zbuffer_max_side", 16, 16384)
+        real("depth_tol_rel", 0.0)
+        real("min_visible_fraction", 0.0, 1.0)
+        real("frame_margin_px", 0.0)
+        integer("smooth_iterations", 0, 1000)
+        real("smooth_weight", 0.0)
+        real("keep_ratio", 0.0, 1.0, lo_open=True)
+        real("gain_reg", 0.0)
         self.gain_anchor = enum_option(GainAnchor, self.gain_anchor, o, "gain_anchor")
-        _check(self.gain_limit >= 1.0, o, "gain_limit", f"{self.gain_limit}: must be ≥ 1")
-        _check(self.padding >= 0, o, "padding", f"{self.padding}: must be ≥ 0 texels")
-        _check(len(self.fill_color) == 3 and all(0 <= float(c) <= 255 for c in self.fill_color), o,
-               "fill_color", f"{self.fill_color!r}: expected three values 0–255")
+        real("gain_limit", 1.0)
+        integer("padding", 0, 4096)
+        try:
+            ok = len(self.fill_color) == 3 and all(0 <= float(c) <= 255 for c in self.fill_color)
+        except (TypeError, ValueError):
+            ok = False
+        _check(ok, o, "fill_color", f"{self.fill_color!r}: expected three values 0–255")
 
 
 @dataclass

@@ -750,6 +750,46 @@ def _orient_georeference(project, opts, progress, photos=None) -> OrientationRes
 
 
 # ============================================================================ SfM
+def _check_georeference_files(opts, policy, sfm_input) -> None:
+    """Read and check the ``gcp_list.txt`` / ``geo.txt`` of an SfM run before the SfM starts.
+
+    Raises
+    ------
+    InputError
+        The photo folder is missing; the file is malformed (its reader's error), has fewer than
+        :data:`MIN_CONTROL_POINTS` GCPs / camera positions (a ``geo.txt`` with only its projection
+        line), names a check point it does not hold, or names no photo of the folder.
+    """
+    if isinstance(sfm_input, str) and not os.path.isdir(sfm_input):
+        raise InputError(sfm_input, None, "images", "not a folder of photos")
+    if policy == GeoreferencePolicy.GCP_LIST:
+        from ..io.odm import read_gcp_list
+        gl = read_gcp_list(opts.gcp_file)
+        if len(gl.gcps) < MIN_CONTROL_POINTS:
+            raise InputError(opts.gcp_file, None, "gcps", f"{len(gl.gcps)} GCP(s); georeferencing needs "
+                                                          f"{MIN_CONTROL_POINTS}")
+        unknown = [c for c in opts.check_ids if c not in gl.gcps]
+        if unknown:
+            raise InputError(opts.gcp_file, None, "check", f"check point(s) {unknown} are not GCPs of the file")
+        names = {os.path.basename(o.image) for o in gl.observations}
+        where = "gcps"
+    elif policy == GeoreferencePolicy.GEO_TXT:
+        from ..io.odm import read_geo_txt
+        geo = read_geo_txt(opts.geo_file)
+        if len(geo.images) < MIN_CONTROL_POINTS:
+            raise InputError(opts.geo_file, None, "images", f"{len(geo.images)} camera position(s); georeferencing "
+                                                            f"to them needs {MIN_CONTROL_POINTS}")
+        names = {os.path.basename(n) for n in geo.images}
+        where = "image_name"
+    else:
+        return
+    if isinstance(sfm_input, str):
+        on_disk = set(os.listdir(sfm_input))
+        if not names & on_disk:
+            path = opts.gcp_file if policy == GeoreferencePolicy.GCP_LIST else opts.geo_file
+            raise InputError(path, None, where, f"names none of the photos in {sfm_input}")
+
+
 def _photo_input(photos):
     """→ (what run_sfm gets, {SfM file base name: caller's image id} or None)."""
     if isinstance(photos, dict):
@@ -848,12 +888,7 @@ def orient_photos(photos, options: OrientOptions | None = None, project=None, pr
             policy = GeoreferencePolicy.NONE
         else:
             policy = GeoreferencePolicy.CONTROL
-    if policy == GeoreferencePolicy.GCP_LIST:
-        from ..io.odm import read_gcp_list
-        read_gcp_list(opts.gcp_file)  # a bad file fails now, not after SfM
-    elif policy == GeoreferencePolicy.GEO_TXT:
-        from ..io.odm import read_geo_txt
-        read_geo_txt(opts.geo_file)
+    _check_georeference_files(opts, policy, sfm_input)  # a bad file fails now, not after SfM
     hi = 1.0 if policy == GeoreferencePolicy.NONE else 0.9
     # ---------------------------------------------------------------- SfM
     sopt = opts.sfm if progress is None else dataclasses.replace(opts.sfm, progress=scaled(progress, 0.0, hi))

@@ -21,7 +21,7 @@ Chain
    the visibility test of a true ortho (default the DEM or the relief).
 3. The cell size: :func:`ortho_gsd` (a GSD, or a drawing scale and print resolution:
    :func:`~engine.ortho.orthophoto.gsd_from_scale`).
-4. :func:`orthophotos`: one orthophoto per image, streamed into ``OUT/<image id>_ortho.tif``
+4. :func:`orthophotos`: one orthophoto per image, streamed into ``OUT/<image id>_ortho.tif`` (the id made a safe file name, :mod:`engine.io.names`)
    (:func:`~engine.ortho.orthophoto.write_orthophoto`, bounded memory), or the mosaic of all
    views (:func:`~engine.ortho.orthophoto.orthomosaic`, best view per cell, feathered seams)
    written by :func:`write_ortho_raster` to ``OUT/<name>.tif`` + world file + ``.prj`` (when
@@ -420,7 +420,8 @@ def orthophotos(project, photos, surface: OrthoSurface, gsd_m: float, out, optio
         Resampling, true ortho, feathering, tiles, nodata (default ``OrthoOptions()``).
     mosaic : bool
         One mosaic ``out/<name>.tif`` (+ ``.png`` preview) of all views instead of one
-        ``out/<image id>_ortho.tif`` per image (streamed: no preview).
+        ``out/<image id>_ortho.tif`` per image (streamed: no preview; the id made a safe file name by
+        :func:`engine.io.names.safe_names`, two ids of one name are an InputError).
     image_ids : sequence of str, optional
         Default every oriented image.
     bounds : (a_min, b_min, a_max, b_max), optional
@@ -436,14 +437,21 @@ def orthophotos(project, photos, surface: OrthoSurface, gsd_m: float, out, optio
     -------
     OrthophotoResult
     """
-    from ..ortho.orthophoto import orthomosaic, write_orthophoto
+    from ..io.names import output_path, safe_name, safe_names
+    from ..ortho.orthophoto import orthomosaic, planned_grid, write_orthophoto
     t0 = time.perf_counter()
     opt = options if options is not None else OrthoOptions()
     opt.validate()
     gsd = ortho_gsd(gsd_m)
     ids = oriented_image_ids(project, image_ids)
-    photos.paths(ids)  # every photo found before the long work starts
     out = os.fspath(out)
+    # before the long work: safe unique file names, every photo found, every raster's size
+    names = {None: output_path(out, safe_name(name, "name") + ".tif")} if mosaic else \
+        {iid: output_path(out, f"{n}_ortho.tif") for iid, n in safe_names(ids, "image").items()}
+    photos.paths(ids)
+    cams = [_view(project, iid) for iid in ids]
+    for group in ([cams] if mosaic else [[v] for v in cams]):
+        planned_grid(group, surface.surface, gsd, bounds, relief=surface.relief, max_pixels=opt.max_pixels)
     os.makedirs(out, exist_ok=True)
     res = OrthophotoResult(gsd_m=gsd, options=opt, surface=surface, mosaic=bool(mosaic))
     kw = {"relief": surface.relief, "dsm": surface.dsm, "bounds": bounds}
@@ -452,7 +460,7 @@ def orthophotos(project, photos, surface: OrthoSurface, gsd_m: float, out, optio
         m = orthomosaic(views, surface.surface, gsd, progress=scaled(progress, 0.0, 0.95), **kw,
                         **opt.kwargs(mosaic=True))
         report(progress, 0.95, f"writing {name}.tif")
-        files = write_ortho_raster(os.path.join(out, f"{name}.tif"), m, surface.georef,
+        files = write_ortho_raster(names[None], m, surface.georef,
                                    preview_max_size=preview_max_size)
         res.outputs.append(OrthoOutput(None, m, files))
     else:
@@ -460,7 +468,7 @@ def orthophotos(project, photos, surface: OrthoSurface, gsd_m: float, out, optio
             p = scaled(progress, k / len(ids), (k + 1) / len(ids), f"{iid}: ")
             report(p, 0.0, "reading the photo")
             v = _view(project, iid, photos.pixels(iid))
-            r = write_orthophoto(os.path.join(out, f"{iid}_ortho.tif"), v.image, v.camera, v.R, v.X0, surface.surface,
+            r = write_orthophoto(names[iid], v.image, v.camera, v.R, v.X0, surface.surface,
                                  gsd, georef=surface.georef, progress=p, **kw, **opt.kwargs())
             res.outputs.append(OrthoOutput(iid, r, list(r.files)))
     report(progress, 1.0, "orthophotos done")
@@ -483,7 +491,7 @@ class PhotoplanResult:
 
 
 def photoplan(image, control, gsd_m: float, out, *, resampling=None, epsg: int | None = None,
-              progress=None) -> PhotoplanResult:
+              progress=None, max_pixels: int | None = None) -> PhotoplanResult:
     """Single-image photoplan (``pglab rectify``): projective transform from control points.
 
     Parameters
@@ -500,6 +508,8 @@ def photoplan(image, control, gsd_m: float, out, *, resampling=None, epsg: int |
         Default the one of :func:`engine.ortho.rectify.rectify`.
     epsg : int, optional
         CRS of X, Y.
+    max_pixels : int, optional
+        Largest raster [cells] (default :data:`engine.ortho.orthophoto.MAX_PIXELS`).
 
     Raises
     ------
@@ -516,6 +526,8 @@ def photoplan(image, control, gsd_m: float, out, *, resampling=None, epsg: int |
     img = np.asarray(read_image(os.fspath(image))) if isinstance(image, (str, os.PathLike)) else np.asarray(image)
     report(progress, 0.2, "rectifying")
     kw = {} if resampling is None else {"resampling": str(resampling)}
+    if max_pixels is not None:
+        kw["max_pixels"] = max_pixels
     r = rectify(img, uv, XY, gsd, ids=ids, **kw)
     out = os.fspath(out)
     report(progress, 0.9, "writing")

@@ -75,6 +75,14 @@ class OriginMode(StrEnum):
     FLOAT32 = "float32"   #: world coordinates in OBJ and PLY, a round origin for the float32 glTF
 
 
+#: default largest texture [texels]: the ``high`` profile's 8192² (``SurfaceOptions.max_texture_pixels``)
+MAX_TEXTURE_PIXELS = 8192 * 8192
+#: memory of one texel while baking (RGB, coverage, float accumulators) [bytes], for the estimate
+TEXTURE_BYTES_PER_TEXEL = 24
+
+#: default largest DSM/DTM grid [cells] (``DSMOptions.max_cells``; ``pglab dense --max-cells``)
+MAX_GRID_CELLS = 250_000_000
+
 #: the profile ``SurfaceOptions()`` stands for
 DEFAULT_PROFILE = Profile.STANDARD
 
@@ -181,6 +189,8 @@ class SurfaceOptions:
     texture_photo_max_side: int | None = None
     #: the profile these options were built from (informative; :meth:`from_profile`)
     profile: Profile = DEFAULT_PROFILE
+    #: largest texture allowed [texels] (side²); a larger one is refused before the atlas is made
+    max_texture_pixels: int = MAX_TEXTURE_PIXELS
 
     @classmethod
     def from_profile(cls, profile=DEFAULT_PROFILE, **settings) -> "SurfaceOptions":
@@ -226,9 +236,17 @@ class SurfaceOptions:
         self.uv.validate()
         self.texture.validate()
         self.export.validate()
-        if not 8 <= int(self.texture_size) <= 32768:
-            raise _fail("texture_size", f"{self.texture_size}: must be 8 to 32768 texels")
-        if self.texture_photo_max_side is not None and int(self.texture_photo_max_side) < 1:
+        check(is_int(self.max_texture_pixels) and self.max_texture_pixels >= 64, "surface options",
+              "max_texture_pixels", f"{self.max_texture_pixels!r}: must be an integer ≥ 64 texels")
+        if not (is_int(self.texture_size) and 8 <= self.texture_size <= 65536):
+            raise _fail("texture_size", f"{self.texture_size}: must be an integer 8 to 65536 texels")
+        n = float(self.texture_size) ** 2
+        if n > self.max_texture_pixels:
+            raise _fail("texture_size", f"a {self.texture_size} × {self.texture_size} texture has {n:.3g} texels "
+                                        f"(about {n * TEXTURE_BYTES_PER_TEXEL / 2 ** 30:.1f} GiB while baking) > "
+                                        f"max_texture_pixels {self.max_texture_pixels}: raise the limit to allow it")
+        if self.texture_photo_max_side is not None and not (is_int(self.texture_photo_max_side)
+                                                            and self.texture_photo_max_side >= 1):
             raise _fail("texture_photo_max_side", f"{self.texture_photo_max_side}: must be ≥ 1 px (or None)")
 
     def to_dict(self) -> dict:
@@ -281,6 +299,7 @@ def dense_stage(project, photos: Photos, options: SurfaceOptions | None = None, 
     """
     from ..surface.dense import dense_reconstruct
     opt = _options(options)
+    opt.dense.check_size(project.camera_of(i) for i, im in project.images.items() if im.oriented)
     full = photos.scaled(None) if photos.max_side else photos
     return dense_reconstruct(project, full.rgb, opt.dense, progress=progress)
 
@@ -368,6 +387,8 @@ class DSMOptions:
     ground: GroundFilterOptions = field(default_factory=GroundFilterOptions)
     #: EPSG code of the GeoTIFFs' CRS (None: no CRS written)
     epsg: int | None = None
+    #: largest grid [cells]; the size is estimated from the cloud's extent and a larger grid refused
+    max_cells: int = MAX_GRID_CELLS
 
     def validate(self) -> "DSMOptions":
         """Raise ``InputError("<dsm options>", None, field, problem)`` for a bad value (the
@@ -387,7 +408,23 @@ class DSMOptions:
               f"{g.window_base!r}: must be an integer ≥ 2")
         check(self.epsg is None or (is_int(self.epsg) and self.epsg > 0), owner, "epsg",
               f"{self.epsg!r}: expected a positive EPSG code")
+        check(is_int(self.max_cells) and self.max_cells >= 1, owner, "max_cells",
+              f"{self.max_cells!r}: must be an integer ≥ 1")
         return self
+
+    def check_size(self, cloud) -> None:
+        """Refuse a grid of more than :attr:`max_cells` cells over the extent of ``cloud``
+        (``(N, 3)`` or a PointCloud) before it is allocated (``InputError`` naming ``max_cells``)."""
+        xyz = np.asarray(getattr(cloud, "xyz", cloud), float).reshape(-1, 3)
+        fin = xyz[np.all(np.isfinite(xyz), axis=1)]
+        if not len(fin):
+            return
+        ext = fin[:, :2].max(axis=0) - fin[:, :2].min(axis=0)
+        with np.errstate(over="ignore"):
+            n = float(np.prod(ext / self.gsd_m + 2.0))
+        check(n <= self.max_cells, "dsm options", "max_cells",
+              f"a {ext[0]:.4g} × {ext[1]:.4g} grid at cell size {self.gsd_m:g} has {n:.3g} cells "
+              f"(about {n * 4 / 2 ** 30:.2f} GiB per float32 band) > {self.max_cells}: raise the cell size or max_cells")
 
     def to_dict(self) -> dict:
         return {"gsd_m": self.gsd_m, "stat": str(self.stat), "fill_max_cells": self.fill_max_cells,
@@ -439,6 +476,7 @@ def dsm_stage(cloud, options: DSMOptions, dsm_path=None, dtm_path=None, *, dtm: 
     """
     from ..io.raster import write_geotiff
     opt = options.validate()
+    opt.check_size(cloud)
     report(progress, 0.0, "DSM")
     dsm = dsm_from_cloud(cloud, opt.gsd_m, stat=opt.stat, fill_max_cells=opt.fill_max_cells)
     res = DSMResult(options=opt, dsm=dsm, dsm_path=None if dsm_path is None else os.fspath(dsm_path),
