@@ -57,6 +57,8 @@ def _cli_engine_defaults() -> dict:
     from engine.ortho.rectify import rectify
     from engine.surface.dsm import GroundFilterOptions, dsm_from_cloud
     from engine.surface.mesh import mesh_from_dem
+    from engine.planning.flight_plan import plan_flight
+    from engine.workflows.surface import DSMOptions
 
     bundle = {"self_calibrate": _joined(_bundle("self_calibrate")), "robust": _bundle("robust"),
               "datum": _bundle("datum"), "sigma_px": _bundle("image_sigma_px")}
@@ -77,7 +79,12 @@ def _cli_engine_defaults() -> dict:
          ("texture", "profile"): DEFAULT_PROFILE, ("texture", "padding"): TextureOptions().padding,
          ("texture", "formats"): _joined(ExportOptions().formats), ("texture", "origin"): ExportOptions().origin,
          ("ortho", "resampling"): OrthoOptions().resampling, ("ortho", "feather"): OrthoOptions().feather_px,
-         ("ortho", "tile"): OrthoOptions().tile_px, ("rectify", "resampling"): param_default(rectify, "resampling")}
+         ("ortho", "tile"): OrthoOptions().tile_px, ("rectify", "resampling"): param_default(rectify, "resampling"),
+         # the size limits (docs/data_safety.md)
+         ("plan", "max_images"): param_default(plan_flight, "max_images"),
+         ("dense", "max_pixels"): DenseOptions().max_pixels, ("dense", "max_cells"): DSMOptions().max_cells,
+         ("mesh", "max_faces"): MeshOptions().max_faces, ("texture", "max_pixels"): SurfaceOptions().max_texture_pixels,
+         ("ortho", "max_pixels"): OrthoOptions().max_pixels, ("rectify", "max_pixels"): OrthoOptions().max_pixels}
     for cmd in ("relative", "model"):
         d[(cmd, "method")] = _orient("relative_method")
         d[(cmd, "bx")] = _orient("bx")

@@ -221,12 +221,13 @@ def test_round_trip_of_read_project_keeps_short_numbers(tmp_path):
     assert not (tmp_path / "out" / "distances.csv").exists()            # no distances → no file
 
 
-def test_write_removes_stale_distances(tmp_path):
+def test_write_replaces_stale_distances(tmp_path):
     prj = sample_project()
     write_project(prj, tmp_path)
     prj.distances = []
     write_project(prj, tmp_path)
-    assert not (tmp_path / "distances.csv").exists()
+    # never deleted (docs/data_safety.md): a header-only file, so the folder reads as the project
+    assert (tmp_path / "distances.csv").read_text().splitlines() == ["point1,point2,distance,sigma"]
     assert read_project(tmp_path).distances == []
 
 

@@ -399,9 +399,30 @@ def read_project(folder) -> Project:
     if not os.path.isdir(folder):
         raise InputError(folder, None, "folder", "is not a directory" if os.path.exists(folder)
                          else "project folder does not exist")
+    _complete_transaction(folder)
     texts = {name: _load_text(os.path.join(folder, name), required=name in (CAMERAS, IMAGES))
              for name in PROJECT_FILES}
     return _parse_project(folder, texts)
+
+
+def _complete_transaction(folder: str) -> None:
+    """Hook of :func:`read_project` (the write side's): complete a :func:`write_project` that was
+    interrupted (:func:`engine.io.atomic.recover_folder`), so the folder holds exactly the old
+    or exactly the new project; an unreadable journal is an InputError naming it."""
+    from .atomic import JOURNAL, TX_PREFIX, recover_folder
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return
+    if not any(n == JOURNAL or n.startswith(TX_PREFIX) for n in names):
+        return
+    try:
+        recover_folder(folder)
+    except ValueError as e:
+        raise InputError(os.path.join(folder, JOURNAL), None, "journal", str(e)) from None
+    except OSError as e:
+        raise InputError(os.path.join(folder, JOURNAL), None, "journal",
+                         f"an interrupted write could not be completed ({e})") from None
 
 
 # =============================================================================== writer
@@ -505,6 +526,10 @@ def photo_file_text(file: str, project_path, folder) -> str:
     return os.path.relpath(path, folder).replace(os.sep, "/")
 
 
+#: the columns ``write_project`` writes to ``distances.csv``
+_DISTANCE_HEADER = ("point1", "point2", "distance", "sigma")
+
+
 def _render_project(project: Project, folder=None) -> dict[str, str]:
     """File name → CSV text for every file to write (photo paths relative to ``folder``)."""
     out = {}
@@ -564,7 +589,7 @@ def _render_project(project: Project, folder=None) -> dict[str, str]:
 
     if project.distances:
         rows = [[d.point1, d.point2, _fmt(d.distance), _fmt_opt(d.sigma)] for d in project.distances]
-        out[DISTANCES] = _render(["point1", "point2", "distance", "sigma"], rows)
+        out[DISTANCES] = _render(list(_DISTANCE_HEADER), rows)
     return out
 
 
@@ -576,10 +601,15 @@ def write_project(project: Project, folder) -> list[str]:
     needed.  Photo paths (``Image.file``) are written relative to ``folder`` where possible
     (:func:`photo_file_text`), so the project finds its photos after it is moved together
     with them.  All files are rendered and validated (by parsing them again) in memory first,
-    then written to temporary files in ``folder`` and moved into place with ``os.replace``,
-    so an invalid project or a failed write never leaves half-written files.
-    ``distances.csv`` is written only when the project has distances; a stale
-    ``distances.csv`` from an earlier write is removed otherwise.
+    then the folder's project files are replaced as one unit
+    (:func:`engine.io.atomic.write_folder_transaction`: temporary files, a journal, the renames;
+    a crash leaves exactly the old or exactly the new project, which :func:`read_project`
+    completes), so an invalid project or a failed write never leaves half-written or mixed
+    files.  Files of the folder that are not project files (photos, results) are never touched.
+
+    ``distances.csv`` (docs/data_safety.md): written with the project's scale bars; a project
+    without any writes none into a folder without one, and a header-only ``distances.csv`` over
+    an existing one (so the folder reads back as this project; no file is ever deleted).
 
     Parameters
     ----------
@@ -599,17 +629,17 @@ def write_project(project: Project, folder) -> list[str]:
     OSError
         Writing failed; the previous files are left untouched (temporary files are removed).
     """
+    from .atomic import write_folder_transaction
+
     folder = os.fspath(folder)
     texts = _render_project(project, folder)
     try:
         _parse_project(folder, {name: texts.get(name) for name in PROJECT_FILES})
     except InputError as exc:
         raise ValueError(f"project cannot be written: {exc}") from None
-    written = write_files_atomically({os.path.join(folder, name): text for name, text in texts.items()})
-    stale = os.path.join(folder, DISTANCES)
-    if DISTANCES not in texts and os.path.isfile(stale):
-        os.remove(stale)
-    return written
+    if DISTANCES not in texts and os.path.isfile(os.path.join(folder, DISTANCES)):
+        texts[DISTANCES] = _render(list(_DISTANCE_HEADER), [])
+    return write_folder_transaction(folder, {name: texts[name] for name in PROJECT_FILES if name in texts})
 
 
 # =============================================================================== point lists
