@@ -365,12 +365,12 @@ def test_cli_dense_writes_cloud_depth_maps_summary_and_dsm(terrain, tmp_path, ca
     assert np.median(np.abs(dem.z[ok] - truth)) < 1.0  # DSM (max per 4 m cell) vs the terrain
     assert dtm.exists() and summary["dtm"]["windows_cells"][0] == 3
     # a photo folder that does not exist → input error naming it (exit code 2)
-    code = main(["dense", str(proj_dir), "--image-dir", str(tmp_path / "nowhere")])
+    code = main(["dense", str(proj_dir), "--image-dir", str(tmp_path / "nowhere"), "--overwrite"])
     err = capsys.readouterr().err
     assert code == 2 and "nowhere: image_dir: photo folder does not exist" in err
     # missing photos → input error (exit code 2) naming images.csv and the image
     (proj_dir / "images").rename(tmp_path / "elsewhere")
-    code = main(["dense", str(proj_dir)])
+    code = main(["dense", str(proj_dir), "--overwrite"])
     err = capsys.readouterr().err
     assert code == 2 and "images.csv" in err and "file: photo of S0" in err and "not found: tried" in err
 

@@ -344,15 +344,17 @@ def test_cli_ortho_dem_mosaic_plane(terrain, tmp_path):
     np.testing.assert_array_equal(arr, ref.image)
     assert g.epsg == 32633 and (out / "IMG1_ortho.tfw").exists() and "UTM_Zone_33N" in open(out / "IMG1_ortho.prj").read()
     assert main(["ortho", str(pdir), "--dem", str(tmp_path / "dem.tif"), "--gsd", "4", "--mosaic", "--true-ortho",
-                 "--out", str(out)]) == 0
+                 "--out", str(out), "--overwrite"]) == 0
     m, gm = read_geotiff(out / "mosaic.tif")
     assert m.shape[2] == 3 and (out / "mosaic.png").exists() and gm.dx == 4.0
     # a horizontal plane through A, B, C (Z = 100) instead of the DEM; bad ids are input errors
     assert main(["ortho", str(pdir), "--plane", "A,B,C", "--gsd", "4", "--out", str(tmp_path / "pl")]) == 0
     pl, gp = read_geotiff(tmp_path / "pl" / "IMG1_ortho.tif")
     assert gp.epsg is None and (pl > 0).any()
-    assert main(["ortho", str(pdir), "--plane", "A,B,Z", "--gsd", "4", "--out", str(tmp_path / "pl")]) == 2
-    assert main(["ortho", str(pdir), "--gsd", "4", "--out", str(tmp_path / "pl")]) == 2
+    assert main(["ortho", str(pdir), "--plane", "A,B,Z", "--gsd", "4", "--out", str(tmp_path / "pl"), "--overwrite"]) == 2
+    assert main(["ortho", str(pdir), "--gsd", "4", "--out", str(tmp_path / "pl"), "--overwrite"]) == 2
+    # a non-empty output folder needs --overwrite (checked before any work)
+    assert main(["ortho", str(pdir), "--plane", "A,B,C", "--gsd", "4", "--out", str(tmp_path / "pl")]) == 2
 
 
 def test_memmap_window_reads_equal_in_memory(tmp_path):

@@ -179,11 +179,10 @@ def test_cli_bad_options_are_input_errors(scene, capsys):
     assert "--size" in capsys.readouterr().err
     assert main(["texture", P, "--formats", "obj,stl"]) == 2
     assert "--formats: unknown format 'stl'" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as e:  # argparse choices from Profile
-        main(["mesh", P, "--profile", "ultra"])
-    assert e.value.code == 2 and "invalid choice: 'ultra'" in capsys.readouterr().err
+    assert main(["mesh", P, "--profile", "ultra"]) == 2  # argparse choices from Profile
+    assert "invalid choice: 'ultra'" in capsys.readouterr().err
     assert main(["dense", P, "--block-size", "4"]) == 2
-    assert "block_size: 4: must be odd" in capsys.readouterr().err
+    assert "--block-size: 4: must be odd" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------ the chain in process

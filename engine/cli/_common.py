@@ -146,8 +146,9 @@ def guard_outputs(a, *, folders=(), files=(), inputs=(), project_out: bool = Fal
     files : sequence of (path, option)
         Output files: must not be a folder; an existing one needs ``--overwrite``.
     inputs : sequence of paths
-        Input files and folders: an output file equal to an input file, or an output folder equal
-        to an input folder (for ``project_out`` commands also one inside it), needs ``--in-place``.
+        Input files and folders: an output file equal to an input file or replacing a file at the
+        top of an input folder, or an output folder equal to an input folder (for ``project_out``
+        commands also one inside it), needs ``--in-place``.
 
     Raises
     ------
@@ -190,8 +191,12 @@ def guard_outputs(a, *, folders=(), files=(), inputs=(), project_out: bool = Fal
         if parent and not os.path.isdir(parent):
             raise arg_error(opt, f"{path!r}: {parent!r} is a file, not a folder")
         for src in ins:
-            if os.path.isfile(src) and os.path.exists(path) and os.path.samefile(src, path) and not in_place:
+            if not os.path.exists(path) or in_place:
+                continue
+            if os.path.isfile(src) and os.path.samefile(src, path):
                 raise arg_error(opt, f"{path!r} is the input {src!r}; give --in-place to replace it")
+            if os.path.isdir(src) and os.path.samefile(src, os.path.dirname(os.path.abspath(path))):
+                raise arg_error(opt, f"{path!r} is a file of the input folder {src!r}; give --in-place to replace it")
         if os.path.exists(path) and not (overwrite or in_place):
             raise arg_error(opt, f"{path!r} exists: give --overwrite to replace it")
 

@@ -758,7 +758,7 @@ def _check_georeference_files(opts, policy, sfm_input) -> None:
     InputError
         The photo folder is missing; the file is malformed (its reader's error), has fewer than
         :data:`MIN_CONTROL_POINTS` GCPs / camera positions (a ``geo.txt`` with only its projection
-        line), names a check point it does not hold, or names no photo of the folder.
+        line), or does not hold a check point named in the options.
     """
     if isinstance(sfm_input, str) and not os.path.isdir(sfm_input):
         raise InputError(sfm_input, None, "images", "not a folder of photos")
@@ -771,23 +771,12 @@ def _check_georeference_files(opts, policy, sfm_input) -> None:
         unknown = [c for c in opts.check_ids if c not in gl.gcps]
         if unknown:
             raise InputError(opts.gcp_file, None, "check", f"check point(s) {unknown} are not GCPs of the file")
-        names = {os.path.basename(o.image) for o in gl.observations}
-        where = "gcps"
     elif policy == GeoreferencePolicy.GEO_TXT:
         from ..io.odm import read_geo_txt
         geo = read_geo_txt(opts.geo_file)
         if len(geo.images) < MIN_CONTROL_POINTS:
             raise InputError(opts.geo_file, None, "images", f"{len(geo.images)} camera position(s); georeferencing "
                                                             f"to them needs {MIN_CONTROL_POINTS}")
-        names = {os.path.basename(n) for n in geo.images}
-        where = "image_name"
-    else:
-        return
-    if isinstance(sfm_input, str):
-        on_disk = set(os.listdir(sfm_input))
-        if not names & on_disk:
-            path = opts.gcp_file if policy == GeoreferencePolicy.GCP_LIST else opts.geo_file
-            raise InputError(path, None, where, f"names none of the photos in {sfm_input}")
 
 
 def _photo_input(photos):
