@@ -351,7 +351,8 @@ def test_cli_ortho_dem_mosaic_plane(terrain, tmp_path):
     assert main(["ortho", str(pdir), "--plane", "A,B,C", "--gsd", "4", "--out", str(tmp_path / "pl")]) == 0
     pl, gp = read_geotiff(tmp_path / "pl" / "IMG1_ortho.tif")
     assert gp.epsg is None and (pl > 0).any()
-    assert main(["ortho", str(pdir), "--plane", "A,B,Z", "--gsd", "4", "--out", str(tmp_path / "pl"), "--overwrite"]) == 2
+    assert main(["ortho", str(pdir), "--plane", "A,B,Z", "--gsd", "4", "--out", str(tmp_path / "pl"),
+                 "--overwrite"]) == 2
     assert main(["ortho", str(pdir), "--gsd", "4", "--out", str(tmp_path / "pl"), "--overwrite"]) == 2
     # a non-empty output folder needs --overwrite (checked before any work)
     assert main(["ortho", str(pdir), "--plane", "A,B,C", "--gsd", "4", "--out", str(tmp_path / "pl")]) == 2

@@ -275,16 +275,17 @@ def test_surface_resolution_and_view_errors(scene, tmp_path):
 def test_cli_names_the_flags(scene, tmp_path, capsys):
     from engine.cli import main
     P = str(scene["pdir"])
+    dem = str(scene["dem_path"])
     for argv, text in ((["--plane", "A,B"], "<command line>: --plane: a plane needs at least 3 point ids"),
                        (["--gsd", "4"], "<command line>: --dem/--plane:"),
                        (["--dem", str(scene["dem_path"]), "--relief", str(scene["dem_path"])], "--relief:"),
-                       (["--dem", str(scene["dem_path"]), "--gsd", "0"], "argument --gsd: '0': expected a finite number > 0"),
+                       (["--dem", dem, "--gsd", "0"], "argument --gsd: '0': expected a finite number > 0"),
                        (["--dem", str(scene["dem_path"]), "--gsd", "inf"], "argument --gsd: 'inf'"),
                        (["--dem", str(scene["dem_path"]), "--scale", "50", "--dpi", "-3"], "argument --dpi:"),
                        (["--dem", str(scene["dem_path"]), "--feather", "-1"], "argument --feather:"),
-                       (["--dem", str(scene["dem_path"]), "--tile", "24"], "<command line>: --tile: 24: must be a multiple"),
+                       (["--dem", dem, "--tile", "24"], "<command line>: --tile: 24: must be a multiple"),
                        (["--dem", str(scene["dem_path"]), "--tile", "100000000"], "argument --tile:"),
-                       (["--dem", str(scene["dem_path"]), "--gsd", "1e-9"], "<command line>: --max-pixels: the ortho grid"),
+                       (["--dem", dem, "--gsd", "1e-9"], "<command line>: --max-pixels: the ortho grid"),
                        (["--plane", "A,B,Z"], "points.csv: id: plane point 'Z'")):
         argv = ["ortho", P, *argv] + ([] if "--gsd" in argv or "--scale" in argv else ["--gsd", "4"])
         assert main(argv + ["--out", str(tmp_path / "o")]) == 2

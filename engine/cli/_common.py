@@ -13,7 +13,8 @@ from ..report.text import table  # noqa: F401  (re-exported for the command modu
 __all__ = ["table", "write_json", "json_default", "load_project", "require_image", "fmt_sigma0", "parse_selfcal",
            "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle",
            "real", "integer", "POSITIVE", "NONNEGATIVE", "FINITE", "POSITIVE_INT", "NONNEGATIVE_INT", "FRACTION",
-           "text", "id_list", "real_list", "arg_error", "guard_outputs", "add_in_place_argument", "stage_error"]
+           "text", "id_list", "real_list", "arg_error", "guard_outputs", "guard_photo_folders", "add_in_place_argument",
+           "stage_error"]
 
 
 # ================================================================ argument types (argparse type=)
@@ -283,3 +284,17 @@ def orient_bundle(a):
     res = orient_project(p, OrientMethod.BUNDLE, OrientOptions(bundle=bundle_options(a)),
                          progress=progress_printer(a.progress))
     return p, res
+
+
+def guard_photo_folders(a, project, out, option: str = "--out") -> None:
+    """:func:`guard_outputs` of the output folder ``out`` against the folders of the project's
+    photos (inputs too: an orthophoto or depth map must not land among the photos without
+    ``--in-place``); call it after the project is read, before the long work."""
+    from ..workflows.photos import photo_path
+    dirs = set()
+    for iid in project.images:
+        try:
+            dirs.add(os.path.dirname(photo_path(project, iid, getattr(a, "image_dir", None))))
+        except InputError:
+            continue
+    guard_outputs(a, folders=[(out, option)], inputs=sorted(dirs))

@@ -21,8 +21,8 @@ import time
 import numpy as np
 
 from ..errors import InputError
-from ._common import (POSITIVE, POSITIVE_INT, add_in_place_argument, guard_outputs, integer, real_list,
-                      stage_error)
+from ._common import (POSITIVE, POSITIVE_INT, add_in_place_argument, guard_outputs, guard_photo_folders, integer,
+                      real_list, stage_error)
 
 __all__ = ["add_commands", "cmd_dense", "surface_options"]
 
@@ -150,6 +150,7 @@ def cmd_dense(a):
     outs = [(f, "--dsm") for f in _raster_files(a.dsm)] + [(f, "--dtm") for f in _raster_files(a.dtm)]
     guard_outputs(a, folders=[(out, "--out")], files=outs, inputs=[a.project, a.image_dir])
     p = read_project(a.project)
+    guard_photo_folders(a, p, out)
     names = safe_names([i for i, im in p.images.items() if im.oriented], "image")  # collisions before the work
     photos = Photos(p, a.image_dir)
     t_start = time.perf_counter()

@@ -6,7 +6,8 @@ import os
 import numpy as np
 
 from ..errors import DegenerateGeometryError, InputError
-from ._common import add_in_place_argument, guard_outputs, load_project, require_image, table, text
+from ._common import (add_in_place_argument, guard_outputs, guard_photo_folders, load_project, require_image, table,
+                      text)
 
 
 def cmd_epipolar(a):
@@ -14,6 +15,8 @@ def cmd_epipolar(a):
     from ..orientation import epipolar as ep
     guard_outputs(a, folders=[(a.out, "--out")], inputs=[a.project, a.image_dir])
     p = load_project(a.project)
+    if a.out:
+        guard_photo_folders(a, p, a.out)
     for iid in (a.left, a.right):
         require_image(p, iid, a.project)
     il, ir = p.images[a.left], p.images[a.right]

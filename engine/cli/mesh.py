@@ -24,8 +24,8 @@ import os
 import sys
 
 from ..errors import InputError
-from ._common import (POSITIVE, POSITIVE_INT, add_in_place_argument, guard_outputs, integer, stage_error,
-                      write_json as _write_json)
+from ._common import (POSITIVE, POSITIVE_INT, add_in_place_argument, guard_outputs, guard_photo_folders, integer,
+                      stage_error, write_json as _write_json)
 
 __all__ = ["add_commands", "cmd_mesh", "cmd_texture", "mesh_options", "texture_options"]
 
@@ -162,6 +162,7 @@ def cmd_texture(a):
                   files=[(os.path.join(out, f"{opt.export.name}.{f}"), "--out") for f in opt.export.formats])
     prog = _progress("texture", a.quiet)
     project = read_project(a.project)
+    guard_photo_folders(a, project, out)
     views = [i for i, im in project.images.items() if im.oriented]
     if not views:
         raise InputError(os.path.join(a.project, "images.csv"), None, "images", "no oriented image in the project")

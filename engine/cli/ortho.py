@@ -25,8 +25,8 @@ from __future__ import annotations
 import os
 
 from ..errors import InputError
-from ._common import (POSITIVE, POSITIVE_INT, add_in_place_argument, guard_outputs, id_list, integer, stage_error,
-                      text)
+from ._common import (POSITIVE, POSITIVE_INT, add_in_place_argument, guard_outputs, guard_photo_folders, id_list,
+                      integer, stage_error, text)
 
 __all__ = ["add_commands", "cmd_ortho", "cmd_rectify", "ortho_options"]
 
@@ -75,6 +75,7 @@ def cmd_ortho(a):
     gsd = _args_call(wf.ortho_gsd, a.gsd, a.scale, a.dpi)
     guard_outputs(a, folders=[(a.out, "--out")], inputs=[a.project, a.dem, a.relief, a.dsm, a.image_dir])
     project = read_project(a.project)
+    guard_photo_folders(a, project, a.out)
     ids = list(a.images) if a.images else None
     surface = _args_call(wf.load_surface, project, dem=a.dem, plane=_plane_arg(a.plane), relief=a.relief,
                          dsm=a.dsm, image_ids=ids)

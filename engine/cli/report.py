@@ -55,8 +55,10 @@ def _load_truth(path):
 
 
 def cmd_report(a):
-    from ._common import load_project as _load_project, orient_bundle as _orient_bundle
+    from ._common import guard_outputs, load_project as _load_project, orient_bundle as _orient_bundle
     from ..report.html import FMT_SIGMA0, rmse_3d, write_html_report, write_pdf_report
+
+    guard_outputs(a, files=[(a.out, "--out"), (a.pdf, "--pdf")], inputs=[a.project, a.result, a.truth])
 
     if a.result:
         p = _load_project(a.project)
@@ -90,7 +92,8 @@ def add_commands(add):
     from ._common import add_bundle_arguments as _add_bundle_arguments
     p = add("report", cmd_report, "adjustment report (self-contained HTML, optional PDF) of a project")
     p.add_argument("project")
-    p.add_argument("--out", required=True, metavar="REPORT.html", help="HTML file to write")
+    p.add_argument("--out", required=True, metavar="REPORT.html",
+                   help="HTML file to write (an existing one needs --overwrite)")
     p.add_argument("--pdf", metavar="REPORT.pdf", help="also write the report as PDF")
     p.add_argument("--result", metavar="RESULT.json",
                    help="report this result of 'pglab adjust --json' instead of adjusting the project")

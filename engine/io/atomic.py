@@ -44,7 +44,8 @@ def write_files_atomically(files: dict, compress_by_suffix: bool = False) -> lis
                 os.fsync(fh.fileno())
         written = []
         for target in list(temps):
-            os.replace(temps.pop(target), target)
+            os.replace(temps[target], target)
+            del temps[target]
             written.append(target)
         return written
     finally:

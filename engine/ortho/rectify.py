@@ -55,11 +55,15 @@ class RectifyResult:
 def read_control_csv(path) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Control points ``id,u,v,X,Y`` (header required; ``#`` comments) → ids, uv ``(N, 2)``, XY ``(N, 2)``."""
     path = os.fspath(path)
-    if not os.path.exists(path):
-        raise InputError(path, None, "file", "control point file not found")
+    if not os.path.isfile(path):
+        raise InputError(path, None, "file", "control point file not found" if not os.path.exists(path)
+                         else "is not a file")
     ids, uv, XY = [], [], []
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh)) if r and not r[0].lstrip().startswith("#")]
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh)) if r and not r[0].lstrip().startswith("#")]
+    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        raise InputError(path, None, "file", f"cannot be read as CSV text ({e})") from None
     if not rows:
         raise InputError(path, 1, "header", "empty file (expected header id,u,v,X,Y)")
     line, header = rows[0]

@@ -126,7 +126,8 @@ class MeshOptions:
             check(is_real(v) and math.isfinite(v) and (v > lo if lo_open else v >= lo), name,
                   f"{v!r}: must be a finite number {'>' if lo_open else '≥'} {lo}")
 
-        check(is_int(self.max_faces) and self.max_faces >= 1, "max_faces", f"{self.max_faces!r}: must be an integer ≥ 1")
+        check(is_int(self.max_faces) and self.max_faces >= 1, "max_faces",
+              f"{self.max_faces!r}: must be an integer ≥ 1")
         check(self.depth is None or (is_int(self.depth) and 1 <= self.depth <= 16), "depth",
               f"{self.depth}: must be 1 to 16 (or None for automatic)")
         check(is_int(self.min_depth) and is_int(self.max_depth) and 1 <= self.min_depth <= self.max_depth <= 16,
@@ -147,8 +148,9 @@ class MeshOptions:
               f"{self.target_faces} faces > max_faces {self.max_faces}: raise max_faces to allow such a mesh")
         if self.depth is not None:
             est = poisson_faces_estimate(self.depth)
-            check(est <= self.max_faces, "depth", f"a Poisson mesh of depth {self.depth} may have about {est:.3g} "
-                                                  f"faces > max_faces {self.max_faces}: lower the depth or raise max_faces")
+            check(est <= self.max_faces, "depth",
+                  f"a Poisson mesh of depth {self.depth} may have about {est:.3g} faces > max_faces "
+                  f"{self.max_faces}: lower the depth or raise max_faces")
         check(is_int(self.num_threads) and (self.num_threads == -1 or 1 <= self.num_threads <= 1024), "num_threads",
               f"{self.num_threads!r}: must be -1 (all) or 1 to 1024")
         check(self.voxel_size is None or (is_real(self.voxel_size) and math.isfinite(self.voxel_size)
@@ -435,9 +437,9 @@ def mesh_from_dem(dem, step: int = 1, colors=None, max_faces: int = MAX_FACES) -
         raise InputError("<dem>", None, "z", f"expected a 2-D grid, got shape {np.shape(dem.z)}")
     est = 2.0 * max(0, -(-dem.z.shape[0] // step) - 1) * max(0, -(-dem.z.shape[1] // step) - 1)
     if not (is_int(max_faces) and est <= max_faces):
-        raise InputError("<options>", None, "max_faces", f"the 2.5D mesh of a {dem.z.shape[0]} × {dem.z.shape[1]} grid "
-                                                         f"at step {step} has up to {est:.3g} faces > {max_faces}: "
-                                                         "raise the step or max_faces")
+        raise InputError("<options>", None, "max_faces",
+                         f"the 2.5D mesh of a {dem.z.shape[0]} × {dem.z.shape[1]} grid at step {step} has up to "
+                         f"{est:.3g} faces > {max_faces}: raise the step or max_faces")
     z = np.asarray(dem.z, float)
     rows = np.arange(0, z.shape[0], step)
     cols = np.arange(0, z.shape[1], step)

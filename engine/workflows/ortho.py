@@ -21,7 +21,8 @@ Chain
    the visibility test of a true ortho (default the DEM or the relief).
 3. The cell size: :func:`ortho_gsd` (a GSD, or a drawing scale and print resolution:
    :func:`~engine.ortho.orthophoto.gsd_from_scale`).
-4. :func:`orthophotos`: one orthophoto per image, streamed into ``OUT/<image id>_ortho.tif`` (the id made a safe file name, :mod:`engine.io.names`)
+4. :func:`orthophotos`: one orthophoto per image, streamed into ``OUT/<image id>_ortho.tif`` (the id
+   made a safe file name, :mod:`engine.io.names`)
    (:func:`~engine.ortho.orthophoto.write_orthophoto`, bounded memory), or the mosaic of all
    views (:func:`~engine.ortho.orthophoto.orthomosaic`, best view per cell, feathered seams)
    written by :func:`write_ortho_raster` to ``OUT/<name>.tif`` + world file + ``.prj`` (when
@@ -523,6 +524,9 @@ def photoplan(image, control, gsd_m: float, out, *, resampling=None, epsg: int |
     gsd = ortho_gsd(gsd_m)
     report(progress, 0.0, "reading the control points")
     ids, uv, XY = read_control_csv(control)
+    if isinstance(image, (str, os.PathLike)) and not os.path.isfile(image):
+        raise InputError(os.fspath(image), None, "image", "photo not found" if not os.path.exists(image)
+                         else "is not a file")
     img = np.asarray(read_image(os.fspath(image))) if isinstance(image, (str, os.PathLike)) else np.asarray(image)
     report(progress, 0.2, "rectifying")
     kw = {} if resampling is None else {"resampling": str(resampling)}
