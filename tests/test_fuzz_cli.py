@@ -213,3 +213,41 @@ def test_fuzz_family(world, family, capsys, monkeypatch):
     assert not failures, f"{len(failures)} failing runs of {family} (exit codes {codes}):\n" + "\n".join(
         f"  {argv!r}\n    -> {why}" for argv, why in failures[:12])
     assert codes.get(2, 0) > 0  # the mutations reach the argument checks
+
+
+def test_the_arguments_of_issue_13_exit_2_naming_the_option(world, tmp_path, capsys):
+    """The option values of issue 13 that ended in tracebacks, were accepted silently or were
+    reported as geometry: each is now exit 2 with one line naming the option."""
+    s = world["s"]
+    P, a, b = str(s["project"]), s["ids"][0], s["ids"][1]
+    o = str(tmp_path / "o")
+    ortho = ["ortho", P, "--dem", str(s["dem"]), "--out", o]
+    plan = ["plan", "--f-mm", "100", "--width-px", "11310", "--height-px", "17310", "--pixel-um", "3.76",
+            "--area", "0,0,4000,7000"]
+    cases = [
+        (ortho + ["--gsd", "inf"], "--gsd"), (ortho + ["--gsd", "1e-9"], "--max-pixels: the ortho grid"),
+        (ortho + ["--gsd", "0.01"], "--max-pixels"),
+        (ortho + ["--gsd", "4", "--tile", "0"], "--tile"), (ortho + ["--gsd", "4", "--tile", "7"], "--tile"),
+        (ortho + ["--gsd", "4", "--tile", "100000000"], "--tile"),
+        (["ortho", P, "--plane", "A,B,C", "--scale", "0", "--dpi", "300", "--out", o], "--scale"),
+        (["dense", P, "--voxel", "-1", "--out", o], "--voxel"),
+        (plan + ["--gsd", "1e-9"], "--max-images: the block would have about"),
+        (["adjust", P, "--sigma-px", "inf"], "--sigma-px"), (["adjust", P, "--sigma-px", "-1"], "--sigma-px"),
+        (["info", P, "--json", str(tmp_path)], "--json"),
+        (["adjust", P, "--out", str(s["points"])], "--out"),
+        (["mesh", P, "--faces", "-5", "--out", o], "--faces"),
+        (["texture", P, "--padding", "-3", "--out", o], "--padding"),
+        (["texture", P, "--size", "100000", "--out", o], "--size"),
+        (["texture", P, "--size", "16384", "--mesh", str(world["in"] / "mesh.ply"), "--out", o], "--size"),
+        (["dense", P, "--depth-range", "6000,4000", "--out", o], "--depth-range"),
+        (["bal", str(world["in"] / "bal.txt"), "--max-iterations", "-1"], "--max-iterations"),
+        (["intersect", P, "--points", "NOPE"], "unknown point"),
+        (["relative", P, "--left", a, "--right", a], "--right"),
+        (["epipolar", P, "--left", b, "--right", b], "--right"),
+        (["sfm", str(s["photos"]), "--out", o, "--geo", str(world["in"] / "geo_empty.txt")], "geo_empty.txt: images"),
+    ]
+    for argv, text in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert text in err and err.count("\n") == 1, (argv, err)
+    assert not os.path.exists(o)  # refused before anything was written

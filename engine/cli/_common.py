@@ -10,7 +10,7 @@ from ..errors import InputError
 from ..io.jsonio import json_default, write_json  # noqa: F401  (the one JSON converter / writer)
 from ..report.text import table  # noqa: F401  (re-exported for the command modules and scripts)
 
-__all__ = ["table", "write_json", "json_default", "load_project", "require_image", "fmt_sigma0", "parse_selfcal",
+__all__ = ["table", "write_json", "json_default", "load_project", "require_image", "require_pair", "fmt_sigma0", "parse_selfcal",
            "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle",
            "real", "integer", "POSITIVE", "NONNEGATIVE", "FINITE", "POSITIVE_INT", "NONNEGATIVE_INT", "FRACTION",
            "text", "id_list", "real_list", "arg_error", "guard_outputs", "guard_photo_folders", "add_in_place_argument",
@@ -214,6 +214,14 @@ def load_project(path):
 def require_image(project, image_id, path):
     if image_id not in project.images:
         raise InputError(os.path.join(path, "images.csv"), None, "image", f"unknown image '{image_id}'")
+
+
+def require_pair(project, left, right, path):
+    """``--left`` / ``--right``: two different images of the project (else exit 2)."""
+    if left == right:
+        raise arg_error("--right", f"{right!r} is also --left: a pair needs two different images")
+    for iid in (left, right):
+        require_image(project, iid, path)
 
 
 def parse_selfcal(text):

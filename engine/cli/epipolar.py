@@ -5,9 +5,8 @@ import os
 
 import numpy as np
 
-from ..errors import DegenerateGeometryError, InputError
-from ._common import (add_in_place_argument, guard_outputs, guard_photo_folders, load_project, require_image, table,
-                      text)
+from ..errors import DegenerateGeometryError
+from ._common import add_in_place_argument, guard_outputs, guard_photo_folders, load_project, require_pair, table, text
 
 
 def cmd_epipolar(a):
@@ -17,8 +16,7 @@ def cmd_epipolar(a):
     p = load_project(a.project)
     if a.out:
         guard_photo_folders(a, p, a.out)
-    for iid in (a.left, a.right):
-        require_image(p, iid, a.project)
+    require_pair(p, a.left, a.right, a.project)
     il, ir = p.images[a.left], p.images[a.right]
     cl, cr = p.camera_of(a.left), p.camera_of(a.right)
     d = {"left": a.left, "right": a.right}
@@ -54,8 +52,6 @@ def cmd_epipolar(a):
             photos = Photos(p, a.image_dir)
             photos.paths([a.left, a.right])  # both photos found before anything is written
             names = safe_names([a.left, a.right], "image")
-            if a.left == a.right:
-                raise InputError("<command line>", None, "--right", "the pair needs two different images")
             os.makedirs(a.out, exist_ok=True)
             for which, iid in ((1, a.left), (2, a.right)):
                 arr = photos.grey(iid).astype(float)

@@ -8,7 +8,8 @@ import sys
 import numpy as np
 
 from ..errors import DegenerateGeometryError, InputError
-from ._common import POSITIVE, fmt_sigma0, given, guard_outputs, id_list, load_project, require_image, table, text
+from ._common import (POSITIVE, fmt_sigma0, given, guard_outputs, id_list, load_project, require_image, require_pair,
+                      table, text)
 from .transforms import _read_pair
 
 
@@ -83,6 +84,10 @@ def cmd_intersect(a):
     if n_or < 2:
         raise DegenerateGeometryError(f"intersection needs ≥ 2 oriented images, the project has {n_or}")
     ids = list(a.points) if a.points else None
+    known = set(p.points) | {o.point for o in p.observations}
+    unknown = [i for i in ids or () if i not in known]
+    if unknown:
+        raise InputError(os.path.join(a.project, "points.csv"), None, "point", f"unknown point(s) {unknown}")
     res = intersect_project(p, ids)
     rows, out = [], {}
     for pid, r in res.items():
@@ -108,8 +113,7 @@ def cmd_intersect(a):
 def _pair_photo_coords(p, left, right, path):
     """Common points of two images: ids and distortion-free photo coordinates (px) of both."""
     from ..orientation.relative_orientation import pair_photo_coords
-    for iid in (left, right):
-        require_image(p, iid, path)
+    require_pair(p, left, right, path)
     return pair_photo_coords(p, left, right)
 
 
@@ -142,8 +146,7 @@ def cmd_model(a):
     from ..workflows.orient import OrientOptions, orient_project, stereo_model
     guard_outputs(a, files=[(a.model_csv, "--model-csv")], inputs=[a.project])
     p = load_project(a.project)
-    for iid in (a.left, a.right):
-        require_image(p, iid, a.project)
+    require_pair(p, a.left, a.right, a.project)
     if a.absolute:  # the stepwise chain: relative orientation → model → absolute orientation
         res = orient_project(p, "stepwise", OrientOptions(left=a.left, right=a.right, relative_method=a.method,
                                                           bx=a.bx, absolute_kind=a.absolute))
