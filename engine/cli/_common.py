@@ -135,6 +135,15 @@ def _is_dir_empty(path) -> bool:
         return True
 
 
+def _check_parents(path: str, opt: str) -> None:
+    """The nearest existing parent of ``path`` must be a folder (``x.csv/out`` cannot be made)."""
+    parent = os.path.dirname(os.path.abspath(path))
+    while parent and not os.path.exists(parent):
+        parent = os.path.dirname(parent)
+    if parent and not os.path.isdir(parent):
+        raise arg_error(opt, f"{path!r}: {parent!r} is a file, not a folder")
+
+
 def guard_outputs(a, *, folders=(), files=(), inputs=(), project_out: bool = False) -> None:
     """Check the outputs of a command before any work (docs/data_safety.md).
 
@@ -166,11 +175,7 @@ def guard_outputs(a, *, folders=(), files=(), inputs=(), project_out: bool = Fal
         path = os.fspath(path)
         if os.path.exists(path) and not os.path.isdir(path):
             raise arg_error(opt, f"{path!r} is an existing file, expected a folder")
-        parent = os.path.dirname(os.path.abspath(path))
-        while parent and not os.path.exists(parent):
-            parent = os.path.dirname(parent)
-        if parent and not os.path.isdir(parent):
-            raise arg_error(opt, f"{path!r}: {parent!r} is a file, not a folder")
+        _check_parents(path, opt)
         for src in ins:
             if os.path.isdir(src) and (os.path.realpath(src) == os.path.realpath(path)
                                        or (project_out and inside(src, path))):
@@ -186,11 +191,7 @@ def guard_outputs(a, *, folders=(), files=(), inputs=(), project_out: bool = Fal
         path = os.fspath(path)
         if os.path.isdir(path) or path.endswith(("/", os.sep)):
             raise arg_error(opt, f"{path!r} is a folder, expected a file path")
-        parent = os.path.dirname(os.path.abspath(path))
-        while parent and not os.path.exists(parent):
-            parent = os.path.dirname(parent)
-        if parent and not os.path.isdir(parent):
-            raise arg_error(opt, f"{path!r}: {parent!r} is a file, not a folder")
+        _check_parents(path, opt)
         for src in ins:
             if not os.path.exists(path) or in_place:
                 continue
