@@ -12,7 +12,7 @@ from ..report.text import table  # noqa: F401  (re-exported for the command modu
 
 __all__ = ["table", "write_json", "json_default", "load_project", "require_image", "require_pair", "fmt_sigma0", "parse_selfcal",
            "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle",
-           "real", "integer", "POSITIVE", "NONNEGATIVE", "FINITE", "POSITIVE_INT", "NONNEGATIVE_INT", "FRACTION",
+           "real", "integer", "nonempty", "POSITIVE", "NONNEGATIVE", "FINITE", "POSITIVE_INT", "NONNEGATIVE_INT", "FRACTION",
            "text", "id_list", "real_list", "arg_error", "guard_outputs", "guard_photo_folders", "add_in_place_argument",
            "stage_error"]
 
@@ -82,6 +82,16 @@ def text(value: str) -> str:
         raise argparse.ArgumentTypeError("empty value")
     if any(ord(c) < 32 for c in value):
         raise argparse.ArgumentTypeError(f"{value!r} contains control characters")
+    return value
+
+
+def nonempty(value: str) -> str:
+    """An argparse ``type=``: a path or text that is not empty (the type of every option without
+    its own, set by :func:`engine.cli.app.build_parser`)."""
+    if not value.strip():
+        raise argparse.ArgumentTypeError("empty value")
+    if "\0" in value:
+        raise argparse.ArgumentTypeError(f"{value!r} contains a NUL character")
     return value
 
 
@@ -262,6 +272,7 @@ def add_bundle_arguments(p) -> None:
     from ..options import choices
     default = bundle_default
     p.add_argument("--self-calibrate", default=",".join(default("self_calibrate")), metavar="f,cx,cy,k1,...",
+                   type=str,
                    help="IO parameters to estimate")
     p.add_argument("--robust", default=str(default("robust")), choices=choices(RobustLoss))
     p.add_argument("--snoop", action="store_true", help="Baarda data snooping (w-test) report")

@@ -18,7 +18,7 @@ import sys
 
 from ..errors import Cancelled, DegenerateGeometryError, InputError, PglabError
 from . import adjust, dense, epipolar, measure, mesh, orient, ortho, plan, project, report, sfm, transforms
-from ._common import guard_outputs, write_json
+from ._common import guard_outputs, nonempty, write_json
 
 __all__ = ["main", "build_parser", "COMMAND_MODULES", "EXIT_OK", "EXIT_INPUT", "EXIT_GEOMETRY", "EXIT_CANCELLED"]
 
@@ -51,6 +51,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     for mod in COMMAND_MODULES:
         mod.add_commands(add)
+    for parser in sub.choices.values():  # every option without its own type: a path or text, not empty
+        for act in parser._actions:
+            if act.type is None and act.choices is None and act.nargs is None \
+                    and not isinstance(act, argparse._StoreConstAction):
+                act.type = nonempty
     return ap
 
 

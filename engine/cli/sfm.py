@@ -94,6 +94,6 @@ def add_commands(add) -> None:
     p.add_argument("--max-size", type=integer(-1, 100_000), default=option_default(SfMOptions, "max_image_size"),
                    help="largest image side for SIFT [px] (-1 = full size)")
     p.add_argument("--matcher", default=str(option_default(SfMOptions, "matcher")), choices=choices(Matcher))
-    p.add_argument("--self-calibrate", default=",".join(option_default(SfMOptions, "self_calibrate")),
+    p.add_argument("--self-calibrate", default=",".join(option_default(SfMOptions, "self_calibrate")), type=str,
                    help="IO parameters estimated by our bundle")
     p.add_argument("--verbose", action="store_true", help="show COLMAP's log lines")
