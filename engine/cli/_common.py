@@ -10,11 +10,11 @@ from ..errors import InputError
 from ..io.jsonio import json_default, write_json  # noqa: F401  (the one JSON converter / writer)
 from ..report.text import table  # noqa: F401  (re-exported for the command modules and scripts)
 
-__all__ = ["table", "write_json", "json_default", "load_project", "require_image", "require_pair", "fmt_sigma0", "parse_selfcal",
-           "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options", "orient_bundle",
-           "real", "integer", "nonempty", "POSITIVE", "NONNEGATIVE", "FINITE", "POSITIVE_INT", "NONNEGATIVE_INT", "FRACTION",
-           "text", "id_list", "real_list", "arg_error", "guard_outputs", "guard_photo_folders", "add_in_place_argument",
-           "stage_error"]
+__all__ = ["table", "write_json", "json_default", "load_project", "require_image", "require_pair", "fmt_sigma0",
+           "parse_selfcal", "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options",
+           "orient_bundle", "real", "integer", "nonempty", "POSITIVE", "NONNEGATIVE", "FINITE", "POSITIVE_INT",
+           "NONNEGATIVE_INT", "FRACTION", "text", "id_list", "real_list", "arg_error", "guard_outputs",
+           "guard_photo_folders", "add_in_place_argument", "stage_error"]
 
 
 # ================================================================ argument types (argparse type=)
