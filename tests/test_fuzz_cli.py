@@ -102,7 +102,7 @@ def _families(x):
                              ["bal", str(i / "bal.txt"), "--max-iterations", "5"]]),
         "epipolar": (120, [["epipolar", P, "--left", a, "--right", b, "--out", "{O}", "--resampling", "bilinear"]]),
         "measure": (100, [["measure", P, "--point", "E", "--half-size", "6", "--max-move", "5", "--out", "{O}/p"]]),
-        "sfm": (150, [["sfm", str(i / "one_photo"), "--out", "{O}/p", "--max-size", "500", "--gcp-sigma", "0.01"],
+        "sfm": (100, [["sfm", str(i / "one_photo"), "--out", "{O}/p", "--max-size", "500", "--gcp-sigma", "0.01"],
                       ["sfm", str(s["photos"]), "--out", "{O}/p", "--geo", str(i / "geo_empty.txt")],
                       ["sfm", str(s["photos"]), "--out", "{O}/p", "--gcp", str(i / "gcp2.txt"), "--check", "A"]]),
         "dense": (14, [["dense", P, "--out", "{O}", "--max-size", "80", "--pairs-per-image", "1", "--quiet",

@@ -527,7 +527,15 @@ def photoplan(image, control, gsd_m: float, out, *, resampling=None, epsg: int |
     if isinstance(image, (str, os.PathLike)) and not os.path.isfile(image):
         raise InputError(os.fspath(image), None, "image", "photo not found" if not os.path.exists(image)
                          else "is not a file")
-    img = np.asarray(read_image(os.fspath(image))) if isinstance(image, (str, os.PathLike)) else np.asarray(image)
+    if isinstance(image, (str, os.PathLike)):
+        try:
+            img = np.asarray(read_image(os.fspath(image)))
+        except InputError:
+            raise
+        except (OSError, ValueError) as e:  # e.g. PIL's UnidentifiedImageError: not an image
+            raise InputError(os.fspath(image), None, "image", f"cannot be read as an image ({e})") from None
+    else:
+        img = np.asarray(image)
     report(progress, 0.2, "rectifying")
     kw = {} if resampling is None else {"resampling": str(resampling)}
     if max_pixels is not None:
