@@ -6,7 +6,8 @@ folders, files, comma lists, path-like ids, dropped and repeated options, ``--ov
 run in-process through :func:`engine.cli.main`.  Every run must end with exit code 0, 2 or 3
 (never a traceback), and nothing may change outside the run's own output folder: the input
 tree is compared before and after every run.  ``PGLAB_FUZZ_N`` scales the number of runs
-(default 1; e.g. ``PGLAB_FUZZ_N=10`` for ten times as many).
+(default 1, about 2000 runs; e.g. ``PGLAB_FUZZ_N=10`` for ten times as many) and
+``PGLAB_FUZZ_SEED`` shifts the seeds (other argument vectors).
 """
 from __future__ import annotations
 
@@ -20,6 +21,8 @@ from _cli_scene import POINTS, build_scene, listing
 from engine.cli import main
 
 SCALE = float(os.environ.get("PGLAB_FUZZ_N", "1"))
+#: added to every family's seed (another seed explores other argument vectors)
+SEED = int(os.environ.get("PGLAB_FUZZ_SEED", "0"))
 #: no single run may take longer than this [s] (a hang fails the test instead of blocking CI)
 RUN_LIMIT_S = 120
 
@@ -177,7 +180,7 @@ def test_fuzz_family(world, family, capsys, monkeypatch):
     if family == "sfm":
         pytest.importorskip("pycolmap")
     runs, bases = _families(world)[family]
-    rng = np.random.default_rng(sum(map(ord, family)))  # seeded per family
+    rng = np.random.default_rng(sum(map(ord, family)) + SEED)  # seeded per family
     monkeypatch.chdir(world["w"] / "cwd" / "a" / "b")
     inputs = listing(world["in"])
     snapshot = {p: (world["in"] / p).stat().st_mtime_ns for p in inputs}
