@@ -152,6 +152,13 @@ def cmd_dense(a):
     p = read_project(a.project)
     guard_photo_folders(a, p, out)
     names = safe_names([i for i, im in p.images.items() if im.oriented], "image")  # collisions before the work
+    try:  # the sizes before the work: depth maps; the DSM over the sparse points (again over the cloud later)
+        opt.dense.check_size(p.camera_of(i) for i, im in p.images.items() if im.oriented)
+        sparse = [pt.XYZ for pt in p.points.values() if pt.XYZ is not None and np.all(np.isfinite(pt.XYZ))]
+        if dsm_opt is not None and sparse:
+            dsm_opt.check_size(np.array(sparse, float))
+    except InputError as e:
+        raise stage_error(e, _FLAGS) from None
     photos = Photos(p, a.image_dir)
     t_start = time.perf_counter()
 
@@ -177,7 +184,10 @@ def cmd_dense(a):
             files[output_path(out, "depth", name + ".npz")] = buf.getvalue()
     summary = res.to_dict()
     if dsm_opt is not None:
-        d = dsm_stage(cloud, dsm_opt, a.dsm, a.dtm)
+        try:
+            d = dsm_stage(cloud, dsm_opt, a.dsm, a.dtm)
+        except InputError as e:
+            raise stage_error(e, _FLAGS) from None
         summary.update(d.to_dict())
         written += d.files
     summary["stats"]["seconds"]["writing"] = time.perf_counter() - t_w

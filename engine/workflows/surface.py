@@ -424,7 +424,7 @@ class DSMOptions:
             n = float(np.prod(ext / self.gsd_m + 2.0))
         check(n <= self.max_cells, "dsm options", "max_cells",
               f"a {ext[0]:.4g} × {ext[1]:.4g} grid at cell size {self.gsd_m:g} has {n:.3g} cells "
-              f"(about {n * 4 / 2 ** 30:.2f} GiB per float32 band) > {self.max_cells}: raise the cell size or "
+              f"(about {n * 4 / 2 ** 30:.3g} GiB per float32 band) > {self.max_cells}: raise the cell size or "
               "max_cells")
 
     def to_dict(self) -> dict:
