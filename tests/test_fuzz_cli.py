@@ -248,6 +248,13 @@ def test_the_arguments_of_issue_13_exit_2_naming_the_option(world, tmp_path, cap
         (["relative", P, "--left", a, "--right", a], "--right"),
         (["epipolar", P, "--left", b, "--right", b], "--right"),
         (["sfm", str(s["photos"]), "--out", o, "--geo", str(world["in"] / "geo_empty.txt")], "geo_empty.txt: images"),
+        # the size limits (docs/data_safety.md, "Sizes")
+        (["dense", P, "--max-pixels", "100", "--out", o], "--max-pixels: a depth map of camera c would have 1.92e+04"),
+        (["dense", P, "--dsm", f"{o}.tif", "--gsd", "1e-6", "--out", o], "--max-cells: a "),
+        (["mesh", P, "--cloud", str(world["in"] / "cloud.ply"), "--depth", "14", "--out", o], "--depth: a Poisson mesh"),
+        (["mesh", P, "--dsm", str(s["dem"]), "--max-faces", "10", "--faces", "5", "--out", o], "--max-faces: the 2.5D"),
+        (["rectify", str(s["photos"] / "p0.png"), str(world["in"] / "ctrl.csv"), "--gsd", "1e-6", "--out",
+          f"{o}.tif"], "--max-pixels: the ortho grid"),
     ]
     for argv, text in cases:
         assert main(argv) == 2, argv
