@@ -265,6 +265,10 @@ def bundle_default(name: str):
     return option_default(BundleOptions, name)
 
 
+#: accepted range of ``--sigma-px`` [px]: beyond it the weights 1/σ² under- or overflow float64
+SIGMA_PX_RANGE = (1e-6, 1e4)
+
+
 def add_bundle_arguments(p) -> None:
     """The bundle adjustment options of ``adjust`` and ``report`` (read by :func:`bundle_options`);
     defaults and choices are those of :class:`engine.adjustment.bundle.BundleOptions`."""
@@ -283,8 +287,8 @@ def add_bundle_arguments(p) -> None:
                         "none (no parameter precision)")
     p.add_argument("--fixed-image", default=default("fixed_image"), type=text,
                    help="image held fixed for --datum fixed_image")
-    p.add_argument("--sigma-px", type=POSITIVE, default=default("image_sigma_px"),
-                   help="σ of image points without their own σ [px], > 0")
+    p.add_argument("--sigma-px", type=real(SIGMA_PX_RANGE[0], SIGMA_PX_RANGE[1]), default=default("image_sigma_px"),
+                   help=f"σ of image points without their own σ [px], {SIGMA_PX_RANGE[0]:g} to {SIGMA_PX_RANGE[1]:g}")
 
 
 def bundle_options(a):
