@@ -8,8 +8,8 @@ import sys
 import numpy as np
 
 from ..errors import DegenerateGeometryError, InputError
-from ._common import (POSITIVE, fmt_sigma0, given, guard_outputs, id_list, load_project, require_image, require_pair,
-                      table, text)
+from ._common import (fmt_sigma0, given, guard_outputs, id_list, load_project, require_image, require_pair,
+                      real, table, text)
 from .transforms import _read_pair
 
 
@@ -257,8 +257,8 @@ def add_commands(add) -> None:
         p.add_argument("--right", required=True, type=text)
         p.add_argument("--method", default=str(option_default(OrientOptions, "relative_method")),
                        choices=choices(RelativeMethod))
-        p.add_argument("--bx", type=POSITIVE, default=option_default(OrientOptions, "bx"),
-                       help="fixed base component (model scale), > 0")
+        p.add_argument("--bx", type=real(1e-9, 1e9), default=option_default(OrientOptions, "bx"),
+                       help="fixed base component (model scale), 1e-9 to 1e9")
         if name == "model":
             p.add_argument("--model-csv", help="write id,x,y,z model coordinates here")
             p.add_argument("--absolute", choices=choices(AbsoluteKind),
@@ -272,5 +272,5 @@ def add_commands(add) -> None:
     p.add_argument("models", help="folder of model files <model>.csv with id,x,y,z (projection centres as PC:<image>)")
     p.add_argument("control", help="control point list id,X,Y,Z[,sigma]")
     p.add_argument("--method", default="spatial", choices=list(_BLOCK_METHODS))
-    p.add_argument("--sigma", type=POSITIVE, default=None,
+    p.add_argument("--sigma", type=real(1e-9, 1e9), default=None,
                    help="σ of the model coordinates (object units; default: the block adjustment's)")

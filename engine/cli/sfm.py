@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import os
 
-from ._common import (POSITIVE, add_in_place_argument, guard_outputs, id_list, integer, parse_selfcal, progress_printer,
-                      stage_error, write_json)
+from ._common import (add_in_place_argument, guard_outputs, id_list, integer, parse_selfcal, progress_printer,
+                      real, stage_error, write_json)
 
 #: field of an SfM / orientation options error → its flag
 _FLAGS = {"max_image_size": "--max-size", "control_sigma_m": "--gcp-sigma", "check_ids": "--check",
@@ -87,7 +87,7 @@ def add_commands(add) -> None:
     add_in_place_argument(p)
     p.add_argument("--gcp", help="ODM/OpenSfM gcp_list.txt")
     p.add_argument("--check", type=id_list, help="comma-separated GCP names used as check points")
-    p.add_argument("--gcp-sigma", type=POSITIVE, default=option_default(OrientOptions, "control_sigma_m"),
+    p.add_argument("--gcp-sigma", type=real(1e-9, 1e9), default=option_default(OrientOptions, "control_sigma_m"),
                    help="σ of the GCP coordinates [m]")
     p.add_argument("--gps", action="store_true", help="without --gcp: georeference to the photos' EXIF GPS")
     p.add_argument("--geo", help="without --gcp: georeference to the camera positions of an ODM geo.txt")
