@@ -316,6 +316,23 @@ def test_sfm_none_and_gcp_list(fake_sfm, tmp_path):
     assert not calls
 
 
+@pytest.mark.parametrize("name, text, georeference, field", [
+    ("geo.txt", "EPSG:32633\n", "geo_txt", "images"),                      # only the projection line
+    ("geo.txt", "EPSG:32633\nI00.jpg 500000 5000000 100\n", "geo_txt", "images"),
+    ("gcp.txt", "WGS84 UTM 33N\n500000 5000000 100 10 10 I00.jpg A\n", "gcp_list", "gcps"),
+])
+def test_sfm_inputs_are_checked_before_sfm(fake_sfm, tmp_path, name, text, georeference, field):
+    *_, calls = fake_sfm
+    (tmp_path / name).write_text(text)
+    key = "geo_file" if georeference == "geo_txt" else "gcp_file"
+    with pytest.raises(InputError) as e:
+        orient_photos(str(tmp_path), OrientOptions(georeference=georeference, **{key: str(tmp_path / name)}))
+    assert e.value.field == field and e.value.file == str(tmp_path / name) and not calls
+    with pytest.raises(InputError, match="not a folder of photos"):
+        orient_photos(str(tmp_path / "nowhere"), OrientOptions(georeference="none"))
+    assert not calls
+
+
 def test_sfm_geo_txt_and_exif_gps(fake_sfm, tmp_path, monkeypatch):
     import engine.io.exif as exif
     from engine.io.odm import geo_txt_to_project
