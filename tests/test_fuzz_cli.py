@@ -6,7 +6,7 @@ folders, files, comma lists, path-like ids, dropped and repeated options, ``--ov
 run in-process through :func:`engine.cli.main`.  Every run must end with exit code 0, 2 or 3
 (never a traceback), and nothing may change outside the run's own output folder: the input
 tree is compared before and after every run.  ``PGLAB_FUZZ_N`` scales the number of runs
-(default 1, about 2000 runs; e.g. ``PGLAB_FUZZ_N=10`` for ten times as many) and
+(default 1, about 3000 runs; e.g. ``PGLAB_FUZZ_N=10`` for ten times as many) and
 ``PGLAB_FUZZ_SEED`` shifts the seeds (other argument vectors).
 """
 from __future__ import annotations
@@ -88,8 +88,8 @@ def _families(x):
     P, a, b = str(s["project"]), s["ids"][0], s["ids"][1]
     J = "{O}/r.json"
     return {
-        "project/info": (150, [["info", P, "--json", J]]),
-        "orient": (500, [["resection", P, "--image", a, "--roles", "control", "--json", J],
+        "project/info": (300, [["info", P, "--json", J]]),
+        "orient": (800, [["resection", P, "--image", a, "--roles", "control", "--json", J],
                          ["dlt", P, "--image", b, "--roles", "control,check"],
                          ["intersect", P, "--resect", "--points", "A,B,E"],
                          ["relative", P, "--left", a, "--right", b, "--method", "dependent", "--bx", "1"],
@@ -97,14 +97,14 @@ def _families(x):
                           "--absolute", "similarity"],
                          ["absolute", str(i / "model.csv"), str(s["points"]), "--type", "similarity", "--check", "A"],
                          ["block", str(i / "models"), str(s["points"]), "--method", "spatial", "--sigma", "0.01"]]),
-        "transforms": (300, [["transform2d", str(i / "src2.csv"), str(i / "dst2.csv"), "--type", "affine"],
+        "transforms": (500, [["transform2d", str(i / "src2.csv"), str(i / "dst2.csv"), "--type", "affine"],
                              ["transform3d", str(s["points"]), str(i / "model.csv"), "--type", "similarity"],
                              ["interior", str(i / "fid.csv"), "--model", "affine", "--json", J]]),
-        "adjust/bal": (180, [["adjust", P, "--out", "{O}/adj", "--sigma-px", "1", "--self-calibrate", "f",
+        "adjust/bal": (250, [["adjust", P, "--out", "{O}/adj", "--sigma-px", "1", "--self-calibrate", "f",
                               "--datum", "auto", "--colmap", "{O}/colmap"],
                              ["bal", str(i / "bal.txt"), "--max-iterations", "5"]]),
-        "epipolar": (120, [["epipolar", P, "--left", a, "--right", b, "--out", "{O}", "--resampling", "bilinear"]]),
-        "measure": (100, [["measure", P, "--point", "E", "--half-size", "6", "--max-move", "5", "--out", "{O}/p"]]),
+        "epipolar": (150, [["epipolar", P, "--left", a, "--right", b, "--out", "{O}", "--resampling", "bilinear"]]),
+        "measure": (150, [["measure", P, "--point", "E", "--half-size", "6", "--max-move", "5", "--out", "{O}/p"]]),
         "sfm": (100, [["sfm", str(i / "one_photo"), "--out", "{O}/p", "--max-size", "500", "--gcp-sigma", "0.01"],
                       ["sfm", str(s["photos"]), "--out", "{O}/p", "--geo", str(i / "geo_empty.txt")],
                       ["sfm", str(s["photos"]), "--out", "{O}/p", "--gcp", str(i / "gcp2.txt"), "--check", "A"]]),
@@ -115,12 +115,12 @@ def _families(x):
                       ["mesh", P, "--dsm", str(s["dem"]), "--out", "{O}", "--dsm-step", "4", "--faces", "200"]]),
         "texture": (20, [["texture", P, "--mesh", str(i / "mesh.ply"), "--out", "{O}", "--size", "64", "--formats",
                           "ply,obj", "--padding", "2", "--origin", "auto", "--quiet"]]),
-        "ortho": (160, [["ortho", P, "--dem", str(s["dem"]), "--gsd", "8", "--out", "{O}", "--tile", "64",
+        "ortho": (250, [["ortho", P, "--dem", str(s["dem"]), "--gsd", "8", "--out", "{O}", "--tile", "64",
                          "--feather", "2", "--images", a],
                         ["ortho", P, "--plane", "A,B,C", "--scale", "2000", "--dpi", "10", "--out", "{O}", "--mosaic"],
                         ["rectify", str(s["photos"] / "p0.png"), str(i / "ctrl.csv"), "--gsd", "0.5",
                          "--out", "{O}/r.tif"]]),
-        "plan": (250, [["plan", "--f-mm", "100", "--width-px", "1000", "--height-px", "800", "--pixel-um", "4",
+        "plan": (400, [["plan", "--f-mm", "100", "--width-px", "1000", "--height-px", "800", "--pixel-um", "4",
                         "--area", "0,0,1000,1000", "--gsd", "0.5", "--p", "0.6", "--q", "0.3", "--speed", "50",
                         "--out", "{O}/c.csv"]]),
         "report": (12, [["report", P, "--out", "{O}/r.html", "--no-plots", "--sigma-px", "1"]]),

@@ -7,8 +7,10 @@ engine's); :data:`COMMAND_MODULES` is the explicit table of them, each defining
 Exit codes: 0 success; 2 bad input (``file:line: field: problem`` on stderr, or a one-line
 argument error); 3 degenerate geometry (the named error); 130 cancelled (Ctrl-C).  Every
 engine error reaches the user through :func:`main`, the one place that catches them
-(``PglabError.exit_code``).  ``--json FILE`` writes machine-readable results; the terminal
-gets a readable table.  A closed output pipe (``pglab info P | head -1``) ends quietly.
+(``PglabError.exit_code``).  ``--json FILE`` writes machine-readable results (strict JSON); the
+terminal gets a readable table.  A closed output pipe (``pglab info P | head -1``) ends quietly.
+Every command has ``--overwrite`` (existing outputs, non-empty output folders); the output rules
+are checked before any work (:func:`engine.cli._common.guard_outputs`, docs/data_safety.md).
 """
 from __future__ import annotations
 
