@@ -26,8 +26,6 @@ from fractions import Fraction
 
 import numpy as np
 
-from .atomic import write_files_atomically
-
 from ..geometry.camera import Camera, DISTORTION_PARAMS
 from ..errors import InputError
 from ..project import Distance, Image, ObjectPoint, Observation, Project, ROLES
