@@ -266,7 +266,7 @@ class _RecordingLayout:
     def operator(self, idname, **kw):
         mod, _, op = idname.partition(".")
         cls = getattr(bpy.types, f"{mod.upper()}_OT_{op}", None)
-        assert hasattr(cls, "bl_idname"), idname
+        assert hasattr(cls, "bl_idname") and hasattr(getattr(bpy.ops, mod), op), idname
         self.log.append(("operator", idname))
         return SimpleNamespace()
 
@@ -683,8 +683,10 @@ def test_malformed_project_cancels_and_leaves_scene_unchanged(blender, tmp_path)
 
     # the return value itself, through execute() with a stand-in operator instance
     reports = []
-    fake = SimpleNamespace(directory=str(folder), image_dir="",
+    fake = SimpleNamespace(directory=str(folder), image_dir="", _what="project",
                            report=lambda kind, msg: reports.append((kind, msg)))
+    fake._default_folder = lambda context: ""
+    fake._run = lambda context, folder: PGLAB_OT_import_project._run(fake, context, folder)
     assert PGLAB_OT_import_project.execute(fake, bpy.context) == {'CANCELLED'}
     assert reports and reports[0][0] == {'ERROR'} and "cameras.csv:2" in reports[0][1]
     assert ": f: " in reports[0][1]
@@ -986,8 +988,13 @@ def test_sfm_job_reports_progress_and_cancels(blender, tmp_path, monkeypatch):
 
 
 # ------------------------------------------------------------------ control / observations
+# the synthetic block's coordinates (E ≈ 4.2e6 m) are no UTM eastings (0..1e6 m): a projection
+# kept as text, used unconverted
+SYNTHETIC_PROJECTION = "+proj=tmerc +lon_0=9 +k=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m"
+
+
 def _gcp_text(p, names, images=("IMG_1", "IMG_2")):
-    lines = ["WGS84 UTM 32N"]
+    lines = [SYNTHETIC_PROJECTION]
     obs = {(o.image, o.point): o for o in p.observations}
     for n in names:
         X = p.points[n].XYZ
@@ -1064,7 +1071,7 @@ def test_malformed_gcp_file_leaves_scene_unchanged(blender, tmp_path):
         bpy.ops.pglab.import_control_points(filepath=str(f2))
     f3 = tmp_path / "gcp_unknown.txt"
     X = p.points["G01"].XYZ
-    f3.write_text(f"WGS84 UTM 32N\n{X[0]!r} {X[1]!r} {X[2]!r} 100.0 200.0 IMG_9.jpg G01\n")
+    f3.write_text(f"{SYNTHETIC_PROJECTION}\n{X[0]!r} {X[1]!r} {X[2]!r} 100.0 200.0 IMG_9.jpg G01\n")
     with pytest.raises(RuntimeError, match=r"gcp_unknown\.txt:2: image_name: unknown image 'IMG_9.jpg'"):
         bpy.ops.pglab.import_control_points(filepath=str(f3))
     assert (_data_counts(), _pg_state(scene)) == before

@@ -48,6 +48,7 @@ import numpy as np
 from ..adjustment.bundle import BundleOptions, BundleResult, bundle_adjust
 from ..errors import Cancelled
 from ..errors import InputError, ParallelRaysError, TooFewPointsError
+from ..geometry import guards
 from ..geometry.intersection import intersect_batch
 from ..project import Image, ObjectPoint, Observation, Project
 from ..geometry.rotation import opk_from_matrix
@@ -370,6 +371,19 @@ def _reprojection_errors(project: Project) -> np.ndarray:
 
 
 # ============================================================================ the pipeline
+def _colmap_options(cls, **values):
+    """A pycolmap options object ``cls()`` with the given values set; ``a__b=v`` sets the
+    nested ``options.a.b = v``."""
+    o = cls()
+    for key, v in values.items():
+        *path, last = key.split("__")
+        target = o
+        for name in path:
+            target = getattr(target, name)
+        setattr(target, last, v)
+    return o
+
+
 def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
     """Orient a set of photos by structure from motion, then adjust them with our bundle.
 
@@ -413,10 +427,8 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         # ------------------------------------------------------------ 1. features
         t0 = time.perf_counter()
         token = pycolmap.CancellationToken()
-        eo = pycolmap.FeatureExtractionOptions()
-        eo.max_image_size = int(opt.max_image_size)
-        eo.num_threads = int(opt.num_threads)
-        eo.sift.max_num_features = int(opt.max_num_features)
+        eo = _colmap_options(pycolmap.FeatureExtractionOptions, max_image_size=int(opt.max_image_size),
+                             num_threads=int(opt.num_threads), sift__max_num_features=int(opt.max_num_features))
         ro = pycolmap.ImageReaderOptions()
         ro.camera_model = str(opt.camera_model)
         mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.PER_IMAGE
@@ -476,12 +488,9 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         # ------------------------------------------------------------ 3. mapping
         t0 = time.perf_counter()
         token = pycolmap.CancellationToken()
-        mp = pycolmap.IncrementalPipelineOptions()
-        mp.num_threads = int(opt.num_threads)
-        mp.random_seed = int(opt.seed)
-        mp.mapper.random_seed = int(opt.seed)
-        mp.triangulation.random_seed = int(opt.seed)
-        mp.extract_colors = False
+        mp = _colmap_options(pycolmap.IncrementalPipelineOptions, num_threads=int(opt.num_threads),
+                             random_seed=int(opt.seed), mapper__random_seed=int(opt.seed),
+                             triangulation__random_seed=int(opt.seed), extract_colors=False)
         model_dir = os.path.join(work, "sparse")
         os.makedirs(model_dir, exist_ok=True)
         n_reg = [0]
@@ -695,6 +704,8 @@ def georeference(project: Project, control_points: dict, observations, check_ids
     """
     check = {str(c) for c in check_ids}
     ctrl = {str(k): np.asarray(v, dtype=float).reshape(3) for k, v in control_points.items()}
+    for k, X in ctrl.items():
+        guards.check_coordinates(X[None], "control point", [k])
     for c in check:
         if c not in ctrl:
             raise InputError("<input>", None, "check_ids", f"check point {c!r} has no coordinates")
@@ -721,7 +732,8 @@ def georeference(project: Project, control_points: dict, observations, check_ids
     pidx, xy, Rs, X0s, fs = [], [], [], [], []
     for img, pid, u, v in rows:
         im = project.images[img]
-        cam = project.cameras[im.camera]
+        cam = guards.check_camera(project.cameras[im.camera])
+        guards.check_pixels(cam, [[u, v]], "control observation", [f"image {img}, point {pid}"])
         pidx.append(index[pid])
         xy.append(cam.pixel_to_photo_corrected(np.array([[u, v]]))[0])
         Rs.append(im.R())
@@ -742,6 +754,8 @@ def georeference(project: Project, control_points: dict, observations, check_ids
         return np.broadcast_to(np.asarray(s, dtype=float), (3,)).copy()
 
     # ---------------------------------------------------------------- 2. similarity
+    for k in ctl_ids:
+        guards.check_sigma(sig_of(k)[None], "control point", [k], allow_zero=True)
     src = np.array([sfm_xyz[k] for k in ctl_ids])
     dst = np.array([ctrl[k] for k in ctl_ids])
     w = np.array([1.0 / np.maximum(sig_of(k), 1e-9) ** 2 for k in ctl_ids])
