@@ -247,7 +247,8 @@ def test_the_arguments_of_issue_13_exit_2_naming_the_option(world, tmp_path, cap
         (["intersect", P, "--points", "NOPE"], "unknown point"),
         (["relative", P, "--left", a, "--right", a], "--right"),
         (["epipolar", P, "--left", b, "--right", b], "--right"),
-        (["sfm", str(s["photos"]), "--out", o, "--geo", str(world["in"] / "geo_empty.txt")], "geo_empty.txt: images"),
+        (["sfm", str(s["photos"]), "--out", o, "--geo", str(world["in"] / "geo_empty.txt")],
+         "geo_empty.txt: image_name: no image positions"),
         # the size limits (docs/data_safety.md, "Sizes")
         (["dense", P, "--max-pixels", "100", "--out", o], "--max-pixels: a depth map of camera c would have 1.92e+04"),
         (["dense", P, "--dsm", f"{o}.tif", "--gsd", "1e-6", "--out", o], "--max-cells: a "),

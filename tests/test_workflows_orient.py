@@ -317,7 +317,7 @@ def test_sfm_none_and_gcp_list(fake_sfm, tmp_path):
 
 
 @pytest.mark.parametrize("name, text, georeference, field", [
-    ("geo.txt", "EPSG:32633\n", "geo_txt", "images"),                      # only the projection line
+    ("geo.txt", "EPSG:32633\n", "geo_txt", "image_name"),  # only the projection line (the reader's error)
     ("geo.txt", "EPSG:32633\nI00.jpg 500000 5000000 100\n", "geo_txt", "images"),
     ("gcp.txt", "WGS84 UTM 33N\n500000 5000000 100 10 10 I00.jpg A\n", "gcp_list", "gcps"),
 ])
