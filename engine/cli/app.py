@@ -7,8 +7,10 @@ engine's); :data:`COMMAND_MODULES` is the explicit table of them, each defining
 Exit codes: 0 success; 2 bad input (``file:line: field: problem`` on stderr, or a one-line
 argument error); 3 degenerate geometry (the named error); 130 cancelled (Ctrl-C).  Every
 engine error reaches the user through :func:`main`, the one place that catches them
-(``PglabError.exit_code``).  ``--json FILE`` writes machine-readable results; the terminal
-gets a readable table.  A closed output pipe (``pglab info P | head -1``) ends quietly.
+(``PglabError.exit_code``).  ``--json FILE`` writes machine-readable results (strict JSON); the
+terminal gets a readable table.  A closed output pipe (``pglab info P | head -1``) ends quietly.
+Every command has ``--overwrite`` (existing outputs, non-empty output folders); the output rules
+are checked before any work (:func:`engine.cli._common.guard_outputs`, docs/data_safety.md).
 """
 from __future__ import annotations
 
@@ -18,7 +20,7 @@ import sys
 
 from ..errors import Cancelled, DegenerateGeometryError, InputError, PglabError
 from . import adjust, dense, epipolar, measure, mesh, orient, ortho, plan, project, report, sfm, transforms
-from ._common import write_json
+from ._common import guard_outputs, nonempty, write_json
 
 __all__ = ["main", "build_parser", "COMMAND_MODULES", "EXIT_OK", "EXIT_INPUT", "EXIT_GEOMETRY", "EXIT_CANCELLED"]
 
@@ -42,11 +44,20 @@ def build_parser() -> argparse.ArgumentParser:
     def add(name, fn, help_):
         p = sub.add_parser(name, help=help_, description=help_)
         p.set_defaults(func=fn)
-        p.add_argument("--json", metavar="FILE", help="write machine-readable results to FILE")
+        p.add_argument("--json", metavar="FILE", help="write machine-readable results to FILE (strict JSON: "
+                                                      "NaN and infinity as null)")
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace existing output files and write into a non-empty output folder "
+                            "(files the command does not write are kept)")
         return p
 
     for mod in COMMAND_MODULES:
         mod.add_commands(add)
+    for parser in sub.choices.values():  # every option without its own type: a path or text, not empty
+        for act in parser._actions:
+            if act.type is None and act.choices is None and act.nargs is None \
+                    and not isinstance(act, argparse._StoreConstAction):
+                act.type = nonempty
     return ap
 
 
@@ -62,11 +73,15 @@ def _quiet_stdout() -> None:
 def main(argv=None) -> int:
     """Run one ``pglab`` command; returns its exit code (never raises for engine errors)."""
     ap = build_parser()
-    a = ap.parse_args(argv)
     try:
+        a = ap.parse_args(argv)
+    except SystemExit as e:  # argparse: --help (0) or a one-line argument error (2)
+        return e.code if isinstance(e.code, int) else EXIT_INPUT
+    try:
+        guard_outputs(a, files=[(a.json, "--json")])  # before any work
         result = a.func(a)
         if a.json:
-            write_json(a.json, result)
+            write_json(a.json, result, strict=True)
         sys.stdout.flush()
     except BrokenPipeError:
         _quiet_stdout()
