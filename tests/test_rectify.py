@@ -56,7 +56,7 @@ def test_too_few_points_and_bad_csv(facade, tmp_path):
         rectify(rr.image, uv[:4], ab[:4], 0.01, weights=[1, 1, 1, 0])
     p = tmp_path / "c.csv"
     p.write_text("id,u,v,X,Y\nA,1,2,3,4\nB,1,x,3,4\n")
-    with pytest.raises(InputError, match=r"c.csv:3: v: not a number"):
+    with pytest.raises(InputError, match=r"c.csv:3: v: .x. is not a number"):
         read_control_csv(p)
     p.write_text("id,u,v,X\nA,1,2,3\n")
     with pytest.raises(InputError, match=r"c.csv:1: Y: missing column"):

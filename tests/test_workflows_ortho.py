@@ -206,7 +206,7 @@ def test_plane_files(scene, tmp_path):
 
 
 @pytest.mark.parametrize("content,field", [
-    ("not json", "plane"),
+    ("not json", "json"),
     ("[1, 2, 3]", "plane"),
     ('{"origin": [0, 0, 0], "e1": [1, 0, 0]}', "e2"),
     ('{"e1": [1, 0, 0], "e2": [0, 1, 0]}', "origin"),

@@ -8,10 +8,10 @@ coordinates for the residual plots and the counts of the summary.
 """
 from __future__ import annotations
 
-import json
 import os
 
 from ..errors import InputError
+from ..io.jsonio import read_json
 
 __all__ = ["add_commands", "cmd_report", "load_result_json"]
 
@@ -21,15 +21,7 @@ def load_result_json(path: str) -> dict:
     had ``_deg`` keys) as ``BundleResult.to_dict()``; InputError if it is not one."""
     from ..report.text import result_dict
 
-    try:
-        with open(path, encoding="utf-8") as fh:
-            d = json.load(fh)
-    except FileNotFoundError:
-        raise InputError(path, None, "file", "required file is missing") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(path, None, "file", f"cannot be read ({e})") from None
-    except json.JSONDecodeError as e:
-        raise InputError(path, e.lineno, "json", e.msg) from None
+    d = read_json(path, "required file is missing", allow_nan=True)  # NaN: results written before strict JSON
     if isinstance(d, dict):
         d = result_dict(d)
     need = ("sigma0", "redundancy", "images", "cameras", "residuals")
@@ -42,13 +34,7 @@ def load_result_json(path: str) -> dict:
 def _load_truth(path):
     if not path:
         return None
-    try:
-        with open(path, encoding="utf-8") as fh:
-            t = json.load(fh)
-    except FileNotFoundError:
-        raise InputError(path, None, "file", "required file is missing") from None
-    except json.JSONDecodeError as e:
-        raise InputError(path, e.lineno, "json", e.msg) from None
+    t = read_json(path, "required file is missing")
     if not isinstance(t, dict) or not ("images" in t or "points" in t):
         raise InputError(path, None, "truth", "expected a JSON object with 'images' and/or 'points'")
     return t

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError, TooFewPointsError
+from ..io import limits
 from .orthophoto import MAX_PIXELS, RESAMPLING, OrthoGrid, _default_nodata, _sample_image, _snap_grid
 from ..geometry.transform2d import Transform2D, fit_projective2d
 
@@ -55,14 +56,12 @@ class RectifyResult:
 def read_control_csv(path) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Control points ``id,u,v,X,Y`` (header required; ``#`` comments) → ids, uv ``(N, 2)``, XY ``(N, 2)``."""
     path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise InputError(path, None, "file", "control point file not found" if not os.path.exists(path)
-                         else "is not a file")
+    data = limits.read_bounded(path, limits.MAX_BYTES["csv"], "control point file not found")
     ids, uv, XY = [], [], []
     try:
-        with open(path, newline="", encoding="utf-8") as fh:
-            rows = [(i + 1, r) for i, r in enumerate(csv.reader(fh)) if r and not r[0].lstrip().startswith("#")]
-    except (OSError, UnicodeDecodeError, csv.Error) as e:
+        lines = data.decode("utf-8-sig").splitlines()
+        rows = [(i + 1, r) for i, r in enumerate(csv.reader(lines)) if r and not r[0].lstrip().startswith("#")]
+    except (UnicodeDecodeError, csv.Error) as e:
         raise InputError(path, None, "file", f"cannot be read as CSV text ({e})") from None
     if not rows:
         raise InputError(path, 1, "header", "empty file (expected header id,u,v,X,Y)")
@@ -80,13 +79,7 @@ def read_control_csv(path) -> tuple[list[str], np.ndarray, np.ndarray]:
             raise InputError(path, line, "row", f"expected {len(names)} fields, got {len(r)}")
         vals = []
         for n, c in zip(need[1:], cols[1:]):
-            try:
-                x = float(r[c])
-            except ValueError:
-                raise InputError(path, line, n, f"not a number: {r[c]!r}") from None
-            if not np.isfinite(x):
-                raise InputError(path, line, n, "not finite")
-            vals.append(x)
+            vals.append(limits.parse_float(path, line, n, r[c].strip()))
         ids.append(r[cols[0]].strip())
         uv.append(vals[:2])
         XY.append(vals[2:])

@@ -38,7 +38,6 @@ through :mod:`engine.progress` (one :func:`~engine.progress.scaled` part per ima
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
@@ -49,6 +48,7 @@ import numpy as np
 from ..errors import DegenerateGeometryError, InputError
 from ..options import is_real, options_error
 from ..geometry.collinearity import DEM
+from ..io.jsonio import read_json
 from ..ortho.orthophoto import OrthoOptions, OrthoPlane, OrthoResult, OrthoView
 from ..progress import report, scaled
 
@@ -174,17 +174,13 @@ def read_plane_file(path, toward=None) -> OrthoPlane:
     Raises
     ------
     InputError
-        ``<file>: <field>: <problem>`` naming ``plane`` (not a JSON object), ``points``, ``up``,
+        ``<file>: <field>: <problem>`` naming ``json`` (not JSON text), ``plane`` (not a JSON object), ``points``, ``up``,
         ``origin``, ``e1`` or ``e2`` (missing, not three finite numbers, zero, ``e2`` ∥ ``e1``).
     CollinearPointsError
         The points of a ``points`` file are collinear.
     """
     path = os.fspath(path)
-    try:
-        with open(path, encoding="utf-8") as fh:
-            d = json.load(fh)
-    except (OSError, ValueError) as e:
-        raise InputError(path, None, "plane", f"not a JSON plane file ({e})") from None
+    d = read_json(path, "plane file not found", allow_nan=True)  # _vector3 names a non-finite field
     if not isinstance(d, dict):
         raise InputError(path, None, "plane", "expected a JSON object with origin, e1, e2 or with points")
     if "points" in d:
