@@ -21,7 +21,6 @@ Results are printed and written to ``/tmp/bench_ortho/results.json``.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import resource
@@ -98,18 +97,13 @@ def bench_memory() -> dict:
 def _ngi_views(up: int = 1, frame_dir=None):
     from engine.geometry.camera import Camera
     from engine.geometry.rotation import matrix_from_opk
+    from engine.io.opk_csv import read_opk_csv
 
     W, H = 640 * up, 1152 * up
     # orthority: f_px = focal_len · im_size / sensor_size; cx = cy = 0 → centre (see tests)
     cam = Camera("dmc", W, H, f=120.0 * W / 92.16, cx=W / 2, cy=H / 2)
-    out = []
-    with open(os.path.join(DATA, "io", "ngi_xyz_opk.csv")) as fh:
-        for row in csv.DictReader(fh):
-            X0 = np.array([float(row[k]) for k in "xyz"])
-            R = matrix_from_opk(*np.radians([float(row[k]) for k in ("omega", "phi", "kappa")]))
-            path = os.path.join(frame_dir or os.path.join(DATA, "ngi"), row["filename"] + ".tif")
-            out.append((row["filename"], path, cam, R, X0))
-    return out
+    return [(row.name, os.path.join(frame_dir or os.path.join(DATA, "ngi"), row.name + ".tif"), cam,
+             matrix_from_opk(*row.opk), row.X0) for row in read_opk_csv(os.path.join(DATA, "io", "ngi_xyz_opk.csv"))]
 
 
 def ours_child(args_json: str) -> dict:

@@ -280,12 +280,20 @@ GEO = (b"WGS84 UTM 32N\na.jpg 465123.25 5246789.5 512.0 1.5 -2.0 90.0 2.0 4.0\n"
 POINT_CSV = b"# id X Y Z sigma\nA 5432120.001 321080.002 402.003 0.01\nB 5432130.5 321110.25 401.0 0.02\n"
 
 
+OPK_CSV = (b"filename,x,y,z,omega,phi,kappa\n"
+           b"a_0182,-55094.504,-3727407.037,5258.308,-0.349,0.298,-179.087\n"
+           b"a_0184,-57710.435,-3727433.893,5256.765,0.27,-0.282,-179.028\n")
+OPK_SPACES = (b"'filename' 'x' 'y' 'z' 'omega' 'phi' 'kappa' 'camera'\n"
+              b"'100_0142' 292710.217 2731048.771 186.446 28.831 0.94 1.782 'dji 5472 3648'\n")
+
+
 def _interchange_readers():
     from engine.io.bal import read_bal
     from engine.io.bundler import read_bundler
     from engine.io.colmap_text import read_colmap_text
     from engine.io.control import read_control_file
     from engine.io.odm import geo_txt_to_project, read_geo_txt, read_gcp_list, read_point_csv
+    from engine.io.opk_csv import read_opk_csv
 
     def geo(path):
         g = read_geo_txt(path)
@@ -306,6 +314,8 @@ def _interchange_readers():
         "geo_txt": (_file_reader(GEO, geo, "geo.txt"), True, 1.0),
         "point_csv": (_file_reader(POINT_CSV, read_point_csv, "pts.txt"), True, 0.5),
         "control_gcp": (_file_reader(GCP, read_control_file, "control.txt"), True, 0.5),
+        "opk_csv": (_file_reader(OPK_CSV, read_opk_csv, "ext.csv"), True, 0.5),
+        "opk_csv_spaces": (_file_reader(OPK_SPACES, read_opk_csv, "ext.txt"), True, 0.3),
     }
 
 
@@ -426,7 +436,7 @@ def readers(tmp_path_factory):
 
 
 READER_NAMES = ["project", "point_list", "point_list_2d", "observations", "bal", "bal_bz2", "bundler",
-                "colmap_text", "gcp_list", "gcp_list_wgs84", "geo_txt", "point_csv", "control_gcp",
+                "colmap_text", "gcp_list", "gcp_list_wgs84", "geo_txt", "point_csv", "control_gcp", "opk_csv", "opk_csv_spaces",
                 "ply_cloud_ascii", "ply_cloud_binary", "ply_mesh_ascii", "ply_mesh_binary", "geotiff_strips",
                 "geotiff_tiles", "geotiff_dem", "exif", "image", "photo", "sidecar", "json",
                 *(pytest.param(n, marks=pytest.mark.data) for n in DATA_SEEDS)]

@@ -1,5 +1,4 @@
 """Orthophotos (engine.ortho.orthophoto): synthetic truth, tiling, true ortho, mosaic, plane, real frames."""
-import csv
 import json
 import os
 
@@ -13,6 +12,7 @@ from engine.errors import CollinearPointsError, TooFewPointsError
 from engine.ortho.orthophoto import (OrthoPlane, OrthoView, gsd_from_scale, orthomosaic, orthorectify, visible_from,
                           write_orthophoto)
 from engine.geometry.rotation import matrix_from_opk
+from engine.io.opk_csv import read_opk_csv
 from engine.synthetic import look_at, relief_surface, render, terrain_surface
 
 DATA = "/work/shared/data/orthority_ngi_odm_testdata"
@@ -257,15 +257,10 @@ def _ngi():
     # orthority int. param: focal_len 120 with sensor 92.16 × 165.888 (same unit) → f = 833.3 px;
     # cx = cy = 0 (normalised offsets) → principal point at the frame centre
     cam = Camera("dmc", W, H, f=120.0 * W / 92.16, cx=W / 2, cy=H / 2)
-    views = []
-    with open(os.path.join(DATA, "io", "ngi_xyz_opk.csv")) as fh:
-        for row in csv.DictReader(fh):
-            X0 = np.array([float(row[k]) for k in "xyz"])
-            # orthority's ω, φ, κ rotate the PATB camera frame (x right, y up, z back) to world
-            # with R = Rx Ry Rz: exactly the engine's world_from_photo (docs/conventions.md)
-            R = matrix_from_opk(*np.radians([float(row[k]) for k in ("omega", "phi", "kappa")]))
-            views.append(OrthoView(read_image(os.path.join(DATA, "ngi", row["filename"] + ".tif")), cam, R, X0,
-                                   row["filename"]))
+    # orthority's ω, φ, κ rotate the PATB camera frame (x right, y up, z back) to world with
+    # R = Rx Ry Rz: exactly the engine's world_from_photo (docs/conventions.md)
+    views = [OrthoView(read_image(os.path.join(DATA, "ngi", row.name + ".tif")), cam, matrix_from_opk(*row.opk),
+                       row.X0, row.name) for row in read_opk_csv(os.path.join(DATA, "io", "ngi_xyz_opk.csv"))]
     return dem, g, views
 
 
@@ -304,11 +299,9 @@ def test_odm_frames_true_ortho():
     m = max(W, H)  # OpenSfM normalises focal and principal point offsets by the larger side
     cam = Camera("dji", W, H, f=c["focal_x"] * m, cx=W / 2 + c["c_x"] * m, cy=H / 2 + c["c_y"] * m,
                  k1=c["k1"], k2=c["k2"], k3=c["k3"], p1=c["p1"], p2=c["p2"])
-    lines = open(os.path.join(DATA, "io", "odm_xyz_opk.csv")).read().split("\n")[1:]
-    rows = [ln.split(" ") for ln in lines if ln.strip()]
-    name = rows[1][0].strip("'")  # 100_0005_0018
-    X0 = np.array([float(v) for v in rows[1][1:4]])
-    R = matrix_from_opk(*np.radians([float(v) for v in rows[1][4:7]]))
+    row = read_opk_csv(os.path.join(DATA, "io", "odm_xyz_opk.csv"))[1]  # space-separated, quoted with '
+    name, X0, R = row.name, row.X0, matrix_from_opk(*row.opk)  # 100_0005_0018
+    assert name == "100_0005_0018" and row.camera == "dji fc6310r 5472 3648 brown 0.6666"
     img = read_image(os.path.join(DATA, "odm", "images", name + ".tif"))
     plain = orthorectify(img, cam, R, X0, dsm, gsd_m=0.5)
     true = orthorectify(img, cam, R, X0, dsm, gsd_m=0.5, true_ortho=True)
