@@ -158,6 +158,13 @@ def _defaults() -> dict:
     return {prop: (none if st[name] is None else st[name]) for prop, (name, none) in _SETTING_OF.items()}
 
 
+def _texture_side_max() -> int:
+    """The largest texture side the engine accepts by default (√ SurfaceOptions.max_texture_pixels)."""
+    import math
+    from .engine.workflows.surface import SurfaceOptions
+    return math.isqrt(SurfaceOptions().max_texture_pixels)
+
+
 def _apply_profile(self, context):
     """``profile`` update: the profile's settings into the panel (like choosing a preset)."""
     from .engine.workflows.surface import PROFILES
@@ -201,7 +208,7 @@ def _surface_props(keys=None):
         show_cloud=BoolProperty(name="Show Dense Cloud", description="Also add the dense cloud as a point mesh",
                                 default=False),
         texture_size=IntProperty(name="Texture Size", description="Texture (and UV atlas) side in texels",
-                                 default=dv["texture_size"], min=8, max=16384),
+                                 default=dv["texture_size"], min=8, max=_texture_side_max()),
         padding=IntProperty(name="Padding", description="Texels between UV charts (−1 = automatic: "
                             "max(2, size / 1024 + 1))", default=dv["padding"], min=-1, max=64),
     )
