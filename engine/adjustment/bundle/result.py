@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -92,6 +92,11 @@ class BundleResult(SolveInfo):
     warnings : list of str
     lever_arm : dict
         Camera id → lever arm (3,) [m] (and ``"<id>_std"`` when estimated), with GNSS only.
+    joint_covariance : engine.adjustment.bundle.statistics.JointCovariance or None
+        What :meth:`points_covariance` needs (the reduced covariance and the Schur coupling),
+        kept by the adjustment when it computed covariances for at most
+        ``JOINT_COVARIANCE_MAX_UNKNOWNS`` camera-side unknowns; None otherwise and for a result
+        read back by :meth:`from_dict` (it is not part of :meth:`to_dict`).
     """
 
     sigma0: float | None
@@ -113,12 +118,13 @@ class BundleResult(SolveInfo):
     io_correlation: dict
     warnings: list
     lever_arm: dict
+    joint_covariance: object = field(default=None, repr=False, compare=False)
 
     def to_dict(self) -> dict:
         """JSON-ready dict: the attributes, with the image angles as ``<key>_deg`` in degrees
         (``omega_deg``, ``phi_deg``, ``kappa_deg``, ``somega_deg``, …), ``datum`` a string, and
         ``control`` and ``check`` holding ``residuals`` and ``rmse`` [X, Y, Z]."""
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "joint_covariance"}
         d["datum"] = str(self.datum)
         d["images"] = {iid: _image_json(e) for iid, e in self.images.items()}
         d["control"] = {"residuals": d.pop("control"), "rmse": d.pop("control_rmse")}
@@ -189,6 +195,22 @@ class BundleResult(SolveInfo):
         """The 3 × 3 covariance [m²] of an adjusted point (:func:`point_covariance`), or None."""
         e = self.points.get(point_id)
         return None if e is None else point_covariance(e)
+
+    def points_covariance(self, ids):
+        """The joint covariance ``(3k, 3k)`` [m²] of the adjusted points ``ids`` (k ids; rows and
+        columns X, Y, Z of the first point, then of the second, …), cross-covariances included,
+        or None when the result does not hold it (:attr:`joint_covariance`).
+
+        Its diagonal 3 × 3 blocks equal :meth:`point_covariance`; a fixed point has zero rows.
+
+        Raises
+        ------
+        KeyError
+            An id the adjustment does not hold.
+        """
+        if self.joint_covariance is None:
+            return None
+        return self.joint_covariance(ids)
 
     def adjusted_camera(self, camera):
         """``camera`` (:class:`engine.geometry.camera.Camera`) with this result's adjusted IO

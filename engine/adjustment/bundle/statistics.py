@@ -55,25 +55,36 @@ def _singular(S, prob, text):
     raise DatumError(f"{text}; weakest parameters: {', '.join(weak_parameters(S, param_names(prob)))}")
 
 
-def _obs_point_blocks(N: _Normals, Q, chunk_points: int = 20000):
+def _coupling(N: _Normals):
+    """The scaled coupling ``W̃ = N12 · blockdiag(L_p⁻ᵀ)`` of the eliminated points as a sparse
+    (n_red, 3P) CSC matrix (columns ``3p … 3p+2`` of point p), or None without any."""
+    import scipy.sparse as sp
+
+    _, _, _, _, Wk = N.reduced(0.0)
+    oe = N.obs_el
+    if Wk is None or len(oe) == 0:
+        return None
+    cols = N.cols[oe]
+    pk = N.pidx[oe]
+    valid = np.broadcast_to((cols >= 0)[:, :, None], Wk.shape)
+    rr = np.broadcast_to(cols[:, :, None], Wk.shape)
+    cc = np.broadcast_to((3 * pk)[:, None, None] + np.arange(3)[None, None, :], Wk.shape)
+    return sp.csc_matrix((Wk[valid], (rr[valid], cc[valid])), shape=(N.n, 3 * N.P))
+
+
+def _obs_point_blocks(N: _Normals, Q, chunk_points: int = 20000, Wc=None):
     """Per eliminated observation k: ``M_k = (Q W̃)[cols_k, point columns]`` (K', m, 3).
 
     Computed by chunks of points so that the dense ``Q W̃`` never exists whole.
     """
-    import scipy.sparse as sp
-
-    _, _, _, _, Wk = N.reduced(0.0)
     oe = N.obs_el
     cols = N.cols[oe]
     pk = N.pidx[oe]
     m = cols.shape[1]
     out = np.zeros((len(oe), m, 3))
-    if Wk is None or len(oe) == 0:
+    Wc = _coupling(N) if Wc is None else Wc
+    if Wc is None:
         return out
-    valid = np.broadcast_to((cols >= 0)[:, :, None], Wk.shape)
-    rr = np.broadcast_to(cols[:, :, None], Wk.shape)
-    cc = np.broadcast_to((3 * pk)[:, None, None] + np.arange(3)[None, None, :], Wk.shape)
-    Wc = sp.csc_matrix((Wk[valid], (rr[valid], cc[valid])), shape=(N.n, 3 * N.P))
     order = np.argsort(pk, kind="stable")
     for p0 in range(0, N.P, chunk_points):
         p1 = min(N.P, p0 + chunk_points)
@@ -125,6 +136,87 @@ def _redundancy_numbers(N: _Normals, prob: BundleProblem, Q, Qpp, Mk=None):
     return np.clip(1.0 - q, 0.0, 1.0)
 
 
+#: largest number of camera-side unknowns (the reduced system) for which the result keeps what
+#: :class:`JointCovariance` needs (the dense Q11 of that size: 3000 → 72 MB)
+JOINT_COVARIANCE_MAX_UNKNOWNS = 3000
+
+
+class JointCovariance:
+    """The joint covariance of any set of adjusted points, on demand, from the Schur structure.
+
+    With the normal matrix ``[[N11, N12], [N12ᵀ, N22]]`` (camera-side unknowns, eliminated points),
+    ``Q11 = S⁻¹`` (``S`` the reduced matrix, bordered with the inner constraints of a free
+    network), ``N22 = blockdiag(L_p L_pᵀ)`` and ``T_p = N12 N22_p⁻¹ = W̃_p L_p⁻¹``::
+
+        Q_pq = δ_pq N22_p⁻¹ + T_pᵀ Q11 T_q        (two eliminated points)
+        Q_cq = −(Q11 T_q)[c]                      (a point c of the reduced system — a scale-bar
+        Q_cd = Q11[c, d]                           end — and an eliminated point q; two such)
+
+    all times σ0² (1 when the redundancy is 0), as ``BundleResult.points[id]["cov"]``.  Fixed
+    points have zero rows and columns.  Kept by the adjustment when the reduced system has at
+    most :data:`JOINT_COVARIANCE_MAX_UNKNOWNS` unknowns.
+
+    Parameters
+    ----------
+    s2 : float
+        σ0².
+    Q : ndarray, shape (n, n)
+        ``Q11``.
+    Wc : scipy.sparse matrix, shape (n, 3P), or None
+        ``W̃`` of the eliminated points (:func:`_coupling`).
+    Linv : ndarray, shape (P, 3, 3)
+        ``L_p⁻¹`` (zero for points that are not eliminated).
+    pt_col : ndarray of int, shape (P, 3)
+        Columns of the points in the reduced system, −1 for the others.
+    pt_elim : ndarray of bool, shape (P,)
+    point_ids : list of str
+    """
+
+    def __init__(self, s2, Q, Wc, Linv, pt_col, pt_elim, point_ids):
+        self.s2, self.Q, self.Wc, self.Linv = float(s2), Q, Wc, Linv
+        self.pt_col, self.pt_elim = pt_col, pt_elim
+        self.index = {pid: i for i, pid in enumerate(point_ids)}
+
+    def __call__(self, ids) -> np.ndarray:
+        """Covariance ``(3k, 3k)`` [m²] of the points ``ids`` (k ids, rows X, Y, Z per point).
+
+        Raises KeyError naming the first id the adjustment does not hold.
+        """
+        ids = list(ids)
+        for pid in ids:
+            if pid not in self.index:
+                raise KeyError(pid)
+        p = np.array([self.index[i] for i in ids], dtype=np.int64)
+        k = len(p)
+        C = np.zeros((3 * k, 3 * k))
+        el = np.flatnonzero(self.pt_elim[p])
+        rd = np.flatnonzero(self.pt_col[p, 0] >= 0)
+        n = self.Q.shape[0]
+        rows_el = (3 * el[:, None] + np.arange(3)).ravel()
+        rows_rd = (3 * rd[:, None] + np.arange(3)).ravel()
+        T = np.zeros((n, 3 * len(el)))
+        if len(el) and n and self.Wc is not None:
+            cols = (3 * p[el][:, None] + np.arange(3)).ravel()
+            Wsub = self.Wc[:, cols].toarray()
+            for j, q in enumerate(p[el]):
+                T[:, 3 * j:3 * j + 3] = Wsub[:, 3 * j:3 * j + 3] @ self.Linv[q]
+        QT = self.Q @ T
+        if len(el):
+            E = T.T @ QT
+            for j, q in enumerate(p[el]):
+                E[3 * j:3 * j + 3, 3 * j:3 * j + 3] += self.Linv[q].T @ self.Linv[q]
+            C[np.ix_(rows_el, rows_el)] = E
+        if len(rd):
+            cr = self.pt_col[p[rd]].ravel()
+            C[np.ix_(rows_rd, rows_rd)] = self.Q[np.ix_(cr, cr)]
+            if len(el):
+                X = -QT[cr, :]
+                C[np.ix_(rows_rd, rows_el)] = X
+                C[np.ix_(rows_el, rows_rd)] = X.T
+        C *= self.s2
+        return 0.5 * (C + C.T)
+
+
 def _statistics(project, prob, N, info, options, removed):
     n_img_obs = 2 * int(np.sum(prob.obs_active))
     n_extra = len(N.extra[0])
@@ -143,14 +235,22 @@ def _statistics(project, prob, N, info, options, removed):
     warnings = []
     Q = None
     Qpp = None
+    joint = None
     cov_limit = max(options.dense_limit, 8000)
     if prob.datum != Datum.NONE and options.compute_covariance and prob.n_red > cov_limit:
         warnings.append(f"parameter precision not computed: {prob.n_red} camera-side unknowns exceed the dense "
                         f"covariance limit ({cov_limit}); σ0 and residuals are reported")
     if prob.datum != Datum.NONE and options.compute_covariance and prob.n_red <= cov_limit:
         Q = _reduced_covariance(N, prob) if prob.n_red else np.zeros((0, 0))
-        Mk = _obs_point_blocks(N, Q) if prob.n_red else None
+        Wc = _coupling(N) if prob.n_red else None
+        Mk = _obs_point_blocks(N, Q, Wc=Wc) if prob.n_red else None
         Qpp = _point_covariances(N, prob, Q, Mk)
+        if prob.n_red <= JOINT_COVARIANCE_MAX_UNKNOWNS:
+            Linv = N.reduced(0.0)[3]
+            joint = JointCovariance(s2, Q, Wc, Linv, prob.pt_col.copy(), prob.pt_elim.copy(), list(prob.point_ids))
+        else:
+            warnings.append(f"joint point covariances not kept: {prob.n_red} camera-side unknowns exceed "
+                            f"{JOINT_COVARIANCE_MAX_UNKNOWNS}")
     # ---- images
     images = {}
     for n, iid in enumerate(prob.image_ids):
@@ -258,7 +358,7 @@ def _statistics(project, prob, N, info, options, removed):
                 datum=prob.datum, images=images, cameras=cameras, points=points, control=control, check=check,
                 control_rmse=control_rmse, check_rmse=check_rmse, image_rms=image_rms, residuals=residuals,
                 blunders=blunders, removed=list(removed), io_correlation=io_corr, warnings=warnings,
-                lever_arm=lever, _worst=worst)
+                lever_arm=lever, joint_covariance=joint, _worst=worst)
 
 
 def _f(v):
