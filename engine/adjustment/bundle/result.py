@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -92,6 +92,10 @@ class BundleResult(SolveInfo):
     warnings : list of str
     lever_arm : dict
         Camera id → lever arm (3,) [m] (and ``"<id>_std"`` when estimated), with GNSS only.
+    parameter_warnings : list of dict
+        Structured warnings on the calibration parameters (:mod:`engine.adjustment.bundle.diagnostics`):
+        ``{"kind": "correlation" | "undetermined", "parameters", "values", "sigmas",
+        "correlation", "message"}``; the messages are in ``warnings`` too.
     """
 
     sigma0: float | None
@@ -113,6 +117,7 @@ class BundleResult(SolveInfo):
     io_correlation: dict
     warnings: list
     lever_arm: dict
+    parameter_warnings: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         """JSON-ready dict: the attributes, with the image angles as ``<key>_deg`` in degrees
@@ -149,7 +154,7 @@ class BundleResult(SolveInfo):
                   check=list(check.get("residuals") or []), check_rmse=check.get("rmse"))
         for k in ("cameras", "points", "image_rms", "io_correlation", "lever_arm"):
             kw[k] = dict(kw[k] or {})
-        for k in ("residuals", "blunders", "removed", "warnings"):
+        for k in ("residuals", "blunders", "removed", "warnings", "parameter_warnings"):
             kw[k] = list(kw[k] or [])
         return cls(**kw)
 
@@ -232,7 +237,7 @@ def point_covariance(entry: dict):
 _EMPTY = {"iterations": 0, "converged": False, "reason": "", "initial_cost": math.nan, "final_cost": math.nan,
           "seconds": 0.0, "sigma0": None, "redundancy": 0, "n_observations": 0, "n_unknowns": 0, "cameras": {},
           "points": {}, "image_rms": {}, "residuals": [], "blunders": [], "removed": [], "io_correlation": {},
-          "warnings": [], "lever_arm": {}}
+          "warnings": [], "lever_arm": {}, "parameter_warnings": []}
 
 
 def _num(v) -> float:

@@ -14,6 +14,7 @@ from .normals import _Normals, _wsum
 from .options import Datum, RobustLoss
 from ...geometry.guards import weak_parameters
 from .problem import BundleProblem, param_names
+from .diagnostics import parameter_warnings
 
 
 def _bincount_blocks(idx, vals, n):
@@ -187,6 +188,8 @@ def _statistics(project, prob, N, info, options, removed):
                     if abs(corr[a, b]) > 0.9:
                         warnings.append(f"camera {cid}: high correlation {corr[a, b]:+.3f} between {est[a]} and {est[b]}")
         cameras[cid] = d
+    pwarn = parameter_warnings(prob, Q, s2) if Q is not None else []  # structured: correlations, |x| < σ
+    warnings += [w["message"] for w in pwarn if not (w["kind"] == "correlation" and _io_pair(w))]
     # ---- points
     points = {}
     for p, pid in enumerate(prob.point_ids):
@@ -258,7 +261,13 @@ def _statistics(project, prob, N, info, options, removed):
                 datum=prob.datum, images=images, cameras=cameras, points=points, control=control, check=check,
                 control_rmse=control_rmse, check_rmse=check_rmse, image_rms=image_rms, residuals=residuals,
                 blunders=blunders, removed=list(removed), io_correlation=io_corr, warnings=warnings,
-                lever_arm=lever, _worst=worst)
+                lever_arm=lever, parameter_warnings=pwarn, _worst=worst)
+
+
+def _io_pair(w) -> bool:
+    """A correlation between two IO parameters of one camera (already worded by the IO loop)."""
+    a, b = w["parameters"]
+    return a.split(": ")[0] == b.split(": ")[0] and a.split(": ")[-1] in IO_PARAMS and b.split(": ")[-1] in IO_PARAMS
 
 
 def _f(v):
