@@ -14,7 +14,14 @@ from enum import StrEnum
 from ..adjustment.bundle.options import RobustLoss, check_io_names
 from ..options import check, enum_option, is_int, is_real, option_default
 
-__all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "ROBUST_LOSSES", "option_default"]
+__all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "PrincipalPoint", "ROBUST_LOSSES", "option_default",
+           "PP_SIGMA_REL", "PP_MAX_CORRELATION"]
+
+#: ``principal_point="auto"``: cx, cy are estimated when their σ in a trial adjustment is at most
+#: this fraction of the larger image side …
+PP_SIGMA_REL = 0.0025
+#: … and no correlation of cx or cy with another calibration parameter exceeds this
+PP_MAX_CORRELATION = 0.95
 
 #: owner of the errors of :meth:`SfMOptions.validate` (``<options>: field: problem``)
 _OWNER = "options"
@@ -46,6 +53,14 @@ class SfMDatum(StrEnum):
     FIXED_IMAGE = "fixed_image"  #: the first image held fixed
 
 
+class PrincipalPoint(StrEnum):
+    """Whether the final bundle of :func:`run_sfm` estimates the principal point (cx, cy)."""
+
+    AUTO = "auto"          #: when a trial adjustment shows that the block determines it (docs/sfm.md)
+    ESTIMATE = "estimate"  #: always (added to ``self_calibrate``)
+    FIXED = "fixed"        #: never (held at COLMAP's value, the image centre)
+
+
 #: robust losses of the bundle (``SfMOptions.robust``, ``BundleOptions.robust``): the bundle's enum
 ROBUST_LOSSES = RobustLoss
 
@@ -73,6 +88,19 @@ class SfMOptions:
         Threads for COLMAP (−1 = all cores).
     self_calibrate : tuple of str
         IO parameters estimated by our bundle (names of :data:`engine.geometry.camera.IO_PARAMS`).
+    principal_point : PrincipalPoint
+        ``auto``: after the bundle with ``self_calibrate``, a trial bundle also estimates cx, cy;
+        it is kept when every camera's σ(cx), σ(cy) ≤ :data:`PP_SIGMA_REL` × its larger side and
+        no correlation of cx or cy with another calibration parameter exceeds
+        :data:`PP_MAX_CORRELATION` (``SfMResult.stats["principal_point"]`` says which and why).
+        ``estimate`` always adds cx, cy; ``fixed`` never (unless ``self_calibrate`` names them).
+    recover : bool
+        After mapping, merge COLMAP's secondary models into the largest and resect the photos
+        still left out (:mod:`engine.sfm.recovery`).
+    recover_min_inliers : int
+        RANSAC inliers a left-out photo needs to be registered by resection.
+    recover_max_error_px : float
+        RANSAC threshold of that resection (px).
     datum : SfMDatum
         Datum of the final bundle (the SfM frame has no external reference).
     image_sigma_px : float
@@ -108,6 +136,10 @@ class SfMOptions:
     single_camera: bool | None = None       # one camera for all photos; None = by size + EXIF device
     num_threads: int = -1                   # COLMAP threads, -1 = all cores
     self_calibrate: tuple = ("f", "k1")     # IO parameters estimated by our bundle
+    principal_point: PrincipalPoint = PrincipalPoint.AUTO  # estimate cx, cy when the block determines them
+    recover: bool = True                    # merge secondary models, resect the photos left out
+    recover_min_inliers: int = 12           # RANSAC inliers needed to register a left-out photo
+    recover_max_error_px: float = 4.0       # px, RANSAC threshold of that resection
     datum: SfMDatum = SfMDatum.FREE         # datum of our bundle
     image_sigma_px: float = 1.0             # px, a-priori σ of a keypoint
     robust: RobustLoss = RobustLoss.NONE    # robust loss of our bundle
@@ -142,6 +174,12 @@ class SfMOptions:
               f"must be a positive integer or -1 (all cores), got {self.num_threads!r}")
         check_io_names(self.self_calibrate, o, "self_calibrate")
         self.self_calibrate = tuple(self.self_calibrate)
+        self.principal_point = enum_option(PrincipalPoint, self.principal_point, o, "principal_point")
+        check(isinstance(self.recover, bool), o, "recover", f"must be True or False, got {self.recover!r}")
+        check(is_int(self.recover_min_inliers) and self.recover_min_inliers >= 4, o, "recover_min_inliers",
+              f"must be an integer ≥ 4, got {self.recover_min_inliers!r}")
+        check(is_real(self.recover_max_error_px) and self.recover_max_error_px > 0, o, "recover_max_error_px",
+              f"must be a positive number of pixels, got {self.recover_max_error_px!r}")
         self.datum = enum_option(SfMDatum, self.datum, o, "datum")
         check(is_real(self.image_sigma_px) and self.image_sigma_px > 0, o, "image_sigma_px",
               f"must be a positive number of pixels, got {self.image_sigma_px!r}")

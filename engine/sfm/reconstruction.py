@@ -53,14 +53,14 @@ from ..geometry.intersection import intersect_batch
 from ..project import Image, ObjectPoint, Observation, Project
 from ..geometry.rotation import opk_from_matrix
 from ..geometry.transform3d import Transform3D, fit_similarity3d
-from .options import CameraModel, Matcher, SfMDatum, SfMOptions
+from .options import CameraModel, Matcher, PrincipalPoint, SfMDatum, SfMOptions
+from .recovery import pose_from_colmap
 
 __all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "SfMResult", "run_sfm", "reconstruction_to_project", "GeoreferenceResult",
-           "georeference", "IMAGE_EXTENSIONS", "drop_weak_tie_points"]
+           "georeference", "IMAGE_EXTENSIONS", "drop_weak_tie_points", "principal_point_trial"]
 
 #: file name endings treated as images when a folder is given
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm")
-_F = np.diag([1.0, -1.0, -1.0])  # photo_from_cam (COLMAP camera frame → our photo frame)
 #: fraction of the total progress at the start of each stage
 _STAGES = {"features": 0.0, "matching": 0.35, "mapping": 0.55, "bundle": 0.85, "done": 1.0}
 _NEXT = {"features": "matching", "matching": "mapping", "mapping": "bundle", "bundle": "done"}
@@ -78,14 +78,20 @@ class SfMResult:
         after our bundle.
     bundle : BundleResult or None
     registered, unregistered : list of str
-        Image ids oriented / not oriented (in the largest reconstruction).
+        Image ids oriented / not oriented (in the largest reconstruction, with the secondary
+        models merged into it and the photos registered by resection, :mod:`engine.sfm.recovery`).
     stats : dict
         ``seconds`` per stage (``features``, ``matching``, ``mapping``, ``conversion``,
         ``bundle``, ``total``), ``n_images``, ``n_registered``, ``n_points``,
         ``n_observations``, ``mean_track_length``, ``colmap_mean_reprojection_error_px``,
         ``mean_reprojection_error_px`` (after our bundle, mean of |v| per observation),
         ``rms_reprojection_error_px``, ``n_reconstructions``, ``n_keypoints``,
-        ``n_verified_pairs``, ``colmap_cameras`` (model and parameters from the mapper).
+        ``n_verified_pairs``, ``colmap_cameras`` (model and parameters from the mapper),
+        ``recovery`` (``merged_models``, ``registered``, ``seconds``: :func:`engine.sfm.recovery.recover`),
+        ``principal_point`` (the decision of ``SfMOptions.principal_point``).
+    unregistered_reasons : dict
+        ``{image id: "IMG_7: 23 matches to the model, 4 inliers after RANSAC (needs 12)"}``: why
+        each photo left out could not be oriented.
     """
 
     project: Project
@@ -93,10 +99,12 @@ class SfMResult:
     registered: list
     unregistered: list
     stats: dict
+    unregistered_reasons: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         """JSON-ready summary (the bundle result via its own ``to_dict``)."""
         return {"registered": list(self.registered), "unregistered": list(self.unregistered),
+                "unregistered_reasons": dict(self.unregistered_reasons),
                 "stats": self.stats, "project": self.project.summary(),
                 "cameras": {k: c.to_dict() for k, c in self.project.cameras.items()},
                 "bundle": None if self.bundle is None else self.bundle.to_dict()}
@@ -267,11 +275,7 @@ def reconstruction_to_project(rec, *, image_ids: dict | None = None, return_info
         if not im.has_pose:
             continue
         name = im.name if image_ids is None else image_ids.get(im.name, im.name)
-        cw = im.cam_from_world()
-        Rcw = np.asarray(cw.rotation.matrix(), dtype=float)
-        t = np.asarray(cw.translation, dtype=float)
-        R = (_F @ Rcw).T
-        X0 = -Rcw.T @ t
+        R, X0 = pose_from_colmap(im.cam_from_world())
         prj.images[name] = Image(name, str(im.camera_id), file=im.name, X0=X0, opk=np.array(opk_from_matrix(R)))
         seen: dict[int, int] = {}  # point3D id → index in prj.observations
         for p2 in im.points2D:
@@ -491,6 +495,8 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         mp = _colmap_options(pycolmap.IncrementalPipelineOptions, num_threads=int(opt.num_threads),
                              random_seed=int(opt.seed), mapper__random_seed=int(opt.seed),
                              triangulation__random_seed=int(opt.seed), extract_colors=False)
+        if opt.recover:
+            mp.min_model_size = 2  # keep COLMAP's small secondary models: recovery merges them
         model_dir = os.path.join(work, "sparse")
         os.makedirs(model_dir, exist_ok=True)
         n_reg = [0]
@@ -539,17 +545,30 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         report.check("mapping", 1.0, f"{best.num_reg_images()}/{n_img} images, {best.num_points3D()} points, "
                      f"{stats['seconds']['mapping']:.1f} s")
 
-        # ------------------------------------------------------------ 4. conversion
+        # ------------------------------------------------------------ 4. conversion (+ recovery)
         t0 = time.perf_counter()
-        project, info = reconstruction_to_project(best, return_info=True)
+        reasons = {}
+        if opt.recover:
+            # merge COLMAP's secondary models, then resect every photo still left out (recovery.py)
+            from .recovery import recover
+            model, rinfo = recover(recs, db, names, min_inliers=opt.recover_min_inliers,
+                                   max_error_px=opt.recover_max_error_px, seed=opt.seed)
+            project, info = model.project, model.info
+            reasons = rinfo.pop("reasons")
+            stats["recovery"] = rinfo
+        else:
+            project, info = reconstruction_to_project(best, return_info=True)
         stats.update(info)
         stats["seconds"]["conversion"] = time.perf_counter() - t0
         registered = list(project.images)
         unregistered = [n for n in names if n not in project.images]
+        for n in unregistered:
+            reasons.setdefault(n, f"{n}: not registered by the mapper" + ("" if opt.recover else " (recovery off)"))
         # images COLMAP read but could not orient stay in the project (camera known, no EO)
         name_cam = {}
-        for im in best.images.values():
-            name_cam[im.name] = str(im.camera_id)
+        for rec in recs.values():
+            for im in rec.images.values():
+                name_cam.setdefault(im.name, str(im.camera_id))
         for n in unregistered:
             if n in name_cam and name_cam[n] in project.cameras:
                 project.images[n] = Image(n, name_cam[n], file=n)
@@ -561,17 +580,25 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         bres = None
         stats["weak_points_dropped"] = len(drop_weak_tie_points(project, opt.min_ray_angle_deg))
         if opt.run_bundle:
+            trial = opt.principal_point == PrincipalPoint.AUTO and not {"cx", "cy"} <= set(opt.self_calibrate)
+            calib = tuple(opt.self_calibrate)
+            if opt.principal_point == PrincipalPoint.ESTIMATE:
+                calib += tuple(k for k in ("cx", "cy") if k not in calib)
+            span = 0.5 if trial else 1.0  # the trial bundle reports the second half
+
             def bprog(frac, msg):
-                return report("bundle", frac, msg)
+                return report("bundle", span * frac, msg)
+
+            def bopts(names, progress):
+                return BundleOptions(self_calibrate=names, datum=str(opt.datum), image_sigma_px=opt.image_sigma_px,
+                                     robust=opt.robust, progress=progress)
 
             oriented = {k: v for k, v in project.images.items() if v.oriented}
             for attempt in range(3):
                 sub = Project(cameras=project.cameras, images=oriented, points=project.points,
                               observations=project.observations)
                 try:
-                    bres = bundle_adjust(sub, BundleOptions(self_calibrate=tuple(opt.self_calibrate),
-                                                            datum=str(opt.datum), image_sigma_px=opt.image_sigma_px,
-                                                            robust=opt.robust, progress=bprog))
+                    bres = bundle_adjust(sub, bopts(calib, bprog))
                     break
                 except ParallelRaysError as e:
                     # tie points the adjustment drove to (nearly) parallel rays (distorted models):
@@ -582,6 +609,10 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
                         raise
                     _remove_points(project, drop)
                     stats["weak_points_dropped"] += len(drop)
+            stats["principal_point"] = {"mode": str(opt.principal_point), "estimated": "cx" in calib}
+            if trial:
+                bres = principal_point_trial(sub, bres, calib, bopts, lambda f, m: report("bundle", 0.5 + 0.5 * f, m),
+                                              stats["principal_point"])
             project.cameras = sub.cameras
         stats["seconds"]["bundle"] = time.perf_counter() - t0
         err = _reprojection_errors(project)
@@ -594,7 +625,8 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
         })
         stats["seconds"]["total"] = time.perf_counter() - t_start
         report.check("bundle", 1.0, f"σ0 = {bres.sigma0:.3g}" if bres is not None and bres.sigma0 else "done")
-        result = SfMResult(project, bres, registered, unregistered, stats)
+        result = SfMResult(project, bres, registered, unregistered, stats,
+                           {n: reasons[n] for n in unregistered if n in reasons})
         if opt.output_dir is not None:
             from ..io.project_csv import write_project
 
@@ -603,6 +635,59 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
     finally:
         if own_dir:
             shutil.rmtree(work, ignore_errors=True)
+
+
+def principal_point_trial(sub: Project, bres: BundleResult, calib: tuple, bopts, progress, record: dict):
+    """``principal_point="auto"``: adjust a copy of ``sub`` with cx, cy added to ``calib``; keep it
+    (copied into ``sub``, its result returned) when the block determines them.
+
+    Determined means, for every camera: σ(cx), σ(cy) ≤ ``PP_SIGMA_REL`` × the larger image side,
+    and no correlation warning of the trial (:mod:`engine.adjustment.bundle.diagnostics`:
+    |ρ| > ``PP_MAX_CORRELATION`` with another calibration parameter, or block-wide with the
+    exterior orientations) involves cx or cy.  ``record`` gets ``estimated``, ``cameras``
+    (``{id: {cx, cy, sigma_cx, sigma_cy, limit_px}}`` of the trial) and ``reason``.
+    """
+    import copy
+
+    from ..errors import PglabError
+    from .options import PP_MAX_CORRELATION, PP_SIGMA_REL
+
+    trial = copy.deepcopy(sub)
+    names = calib + tuple(k for k in ("cx", "cy") if k not in calib)
+    try:
+        tres = bundle_adjust(trial, bopts(names, progress))
+    except PglabError as e:
+        record.update(estimated=False, reason=f"the trial adjustment with cx, cy failed: {e}")
+        bres.warnings.append(f"principal point held at the image centre: {record['reason']}")
+        return bres
+    why = []
+    cams = {}
+    for cid, c in tres.cameras.items():
+        std = c.get("std") or {}
+        lim = PP_SIGMA_REL * max(sub.cameras[cid].width, sub.cameras[cid].height)
+        cams[cid] = {"cx": c["cx"], "cy": c["cy"], "sigma_cx": std.get("cx"), "sigma_cy": std.get("cy"),
+                     "limit_px": lim}
+        for k in ("cx", "cy"):
+            s = std.get(k)
+            if s is None or not s <= lim:
+                why.append(f"camera {cid}: σ({k}) = {s if s is None else round(s, 2)} px > {lim:.2f} px")
+    for w in tres.parameter_warnings:
+        if w["kind"] == "correlation" and abs(w["correlation"]) > PP_MAX_CORRELATION and any(
+                p.endswith(": cx") or p.endswith(": cy") for p in w["parameters"]):
+            why.append(w["message"])
+    record.update(cameras=cams, estimated=not why, reason="; ".join(why) if why else
+                  "σ(cx), σ(cy) within the limit and no correlation above the limit")
+    if why:
+        bres.warnings.append("principal point held at the image centre (the block does not determine it): "
+                             + "; ".join(why[:3]))
+        return bres
+    sub.cameras.update(trial.cameras)
+    for k, im in trial.images.items():
+        sub.images[k].X0, sub.images[k].opk = im.X0, im.opk
+    for k, p in trial.points.items():
+        if k in sub.points:
+            sub.points[k].XYZ = p.XYZ
+    return tres
 
 
 # ============================================================================ georeference
