@@ -7,11 +7,11 @@ unknowns; the object points are eliminated) scaled by σ0²:
 * ``"correlation"`` — a calibration parameter (an estimated IO parameter or a lever-arm
   component) correlated with another calibration parameter, or with the exterior
   orientations, at ``|ρ| > CORRELATION_WARNING``.  Between two calibration parameters every
-  pair is reported.  Against the exterior orientation only when it is block-wide: more than
-  half of the images have an EO unknown above the limit (then the worst one is named).  One
-  image's rotation and the principal point (or its height and f) are always strongly
-  correlated for a narrow-angle camera, and the block separates them through the other
-  images; such single-image correlations are not reported.
+  pair is reported.  Against the exterior orientation only when it is block-wide: every
+  image has an EO unknown above the limit (then the worst one is named).  One image's
+  rotation and the principal point (or its height and f) are always strongly correlated for a
+  narrow-angle camera (|ρ| ≈ 0.95–0.99 for half of the images of a good convergent ring), and
+  the block separates them through the other images; such correlations are not reported.
 * ``"undetermined"`` — an estimated calibration parameter whose σ exceeds its value
   (``|x| < σ``): the block does not determine it (meaningful for the distortion, affinity and
   lever-arm terms, whose values are small).
@@ -124,10 +124,10 @@ def parameter_warnings(prob: BundleProblem, Q: np.ndarray, s2: float,
                 out.append(entry("correlation", [i, j], rho[j],
                                  f"high correlation {rho[j]:+.3f} between {pv(i)} and {pv(j)}: the block "
                                  "cannot separate them"))
-        if other.size:  # calibration – exterior orientation: only when it is block-wide
+        if other.size:  # calibration – exterior orientation: only when it holds for every image
             r = np.abs(rho[other])
             hi = np.unique(owner[other[r > threshold]])
-            if hi.size > 0.5 * n_img:
+            if n_img >= 2 and hi.size == n_img:
                 k = int(other[np.argmax(r)])
                 out.append(entry("correlation", [i, k], rho[k],
                                  f"high correlation {rho[k]:+.3f} between {pv(i)} and {names[k]} "
