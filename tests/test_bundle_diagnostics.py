@@ -92,3 +92,14 @@ def test_undetermined_parameter_and_clean_block():
     # nothing estimated: nothing to warn about
     p, _, _ = close_range(seed=1, n_img=12, n_pts=150)
     assert bundle_adjust(p, BundleOptions(datum="free")).parameter_warnings == []
+
+
+def test_report_shows_the_warnings_table():
+    from engine.report.html import html_report
+
+    p = _narrow_ring()
+    r = bundle_adjust(p, BundleOptions(self_calibrate=("f", "cx", "cy", "p1", "p2"), datum="free"))
+    text = html_report(p, r, plots=False)
+    assert "Warnings on the calibration parameters" in text
+    assert "<td>camera narrow: cx, camera narrow: p2</td>" in text
+    assert text.count("<td>undetermined</td>") == sum(w["kind"] == "undetermined" for w in r.parameter_warnings)

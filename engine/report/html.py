@@ -184,6 +184,12 @@ def report_sections(project, result, *, truth=None, extra_sections=None, angle_s
     blocks = [("kv", kv)]
     if d.get("warnings"):
         blocks.append(("warn", list(d["warnings"])))
+    pw = d.get("parameter_warnings") or []  # structured (engine.adjustment.bundle.diagnostics)
+    if pw:
+        blocks.append(_tbl(["warning", "parameters", "values", "σ", "ρ"],
+                           [[w["kind"], ", ".join(w["parameters"]), ", ".join(_fmt(v, ".4g") for v in w["values"]),
+                             ", ".join(_fmt(v, ".4g") for v in w["sigmas"]), _fmt(w.get("correlation"), "+.3f")]
+                            for w in pw], "Warnings on the calibration parameters (|ρ| > 0.95; |value| < σ)"))
     sec("adjustment", "Adjustment", blocks)
 
     # ---- interior orientation
