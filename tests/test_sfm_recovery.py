@@ -147,6 +147,32 @@ def test_merge_of_two_models_with_a_known_similarity(tmp_path):
     assert r.converged and max(v["rms_px"] for v in r.image_rms.values()) < 1e-3
 
 
+def test_second_model_of_the_mapper_is_merged(tmp_path):
+    # two groups of 5 photos linked by only 12 matches per cross pair (below COLMAP's
+    # min_num_matches = 15): the mapper builds two models, the merge ties them by those matches
+    path, truth = _dataset(tmp_path, n_frames=10)
+    db = pycolmap.Database.open(path)
+    try:
+        for pid, g in zip(*db.read_two_view_geometries()):
+            i, j = pycolmap.pair_id_to_image_pair(pid)
+            if (i <= 5) != (j <= 5):
+                g.inlier_matches = np.asarray(g.inlier_matches)[:12]
+                db.update_two_view_geometry(i, j, g)
+    finally:
+        db.close()
+    recs = _map(path, tmp_path)
+    assert sorted(r.num_reg_images() for r in recs.values()) == [5, 5]
+    names = sorted(im.name for im in truth.images.values())
+    model, info = recover(recs, path, names)
+    (m,) = info["merged_models"]
+    assert m["merged"] and m["inliers"] == m["common_points"] >= 30 and m["rms_rel"] < 1e-5
+    assert len(m["added_images"]) == 5 and info["registered"] == [] and info["reasons"] == {}
+    err = _centre_errors(model.project, truth)
+    assert sorted(err) == names and max(err.values()) < 1e-5
+    r = bundle_adjust(model.project, BundleOptions(datum="free"))  # the joint bundle
+    assert r.converged and max(v["rms_px"] for v in r.image_rms.values()) < 1e-3
+
+
 def test_merge_refused_without_common_points(tmp_path):
     path, truth = _dataset(tmp_path)
     names = sorted(im.name for im in truth.images.values())
