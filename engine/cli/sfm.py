@@ -44,6 +44,8 @@ def cmd_sfm(a):
         print(f"  camera {cid}: f {c.f:.2f} px, cx {c.cx:.2f}, cy {c.cy:.2f}, k1 {c.k1:.5f}")
     if r.unregistered:
         print(f"  not oriented: {', '.join(r.unregistered)}")
+        for n in r.unregistered:  # why (engine.sfm.recovery)
+            print(f"    {r.unregistered_reasons.get(n, n)}")
     if geo is not None and geo.policy == G.GCP_LIST:
         g = geo.result
         d["georeference"] = g.to_dict()
