@@ -11,7 +11,7 @@ from engine.adjustment.bundle import BundleOptions, BundleResult, bundle_adjust
 from engine.adjustment.bundle.diagnostics import CORRELATION_WARNING
 from engine.geometry.camera import Camera
 from engine.geometry.collinearity import project_with_depth
-from engine.geometry.rotation import matrix_from_opk, opk_from_matrix
+from engine.geometry.rotation import opk_from_matrix
 from engine.io.jsonio import dumps
 from engine.project import Image, ObjectPoint, Observation, Project
 from engine.synthetic.blocks import close_range

@@ -60,6 +60,16 @@ def _map(path, tmp_path):
     return pycolmap.incremental_mapping(path, str(tmp_path), out, mp)
 
 
+def _split(truth, first):
+    """Two copies of ``truth``: one with the photos ``first`` only, one with all the others."""
+    a, b = pycolmap.Reconstruction(truth), pycolmap.Reconstruction(truth)
+    for rec, keep in ((a, True), (b, False)):
+        for im in list(rec.images.values()):
+            if (im.name in first) != keep:
+                rec.deregister_frame(im.frame_id)
+    return a, b
+
+
 def _centre_errors(project, truth):
     """|X0 − truth| per image after a similarity fitted to all centres (the SfM frame is arbitrary)."""
     names = sorted(project.images)
@@ -94,7 +104,6 @@ def test_weak_photo_left_out_by_the_mapper_is_registered(tmp_path):
 
 def test_photo_that_still_fails_gets_its_reason(tmp_path):
     path, truth = _dataset(tmp_path)
-    names = sorted(im.name for im in truth.images.values())
     weak = truth.images[WEAK].name
     rec = pycolmap.Reconstruction(truth)
     rec.deregister_frame(truth.images[WEAK].frame_id)
@@ -125,11 +134,7 @@ def test_photo_that_still_fails_gets_its_reason(tmp_path):
 def test_merge_of_two_models_with_a_known_similarity(tmp_path):
     path, truth = _dataset(tmp_path)
     names = sorted(im.name for im in truth.images.values())
-    a, b = pycolmap.Reconstruction(truth), pycolmap.Reconstruction(truth)
-    for rec, drop in ((a, names[4:]), (b, names[:4])):  # no photo in common: linked by matches only
-        for im in list(rec.images.values()):
-            if im.name in drop:
-                rec.deregister_frame(im.frame_id)
+    a, b = _split(truth, names[:4])  # no photo in common: linked by matches only
     q = np.array([0.1, 0.2, 0.3, 0.9])
     S = pycolmap.Sim3d(2.5, pycolmap.Rotation3d(q / np.linalg.norm(q)), np.array([1.0, -2.0, 3.0]))
     b.transform(S)
@@ -176,11 +181,7 @@ def test_second_model_of_the_mapper_is_merged(tmp_path):
 def test_merge_refused_without_common_points(tmp_path):
     path, truth = _dataset(tmp_path)
     names = sorted(im.name for im in truth.images.values())
-    a, b = pycolmap.Reconstruction(truth), pycolmap.Reconstruction(truth)
-    for rec, drop in ((a, names[4:]), (b, names[:4])):
-        for im in list(rec.images.values()):
-            if im.name in drop:
-                rec.deregister_frame(im.frame_id)
+    a, b = _split(truth, names[:4])
     db = DatabaseMatches(path)
     for n in names[4:]:  # no matches between the two groups
         for m in names[:4]:

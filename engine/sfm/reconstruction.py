@@ -656,6 +656,8 @@ def principal_point_trial(sub: Project, bres: BundleResult, calib: tuple, bopts,
     names = calib + tuple(k for k in ("cx", "cy") if k not in calib)
     try:
         tres = bundle_adjust(trial, bopts(names, progress))
+    except Cancelled:
+        raise
     except PglabError as e:
         record.update(estimated=False, reason=f"the trial adjustment with cx, cy failed: {e}")
         bres.warnings.append(f"principal point held at the image centre: {record['reason']}")
