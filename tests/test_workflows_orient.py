@@ -407,3 +407,19 @@ def test_georeference_method_similarity_then_bundle():
     with pytest.raises(InputError) as e:
         add_control(make().project, [ObjectPoint(next(iter(make().project.points)), np.zeros(3), role="control")])
     assert e.value.field == "point"
+
+
+def test_sfm_reports_each_left_out_photo_with_its_reason(fake_sfm, monkeypatch):
+    import engine.sfm.reconstruction as rec
+    scene, make, eo, calls = fake_sfm
+
+    def run_sfm(images, options):
+        r = make()
+        r.unregistered = ["I99.jpg"]
+        r.unregistered_reasons = {"I99.jpg": "I99.jpg: 11 matches to the model, 6 inliers after RANSAC (needs 12)"}
+        return r
+    monkeypatch.setattr(rec, "run_sfm", run_sfm)
+    res = orient_photos(["/photos/I00.jpg", "/photos/I01.jpg"], OrientOptions(georeference="none"))
+    n = len(res.registered)
+    assert f"1 of {n + 1} photo(s) not oriented: I99.jpg" in res.warnings
+    assert "I99.jpg: 11 matches to the model, 6 inliers after RANSAC (needs 12)" in res.warnings

@@ -905,7 +905,9 @@ def orient_photos(photos, options: OrientOptions | None = None, project=None, pr
         res = _georeference_result(OrientMethod.SFM, out, geo, warnings=warnings)
     res.registered, res.unregistered = list(r.registered), list(r.unregistered)
     if r.unregistered:
-        res.warnings.append(f"{len(r.unregistered)} photo(s) not oriented: {', '.join(r.unregistered[:5])}")
+        res.warnings.append(f"{len(r.unregistered)} of {len(r.registered) + len(r.unregistered)} photo(s) "
+                            f"not oriented: {', '.join(r.unregistered[:5])}")
+        res.warnings += [r.unregistered_reasons[n] for n in r.unregistered if n in r.unregistered_reasons]
     res.detail = SfMDetail(r, geo)
     report(progress, 1.0, f"sfm: {len(r.registered)} photo(s) oriented")
     return res
