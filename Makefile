@@ -29,5 +29,8 @@ clean:
 	rm -rf out .pytest_cache
 
 .PHONY: addon
-addon: venv   # the installable extension dist/photogrammetry_lab-<version>.zip (engine + platform wheels)
-	$(PY) tools/build_addon.py
+# the installable extension, one zip per platform: dist/photogrammetry_lab-<version>-<platform>.zip
+# (engine + that platform's wheels; docs/packaging.md); e.g. `make addon PLATFORMS=linux-x64`
+PLATFORMS ?= linux-x64,windows-x64,macos-arm64
+addon: venv
+	$(PY) tools/build_addon.py --platforms $(PLATFORMS)

@@ -1,5 +1,7 @@
 """The packaged extension: build the zip (no-wheels mode), install it through Blender's
-extension machinery into an isolated user folder, run operators from it, uninstall.
+extension machinery into an isolated user folder, run operators from it, uninstall; the
+per-platform packages (one zip per platform, only its wheels, ``platforms = [it]``) built from
+a cache of stand-in wheel files (no download), and Blender's own validator on one of them.
 
 Blender reads ``BLENDER_USER_RESOURCES`` when ``bpy`` is first imported and ``bpy`` can be
 imported once per process, so the install runs in a fresh ``python`` subprocess with a
@@ -9,8 +11,10 @@ add-on *and* the engine come from the installed extension.
 """
 from __future__ import annotations
 
+import importlib.metadata
 import json
 import os
+import re
 import subprocess
 import sys
 import tomllib
@@ -61,7 +65,9 @@ json.dump(res, open(out, "w"))
 @pytest.fixture(scope="module")
 def package(tmp_path_factory):
     out = tmp_path_factory.mktemp("dist")
-    return Path(build_addon.build(str(out), wheels=False))
+    paths = build_addon.build(str(out), wheels=False)
+    assert len(paths) == 1
+    return Path(paths[0])
 
 
 def test_zip_layout_and_manifest(package):
@@ -75,17 +81,115 @@ def test_zip_layout_and_manifest(package):
     assert m["id"] == "photogrammetry_lab" and "wheels" not in m
 
 
-def test_manifest_with_wheels_lists_every_platform():
-    wheels = ["/c/linux-x64/scipy-1.13.1-cp311-cp311-manylinux_2_17_x86_64.manylinux2014_x86_64.whl",
-              "/c/windows-x64/scipy-1.13.1-cp311-cp311-win_amd64.whl",
-              "/c/macos-arm64/scipy-1.13.1-cp311-cp311-macosx_12_0_arm64.whl",
-              "/c/linux-x64/tifffile-2024.8.30-py3-none-any.whl"]
-    m = tomllib.loads(build_addon.manifest_text(wheels, ("linux-x64", "windows-x64", "macos-arm64")))
-    assert m["platforms"] == ["linux-x64", "windows-x64", "macos-arm64"]
-    assert m["wheels"][1] == "./wheels/scipy-1.13.1-cp311-cp311-win_amd64.whl" and len(m["wheels"]) == 4
+def test_manifest_with_wheels_and_one_platform():
+    wheels = ["/c/windows-x64/scipy-1.13.1-cp311-cp311-win_amd64.whl",
+              "/c/windows-x64/tifffile-2024.8.30-py3-none-any.whl"]
+    m = tomllib.loads(build_addon.manifest_text(wheels, ("windows-x64",)))
+    assert m["platforms"] == ["windows-x64"]
+    assert m["wheels"] == ["./wheels/scipy-1.13.1-cp311-cp311-win_amd64.whl",
+                           "./wheels/tifffile-2024.8.30-py3-none-any.whl"]
     assert m["permissions"]["files"]  # the tables still follow
     pins = build_addon.pinned_versions()
     assert pins.get("scipy") == "1.13.1" and "numpy" not in build_addon.WHEEL_PACKAGES
+
+
+@pytest.mark.parametrize("name, platforms", [
+    ("scipy-1.13.1-cp311-cp311-manylinux_2_17_x86_64.manylinux2014_x86_64.whl", {"linux-x64"}),
+    ("pycolmap-4.2.1-cp311-cp311-manylinux_2_28_x86_64.whl", {"linux-x64"}),
+    ("scipy-1.13.1-cp311-cp311-win_amd64.whl", {"windows-x64"}),
+    ("scipy-1.13.1-cp311-cp311-macosx_12_0_arm64.whl", {"macos-arm64"}),
+    ("pillow-11.0.0-cp311-cp311-macosx_10_10_x86_64.whl", {"macos-x64"}),
+    ("fonttools-4.69.1-cp311-cp311-macosx_10_9_universal2.whl", {"macos-x64", "macos-arm64"}),
+    ("x-1.0-cp311-cp311-manylinux2014_aarch64.whl", {"linux-arm64"}),
+    ("tzdata-2026.6-py2.py3-none-any.whl", None),
+])
+def test_wheel_platforms(name, platforms):
+    assert build_addon.wheel_platforms(name) == platforms
+
+
+def _fake_cache(cache: Path) -> dict:
+    """A wheel cache with one stand-in file per package and platform (the names pip gives)."""
+    pins = build_addon.pinned_versions()
+    tags = {"linux-x64": "manylinux_2_17_x86_64.manylinux2014_x86_64", "windows-x64": "win_amd64",
+            "macos-arm64": "macosx_11_0_arm64"}
+    pure = {"cycler", "packaging", "pyparsing", "python-dateutil", "tzdata", "tifffile", "trimesh"}
+    names = {}
+    for plat, tag in tags.items():
+        (cache / plat).mkdir(parents=True)
+        for pkg in build_addon.WHEEL_PACKAGES:
+            stem = re.sub(r"[-_.]+", "_", pkg).lower() + "-" + pins[build_addon._norm(pkg)]
+            name = f"{stem}-py3-none-any.whl" if pkg in pure else f"{stem}-cp311-cp311-{tag}.whl"
+            with zipfile.ZipFile(cache / plat / name, "w") as zf:  # a wheel's top level: its package
+                zf.writestr(re.sub(r"[-.]", "_", pkg) + "/__init__.py", "")
+            names.setdefault(plat, []).append(name)
+    return names
+
+
+def test_one_package_per_platform_with_only_its_wheels(tmp_path):
+    names = _fake_cache(tmp_path / "cache")
+    paths = build_addon.build(str(tmp_path / "dist"), wheel_cache=str(tmp_path / "cache"))
+    version = build_addon.manifest_version()
+    assert [Path(p).name for p in paths] == [f"photogrammetry_lab-{version}-{p}.zip"
+                                             for p in ("linux_x64", "windows_x64", "macos_arm64")]
+    for path, plat in zip(paths, build_addon.DEFAULT_PLATFORMS):
+        z = zipfile.ZipFile(path)
+        m = tomllib.loads(z.read("blender_manifest.toml").decode())
+        assert m["platforms"] == [plat]
+        in_zip = sorted(n[len("wheels/"):] for n in z.namelist() if n.startswith("wheels/"))
+        assert in_zip == sorted(names[plat]), plat  # every package once, no other platform's wheel
+        assert sorted(w[len("./wheels/"):] for w in m["wheels"]) == in_zip
+        for w in in_zip:
+            assert build_addon.wheel_platforms(w) in (None, {plat}), w
+        assert "matplotlib" in {w.split("-")[0] for w in in_zip}
+        tops = {n.split("/")[0] for n in z.namelist()}
+        assert "engine" in tops and "wheels" in tops and "addon" not in tops  # engine vendored in the add-on
+        for w in in_zip:  # no wheel brings a global 'engine' (or 'addon') package
+            wtops = {n.split("/")[0] for n in zipfile.ZipFile(z.open("wheels/" + w)).namelist()}
+            assert not wtops & {"engine", "addon"}, w
+        assert z.getinfo("wheels/" + in_zip[0]).compress_type == zipfile.ZIP_STORED
+
+
+def test_bundled_wheels_cover_the_dependencies():
+    """Every distribution the engine and the add-on import lazily, with all its (installed)
+    requirements, is a wheel of the package or ships with Blender."""
+    def norm(n):
+        return re.sub(r"[-_.]+", "-", n).lower()
+    shipped = {norm(p) for p in build_addon.WHEEL_PACKAGES}
+    bundled = {norm(p) for p in build_addon.BLENDER_BUNDLED}
+    todo, seen = list(shipped), set()
+    while todo:
+        name = todo.pop()
+        if name in seen or name in bundled:
+            continue
+        seen.add(name)
+        try:
+            dist = importlib.metadata.distribution(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+        for req in dist.requires or []:
+            if "extra ==" in req:
+                continue
+            marker = req.split(";", 1)[1] if ";" in req else ""
+            if "python_version < \"3.1" in marker.replace("'", '"'):
+                continue
+            todo.append(norm(re.match(r"[A-Za-z0-9_.\-]+", req).group(0)))
+    assert seen <= shipped, f"dependencies neither shipped as wheels nor bundled by Blender: {sorted(seen - shipped)}"
+    assert {"matplotlib", "pillow", "contourpy", "kiwisolver", "fonttools"} <= shipped
+
+
+def test_blender_validates_a_platform_package(tmp_path):
+    """Blender's own extension tool (``blender --command extension validate``, in the pip bpy)
+    accepts a per-platform package."""
+    import bpy
+    _fake_cache(tmp_path / "cache")
+    path = build_addon.build(str(tmp_path / "dist"), wheel_cache=str(tmp_path / "cache"),
+                             platforms=("windows-x64",))[0]
+    tool = Path(bpy.utils.system_resource('SCRIPTS')) / "addons_core" / "bl_pkg" / "cli" / "blender_ext.py"
+    if not tool.is_file():
+        pytest.skip("Blender's extension tool is not in this bpy")
+    proc = subprocess.run([sys.executable, str(tool), "validate", path], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
 def test_install_into_isolated_user_folder_and_run_operator(package, tmp_path):
