@@ -17,7 +17,9 @@ or its ``to_dict()`` / ``result.json``).  Contents (issue 8, "The report"):
 * data snooping: suspected blunders (Baarda's w-test) and removed observations;
 * plots (:mod:`engine.report.plots`, embedded as base64 PNG): residual vectors per image,
   camera/point layout, point error ellipses, histogram of normalised residuals, IO
-  correlation heatmap;
+  correlation heatmap.  Without matplotlib the report is written all the same, without the
+  figures: a note under the title says why and what to install, and each left-out figure
+  leaves a one-line note in its section (:data:`NO_PLOTS_NOTE`);
 * optional accuracy against a ground truth and caller-supplied ``extra_sections`` (dense
   cloud, mesh, orthophoto statistics of the pipeline).
 
@@ -43,7 +45,7 @@ from .text import result_dict, table
 from .plots import residual_rows
 
 __all__ = ["write_html_report", "html_report", "write_pdf_report", "report_sections", "FMT_SIGMA0", "FMT_MM",
-           "rmse_3d"]
+           "rmse_3d", "NO_PLOTS_NOTE"]
 
 #: format of σ0 (the same as :func:`engine.report.text.bundle_report_text` and ``pglab adjust``)
 FMT_SIGMA0 = ".4f"
@@ -53,6 +55,11 @@ FMT_MM = ".3f"
 FMT_M = ".4f"
 #: |ρ| above which an IO correlation is highlighted (the bundle's warning threshold)
 CORR_WARN = 0.9
+#: the note of a report written without its figures ({reason}: the import error)
+NO_PLOTS_NOTE = ("The figures of this report are left out: the plot library could not be loaded ({reason}). "
+                 "The tables are complete. To get the figures, install matplotlib into the Python that writes "
+                 "the report (pip install matplotlib; in Blender, install the Photogrammetry Lab package built "
+                 "for your platform, which ships it).")
 ARCSEC_PER_DEG = 3600.0
 MGON_PER_DEG = 400.0 / 360.0 * 1000.0
 
@@ -524,11 +531,15 @@ def _png_tag(png: bytes, alt: str, caption: str = "") -> str:
 
 
 def html_report(project, result, *, title=None, extra_sections=None, truth=None, **kw) -> str:
-    """The report as an HTML document (str); keyword options as :func:`report_sections`."""
-    from .plots import figure_png
+    """The report as an HTML document (str); keyword options as :func:`report_sections`.
+
+    Without matplotlib the figures are left out and a note says so (:data:`NO_PLOTS_NOTE`)."""
+    from .plots import figure_png, plot_library_missing
 
     d = result_dict(result)
     sections = report_sections(project, d, truth=truth, extra_sections=extra_sections, **kw)
+    has_figs = any(isinstance(b, _Fig) for s in sections for b in s["blocks"])
+    missing = plot_library_missing() if has_figs else None
     if title is None:
         name = os.path.basename(os.path.normpath(project.path)) if project is not None and project.path else ""
         title = f"Bundle adjustment report{' — ' + name if name else ''}"
@@ -540,9 +551,15 @@ def html_report(project, result, *, title=None, extra_sections=None, truth=None,
            f'<p class="meta">Photogrammetry Lab · generated {_e(now)} · σ0 = {_e(_fmt(d.get("sigma0"), FMT_SIGMA0))} · '
            f'redundancy {_e(d.get("redundancy"))}</p>',
            "<nav>" + "".join(f'<a href="#{_e(s["id"])}">{_e(s["title"])}</a>' for s in sections) + "</nav>"]
+    if missing:
+        out.append(f'<div class="warn" id="no-plots">{_e(NO_PLOTS_NOTE.format(reason=missing))}</div>')
     for s in sections:
         out.append(f'<section id="{_e(s["id"])}"><h2>{_e(s["title"])}</h2>')
         for b in s["blocks"]:
+            if isinstance(b, _Fig) and missing:
+                out.append(f'<p class="note">Figure “{_e(b.title)}” left out (no plot library, see the note '
+                           f'at the top).</p>')
+                continue
             if isinstance(b, _Fig):
                 fig = b.make()
                 out.append(_png_tag(figure_png(fig), b.title, b.caption))
@@ -627,12 +644,21 @@ def _html_to_text(s):
 
 def write_pdf_report(path, project, result, *, title=None, extra_sections=None, truth=None, **kw) -> str:
     """The same report as a PDF (A4 pages of monospaced tables + the figures, vector), written
-    with matplotlib's PdfPages to a temporary file renamed into place.  Returns the path."""
+    with matplotlib's PdfPages to a temporary file renamed into place.  Returns the path.
+
+    Raises :class:`engine.errors.InputError` (field ``pdf``, with what to install) when
+    matplotlib cannot be imported; nothing is written then."""
     import secrets
 
-    from matplotlib.backends.backend_pdf import PdfPages
+    from .plots import _figure, plot_library_missing
 
-    from .plots import _figure
+    missing = plot_library_missing()
+    if missing:
+        from ..errors import InputError
+        raise InputError(os.fspath(path), None, "pdf", f"the PDF report is drawn with matplotlib, which cannot be "
+                         f"loaded ({missing}): install matplotlib (pip install matplotlib), or write the HTML "
+                         f"report only, which works without it (its figures are left out)")
+    from matplotlib.backends.backend_pdf import PdfPages
 
     d = result_dict(result)
     sections = report_sections(project, d, truth=truth, extra_sections=extra_sections, **kw)

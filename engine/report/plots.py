@@ -19,6 +19,10 @@ Figure sizes are fixed (inches at :data:`DPI`), independent of the data:
 * :func:`io_correlation_png` — heatmap of the correlation matrix of the self-calibrated
   interior-orientation parameters (|ρ| > 0.9 framed).
 
+Without matplotlib (a Blender whose extension was installed without its wheels, a bare
+Python) :func:`plot_library_missing` gives the reason and the HTML report is written without
+figures, with a note saying so (:func:`engine.report.html.html_report`).
+
 Inputs are an :class:`engine.project.Project` (for the image sizes, the measured pixel
 coordinates and their σ) and a bundle result, either :class:`engine.adjustment.bundle.BundleResult` or
 its ``to_dict()`` (a ``result.json`` of ``pglab adjust --json``).
@@ -35,7 +39,8 @@ from .text import result_dict
 
 __all__ = ["DPI", "residual_vectors_png", "residual_vectors_figure", "layout_png", "layout_figure",
            "error_ellipses_png", "error_ellipses_figure", "normalized_residuals_png", "normalized_residuals_figure",
-           "io_correlation_png", "io_correlation_figure", "figure_png", "nice_number", "ROLE_STYLE"]
+           "io_correlation_png", "io_correlation_figure", "figure_png", "nice_number", "ROLE_STYLE",
+           "plot_library_missing"]
 
 #: resolution of the PNG figures [dots per inch]
 DPI = 90
@@ -47,6 +52,25 @@ MAX_PLOT_POINTS = 20000
 
 
 # ----------------------------------------------------------------------------- helpers
+def plot_library_missing() -> str | None:
+    """None when the figures can be drawn (matplotlib and its Agg canvas import), else why not.
+
+    Returns
+    -------
+    str or None
+        The import error's message, e.g. ``"No module named 'matplotlib'"`` (also when
+        matplotlib is there but one of its own dependencies, kiwisolver, Pillow …, is not).
+    """
+    import importlib
+
+    try:
+        for name in ("matplotlib.figure", "matplotlib.backends.backend_agg"):
+            importlib.import_module(name)
+    except ImportError as e:
+        return str(e) or type(e).__name__
+    return None
+
+
 def _figure(size):
     from matplotlib.figure import Figure
     from matplotlib.backends.backend_agg import FigureCanvasAgg
