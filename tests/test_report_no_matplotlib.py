@@ -3,7 +3,8 @@
 The HTML report is written all the same — every table, no figure — with a visible note under
 the title that names the import error and what to install, and a one-line note where each
 figure would be; the PDF report (matplotlib only) raises a named InputError with the next
-step; ``pglab report`` exits 0 for the HTML and 2 (message, no traceback) for ``--pdf``.
+step; ``pglab report`` exits 0 for the HTML and 2 (message, no traceback) for ``--pdf``; in
+Blender, Export Report and Export Model (report on) finish with the scene unchanged.
 
 matplotlib is made unimportable in two ways: ``sys.modules[name] = None`` for the modules the
 report imports (in this process, restored afterwards), and, in a subprocess, an import hook
@@ -154,3 +155,37 @@ def test_cli_report_in_a_python_without_matplotlib(tmp_path):
     assert doc.imgs == 0 and "No module named 'matplotlib'" in doc.text
     assert json.loads(js.read_text())["report"]["html"] == str(html_path.resolve())
     assert not pdf_path.exists() and not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]
+
+
+@pytest.mark.bpy
+def test_addon_export_report_and_model_without_matplotlib(blender, tmp_path, monkeypatch):
+    """In a Blender without matplotlib, Export Report and Export Model (its report option on by
+    default) finish, write the HTML without figures and with the note, and change nothing in
+    the scene."""
+    import bpy
+    from addon import api
+    from addon.scene_project import store_project
+    from test_addon import _photos, _synthetic
+    from test_addon_guard import _assert_same, _scene_state
+    from test_addon_surface import textured_mesh
+
+    p, truth = _synthetic(noise_px=0.2)
+    store_project(bpy.context.scene, p, filepaths=_photos(tmp_path / "photos", list(truth)))
+    assert bpy.ops.pglab.orient(method="bundle") == {'FINISHED'}
+    mesh = textured_mesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0.2]], [[0, 1, 2], [0, 2, 3]], (0.5, 0.5, 0.0))
+    api.select([mesh])
+    for name in MPL_MODULES:
+        monkeypatch.setitem(sys.modules, name, None)
+    bpy.context.view_layer.update()  # the mesh's matrix_world from its location
+    before = _scene_state()
+    assert bpy.ops.pglab.export_report(filepath=str(tmp_path / "report")) == {'FINISHED'}
+    _assert_same(_scene_state(), before)
+    assert "Wrote report_adjustment.json, report_adjustment.html" in bpy.context.scene.pglab.status
+    doc = _parse((tmp_path / "report_adjustment.html").read_text(encoding="utf-8"))
+    assert doc.imgs == 0 and "no-plots" in doc.ids and "matplotlib" in doc.text
+    assert f"{bpy.context.scene.pglab.result.sigma0:.4f}" in doc.text
+    assert bpy.ops.pglab.export_model(filepath=str(tmp_path / "model.obj"), selected_only=True) == {'FINISHED'}
+    _assert_same(_scene_state(), before)
+    assert "report model_adjustment.json, model_adjustment.html" in bpy.context.scene.pglab.status
+    assert (tmp_path / "model.obj").is_file() and "no-plots" in _parse(
+        (tmp_path / "model_adjustment.html").read_text(encoding="utf-8")).ids
