@@ -28,7 +28,7 @@ from . import engine_access
 engine_access.install(__name__, os.path.dirname(os.path.abspath(__file__)))  # <addon>.engine
 
 from . import (ops_export, ops_import, ops_inspect, ops_measure, ops_orient, ops_render,  # noqa: E402
-               ops_surface, operators, properties, ui)
+               ops_surface, operators, photo_links, properties, ui)
 
 __all__ = ["CLASSES", "POINTERS", "register", "unregister"]
 
@@ -47,6 +47,7 @@ CLASSES = (
     # operators, in workflow order
     *_named(operators, "OT", "import_project export_project clear"),
     *_named(ops_import, "OT", "import_images import_control_points import_observations"),
+    photo_links.PGLAB_OT_pack_photos,
     ops_measure.PGLAB_OT_measure_point, ops_orient.PGLAB_OT_orient,
     *_named(ops_inspect, "OT", "show_rays show_residuals show_ellipsoids show_sparse_cloud clear_inspect"),
     *_named(ops_surface, "OT", "build_mesh uv_unwrap texture"),
@@ -73,9 +74,11 @@ def register():
         bpy.utils.register_class(cls)
     for owner, attr, group in POINTERS:
         setattr(owner, attr, bpy.props.PointerProperty(type=group))
+    photo_links.register()  # the save handler keeping photo paths relative to the .blend
 
 
 def unregister():
+    photo_links.unregister()
     for owner, attr, _group in reversed(POINTERS):
         if hasattr(owner, attr):
             delattr(owner, attr)

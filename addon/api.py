@@ -30,7 +30,7 @@ import os
 import bpy
 
 __all__ = ["OperatorError", "enable", "new_scene", "call", "import_project", "export_project", "clear",
-           "import_images", "import_control_points", "import_observations", "measure_point", "orient",
+           "import_images", "pack_photos", "import_control_points", "import_observations", "measure_point", "orient",
            "show_rays", "show_residuals", "show_ellipsoids", "show_sparse_cloud", "clear_inspect", "build_mesh",
            "uv_unwrap", "texture", "render_ortho", "export_model", "export_report", "save", "open", "result",
            "scene_origin", "mesh_objects", "select"]
@@ -128,6 +128,11 @@ def clear(reset_origin: bool = False, keep_data: bool = False) -> None:
 
 def import_images(directory, **props) -> None:
     call("pglab.import_images", directory=os.path.abspath(os.fspath(directory)), **props)
+
+
+def pack_photos() -> None:
+    """Pack the project's photos into the .blend (:mod:`addon.photo_links`)."""
+    call("pglab.pack_photos")
 
 
 def import_control_points(filepath, **props) -> None:

@@ -161,9 +161,9 @@ class PGLAB_OT_import_images(Operator):
             _store(context, project, filepaths=paths, image_planes=self.image_planes)
             if not old_frame and info.get("frame") and any(im.X0 is not None for im in new.images.values()):
                 pg.frame_json = json.dumps(info["frame"])
+            from .photo_links import load_photo
             for iid, path in paths.items():  # every photo available to the Image Editor
-                img = bpy.data.images.load(path, check_existing=True)
-                img["pglab_image"] = iid
+                load_photo(path, iid)
             n_gps = sum(1 for iid in paths if new.images[iid].X0 is not None)
             msg = f"Imported {len(paths)} photos ({len(new.cameras)} camera(s), {n_gps} with GPS)"
             if skipped:

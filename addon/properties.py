@@ -108,7 +108,7 @@ class PGLAB_PG_image(PropertyGroup):
 
     camera: StringProperty(name="Camera")
     file: StringProperty(name="File", description="File name as in images.csv")
-    filepath: StringProperty(name="Photo", subtype='FILE_PATH', description="Photo on disk (absolute)")
+    filepath: StringProperty(name="Photo", subtype='FILE_PATH', description="Photo on disk (relative to the .blend once saved)")
     x0_repr: StringProperty(name="X0", description="Projection centre (m, float64 text)")
     opk_repr: StringProperty(name="ω φ κ", description="Attitude in radians (float64 text)")
     sigma_x0_repr: StringProperty(name="σX0")

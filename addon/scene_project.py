@@ -32,11 +32,10 @@ from __future__ import annotations
 
 import json
 import math
-import os
 
 import bpy
 
-from . import scene_origin
+from . import photo_links, scene_origin
 from .camera_params import blender_camera_params
 from .datablocks import remove_object
 from .properties import decode_floats, encode_floats, set_sigma0
@@ -238,8 +237,8 @@ def project_from_scene(scene):
 def _write_pg(scene, project, filepaths: dict | None = None) -> None:
     pg = scene.pglab
     old_paths = {im.name: im.filepath for im in pg.images}
-    if filepaths:
-        old_paths.update(filepaths)
+    if filepaths:  # relative to the .blend once it is saved (addon.photo_links)
+        old_paths.update({iid: photo_links.stored_path(p) if p else "" for iid, p in filepaths.items()})
     for coll in (pg.cameras, pg.images, pg.points, pg.observations, pg.distances):
         coll.clear()
     for c in project.cameras.values():
@@ -456,13 +455,10 @@ def clear_objects(kinds=("cameras", "control", "tie")) -> int:
 
 def _photo_file(scene, image_item) -> str:
     """The photo path the scene records for an image: the item's ``filepath`` (set by Import
-    Images / Import Project) when that file exists, else its ``file`` column (relative to the
+    Images / Import Project), its Blender image's file or packed bytes
+    (:func:`addon.photo_links.resolve`) when found, else its ``file`` column (relative to the
     project folder)."""
-    if image_item.filepath:
-        p = bpy.path.abspath(image_item.filepath)
-        if os.path.isfile(p):
-            return os.path.abspath(p)
-    return image_item.file or ""
+    return photo_links.resolve(image_item) or image_item.file or ""
 
 
 def photo_project(scene, project=None):
@@ -504,9 +500,7 @@ def photo_path(scene, image_item) -> str | None:
 
 
 def _load_photo(path: str, image_id: str):
-    img = bpy.data.images.load(path, check_existing=True)
-    img["pglab_image"] = image_id
-    return img
+    return photo_links.load_photo(path, image_id)
 
 
 def _matrix(M):

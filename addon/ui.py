@@ -250,7 +250,7 @@ class PGLAB_PT_main(_PGLabPanel, Panel):
 PGLAB_PT_images = _section(
     "PGLAB_PT_images", "1 Images", 10,
     _counts("{images} images, {cameras} cameras, {oriented} oriented"),
-    _ops(("pglab.import_images", 'IMAGE_DATA')),
+    _ops(("pglab.import_images", 'IMAGE_DATA'), ("pglab.pack_photos", 'PACKAGE'), align="row"),
     _props(_SETTINGS, "image_planes"),
     _list("PGLAB_UL_images", "images", "active_image_index"))
 

@@ -290,6 +290,12 @@ def _export_model(tmp, mp):
     return lambda: bpy.ops.pglab.export_model(filepath=str(tmp / "model.obj"), selected_only=True)
 
 
+def _pack_photos(tmp, mp):
+    import addon.photo_links as pl
+    _fail_once_after(mp, pl, "_pack")  # the first photo is packed, then the failure
+    return lambda: bpy.ops.pglab.pack_photos()
+
+
 def _export_report(tmp, mp):
     import engine.report.html as html
     mp.setattr(html, "write_html_report", _raise(MemoryError("injected failure")))
@@ -298,7 +304,7 @@ def _export_report(tmp, mp):
 
 CASES = {
     "import_project": _import_project, "export_project": _export_project, "clear": _clear,
-    "import_images": _import_images, "import_control_points": _import_control_points,
+    "import_images": _import_images, "pack_photos": _pack_photos, "import_control_points": _import_control_points,
     "import_observations": _import_observations, "measure_point": _measure_point, "orient": _orient,
     "show_rays": _inspect("show_rays"), "show_residuals": _inspect("show_residuals"),
     "show_ellipsoids": _inspect("show_ellipsoids"), "show_sparse_cloud": _inspect("show_sparse_cloud"),
@@ -456,6 +462,7 @@ ENGINE_CASES = {
                       lambda t: lambda: bpy.ops.pglab.import_images(directory=str(_new_photo_folder(t))), None),
     "import_images_late": ("engine.geometry.blender_frame.blender_matrix_world",
                            lambda t: lambda: bpy.ops.pglab.import_images(directory=str(_new_photo_folder(t))), None),
+    "pack_photos": ("engine.workflows.photos.photo_path", lambda t: lambda: bpy.ops.pglab.pack_photos(), None),
     "import_control_points": ("engine.io.control.read_control_file",
                               lambda t: lambda: bpy.ops.pglab.import_control_points(filepath=str(_gcp_file(t))), None),
     "import_control_points_late": ("engine.geometry.blender_frame.world_to_blender",
