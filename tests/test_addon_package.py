@@ -1,7 +1,9 @@
 """The packaged extension: build the zip (no-wheels mode), install it through Blender's
 extension machinery into an isolated user folder, run operators from it, uninstall; the
 per-platform packages (one zip per platform, only its wheels, ``platforms = [it]``) built from
-a cache of stand-in wheel files (no download), and Blender's own validator on one of them.
+a cache of stand-in wheel files (no download), and Blender's own validator on one of them;
+(slow) the real linux-x64 package with its downloaded wheels installed and its report drawn
+with the matplotlib of those wheels.
 
 Blender reads ``BLENDER_USER_RESOURCES`` when ``bpy`` is first imported and ``bpy`` can be
 imported once per process, so the install runs in a fresh ``python`` subprocess with a
@@ -211,3 +213,56 @@ def test_install_into_isolated_user_folder_and_run_operator(package, tmp_path):
     assert r["import"] == ["FINISHED"] and r["orient"] == ["FINISHED"]
     assert r["cameras"] == 6 and r["sigma0"] > 0
     assert r["uninstall"] == ["FINISHED"] and not r["enabled_after"] and not r["left"]
+
+
+WHEELS_SCRIPT = SCRIPT.split("import bpy, addon_utils")[0] + r'''
+import bpy, addon_utils
+bpy.context.preferences.use_preferences_save = False
+res = {"install": sorted(bpy.ops.extensions.package_install_files(
+    filepath=zip_path, repo="user_default", enable_on_install=True))}
+site = [p for p in sys.path if p.startswith(bpy.utils.resource_path('USER')) and p.endswith("site-packages")]
+res["site"] = site
+for p in site:  # the extension's wheels before the packages of this Python (as in a stock Blender)
+    sys.path.remove(p)
+    sys.path.insert(0, p)
+import matplotlib, PIL, kiwisolver, scipy
+res["from_wheels"] = sorted(m.__name__ for m in (matplotlib, PIL, kiwisolver, scipy)
+                            if site and m.__file__.startswith(site[0]))
+res["import"] = sorted(bpy.ops.pglab.import_project(directory=sample))
+res["orient"] = sorted(bpy.ops.pglab.orient(method="bundle"))
+res["report"] = sorted(bpy.ops.pglab.export_report(filepath=os.path.join(os.path.dirname(out), "rep")))
+html = open(os.path.join(os.path.dirname(out), "rep_adjustment.html"), encoding="utf-8").read()
+res["figures"] = html.count("<img")
+json.dump(res, open(out, "w"))
+'''
+
+
+@pytest.mark.slow
+def test_linux_package_with_real_wheels_draws_the_report(tmp_path):
+    """The linux-x64 package with its wheels from PyPI (downloaded into tmp_path, ~145 MB;
+    skipped offline): installed, its matplotlib, Pillow, kiwisolver and scipy come from the
+    wheels and Export Report embeds the figures."""
+    import platform
+    if not (sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64")):
+        pytest.skip("builds the package of the machine's platform: linux-x64 only")
+    try:
+        path = build_addon.build(str(tmp_path / "dist"), wheel_cache=str(tmp_path / "cache"),
+                                 platforms=("linux-x64",))[0]
+    except RuntimeError as e:
+        pytest.skip(f"wheels not downloadable here: {str(e)[:200]}")
+    m = tomllib.loads(zipfile.ZipFile(path).read("blender_manifest.toml").decode())
+    assert m["platforms"] == ["linux-x64"] and len(m["wheels"]) == len(build_addon.WHEEL_PACKAGES)
+    user = tmp_path / "user"
+    user.mkdir()
+    out = tmp_path / "result.json"
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH",)}
+    env["BLENDER_USER_RESOURCES"] = str(user)
+    proc = subprocess.run([sys.executable, "-c", WHEELS_SCRIPT, str(ROOT), path,
+                           str(ROOT / "blend_samples" / "tombstone_targets"), str(out)],
+                          cwd=str(tmp_path), env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    r = json.loads(out.read_text())
+    assert r["install"] == ["FINISHED"] and r["site"]
+    assert r["from_wheels"] == ["PIL", "kiwisolver", "matplotlib", "scipy"], r["site"]
+    assert r["import"] == r["orient"] == r["report"] == ["FINISHED"]
+    assert r["figures"] >= 3
