@@ -65,8 +65,9 @@ class _Doc(HTMLParser):
             self.cls_cells.append((self._cls, data))
 
 
-def _parse(text):
-    doc = _Doc()
+def _parse(text, doc=None):
+    """``text`` fed to ``doc`` (default a new :class:`_Doc`), with ``alltext`` set."""
+    doc = _Doc() if doc is None else doc
     doc.feed(text)
     doc.close()
     doc.alltext = "\n".join(doc.text)

@@ -17,7 +17,6 @@ import os
 import pathlib
 import subprocess
 import sys
-from html.parser import HTMLParser
 
 import pytest
 
@@ -26,6 +25,8 @@ from engine.errors import InputError
 from engine.io.project_csv import read_project
 from engine.report import html as rh
 from engine.report import plots as rp
+from test_report_html import _Doc
+from test_report_html import _parse as _parse_html
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "blend_samples" / "tombstone_targets"
@@ -45,32 +46,32 @@ sys.meta_path.insert(0, _NoMatplotlib())
 '''
 
 
-class _Text(HTMLParser):
+class _Text(_Doc):
+    """The report's text, images and cells (:class:`test_report_html._Doc`), plus the element
+    ids and the text outside the figures (``parts``: a figure's caption goes with it)."""
+
     def __init__(self):
-        super().__init__(convert_charrefs=True)
-        self.parts, self.imgs, self.ids, self.in_figure = [], 0, [], False
+        super().__init__()
+        self.parts, self.ids, self.in_figure = [], [], False
 
     def handle_starttag(self, tag, attrs):
-        a = dict(attrs)
-        self.imgs += tag == "img"
+        super().handle_starttag(tag, attrs)
         self.in_figure |= tag == "figure"
-        if a.get("id"):
-            self.ids.append(a["id"])
+        if dict(attrs).get("id"):
+            self.ids.append(dict(attrs)["id"])
 
     def handle_endtag(self, tag):
+        super().handle_endtag(tag)
         self.in_figure &= tag != "figure"
 
     def handle_data(self, data):
-        if not self.in_figure:  # figure captions go with their figures
+        super().handle_data(data)
+        if not self.in_figure:
             self.parts.append(data)
 
 
 def _parse(text):
-    p = _Text()
-    p.feed(text)
-    p.close()
-    p.text = "\n".join(p.parts)
-    return p
+    return _parse_html(text, _Text())
 
 
 @pytest.fixture(scope="module")
@@ -94,12 +95,12 @@ def test_html_report_without_matplotlib_has_the_tables_and_a_note(sample, no_mat
     p, r = sample
     out = rh.write_html_report(tmp_path / "r.html", p, r)
     doc = _parse(pathlib.Path(out).read_text(encoding="utf-8"))
-    assert doc.imgs == 0
-    assert "no-plots" in doc.ids and "figures of this report are left out" in doc.text
-    assert "pip install matplotlib" in doc.text and "Traceback" not in doc.text
+    assert not doc.imgs
+    assert "no-plots" in doc.ids and "figures of this report are left out" in doc.alltext
+    assert "pip install matplotlib" in doc.alltext and "Traceback" not in doc.alltext
     # the tables are all there: σ0 with its printed digits, the exterior orientation of every image
-    assert f"{r.sigma0:.4f}" in doc.text and all(iid in doc.text for iid in p.images)
-    n_notes = doc.text.count("left out (no plot library")
+    assert f"{r.sigma0:.4f}" in doc.alltext and all(iid in doc.alltext for iid in p.images)
+    n_notes = doc.alltext.count("left out (no plot library")
     assert n_notes >= 3  # layout, error ellipses, residual vectors, histogram …
     assert os.listdir(tmp_path) == ["r.html"]
 
@@ -114,7 +115,7 @@ def test_same_tables_with_and_without_matplotlib(sample, tmp_path, monkeypatch):
 
     def tables(doc):
         return [t for t in doc.parts if "generated" not in t and "left out" not in t and t.strip()]
-    assert with_figs.imgs >= 3 and without.imgs == 0
+    assert len(with_figs.imgs) >= 3 and not without.imgs
     extra = set(tables(without)) - set(tables(with_figs))
     assert extra == set(), extra
     missing = [t for t in tables(with_figs) if t not in set(tables(without))]
@@ -132,7 +133,7 @@ def test_pdf_report_without_matplotlib_is_a_named_error(sample, no_matplotlib, t
 def test_no_plots_option_needs_no_note(sample, no_matplotlib):
     p, r = sample
     doc = _parse(rh.html_report(p, r, plots=False))
-    assert "no-plots" not in doc.ids and "left out" not in doc.text
+    assert "no-plots" not in doc.ids and "left out" not in doc.alltext
 
 
 def test_cli_report_in_a_python_without_matplotlib(tmp_path):
@@ -152,7 +153,7 @@ def test_cli_report_in_a_python_without_matplotlib(tmp_path):
     assert "pglab: error:" in proc.stderr and "No module named 'matplotlib'" in proc.stderr
     assert "pip install matplotlib" in proc.stderr
     doc = _parse(html_path.read_text(encoding="utf-8"))
-    assert doc.imgs == 0 and "No module named 'matplotlib'" in doc.text
+    assert not doc.imgs and "No module named 'matplotlib'" in doc.alltext
     assert json.loads(js.read_text())["report"]["html"] == str(html_path.resolve())
     assert not pdf_path.exists() and not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]
 
@@ -182,8 +183,8 @@ def test_addon_export_report_and_model_without_matplotlib(blender, tmp_path, mon
     _assert_same(_scene_state(), before)
     assert "Wrote report_adjustment.json, report_adjustment.html" in bpy.context.scene.pglab.status
     doc = _parse((tmp_path / "report_adjustment.html").read_text(encoding="utf-8"))
-    assert doc.imgs == 0 and "no-plots" in doc.ids and "matplotlib" in doc.text
-    assert f"{bpy.context.scene.pglab.result.sigma0:.4f}" in doc.text
+    assert not doc.imgs and "no-plots" in doc.ids and "matplotlib" in doc.alltext
+    assert f"{bpy.context.scene.pglab.result.sigma0:.4f}" in doc.alltext
     assert bpy.ops.pglab.export_model(filepath=str(tmp_path / "model.obj"), selected_only=True) == {'FINISHED'}
     _assert_same(_scene_state(), before)
     assert "report model_adjustment.json, model_adjustment.html" in bpy.context.scene.pglab.status
