@@ -86,14 +86,14 @@ def _safe(name: str) -> str:
 
 def _unpacked_file(img) -> str:
     """The file holding the packed bytes of ``img`` (written when missing or of another size)."""
-    data = img.packed_file.data
+    packed = img.packed_file
     base = os.path.basename(bpy.path.abspath(img.filepath)) if img.filepath else ""
     path = os.path.join(extract_dir(), _safe(img.name), _safe(base or img.name))
-    if not (os.path.isfile(path) and os.path.getsize(path) == len(data)):
+    if not (os.path.isfile(path) and os.path.getsize(path) == packed.size):
         os.makedirs(os.path.dirname(path), exist_ok=True)
         tmp = f"{path}.{os.getpid()}.part"
         with open(tmp, "wb") as fh:
-            fh.write(data)
+            fh.write(packed.data)  # (a copy of the bytes: read only when the file is written)
         os.replace(tmp, path)
     return path
 
@@ -135,7 +135,7 @@ def load_photo(path: str, image_id: str):
             return img
     img = bpy.data.images.load(path, check_existing=True)
     img["pglab_image"] = image_id
-    if img.packed_file is None and not img.filepath.startswith("//"):
+    if img.packed_file is None and img.library is None and not img.filepath.startswith("//"):
         img.filepath_raw = stored_path(path)  # the same file: nothing is reloaded
     return img
 
