@@ -142,7 +142,7 @@ def test_cli_report_in_a_python_without_matplotlib(tmp_path):
     code = BLOCK + (
         "from engine.cli import main\n"
         "rc1 = main(['report', sys.argv[1], '--out', sys.argv[2], '--json', sys.argv[4]])\n"
-        "rc2 = main(['report', sys.argv[1], '--out', sys.argv[2], '--pdf', sys.argv[3]])\n"
+        "rc2 = main(['report', sys.argv[1], '--out', sys.argv[2] + '2.html', '--pdf', sys.argv[3]])\n"
         "print('RC', rc1, rc2, 'matplotlib' in sys.modules)\n")
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.run([sys.executable, "-c", code, str(SAMPLE), str(html_path), str(pdf_path), str(js)],
