@@ -27,8 +27,8 @@ from . import engine_access
 
 engine_access.install(__name__, os.path.dirname(os.path.abspath(__file__)))  # <addon>.engine
 
-from . import (ops_export, ops_import, ops_inspect, ops_measure, ops_orient, ops_render,  # noqa: E402
-               ops_surface, operators, properties, ui)
+from . import (ops_camera, ops_export, ops_frame, ops_import, ops_inspect,  # noqa: E402
+               ops_measure, ops_orient, ops_render, ops_scale, ops_surface, operators, properties, ui)
 
 __all__ = ["CLASSES", "POINTERS", "register", "unregister"]
 
@@ -41,18 +41,22 @@ def _named(module, kind: str, names: str) -> tuple:
 #: every class of the add-on, in registration order
 CLASSES = (
     # property groups (items before the groups holding them)
-    *_named(properties, "PG", "camera image point observation distance image_residual point_residual result "
+    *_named(properties, "PG", "camera image point observation distance measurement image_residual point_residual "
+                              "result "
                               "settings scene object"),
     ops_surface.PGLAB_PG_surface, ops_render.PGLAB_PG_ortho, ops_export.PGLAB_PG_export,
     # operators, in workflow order
     *_named(operators, "OT", "import_project export_project clear"),
     *_named(ops_import, "OT", "import_images import_control_points import_observations"),
-    ops_measure.PGLAB_OT_measure_point, ops_orient.PGLAB_OT_orient,
+    ops_camera.PGLAB_OT_edit_camera, ops_measure.PGLAB_OT_measure_point,
+    *_named(ops_scale, "OT", "add_scale_bar remove_scale_bar"), ops_orient.PGLAB_OT_orient,
+    *_named(ops_frame, "OT", "set_local_frame undo_local_frame"),
+    *_named(ops_scale, "OT", "measure_distance remove_measurement"),
     *_named(ops_inspect, "OT", "show_rays show_residuals show_ellipsoids show_sparse_cloud clear_inspect"),
     *_named(ops_surface, "OT", "build_mesh uv_unwrap texture"),
     ops_render.PGLAB_OT_render_ortho, *_named(ops_export, "OT", "export_model export_report"),
     # UI lists and panels (the main panel before its sub-panels)
-    *_named(ui, "UL", "images points"),
+    *_named(ui, "UL", "images points distances measurements"),
     *_named(ui, "PT", "main images control orient inspect surface ortho export image_measure"),
 )
 

@@ -30,7 +30,9 @@ import os
 import bpy
 
 __all__ = ["OperatorError", "enable", "new_scene", "call", "import_project", "export_project", "clear",
-           "import_images", "import_control_points", "import_observations", "measure_point", "orient",
+           "import_images", "import_control_points", "import_observations", "edit_camera", "measure_point",
+           "add_scale_bar", "remove_scale_bar", "orient", "set_local_frame", "undo_local_frame",
+           "measure_distance", "remove_measurement",
            "show_rays", "show_residuals", "show_ellipsoids", "show_sparse_cloud", "clear_inspect", "build_mesh",
            "uv_unwrap", "texture", "render_ortho", "export_model", "export_report", "save", "open", "result",
            "scene_origin", "mesh_objects", "select"]
@@ -138,6 +140,60 @@ def import_observations(filepath, **props) -> None:
     call("pglab.import_observations", filepath=os.path.abspath(os.fspath(filepath)), **props)
 
 
+def edit_camera(camera: str = "", **values) -> dict:
+    """Set values of a camera's interior orientation (``pglab.edit_camera``): ``f_px``, or
+    ``focal_mm`` with ``sensor_width_mm``; ``cx``, ``cy`` (px); ``k1 k2 k3 p1 p2``; and
+    ``calibrate="f,k1"`` (what the bundle estimates for it).  Only the values given change.
+    Returns the camera ``{"id", "width", "height", "f", "cx", "cy", "k1", …}``."""
+    if "focal_mm" in values:
+        values.setdefault("focal_unit", "MM")
+    call("pglab.edit_camera", camera=camera, **values)
+    from .scene_project import project_from_scene
+    cams = project_from_scene(bpy.context.scene).cameras
+    return cams[camera].to_dict() if camera else next(iter(cams.values())).to_dict()
+
+
+def add_scale_bar(point_a: str = "", point_b: str = "", distance: float = 1.0, sigma: float = 0.001) -> None:
+    """A known distance [m] ± σ between two points (``pglab.add_scale_bar``; empty ids: the two
+    selected point empties); the bundle uses it for the scale."""
+    call("pglab.add_scale_bar", point_a=point_a, point_b=point_b, distance=float(distance), sigma=float(sigma))
+
+
+def remove_scale_bar(index: int = -1) -> None:
+    call("pglab.remove_scale_bar", index=int(index))
+
+
+def measure_distance(point_a: str = "", point_b: str = "") -> dict:
+    """Distance between two adjusted points with its σ (``pglab.measure_distance``); returns the
+    new measurement ``{"points", "distance", "sigma", "scaled"}`` (m; ``scaled`` False: the block has
+    no scale, the length is in the arbitrary SfM unit)."""
+    from .properties import decode_floats
+    call("pglab.measure_distance", point_a=point_a, point_b=point_b)
+    m = bpy.context.scene.pglab.measurements[-1]
+    s = decode_floats(m.sigma_repr, 1)
+    return {"points": (m.point1, m.point2), "distance": float(decode_floats(m.distance_repr, 1)[0]),
+            "sigma": None if s is None else float(s[0]), "scaled": bool(m.scaled)}
+
+
+def remove_measurement(index: int = -1) -> None:
+    call("pglab.remove_measurement", index=int(index))
+
+
+def set_local_frame(origin: str, x_point: str, plane_point: str = "", mode: str = "points", **props):
+    """Put the scene's project and objects into a local frame (``pglab.set_local_frame``): mode
+    ``points`` (origin, +X point, XY-plane point), ``vertical_edge`` (``edge_bottom``, ``edge_top``
+    give +Z) or ``camera_up`` (+Z the photos' mean up); returns the applied 4 × 4
+    ``local_from_world`` (world coordinates)."""
+    import numpy as np
+    call("pglab.set_local_frame", mode=mode, origin=origin, x_point=x_point, plane_point=plane_point, **props)
+    from .ops_frame import applied_frames
+    return np.array([[float(v) for v in row] for row in applied_frames(bpy.context.scene)[-1]["matrix"]])
+
+
+def undo_local_frame() -> None:
+    call("pglab.undo_local_frame")
+
+
 def measure_point(image: str, u: float, v: float, point: str = "", **props) -> dict:
     """Measure ``point`` (default: a new id) at pixel ``(u, v)`` (u right, v down) of photo
     ``image`` and predict it in the other oriented photos (``pglab.measure_point``); returns the
@@ -226,11 +282,12 @@ def texture(obj=None, texture_size: int | None = None, **props):
 # =============================================================================== ortho / export
 def render_ortho(filepath, plane: str = "TOP", gsd: float | None = None, scale: float | None = None,
                  dpi: float = 300.0, objects=None, png: bool = True, tiff: bool = False, **props) -> dict:
-    """Render an ortho of ``objects`` (default: the current selection) and return its metadata
-    (the JSON side-car: plane frame, world file numbers, size).  Give ``gsd`` (m) or
-    ``scale`` (1:scale at ``dpi``)."""
+    """Render an ortho of ``objects`` (only they are rendered; default: the model meshes, view
+    limits the current selection) and return its metadata (the JSON side-car: plane frame,
+    world file numbers, size).  Give ``gsd`` (m) or ``scale`` (1:scale at ``dpi``)."""
     if objects is not None:
         select(objects)
+        props.setdefault("objects", 'SELECTED')
     if scale is not None:
         props.update(resolution_mode='SCALE', scale=float(scale), dpi=float(dpi))
     else:

@@ -18,7 +18,8 @@ from .engine.io.control import MergePolicy, merge_measurements
 from .engine.options import param_default
 from .guard import UserError, guarded
 
-__all__ = ["PGLAB_OT_import_images", "PGLAB_OT_import_control_points", "PGLAB_OT_import_observations"]
+__all__ = ["PGLAB_OT_import_images", "PGLAB_OT_import_control_points", "PGLAB_OT_import_observations",
+           "folder_photos", "camera_names"]
 
 
 def _store(context, project, **kw):
@@ -94,6 +95,52 @@ class _FileInput:
 
 
 # ============================================================================ images
+def folder_photos(folder: str) -> list:
+    """The photos of ``folder``: every file whose name ends with one of the engine's photo
+    extensions (:data:`engine.workflows.photos.IMAGE_EXTENSIONS`, any case), sorted by name."""
+    from .engine.workflows.photos import IMAGE_EXTENSIONS
+    if not os.path.isdir(folder):
+        if os.path.isfile(folder):
+            return [folder]
+        raise UserError(f"{folder}: the photo folder does not exist: choose the folder of the photos")
+    names = sorted(n for n in os.listdir(folder)
+                   if n.lower().endswith(IMAGE_EXTENSIONS) and os.path.isfile(os.path.join(folder, n)))
+    if not names:
+        raise UserError(f"{folder}: no photos ({' '.join(IMAGE_EXTENSIONS)}, any case) in the folder: "
+                        "choose the folder of the photos")
+    return [os.path.join(folder, n) for n in names]
+
+
+def camera_names(new, info, existing) -> dict:
+    """Readable ids of the cameras of ``new`` (:func:`engine.io.exif.images_from_exif`): a camera
+    whose photos carry no make/model (``unknown f? 640x480``) becomes ``camera N (640×480)``, N
+    the next number free in ``existing`` (camera ids); a camera with make/model keeps the EXIF
+    key (make, model, focal length, size); photos of a size imported before join that camera.
+    Returns old id → new id."""
+    import re
+    taken = set(existing)
+    out = {}
+    n = 1
+    for cid, cam in new.cameras.items():
+        exifs = [info["exif"][iid] for iid in info["cameras"].get(cid, {}).get("images", ())]
+        if any((e.make or e.model) for e in exifs) or cid in taken:
+            out[cid] = cid
+            continue
+        size = re.escape(f"({cam.width}×{cam.height})")
+        same = [c for c in existing if re.fullmatch(rf"camera \d+ {size}", c)]
+        if same:  # photos of that camera imported before
+            out[cid] = same[0]
+            continue
+        while True:
+            name = f"camera {n} ({cam.width}×{cam.height})"
+            n += 1
+            if name not in taken:
+                break
+        taken.add(name)
+        out[cid] = name
+    return out
+
+
 class PGLAB_OT_import_images(Operator):
     """Import photos (files or a folder): cameras from EXIF, GPS positions, photos as camera backgrounds"""
 
@@ -103,7 +150,7 @@ class PGLAB_OT_import_images(Operator):
 
     files: CollectionProperty(type=OperatorFileListElement, options={'HIDDEN', 'SKIP_SAVE'})
     directory: StringProperty(name="Folder", subtype='DIR_PATH', default="",
-                              description="Folder of photos (all .jpg/.jpeg/.tif images), or the folder of 'files'")
+                              description="Folder of photos (every .jpg .jpeg .png .tif .tiff), or the folder of 'files'")
     filepath: StringProperty(name="File", subtype='FILE_PATH', default="", options={'SKIP_SAVE'})
     filter_image: BoolProperty(default=True, options={'HIDDEN', 'SKIP_SAVE'})
     image_planes: BoolProperty(name="Image Planes", default=False,
@@ -124,16 +171,15 @@ class PGLAB_OT_import_images(Operator):
             return [os.path.join(folder, n) for n in names]
         if self.filepath:
             return [bpy.path.abspath(self.filepath)]
-        return folder or None
+        return folder_photos(folder) if folder else None
 
     def execute(self, context):
         scene = context.scene
-        src = self._paths()
-        if not src:
-            self.report({'ERROR'}, "No photos given (files or a folder)")
-            return {'CANCELLED'}
 
         def work():
+            src = self._paths()
+            if not src:
+                raise UserError("No photos given: choose photo files or a folder of photos")
             from .engine.io.exif import images_from_exif
             from .scene_project import project_from_scene
 
@@ -145,17 +191,18 @@ class PGLAB_OT_import_images(Operator):
             new, info = images_from_exif(src, frame=self.frame, origin=origin)
             project = project_from_scene(scene)
             skipped = [iid for iid in new.images if iid in project.images]
+            names = camera_names(new, info, project.cameras)
             for cid, cam in new.cameras.items():
-                if cid not in project.cameras:
-                    project.cameras[cid] = cam
+                if names[cid] not in project.cameras:
+                    cam.id = names[cid]
+                    project.cameras[names[cid]] = cam
             paths = {}
-            folder = src if isinstance(src, str) else None
             for iid, im in new.images.items():
                 if iid in project.images:
                     continue
+                im.camera = names.get(im.camera, im.camera)
                 project.images[iid] = im
-                e = info["exif"][iid]
-                paths[iid] = os.path.abspath(e.path if folder is None else os.path.join(folder, e.file))
+                paths[iid] = os.path.abspath(info["exif"][iid].path)
             if not paths:
                 raise UserError(f"all {len(skipped)} photos are already in the project")
             _store(context, project, filepaths=paths, image_planes=self.image_planes)
@@ -168,6 +215,12 @@ class PGLAB_OT_import_images(Operator):
             msg = f"Imported {len(paths)} photos ({len(new.cameras)} camera(s), {n_gps} with GPS)"
             if skipped:
                 msg += f"; {len(skipped)} already in the project skipped"
+            from .ops_orient import scale_source
+            if scale_source(project) is None and not any(p.role == "control" for p in project.points.values()):
+                scene.pglab.settings.orient_method = "sfm"  # photos without control: SfM comes next
+                msg += "; next: check the cameras (1 Images), then 3 Orient with SfM"
+            else:
+                msg += "; next: measure control points (2 Control) or 3 Orient"
             for w in info.get("warnings", [])[:2]:
                 self.report({'WARNING'}, w)
             return msg

@@ -37,7 +37,7 @@ from .guard import UserError, guarded, remove_later
 
 __all__ = ["INSPECT_COLLECTION", "scene_project", "bundle_result", "store_result", "stored_result",
            "adjusted_result", "output_path", "mesh_from_arrays", "world_vertices", "local_mesh", "tagged_collection",
-           "replace_tagged_object", "PGLAB_OT_show_rays",
+           "replace_tagged_object", "auto_exaggeration", "PGLAB_OT_show_rays",
            "PGLAB_OT_show_residuals", "PGLAB_OT_show_ellipsoids", "PGLAB_OT_show_sparse_cloud",
            "PGLAB_OT_clear_inspect"]
 
@@ -63,7 +63,7 @@ def scene_project(context):
         return project
     folder = bpy.path.abspath(scene.pglab.project_path) if scene.pglab.project_path else ""
     if not folder:
-        raise UserError("No project in the scene: import a project first")
+        raise UserError("No project in the scene: import photos (1 Images) or a project folder first")
     return read_project(folder)
 
 
@@ -114,18 +114,23 @@ def bundle_result(context, project=None, run: bool = True) -> dict:
     if res is not None:
         return res
     if not run:
-        raise UserError("No adjustment result in the scene: run Orient (bundle adjustment) first")
+        raise UserError("No adjustment result in the scene: run 3 Orient (Bundle Adjustment) first")
     if not project.observations:
-        raise UserError("The project has no image observations: orient the images first")
+        raise UserError("The project has no image observations: orient the photos first (3 Orient: SfM for "
+                        "photos without control)")
+    from .engine.adjustment.bundle import BundleOptions
     from .engine.errors import Cancelled, PglabError
-    from .engine.workflows.orient import OrientMethod, orient_project
+    from .engine.workflows.orient import OrientMethod, OrientOptions, orient_project
+    from .ops_orient import resolve_datum
     from .scene_project import store_result as store_orientation
+    datum, _note = resolve_datum(project, str(BundleOptions().datum))
     try:
-        out = orient_project(_copy_project(project), OrientMethod.BUNDLE)
+        out = orient_project(_copy_project(project), OrientMethod.BUNDLE,
+                             OrientOptions(bundle=BundleOptions(datum=datum)))
     except Cancelled:
         raise
     except PglabError as err:
-        raise UserError(f"Bundle adjustment failed ({err}): orient the images first") from err
+        raise UserError(f"Bundle adjustment failed ({err}): orient the photos first (3 Orient)") from err
     out.warnings.append("computed for Inspect on a copy: the scene's orientations are unchanged")
     store_orientation(context.scene, out, fingerprint=project.fingerprint())
     return stored_result(context.scene, project)
@@ -242,8 +247,14 @@ def replace_tagged_object(context, coll_name: str, coll_tag: str, kind: str, obj
 
 
 def _link_inspect(context, kind, name, data, location=None):
-    return replace_tagged_object(context, INSPECT_COLLECTION, "inspect", kind, name, data,
-                                 location=location)
+    """A drawing of the Inspect section: in its own collection, excluded from renders (the
+    collection's and the object's ``hide_render``) so that an ortho shows the model only."""
+    obj = replace_tagged_object(context, INSPECT_COLLECTION, "inspect", kind, name, data, location=location)
+    obj.hide_render = True
+    coll = tagged_collection(context.scene, INSPECT_COLLECTION, "inspect")
+    if not coll.hide_render:
+        coll.hide_render = True
+    return obj
 
 
 # =============================================================================== operators
@@ -349,6 +360,29 @@ def _add_edge_attribute(me, name, values):
     attr.data.foreach_set("value", np.asarray(values, dtype=np.float32))
 
 
+#: the automatic exaggeration draws the largest ellipsoid this fraction of the block's size
+ELLIPSOID_FRACTION = 0.02
+
+
+def auto_exaggeration(project, result, sigma_level: float = 1.0) -> float:
+    """The exaggeration that draws the largest error ellipsoid (``sigma_level`` σ) at
+    :data:`ELLIPSOID_FRACTION` of the block's size (the largest side of the bounding box of the
+    adjusted points and camera centres); 1 when nothing has a precision."""
+    import numpy as np
+    from .engine.workflows.inspect import error_ellipsoids
+    ell = error_ellipsoids(result, sigma_level=sigma_level, exaggeration=1.0, segments=4)
+    if not ell.point_ids:
+        return 1.0
+    axis = float(np.max(ell.semi_axes))
+    P = list(result.point_coordinates(project).values())
+    P += [X0 for _R, X0 in result.image_orientations(project).values()]
+    P = np.array(P, float).reshape(-1, 3)
+    size = float(np.max(P.max(axis=0) - P.min(axis=0))) if len(P) > 1 else 0.0
+    if not (axis > 0 and size > 0 and np.isfinite(axis) and np.isfinite(size)):
+        return 1.0
+    return ELLIPSOID_FRACTION * size / axis
+
+
 class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
     """Draw the error ellipsoids of the adjusted points (eigen decomposition of each point's
     covariance matrix from the bundle adjustment), exaggerated"""
@@ -356,7 +390,8 @@ class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
     bl_idname = "pglab.show_ellipsoids"
     bl_label = "Show Error Ellipsoids"
 
-    exaggeration: _exaggeration("Exaggeration", "Scale factor applied to the semi-axes", 100.0, 1e6)
+    exaggeration: _exaggeration("Exaggeration", "Scale factor applied to the semi-axes (0: automatic, the "
+                                "largest ellipsoid 2 % of the block's size)", 0.0, 1e6)
     sigma_level: FloatProperty(
         name="σ Level", description="Semi-axes in multiples of σ (1 = standard ellipsoid)",
         default=1.0, min=0.01, max=10.0)
@@ -365,9 +400,10 @@ class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
     def _do(self, context):
         import numpy as np
         from .engine.workflows.inspect import error_ellipsoids
-        result = adjusted_result(context, scene_project(context))
-        ell = error_ellipsoids(result, sigma_level=self.sigma_level, exaggeration=self.exaggeration,
-                               segments=self.segments)
+        project = scene_project(context)
+        result = adjusted_result(context, project)
+        ex = self.exaggeration or auto_exaggeration(project, result, self.sigma_level)
+        ell = error_ellipsoids(result, sigma_level=self.sigma_level, exaggeration=ex, segments=self.segments)
         if not ell.point_ids:
             raise UserError("The adjustment result has no point precision (σ) to draw; "
                             "adjust with covariance computation and a datum")
@@ -377,7 +413,7 @@ class PGLAB_OT_show_ellipsoids(_InspectOperator, Operator):
         attr.data.foreach_set("value", per_vertex.astype(np.float32))
         me.polygons.foreach_set("use_smooth", np.ones(len(me.polygons), bool))
         _link_inspect(context, "ellipsoids", "PGLab Ellipsoids", me, c)
-        return f"Drew {len(ell.point_ids)} error ellipsoids (×{self.exaggeration:g}, {self.sigma_level:g}σ)"
+        return f"Drew {len(ell.point_ids)} error ellipsoids (×{ex:.3g}, {self.sigma_level:g}σ)"
 
 
 def _photo_colours(project, scene, point_ids) -> dict:

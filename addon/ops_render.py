@@ -43,7 +43,7 @@ from .jobs import JobOperator
 from .ops_inspect import output_path, tagged_collection, world_vertices
 
 __all__ = ["gsd_from_scale", "OrthoRender", "RenderJob", "PGLAB_OT_render_ortho", "PGLAB_PG_ortho",
-           "ORTHO_COLLECTION", "metadata_path"]
+           "ORTHO_COLLECTION", "metadata_path", "render_objects", "is_helper", "HELPER_KEYS"]
 
 ORTHO_COLLECTION = "PGLab Ortho"
 
@@ -102,8 +102,41 @@ class _Saved:
         self.items.clear()
 
 
-def _setup_render(scene, cam_obj, width, height, samples, transparent):
+#: object types that can appear in a render (cameras, empties, lights never do)
+_RENDERABLE = {'MESH', 'CURVE', 'CURVES', 'SURFACE', 'META', 'FONT', 'POINTCLOUD', 'VOLUME', 'GREASEPENCIL',
+               'GPENCIL'}
+#: custom keys of the add-on's helpers: never in an ortho (Inspect drawings, image planes)
+HELPER_KEYS = ("pglab_inspect", "pglab_plane")
+
+
+def is_helper(obj) -> bool:
+    """An object the add-on draws to inspect the block (rays, residuals, ellipsoids, sparse cloud,
+    image planes, point empties, camera frusta): never rendered into an ortho."""
+    return any(obj.get(k) is not None for k in HELPER_KEYS + ("pglab_point", "pglab_image"))
+
+
+def render_objects(context, which: str) -> list:
+    """The objects an ortho renders: ``MODEL`` the PGLab model meshes (Surface section) when there
+    are any, else every visible mesh; ``SELECTED`` the selected objects; ``VISIBLE`` every
+    visible object — helpers (:func:`is_helper`) never."""
+    scene = context.scene
+    if which == 'SELECTED':
+        objs = list(getattr(context, "selected_objects", None) or [])
+    else:
+        objs = [o for o in scene.objects if o.visible_get()]
+        if which == 'MODEL':
+            model = [o for o in objs if o.get("pglab_surface") == "mesh"]
+            objs = model or [o for o in objs if o.type == 'MESH']
+    return [o for o in objs if o.type in _RENDERABLE and not is_helper(o)]
+
+
+def _setup_render(scene, cam_obj, width, height, samples, transparent, shown=None):
     saved = _Saved()
+    if shown is not None:  # only these objects render
+        keep = {o.name for o in shown}
+        for obj in scene.objects:
+            if obj.type in _RENDERABLE and obj.name not in keep and not obj.hide_render:
+                saved.set(obj, "hide_render", True)
     r = scene.render
     saved.set(scene, "camera", cam_obj)
     saved.set(r, "engine", 'CYCLES')
@@ -164,8 +197,9 @@ class OrthoRender:
     """
 
     def __init__(self, context, frame: PlaneFrame, window: RenderWindow, gsd: float, filepath: str, formats,
-                 samples: int = 4, transparent: bool = True, keep_camera: bool = True):
+                 samples: int = 4, transparent: bool = True, keep_camera: bool = True, shown=None):
         self.scene = context.scene
+        self.shown = shown
         self.context = context
         self.frame, self.window, self.gsd = frame, window, float(gsd)
         if not filepath or filepath.rstrip().endswith(("/", os.sep)):
@@ -194,7 +228,7 @@ class OrthoRender:
                             node.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
                             node.inputs["Strength"].default_value = 1.0
             self.saved = _setup_render(scene, self.cam, self.window.width, self.window.height,
-                                       self.samples, self.transparent)
+                                       self.samples, self.transparent, self.shown)
             if self.temp_world is not None:
                 self.saved.set(scene, "world", self.temp_world)
         except Exception:
@@ -231,6 +265,8 @@ class OrthoRender:
             meta["files"] += [os.path.basename(base + ".tif"), os.path.basename(base + ".tfw")]
         meta["files"].append(os.path.basename(metadata_path(base)))
         meta["camera"] = self.cam.name if self.keep_camera else None
+        if self.shown is not None:
+            meta["objects"] = sorted(o.name for o in self.shown)
         meta["samples"] = self.samples
         files[metadata_path(base)] = json.dumps(meta, indent=2) + "\n"
         written = []
@@ -329,7 +365,8 @@ _PLANE_TEXT = {
     PlaneKind.BACK: ("Back", "Vertical XZ plane seen from +Y (a = −X, b = Z)"),
     PlaneKind.RIGHT: ("Right", "Vertical YZ plane seen from +X (a = Y, b = Z)"),
     PlaneKind.LEFT: ("Left", "Vertical YZ plane seen from −X (a = −Y, b = Z)"),
-    PlaneKind.THREE_POINTS: ("Three Points", "Plane through three selected objects (sorted by name)"),
+    PlaneKind.THREE_POINTS: ("Points", "Plane through three selected objects (sorted by name), or fitted to "
+                                       "more of them, or to the points of 'Plane Points'"),
     PlaneKind.FACE: ("Active Face", "Plane of the active face of the active mesh object"),
 }
 #: the plane items: every engine plane, in the engine's order (a new one gets its name as text)
@@ -338,6 +375,13 @@ _LIMITS = [
     ('SELECTION', "Selection", "Bounding box of the selected objects (mesh vertices)"),
     ('VISIBLE', "Visible Meshes", "All visible mesh objects of the scene"),
     ('BOX', "Box", "A box given in Blender scene coordinates (world − scene origin)"),
+]
+
+
+_OBJECTS = [
+    ('MODEL', "Model", "The PGLab model meshes (else every visible mesh); Inspect drawings never"),
+    ('SELECTED', "Selected", "Only the selected objects"),
+    ('VISIBLE', "Visible", "Every visible object except the add-on's drawings (rays, ellipsoids, …)"),
 ]
 
 
@@ -352,6 +396,10 @@ def _settings_props():
                           precision=5, unit='LENGTH'),
         scale=FloatProperty(name="Scale 1:", default=50.0, min=1.0),
         dpi=FloatProperty(name="dpi", default=300.0, min=1.0),
+        plane_points=StringProperty(name="Plane Points", default="", description=(
+            "Points plane: comma-separated point ids (3: the plane through them, more: the fitted plane); "
+            "empty: the selected objects")),
+        objects=EnumProperty(name="Render", items=_OBJECTS, default='MODEL'),
         limits=EnumProperty(name="Limits", items=_LIMITS, default='SELECTION'),
         box_min=FloatVectorProperty(name="Box Min", size=3, default=(-1.0, -1.0, -1.0), unit='LENGTH'),
         box_max=FloatVectorProperty(name="Box Max", size=3, default=(1.0, 1.0, 1.0), unit='LENGTH'),
@@ -441,11 +489,24 @@ class PGLAB_OT_render_ortho(JobOperator, Operator):
         gsd = o["gsd"] if o["resolution_mode"] == 'GSD' else gsd_from_scale(o["scale"], o["dpi"])
         selected = [ob for ob in context.selected_objects] if hasattr(context, "selected_objects") else []
         plane = o["plane"]
-        if plane == PlaneKind.THREE_POINTS:
+        if plane == PlaneKind.THREE_POINTS and o["plane_points"].strip():
+            from .engine.workflows.ortho import plane_from_points
+            from .scene_project import project_from_scene
+            ids = [t.strip() for t in o["plane_points"].split(",") if t.strip()]
+            frame = PlaneFrame(str(plane), plane_from_points(project_from_scene(scene), ids,
+                                                             toward=_camera_centre(context)))
+        elif plane == PlaneKind.THREE_POINTS:
             objs = sorted(selected, key=lambda ob: ob.name)
             P = np.array([np.array(ob.matrix_world.translation, float) for ob in objs]) + origin \
                 if objs else np.zeros((0, 3))
-            frame = plane_frame(plane, points=P, towards=_camera_centre(context))
+            if len(P) > 3:  # the least-squares plane of the selected points (engine: OrthoPlane.fit)
+                from .engine.ortho.orthophoto import OrthoPlane
+                towards = _camera_centre(context)
+                if towards is None:
+                    towards = P.mean(axis=0) + np.array([0.0, 0.0, 1e3])
+                frame = PlaneFrame(str(plane), OrthoPlane.fit(P, toward=towards))
+            else:
+                frame = plane_frame(plane, points=P, towards=_camera_centre(context))
         elif plane == PlaneKind.FACE:
             ob = context.active_object
             if ob is None or ob.type != 'MESH':
@@ -474,7 +535,7 @@ class PGLAB_OT_render_ortho(JobOperator, Operator):
                 if not objs:
                     raise UserError("select the objects to render (view limits = selection)")
             else:
-                objs = [ob for ob in scene.objects if ob.type == 'MESH' and ob.visible_get()]
+                objs = [ob for ob in scene.objects if ob.type == 'MESH' and ob.visible_get() and not is_helper(ob)]
                 if not objs:
                     raise UserError("no visible mesh object to render")
             corners = _world_vertices(context, objs)
@@ -482,5 +543,10 @@ class PGLAB_OT_render_ortho(JobOperator, Operator):
         formats = {f for f, on in (("PNG", o["png"]), ("TIFF", o["tiff"])) if on}
         if not formats:
             raise UserError("choose PNG and/or TIFF output")
+        shown = render_objects(context, o["objects"])
+        if not shown:
+            raise UserError({'MODEL': "no model to render: build a mesh (5 Surface) or choose Render Visible",
+                             'SELECTED': "select the objects to render (Render: Selected)",
+                             'VISIBLE': "no visible object to render"}[o["objects"]])
         return OrthoRender(context, frame, window, gsd, o["filepath"], formats, samples=o["samples"],
-                           transparent=o["transparent"], keep_camera=o["keep_camera"])
+                           transparent=o["transparent"], keep_camera=o["keep_camera"], shown=shown)

@@ -38,7 +38,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from bpy.types import PropertyGroup
 
 __all__ = ["PGLAB_PG_scene", "PGLAB_PG_camera", "PGLAB_PG_image", "PGLAB_PG_point",
-           "PGLAB_PG_observation", "PGLAB_PG_distance", "PGLAB_PG_settings", "PGLAB_PG_result",
+           "PGLAB_PG_observation", "PGLAB_PG_distance", "PGLAB_PG_measurement", "PGLAB_PG_settings", "PGLAB_PG_result",
            "PGLAB_PG_object", "set_sigma0", "encode_floats", "decode_floats", "self_calibrate_text",
            "ROLE_ITEMS"]
 
@@ -101,6 +101,18 @@ class PGLAB_PG_camera(PropertyGroup):
     f_px: FloatProperty(name="f [px]", get=_component("io_repr", 0), precision=3)
     cx: FloatProperty(name="cx [px]", get=_component("io_repr", 1), precision=3)
     cy: FloatProperty(name="cy [px]", get=_component("io_repr", 2), precision=3)
+    k1: FloatProperty(name="k1", get=_component("io_repr", 3), precision=6)
+    k2: FloatProperty(name="k2", get=_component("io_repr", 4), precision=6)
+    k3: FloatProperty(name="k3", get=_component("io_repr", 5), precision=6)
+    p1: FloatProperty(name="p1", get=_component("io_repr", 6), precision=6)
+    p2: FloatProperty(name="p2", get=_component("io_repr", 7), precision=6)
+    # self-calibration of this camera in the bundle (added to the Orient panel's list)
+    calib_f: BoolProperty(name="f", description="Estimate this camera's principal distance (else fixed)")
+    calib_pp: BoolProperty(name="cx, cy", description="Estimate this camera's principal point (else fixed)")
+    calib_k1: BoolProperty(name="k1", description="Estimate this camera's radial distortion k1 (else fixed)")
+    calib_k2: BoolProperty(name="k2", description="Estimate this camera's radial distortion k2 (else fixed)")
+    calib_k3: BoolProperty(name="k3", description="Estimate this camera's radial distortion k3 (else fixed)")
+    calib_p: BoolProperty(name="p1, p2", description="Estimate this camera's decentering distortion (else fixed)")
 
 
 class PGLAB_PG_image(PropertyGroup):
@@ -145,13 +157,50 @@ class PGLAB_PG_observation(PropertyGroup):
     sigma_repr: StringProperty(name="σuv")
 
 
+def _typed_float(v) -> float:
+    """The decimal value a user typed into a float32 field (shortest float32 repr)."""
+    import numpy as np
+    return float(str(np.float32(v)))
+
+
+def _scalar_view(attr: str, allow_empty: bool):
+    """Getter / setter of a float32 view of the float64 text ``attr`` (empty: 0 shown;
+    setting 0 empties it when ``allow_empty``)."""
+
+    def get(self):
+        parts = getattr(self, attr).split()
+        return float(parts[0]) if parts else 0.0
+
+    def set(self, value):
+        v = _typed_float(value)
+        setattr(self, attr, "" if (allow_empty and v == 0.0) else repr(v))
+    return get, set
+
+
 class PGLAB_PG_distance(PropertyGroup):
-    """A scale bar."""
+    """A scale bar: a known distance between two points (engine ``Distance``); ``distance`` and
+    ``sigma`` are editable float32 views of the float64 text."""
 
     point1: StringProperty(name="Point 1")
     point2: StringProperty(name="Point 2")
     value_repr: StringProperty(name="Distance")
     sigma_repr: StringProperty(name="σ")
+    distance: FloatProperty(name="Distance", unit='LENGTH', precision=4, min=0.0,
+                            get=_scalar_view("value_repr", False)[0], set=_scalar_view("value_repr", False)[1],
+                            description="Known distance between the two points (m)")
+    sigma: FloatProperty(name="σ", unit='LENGTH', precision=4, min=0.0,
+                         get=_scalar_view("sigma_repr", True)[0], set=_scalar_view("sigma_repr", True)[1],
+                         description="σ of the distance (m; 0 = the engine's default weight)")
+
+
+class PGLAB_PG_measurement(PropertyGroup):
+    """A measured distance between two points (``pglab.measure_distance``)."""
+
+    point1: StringProperty(name="Point 1")
+    point2: StringProperty(name="Point 2")
+    distance_repr: StringProperty(name="Distance", description="m (float64 text)")
+    sigma_repr: StringProperty(name="σ", description="m (float64 text); empty: unknown")
+    scaled: BoolProperty(name="Scaled", description="The block had a scale (control, GNSS or a scale bar)")
 
 
 # ============================================================================ results
@@ -196,7 +245,9 @@ from .engine.adjustment.bundle.options import BundleOptions  # noqa: E402
 from .engine.options import option_default  # noqa: E402
 from .engine.workflows.orient import OrientOptions  # noqa: E402
 from .ops_measure import METHOD_DEFAULT as _MEASURE_DEFAULT, METHOD_ITEMS as _MEASURE_ITEMS  # noqa: E402
-from .ops_orient import METHOD_ITEMS as _METHOD_ITEMS, ROBUST_ITEMS as _ROBUST_ITEMS  # noqa: E402
+from .ops_orient import (DATUM_ITEMS as _DATUM_ITEMS, MATCHER_ITEMS as _MATCHER_ITEMS,  # noqa: E402
+                         METHOD_ITEMS as _METHOD_ITEMS, ROBUST_ITEMS as _ROBUST_ITEMS)
+from .engine.sfm.options import SfMOptions  # noqa: E402
 
 
 def _bundle_default(name):
@@ -229,6 +280,31 @@ class PGLAB_PG_settings(PropertyGroup):
                              description="σ of imported control coordinates that carry no σ of their own")
     measure_point_id: StringProperty(name="Point", default="",
                                      description="Id of the point to measure (empty: a new point P1, P2, …)")
+    datum: EnumProperty(name="Datum", items=_DATUM_ITEMS, default=str(_bundle_default("datum")))
+    sfm_max_image_size: IntProperty(name="Image Size", default=option_default(SfMOptions, "max_image_size"),
+                                    min=-1, description="SfM features on photos downscaled to this size "
+                                                        "(px, −1 = full resolution)")
+    sfm_matcher: EnumProperty(name="Matcher", items=_MATCHER_ITEMS, default=str(option_default(SfMOptions, "matcher")))
+    sfm_max_features: IntProperty(name="Features", default=option_default(SfMOptions, "max_num_features"), min=16,
+                                  description="SIFT features per photo at most")
+    active_camera: StringProperty(name="Camera", description="The camera shown in the camera editor")
+    # scale bars and distance measurements (points: ids of targets or tie points)
+    point_a: StringProperty(name="Point A", description="First point (empty: the first of two selected points)")
+    point_b: StringProperty(name="Point B", description="Second point (empty: the second of two selected points)")
+    bar_distance: FloatProperty(name="Distance", default=1.0, min=0.0, unit='LENGTH', precision=4,
+                                description="Known distance between A and B (m)")
+    bar_sigma: FloatProperty(name="σ", default=0.001, min=0.0, unit='LENGTH', precision=4,
+                             description="σ of the known distance (m)")
+    # local frame
+    frame_mode: EnumProperty(name="Frame", default="points", items=[
+        ("points", "Three Points", "Origin, a point on +X, a point in the XY plane (Y side)"),
+        ("vertical_edge", "Vertical Edge", "Z along a vertical edge (bottom → top), X towards a point"),
+        ("camera_up", "Camera Up", "Z = the mean up vector of the oriented cameras, X towards a point")])
+    frame_origin: StringProperty(name="Origin", description="Point at the origin of the local frame")
+    frame_x: StringProperty(name="X Point", description="Point on the +X axis")
+    frame_plane: StringProperty(name="Plane Point", description="Point in the XY plane on the +Y side")
+    frame_edge_bottom: StringProperty(name="Edge Bottom", description="Bottom point of a vertical edge")
+    frame_edge_top: StringProperty(name="Edge Top", description="Top point of the vertical edge")
 
 
 def self_calibrate_text(settings) -> str:
@@ -287,10 +363,16 @@ class PGLAB_PG_scene(PropertyGroup):
     points: CollectionProperty(type=PGLAB_PG_point)
     observations: CollectionProperty(type=PGLAB_PG_observation)
     distances: CollectionProperty(type=PGLAB_PG_distance)
+    measurements: CollectionProperty(type=PGLAB_PG_measurement)
+    local_frame_json: StringProperty(
+        name="Local Frame", description="The local frames applied, newest last (JSON list of {matrix: 4×4 world → "
+                                        "local similarity as exact text, origin: the scene origin before})")
     settings: PointerProperty(type=PGLAB_PG_settings)
     result: PointerProperty(type=PGLAB_PG_result)
     active_image_index: IntProperty(name="Active Image", default=0)
     active_point_index: IntProperty(name="Active Point", default=0)
+    active_distance_index: IntProperty(name="Active Scale Bar", default=0)
+    active_measurement_index: IntProperty(name="Active Measurement", default=0)
 
 
 def _object_point(obj):

@@ -318,14 +318,19 @@ def store_project(scene, project, result=None, *, image_planes: bool | None = No
 
 
 def scene_counts(scene) -> dict:
-    """Counts for the panel, without building the engine project."""
+    """Counts for the panel, without building the engine project; ``scaled``: whether the block
+    has a scale (control coordinates, GNSS positions or scale bars)."""
     pg = scene.pglab
     roles = {"control": 0, "check": 0, "tie": 0}
     for p in pg.points:
         roles[p.role] = roles.get(p.role, 0) + 1
-    return {"cameras": len(pg.cameras), "images": len(pg.images),
+    # the engine's engine.measurement.project_frame.has_scale, read off the property groups
+    scaled = bool(len(pg.distances)) or any(im.sigma_x0_repr.strip() for im in pg.images) or any(
+        p.role == "control" and any(t not in ("nan", "inf", "-inf") for t in p.xyz_repr.split()) for p in pg.points)
+    return {"cameras": len(pg.cameras), "images": len(pg.images), "scaled": scaled,
             "oriented": sum(1 for im in pg.images if im.x0_repr and im.opk_repr),
-            "points": len(pg.points), "observations": len(pg.observations), **roles}
+            "points": len(pg.points), "observations": len(pg.observations), "distances": len(pg.distances),
+            "measurements": len(pg.measurements), **roles}
 
 
 # ============================================================================ results
@@ -542,6 +547,7 @@ def _image_plane(cam_obj, cam, photo, distance: float, image_id: str):
         loop.uv = (s, t)
     obj = bpy.data.objects.new(f"{image_id} plane", mesh)
     obj["pglab_plane"] = image_id
+    obj.hide_render = True  # a helper: never in an ortho or a render of the model
     obj.parent = cam_obj
     if photo is not None:
         mat = bpy.data.materials.new(f"{image_id} photo")

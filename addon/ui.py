@@ -2,7 +2,7 @@
 
 ``PGLAB_PT_main`` holds the project (folder, import/export, scene origin, status); the
 workflow sections are its sub-panels in order (``bl_order``): 1 Images 10, 2 Control 20,
-3 Orient 30, Inspect 40, Surface 50, Ortho 60, Export 70.  ``PGLAB_PT_image_measure`` is the
+3 Orient 30, 4 Inspect 40, 5 Surface 50, 6 Ortho 60, 7 Export 70.  ``PGLAB_PT_image_measure`` is the
 measuring panel of the Image Editor.  Every panel is on the one sidebar definition
 :class:`_PGLabPanel`; a section is made by :func:`_section` from a list of items (properties of
 a settings group, operator buttons, counts, lists, conditions and a few drawing functions).  Panels only draw; every button is a ``pglab.*`` operator that also
@@ -18,7 +18,7 @@ from bpy.types import Panel, UIList
 
 from . import scene_origin
 
-__all__ = ["PGLAB_UL_images", "PGLAB_UL_points", "PGLAB_PT_main", "PGLAB_PT_images", "PGLAB_PT_control",
+__all__ = ["PGLAB_UL_images", "PGLAB_UL_points", "PGLAB_UL_distances", "PGLAB_UL_measurements", "PGLAB_PT_main", "PGLAB_PT_images", "PGLAB_PT_control",
            "PGLAB_PT_orient", "PGLAB_PT_inspect", "PGLAB_PT_surface", "PGLAB_PT_ortho", "PGLAB_PT_export",
            "PGLAB_PT_image_measure", "format_rmse"]
 
@@ -49,6 +49,30 @@ class PGLAB_UL_points(UIList):
         row = layout.row(align=True)
         row.label(text=item.name, icon='EMPTY_AXIS' if item.xyz_repr else 'DOT')
         row.prop(item, "role", text="")
+
+
+class PGLAB_UL_distances(UIList):
+    """Scale bars: the two points, an editable distance and σ."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        row = layout.row(align=True)
+        row.label(text=f"{item.point1}–{item.point2}", icon='DRIVER_DISTANCE')
+        row.prop(item, "distance", text="")
+        row.prop(item, "sigma", text="σ")
+
+
+class PGLAB_UL_measurements(UIList):
+    """Measured distances: the points and the length with its σ ("unscaled" without a scale)."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index=0):
+        from .ops_scale import length_text
+        from .properties import decode_floats
+        d = decode_floats(item.distance_repr, 1)
+        s = decode_floats(item.sigma_repr, 1)
+        row = layout.row(align=True)
+        row.label(text=f"{item.point1}–{item.point2}")
+        row.label(text=length_text(None if d is None else float(d[0]), item.scaled,
+                                   None if s is None else float(s[0])))
 
 
 class _PGLabPanel:
@@ -114,12 +138,24 @@ def _counts(*lines):
     return item
 
 
-def _list(listtype: str, prop: str, active: str):
-    """The UI list of ``scene.pglab.<prop>`` when it has items."""
+def _list(listtype: str, prop: str, active: str, remove: str | None = None):
+    """The UI list of ``scene.pglab.<prop>`` when it has items (with the ``remove`` operator's
+    button for the active item)."""
     def item(layout, context):
         pg = context.scene.pglab
         if len(getattr(pg, prop)):
             layout.template_list(listtype, "", pg, prop, pg, active, rows=4)
+            if remove:
+                layout.operator(remove, icon='X')
+    return item
+
+
+def _point_fields(*names):
+    """Point-id fields of the panel settings, each searching the scene's points."""
+    def item(layout, context):
+        pg = context.scene.pglab
+        for name in names:
+            layout.prop_search(pg.settings, name, pg, "points")
     return item
 
 
@@ -140,7 +176,89 @@ def _active_point_role(layout, context):
 
 
 #: the orient operator's properties copied from the panel settings of the same name
-_ORIENT_COPIED = ("robust", "snoop", "remove_blunders", "image_sigma_px")
+_ORIENT_COPIED = ("robust", "snoop", "remove_blunders", "image_sigma_px", "datum")
+#: the orient operator's SfM properties ← the panel settings
+_SFM_COPIED = (("max_image_size", "sfm_max_image_size"), ("matcher", "sfm_matcher"),
+               ("max_num_features", "sfm_max_features"))
+
+
+def _camera_editor(layout, context):
+    """The active camera's interior orientation, its self-calibration flags and Edit Camera."""
+    from .ops_orient import CAMERA_FLAGS
+    pg = context.scene.pglab
+    if not len(pg.cameras):
+        return
+    box = layout.box()
+    box.prop_search(pg.settings, "active_camera", pg, "cameras")
+    cam = pg.cameras.get(pg.settings.active_camera) or pg.cameras[0]
+    box.label(text=f"{cam.name}: {cam.width}×{cam.height} px")
+    box.label(text=f"f {cam.f_px:.2f} px, principal point {cam.cx:.2f}, {cam.cy:.2f} px")
+    box.label(text=f"k1 {cam.k1:.4g}  k2 {cam.k2:.4g}  k3 {cam.k3:.4g}  p1 {cam.p1:.4g}  p2 {cam.p2:.4g}")
+    box.label(text="Bundle estimates (else fixed):")
+    row = box.row(align=True)
+    for flag, _params in CAMERA_FLAGS:
+        row.prop(cam, flag, toggle=True)
+    op = box.operator("pglab.edit_camera", icon='OUTLINER_DATA_CAMERA')
+    op.camera = cam.name
+
+
+def _scale_bars(layout, context):
+    """Scale bars: the list (editable distance, σ; remove) and Add Scale Bar from the fields."""
+    pg = context.scene.pglab
+    st = pg.settings
+    box = layout.box()
+    box.label(text=f"Scale bars: {len(pg.distances)}")
+    _list("PGLAB_UL_distances", "distances", "active_distance_index", "pglab.remove_scale_bar")(box, context)
+    _point_fields("point_a", "point_b")(box, context)
+    row = box.row(align=True)
+    row.prop(st, "bar_distance")
+    row.prop(st, "bar_sigma")
+    op = box.operator("pglab.add_scale_bar", icon='DRIVER_DISTANCE')
+    op.point_a, op.point_b, op.distance, op.sigma = st.point_a, st.point_b, st.bar_distance, st.bar_sigma
+
+
+def _scale_state(layout, context):
+    """Whether the block has a scale; lengths read "unscaled" until it has."""
+    from .scene_project import scene_counts
+    if not len(context.scene.pglab.images):
+        return
+    if scene_counts(context.scene)["scaled"]:
+        layout.label(text="Scale: known (control, GNSS or scale bars)")
+    else:
+        layout.label(text="Scale: unscaled — add a scale bar (2 Control) or control points", icon='ERROR')
+
+
+def _local_frame(layout, context):
+    """Set Local Frame (three points, vertical edge, camera up) and Undo Local Frame."""
+    from .ops_frame import applied_frames
+    pg = context.scene.pglab
+    st = pg.settings
+    box = layout.box()
+    box.label(text="Local frame")
+    box.prop(st, "frame_mode")
+    fields = {"points": ("frame_origin", "frame_x", "frame_plane"),
+              "vertical_edge": ("frame_origin", "frame_x", "frame_edge_bottom", "frame_edge_top"),
+              "camera_up": ("frame_origin", "frame_x")}[st.frame_mode]
+    _point_fields(*fields)(box, context)
+    op = box.operator("pglab.set_local_frame", icon='ORIENTATION_LOCAL')
+    op.mode, op.origin, op.x_point = st.frame_mode, st.frame_origin, st.frame_x
+    op.plane_point, op.edge_bottom, op.edge_top = st.frame_plane, st.frame_edge_bottom, st.frame_edge_top
+    n = len(applied_frames(context.scene))
+    if n:
+        box.label(text=f"{n} local frame(s) applied")
+        box.operator("pglab.undo_local_frame", icon='LOOP_BACK')
+
+
+def _measurements(layout, context):
+    """Measure Distance between two points and the list of measurements."""
+    box = layout.box()
+    box.label(text="Distances")
+    _point_fields("point_a", "point_b")(box, context)
+    st = context.scene.pglab.settings
+    op = box.operator("pglab.measure_distance", icon='DRIVER_DISTANCE')
+    op.point_a, op.point_b = st.point_a, st.point_b
+    _list("PGLAB_UL_measurements", "measurements", "active_measurement_index", "pglab.remove_measurement")(box,
+                                                                                                       context)
 
 
 def _orient_settings(layout, context):
@@ -162,11 +280,18 @@ def _orient_settings(layout, context):
     if st.orient_method == "bundle":
         for name in _ORIENT_COPIED:
             layout.prop(st, name)
+    if st.orient_method == "sfm":
+        box = layout.box()
+        box.label(text="SfM:")
+        for _op_name, name in _SFM_COPIED:
+            box.prop(st, name)
     op = layout.operator("pglab.orient", icon='ORIENTATION_GIMBAL')
     op.method, op.left, op.right = st.orient_method, st.left_image, st.right_image
     op.self_calibrate = self_calibrate_text(st)
     for name in _ORIENT_COPIED:
         setattr(op, name, getattr(st, name))
+    for op_name, name in _SFM_COPIED:
+        setattr(op, op_name, getattr(st, name))
 
 
 def _orient_result(layout, context):
@@ -182,8 +307,23 @@ def _orient_result(layout, context):
     for kind in ("control", "check"):
         box.label(text=f"{kind} RMSE " + format_rmse(result_rmse(context.scene, kind)))
     box.label(text=f"{len(res.image_residuals)} image residuals, {len(res.point_residuals)} point residuals")
+    details = _result_details(context)
+    n_img = len(context.scene.pglab.images)
+    if details and details.get("n_oriented") is not None:
+        box.label(text=f"{details['n_oriented']} of {n_img} cameras oriented")
+    pairs = (((details or {}).get("detail") or {}).get("sfm") or {}).get("stats", {}).get("n_verified_pairs")
+    if pairs is not None:
+        box.label(text=f"{pairs} photo pairs matched")
+    datum = ((details or {}).get("bundle") or {}).get("datum")
+    if datum:
+        box.label(text=f"datum: {datum}")
     for w in res.warnings.splitlines()[:3]:
         box.label(text=w, icon='ERROR')
+
+
+def _result_details(context):
+    from .scene_project import result_details
+    return result_details(context.scene)
 
 
 def _inspect_result(layout, context):
@@ -249,10 +389,11 @@ class PGLAB_PT_main(_PGLabPanel, Panel):
 
 PGLAB_PT_images = _section(
     "PGLAB_PT_images", "1 Images", 10,
-    _counts("{images} images, {cameras} cameras, {oriented} oriented"),
+    _counts("{images} photos, {oriented} of {images} cameras oriented, {cameras} camera model(s)"),
     _ops(("pglab.import_images", 'IMAGE_DATA')),
     _props(_SETTINGS, "image_planes"),
-    _list("PGLAB_UL_images", "images", "active_image_index"))
+    _list("PGLAB_UL_images", "images", "active_image_index"),
+    _camera_editor)
 
 PGLAB_PT_control = _section(
     "PGLAB_PT_control", "2 Control", 20,
@@ -261,18 +402,21 @@ PGLAB_PT_control = _section(
     _ops(("pglab.import_control_points", 'EMPTY_AXIS'), ("pglab.import_observations", 'IMPORT'), align="column"),
     _props(_SETTINGS, "gcp_sigma", "measure_method"),
     _ops(("pglab.measure_point", 'PIVOT_CURSOR')),
-    _active_point_role)
+    _active_point_role,
+    _scale_bars)
 
-PGLAB_PT_orient = _section("PGLAB_PT_orient", "3 Orient", 30, _orient_settings, _orient_result)
+PGLAB_PT_orient = _section("PGLAB_PT_orient", "3 Orient", 30, _orient_settings, _orient_result, _scale_state,
+                           _local_frame)
 
 PGLAB_PT_inspect = _section(
-    "PGLAB_PT_inspect", "Inspect", 40, _inspect_result,
+    "PGLAB_PT_inspect", "4 Inspect", 40, _inspect_result,
     _ops(("pglab.show_rays", 'LIGHT_SUN'), ("pglab.show_residuals", 'FORWARD'),
          ("pglab.show_ellipsoids", 'MESH_UVSPHERE'), ("pglab.show_sparse_cloud", 'POINTCLOUD_DATA'),
-         ("pglab.clear_inspect", 'TRASH'), align="column"))
+         ("pglab.clear_inspect", 'TRASH'), align="column"),
+    _measurements)
 
 PGLAB_PT_surface = _section(
-    "PGLAB_PT_surface", "Surface", 50,
+    "PGLAB_PT_surface", "5 Surface", 50,
     _props(_SURFACE, "profile"),
     _props(_SURFACE, "target_faces", "max_image_size", "pairs_per_image", "octree_depth", "voxel_size",
            "show_cloud", align="column"),
@@ -282,8 +426,10 @@ PGLAB_PT_surface = _section(
     _surface_mesh)
 
 PGLAB_PT_ortho = _section(
-    "PGLAB_PT_ortho", "Ortho", 60,
-    _props(_ORTHO, "plane", "resolution_mode"),
+    "PGLAB_PT_ortho", "6 Ortho", 60,
+    _props(_ORTHO, "objects", "plane"),
+    _when(_ortho_is("plane", 'THREE_POINTS'), _props(_ORTHO, "plane_points")),
+    _props(_ORTHO, "resolution_mode"),
     _when(_ortho_is("resolution_mode", 'GSD'), _props(_ORTHO, "gsd"),
           otherwise=(_props(_ORTHO, "scale", "dpi", align="row"), _ortho_gsd)),
     _props(_ORTHO, "limits"),
@@ -294,7 +440,7 @@ PGLAB_PT_ortho = _section(
     _ops(("pglab.render_ortho", 'RENDER_STILL')))
 
 PGLAB_PT_export = _section(
-    "PGLAB_PT_export", "Export", 70,
+    "PGLAB_PT_export", "7 Export", 70,
     _props("pglab_export", "format", "coordinates", "filepath", "write_report"),
     _ops(("pglab.export_model", 'EXPORT'), ("pglab.export_report", 'TEXT')))
 

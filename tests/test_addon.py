@@ -1151,7 +1151,7 @@ def test_import_images_cameras_background_and_planes(blender, tmp_path):
     with pytest.raises(RuntimeError, match="already in the project"):
         bpy.ops.pglab.import_images(directory=str(folder))
     assert (_data_counts(), _pg_state(scene)) == before
-    with pytest.raises(RuntimeError, match="folder of images is missing"):
+    with pytest.raises(RuntimeError, match="the photo folder does not exist: choose the folder of the photos"):
         bpy.ops.pglab.import_images(directory=str(tmp_path / "nope"))
     # the planes' photo materials are PGLab's: rebuilt without leftovers, removed by Clear; a
     # material of the user's on a plane stays

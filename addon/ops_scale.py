@@ -1,0 +1,202 @@
+"""Scale bars and distance measurements (Control section).
+
+``pglab.add_scale_bar(point_a, point_b, distance, sigma)`` stores a known distance between two
+points of the project (signalised targets or tie points: any point id of the project) as an
+engine :class:`~engine.project.Distance` in the project's ``distances`` (``distances.csv`` of
+the project folder); the bundle adjustment uses them as observations (the automatic datum of
+3 Orient becomes a fixed image scaled by the bars when there is no control and no GNSS:
+:func:`addon.ops_orient.resolve_datum`).  A second bar between the same two points replaces the
+first.  ``pglab.remove_scale_bar(index)`` removes one; distance and σ are editable in the
+panel's list (float32 views of the float64 text).
+
+``pglab.measure_distance(point_a, point_b)`` measures the distance between two adjusted points
+with its σ from their covariances (the scene's last bundle result) and keeps it in the
+measurement list of the panel (``scene.pglab.measurements``), flagged *unscaled* while the
+block has no scale (:func:`addon.ops_orient.scale_source`).  ``pglab.remove_measurement``
+removes one.
+
+With empty point ids the two selected point empties are used (sorted by name).  Every operator
+runs under the one guarded runner.
+"""
+from __future__ import annotations
+
+import math
+
+from bpy.props import FloatProperty, IntProperty, StringProperty
+from bpy.types import Operator
+
+from .guard import UserError, guarded
+
+__all__ = ["PGLAB_OT_add_scale_bar", "PGLAB_OT_remove_scale_bar", "PGLAB_OT_measure_distance",
+           "PGLAB_OT_remove_measurement", "selected_point_ids", "point_pair", "length_text", "UNSCALED"]
+
+#: how lengths read while the block has no scale (no control, no GNSS, no scale bar)
+UNSCALED = "unscaled"
+
+
+def selected_point_ids(context) -> list:
+    """Ids of the selected point empties (``obj["pglab_point"]``), sorted by id."""
+    objs = getattr(context, "selected_objects", None) or []
+    return sorted({str(o["pglab_point"]) for o in objs if o.get("pglab_point") is not None})
+
+
+def point_pair(context, project, a: str, b: str) -> tuple[str, str]:
+    """The two point ids of a scale bar / measurement: ``a`` and ``b``, or (both empty) the two
+    selected point empties.  Both must be points of ``project`` and differ."""
+    if not a and not b:
+        sel = selected_point_ids(context)
+        if len(sel) != 2:
+            raise UserError(f"give Point A and Point B, or select exactly two point empties ({len(sel)} selected)")
+        a, b = sel
+    if not a or not b:
+        raise UserError("give both points (Point A and Point B)")
+    known = set(project.points) | {o.point for o in project.observations}
+    for pid in (a, b):
+        if pid not in known:
+            raise UserError(f"unknown point {pid!r}: measure it in the photos first (2 Control ▸ Measure Point)")
+    if a == b:
+        raise UserError(f"Point A and Point B are the same point {a!r}")
+    return a, b
+
+
+def length_text(value, scaled: bool, sigma=None) -> str:
+    """A length for the panel: ``"1.2345 m ± 0.0012"``, or with ``"unscaled"`` in place of the
+    unit when the block has no scale."""
+    if value is None or not math.isfinite(value):
+        return "-"
+    unit = "m" if scaled else UNSCALED
+    text = f"{value:.4f} {unit}"
+    if sigma is not None and math.isfinite(sigma):
+        text += f" ± {sigma:.4f}"
+    return text
+
+
+def _typed(v) -> float:
+    from .properties import _typed_float
+    return _typed_float(v)
+
+
+class PGLAB_OT_add_scale_bar(Operator):
+    """Add a scale bar: a known distance between two points (targets or tie points), used by the bundle"""
+
+    bl_idname = "pglab.add_scale_bar"
+    bl_label = "Add Scale Bar"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    point_a: StringProperty(name="Point A", description="First point (empty: the two selected point empties)")
+    point_b: StringProperty(name="Point B", description="Second point")
+    distance: FloatProperty(name="Distance", default=1.0, min=0.0, unit='LENGTH', precision=4,
+                            description="Known distance between the points (m)")
+    sigma: FloatProperty(name="σ", default=0.001, min=0.0, unit='LENGTH', precision=4,
+                         description="σ of the distance (m; 0 = the engine's default weight)")
+
+    def execute(self, context):
+        return guarded(self, context, lambda: self._run(context))
+
+    def _run(self, context):
+        from .engine.project import Distance
+        from .scene_project import project_from_scene, store_project
+        project = project_from_scene(context.scene)
+        a, b = point_pair(context, project, self.point_a, self.point_b)
+        d = _typed(self.distance)
+        if not (d > 0 and math.isfinite(d)):
+            raise UserError(f"the distance {a}–{b} must be a positive length in metres")
+        s = _typed(self.sigma)
+        pair = {a, b}
+        kept = [x for x in project.distances if {x.point1, x.point2} != pair]
+        replaced = len(project.distances) - len(kept)
+        project.distances = kept + [Distance(a, b, d, s if s > 0 else None)]
+        store_project(context.scene, project)
+        return (f"Scale bar {a}–{b} = {d:.4f} m" + (f" ± {s:.4f}" if s > 0 else "")
+                + (" (replaced the earlier one)" if replaced else "")
+                + f"; {len(project.distances)} scale bar(s); next: 3 Orient ▸ Bundle Adjustment")
+
+
+class PGLAB_OT_remove_scale_bar(Operator):
+    """Remove a scale bar"""
+
+    bl_idname = "pglab.remove_scale_bar"
+    bl_label = "Remove Scale Bar"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    index: IntProperty(name="Index", default=-1, description="Scale bar to remove (−1: the active one)")
+
+    def execute(self, context):
+        return guarded(self, context, lambda: self._run(context))
+
+    def _run(self, context):
+        from .scene_project import project_from_scene, store_project
+        pg = context.scene.pglab
+        k = self.index if self.index >= 0 else pg.active_distance_index
+        if not 0 <= k < len(pg.distances):
+            raise UserError(f"no scale bar {k} (the project has {len(pg.distances)}): add one first")
+        project = project_from_scene(context.scene)
+        gone = project.distances.pop(k)
+        store_project(context.scene, project)
+        pg.active_distance_index = max(0, min(k, len(pg.distances) - 1))
+        return f"Removed the scale bar {gone.point1}–{gone.point2}; {len(project.distances)} left"
+
+
+class PGLAB_OT_measure_distance(Operator):
+    """Measure the distance between two adjusted points with its σ (from the bundle's covariances)"""
+
+    bl_idname = "pglab.measure_distance"
+    bl_label = "Measure Distance"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    point_a: StringProperty(name="Point A", description="First point (empty: the two selected point empties)")
+    point_b: StringProperty(name="Point B", description="Second point")
+
+    def execute(self, context):
+        return guarded(self, context, lambda: self._run(context))
+
+    def _run(self, context):
+        from .ops_inspect import adjusted_result, scene_project
+        from .ops_orient import scale_source
+        from .properties import encode_floats
+        project = scene_project(context)
+        a, b = point_pair(context, project, self.point_a, self.point_b)
+        result = adjusted_result(context, project)
+        xyz = result.point_coordinates(project)
+        missing = [p for p in (a, b) if p not in xyz]
+        if missing:
+            raise UserError(f"point(s) {', '.join(missing)} have no coordinates: measure them in two oriented "
+                            "photos and adjust (3 Orient)")
+        d, s = _distance_with_sigma(result, xyz, a, b)
+        scaled = scale_source(project) is not None
+        item = context.scene.pglab.measurements.add()
+        item.point1, item.point2 = a, b
+        item.distance_repr = encode_floats([d])
+        item.sigma_repr = encode_floats(None if s is None else [s])
+        item.scaled = scaled
+        context.scene.pglab.active_measurement_index = len(context.scene.pglab.measurements) - 1
+        return f"{a}–{b}: {length_text(d, scaled, s)}" + ("" if scaled else
+                                                          " (no scale: add a scale bar or control points)")
+
+
+def _distance_with_sigma(result, xyz, a, b):
+    """Distance [m] between the adjusted points ``a`` and ``b`` and its σ (None when a covariance
+    is unknown): the engine's :func:`engine.measurement.distance.distance_with_sigma`."""
+    from .engine.measurement.distance import distance_with_sigma
+    return distance_with_sigma(xyz[a], xyz[b], result.point_covariance(a), result.point_covariance(b))
+
+
+class PGLAB_OT_remove_measurement(Operator):
+    """Remove a distance measurement from the list"""
+
+    bl_idname = "pglab.remove_measurement"
+    bl_label = "Remove Measurement"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    index: IntProperty(name="Index", default=-1, description="Measurement to remove (−1: the active one)")
+
+    def execute(self, context):
+        def work():
+            pg = context.scene.pglab
+            k = self.index if self.index >= 0 else pg.active_measurement_index
+            if not 0 <= k < len(pg.measurements):
+                raise UserError(f"no measurement {k} (the list has {len(pg.measurements)})")
+            pg.measurements.remove(k)
+            pg.active_measurement_index = max(0, min(k, len(pg.measurements) - 1))
+            return f"Removed measurement {k}; {len(pg.measurements)} left"
+        return guarded(self, context, work)
