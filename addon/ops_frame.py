@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 
+import bpy
 from bpy.props import EnumProperty, StringProperty
 from bpy.types import Operator
 
@@ -43,6 +44,8 @@ FRAME_MODES = [
     ("vertical_edge", "Vertical Edge", "+Z along a vertical edge (bottom → top), origin, +X towards a point"),
     ("camera_up", "Camera Up", "+Z the mean up vector of the oriented photos, origin, +X towards a point"),
 ]
+_LABELS = {"origin": "Origin", "x_point": "X Point", "plane_point": "Plane Point", "edge_bottom": "Edge Bottom",
+           "edge_top": "Edge Top"}
 #: custom keys of the objects rebuilt from the project by store_project (not moved here)
 _PROJECT_KEYS = ("pglab_image", "pglab_point", "pglab_plane")
 
@@ -75,6 +78,7 @@ def _move_objects(scene, A) -> int:
             continue
         obj.matrix_world = M @ obj.matrix_world
         n += 1
+    bpy.context.view_layer.update()  # matrix_world as Blender evaluates it from the new loc/rot/scale
     return n
 
 
@@ -143,7 +147,7 @@ class PGLAB_OT_set_local_frame(Operator):
         pts = {}
         for name in need:
             pid = getattr(self, name)
-            label = self.bl_rna.properties[name].name
+            label = _LABELS[name]
             if not pid:
                 raise UserError(f"give the {label} (a point id) for the {self.mode.replace('_', ' ')} frame")
             if pid not in xyz:

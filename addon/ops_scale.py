@@ -133,8 +133,7 @@ class PGLAB_OT_remove_scale_bar(Operator):
         project = project_from_scene(context.scene)
         gone = project.distances.pop(k)
         store_project(context.scene, project)
-        pg.active_distance_index = max(0, min(k, len(pg.distances) - 1))
-        return f"Removed the scale bar {gone.point1}–{gone.point2}; {len(project.distances)} left"
+        return f"Removed the scale bar {gone.point1}–{gone.point2}; {_clamp_active(pg, 'distances', k)} left"
 
 
 class PGLAB_OT_measure_distance(Operator):
@@ -195,8 +194,18 @@ class PGLAB_OT_remove_measurement(Operator):
             pg = context.scene.pglab
             k = self.index if self.index >= 0 else pg.active_measurement_index
             if not 0 <= k < len(pg.measurements):
-                raise UserError(f"no measurement {k} (the list has {len(pg.measurements)})")
+                raise UserError(f"no measurement {k} (the list has {len(pg.measurements)}): measure one first")
+            item = pg.measurements[k]
+            what = f"{item.point1}–{item.point2}"
             pg.measurements.remove(k)
-            pg.active_measurement_index = max(0, min(k, len(pg.measurements) - 1))
-            return f"Removed measurement {k}; {len(pg.measurements)} left"
+            return f"Removed the measurement {what}; {_clamp_active(pg, 'measurements', k)} left"
         return guarded(self, context, work)
+
+
+def _clamp_active(pg, collection: str, k: int) -> int:
+    """Make the item after the removed ``k`` the active one of ``pg.<collection>``; returns the
+    number of items left."""
+    n = len(getattr(pg, collection))
+    setattr(pg, {"measurements": "active_measurement_index", "distances": "active_distance_index"}[collection],
+            max(0, min(k, n - 1)))
+    return n

@@ -18,7 +18,8 @@ from bpy.types import Panel, UIList
 
 from . import scene_origin
 
-__all__ = ["PGLAB_UL_images", "PGLAB_UL_points", "PGLAB_UL_distances", "PGLAB_UL_measurements", "PGLAB_PT_main", "PGLAB_PT_images", "PGLAB_PT_control",
+__all__ = ["PGLAB_UL_images", "PGLAB_UL_points", "PGLAB_UL_distances", "PGLAB_UL_measurements", "PGLAB_PT_main",
+           "PGLAB_PT_images", "PGLAB_PT_control",
            "PGLAB_PT_orient", "PGLAB_PT_inspect", "PGLAB_PT_surface", "PGLAB_PT_ortho", "PGLAB_PT_export",
            "PGLAB_PT_image_measure", "format_rmse"]
 

@@ -328,7 +328,9 @@ def test_subpanels_in_workflow_order_show_numbers(blender):
         log = []
         cls.draw(SimpleNamespace(layout=_RecordingLayout(log)), bpy.context)
         logs[cls.__name__] = log
-    assert ("label", "3 images, 1 cameras, 3 oriented") in logs["PGLAB_PT_images"]
+    assert ("label", "3 photos, 3 of 3 cameras oriented, 1 camera model(s)") in logs["PGLAB_PT_images"]
+    assert {("operator", "pglab.edit_camera"), ("prop", "calib_k1")} <= set(logs["PGLAB_PT_images"])
+    assert ("operator", "pglab.add_scale_bar") in logs["PGLAB_PT_control"]
     assert ("operator", "pglab.import_images") in logs["PGLAB_PT_images"]
     assert ("label", "10 control, 2 check, 5 tie points") in logs["PGLAB_PT_control"]
     assert ("operator", "pglab.measure_point") in logs["PGLAB_PT_control"]
@@ -349,6 +351,13 @@ def test_subpanels_in_workflow_order_show_numbers(blender):
     log = []
     ui.PGLAB_PT_orient.draw(SimpleNamespace(layout=_RecordingLayout(log)), bpy.context)
     assert ("prop", "calib_k3") in log and ("prop", "robust") in log and ("prop", "remove_blunders") in log
+    assert ("prop", "datum") in log and ("operator", "pglab.set_local_frame") in log
+    assert ("label", "Scale: known (control, GNSS or scale bars)") in log
+    assert ("label", "3 of 3 cameras oriented") in log and ("label", "datum: control") in log
+    st.orient_method = "sfm"
+    log = []
+    ui.PGLAB_PT_orient.draw(SimpleNamespace(layout=_RecordingLayout(log)), bpy.context)
+    assert {("prop", "sfm_max_image_size"), ("prop", "sfm_matcher"), ("prop", "sfm_max_features")} <= set(log)
     st.orient_method = "stepwise"
     log = []
     ui.PGLAB_PT_orient.draw(SimpleNamespace(layout=_RecordingLayout(log)), bpy.context)

@@ -296,6 +296,54 @@ def _export_report(tmp, mp):
     return lambda: bpy.ops.pglab.export_report(filepath=str(tmp / "report"))
 
 
+def _with_scale_bar():
+    assert bpy.ops.pglab.add_scale_bar(point_a="G01", point_b="G02", distance=10.0, sigma=0.001) == {'FINISHED'}
+
+
+def _with_measurement():
+    item = bpy.context.scene.pglab.measurements.add()
+    item.point1, item.point2, item.distance_repr, item.scaled = "G01", "G02", "10.0", True
+
+
+def _with_local_frame():
+    assert bpy.ops.pglab.set_local_frame(origin="G01", x_point="G02", plane_point="G03") == {'FINISHED'}
+
+
+def _project_case(idname, setup=None, **props):
+    """An operator that stores the project: the objects are rebuilt, then the failure."""
+    def case(tmp, mp):
+        import addon.scene_project as sp
+        if setup is not None:
+            setup()
+        _fail_once_after(mp, sp, "update_objects")
+        return lambda: getattr(bpy.ops.pglab, idname)(**props)
+    return case
+
+
+def _local_frame_case(setup=None, idname="set_local_frame", **props):
+    def case(tmp, mp):
+        import addon.ops_frame as F
+        if setup is not None:
+            setup()
+        _fail_once_after(mp, F, "_move_objects")  # project stored, origin changed, objects moved
+        return lambda: getattr(bpy.ops.pglab, idname)(**props)
+    return case
+
+
+def _measure_distance(tmp, mp):
+    import addon.ops_scale as S
+    mp.setattr(S, "_distance_with_sigma", lambda result, xyz, a, b: (10.0, 0.001))
+    _fail_once_after(mp, S, "length_text")  # the measurement is in the list, then the failure
+    return lambda: bpy.ops.pglab.measure_distance(point_a="G01", point_b="G02")
+
+
+def _remove_measurement(tmp, mp):
+    import addon.ops_scale as S
+    _with_measurement()
+    _fail_once_after(mp, S, "_clamp_active")
+    return lambda: bpy.ops.pglab.remove_measurement(index=0)
+
+
 CASES = {
     "import_project": _import_project, "export_project": _export_project, "clear": _clear,
     "import_images": _import_images, "import_control_points": _import_control_points,
@@ -306,6 +354,14 @@ CASES = {
     "uv_unwrap_late": _uv_unwrap_late, "texture": _texture(False), "texture_late": _texture(True),
     "render_ortho": _render_ortho,
     "export_model": _export_model, "export_report": _export_report,
+    "edit_camera": _project_case("edit_camera", camera="cam", f_px=2600.0, k1=0.01, calibrate="f,k1"),
+    "add_scale_bar": _project_case("add_scale_bar", point_a="G01", point_b="G02", distance=10.0),
+    "remove_scale_bar": _project_case("remove_scale_bar", _with_scale_bar, index=0),
+    "set_local_frame": _local_frame_case(origin="G01", x_point="G02", plane_point="G03"),
+    "set_local_frame_levelled": _local_frame_case(mode="vertical_edge", origin="G01", x_point="G02",
+                                                  edge_bottom="G03", edge_top="G04"),
+    "undo_local_frame": _local_frame_case(_with_local_frame, "undo_local_frame"),
+    "measure_distance": _measure_distance, "remove_measurement": _remove_measurement,
 }
 
 
@@ -499,6 +555,27 @@ ENGINE_CASES = {
                      None),
     "export_report": ("engine.report.html.write_html_report",
                       lambda t: lambda: bpy.ops.pglab.export_report(filepath=str(t / "report")), None),
+    "edit_camera": ("engine.geometry.blender_frame.blender_matrix_world",  # the camera stored, objects rebuilt
+                    lambda t: lambda: bpy.ops.pglab.edit_camera(camera="cam", focal_unit='MM', focal_mm=24.0,
+                                                                 sensor_width_mm=36.0), None),
+    "add_scale_bar": ("engine.geometry.blender_frame.blender_matrix_world",
+                      lambda t: lambda: bpy.ops.pglab.add_scale_bar(point_a="G01", point_b="G02", distance=10.0),
+                      None),
+    "remove_scale_bar": ("engine.geometry.blender_frame.blender_matrix_world",
+                         lambda t: lambda: bpy.ops.pglab.remove_scale_bar(index=0), lambda t, mp: _with_scale_bar()),
+    "set_local_frame": ("engine.measurement.project_frame.transform_project",
+                        lambda t: lambda: bpy.ops.pglab.set_local_frame(origin="G01", x_point="G02",
+                                                                         plane_point="G03"), None),
+    "set_local_frame_late": ("engine.geometry.blender_frame.blender_matrix_world",  # the origin has moved
+                             lambda t: lambda: bpy.ops.pglab.set_local_frame(mode="camera_up", origin="G01",
+                                                                              x_point="G02"), None),
+    "undo_local_frame": ("engine.measurement.project_frame.transform_project",
+                         lambda t: lambda: bpy.ops.pglab.undo_local_frame(), lambda t, mp: _with_local_frame()),
+    "measure_distance": ("addon.ops_scale._distance_with_sigma",
+                         lambda t: lambda: bpy.ops.pglab.measure_distance(point_a="G01", point_b="G02"), None),
+    "remove_measurement": ("addon.ops_scale._clamp_active",
+                           lambda t: lambda: bpy.ops.pglab.remove_measurement(index=0),
+                           lambda t, mp: _with_measurement()),
 }
 
 

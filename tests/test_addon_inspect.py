@@ -248,7 +248,7 @@ def test_failure_leaves_the_scene_unchanged(blender):
     before = (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.collections))
     for op in (bpy.ops.pglab.show_rays, bpy.ops.pglab.show_residuals, bpy.ops.pglab.show_ellipsoids,
                bpy.ops.pglab.show_sparse_cloud):
-        with pytest.raises(RuntimeError, match="import a project"):
+        with pytest.raises(RuntimeError, match="import photos \(1 Images\) or a project folder"):
             op()
     assert (len(bpy.data.objects), len(bpy.data.meshes), len(bpy.data.collections)) == before
 

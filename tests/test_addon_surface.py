@@ -388,9 +388,9 @@ def test_sub_panels_order(blender):
               ui.PGLAB_PT_surface, ui.PGLAB_PT_ortho, ui.PGLAB_PT_export)
     got = {p.bl_label: (p.bl_parent_id, p.bl_order) for p in panels}
     assert got == {"1 Images": ("PGLAB_PT_main", 10), "2 Control": ("PGLAB_PT_main", 20),
-                   "3 Orient": ("PGLAB_PT_main", 30), "Inspect": ("PGLAB_PT_main", 40),
-                   "Surface": ("PGLAB_PT_main", 50), "Ortho": ("PGLAB_PT_main", 60),
-                   "Export": ("PGLAB_PT_main", 70)}
+                   "3 Orient": ("PGLAB_PT_main", 30), "4 Inspect": ("PGLAB_PT_main", 40),
+                   "5 Surface": ("PGLAB_PT_main", 50), "6 Ortho": ("PGLAB_PT_main", 60),
+                   "7 Export": ("PGLAB_PT_main", 70)}
     assert all(p.is_registered and p.bl_category == "PGLab" for p in panels)
 
 
