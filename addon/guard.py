@@ -139,13 +139,17 @@ def _object_data() -> dict:
 class _ObjectState:
     """What an operator may change on an existing object."""
 
-    __slots__ = ("obj", "name", "matrix", "hide_viewport", "hide_render", "data", "custom", "collections",
+    __slots__ = ("obj", "name", "matrix", "trs", "hide_viewport", "hide_render", "data", "custom", "collections",
                  "materials", "project")
 
     def __init__(self, obj):
         self.obj = obj
         self.name = obj.name
         self.matrix = obj.matrix_basis.copy()
+        # the components Blender composes matrix_basis of: put back exactly (setting a matrix
+        # decomposes it again, off by float32 rounding for a rotated object)
+        self.trs = (obj.rotation_mode, obj.location.copy(), obj.rotation_euler.copy(),
+                    obj.rotation_quaternion.copy(), tuple(obj.rotation_axis_angle), obj.scale.copy())
         self.hide_viewport, self.hide_render = obj.hide_viewport, obj.hide_render
         self.data = _uid(obj.data)
         self.custom = _custom_keys(obj, _object_registered())
@@ -166,7 +170,10 @@ class _ObjectState:
             obj.name = self.name
         self.restore_data(data_by_uid)
         if obj.matrix_basis != self.matrix:
-            obj.matrix_basis = self.matrix
+            mode, loc, euler, quat, axis_angle, scale = self.trs
+            obj.rotation_mode = mode
+            obj.location, obj.rotation_euler, obj.rotation_quaternion = loc, euler, quat
+            obj.rotation_axis_angle, obj.scale = axis_angle, scale
         if obj.hide_viewport != self.hide_viewport:
             obj.hide_viewport = self.hide_viewport
         if obj.hide_render != self.hide_render:

@@ -202,8 +202,10 @@ class PGLAB_OT_orient(JobOperator, Operator):
         return work
 
     def finish(self, context, result):
+        from .ops_scale import remember_result
         from .scene_project import store_project
         store_project(context.scene, result.project, result)
+        remember_result(result.project, result.bundle)
         s0 = result.sigma0
         msg = f"{self.method}: σ0 = " + ("-" if s0 is None else f"{s0:.4g}")
         chk = result.check_rmse

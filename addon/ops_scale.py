@@ -28,7 +28,8 @@ from bpy.types import Operator
 from .guard import UserError, guarded
 
 __all__ = ["PGLAB_OT_add_scale_bar", "PGLAB_OT_remove_scale_bar", "PGLAB_OT_measure_distance",
-           "PGLAB_OT_remove_measurement", "selected_point_ids", "point_pair", "length_text", "UNSCALED"]
+           "PGLAB_OT_remove_measurement", "selected_point_ids", "point_pair", "length_text", "UNSCALED",
+           "remember_result", "live_result"]
 
 #: how lengths read while the block has no scale (no control, no GNSS, no scale bar)
 UNSCALED = "unscaled"
@@ -150,19 +151,18 @@ class PGLAB_OT_measure_distance(Operator):
         return guarded(self, context, lambda: self._run(context))
 
     def _run(self, context):
-        from .ops_inspect import adjusted_result, scene_project
-        from .ops_orient import scale_source
+        from .engine.measurement.project_frame import has_scale
+        from .ops_inspect import scene_project
         from .properties import encode_floats
         project = scene_project(context)
         a, b = point_pair(context, project, self.point_a, self.point_b)
-        result = adjusted_result(context, project)
-        xyz = result.point_coordinates(project)
-        missing = [p for p in (a, b) if p not in xyz]
+        result = live_result(context, project)
+        missing = [p for p in (a, b) if p not in result.points]
         if missing:
-            raise UserError(f"point(s) {', '.join(missing)} have no coordinates: measure them in two oriented "
+            raise UserError(f"point(s) {', '.join(missing)} are not in the adjustment: measure them in two oriented "
                             "photos and adjust (3 Orient)")
-        d, s = _distance_with_sigma(result, xyz, a, b)
-        scaled = scale_source(project) is not None
+        d, s = _distance_with_sigma(result, a, b)
+        scaled = has_scale(project)
         item = context.scene.pglab.measurements.add()
         item.point1, item.point2 = a, b
         item.distance_repr = encode_floats([d])
@@ -173,11 +173,52 @@ class PGLAB_OT_measure_distance(Operator):
                                                           " (no scale: add a scale bar or control points)")
 
 
-def _distance_with_sigma(result, xyz, a, b):
-    """Distance [m] between the adjusted points ``a`` and ``b`` and its σ (None when a covariance
-    is unknown): the engine's :func:`engine.measurement.distance.distance_with_sigma`."""
+#: the last live bundle results (with their joint point covariance, which the scene's JSON result
+#: does not keep), by the fingerprint of the project they adjusted; in memory only
+_LIVE: dict = {}
+
+
+def remember_result(project, bundle) -> None:
+    """Keep the live :class:`~engine.adjustment.bundle.BundleResult` of ``project`` (the orient
+    operator calls this) for :func:`live_result`."""
+    _LIVE.clear()
+    if bundle is not None:
+        _LIVE[project.fingerprint()] = bundle
+
+
+def live_result(context, project):
+    """The bundle result of ``project`` with its joint covariance: the one the last orientation
+    of this very project gave (:func:`remember_result`), else a bundle (the automatic datum of
+    :func:`addon.ops_orient.resolve_datum`) on a copy of the project — the scene is not changed."""
+    bundle = _LIVE.get(project.fingerprint())
+    if bundle is not None:
+        return bundle
+    import copy
+    from .engine.adjustment.bundle import BundleOptions
+    from .engine.errors import Cancelled, PglabError
+    from .engine.workflows.orient import OrientMethod, OrientOptions, orient_project
+    from .ops_orient import resolve_datum
+    if not project.observations:
+        raise UserError("The project has no image observations: orient the photos first (3 Orient)")
+    datum, _note = resolve_datum(project, str(BundleOptions().datum))
+    try:
+        out = orient_project(copy.deepcopy(project), OrientMethod.BUNDLE,
+                             OrientOptions(bundle=BundleOptions(datum=datum)))
+    except Cancelled:
+        raise
+    except PglabError as err:
+        raise UserError(f"Bundle adjustment failed ({err}): orient the photos first (3 Orient)") from err
+    remember_result(project, out.bundle)
+    return out.bundle
+
+
+def _distance_with_sigma(result, a, b):
+    """Distance [m] between the adjusted points ``a`` and ``b`` and its σ (from their joint
+    covariance; without it the σ of the separate covariances, None when unknown): the engine's
+    :func:`engine.measurement.distance.distance_with_sigma`."""
     from .engine.measurement.distance import distance_with_sigma
-    return distance_with_sigma(xyz[a], xyz[b], result.point_covariance(a), result.point_covariance(b))
+    m = distance_with_sigma(result, a, b)
+    return m.distance, (m.sigma if m.sigma is not None else m.sigma_independent)
 
 
 class PGLAB_OT_remove_measurement(Operator):

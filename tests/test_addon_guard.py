@@ -332,7 +332,7 @@ def _local_frame_case(setup=None, idname="set_local_frame", **props):
 
 def _measure_distance(tmp, mp):
     import addon.ops_scale as S
-    mp.setattr(S, "_distance_with_sigma", lambda result, xyz, a, b: (10.0, 0.001))
+    mp.setattr(S, "_distance_with_sigma", lambda result, a, b: (10.0, 0.001))
     _fail_once_after(mp, S, "length_text")  # the measurement is in the list, then the failure
     return lambda: bpy.ops.pglab.measure_distance(point_a="G01", point_b="G02")
 

@@ -297,8 +297,13 @@ def test_measure_distance_lists_unscaled_then_scaled_lengths(blender):
     api.orient("bundle")
     m = api.measure_distance("G03", "G07")
     assert m["points"] == ("G03", "G07") and not m["scaled"]
-    assert m["distance"] == pytest.approx(S * _dist(world, "G03", "G07"), rel=1e-3)
+    assert m["distance"] == pytest.approx(S * _dist(world, "G03", "G07"), rel=3e-3)  # the free scale: SfM's
     assert m["sigma"] is not None and 0 < m["sigma"] < 1e-2 * m["distance"]
+    # σ from the joint covariance of the two points (the free network's datum cancels)
+    from addon.ops_scale import live_result
+    from engine.measurement.distance import distance_with_sigma
+    ref = distance_with_sigma(live_result(bpy.context, _project()), "G03", "G07")
+    assert m["sigma"] == pytest.approx(ref.sigma, rel=1e-12) and ref.sigma < ref.sigma_independent
     assert "unscaled" in bpy.context.scene.pglab.status
     api.add_scale_bar("G01", "G02", _dist(world, "G01", "G02"), 0.0005)
     api.orient("bundle")

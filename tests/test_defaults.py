@@ -230,10 +230,13 @@ def test_addon_defaults_are_the_engines(blender):
               "image_sigma_px": _bundle("image_sigma_px")}
     same("pglab.orient", _operator(bpy, "orient"),
          {**bundle, "max_image_size": _sfm("max_image_size"), "images": _joined(_orient("images")),
-          "left": _orient("left"), "right": _orient("right")})
+          "left": _orient("left"), "right": _orient("right"), "datum": _bundle("datum"),
+          "max_num_features": _sfm("max_num_features"), "matcher": _sfm("matcher")})
     same("PGLAB_PG_settings", _property_group(bpy, "PGLAB_PG_settings"),
          {k: bundle[k] for k in ("robust", "snoop", "remove_blunders", "image_sigma_px")}
-         | {"gcp_sigma": _orient("control_sigma_m")})
+         | {"gcp_sigma": _orient("control_sigma_m"), "datum": _bundle("datum"),
+            "sfm_max_image_size": _sfm("max_image_size"), "sfm_matcher": _sfm("matcher"),
+            "sfm_max_features": _sfm("max_num_features")})
     r_min, r_max = param_default(measure_point, "radius_px_range")
     same("pglab.measure_point", _operator(bpy, "measure_point"),
          {"method": param_default(measure_point, "method"), "half_size": param_default(measure_point, "half_size"),
@@ -255,7 +258,8 @@ def test_addon_defaults_are_the_engines(blender):
 @pytest.mark.bpy
 def test_addon_choices_are_the_engines(blender):
     """The ortho planes are the engine's PlaneKind (in its order); the measuring refinements are
-    measure_point's methods plus the add-on's "none"; the robust losses are RobustLoss."""
+    measure_point's methods plus the add-on's "none"; the robust losses are RobustLoss; the
+    datums are Datum (without "none"), the SfM matchers Matcher."""
     import bpy
 
     from engine.adjustment.bundle.options import RobustLoss
@@ -272,6 +276,11 @@ def test_addon_choices_are_the_engines(blender):
     assert items(measure, "method") == items(settings, "measure_method") == ["none", "lsm", "circle"]
     orient = bpy.ops.pglab.orient.get_rna_type()
     assert items(orient, "robust") == items(settings, "robust") == choices(RobustLoss)
+    # the datums of the bundle: the engine's Datum without "none" (a BAL-only minimisation)
+    from engine.adjustment.bundle.options import Datum
+    from engine.sfm.options import Matcher
+    assert items(orient, "datum") == items(settings, "datum") == [d for d in choices(Datum) if d != "none"]
+    assert items(orient, "matcher") == items(settings, "sfm_matcher") == choices(Matcher)
 
 
 # ------------------------------------------------------------------------------ the sample
