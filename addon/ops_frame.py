@@ -22,8 +22,9 @@ forgotten (Inspect and Measure Distance adjust again when needed; the orthophoto
 written stay in the old frame).
 
 Every frame applied is kept on the scene (``scene.pglab.local_frame_json``: the 4 × 4 as exact
-text and the scene origin before it); ``pglab.undo_local_frame`` applies the inverse of the
-last one and restores its origin.  Both run under the one guarded runner.
+text, the scene origin and the object frame definition ``frame_json`` before it; the object
+frame becomes ``{"type": "local", …}``); ``pglab.undo_local_frame`` applies the inverse of the
+last one and restores its origin and object frame.  Both run under the one guarded runner.
 """
 from __future__ import annotations
 
@@ -107,8 +108,11 @@ def _apply(context, T, record: dict | None):
     moved = _move_objects(scene, blender_matrix(matrix4(T), before, after))
     frames = applied_frames(scene)
     if record is None:
-        frames.pop()
+        scene.pglab.frame_json = frames.pop().get("frame_json", "")
     else:
+        record["frame_json"] = scene.pglab.frame_json  # the object frame before (ENU, UTM, …)
+        scene.pglab.frame_json = json.dumps({"type": "local", "mode": record["mode"], "points": record["points"],
+                                             "axes": "right-handed local frame (m)"})
         frames.append(record)
     scene.pglab.local_frame_json = json.dumps(frames) if frames else ""
     return moved

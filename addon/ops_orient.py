@@ -211,7 +211,7 @@ class PGLAB_OT_orient(JobOperator, Operator):
         chk = result.check_rmse
         if chk:
             msg += "; check RMSE " + " ".join("-" if v is None else f"{v:.4f}" for v in chk) + " m"
-        n_images = len(result.project.images)
+        n_images = max(len(result.project.images), result.n_oriented + len(result.unregistered))
         msg += f"; {result.n_oriented} of {n_images} cameras oriented"
         stats = getattr(getattr(result.detail, "sfm", None), "stats", None) or {}
         if stats.get("n_verified_pairs") is not None:

@@ -212,6 +212,38 @@ def test_resection_without_control_names_the_next_step(blender):
     _assert_same(_state(), before)
 
 
+def test_sfm_reports_what_happened_and_the_next_step(blender, tmp_path, monkeypatch):
+    """Photos without control: SfM (mocked COLMAP) in the free frame; the message counts the
+    oriented photos and the matched pairs, says "unscaled" and the panel moves on to the bundle."""
+    import engine.sfm.reconstruction as rec
+    from addon import api
+    from addon.scene_project import store_project
+    from engine.project import Image
+    from test_addon import _fake_sfm_factory, _photos
+    p, truth = _synthetic()
+    for pt in p.points.values():
+        pt.role, pt.XYZ, pt.sigma = "tie", None, None
+    p.images["IMG_9"] = Image("IMG_9", "cam", "IMG_9.jpg")
+    paths = _photos(tmp_path / "photos", list(truth) + ["IMG_9"])
+    store_project(bpy.context.scene, p, filepaths=paths)
+    ties = C + np.random.default_rng(3).uniform(-15, 15, (20, 3))
+    fake = _fake_sfm_factory(truth, ties, [])
+
+    def run(paths, options):
+        r = fake(paths, options)
+        r.stats, r.unregistered = {"n_verified_pairs": 3}, ["IMG_9.jpg"]
+        return r
+
+    monkeypatch.setattr(rec, "run_sfm", run)
+    st = bpy.context.scene.pglab.settings
+    st.orient_method = "sfm"
+    api.orient("sfm")
+    status = bpy.context.scene.pglab.status
+    assert "3 of 4 cameras oriented, 3 photo pairs matched (not oriented: IMG_9.jpg)" in status
+    assert "unscaled (free SfM frame): add a scale bar or control, then Bundle Adjustment" in status
+    assert st.orient_method == "bundle"
+
+
 # ------------------------------------------------------------------------------ 4 local frame
 def _user_triangle(points, origin):
     """A mesh of the user's through three world points (Blender = world − origin)."""
@@ -232,7 +264,9 @@ def test_local_frame_three_points_moves_the_whole_scene_and_undo_goes_back(blend
     origin0, before = scene.pglab.origin_repr, _project()
     P0 = before.point_coordinates()
     wall = _user_triangle([P0["G05"], P0["G06"], P0["G07"]], api.scene_origin())
+    scene.pglab.frame_json = '{"type": "enu", "origin": [50.0, 14.0, 300.0]}'
     M = api.set_local_frame("G01", "G02", "G03")
+    assert '"type": "local"' in scene.pglab.frame_json
     q = _project()
     P = q.point_coordinates()
     np.testing.assert_allclose(P["G01"], 0.0, atol=1e-12)
@@ -249,6 +283,8 @@ def test_local_frame_three_points_moves_the_whole_scene_and_undo_goes_back(blend
     assert "next: 3 Orient ▸ Bundle Adjustment" in scene.pglab.status
     api.undo_local_frame()
     assert scene.pglab.origin_repr == origin0 and scene.pglab.local_frame_json == ""
+    assert scene.pglab.frame_json == '{"type": "enu", "origin": [50.0, 14.0, 300.0]}'
+
     back = _project()
     for pid, X in P0.items():
         np.testing.assert_allclose(back.points[pid].XYZ, X, atol=1e-12)
