@@ -29,7 +29,7 @@ from .guard import UserError, guarded
 
 __all__ = ["PGLAB_OT_add_scale_bar", "PGLAB_OT_remove_scale_bar", "PGLAB_OT_measure_distance",
            "PGLAB_OT_remove_measurement", "selected_point_ids", "point_pair", "length_text", "UNSCALED",
-           "remember_result", "live_result"]
+           "remember_result", "live_result", "scale_bar_props"]
 
 #: how lengths read while the block has no scale (no control, no GNSS, no scale bar)
 UNSCALED = "unscaled"
@@ -77,19 +77,25 @@ def _typed(v) -> float:
     return _typed_float(v)
 
 
+def scale_bar_props(distance: str = "distance", sigma: str = "sigma") -> dict:
+    """The properties of a scale bar to add: the two points, the known distance and its σ
+    (``distance`` / ``sigma``: their names; the operator's and the panel settings')."""
+    return {
+        "point_a": StringProperty(name="Point A", description="First point (empty: the two selected point empties)"),
+        "point_b": StringProperty(name="Point B", description="Second point"),
+        distance: FloatProperty(name="Distance", default=1.0, min=0.0, unit='LENGTH', precision=4,
+                                description="Known distance between the points (m)"),
+        sigma: FloatProperty(name="σ", default=0.001, min=0.0, unit='LENGTH', precision=4,
+                             description="σ of the distance (m; 0 = the engine's default weight)")}
+
+
 class PGLAB_OT_add_scale_bar(Operator):
     """Add a scale bar: a known distance between two points (targets or tie points), used by the bundle"""
 
     bl_idname = "pglab.add_scale_bar"
     bl_label = "Add Scale Bar"
     bl_options = {'REGISTER', 'UNDO'}
-
-    point_a: StringProperty(name="Point A", description="First point (empty: the two selected point empties)")
-    point_b: StringProperty(name="Point B", description="Second point")
-    distance: FloatProperty(name="Distance", default=1.0, min=0.0, unit='LENGTH', precision=4,
-                            description="Known distance between the points (m)")
-    sigma: FloatProperty(name="σ", default=0.001, min=0.0, unit='LENGTH', precision=4,
-                         description="σ of the distance (m; 0 = the engine's default weight)")
+    __annotations__ = scale_bar_props()
 
     def execute(self, context):
         return guarded(self, context, lambda: self._run(context))
@@ -113,28 +119,52 @@ class PGLAB_OT_add_scale_bar(Operator):
                 + f"; {len(project.distances)} scale bar(s); next: 3 Orient ▸ Bundle Adjustment")
 
 
-class PGLAB_OT_remove_scale_bar(Operator):
+class _RemoveOne:
+    """Mixin of the operators removing one item of a list of ``scene.pglab`` (``_collection``,
+    its active index ``_active``): ``index`` or the active item; ``self._remove(context, k)``
+    (→ message) runs under the one guarded runner."""
+
+    bl_options = {'REGISTER', 'UNDO'}
+    index: IntProperty(name="Index", default=-1, description="Item to remove (−1: the active one)")
+    _collection = _active = _what = ""
+
+    def execute(self, context):
+        return guarded(self, context, lambda: self._remove(context, self._index(context)))
+
+    def _index(self, context) -> int:
+        pg = context.scene.pglab
+        n = len(getattr(pg, self._collection))
+        k = self.index if self.index >= 0 else getattr(pg, self._active)
+        if not 0 <= k < n:
+            raise UserError(f"no {self._what} {k} (the list has {n}): add one first")
+        return k
+
+    def _left(self, context, k: int) -> int:
+        """After removing item ``k``: the next item is the active one; returns the number left."""
+        return _clamp_active(context.scene.pglab, self._collection, self._active, k)
+
+
+def _clamp_active(pg, collection: str, active: str, k: int) -> int:
+    """Make the item after the removed ``k`` the active one (``pg.<active>``) of
+    ``pg.<collection>``; returns the number of items left."""
+    n = len(getattr(pg, collection))
+    setattr(pg, active, max(0, min(k, n - 1)))
+    return n
+
+
+class PGLAB_OT_remove_scale_bar(_RemoveOne, Operator):
     """Remove a scale bar"""
 
     bl_idname = "pglab.remove_scale_bar"
     bl_label = "Remove Scale Bar"
-    bl_options = {'REGISTER', 'UNDO'}
+    _collection, _active, _what = "distances", "active_distance_index", "scale bar"
 
-    index: IntProperty(name="Index", default=-1, description="Scale bar to remove (−1: the active one)")
-
-    def execute(self, context):
-        return guarded(self, context, lambda: self._run(context))
-
-    def _run(self, context):
+    def _remove(self, context, k):
         from .scene_project import project_from_scene, store_project
-        pg = context.scene.pglab
-        k = self.index if self.index >= 0 else pg.active_distance_index
-        if not 0 <= k < len(pg.distances):
-            raise UserError(f"no scale bar {k} (the project has {len(pg.distances)}): add one first")
         project = project_from_scene(context.scene)
         gone = project.distances.pop(k)
         store_project(context.scene, project)
-        return f"Removed the scale bar {gone.point1}–{gone.point2}; {_clamp_active(pg, 'distances', k)} left"
+        return f"Removed the scale bar {gone.point1}–{gone.point2}; {self._left(context, k)} left"
 
 
 class PGLAB_OT_measure_distance(Operator):
@@ -144,8 +174,7 @@ class PGLAB_OT_measure_distance(Operator):
     bl_label = "Measure Distance"
     bl_options = {'REGISTER', 'UNDO'}
 
-    point_a: StringProperty(name="Point A", description="First point (empty: the two selected point empties)")
-    point_b: StringProperty(name="Point B", description="Second point")
+    __annotations__ = {k: v for k, v in scale_bar_props().items() if k.startswith("point")}
 
     def execute(self, context):
         return guarded(self, context, lambda: self._run(context))
@@ -221,32 +250,15 @@ def _distance_with_sigma(result, a, b):
     return m.distance, (m.sigma if m.sigma is not None else m.sigma_independent)
 
 
-class PGLAB_OT_remove_measurement(Operator):
+class PGLAB_OT_remove_measurement(_RemoveOne, Operator):
     """Remove a distance measurement from the list"""
 
     bl_idname = "pglab.remove_measurement"
     bl_label = "Remove Measurement"
-    bl_options = {'REGISTER', 'UNDO'}
+    _collection, _active, _what = "measurements", "active_measurement_index", "measurement"
 
-    index: IntProperty(name="Index", default=-1, description="Measurement to remove (−1: the active one)")
-
-    def execute(self, context):
-        def work():
-            pg = context.scene.pglab
-            k = self.index if self.index >= 0 else pg.active_measurement_index
-            if not 0 <= k < len(pg.measurements):
-                raise UserError(f"no measurement {k} (the list has {len(pg.measurements)}): measure one first")
-            item = pg.measurements[k]
-            what = f"{item.point1}–{item.point2}"
-            pg.measurements.remove(k)
-            return f"Removed the measurement {what}; {_clamp_active(pg, 'measurements', k)} left"
-        return guarded(self, context, work)
-
-
-def _clamp_active(pg, collection: str, k: int) -> int:
-    """Make the item after the removed ``k`` the active one of ``pg.<collection>``; returns the
-    number of items left."""
-    n = len(getattr(pg, collection))
-    setattr(pg, {"measurements": "active_measurement_index", "distances": "active_distance_index"}[collection],
-            max(0, min(k, n - 1)))
-    return n
+    def _remove(self, context, k):
+        pg = context.scene.pglab
+        what = f"{pg.measurements[k].point1}–{pg.measurements[k].point2}"
+        pg.measurements.remove(k)
+        return f"Removed the measurement {what}; {self._left(context, k)} left"

@@ -106,13 +106,24 @@ class PGLAB_PG_camera(PropertyGroup):
     k3: FloatProperty(name="k3", get=_component("io_repr", 5), precision=6)
     p1: FloatProperty(name="p1", get=_component("io_repr", 6), precision=6)
     p2: FloatProperty(name="p2", get=_component("io_repr", 7), precision=6)
-    # self-calibration of this camera in the bundle (added to the Orient panel's list)
-    calib_f: BoolProperty(name="f", description="Estimate this camera's principal distance (else fixed)")
-    calib_pp: BoolProperty(name="cx, cy", description="Estimate this camera's principal point (else fixed)")
-    calib_k1: BoolProperty(name="k1", description="Estimate this camera's radial distortion k1 (else fixed)")
-    calib_k2: BoolProperty(name="k2", description="Estimate this camera's radial distortion k2 (else fixed)")
-    calib_k3: BoolProperty(name="k3", description="Estimate this camera's radial distortion k3 (else fixed)")
-    calib_p: BoolProperty(name="p1, p2", description="Estimate this camera's decentering distortion (else fixed)")
+    # + calib_f … calib_p: the self-calibration of this camera in the bundle (_calib_flags)
+
+
+#: the self-calibration toggles: flag → (label, what is estimated)
+_CALIB_FLAGS = {"calib_f": ("f", "the principal distance"), "calib_pp": ("cx, cy", "the principal point"),
+                "calib_k1": ("k1", "radial distortion k1"), "calib_k2": ("k2", "radial distortion k2"),
+                "calib_k3": ("k3", "radial distortion k3"), "calib_p": ("p1, p2", "decentering distortion"),
+                "calib_b": ("b1, b2", "affinity and shear")}
+
+
+def _calib_flags(whose: str, names) -> dict:
+    """BoolProperties ``calib_*`` of ``names`` ("Estimate <whose>…")."""
+    return {n: BoolProperty(name=_CALIB_FLAGS[n][0], description=f"Estimate {whose}{_CALIB_FLAGS[n][1]}")
+            for n in names}
+
+
+# a camera's flags: added to the Orient panel's list for this camera (the others stay fixed)
+PGLAB_PG_camera.__annotations__.update(_calib_flags("this camera's ", list(_CALIB_FLAGS)[:6]))
 
 
 class PGLAB_PG_image(PropertyGroup):
@@ -248,6 +259,7 @@ from .ops_measure import METHOD_DEFAULT as _MEASURE_DEFAULT, METHOD_ITEMS as _ME
 from .ops_orient import (DATUM_ITEMS as _DATUM_ITEMS, MATCHER_ITEMS as _MATCHER_ITEMS,  # noqa: E402
                          METHOD_ITEMS as _METHOD_ITEMS, ROBUST_ITEMS as _ROBUST_ITEMS)
 from .engine.sfm.options import SfMOptions  # noqa: E402
+from .ops_scale import scale_bar_props as _scale_bar_props  # noqa: E402
 
 
 def _bundle_default(name):
@@ -262,13 +274,7 @@ class PGLAB_PG_settings(PropertyGroup):
     right_image: StringProperty(name="Right", description="Right photo of the stereo pair")
     self_calibrate: StringProperty(name="Self-calibrate", default="",
                                    description="IO parameters to estimate, e.g. f,cx,cy,k1,k2")
-    calib_f: BoolProperty(name="f", description="Estimate the principal distance")
-    calib_pp: BoolProperty(name="cx, cy", description="Estimate the principal point")
-    calib_k1: BoolProperty(name="k1", description="Estimate radial distortion k1")
-    calib_k2: BoolProperty(name="k2", description="Estimate radial distortion k2")
-    calib_k3: BoolProperty(name="k3", description="Estimate radial distortion k3")
-    calib_p: BoolProperty(name="p1, p2", description="Estimate decentering distortion")
-    calib_b: BoolProperty(name="b1, b2", description="Estimate affinity and shear")
+    # + calib_f … calib_b: the self-calibration toggles of every camera (_calib_flags)
     robust: EnumProperty(name="Robust", items=_ROBUST_ITEMS, default=str(_bundle_default("robust")))
     snoop: BoolProperty(name="Data Snooping", default=_bundle_default("snoop"))
     remove_blunders: BoolProperty(name="Remove Blunders", default=_bundle_default("remove_blunders"))
@@ -288,13 +294,7 @@ class PGLAB_PG_settings(PropertyGroup):
     sfm_max_features: IntProperty(name="Features", default=option_default(SfMOptions, "max_num_features"), min=16,
                                   description="SIFT features per photo at most")
     active_camera: StringProperty(name="Camera", description="The camera shown in the camera editor")
-    # scale bars and distance measurements (points: ids of targets or tie points)
-    point_a: StringProperty(name="Point A", description="First point (empty: the first of two selected points)")
-    point_b: StringProperty(name="Point B", description="Second point (empty: the second of two selected points)")
-    bar_distance: FloatProperty(name="Distance", default=1.0, min=0.0, unit='LENGTH', precision=4,
-                                description="Known distance between A and B (m)")
-    bar_sigma: FloatProperty(name="σ", default=0.001, min=0.0, unit='LENGTH', precision=4,
-                             description="σ of the known distance (m)")
+    # + point_a, point_b, bar_distance, bar_sigma: the scale bar to add / the distance to measure
     # local frame
     frame_mode: EnumProperty(name="Frame", default="points", items=[
         ("points", "Three Points", "Origin, a point on +X, a point in the XY plane (Y side)"),
@@ -305,6 +305,10 @@ class PGLAB_PG_settings(PropertyGroup):
     frame_plane: StringProperty(name="Plane Point", description="Point in the XY plane on the +Y side")
     frame_edge_bottom: StringProperty(name="Edge Bottom", description="Bottom point of a vertical edge")
     frame_edge_top: StringProperty(name="Edge Top", description="Top point of the vertical edge")
+
+
+PGLAB_PG_settings.__annotations__.update(_calib_flags("", _CALIB_FLAGS))
+PGLAB_PG_settings.__annotations__.update(_scale_bar_props("bar_distance", "bar_sigma"))
 
 
 def self_calibrate_text(settings) -> str:
