@@ -113,13 +113,14 @@ class PGLAB_OT_export_project(_FolderOperator, Operator):
         from .scene_project import project_from_scene
         project = project_from_scene(context.scene)
         if not project.cameras:
-            raise UserError("the scene holds no project to export")
+            raise UserError("the scene holds no project to export: import photos (1 Images) or a project first")
         if self.format == "colmap":
             from .engine.io.colmap_text import write_colmap_text
             from .engine.project import Project
             oriented = {k: v for k, v in project.images.items() if v.oriented}
             if not oriented:
-                raise UserError("COLMAP export needs oriented images; the project has none")
+                raise UserError("COLMAP export needs oriented images; the project has none: orient the photos first "
+                                "(3 Orient)")
             sub = Project(cameras=project.cameras, images=oriented, points=project.points,
                           observations=[o for o in project.observations if o.image in oriented])
             files = write_colmap_text(sub, folder)

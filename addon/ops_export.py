@@ -61,7 +61,7 @@ def export_report(context, base: str) -> list[str]:
     scene = context.scene
     res = stored_result(scene)
     if res is None:
-        raise UserError("No adjustment result in the scene: run Orient (bundle adjustment) first")
+        raise UserError("No adjustment result in the scene: run 3 Orient (Bundle Adjustment) first")
     try:
         project = scene_project(context)
     except UserError:

@@ -300,7 +300,8 @@ class PGLAB_OT_show_rays(_InspectOperator, Operator):
         result = adjusted_result(context, project) if self.use_result else None
         rays = ray_geometry(project, result, extend=self.extend, length=self.length)
         if not len(rays):
-            raise UserError("No observation in an oriented image: nothing to draw")
+            raise UserError("No observation in an oriented image: nothing to draw — orient the photos first "
+                            "(3 Orient)")
         me, c = local_mesh("PGLab Rays", rays.vertices - scene_origin.get_origin(context.scene), edges=rays.edges)
         _link_inspect(context, "rays", "PGLab Rays", me, c)
         return f"Drew {len(rays)} rays from {rays.n_cameras} cameras"
@@ -344,7 +345,7 @@ class PGLAB_OT_show_residuals(_InspectOperator, Operator):
                 self._draw(context, vec, "point_residuals", "PGLab Point Residuals", "residual_m")
                 msg.append(f"{len(vec)} point residuals (×{self.scale_object:g})")
         if not msg:
-            raise UserError("The adjustment result has no residuals to draw")
+            raise UserError("The adjustment result has no residuals to draw: run 3 Orient (Bundle Adjustment)")
         return "Drew " + ", ".join(msg)
 
     @staticmethod
@@ -449,7 +450,7 @@ class PGLAB_OT_show_sparse_cloud(_InspectOperator, Operator):
         result = adjusted_result(context, project) if self.use_result else None
         ids = list(result.point_coordinates(project) if result else project.point_coordinates())
         if not ids:
-            raise UserError("No object point with coordinates: orient the images first")
+            raise UserError("No object point with coordinates: orient the photos first (3 Orient)")
         sampled = _photo_colours(project, context.scene, ids) if self.colour_from_photos else {}
         cloud = sparse_cloud(project, result, sampled)
         me, c = local_mesh("PGLab Sparse Cloud", cloud.xyz - scene_origin.get_origin(context.scene))

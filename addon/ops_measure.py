@@ -150,7 +150,7 @@ class PGLAB_OT_measure_point(Operator):
         if not iid:
             raise UserError("No photo: show one of the project's photos in the Image Editor or set 'image'")
         if iid not in scene.pglab.images:
-            raise UserError(f"unknown image {iid!r}")
+            raise UserError(f"unknown image {iid!r}: show one of the project's photos (1 Images)")
         uv = (self.u, self.v)
         if self.u < 0 or self.v < 0:
             if image is None:

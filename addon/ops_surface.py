@@ -69,7 +69,7 @@ def photo_loader(context, project):
 def _oriented_project(project):
     n = sum(1 for im in project.images.values() if im.oriented)
     if n < 2:
-        raise UserError(f"{n} oriented image(s): orient at least two images first")
+        raise UserError(f"{n} oriented image(s): orient at least two photos first (3 Orient)")
     return project
 
 
@@ -276,7 +276,7 @@ def _active_mesh(context):
         meshes = [o for o in bpy.data.objects if o.get("pglab_surface") == "mesh"]
         if len(meshes) == 1:
             return meshes[0]
-        raise UserError("make the mesh object active (build a mesh first)")
+        raise UserError("make the mesh object active (build a mesh first: 5 Surface ▸ Build Mesh)")
     return obj
 
 

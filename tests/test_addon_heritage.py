@@ -439,3 +439,45 @@ def test_ellipsoid_exaggeration_follows_the_block_size(blender):
     V = co.reshape(len(ell.point_ids), ell.vertices_per_ellipsoid, 3).astype(float)
     radius = np.linalg.norm(V - V.mean(axis=1, keepdims=True), axis=2).max()
     assert 0.85 * ELLIPSOID_FRACTION * size < radius <= 1.0001 * ELLIPSOID_FRACTION * size
+
+
+def test_ortho_plane_fitted_to_selected_points_or_named_points(blender, tmp_path):
+    """More than three selected objects: the least-squares plane (engine OrthoPlane.fit); the
+    plane of named project points (3 ids: through them, more: fitted)."""
+    import json
+    from addon import api
+    from engine.ortho.orthophoto import OrthoPlane
+    from engine.workflows.ortho import plane_from_points
+    wall = _quad("wall", 0.0, 1.0, (0.0, 0.0), (0, 0, 1))
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(-1, 1, (5, 2))
+    P = np.column_stack([xy, 0.3 * xy[:, 0] + 0.1 * xy[:, 1] + rng.normal(0, 0.01, 5)])
+    empties = []
+    for k, X in enumerate(P):
+        e = bpy.data.objects.new(f"E{k}", None)
+        e.location = [float(v) for v in X]
+        bpy.context.scene.collection.objects.link(e)
+        empties.append(e)
+    api.select(empties)
+    box = dict(limits='BOX', box_min=(-1, -1, -1), box_max=(1, 1, 1))
+    bpy.ops.pglab.render_ortho(plane='THREE_POINTS', gsd=0.05, samples=1, filepath=str(tmp_path / "fit"),
+                               keep_camera=False, objects='VISIBLE', **box)
+    meta = json.loads((tmp_path / "fit.json").read_text())
+    want = OrthoPlane.fit(P, toward=P.mean(axis=0) + [0.0, 0.0, 1e3])
+    np.testing.assert_allclose(meta["frame"]["n"], want.normal, atol=1e-6)  # float32 locations
+    assert meta["frame"]["n"][2] > 0 and meta["objects"] == ["wall"]
+    # named points of the project
+    p, _ = _synthetic()
+    _store(p)
+    api.select([wall])
+    for ids in ("G01,G02,G03", "G01,G02,G03,G04,G05"):
+        bpy.ops.pglab.render_ortho(plane='THREE_POINTS', plane_points=ids, gsd=0.05, samples=1,
+                                   filepath=str(tmp_path / "named"), keep_camera=False, objects='VISIBLE', **box)
+        meta = json.loads((tmp_path / "named.json").read_text())
+        from addon.ops_render import _camera_centre
+        want = plane_from_points(_project(), ids.split(","), toward=_camera_centre(bpy.context))
+        np.testing.assert_allclose(meta["frame"]["n"], want.normal, atol=1e-12)
+        np.testing.assert_allclose(meta["frame"]["o"], want.origin, atol=1e-9)
+    with pytest.raises(RuntimeError, match="a plane needs at least 3 point ids"):
+        bpy.ops.pglab.render_ortho(plane='THREE_POINTS', plane_points="G01,G02", gsd=0.05,
+                                   filepath=str(tmp_path / "bad"), **box)
