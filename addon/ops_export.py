@@ -239,7 +239,8 @@ def export_model(context, objs, filepath: str, fmt: str, coordinates: str = "SCE
             os.path.join(tmp, target_name), origin if coordinates == "SCENE" else None, files=os.listdir(tmp),
             axes=Axes.GLTF_Y_UP if fmt == "GLTF" else Axes.WORLD,
             extra={"format": fmt, "coordinates": coordinates, "scene_origin": [float(v) for v in origin],
-                   "objects": [o.name for o in objs], "faces": int(sum(len(o.data.polygons) for o in objs))})
+                   "objects": [o.name for o in objs], "faces": int(sum(len(o.data.polygons) for o in objs)),
+                   "scaled": _scaled(context)})
         meta = side.to_dict()
         written = []
         for name in sorted(os.listdir(tmp)):
@@ -252,6 +253,13 @@ def export_model(context, objs, filepath: str, fmt: str, coordinates: str = "SCE
         for img, old in renamed:
             img.filepath_raw = old
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _scaled(context) -> bool:
+    """Whether the model's lengths are metres: the block has a scale (control, GNSS or scale
+    bars; False: the arbitrary unit of a free SfM network)."""
+    from .scene_project import scene_counts
+    return bool(scene_counts(context.scene)["scaled"]) if len(context.scene.pglab.images) else True
 
 
 _FORMATS = [('OBJ', "OBJ", "Wavefront OBJ + MTL + texture images"),

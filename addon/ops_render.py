@@ -267,6 +267,8 @@ class OrthoRender:
         meta["camera"] = self.cam.name if self.keep_camera else None
         if self.shown is not None:
             meta["objects"] = sorted(o.name for o in self.shown)
+        from .ops_export import _scaled
+        meta["scaled"] = _scaled(self.context)  # False: lengths in the unit of a free SfM network
         meta["samples"] = self.samples
         files[metadata_path(base)] = json.dumps(meta, indent=2) + "\n"
         written = []

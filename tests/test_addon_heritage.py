@@ -159,6 +159,10 @@ def test_bundle_without_control_is_a_free_network_then_scale_bars_give_the_scale
     p, world = _free_block(noise_px=0.2)
     _store(p)
     assert not scene_counts(bpy.context.scene)["scaled"]
+    # an export says its lengths are not metres yet
+    P = _project().point_coordinates()
+    tri = _user_triangle([P["G01"], P["G02"], P["G03"]], api.scene_origin())
+    assert api.export_model(tmp_path / "m.obj", objects=[tri])["scaled"] is False
     res = api.orient("bundle")  # datum automatic: no control, no GNSS → free network instead of "no datum"
     assert res["datum"] == "free" and 0.2 < res["sigma0"] < 2.0  # noise 0.2 px, σ 0.5 px
     status = bpy.context.scene.pglab.status
@@ -170,6 +174,7 @@ def test_bundle_without_control_is_a_free_network_then_scale_bars_give_the_scale
     assert [(d.point1, d.point2, d.distance, d.sigma) for d in pg.distances] == \
         [("G01", "G02", pytest.approx(d12, rel=1e-6), pytest.approx(0.0005, rel=1e-6))]
     assert scene_counts(bpy.context.scene)["scaled"]
+    assert api.export_model(tmp_path / "m.obj", objects=[tri])["scaled"] is True
     res = api.orient("bundle")
     assert res["datum"] == "fixed_image" and "fixed image, scaled by the scale bars" in pg.status
     q = _project().point_coordinates()
@@ -465,7 +470,7 @@ def test_ortho_plane_fitted_to_selected_points_or_named_points(blender, tmp_path
     meta = json.loads((tmp_path / "fit.json").read_text())
     want = OrthoPlane.fit(P, toward=P.mean(axis=0) + [0.0, 0.0, 1e3])
     np.testing.assert_allclose(meta["frame"]["n"], want.normal, atol=1e-6)  # float32 locations
-    assert meta["frame"]["n"][2] > 0 and meta["objects"] == ["wall"]
+    assert meta["frame"]["n"][2] > 0 and meta["objects"] == ["wall"] and meta["scaled"] is True
     # named points of the project
     p, _ = _synthetic()
     _store(p)
