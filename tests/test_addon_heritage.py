@@ -159,10 +159,16 @@ def test_bundle_without_control_is_a_free_network_then_scale_bars_give_the_scale
     p, world = _free_block(noise_px=0.2)
     _store(p)
     assert not scene_counts(bpy.context.scene)["scaled"]
+    from types import SimpleNamespace
+    from addon import ui
+    from test_addon import _RecordingLayout
+    log = []
+    ui.PGLAB_PT_orient.draw(SimpleNamespace(layout=_RecordingLayout(log)), bpy.context)
+    assert ("label", "Scale: unscaled — add a scale bar (2 Control) or control points") in log
     # an export says its lengths are not metres yet
     P = _project().point_coordinates()
     tri = _user_triangle([P["G01"], P["G02"], P["G03"]], api.scene_origin())
-    assert api.export_model(tmp_path / "m.obj", objects=[tri])["scaled"] is False
+    assert api.export_model(tmp_path / "m.obj", objects=[tri], write_report=False)["scaled"] is False
     res = api.orient("bundle")  # datum automatic: no control, no GNSS → free network instead of "no datum"
     assert res["datum"] == "free" and 0.2 < res["sigma0"] < 2.0  # noise 0.2 px, σ 0.5 px
     status = bpy.context.scene.pglab.status
@@ -174,13 +180,29 @@ def test_bundle_without_control_is_a_free_network_then_scale_bars_give_the_scale
     assert [(d.point1, d.point2, d.distance, d.sigma) for d in pg.distances] == \
         [("G01", "G02", pytest.approx(d12, rel=1e-6), pytest.approx(0.0005, rel=1e-6))]
     assert scene_counts(bpy.context.scene)["scaled"]
-    assert api.export_model(tmp_path / "m.obj", objects=[tri])["scaled"] is True
+    assert api.export_model(tmp_path / "m.obj", objects=[tri], write_report=False)["scaled"] is True
     res = api.orient("bundle")
     assert res["datum"] == "fixed_image" and "fixed image, scaled by the scale bars" in pg.status
     q = _project().point_coordinates()
     assert _dist(q, "G01", "G02") == pytest.approx(d12, abs=2e-3)
     for a, b in (("G03", "G07"), ("G05", "G10"), ("G04", "G12")):  # other lengths: true to 1/1000
         assert _dist(q, a, b) == pytest.approx(_dist(world, a, b), rel=1e-3)
+    # the panels: the scale-bar list (editable, removable), "Scale: known", the local frame,
+    # the distance measurements, the ortho's object choice
+    logs = {}
+    for cls in (ui.PGLAB_PT_control, ui.PGLAB_PT_orient, ui.PGLAB_PT_inspect, ui.PGLAB_PT_ortho):
+        logs[cls.__name__] = log = []
+        cls.draw(SimpleNamespace(layout=_RecordingLayout(log)), bpy.context)
+    assert {("template_list", "PGLAB_UL_distances"), ("operator", "pglab.remove_scale_bar"),
+            ("prop_search", "point_a"), ("prop", "bar_distance")} <= set(logs["PGLAB_PT_control"])
+    assert {("label", "Scale: known (control, GNSS or scale bars)"), ("prop_search", "frame_origin"),
+            ("operator", "pglab.set_local_frame")} <= set(logs["PGLAB_PT_orient"])
+    assert ("operator", "pglab.measure_distance") in logs["PGLAB_PT_inspect"]
+    assert ("prop", "objects") in logs["PGLAB_PT_ortho"]
+    log = []
+    ui.PGLAB_UL_distances.draw_item(None, bpy.context, _RecordingLayout(log), pg, pg.distances[0], 0, pg,
+                                    "active_distance_index")
+    assert log == [("label", "G01–G02"), ("prop", "distance"), ("prop", "sigma")]
     # the project's distances are written to distances.csv
     api.export_project(tmp_path / "out")
     assert "G01,G02" in (tmp_path / "out" / "distances.csv").read_text()
