@@ -150,7 +150,7 @@ class PGLAB_OT_import_images(Operator):
 
     files: CollectionProperty(type=OperatorFileListElement, options={'HIDDEN', 'SKIP_SAVE'})
     directory: StringProperty(name="Folder", subtype='DIR_PATH', default="",
-                              description="Folder of photos (every .jpg .jpeg .png .tif .tiff), or the folder "
+                              description="Folder of photos (every .jpg .jpeg .png .tif .tiff .bmp .ppm .pgm), or the folder "
                                           "of 'files'")
     filepath: StringProperty(name="File", subtype='FILE_PATH', default="", options={'SKIP_SAVE'})
     filter_image: BoolProperty(default=True, options={'HIDDEN', 'SKIP_SAVE'})

@@ -104,7 +104,7 @@ def test_import_png_tiff_folder_without_exif_readable_cameras_and_next_step(blen
     empty.mkdir()
     (empty / "readme.txt").write_text("x\n")
     before = _state()
-    with pytest.raises(api.OperatorError, match=r"no photos \(\.jpg \.jpeg \.png \.tif \.tiff, any case\) in "
+    with pytest.raises(api.OperatorError, match=r"no photos \(\.jpg \.jpeg \.png \.tif \.tiff \.bmp \.ppm \.pgm, any case\) in "
                                                 r"the folder: choose the folder of the photos"):
         api.import_images(empty)
     _assert_same(_state(), before)

@@ -52,13 +52,13 @@ from ..errors import InputError
 from ..project import Image, ObjectPoint, Observation, Project
 from ..geometry.rotation import orthonormalize
 from . import limits
+from .exif import IMAGE_EXTENSIONS
 from .bal import (MAX_CENTRED_PX, _atomic_write, _float_problem, _fmt, _is_float_token, _is_int_token,
                   _ours_to_snavely, _read_text, _snavely_to_ours, nominal_image_sizes)
 
 __all__ = ["read_bundler", "write_bundler", "read_image_list"]
 
 _HEADER = re.compile(r"#\s*Bundle file v(\S+)\s*\Z")
-_IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".pgm", ".ppm", ".bmp")
 
 
 class _Lines:
@@ -124,7 +124,7 @@ def read_image_list(image_list) -> list[tuple[str, str, int | None]]:
     if isinstance(image_list, (str, os.PathLike)):
         path = os.fspath(image_list)
         if os.path.isdir(path):
-            names = sorted((n for n in os.listdir(path) if n.lower().endswith(_IMAGE_SUFFIXES)
+            names = sorted((n for n in os.listdir(path) if n.lower().endswith(IMAGE_EXTENSIONS)
                             and os.path.isfile(os.path.join(path, n))), key=_natural_key)
             return [(n, os.path.join(path, n), None) for n in names]
         base = os.path.dirname(path)

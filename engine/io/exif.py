@@ -43,7 +43,7 @@ __all__ = [
     "SENSOR_WIDTH_MM", "DEFAULT_SIGMA_GPS", "WGS84_A", "WGS84_F",
     "geodetic_to_ecef", "ecef_to_geodetic", "ecef_to_enu", "enu_to_ecef",
     "gps_to_local", "local_to_gps", "utm_zone", "utm_forward", "utm_inverse",
-    "raster_to_display", "display_to_raster", "images_from_exif", "IMAGE_SUFFIXES",
+    "raster_to_display", "display_to_raster", "images_from_exif", "IMAGE_EXTENSIONS",
 ]
 
 #: σ of a GPS position (east, north, up) in metres when the EXIF gives no accuracy: a phone
@@ -51,7 +51,9 @@ __all__ = [
 DEFAULT_SIGMA_GPS = (5.0, 5.0, 10.0)
 
 #: File suffixes :func:`images_from_exif` picks up in a folder (case-insensitive).
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".tif", ".tiff")
+#: the photo formats every part of the engine takes (SfM, EXIF, the photo loader, folder import),
+#: matched case-insensitively: the one list (COLMAP's readers and Pillow read all of them)
+IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm")
 
 # ------------------------------------------------------------------------------ sensor table
 #: Sensor width (the long side of the active area) in mm, keyed by the **lower-case**
@@ -650,9 +652,9 @@ def _list_images(folder_or_paths) -> list[str]:
             if os.path.isfile(folder):
                 return [folder]
             raise InputError(folder, None, "file", "folder of images is missing")
-        names = sorted(n for n in os.listdir(folder) if n.lower().endswith(IMAGE_SUFFIXES))
+        names = sorted(n for n in os.listdir(folder) if n.lower().endswith(IMAGE_EXTENSIONS))
         if not names:
-            raise InputError(folder, None, "file", "no .jpg/.jpeg/.tif images in the folder")
+            raise InputError(folder, None, "file", f"no photos ({' '.join(IMAGE_EXTENSIONS)}, any case) in the folder")
         return [os.path.join(folder, n) for n in names]
     return [os.fspath(p) for p in folder_or_paths]
 
@@ -672,7 +674,7 @@ def images_from_exif(folder_or_paths, frame: str = "enu", origin=None, utm_zone_
     Parameters
     ----------
     folder_or_paths : str, os.PathLike or iterable of paths
-        A folder (its ``.jpg/.jpeg/.tif/.tiff`` files, sorted by name) or explicit paths.
+        A folder (its :data:`IMAGE_EXTENSIONS` files, any case, sorted by name) or explicit paths.
     frame : {"enu", "utm"}
         Object frame of ``Image.X0``: local east-north-up metres around ``origin``, or UTM
         easting/northing/height.

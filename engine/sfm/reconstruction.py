@@ -50,6 +50,7 @@ from ..errors import Cancelled
 from ..errors import InputError, ParallelRaysError, TooFewPointsError
 from ..geometry import guards
 from ..geometry.intersection import intersect_batch
+from ..io.exif import IMAGE_EXTENSIONS
 from ..project import Image, ObjectPoint, Observation, Project
 from ..geometry.rotation import opk_from_matrix
 from ..geometry.transform3d import Transform3D, fit_similarity3d
@@ -60,7 +61,6 @@ __all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "SfMResult", "run
            "georeference", "IMAGE_EXTENSIONS", "drop_weak_tie_points", "principal_point_trial"]
 
 #: file name endings treated as images when a folder is given
-IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp", ".ppm", ".pgm")
 #: fraction of the total progress at the start of each stage
 _STAGES = {"features": 0.0, "matching": 0.35, "mapping": 0.55, "bundle": 0.85, "done": 1.0}
 _NEXT = {"features": "matching", "matching": "mapping", "mapping": "bundle", "bundle": "done"}

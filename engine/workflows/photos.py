@@ -47,12 +47,12 @@ from collections import OrderedDict
 import numpy as np
 
 from ..errors import InputError
+from ..io.exif import IMAGE_EXTENSIONS
 
 __all__ = ["IMAGE_EXTENSIONS", "GREY_WEIGHTS", "DEFAULT_CACHE_BYTES", "photo_candidates", "photo_path",
            "grey_from_rgb", "rgb8", "Photos", "observation_colours"]
 
 #: photo file name endings tried after ``<id>`` (each also in upper case)
-IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 #: weights of R, G, B in the one grey scale (0–255)
 GREY_WEIGHTS = (0.299, 0.587, 0.114)
 #: default bound of the photo cache [bytes]
