@@ -153,3 +153,17 @@ def test_geo_txt_to_gnss_observations(tmp_path):
     assert np.allclose(p.images["A.jpg"].X0, [float(E), float(N), 40.0], atol=1e-6)
     assert np.allclose(p.images["A.jpg"].sigma_X0, [2.0, 2.0, 4.0])
     assert np.allclose(p.images["B.jpg"].sigma_X0, [5.0, 5.0, 10.0])  # documented defaults
+
+
+def test_adjust_free_network_says_unscaled(tmp_path, capsys):
+    """A block without control, GNSS or scale bars: `pglab adjust` says its scale is arbitrary."""
+    from engine.io.project_csv import write_project
+    from engine.synthetic.blocks import close_range
+    p, _, _ = close_range(seed=4, n_img=8, n_pts=40, scale_bar=False)
+    write_project(p, tmp_path / "free")
+    assert main(["adjust", str(tmp_path / "free"), "--datum", "free"]) == 0
+    assert "unscaled: the block has no control point, GNSS position or scale bar" in capsys.readouterr().out
+    p, _, _ = close_range(seed=4, n_img=8, n_pts=40, scale_bar=True)
+    write_project(p, tmp_path / "bar")
+    assert main(["adjust", str(tmp_path / "bar"), "--datum", "free"]) == 0
+    assert "unscaled" not in capsys.readouterr().out

@@ -291,3 +291,18 @@ def test_report_modules_do_not_import_matplotlib_at_import_time():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
+
+
+def test_free_network_without_scale_reads_unscaled(tmp_path):
+    """No control, no GNSS, no scale bar: the report says the scale is arbitrary (issue 14)."""
+    from engine.report.html import UNSCALED_NOTE
+    p, _, _ = close_range(seed=4, n_img=8, n_pts=40, scale_bar=False)
+    assert not p.distances and not any(q.role == "control" for q in p.points.values())
+    r = bundle_adjust(p, BundleOptions(datum="free"))
+    text = pathlib.Path(write_html_report(tmp_path / "free.html", p, r)).read_text(encoding="utf-8")
+    assert "unscaled (free network without control, GNSS or scale bars)" in text
+    assert UNSCALED_NOTE.split(":")[0] in text
+    scaled, _, _ = close_range(seed=4, n_img=8, n_pts=40, scale_bar=True)
+    r2 = bundle_adjust(scaled, BundleOptions(datum="free"))
+    text2 = pathlib.Path(write_html_report(tmp_path / "bar.html", scaled, r2)).read_text(encoding="utf-8")
+    assert "known (control, GNSS positions or scale bars)" in text2 and "unscaled (" not in text2

@@ -7,11 +7,15 @@ from ._common import (add_bundle_arguments, add_in_place_argument, bundle_defaul
 
 def cmd_adjust(a):
     """The bundle method of :func:`engine.workflows.orient.orient_project`; prints its BundleResult."""
+    from ..measurement.project_frame import has_scale
+    from ..report.html import UNSCALED_NOTE
     from ..report.text import bundle_report_text
     guard_outputs(a, folders=[(a.out, "--out"), (a.colmap, "--colmap")], inputs=[a.project], project_out=True)
     p, res = orient_bundle(a)
     d = res.bundle.to_dict()
     print(bundle_report_text(d))
+    if not has_scale(p):
+        print(UNSCALED_NOTE)
     if a.out:
         from ..io.project_csv import write_project
         write_project(p, a.out)

@@ -41,6 +41,7 @@ import numpy as np
 
 from ..adjustment.bundle import W_TEST_CRITICAL
 from ..io.jsonio import dumps as json_text
+from ..measurement.project_frame import has_scale
 from .text import result_dict, table
 from .plots import residual_rows
 
@@ -131,6 +132,19 @@ def _tbl(headers, rows, caption=None, max_rows=None, note_more="rows"):
 
 
 # ----------------------------------------------------------------------------- sections
+#: what the report says of a block without a known scale (no control, no GNSS, no scale bar)
+UNSCALED_NOTE = ("unscaled: the block has no control point, GNSS position or scale bar, so its scale is "
+                 "arbitrary; every length, coordinate and σ in metres below is in the block's own unit")
+
+
+def _scale_text(project) -> str:
+    if project is None:
+        return "-"
+    if not has_scale(project):
+        return "unscaled (free network without control, GNSS or scale bars)"
+    return "known (control, GNSS positions or scale bars)"
+
+
 def report_sections(project, result, *, truth=None, extra_sections=None, angle_std_unit="arcsec",
                     max_rows=500, w_critical=W_TEST_CRITICAL, plots=True, max_residual_images=24):
     """The report as a list of sections ``{"id", "title", "blocks"}``.
@@ -183,14 +197,16 @@ def report_sections(project, result, *, truth=None, extra_sections=None, angle_s
           ("iterations", d.get("iterations")),
           ("converged", f"{_fmt(d.get('converged'), '')} ({d.get('reason', '-')})"),
           ("datum", d.get("datum")),
+          ("scale", _scale_text(project)),
           ("self-calibrated parameters", "; ".join(selfcal) if selfcal else "none (interior orientation held)"),
           ("cost ½ vᵀPv initial / final", f"{_fmt(d.get('initial_cost'), '.6g')} / {_fmt(d.get('final_cost'), '.6g')}"),
           ("computing time [s]", _fmt(d.get("seconds"), ".2f")),
           ("suspected blunders (|w| > %g)" % w_critical, len(d.get("blunders") or [])),
           ("observations removed by data snooping", len(d.get("removed") or []))]
     blocks = [("kv", kv)]
-    if d.get("warnings"):
-        blocks.append(("warn", list(d["warnings"])))
+    warn = ([UNSCALED_NOTE] if project is not None and not has_scale(project) else []) + list(d.get("warnings") or [])
+    if warn:
+        blocks.append(("warn", warn))
     pw = d.get("parameter_warnings") or []  # structured (engine.adjustment.bundle.diagnostics)
     if pw:
         blocks.append(_tbl(["warning", "parameters", "values", "σ", "ρ"],
