@@ -34,7 +34,7 @@ __all__ = ["OperatorError", "enable", "new_scene", "call", "import_project", "ex
            "add_scale_bar", "remove_scale_bar", "orient", "set_local_frame", "undo_local_frame",
            "measure_distance", "remove_measurement",
            "show_rays", "show_residuals", "show_ellipsoids", "show_sparse_cloud", "clear_inspect", "build_mesh",
-           "uv_unwrap", "texture", "render_ortho", "export_model", "export_report", "save", "open", "result",
+           "uv_unwrap", "texture", "render_ortho", "section", "export_model", "export_report", "save", "open", "result",
            "scene_origin", "mesh_objects", "select"]
 
 _PACKAGE = __package__ or "addon"
@@ -302,6 +302,31 @@ def render_ortho(filepath, plane: str = "TOP", gsd: float | None = None, scale: 
     from .ops_render import metadata_path
     with _open(metadata_path(base)) as fh:
         return json.load(fh)
+
+
+def _mesh_name(obj) -> str:
+    return "" if obj is None else (obj if isinstance(obj, str) else obj.name)
+
+
+def _section_result(tag_key: str) -> dict:
+    """The JSON tag of the newest object carrying ``tag_key`` (the one the operator just made)."""
+    objs = [o for o in bpy.data.objects if o.get(tag_key) is not None]
+    obj = max(objs, key=lambda o: o.session_uid)  # session uids grow: the newest
+    return {**json.loads(obj[tag_key]), "object": obj}
+
+
+def section(obj=None, plane: str = "horizontal", height: float = 0.0, point_a: str = "", point_b: str = "",
+            scale: float = 50, out="//section", formats: str = "dxf,svg", overwrite: bool = False) -> dict:
+    """Cut the mesh ``obj`` (default: the active mesh, else the PGLab model) by a plane
+    (``pglab.section``): ``horizontal`` at the world height ``height`` [m], ``vertical`` through
+    the points ``point_a`` – ``point_b`` (empty: the two selected point empties), ``view`` across
+    the current view (background: the scene camera's); writes ``<out>.dxf`` / ``<out>.svg`` at
+    1:``scale``.  Returns the section's record ``{"plane", "frame", "scale", "files", "polylines",
+    "closed", "length", "scaled", "object"}`` (lengths in m; ``scaled`` False: the arbitrary unit
+    of a free network)."""
+    call("pglab.section", mesh=_mesh_name(obj), plane=plane, height=float(height), point_a=point_a,
+         point_b=point_b, scale=float(scale), out=os.fspath(out), formats=formats, overwrite=bool(overwrite))
+    return _section_result("pglab_section")
 
 
 def _open(path):

@@ -43,7 +43,7 @@ from .engine.errors import Cancelled, PglabError
 __all__ = ["UserError", "SceneSnapshot", "guarded", "remove_later", "dump_groups", "load_groups", "failure_report"]
 
 #: bpy.data collections whose new data blocks a failed operator removes (objects first)
-DATA_KINDS = ("objects", "collections", "cameras", "lights", "meshes", "materials", "node_groups",
+DATA_KINDS = ("objects", "collections", "cameras", "lights", "meshes", "curves", "materials", "node_groups",
               "textures", "images", "worlds")
 #: custom keys that mark the objects built from the project (:mod:`addon.scene_project`)
 _PROJECT_KEYS = ("pglab_image", "pglab_point", "pglab_plane")

@@ -350,6 +350,19 @@ def _remove_measurement(tmp, mp):
     return lambda: bpy.ops.pglab.remove_measurement(index=0)
 
 
+def _section_plan(tmp):
+    """The horizontal section of the User Cube (world Z of its middle) into ``tmp/plan``."""
+    from addon import scene_origin
+    z = float(scene_origin.get_origin(bpy.context.scene)[2]) + 3.0
+    return lambda: bpy.ops.pglab.section(mesh="User Cube", plane="horizontal", height=z, out=str(tmp / "plan"))
+
+
+def _section(tmp, mp):
+    import addon.ops_section as S
+    _fail_once_after(mp, S, "link_section")  # files written, the curve object linked, then the failure
+    return _section_plan(tmp)
+
+
 CASES = {
     "import_project": _import_project, "export_project": _export_project, "clear": _clear,
     "import_images": _import_images, "pack_photos": _pack_photos, "import_control_points": _import_control_points,
@@ -368,6 +381,7 @@ CASES = {
                                                   edge_bottom="G03", edge_top="G04"),
     "undo_local_frame": _local_frame_case(_with_local_frame, "undo_local_frame"),
     "measure_distance": _measure_distance, "remove_measurement": _remove_measurement,
+    "section": _section,
 }
 
 
@@ -583,6 +597,8 @@ ENGINE_CASES = {
     "remove_measurement": ("addon.ops_scale._clamp_active",
                            lambda t: lambda: bpy.ops.pglab.remove_measurement(index=0),
                            lambda t, mp: _with_measurement()),
+    "section": ("engine.surface.section.section_2d", _section_plan, None),
+    "section_late": ("addon.ops_export._scaled", _section_plan, None),  # the files are written
 }
 
 
