@@ -1,5 +1,5 @@
 """Developments of a cylinder (engine.ortho.development) from synthetic photos of a textured
-cylinder rendered here by exact ray–cylinder intersection."""
+cylinder rendered by exact ray–cylinder intersection (tests/_development_scene.py)."""
 from __future__ import annotations
 
 import json
@@ -9,56 +9,18 @@ import pytest
 
 from engine.errors import CollinearPointsError, DegenerateGeometryError, InputError, TooFewPointsError
 from engine.geometry.camera import Camera
-from engine.geometry.collinearity import rays_from_pixels
 from engine.ortho.development import (
     cylinder_from_axis, development, development_gsd, fit_cylinder, mesh_hits, write_development,
 )
 from engine.ortho.orthophoto import OrthoView
 from engine.synthetic.scenes import look_at
 
-R_CYL, HEIGHT = 0.5, 1.0
-BASE = np.array([10.0, 20.0, 100.0])
-MARK = (np.radians(75.0), 0.62)  # (θ, t) of a dark disc of radius 3 cm on the texture
-MARK_R = 0.03
-
-
-def _texture(theta, t):
-    """Grey values in [0, 255]: a smooth pattern and the dark mark."""
-    g = 150 + 60 * np.sin(6 * theta) * np.cos(9 * t)
-    ds = R_CYL * ((theta - MARK[0] + np.pi) % (2 * np.pi) - np.pi)
-    g = np.where(np.hypot(ds, t - MARK[1]) < MARK_R, 10.0, g)
-    return np.clip(g, 0, 255)
-
-
-def _render(cam, R, X0, inside=False):
-    """Photo (H, W, 3) uint8 of the textured cylinder (axis +Z through BASE, t from BASE), seen
-    from outside or (``inside``) from a camera within it."""
-    u, v = np.meshgrid(np.arange(cam.width) + 0.5, np.arange(cam.height) + 0.5)
-    d = rays_from_pixels(cam, R, np.column_stack([u.ravel(), v.ravel()]))
-    o = X0 - BASE
-    a = d[:, 0] ** 2 + d[:, 1] ** 2
-    b = 2 * (o[0] * d[:, 0] + o[1] * d[:, 1])
-    c = o[0] ** 2 + o[1] ** 2 - R_CYL ** 2
-    disc = b * b - 4 * a * c
-    with np.errstate(invalid="ignore"):
-        lam = (-b + (1 if inside else -1) * np.sqrt(disc)) / (2 * a)
-    P = o + lam[:, None] * d
-    hit = (disc > 0) & (lam > 0) & (P[:, 2] >= 0) & (P[:, 2] <= HEIGHT)
-    g = np.where(hit, _texture(np.arctan2(P[:, 1], P[:, 0]), P[:, 2]), 0.0)
-    img = np.round(g).astype(np.uint8).reshape(cam.height, cam.width)
-    return np.repeat(img[..., None], 3, axis=2)
+from _development_scene import BASE, HEIGHT, MARK, MARK_R, R_CYL, outside_photos, render, texture
 
 
 @pytest.fixture(scope="module")
 def views():
-    cam = Camera("c", 480, 400, f=520.0, cx=240.0, cy=200.0)
-    out = []
-    for k in range(6):
-        a = 2 * np.pi * k / 6 + 0.2
-        X0 = BASE + np.array([1.8 * np.cos(a), 1.8 * np.sin(a), 0.5])
-        R = look_at(X0, BASE + [0, 0, 0.5])
-        out.append(OrthoView(_render(cam, R, X0), cam, R, X0, f"V{k}"))
-    return out
+    return [OrthoView(img, cam, R, X0, iid) for iid, cam, R, X0, img in outside_photos()]
 
 
 def _mark_cell(dev):
@@ -84,7 +46,7 @@ def test_development_size_and_mark(views, tmp_path):
     np.testing.assert_allclose(rho, R_CYL, atol=1e-12)
     # texture everywhere: the development reproduces the pattern (mean abs error < 12 grey values)
     S, T = np.meshgrid(dev.grid.x_min + (np.arange(W) + 0.5) * gsd, dev.grid.y_max - (np.arange(H) + 0.5) * gsd)
-    ref = _texture(S / R_CYL, T)
+    ref = texture(S / R_CYL, T)
     far = np.hypot(S - R_CYL * MARK[0], T - MARK[1]) > 2 * MARK_R
     err = np.abs(dev.image[..., 0].astype(float) - ref)[dev.valid & far]
     assert err.mean() < 12, err.mean()
@@ -111,7 +73,7 @@ def test_development_inside_is_mirrored():
         a = 2 * np.pi * k / 10
         X0 = BASE + np.array([0.05 * np.cos(a), 0.05 * np.sin(a), 0.5])
         R = look_at(X0, X0 + [np.cos(a), np.sin(a), 0.1])
-        inner.append(OrthoView(_render(cam, R, X0, inside=True), cam, R, X0, f"W{k}"))
+        inner.append(OrthoView(render(cam, R, X0, inside=True), cam, R, X0, f"W{k}"))
     cyl = cylinder_from_axis(BASE, BASE + [0, 0, HEIGHT], R_CYL, angle_origin=BASE + [1.0, 0, 0])
     gsd = 0.005
     dev = development(inner, cyl, gsd, theta_range=(0.0, np.pi), view="inside")
