@@ -27,7 +27,7 @@ from . import engine_access
 
 engine_access.install(__name__, os.path.dirname(os.path.abspath(__file__)))  # <addon>.engine
 
-from . import (ops_camera, ops_export, ops_frame, ops_import, ops_inspect,  # noqa: E402
+from . import (ops_camera, ops_development, ops_export, ops_frame, ops_import, ops_inspect,  # noqa: E402
                ops_measure, ops_orient, ops_render, ops_scale, ops_section, ops_surface, operators, photo_links,
                properties, ui)
 
@@ -56,7 +56,8 @@ CLASSES = (
     *_named(ops_scale, "OT", "measure_distance remove_measurement"),
     *_named(ops_inspect, "OT", "show_rays show_residuals show_ellipsoids show_sparse_cloud clear_inspect"),
     *_named(ops_surface, "OT", "build_mesh uv_unwrap texture"),
-    ops_render.PGLAB_OT_render_ortho, ops_section.PGLAB_OT_section, *_named(ops_export, "OT", "export_model export_report"),
+    ops_render.PGLAB_OT_render_ortho, ops_section.PGLAB_OT_section,
+    ops_development.PGLAB_OT_render_development, *_named(ops_export, "OT", "export_model export_report"),
     # UI lists and panels (the main panel before its sub-panels)
     *_named(ui, "UL", "images points distances measurements"),
     *_named(ui, "PT", "main images control orient inspect surface ortho export image_measure"),

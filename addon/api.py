@@ -34,7 +34,7 @@ __all__ = ["OperatorError", "enable", "new_scene", "call", "import_project", "ex
            "add_scale_bar", "remove_scale_bar", "orient", "set_local_frame", "undo_local_frame",
            "measure_distance", "remove_measurement",
            "show_rays", "show_residuals", "show_ellipsoids", "show_sparse_cloud", "clear_inspect", "build_mesh",
-           "uv_unwrap", "texture", "render_ortho", "section", "export_model", "export_report", "save", "open", "result",
+           "uv_unwrap", "texture", "render_ortho", "section", "render_development", "export_model", "export_report", "save", "open", "result",
            "scene_origin", "mesh_objects", "select"]
 
 _PACKAGE = __package__ or "addon"
@@ -327,6 +327,25 @@ def section(obj=None, plane: str = "horizontal", height: float = 0.0, point_a: s
     call("pglab.section", mesh=_mesh_name(obj), plane=plane, height=float(height), point_a=point_a,
          point_b=point_b, scale=float(scale), out=os.fspath(out), formats=formats, overwrite=bool(overwrite))
     return _section_result("pglab_section")
+
+
+def render_development(axis_a: str = "", axis_b: str = "", radius: float = 0.0, scale: float = 50,
+                       dpi: float = 300, gsd: float | None = None, view: str = "outside", out="//development",
+                       use_mesh: bool = True, obj=None, overwrite: bool = False, show_plane: bool = True) -> dict:
+    """Develop the cylinder of axis ``axis_a`` → ``axis_b`` (point ids; empty: the two selected
+    point empties) and ``radius`` [m] (0: fitted to the mesh ``obj`` — default the active mesh,
+    else the PGLab model — or to the other selected points) from the oriented photos
+    (``pglab.render_development``): cell size ``gsd`` [m] or 1:``scale`` at ``dpi``; ``view``
+    outside | inside; ``use_mesh``: cell points on the mesh.  Writes ``out`` (``.png`` unless it
+    ends with ``.tif``) with its world file and ``<name>.sheet.json``; returns the sheet plus
+    ``"files"``, ``"image"`` (the Blender image) and ``"object"`` (its plane, or None)."""
+    call("pglab.render_development", axis_a=axis_a, axis_b=axis_b, radius=float(radius), scale=float(scale),
+         dpi=float(dpi), gsd=float(gsd or 0.0), view=view, out=os.fspath(out), use_mesh=bool(use_mesh),
+         mesh=_mesh_name(obj), overwrite=bool(overwrite), show_plane=bool(show_plane))
+    image = max((im for im in bpy.data.images if im.get("pglab_development") is not None),
+                key=lambda im: im.session_uid)
+    planes = [o for o in bpy.data.objects if o.get("pglab_development") == image["pglab_development"]]
+    return {**json.loads(image["pglab_development"]), "image": image, "object": planes[-1] if planes else None}
 
 
 def _open(path):

@@ -257,7 +257,8 @@ class PGLAB_OT_section(Operator):
     overwrite: BoolProperty(name="Overwrite", default=False, description="Replace existing files")
 
     def invoke(self, context, event):
-        return context.window_manager.invoke_props_dialog(self)
+        """From the panel: the settings in a dialog first."""
+        return context.window_manager.invoke_props_dialog(self, width=360)
 
     def execute(self, context):
         return guarded(self, context, lambda: self._run(context))

@@ -438,7 +438,8 @@ PGLAB_PT_ortho = _section(
     _props(_ORTHO, "margin"),
     _props(_ORTHO, "png", "tiff", align="row"),
     _props(_ORTHO, "samples", "filepath"),
-    _ops(("pglab.render_ortho", 'RENDER_STILL')))
+    _ops(("pglab.render_ortho", 'RENDER_STILL')),
+    _ops(("pglab.section", 'MOD_BOOLEAN'), ("pglab.render_development", 'MESH_CYLINDER'), align="row"))
 
 PGLAB_PT_export = _section(
     "PGLAB_PT_export", "7 Export", 70,

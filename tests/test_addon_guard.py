@@ -363,6 +363,18 @@ def _section(tmp, mp):
     return _section_plan(tmp)
 
 
+def _development(tmp):
+    """A development of the cylinder of axis G01 → G02, radius 1 m, on the cylinder at 0.2 m cells."""
+    return lambda: bpy.ops.pglab.render_development(axis_a="G01", axis_b="G02", radius=1.0, gsd=0.2,
+                                                    use_mesh=False, out=str(tmp / "dev.png"))
+
+
+def _render_development(tmp, mp):
+    import addon.ops_development as D
+    _fail_once_after(mp, D, "show_on_plane")  # files written, the image loaded, the plane made, then the failure
+    return _development(tmp)
+
+
 CASES = {
     "import_project": _import_project, "export_project": _export_project, "clear": _clear,
     "import_images": _import_images, "pack_photos": _pack_photos, "import_control_points": _import_control_points,
@@ -381,7 +393,7 @@ CASES = {
                                                   edge_bottom="G03", edge_top="G04"),
     "undo_local_frame": _local_frame_case(_with_local_frame, "undo_local_frame"),
     "measure_distance": _measure_distance, "remove_measurement": _remove_measurement,
-    "section": _section,
+    "section": _section, "render_development": _render_development,
 }
 
 
@@ -599,6 +611,8 @@ ENGINE_CASES = {
                            lambda t, mp: _with_measurement()),
     "section": ("engine.surface.section.section_2d", _section_plan, None),
     "section_late": ("addon.ops_export._scaled", _section_plan, None),  # the files are written
+    "render_development": ("engine.ortho.development.development", _development, None),
+    "render_development_late": ("engine.io.jsonio.write_json", _development, None),  # the image written
 }
 
 
