@@ -191,17 +191,21 @@ def test_refused_sections_write_nothing_and_leave_the_scene(scene, tmp_path, mon
     with pytest.raises(api.OperatorError, match="No project in the scene"):
         api.section(box, plane="vertical", point_a="Q1", point_b="Q2", out=tmp_path / "x")
     _assert_same(_state(), before)
-    # a failure after the files were written removes them again
-    import addon.ops_export as E
+    # a failure after the files were written and the curve object made removes them again
+    import addon.ops_section as S
+    real = S.link_section
 
-    def fail(context):
+    def fail(*args, **kwargs):
+        real(*args, **kwargs)
         raise MemoryError("injected failure")
 
+    curves = sorted(c.name for c in bpy.data.curves)
     with monkeypatch.context() as mp:
-        mp.setattr(E, "_scaled", fail)
+        mp.setattr(S, "link_section", fail)
         with pytest.raises(api.OperatorError, match="MemoryError: injected failure"):
             api.section(box, plane="horizontal", height=ORIGIN[2] + 1.0, out=tmp_path / "late")
     _assert_same(_state(), before)
+    assert sorted(c.name for c in bpy.data.curves) == curves  # the guard removes the new curve data too
     assert not list(tmp_path.glob("late*"))
     # overwrite replaces the files
     rec = api.section(box, plane="horizontal", height=ORIGIN[2] + 2.0, out=tmp_path / "plan", overwrite=True)
