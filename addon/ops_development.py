@@ -28,9 +28,10 @@ renders), tangent to the cylinder's angle origin at twice the radius from the ax
 
 Built on the job framework (:mod:`addon.jobs`: ``prepare`` on the main thread — options, size
 estimate, photo lookup —, ``work`` reading the photos one by one and developing, ``finish``
-writing the files and the Blender data).  The panel button opens the settings in a dialog and
-then runs it synchronously (the dialog replaces ``JobOperator.invoke``: no progress bar or Esc
-yet; the size estimate above keeps a run bounded).
+writing the files and the Blender data).  The panel button opens the settings in a dialog whose
+OK starts the job: the photos are read one by one in a worker thread, then developed, with the
+progress bar and the stage in the status bar; Esc cancels at the next step (before anything is
+written).  Scripts and background mode run it synchronously.
 """
 from __future__ import annotations
 
@@ -194,9 +195,20 @@ class PGLAB_OT_render_development(JobOperator, Operator):
 
     _plan = None
 
+    from_panel: BoolProperty(name="From the Panel", default=False, options={'HIDDEN', 'SKIP_SAVE'},
+                             description="Set by the panel's dialog: run as a job")
+
     def invoke(self, context, event):
-        """From the panel: the settings in a dialog, then the development (synchronously)."""
+        """From the panel: the settings in a dialog; its OK runs :meth:`execute` as a job."""
+        self.from_panel = True
         return context.window_manager.invoke_props_dialog(self, width=360)
+
+    def execute(self, context):
+        """After the panel's dialog (a UI session, ``use_job``): a job with the progress bar and
+        Esc (:meth:`addon.jobs.JobOperator.invoke`); else (scripts, background) synchronously."""
+        if self.from_panel and self.runs_modal(context):
+            return JobOperator.invoke(self, context, None)
+        return JobOperator.execute(self, context)
 
     def prepare(self, context):
         from .engine.ortho.development import development_gsd

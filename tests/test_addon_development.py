@@ -22,6 +22,7 @@ bpy = pytest.importorskip("bpy")
 
 from _development_scene import BASE, HEIGHT, MARK, R_CYL, outside_photos  # noqa: E402
 from test_addon_guard import _assert_same, _scene_state  # noqa: E402
+from test_addon_jobs import ui_session  # noqa: E402,F401  (a fixture)
 
 
 def _state():
@@ -120,3 +121,39 @@ def test_refused_developments_write_nothing(tower, tmp_path):
                                  overwrite=True, show_plane=False)
     assert not rec["on_mesh"] and rec["view"] == "inside" and rec["object"] is None
     assert rec["width"] == math.ceil(2 * math.pi * 0.5 / 0.01) and rec["height"] == 100
+
+
+def _run_job(op, ctx, esc=False, limit=2000):
+    """The operator as the panel runs it after its dialog: ``execute`` starts the job, the timer
+    drives it (``esc``: Esc pressed at the first tick)."""
+    import time
+    from test_addon_jobs import ESC, TIMER
+    assert op.execute(ctx) == {'RUNNING_MODAL'}
+    if esc:
+        assert op.modal(ctx, ESC) == {'PASS_THROUGH'}
+    for _ in range(limit):
+        out = op.modal(ctx, TIMER)
+        if out != {'PASS_THROUGH'}:
+            return out
+        time.sleep(0.01)
+    raise AssertionError("the job did not end")
+
+
+def test_development_from_the_panel_runs_as_a_job_and_esc_cancels(tower, tmp_path, ui_session):
+    from addon.ops_development import PGLAB_OT_render_development
+    from test_addon_jobs import _plain
+    props = dict(axis_a="A", axis_b="B", radius=0.5, gsd=0.01, use_mesh=False, from_panel=True,
+                 out=str(tmp_path / "job.png"))
+    before = _state()
+    ctx, status = ui_session()
+    op = _plain(PGLAB_OT_render_development, **props)
+    assert op.runs_modal(ctx)
+    assert _run_job(op, ctx, esc=True) == {'CANCELLED'}
+    assert op.reports[-1][0] == "WARNING" and op.reports[-1][1].startswith("Cancelled: Render Development")
+    _assert_same(_state(), before)
+    assert not list(tmp_path.glob("job*"))
+    ctx, status = ui_session()
+    op = _plain(PGLAB_OT_render_development, **props)
+    assert _run_job(op, ctx) == {'FINISHED'}
+    assert any("reading photo" in s or "developing" in s for s in status if s)
+    assert sorted(p.name for p in tmp_path.glob("job*")) == ["job.pgw", "job.png", "job.sheet.json"]
