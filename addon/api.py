@@ -34,8 +34,8 @@ __all__ = ["OperatorError", "enable", "new_scene", "call", "import_project", "ex
            "add_scale_bar", "remove_scale_bar", "orient", "set_local_frame", "undo_local_frame",
            "measure_distance", "remove_measurement",
            "show_rays", "show_residuals", "show_ellipsoids", "show_sparse_cloud", "clear_inspect", "build_mesh",
-           "uv_unwrap", "texture", "render_ortho", "section", "render_development", "export_model", "export_report", "save", "open", "result",
-           "scene_origin", "mesh_objects", "select"]
+           "uv_unwrap", "texture", "render_ortho", "section", "render_development", "export_model", "export_report",
+           "save", "open", "result", "scene_origin", "mesh_objects", "select"]
 
 _PACKAGE = __package__ or "addon"
 

@@ -138,7 +138,8 @@ def show_on_plane(context, image, dev, name: str):
     centre = cyl.base + 2 * cyl.radius * cyl.ref
     corners = [(g.x_min, g.y_min), (g.x_max, g.y_min), (g.x_max, g.y_max), (g.x_min, g.y_max)]
     s_mid = 0.5 * (g.x_min + g.x_max)
-    V = np.array([centre + (s - s_mid) * e1 + t * cyl.axis for s, t in corners]) - scene_origin.get_origin(context.scene)
+    origin = scene_origin.get_origin(context.scene)
+    V = np.array([centre + (s - s_mid) * e1 + t * cyl.axis for s, t in corners]) - origin
     me, loc = local_mesh(name, V, faces=np.array([[0, 1, 2], [0, 2, 3]]))
     uv = me.uv_layers.new(name="UVMap")
     per_loop = {0: (0, 0), 1: (1, 0), 2: (1, 1), 3: (0, 1)}
@@ -220,15 +221,13 @@ class PGLAB_OT_render_development(JobOperator, Operator):
         if ext not in (".png", ".tif", ".tiff"):
             ext = ".png"
         world = ".tfw" if ext.startswith(".tif") else ".pgw"
-        base, paths = output_files(out, [ext, world, ".sheet.json"], self.overwrite)
-        if base.lower().endswith(".sheet"):
-            raise UserError("give the image path (e.g. //development.png), not the sheet's")
+        _base, paths = output_files(out, [ext, world, ".sheet.json"], self.overwrite)
         context.view_layer.update()
         radius = _typed(self.radius)
         mesh = None
         if self.use_mesh or radius <= 0:
             try:
-                obj = section_mesh_object(context, self.mesh)
+                obj = section_mesh_object(context, self.mesh, "develop (or untick On the Mesh and give the radius)")
             except UserError:
                 if self.use_mesh or self.mesh:
                     raise

@@ -51,9 +51,9 @@ PLANES = [
 
 
 # =============================================================================== shared helpers
-def section_mesh_object(context, name: str = ""):
-    """The mesh object to cut / develop: ``name``, else the active mesh object, else the one
-    PGLab model mesh (:mod:`addon.ops_surface`)."""
+def section_mesh_object(context, name: str = "", what: str = "cut"):
+    """The mesh object to cut / develop (``what``, for the message): ``name``, else the active
+    mesh object, else the one PGLab model mesh (:mod:`addon.ops_surface`)."""
     if name:
         obj = bpy.data.objects.get(name)
         if obj is None or obj.type != 'MESH':
@@ -65,7 +65,7 @@ def section_mesh_object(context, name: str = ""):
     model = [o for o in context.scene.objects if o.type == 'MESH' and o.get("pglab_surface") == "mesh"]
     if len(model) == 1:
         return model[0]
-    raise UserError("make the mesh to cut the active object (or build one: 5 Surface)")
+    raise UserError(f"make the mesh to {what} the active object (or build one: 5 Surface)")
 
 
 def mesh_world(context, obj):
@@ -105,7 +105,7 @@ def axis_points(context, a: str, b: str):
     return a, b, point_xyz(project, a), point_xyz(project, b)
 
 
-def output_files(out: str, extensions, overwrite: bool, default_ext: str | None = None) -> tuple[str, dict]:
+def output_files(out: str, extensions, overwrite: bool) -> tuple[str, dict]:
     """``(base path without extension, {extension: path})`` of the files of an output path;
     refuses existing files unless ``overwrite``.  ``out`` may end with one of the extensions."""
     from .ops_inspect import output_path
@@ -113,7 +113,7 @@ def output_files(out: str, extensions, overwrite: bool, default_ext: str | None 
         raise UserError("give an output file path (e.g. //drawings/plan)")
     path = output_path(out)
     base, ext = os.path.splitext(path)
-    if ext.lower() not in extensions and ext.lower() not in (".json",):
+    if ext.lower() not in extensions:
         base = path
     paths = {e: base + e for e in extensions}
     if not overwrite:
@@ -277,7 +277,7 @@ class PGLAB_OT_section(Operator):
         from .engine.surface.section import is_closed, polyline_length, section_2d
         fm = self._formats()
         scale = _typed(self.scale)
-        base, paths = output_files(self.out, [f".{f}" for f in fm], self.overwrite)
+        _base, paths = output_files(self.out, [f".{f}" for f in fm], self.overwrite)
         context.view_layer.update()
         obj = section_mesh_object(context, self.mesh)
         V, F = mesh_world(context, obj)

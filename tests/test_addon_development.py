@@ -93,7 +93,8 @@ def test_development_of_the_textured_cylinder(tower, tmp_path):
     assert tuple(image.size) == (W, H) and image.filepath.endswith("tower.png")
     rgba = np.asarray(PILImage.open(folder / "tower.png").convert("RGBA"), float)
     rr, cc = np.nonzero((rgba[..., 0] < 60) & (rgba[..., 3] > 0))
-    assert abs(cc.mean() - (R_CYL * MARK[0] / gsd - 0.5)) <= 2 and abs(rr.mean() - ((HEIGHT - MARK[1]) / gsd - 0.5)) <= 2
+    assert abs(cc.mean() - (R_CYL * MARK[0] / gsd - 0.5)) <= 2
+    assert abs(rr.mean() - ((HEIGHT - MARK[1]) / gsd - 0.5)) <= 2
     plane = rec["object"]
     assert plane is not None and plane.hide_render and plane.users_collection[0].name == "PGLab Developments"
     assert plane.users_collection[0].hide_render
@@ -157,3 +158,23 @@ def test_development_from_the_panel_runs_as_a_job_and_esc_cancels(tower, tmp_pat
     assert _run_job(op, ctx) == {'FINISHED'}
     assert any("reading photo" in s or "developing" in s for s in status if s)
     assert sorted(p.name for p in tmp_path.glob("job*")) == ["job.pgw", "job.png", "job.sheet.json"]
+
+
+@pytest.mark.parametrize("target", ["engine.ortho.development.development", "engine.io.jsonio.write_json"])
+def test_development_job_failure_in_the_worker_or_the_finish_changes_nothing(tower, tmp_path, ui_session,
+                                                                            monkeypatch, target):
+    from addon.ops_development import PGLAB_OT_render_development
+    from test_addon_jobs import _plain
+
+    def fail(*args, **kwargs):
+        raise MemoryError("injected failure")
+
+    monkeypatch.setattr(target, fail)
+    before = _state()
+    ctx, _ = ui_session()
+    op = _plain(PGLAB_OT_render_development, axis_a="A", axis_b="B", radius=0.5, gsd=0.01, use_mesh=False,
+                from_panel=True, out=str(tmp_path / "job.png"))
+    assert _run_job(op, ctx) == {'CANCELLED'}
+    assert op.reports[-1] == ("ERROR", "MemoryError: injected failure")
+    _assert_same(_state(), before)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["photos"]
