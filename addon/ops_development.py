@@ -15,7 +15,7 @@ views of the ortho workflow (:func:`engine.workflows.ortho.oriented_image_ids`,
 :func:`addon.scene_project.scene_photos`) — on the cylinder, or with ``use_mesh`` on the mesh
 hit by the radial rays; ``view`` ``outside`` (a tower) or ``inside`` (an apse, not mirrored).
 Before anything is read the size is estimated (``⌈2πr/gsd⌉ × ⌈L/gsd⌉`` cells) and refused above
-the engine's grid limit (:data:`engine.ortho.orthophoto.MAX_PIXELS`,
+the engine's grid limit (:data:`engine.ortho.development.MAX_CELLS`,
 :func:`~engine.ortho.orthophoto.check_grid_size`).
 
 Files (:func:`engine.ortho.development.write_development`): ``<out>.png`` (or ``.tif`` when
@@ -54,8 +54,6 @@ __all__ = ["PGLAB_OT_render_development", "DEVELOPMENT_COLLECTION", "development
            "show_on_plane"]
 
 DEVELOPMENT_COLLECTION = "PGLab Developments"
-#: rough memory of one development cell [bytes] (points, normals, scores, colour) for the estimate
-_BYTES_PER_CELL = 160
 
 
 def _fit_points(context, V, Xa, Xb, ids_used):
@@ -97,12 +95,13 @@ def development_cylinder(context, a: str, b: str, radius: float, V=None):
 def development_size(cylinder, gsd: float, max_pixels=None) -> tuple[int, int]:
     """``(width, height)`` cells of the full turn of ``cylinder`` at cell size ``gsd`` [m];
     refused (InputError naming the estimate) above ``max_pixels`` (default the engine's
-    :data:`engine.ortho.orthophoto.MAX_PIXELS`)."""
+    :data:`engine.ortho.development.MAX_CELLS`)."""
     import math
-    from .engine.ortho.orthophoto import MAX_PIXELS, check_grid_size
+    from .engine.ortho.development import BYTES_PER_CELL, MAX_CELLS
+    from .engine.ortho.orthophoto import check_grid_size
     t0, t1 = cylinder.t_range
     s = 2 * math.pi * cylinder.radius
-    check_grid_size(0.0, t0, s, t1, gsd, MAX_PIXELS if max_pixels is None else max_pixels, _BYTES_PER_CELL)
+    check_grid_size(0.0, t0, s, t1, gsd, MAX_CELLS if max_pixels is None else max_pixels, BYTES_PER_CELL)
     return math.ceil(s / gsd), math.ceil((t1 - t0) / gsd)
 
 

@@ -110,7 +110,7 @@ def test_refused_developments_write_nothing(tower, tmp_path):
     before = _state()
     with pytest.raises(api.OperatorError, match=r"dev\.png exists: choose another output path or tick Overwrite"):
         api.render_development("A", "B", radius=0.5, use_mesh=False, out=out)
-    with pytest.raises(api.OperatorError, match=r"max_pixels: .* cells, about .* GiB > 250000000"):
+    with pytest.raises(api.OperatorError, match=r"max_pixels: .* cells, about .* GiB > 25000000"):
         api.render_development("A", "B", radius=0.5, gsd=1e-5, use_mesh=False, out=tmp_path / "huge.png")
     with pytest.raises(api.OperatorError, match="radius 0 fits the radius to selected points: 0 found"):
         api.render_development("A", "B", radius=0, use_mesh=False, out=tmp_path / "fit.png")

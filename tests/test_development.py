@@ -156,3 +156,15 @@ def test_degenerate_inputs(views):
         development(views, cyl, 0.01, theta_range=(1.0, 0.5))
     with pytest.raises(InputError):
         development_gsd()
+
+
+def test_development_size_is_refused_before_allocation():
+    """A development beyond MAX_CELLS is refused with its estimate before any array is built."""
+    from engine.ortho.development import MAX_CELLS, cylinder_from_axis, development
+    from engine.ortho.orthophoto import OrthoView
+    from engine.geometry.camera import Camera
+    cyl = cylinder_from_axis(np.zeros(3), np.array([0.0, 0.0, 10.0]), 5.0)
+    view = OrthoView(np.zeros((4, 4), np.uint8), Camera("c", 4, 4, f=4.0, cx=2.0, cy=2.0), np.eye(3), np.zeros(3))
+    with pytest.raises(InputError) as e:
+        development([view], cyl, 1e-3)  # 31 416 × 10 000 cells
+    assert e.value.field == "max_pixels" and "GiB" in str(e.value) and f"> {MAX_CELLS}" in str(e.value)

@@ -47,7 +47,7 @@ import numpy as np
 from ..errors import CollinearPointsError, DegenerateGeometryError, InputError, TooFewPointsError
 from .orthophoto import (
     GRID_SLACK_CELLS, RESAMPLING, OrthoGrid, OrthoView, _default_nodata, _pixels_from_photo_frame, _sample_image,
-    gsd_from_scale,
+    check_grid_size, gsd_from_scale,
 )
 
 __all__ = ["Cylinder", "cylinder_from_axis", "fit_cylinder", "Development", "development", "mesh_hits",
@@ -414,9 +414,16 @@ class Development:
                 "source_counts": dict(self.source_counts)}
 
 
+#: working memory of the development per cell [bytes]: cell points, normals, angles, best-view
+#: scores and indices (float64), the projected pixels per photo and the output (measured order)
+BYTES_PER_CELL = 160
+#: default largest development [cells]: about 4 GiB of working memory at BYTES_PER_CELL
+MAX_CELLS = 25_000_000
+
+
 def development(views: Sequence[OrthoView], cylinder: Cylinder, gsd_m: float, *, theta_range=None, t_range=None,
                 view: str = "outside", mesh=None, resampling: str = "bilinear", nodata=None,
-                min_cos: float = 0.1) -> Development:
+                min_cos: float = 0.1, max_cells: float | None = MAX_CELLS) -> Development:
     """The development of a cylinder (or of a mesh around it) from oriented photos.
 
     Parameters
@@ -440,6 +447,9 @@ def development(views: Sequence[OrthoView], cylinder: Cylinder, gsd_m: float, *,
         Value of cells without data (default 0 for integer, NaN for float photos).
     min_cos : float
         Smallest cos of the angle between surface normal and ray to the photo.
+    max_cells : float or None
+        Largest development [cells] (default :data:`MAX_CELLS`; None = no limit): refused
+        before anything is allocated, with the estimate (:data:`BYTES_PER_CELL` per cell).
 
     Returns
     -------
@@ -468,6 +478,7 @@ def development(views: Sequence[OrthoView], cylinder: Cylinder, gsd_m: float, *,
     r = cylinder.radius
     sgn = 1.0 if view == "outside" else -1.0
     s0, s1 = sorted((sgn * r * th0, sgn * r * th1))
+    check_grid_size(s0, t0, s1, t1, gsd, max_cells, BYTES_PER_CELL)
     W = max(int(np.ceil((s1 - s0) / gsd - GRID_SLACK_CELLS)), 1)
     H = max(int(np.ceil((t1 - t0) / gsd - GRID_SLACK_CELLS)), 1)
     grid = OrthoGrid(float(s0), float(t1), gsd, W, H)
