@@ -164,3 +164,85 @@ def test_heritage_path_without_control(blender, tmp_path, monkeypatch):
     assert abs(m["distance"] - true_d) <= 5e-4
     print(f"acceptance: RMSE {rmse * 1e3:.3f} mm (bound {L / 5 :.3f} mm), {a}-{b} "
           f"{m['distance']:.5f} ± {m['sigma'] * 1e3:.3f} mm (truth {true_d:.5f})")
+
+    # ---------------------------------------------------------------- 7 ortho of the mesh, helpers shown
+    api.show_rays()
+    api.show_residuals()
+    api.show_ellipsoids()
+    mesh, face = _reference_mesh(truth_frame)
+    _ortho_shows_no_helpers(api, mesh, face, tmp_path)
+
+    # ---------------------------------------------------------------- 9 the report without matplotlib
+    _report_without_matplotlib(api, tmp_path, monkeypatch)
+
+
+# ------------------------------------------------------------------------------ helpers of the steps
+def _reference_mesh(truth_frame):
+    """The relief sample's true surface (float32 PLY, world = local + origin) as a model mesh
+    of the scene, in the local frame of the three targets (through their truth frame); returns
+    the object and the local corners ``(2, 3)`` of its slab's face (x ±0.5 m, z 0 … 1.4 m)."""
+    from addon.ops_inspect import mesh_from_arrays
+    from addon import api
+    from engine.io.ply import read_mesh_ply
+    from engine.synthetic.relief_sample import ORIGIN
+    ply = read_mesh_ply(str(RELIEF / "reference_mesh.ply"))
+    V = truth_frame.apply(np.asarray(ply.vertices, float) + ORIGIN)
+    me = mesh_from_arrays("stone", V - api.scene_origin(), faces=np.asarray(ply.faces))
+    obj = bpy.data.objects.new("stone", me)
+    bpy.context.scene.collection.objects.link(obj)
+    obj["pglab_surface"] = "mesh"  # a model mesh, as Build Mesh makes it
+    bpy.context.view_layer.update()
+    return obj, truth_frame.apply(ORIGIN + np.array([[-0.5, 0.0, 0.0], [0.5, 0.0, 1.4]]))
+
+
+def _ortho_shows_no_helpers(api, mesh, face, tmp_path):
+    """Render Ortho of the model with rays, residuals and ellipsoids in the scene (coloured pure
+    green here so that a helper pixel would show): the mesh (pure red) fills the picture, no
+    pixel is helper-green; the same drawing made an ordinary object does show (the check sees)."""
+    from addon.ops_inspect import INSPECT_COLLECTION
+    from test_addon_heritage import _colour, _emission
+    from test_addon_surface import _read_png
+    coll = bpy.data.collections[INSPECT_COLLECTION]
+    helpers = [o for o in coll.all_objects if o.type == 'MESH']
+    assert {"PGLab Rays", "PGLab Image Residuals", "PGLab Point Residuals", "PGLab Ellipsoids"} <= {
+        o.name for o in helpers}
+    green = _emission("helper green", (0, 1, 0))
+    for o in helpers:
+        o.data.materials.clear()
+        o.data.materials.append(green)
+    mesh.data.materials.append(_emission("stone red", (1, 0, 0)))
+    origin = api.scene_origin()
+    # the slab's face and the cameras (local +Z, 1.6-2.3 m in front of it) inside the box: the
+    # rays and the face targets' ellipsoids lie between the view and the mesh
+    F = face - origin
+    lo, hi = F.min(axis=0) - [0.0, 0.0, 0.3], F.max(axis=0) + [0.0, 0.0, 2.5]
+    box = dict(limits='BOX', box_min=tuple(lo), box_max=tuple(hi), samples=1, keep_camera=False)
+    meta = api.render_ortho(tmp_path / "ortho", plane="TOP", gsd=0.005, **box)
+    assert meta["objects"] == ["stone"] and meta["scaled"] is True
+    a = _read_png(tmp_path / "ortho.png")
+    red = _colour(a, (255, 0, 0)).mean()
+    assert red > 0.99, red  # the mesh covers the face (1.0 × 1.4 m), the box
+    assert not _colour(a, (0, 255, 0)).any()
+    # the check sees helpers when they are not helpers: the ellipsoids as an ordinary object
+    ell = bpy.data.objects["PGLab Ellipsoids"]
+    del ell["pglab_inspect"]
+    ell.hide_render = coll.hide_render = False
+    api.render_ortho(tmp_path / "seen", plane="TOP", gsd=0.005, objects=[mesh, ell], **box)
+    assert _colour(_read_png(tmp_path / "seen.png"), (0, 255, 0)).sum() > 10
+
+
+def _report_without_matplotlib(api, tmp_path, monkeypatch):
+    """Export Report with matplotlib unimportable: the HTML with every table, no figure, the note
+    that the figures are left out; the modules are restored afterwards."""
+    from test_report_no_matplotlib import MPL_MODULES, _parse
+    with monkeypatch.context() as mp:
+        for name in MPL_MODULES:
+            mp.setitem(sys.modules, name, None)
+        api.export_report(tmp_path / "report")
+        status = bpy.context.scene.pglab.status
+    assert "Wrote report_adjustment.json, report_adjustment.html" in status and "Traceback" not in status
+    doc = _parse((tmp_path / "report_adjustment.html").read_text(encoding="utf-8"))
+    assert not doc.imgs and "no-plots" in doc.ids and "figures of this report are left out" in doc.alltext
+    assert f"{bpy.context.scene.pglab.result.sigma0:.4f}" in doc.alltext
+    assert sys.modules.get("matplotlib", "absent") is not None  # restored
+
