@@ -172,6 +172,9 @@ def test_heritage_path_without_control(blender, tmp_path, monkeypatch):
     mesh, face = _reference_mesh(truth_frame)
     _ortho_shows_no_helpers(api, mesh, face, tmp_path)
 
+    # ---------------------------------------------------------------- 6 a section as DXF
+    _section_as_dxf(api, mesh, tmp_path)
+
     # ---------------------------------------------------------------- 9 the report without matplotlib
     _report_without_matplotlib(api, tmp_path, monkeypatch)
 
@@ -229,6 +232,55 @@ def _ortho_shows_no_helpers(api, mesh, face, tmp_path):
     ell.hide_render = coll.hide_render = False
     api.render_ortho(tmp_path / "seen", plane="TOP", gsd=0.005, objects=[mesh, ell], **box)
     assert _colour(_read_png(tmp_path / "seen.png"), (0, 255, 0)).sum() > 10
+
+
+def _dxf_polylines(path):
+    """The polylines ``[(points (n, 2) paper mm, closed)]`` of an ASCII DXF R12 (``LINE``,
+    ``POLYLINE``/``VERTEX``/``SEQEND``): a group-code parser, code and value line by line."""
+    lines = pathlib.Path(path).read_text(encoding="ascii").splitlines()
+    pairs = [(int(lines[i].strip()), lines[i + 1].strip()) for i in range(0, len(lines) - 1, 2)]
+    out, cur, kind, closed = [], None, None, False
+    for code, value in pairs:
+        if code == 0:
+            if kind == "LINE" and cur is not None:
+                out.append((np.array([[cur[10], cur[20]], [cur[11], cur[21]]]), False))
+            if value == "POLYLINE":
+                poly, closed = [], False
+            elif value == "SEQEND":
+                out.append((np.array(poly), closed))
+            kind, cur = value, {}
+        elif kind == "VERTEX" and code in (10, 20):
+            cur[code] = float(value)
+            if code == 20:
+                poly.append([cur[10], cur[20]])
+        elif kind == "POLYLINE" and code == 70:
+            closed = bool(int(value) & 1)
+        elif kind == "LINE" and code in (10, 20, 11, 21):
+            cur[code] = float(value)
+    return out
+
+
+def _section_as_dxf(api, mesh, tmp_path):
+    """A plan section of the mesh 2 cm in front of the face plane (through the raised frame and
+    the rosette) at 1:50: the DXF parses, and its length is the engine's ``section_mesh`` of the
+    same float64 world vertices and plane."""
+    from addon.ops_inspect import world_vertices
+    from engine.surface.section import polyline_length, section_mesh
+    z, scale = 0.02, 50
+    rec = api.section(mesh, plane="horizontal", height=z, scale=scale, out=str(tmp_path / "plan"), formats="dxf")
+    dxf = tmp_path / "plan.dxf"
+    assert dxf.is_file() and rec["scaled"] is True
+    polys = _dxf_polylines(dxf)
+    V = world_vertices(mesh, api.scene_origin())
+    ref = section_mesh(V, np.array([list(p.vertices) for p in mesh.data.polygons]), [0.0, 0.0, z], [0.0, 0.0, 1.0])
+    assert len(polys) == len(ref) > 3  # frame outside and inside, rosette, ring, ground, …
+    ref_len = sum(polyline_length(q) for q in ref)
+    # paper mm at 1:50 → m: × scale / 1000; a closed polyline's last edge back to its start
+    dxf_len = sum(np.linalg.norm(np.diff(np.vstack([q, q[:1]]) if c else q, axis=0), axis=1).sum()
+                  for q, c in polys) * scale / 1000
+    assert dxf_len == pytest.approx(ref_len, rel=1e-6) and rec["length"] == pytest.approx(ref_len, rel=1e-9)
+    assert ref_len > 2 * (1.0 + 1.4)  # at least the slab's outline
+    print(f"acceptance: section {len(polys)} polylines, {dxf_len:.6f} m (engine {ref_len:.6f} m)")
 
 
 def _report_without_matplotlib(api, tmp_path, monkeypatch):
