@@ -34,7 +34,7 @@ import sys
 import numpy as np
 import pytest
 
-pytestmark = [pytest.mark.bpy, pytest.mark.slow]
+pytestmark = pytest.mark.bpy  # 2 s + 1 s on 2 loaded cores: not slow
 
 bpy = pytest.importorskip("bpy")
 
@@ -298,3 +298,47 @@ def _report_without_matplotlib(api, tmp_path, monkeypatch):
     assert f"{bpy.context.scene.pglab.result.sigma0:.4f}" in doc.alltext
     assert sys.modules.get("matplotlib", "absent") is not None  # restored
 
+
+
+# ------------------------------------------------------------------------------ 8 development
+def test_development_of_a_cylinder_from_the_synthetic_renderer(blender, tmp_path):
+    """Render Development of the textured cylinder (tests/_development_scene.py: r 0.5 m, 1 m high,
+    six photos rendered by exact ray–cylinder intersection) through the add-on: a full turn at
+    5 mm is ⌈2π·0.5/0.005⌉ × ⌈1/0.005⌉ = 629 × 200 cells, covered, with the dark mark where its
+    (θ, t) puts it."""
+    from PIL import Image as PILImage
+    from addon import api
+    from addon.scene_project import store_project
+    from engine.geometry.rotation import opk_from_matrix
+    from engine.project import Image, ObjectPoint, Project
+    from test_addon_surface import _read_png
+    from _development_scene import BASE, HEIGHT, MARK, R_CYL, outside_photos
+    p, paths = Project(), {}
+    (tmp_path / "photos").mkdir()
+    for iid, cam, R, X0, img in outside_photos():
+        p.cameras[cam.id] = cam
+        p.images[iid] = Image(iid, cam.id, f"{iid}.png", X0=np.asarray(X0, float), opk=np.array(opk_from_matrix(R)))
+        paths[iid] = str(tmp_path / "photos" / f"{iid}.png")
+        PILImage.fromarray(img).save(paths[iid])
+    p.points["A"] = ObjectPoint("A", XYZ=BASE.astype(float), role="tie")
+    p.points["B"] = ObjectPoint("B", XYZ=BASE + [0.0, 0.0, HEIGHT], role="tie")
+    store_project(bpy.context.scene, p, filepaths=paths)
+    gsd = 0.005
+    sheet = api.render_development("A", "B", radius=R_CYL, gsd=gsd, out=str(tmp_path / "dev"), use_mesh=False)
+    W, H = math.ceil(2 * math.pi * R_CYL / gsd), math.ceil(HEIGHT / gsd)
+    assert (W, H) == (629, 200)
+    assert (sheet["width"], sheet["height"]) == (W, H) and sheet["cell_size_m"] == gsd
+    assert sheet["cylinder"]["radius"] == R_CYL and sheet["view"] == "outside"
+    # whole cells: the last column reaches just past the full turn
+    assert 360.0 <= sheet["extent"]["theta_max_deg"] < 360.0 + math.degrees(gsd / R_CYL)
+    a = _read_png(tmp_path / "dev.png")
+    assert a.shape[:2] == (H, W)
+    wf = [float(x) for x in (tmp_path / "dev.pgw").read_text().split()]
+    np.testing.assert_allclose(wf, [gsd, 0, 0, -gsd, 0.5 * gsd, HEIGHT - 0.5 * gsd], atol=1e-9)
+    # the mark (a 3 cm disc of grey 10 at θ 75°, t 0.62 m; angle origin world +X) within 2 cells
+    g = a[..., 0].astype(float)
+    valid = a[..., 3] > 0 if a.shape[2] == 4 else np.ones(g.shape, bool)
+    assert valid.mean() > 0.97  # the six photos see the whole turn
+    rr, cc = np.nonzero((g < 60) & valid)
+    exp_c, exp_r = R_CYL * MARK[0] / gsd - 0.5, (HEIGHT - MARK[1]) / gsd - 0.5
+    assert abs(cc.mean() - exp_c) <= 2 and abs(rr.mean() - exp_r) <= 2, (rr.mean(), cc.mean(), exp_r, exp_c)
