@@ -1,23 +1,25 @@
 """Issue 14's "Done when": heritage documentation without surveyed control, headless, end to end.
 
 The embedded tombstone project (``blend_samples/tombstone_targets/``: six convergent 4000 × 3000
-photos of a standing tombstone, 27 signalised targets measured with σ 0.25 px noise, the truth in
-``truth.json``) is driven through the add-on's scripting API (``addon/api.py``):
+photos of a standing tombstone — measurements only, no image files — 27 signalised targets, 25 of
+them measured (T1, T2 are in no photo) with 0.25 px noise, the truth in ``truth.json``) is driven
+through the add-on's scripting API (``addon/api.py``):
 
 1. import; every control point loses its survey (no control, no GNSS): the ten former control
-   targets are measured targets without coordinates (tie points, the bundle estimates them —
-   the engine leaves check points out of the bundle, and this photo-less sample has no natural
-   tie points, so without them there would be nothing to adjust), the 17 check points stay check
-   points; the block starts from SfM-like initial values in an arbitrary similarity frame;
+   targets become measured targets without coordinates (tie points the bundle estimates — the
+   engine leaves check points out of the bundle, and this sample has no natural tie points, so
+   without them nothing would be adjusted), the 17 check points stay check points; the block
+   starts from SfM-like initial values in an arbitrary similarity frame (no SfM run: minutes,
+   and the relief sample's approximate 2 px target measurements could not reach 1/5000);
 2. bundle as a free network (inner constraints);
 3. one scale bar of the true length (σ 0.1 mm), re-adjusted (fixed image scaled by the bar);
-4. a local frame from three targets; the truth of all 27 targets (the ten former control
-   targets too: every target is a check) goes into the same frame from the same three targets'
-   TRUE coordinates, and the 3D RMSE must be within 1/5000 of the object;
+4. a local frame from three of the targets; the truth of every measured target (the former
+   control targets too) goes into the same frame from the same three targets' TRUE
+   coordinates, and the 3D RMSE must be within 1/5000 of the object;
 5. a distance with its σ from the joint covariance;
 6. a section of the mesh written as DXF, parsed here, its length the engine's;
 7. an ortho of the mesh with the Inspect drawings shown: no helper pixel;
-8. a development of a textured cylinder of the synthetic renderer of tests/test_development.py;
+8. a development of the textured cylinder of the synthetic renderer (tests/_development_scene.py);
 9. the report exported with matplotlib unimportable.
 
 The mesh: this sample has no photos to build one from, so the true surface of the embedded relief
