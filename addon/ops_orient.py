@@ -85,9 +85,12 @@ def resolve_datum(project, datum) -> tuple[str, str | None]:
     """The bundle datum for ``datum`` (an item of :data:`DATUM_ITEMS`) and a note: ``auto``
     without control and GNSS becomes ``fixed_image`` with scale bars, else ``free`` (the engine's
     own ``auto`` needs control or GNSS)."""
-    if datum != Datum.AUTO:
-        return str(datum), None
     src = scale_source(project)
+    if datum != Datum.AUTO:
+        if src is None and datum in (Datum.FREE, Datum.FIXED_IMAGE):
+            return str(datum), (f"datum: {'free network' if datum == Datum.FREE else 'fixed image'} without control, "
+                                "GNSS or scale bar: lengths are unscaled — add a scale bar (2 Control) or control points")
+        return str(datum), None
     if src in ("control", "gnss"):
         return str(Datum.AUTO), None
     if src == "scale bars":

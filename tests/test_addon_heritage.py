@@ -173,6 +173,9 @@ def test_bundle_without_control_is_a_free_network_then_scale_bars_give_the_scale
     assert res["datum"] == "free" and 0.2 < res["sigma0"] < 2.0  # noise 0.2 px, σ 0.5 px
     status = bpy.context.scene.pglab.status
     assert "4 of 4 cameras oriented" in status and "free network" in status and "lengths are unscaled" in status
+    res = api.orient("bundle", datum="free")  # chosen explicitly: the status says so too
+    assert res["datum"] == "free" and "free network without control, GNSS or scale bar: lengths are unscaled" \
+        in bpy.context.scene.pglab.status
     # a scale bar G01–G02 of the true length: the bundle scales the block by it (fixed image)
     d12 = _dist(world, "G01", "G02")
     api.add_scale_bar("G01", "G02", d12, 0.0005)
