@@ -66,19 +66,10 @@ _HINTS = {
 
 
 def scale_source(project) -> str | None:
-    """What gives the block its scale: ``"control"`` (a control point with coordinates measured
-    in a photo), ``"gnss"`` (≥ 3 photos with GNSS positions), ``"scale bars"`` (a distance), or
-    None (unscaled: lengths are in the arbitrary SfM unit)."""
-    import numpy as np
-    for o in project.observations:
-        pt = project.points.get(o.point)
-        if pt is not None and pt.role == "control" and pt.XYZ is not None and np.any(np.isfinite(pt.XYZ)):
-            return "control"
-    if sum(1 for im in project.images.values() if im.sigma_X0 is not None and im.X0 is not None) >= 3:
-        return "gnss"
-    if project.distances:
-        return "scale bars"
-    return None
+    """What gives the block its scale (:func:`engine.measurement.project_frame.scale_source`):
+    ``"control"``, ``"gnss"``, ``"scale bars"`` or None (unscaled)."""
+    from .engine.measurement.project_frame import scale_source as engine_scale_source
+    return engine_scale_source(project)
 
 
 def resolve_datum(project, datum) -> tuple[str, str | None]:

@@ -194,3 +194,19 @@ def test_scale_from_distance_and_has_scale():
     gcp.distances = []
     gcp.points["P000"].role = "control"
     assert has_scale(gcp)
+
+
+def test_scale_source_needs_what_fixes_a_scale():
+    from engine.measurement.project_frame import scale_source
+    from engine.project import ObjectPoint
+    p = _oriented_block()
+    p.distances = []
+    assert scale_source(p) is None
+    p.points["CTRL"] = ObjectPoint("CTRL", np.array([1.0, 2.0, 3.0]), np.full(3, 0.01), "control")
+    assert scale_source(p) is None  # a control point measured in no photo fixes nothing
+    p.points["P003"].role = "control"
+    assert scale_source(p) == "control" and has_scale(p)
+    p.points["P003"].role = "tie"
+    for k, iid in enumerate(sorted(p.images)[:3]):
+        p.images[iid].sigma_X0 = np.array([0.05, 0.05, 0.1])
+        assert scale_source(p) == ("gnss" if k == 2 else None)  # three GNSS positions fix a scale

@@ -43,7 +43,7 @@ from ..geometry.transform3d import Transform3D
 from ..project import Distance
 
 __all__ = ["transform_project", "inverse_transform", "scale_project", "scale_from_distance", "apply_scale_bar",
-           "mean_camera_up", "has_scale", "rotate_covariance", "MIXING_TOL"]
+           "mean_camera_up", "has_scale", "scale_source", "rotate_covariance", "MIXING_TOL"]
 
 #: |Aᵢⱼ| (of the rotation) below which axis j does not contribute to the new axis i
 MIXING_TOL = 1e-12
@@ -248,16 +248,26 @@ def mean_camera_up(project, images=None) -> np.ndarray:
     return u / n
 
 
-def has_scale(project) -> bool:
-    """Whether the project's frame has a known scale: any control point with coordinates, any
-    image with a GNSS position σ (``sigma_X0``), or any measured distance (scale bar).
+def scale_source(project) -> str | None:
+    """What gives the project's block its scale: ``"control"`` (a control point with
+    coordinates measured in a photo), ``"gnss"`` (≥ 3 photos with a GNSS position and its σ),
+    ``"scale bars"`` (a measured distance), or None.
 
     A free SfM network without any of them has an arbitrary scale: lengths measured in it are
     relative only (a front end labels them "unscaled").
     """
+    observed = {o.point for o in project.observations}
+    for pid in observed:
+        p = project.points.get(pid)
+        if p is not None and p.role == "control" and p.XYZ is not None and np.any(np.isfinite(p.XYZ)):
+            return "control"
+    if sum(1 for im in project.images.values() if im.sigma_X0 is not None and im.X0 is not None) >= 3:
+        return "gnss"
     if project.distances:
-        return True
-    if any(im.sigma_X0 is not None for im in project.images.values()):
-        return True
-    return any(p.role == "control" and p.XYZ is not None and np.any(np.isfinite(p.XYZ))
-               for p in project.points.values())
+        return "scale bars"
+    return None
+
+
+def has_scale(project) -> bool:
+    """Whether the project's frame has a known scale (:func:`scale_source` is not None)."""
+    return scale_source(project) is not None
