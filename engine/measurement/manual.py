@@ -21,11 +21,9 @@ from enum import StrEnum
 import numpy as np
 
 from ..errors import InputError
+from .measure import MIN_SIGMA_PX
 
 __all__ = ["ManualMethod", "ManualMeasurement", "MIN_SIGMA_PX", "next_point_id", "add_manual_measurement"]
-
-#: the smallest σ [px] given to a refined measurement (a target centre's formal σ can be tiny)
-MIN_SIGMA_PX = 0.05
 
 
 class ManualMethod(StrEnum):

@@ -34,7 +34,11 @@ from ..geometry.collinearity import project_with_depth, rays_from_photo
 from ..errors import DegenerateGeometryError, TooFewPointsError
 from ..project import Observation
 
-__all__ = ["MeasureResult", "predict_point", "measure_point"]
+__all__ = ["MeasureResult", "MIN_SIGMA_PX", "predict_point", "measure_point"]
+
+#: the smallest σ [px] given to a refined measurement (a matcher's or target centre's formal σ
+#: can be tiny); shared by :mod:`engine.measurement.manual`
+MIN_SIGMA_PX = 0.05
 
 
 @dataclass
@@ -173,7 +177,7 @@ def measure_point(project, point_id, load, *, reference=None, half_size=12, meth
         if row["ok"] and np.linalg.norm(np.asarray(row["uv"]) - pred) > max_move_px:
             row.update(ok=False, reason=f"moved {np.linalg.norm(np.asarray(row['uv']) - pred):.1f} px from the prediction")
         if row["ok"] and store:
-            s = np.maximum(np.asarray(row["std_uv"], float), 0.05) if row["std_uv"] is not None else None
+            s = np.maximum(np.asarray(row["std_uv"], float), MIN_SIGMA_PX) if row["std_uv"] is not None else None
             project.observations.append(Observation(iid, point_id, np.asarray(row["uv"], float), s))
             res.added.append(iid)
         res.rows.append(row)
