@@ -380,6 +380,32 @@ def test_xy_only_and_z_only_control_and_check_points():
     assert abs(r.points[gcps[0]]["Z"] - truth_pts[gcps[0]][2]) < 0.5
 
 
+def test_check_points_undistorted_per_image_equal_per_observation():
+    """The check points are intersected with one undistortion call per image (adjusted IO); the
+    coordinates equal those from one call per observation to 1e-10 relative (strong distortion,
+    self-calibration)."""
+    from engine.geometry.intersection import intersect_batch
+
+    p, _, _ = aerial_block(seed=9, n_gcp=10, camera_kw=dict(k1=-0.1, k2=0.04, p1=3e-4, p2=-2e-4))
+    checks = [k for k in p.points if k.startswith("G")][6:]
+    for k in checks:
+        p.points[k].role = "check"
+    d = bundle_adjust(p, BundleOptions(self_calibrate=("f", "cx", "cy", "k1", "k2", "p1", "p2"))).to_dict()
+    got = {c["point"]: [c["X"], c["Y"], c["Z"]] for c in d["check"]["residuals"]}
+    assert set(got) == set(checks)
+    obs = [o for o in p.observations if o.point in checks]
+    idx = np.array([checks.index(o.point) for o in obs])
+    cam = p.cameras["dmc"]  # adjusted IO written back
+    xy = np.array([cam.pixel_to_photo_corrected(o.uv[None])[0] for o in obs])
+    R = np.array([p.images[o.image].R() for o in obs])
+    C = np.array([p.images[o.image].X0 for o in obs])
+    sig = np.array([o.sigma for o in obs], float)
+    ref = intersect_batch(idx, xy, R, C, np.full(len(obs), cam.f), n_points=len(checks), sigma=sig)
+    assert ref.ok.all()
+    for i, k in enumerate(checks):
+        np.testing.assert_allclose(got[k], ref.XYZ[i], rtol=1e-10, atol=0)
+
+
 def test_ins_attitude_observations_and_io_prior():
     p, truth_eo, _ = aerial_block(seed=10, n_gcp=6)
     rng = np.random.default_rng(1)

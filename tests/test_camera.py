@@ -68,3 +68,22 @@ def test_no_distortion_is_identity():
 def test_params_roundtrip():
     c2 = CAM.with_params(CAM.params() * 1.0)
     assert c2 == CAM
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_vectorised_undistortion_equals_per_point(seed):
+    """One (N, 2) call of pixel_to_photo_corrected equals one call per point to 1e-10 px on
+    cameras with strong distortion (k1..k3, p1, p2, affinity), and round-trips through the
+    forward distortion to 1e-8 px (the initial values and check points undistort a whole image at
+    once)."""
+    rng = np.random.default_rng(seed)
+    cam = Camera("s", 6000, 4000, f=rng.uniform(3500, 6000), cx=3000 + rng.normal(0, 20),
+                 cy=2000 + rng.normal(0, 20), k1=rng.uniform(-0.2, 0.1), k2=rng.uniform(-0.05, 0.1),
+                 k3=rng.uniform(-0.03, 0.03), p1=rng.uniform(-1e-3, 1e-3), p2=rng.uniform(-1e-3, 1e-3),
+                 b1=rng.uniform(-1, 1), b2=rng.uniform(-1, 1))
+    uv = np.column_stack([rng.uniform(0, cam.width, 400), rng.uniform(0, cam.height, 400)])
+    batch = cam.pixel_to_photo_corrected(uv)
+    single = np.array([cam.pixel_to_photo_corrected(q[None])[0] for q in uv])
+    assert np.all(np.isfinite(batch))
+    assert np.max(np.abs(batch - single)) < 1e-10
+    assert np.max(np.abs(cam.photo_to_pixel_distorted(batch) - uv)) < 1e-8

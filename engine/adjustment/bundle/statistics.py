@@ -400,12 +400,14 @@ def _check_points(project, prob):
     Rk = np.empty((len(obs), 3, 3))
     Ck = np.empty((len(obs), 3))
     fk = np.empty(len(obs))
+    by_image: dict[int, list] = {}
     for k, o in enumerate(obs):
-        n = img_index[o.image]
+        by_image.setdefault(img_index[o.image], []).append(k)
+    for n, ks in by_image.items():  # one undistortion call per image (adjusted IO)
         c = prob.img_cam[n]
         cam = prob.cameras[c].with_params(prob.io[c])
-        xy[k] = cam.pixel_to_photo_corrected(o.uv[None])[0]
-        Rk[k], Ck[k], fk[k] = prob.R[n], prob.X0[n], cam.f
+        xy[ks] = cam.pixel_to_photo_corrected(np.array([obs[k].uv for k in ks], float))
+        Rk[ks], Ck[ks], fk[ks] = prob.R[n], prob.X0[n], cam.f
     sig = np.array([o.sigma if o.sigma is not None else [1.0, 1.0] for o in obs], float)
     b = intersect_batch(idx, xy, Rk, Ck, fk, n_points=len(pids), sigma=sig)
     out = []
