@@ -31,6 +31,14 @@ def initialize(project, min_points: int = 4, progress=None) -> dict:
             known.add(pid)
     resected = []
     n_int = 0
+    # integer codes of every observation's image (−1: unknown image) and point
+    img_ids = list(project.images)
+    img_code = {iid: n for n, iid in enumerate(img_ids)}
+    pt_code: dict = {}
+    obs_img = np.array([img_code.get(o.image, -1) for o in project.observations], dtype=np.int64)
+    obs_pt = np.array([pt_code.setdefault(o.point, len(pt_code)) for o in project.observations], dtype=np.int64)
+    pt_ids = list(pt_code)
+    check = {pid for pid, p in project.points.items() if p.role == "check"}
     for _round in range(len(project.images) + 1):
         changed = False
         # 1. resect every unoriented image with enough known points, best-covered first
@@ -57,21 +65,22 @@ def initialize(project, min_points: int = 4, progress=None) -> dict:
             if progress is not None:
                 progress(len(resected) / max(len(project.images), 1), f"resected {iid}")
         # 2. intersect every non-check point seen in ≥ 2 oriented images that has no coordinates
-        todo = {}
-        for k, o in enumerate(project.observations):
-            img = project.images.get(o.image)
-            if img is None or not img.oriented:
-                continue
-            p = project.points.get(o.point)
-            if o.point in known or (p is not None and p.role == "check"):
-                continue
-            todo.setdefault(o.point, []).append(o)
-        todo = {p: obs for p, obs in todo.items() if len(obs) >= 2}
-        if todo:
-            pids = list(todo)
-            flat = [(i, o) for i, p in enumerate(pids) for o in todo[p]]
-            idx = np.array([i for i, _ in flat])
-            xy, Rk, Ck, fk = observation_rays(project, [o for _, o in flat])
+        # (arrays over the observations; points in order of first observation, rays in
+        # observation order)
+        img_ok = np.array([project.images[i].oriented for i in img_ids] + [False])
+        todo_pt = np.array([p not in known and p not in check for p in pt_ids], dtype=bool)
+        sel = img_ok[obs_img] & todo_pt[obs_pt]
+        sel &= (np.bincount(obs_pt[sel], minlength=len(pt_ids)) >= 2)[obs_pt]
+        ks = np.flatnonzero(sel)
+        if len(ks):
+            first = np.unique(obs_pt[ks], return_index=True)
+            codes = first[0][np.argsort(first[1], kind="stable")]
+            rank = np.empty(len(pt_ids), dtype=np.int64)
+            rank[codes] = np.arange(len(codes))
+            order = ks[np.argsort(rank[obs_pt[ks]], kind="stable")]
+            pids = [pt_ids[c] for c in codes]
+            idx = rank[obs_pt[order]]
+            xy, Rk, Ck, fk = observation_rays(project, [project.observations[k] for k in order])
             b = intersect_batch(idx, xy, Rk, Ck, fk, n_points=len(pids))
             from ...project import ObjectPoint
 
