@@ -14,22 +14,29 @@ stages: read (``read_project``), initial values (``initialize``), solve (``build
 ``solve``), statistics (``_statistics``), write (``write_project``); the rest (report text,
 options, result) is "other".  The figure of merit is total / solve (target ≤ 2).
 
-Run: ``.venv/bin/python benchmarks/bench_adjust_split.py [--images 350] [--points 26000]``.
+One thread (``OMP/OPENBLAS/MKL_NUM_THREADS=1`` before numpy is imported).
+
+Run: ``.venv/bin/python benchmarks/bench_adjust_split.py [--rows 4] [--cols 88] [--points 26000]``.
 """
 from __future__ import annotations
 
-import argparse
-import contextlib
-import io
-import tempfile
-import time
+import os
 
-import numpy as np
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_v] = "1"  # before numpy is imported: one thread, as the other benchmarks
 
-from engine.geometry.camera import Camera
-from engine.geometry.collinearity import project_with_depth
-from engine.geometry.rotation import matrix_from_opk, opk_from_matrix
-from engine.project import Image, ObjectPoint, Observation, Project
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import io  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from engine.geometry.camera import Camera  # noqa: E402
+from engine.geometry.collinearity import project_with_depth  # noqa: E402
+from engine.geometry.rotation import matrix_from_opk, opk_from_matrix  # noqa: E402
+from engine.project import Image, ObjectPoint, Observation, Project  # noqa: E402
 
 SELF_CAL = "f,cx,cy,k1,k2,k3,p1,p2"
 
