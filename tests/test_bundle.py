@@ -380,6 +380,33 @@ def test_xy_only_and_z_only_control_and_check_points():
     assert abs(r.points[gcps[0]]["Z"] - truth_pts[gcps[0]][2]) < 0.5
 
 
+def test_initial_values_intersect_like_intersect_project():
+    """initialize() intersects exactly the tie points without coordinates seen in ≥ 2 oriented
+    images (not check points, not points seen once) and gets the coordinates of an independent
+    intersect_project of the same rays to 1e-9 relative (strong distortion)."""
+    from engine.adjustment.bundle.initial import initialize
+    from engine.geometry.intersection import intersect_project
+
+    p, _, _ = close_range(seed=4, n_img=12, camera_kw=dict(k1=-0.15, k2=0.06, k3=-0.01, p1=5e-4, p2=-3e-4))
+    for o in p.observations:
+        o.sigma = None
+    ids = sorted(p.points)
+    for k in ids[:40]:
+        del p.points[k]  # tie points known only from their observations
+    for k in ids[40:60]:
+        p.points[k].XYZ = None
+    p.points[ids[60]].role = "check"
+    p.points[ids[60]].XYZ = None
+    lone = p.observations[0].point
+    p.observations = [o for o in p.observations if o.point != lone or o.image == p.observations[0].image]
+    ref = intersect_project(copy.deepcopy(p), set(ids[:60]) - {lone})
+    s = initialize(p)
+    assert s["intersected"] == len(ref) and s["resected"] == [] and lone in s["undetermined_points"]
+    assert p.points[ids[60]].XYZ is None and (lone not in p.points or p.points[lone].XYZ is None)
+    for k, r in ref.items():
+        np.testing.assert_allclose(p.points[k].XYZ, r.XYZ, rtol=1e-9, atol=0)
+
+
 def test_check_points_undistorted_per_image_equal_per_observation():
     """The check points are intersected with one undistortion call per image (adjusted IO); the
     coordinates equal those from one call per observation to 1e-10 relative (strong distortion,
