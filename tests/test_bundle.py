@@ -180,7 +180,8 @@ def test_missing_datum_raises():
     ("robust", "l1"), ("datum", "gps"), ("schur_mode", "dense"), ("self_calibrate", ("f", "k4")),
     ("self_calibrate", "f,k1"), ("self_calibrate", {"dmc": ("fx",)}), ("io_prior_sigma", {"f": 0.0}),
     ("io_prior_sigma", {"zz": 1.0}), ("image_sigma_px", 0.0), ("image_sigma_px", float("nan")),
-    ("robust_scale", -1.0), ("w_critical", float("inf")), ("tol", -1e-3), ("max_iterations", 0),
+    ("robust_scale", -1.0), ("w_critical", float("inf")), ("tol", -1e-3), ("function_tolerance", -1e-8),
+    ("function_tolerance", float("nan")), ("function_tolerance", "1e-8"), ("max_iterations", 0),
     ("max_iterations", 10.0), ("max_removed", -1), ("dense_limit", -5), ("snoop", "yes"),
     ("fixed_image", 3), ("lever_arm", {"dmc": (0.0, 0.1)}), ("progress", 42)])
 def test_bad_option_raises_input_error_naming_the_field(field, value):
@@ -610,3 +611,31 @@ def test_result_accessors_give_the_adjusted_values_of_the_stored_dict():
         assert again["images"][iid] == pytest.approx(e, rel=1e-12)
     with pytest.raises(InputError, match="datum"):
         BundleResult.from_dict({**d, "datum": "nonsense"})
+
+
+def test_function_tolerance():
+    """``function_tolerance=None`` is the ``tol`` rule (identical iterations and cost); Ceres's
+    1e-8 stops earlier on a synthetic aerial block (8 → 7 iterations) with σ0² (∝ the final
+    cost) within 1e-6 relative."""
+    runs = []
+    for ft in (None, BundleOptions.tol, 1e-8):
+        p, _, _ = aerial_block(seed=2, strips=2, per_strip=4, n_tie=60)
+        runs.append(bundle_adjust(p, BundleOptions(function_tolerance=ft, compute_covariance=False)))
+    ref, same, ceres = runs
+    assert ref.iterations == same.iterations and ref.sigma0 == same.sigma0
+    assert ceres.iterations < ref.iterations and ceres.reason == "relative cost change below tolerance"
+    assert abs(ceres.sigma0 ** 2 - ref.sigma0 ** 2) <= 1e-6 * ref.sigma0 ** 2
+
+
+@pytest.mark.slow
+def test_function_tolerance_stops_ladybug_earlier(data_dir):
+    """ladybug-49 (BAL): Ceres's rule 1e-8 stops earlier (59 iterations) than the default 1e-10
+    rule (100, the maximum) and the final cost stays within 1e-6 relative (1e-7 measured)."""
+    from engine.adjustment.bal_adjust import solve_bal
+    from helpers import required_dir
+    f = required_dir(data_dir / "bal_problems" / "ladybug") / "problem-49-7776-pre.txt"
+    ref = solve_bal(f)
+    ceres = solve_bal(f, function_tolerance=1e-8)
+    assert ceres["converged"] and ceres["reason"] == "relative cost change below tolerance"
+    assert ceres["iterations"] < ref["iterations"] - 10
+    assert abs(ceres["final_cost"] - ref["final_cost"]) <= 1e-6 * ref["final_cost"]

@@ -167,3 +167,22 @@ def test_adjust_free_network_says_unscaled(tmp_path, capsys):
     write_project(p, tmp_path / "bar")
     assert main(["adjust", str(tmp_path / "bar"), "--datum", "free"]) == 0
     assert "unscaled" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("command", ["adjust", "bal"])
+@pytest.mark.parametrize("value", ["-1e-8", "nan", "inf"])
+def test_function_tolerance_bad_value_exit_2(sample, capsys, command, value):
+    code, _, err = run([command, sample, f"--function-tolerance={value}"], capsys)
+    assert code == 2 and "--function-tolerance" in err and "expected a finite number ≥ 0" in err
+
+
+def test_adjust_function_tolerance(sample, tmp_path, capsys):
+    """`pglab adjust --function-tolerance 1e-8` converges by the cost rule to the default's σ0."""
+    res = {}
+    for name, extra in (("default", []), ("ceres", ["--function-tolerance", "1e-8"])):
+        js = tmp_path / f"{name}.json"
+        code, _, err = run(["adjust", sample, *extra, "--json", js], capsys)
+        assert code == 0, err
+        res[name] = json.loads(js.read_text())
+    assert res["ceres"]["converged"] and res["ceres"]["iterations"] <= res["default"]["iterations"]
+    assert abs(res["ceres"]["sigma0"] - res["default"]["sigma0"]) <= 1e-6 * res["default"]["sigma0"]

@@ -19,14 +19,17 @@ __all__ = ["solve_bal"]
 
 
 def solve_bal(path_or_problem, max_iterations: int = BundleOptions.max_iterations, drop_behind: bool = True,
-              tol: float = BundleOptions.tol, progress=None, return_problem: bool = False) -> dict:
+              tol: float = BundleOptions.tol, progress=None, return_problem: bool = False,
+              function_tolerance: float | None = BundleOptions.function_tolerance) -> dict:
     """Solve a BAL file; returns a dict with initial/final cost (½Σr²), iterations, seconds
     (wall) and cpu_seconds (process time) of ``build_problem`` + ``solve``.
 
     ``drop_behind`` removes the observations whose point lies behind its camera in the
     initial BAL solution (the usual preprocessing, so that all solvers see the same problem).
     Points then seen in a single image are left out (they can always be fitted exactly, so
-    they add nothing to the final cost).
+    they add nothing to the final cost).  ``tol`` and ``function_tolerance`` are the stopping
+    rules of :class:`engine.adjustment.bundle.BundleOptions` (``function_tolerance=1e-8`` is
+    Ceres's rule on the cost: |Δcost| / cost < 1e-8 after an accepted step).
     """
     from ..io.bal import read_bal, bal_points_in_front, bal_to_project, bal_cost, BALProblem
 
@@ -40,7 +43,8 @@ def solve_bal(path_or_problem, max_iterations: int = BundleOptions.max_iteration
     project, extras = bal_to_project(bal)
     read_s = time.perf_counter() - t_read
     opt = BundleOptions(datum="none", self_calibrate={c: ("f", "k1", "k2") for c in project.cameras},
-                        max_iterations=max_iterations, tol=tol, compute_covariance=False, progress=progress)
+                        max_iterations=max_iterations, tol=tol, function_tolerance=function_tolerance,
+                        compute_covariance=False, progress=progress)
     t0, c0 = time.perf_counter(), time.process_time()
     prob = build_problem(project, opt)
     info, N = solve(prob, opt)

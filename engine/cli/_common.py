@@ -14,7 +14,7 @@ __all__ = ["table", "write_json", "json_default", "load_project", "require_image
            "parse_selfcal", "given", "progress_printer", "bundle_default", "add_bundle_arguments", "bundle_options",
            "orient_bundle", "real", "integer", "nonempty", "POSITIVE", "NONNEGATIVE", "FINITE", "POSITIVE_INT",
            "NONNEGATIVE_INT", "FRACTION", "text", "id_list", "real_list", "arg_error", "guard_outputs",
-           "guard_photo_folders", "add_in_place_argument", "stage_error"]
+           "guard_photo_folders", "add_in_place_argument", "stage_error", "add_function_tolerance_argument"]
 
 
 # ================================================================ argument types (argparse type=)
@@ -289,6 +289,17 @@ def add_bundle_arguments(p) -> None:
                    help="image held fixed for --datum fixed_image")
     p.add_argument("--sigma-px", type=real(SIGMA_PX_RANGE[0], SIGMA_PX_RANGE[1]), default=default("image_sigma_px"),
                    help=f"σ of image points without their own σ [px], {SIGMA_PX_RANGE[0]:g} to {SIGMA_PX_RANGE[1]:g}")
+    add_function_tolerance_argument(p)
+
+
+def add_function_tolerance_argument(p) -> None:
+    """``--function-tolerance`` (:attr:`BundleOptions.function_tolerance`, of ``adjust``,
+    ``report`` and ``bal``)."""
+    p.add_argument("--function-tolerance", type=NONNEGATIVE, default=bundle_default("function_tolerance"),
+                   metavar="REL",
+                   help=f"stop when the relative cost change of an accepted step is below REL (Ceres's "
+                        f"function tolerance, e.g. 1e-8); default: the engine's rule (tol "
+                        f"{bundle_default('tol'):g}, or every step below 1000·tol)")
 
 
 def bundle_options(a):
@@ -297,7 +308,8 @@ def bundle_options(a):
     from ..adjustment.bundle.options import BundleOptions
     return BundleOptions(self_calibrate=parse_selfcal(a.self_calibrate), robust=a.robust,
                          snoop=a.snoop or a.remove_blunders, remove_blunders=a.remove_blunders, datum=a.datum,
-                         fixed_image=a.fixed_image, image_sigma_px=a.sigma_px)
+                         fixed_image=a.fixed_image, image_sigma_px=a.sigma_px,
+                         function_tolerance=a.function_tolerance)
 
 
 def orient_bundle(a):

@@ -1,8 +1,8 @@
 """``pglab adjust`` (bundle block adjustment of a project) and ``pglab bal`` (BAL problems)."""
 from __future__ import annotations
 
-from ._common import (add_bundle_arguments, add_in_place_argument, bundle_default, guard_outputs, integer,
-                      orient_bundle, progress_printer, table)
+from ._common import (add_bundle_arguments, add_function_tolerance_argument, add_in_place_argument, bundle_default,
+                      guard_outputs, integer, orient_bundle, progress_printer, table)
 
 
 def cmd_adjust(a):
@@ -30,7 +30,7 @@ def cmd_adjust(a):
 def cmd_bal(a):
     from ..adjustment.bal_adjust import solve_bal
     r = solve_bal(a.file, max_iterations=a.max_iterations, drop_behind=not a.keep_behind,
-                  progress=progress_printer(a.progress))
+                  function_tolerance=a.function_tolerance, progress=progress_printer(a.progress))
     print(table([[k, v] for k, v in r.items() if not isinstance(v, (list, dict))], ["item", "value"], ".8g"))
     return r
 
@@ -47,5 +47,6 @@ def add_commands(add) -> None:
     p.add_argument("file")
     p.add_argument("--max-iterations", type=integer(1, 100_000), default=bundle_default("max_iterations"),
                    help="Levenberg–Marquardt iterations, 1 to 100000")
+    add_function_tolerance_argument(p)
     p.add_argument("--keep-behind", action="store_true", help="keep observations behind their camera")
     p.add_argument("--progress", action="store_true")

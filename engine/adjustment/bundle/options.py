@@ -114,8 +114,12 @@ class BundleOptions:
     max_removed: int = 20
     #: largest number of Levenberg-Marquardt iterations
     max_iterations: int = 100
-    #: convergence: relative cost change below ``tol`` (or every step below ``1000·tol``)
+    #: convergence: relative cost change below ``tol`` (unless ``function_tolerance`` is set) or
+    #: every step component below ``1000·tol`` (point steps relative to max |XYZ|)
     tol: float = 1e-10
+    #: Ceres's function tolerance: stop when |Δcost| / cost < this after an accepted step (None =
+    #: ``tol``); the step rule at ``1000·tol`` stays
+    function_tolerance: float | None = None
     #: reduced systems with at most this many unknowns are solved dense (Cholesky), larger ones
     #: sparse (SuperLU); covariances are computed up to ``max(dense_limit, 8000)`` unknowns
     dense_limit: int = 4000
@@ -151,6 +155,9 @@ class BundleOptions:
             check_positive(getattr(self, name), _OWNER, name)
         if not is_real(self.tol) or not (math.isfinite(self.tol) and self.tol >= 0):
             _bad("tol", f"expected a finite number ≥ 0, got {self.tol!r}")
+        ft = self.function_tolerance
+        if ft is not None and (not is_real(ft) or not (math.isfinite(ft) and ft >= 0)):
+            _bad("function_tolerance", f"expected a finite number ≥ 0 or None, got {ft!r}")
         for name, low in (("max_iterations", 1), ("max_removed", 0), ("dense_limit", 0)):
             v = getattr(self, name)
             if not is_int(v) or v < low:

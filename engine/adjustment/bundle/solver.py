@@ -123,6 +123,7 @@ def solve(prob: BundleProblem, options: BundleOptions) -> tuple[SolveInfo, _Norm
     converged, reason = False, "maximum iterations reached"
     it = 0
     G = prob.constraints
+    ftol = options.tol if options.function_tolerance is None else options.function_tolerance
     for it in range(1, options.max_iterations + 1):
         if options.progress is not None:
             if options.progress(min(it / options.max_iterations, 1.0), f"iteration {it}, cost {N.cost:.6g}") is False:
@@ -143,12 +144,12 @@ def solve(prob: BundleProblem, options: BundleOptions) -> tuple[SolveInfo, _Norm
             nu = 2.0
             step_small = np.max(np.abs(dx), initial=0.0) < options.tol * 1e3 and \
                 np.max(np.abs(dy), initial=0.0) < options.tol * 1e3 * max(1.0, float(np.max(np.abs(prob.XYZ), initial=1.0)))
-            if rel < options.tol or step_small or it == options.max_iterations:
+            if rel < ftol or step_small or it == options.max_iterations:
                 N = _LazyNormals(prob, options, ev, c_new)  # the loop ends here
             else:
                 N = _Normals(prob, options, _ev=ev)
-            if rel < options.tol or step_small:
-                converged, reason = True, ("relative cost change below tolerance" if rel < options.tol
+            if rel < ftol or step_small:
+                converged, reason = True, ("relative cost change below tolerance" if rel < ftol
                                            else "step below tolerance")
                 break
         else:
