@@ -35,7 +35,9 @@ Problems
 
 Ceres settings (both problems): Levenberg-Marquardt (COLMAP's default trust region
 strategy), trivial (squared) loss, ``max_num_iterations`` as ours, ``function_tolerance =
-gradient_tolerance = parameter_tolerance = tol`` (ours: relative cost change < tol),
+gradient_tolerance = parameter_tolerance = tol`` (``--tol``, default 1e-10; ours:
+``function_tolerance = tol``, Ceres's rule on the relative cost change, with our step rule at
+its default 1e-7; ``--tol 1e-8`` is the comparison of issue 16),
 ``num_threads = 1``, COLMAP's automatic linear solver choice (DENSE_SCHUR up to 50 images).
 Times: ours = ``build_problem`` + ``solve``; pycolmap = ``create_default_ceres_bundle_adjuster``
 (builds the Ceres problem) + ``solve``.  Costs are ``½ Σ r²`` in px (BAL / Ceres convention).
@@ -244,7 +246,7 @@ def bench_bal(pycolmap, path: str, max_iterations: int, tol: float, repeat: int 
     for rep in range(repeat):  # alternating, each on a fresh copy of the problem
         if rep:
             rec = bal_to_reconstruction(pycolmap, prob)
-        ours = solve_bal(prob, max_iterations=max_iterations, drop_behind=False, tol=tol)
+        ours = solve_bal(prob, max_iterations=max_iterations, drop_behind=False, function_tolerance=tol)
         ours["cpu"] = ours["cpu_seconds"]
         runs_o.append(ours)
         runs_c.append(run_ceres(pycolmap, rec, max_iterations, tol, "UNSPECIFIED"))
@@ -309,7 +311,7 @@ def bench_synthetic(pycolmap, n_images: int, n_points: int, max_iterations: int,
             bo_gauge = dict(datum="none")
             label = "none / UNSPECIFIED"
         bo = BundleOptions(self_calibrate={cid: ("f", "k1") for cid in prj.cameras}, compute_covariance=False,
-                           max_iterations=max_iterations, tol=tol, **bo_gauge)
+                           max_iterations=max_iterations, function_tolerance=tol, **bo_gauge)
         t0, c0 = time.perf_counter(), time.process_time()
         prob = build_problem(prj, bo)
         info, _ = solve(prob, bo)
@@ -624,6 +626,8 @@ def main(argv=None):
     ap.add_argument("--bal", default=BAL_FILE)
     ap.add_argument("--repeat", type=int, default=1,
                     help="run ours and Ceres alternately N times and keep the fastest run of each (shared machines)")
+    ap.add_argument("--tol", type=float, default=1e-10,
+                    help="Ceres's function, gradient and parameter tolerance and our function_tolerance")
     ap.add_argument("--stages", action="store_true", help="also time our stages per iteration on the BAL problem")
     ap.add_argument("--strips", type=int, default=20)
     ap.add_argument("--per-strip", type=int, default=50)
@@ -647,13 +651,13 @@ def main(argv=None):
     if not args.scale_only:
         it = 10 if args.quick else 100
         rep = args.repeat
-        rows.append(bench_bal(pycolmap, args.bal, it, 1e-10, rep))
+        rows.append(bench_bal(pycolmap, args.bal, it, args.tol, rep))
         if args.stages:
             stage_profile(args.bal, it)
         n_img, n_pt = (20, 1000) if args.quick else (50, 5000)
-        rows.append(bench_synthetic(pycolmap, n_img, n_pt, 100, 1e-10, "TWO_CAMS_FROM_WORLD", rep))
+        rows.append(bench_synthetic(pycolmap, n_img, n_pt, 100, args.tol, "TWO_CAMS_FROM_WORLD", rep))
         if not args.quick:
-            rows.append(bench_synthetic(pycolmap, n_img, n_pt, 100, 1e-10, "UNSPECIFIED", rep))
+            rows.append(bench_synthetic(pycolmap, n_img, n_pt, 100, args.tol, "UNSPECIFIED", rep))
     if (args.scale and not args.quick) or args.scale_only:
         scale = [run_scale(args, float(fw)) for fw in args.forward.split(",")]
 
