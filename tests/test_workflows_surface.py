@@ -42,6 +42,35 @@ def scene(tmp_path_factory):
     return {"site": site, "project_dir": site / "P", "photos_dir": site / "photos", "surf": surf}
 
 
+def _check_usage(usage: dict, stages: set) -> None:
+    """Every stage's time and peak memory (engine.progress.StageMeter): finite positive numbers."""
+    assert set(usage) == stages
+    for name, u in usage.items():
+        assert set(u) == {"seconds", "cpu_seconds", "peak_rss_mb", "peak_is_stage_peak", "peak_source"}, name
+        assert all(np.isfinite(u[k]) and u[k] > 0 for k in ("seconds", "cpu_seconds", "peak_rss_mb")), (name, u)
+        assert isinstance(u["peak_is_stage_peak"], bool) and u["peak_source"] in ("VmHWM reset", "VmHWM",
+                                                                                   "ru_maxrss")
+
+
+def test_stage_meter_nested_peaks():
+    """A 400 MB array in an outer stage before an inner stage (which resets the kernel's
+    high-water mark) still counts in the outer stage's peak; the inner one's does not."""
+    from engine.progress import StageMeter, rss_mb
+    outer_u = {}
+    with StageMeter(outer_u) as outer:
+        a = np.ones(50_000_000)  # 400 MB, touched
+        a = None
+        with StageMeter() as inner:
+            b = np.ones(1_000_000)
+            b = float(b.sum())
+    assert outer_u == outer.to_dict() and b == 1e6
+    assert outer.peak_rss_mb >= inner.peak_rss_mb
+    if outer.peak_source == "VmHWM reset":  # Linux with clear_refs: the stage's own peaks
+        assert outer.peak_rss_mb > inner.peak_rss_mb + 300 and outer.peak_is_stage_peak
+        assert inner.peak_rss_mb < rss_mb() + 300
+    _check_usage({"outer": outer.to_dict(), "inner": inner.to_dict()}, {"outer", "inner"})
+
+
 # ------------------------------------------------------------------------------ profiles, options
 def test_profiles_are_the_one_table():
     assert set(PROFILES) == set(Profile) and SurfaceOptions().profile == Profile.STANDARD
@@ -113,17 +142,23 @@ def test_cli_chain_without_image_dir(scene, tmp_path, capsys):
     cloud = read_ply(P / "dense" / "fused.ply")
     d = np.abs(surf.distance(cloud.xyz))
     assert len(cloud) > 10_000 and np.median(d) < 0.004  # m; GSD ≈ 7 mm
+    _check_usage(json.loads((P / "dense" / "summary.json").read_text())["usage"], {"dense"})
 
     assert main(["mesh", str(P), "--faces", "2000", "--depth", "6", "--quiet", "--json",
                  str(tmp_path / "m.json")]) == 0, capsys.readouterr().err
     m = read_mesh_ply(P / "mesh" / "mesh.ply")
     assert abs(len(m.faces) - 2000) <= 100 and np.median(np.abs(surf.distance(m.vertices))) < 0.004
-    assert json.loads((tmp_path / "m.json").read_text())["options"]["target_faces"] == 2000
+    mj = json.loads((tmp_path / "m.json").read_text())
+    assert mj["options"]["target_faces"] == 2000
+    _check_usage(mj["usage"], {"mesh"})
+    assert json.loads((P / "mesh" / "mesh_stats.json").read_text())["usage"] == mj["usage"]
 
     assert main(["texture", str(P), "--size", "256", "--formats", "obj,ply", "--quiet", "--json",
                  str(tmp_path / "t.json")]) == 0, capsys.readouterr().err
     t = json.loads((tmp_path / "t.json").read_text())
     assert t["size"] == 256 and t["faces_textured"] >= 0.95 * t["faces"] and len(t["views"]) == 4
+    _check_usage(t["usage"], {"uv", "texture", "export"})
+    assert json.loads((P / "texture" / "texture_stats.json").read_text())["usage"] == t["usage"]
     assert (P / "texture" / "model.obj").is_file() and (P / "texture" / "model.ply").is_file()
     # --origin auto (default): one round origin, stated by each file's own side-car
     sides = [read_origin_sidecar(P / "texture" / f"model.{f}") for f in ("obj", "ply")]
@@ -199,6 +234,8 @@ def test_build_surface_chain_progress_and_cancel(scene, tmp_path):
     assert set(res.files) == {"glb"} and (tmp_path / "out" / "model.glb").is_file()
     assert set(res.seconds) == {"dense", "mesh", "uv", "texture", "export"}
     d = res.to_dict()
+    _check_usage(d["usage"], set(res.seconds))
+    assert all(d["usage"][k]["seconds"] <= res.seconds[k] for k in res.seconds)
     assert d["mesh"]["faces"] == len(res.mesh.faces) and d["options"]["profile"] == "draft"
     json.dumps(d, default=float)
     # a prefix of the stages (the add-on's Build Mesh runs dense + mesh); no output folder

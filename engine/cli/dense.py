@@ -6,7 +6,8 @@ Loaded by :mod:`engine.cli.app` through ``add_commands(add)``.  Writes into ``--
     fused.ply            the fused cloud (xyz, normals, rgb, n_views, sigma) via engine.io.ply
     depth/<name>.npz     per-image depth map (depth, sigma, R, X0, scaled camera, scale); <name> is the
                          image id made a safe file name (engine.io.names.safe_name)
-    summary.json         pairs, per-stage seconds, counts, options
+    summary.json         pairs, per-stage seconds, counts, options, ``usage`` (time and peak memory of the
+                         dense and DSM stages, engine.progress.StageMeter)
 
 and, with ``--dsm OUT.tif --gsd R``, a DSM GeoTIFF (``--dtm OUT.tif``: the ground-filtered DTM
 too) via engine.io.raster.write_geotiff.  Progress lines go to stderr.
@@ -167,7 +168,8 @@ def cmd_dense(a):
             print(f"[{100 * frac:5.1f}%] {msg}", file=sys.stderr, flush=True)
         return True
 
-    res = dense_stage(p, photos, opt, progress=progress)
+    usage = {}
+    res = dense_stage(p, photos, opt, progress=progress, usage=usage)
     files = {}
     cloud = res.cloud
     ply_path = output_path(out, "fused.ply")
@@ -183,12 +185,15 @@ def cmd_dense(a):
             name = names.get(iid) or safe_names([iid], "image")[iid]
             files[output_path(out, "depth", name + ".npz")] = buf.getvalue()
     summary = res.to_dict()
+    summary["usage"] = {"dense": usage}
     if dsm_opt is not None:
         try:
             d = dsm_stage(cloud, dsm_opt, a.dsm, a.dtm)
         except InputError as e:
             raise stage_error(e, _FLAGS) from None
-        summary.update(d.to_dict())
+        dd = d.to_dict()
+        summary["usage"].update(dd.pop("usage"))
+        summary.update(dd)
         written += d.files
     summary["stats"]["seconds"]["writing"] = time.perf_counter() - t_w
     summary["stats"]["seconds"]["command"] = time.perf_counter() - t_start

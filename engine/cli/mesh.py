@@ -24,6 +24,7 @@ import os
 import sys
 
 from ..errors import InputError
+from ..progress import StageMeter
 from ._common import (POSITIVE, POSITIVE_INT, add_in_place_argument, guard_outputs, guard_photo_folders, integer,
                       stage_error, write_json as _write_json)
 
@@ -52,18 +53,20 @@ def _mesh_from_dsm(a):
     out = a.out or os.path.join(a.project, "mesh")
     guard_outputs(a, folders=[(out, "--out")], inputs=[a.project, a.dsm])
     dem, _ = read_geotiff(a.dsm, as_dem=True)
-    try:
-        res = mesh_from_dem(dem, step=a.dsm_step, max_faces=opt.mesh.max_faces)
-    except InputError as e:
-        raise stage_error(e, _MESH_FLAGS) from None
-    n0 = len(res.faces)
-    faces = opt.mesh.target_faces
-    if faces and n0 > faces:
-        res.mesh = decimate(res.mesh, faces)
+    usage = {}
+    with StageMeter(usage):
+        try:
+            res = mesh_from_dem(dem, step=a.dsm_step, max_faces=opt.mesh.max_faces)
+        except InputError as e:
+            raise stage_error(e, _MESH_FLAGS) from None
+        n0 = len(res.faces)
+        faces = opt.mesh.target_faces
+        if faces and n0 > faces:
+            res.mesh = decimate(res.mesh, faces)
     mesh_path = os.path.join(out, "mesh.ply")
     write_mesh_ply(mesh_path, res.vertices, res.faces, comments=[f"2.5D mesh of {os.path.basename(a.dsm)}"])
     d = res.to_dict()
-    d.update({"dsm": a.dsm, "mesh": mesh_path, "faces_before_decimation": n0})
+    d.update({"dsm": a.dsm, "mesh": mesh_path, "faces_before_decimation": n0, "usage": {"mesh": usage}})
     _write_json(os.path.join(out, "mesh_stats.json"), d, strict=True)
     print(f"2.5D mesh of {a.dsm}: {d['vertices']} vertices, {d['faces']} faces")
     print(f"wrote {mesh_path}")
@@ -109,12 +112,13 @@ def cmd_mesh(a):
     cloud = read_ply(cloud_path)
     if prog:
         prog(0.0, f"read {len(cloud)} points from {cloud_path}")
-    res = mesh_stage(cloud, opt, progress=prog)
+    usage = {}
+    res = mesh_stage(cloud, opt, progress=prog, usage=usage)
     mesh_path = os.path.join(out, "mesh.ply")
     write_mesh_ply(mesh_path, res.vertices, res.faces, colors=res.vertex_colors,
                    comments=[f"Poisson mesh of {os.path.basename(cloud_path)}"])
     d = res.to_dict()
-    d.update({"cloud": cloud_path, "mesh": mesh_path, "options": opt.mesh.to_dict()})
+    d.update({"cloud": cloud_path, "mesh": mesh_path, "options": opt.mesh.to_dict(), "usage": {"mesh": usage}})
     _write_json(os.path.join(out, "mesh_stats.json"), d, strict=True)
     print(f"mesh: {d['vertices']} vertices, {d['faces']} faces (Poisson depth {d['depth']}, "
           f"{d['faces_poisson']} faces before cleaning) in {d['time_total_s']:.1f} s")
@@ -172,12 +176,13 @@ def cmd_texture(a):
     mesh = trimesh.Trimesh(pm.vertices, pm.faces, process=False)
     if prog:
         prog(0.0, f"read {len(pm.vertices)} vertices, {len(pm.faces)} faces from {mesh_path}")
-    mesh_uv, _ = uv_stage(mesh, opt, progress=prog)
-    res = texture_stage(mesh_uv, project, photos, opt, progress=prog, image_ids=views)
-    files = export_stage(out, mesh_uv, res.texture, opt)
+    usage = {"uv": {}, "texture": {}, "export": {}}
+    mesh_uv, _ = uv_stage(mesh, opt, progress=prog, usage=usage["uv"])
+    res = texture_stage(mesh_uv, project, photos, opt, progress=prog, image_ids=views, usage=usage["texture"])
+    files = export_stage(out, mesh_uv, res.texture, opt, usage=usage["export"])
     d = res.to_dict()
     d.update({"mesh": mesh_path, "files": files, "atlas": {k: v for k, v in mesh_uv.metadata.items()
-                                                            if k.startswith("atlas")}})
+                                                            if k.startswith("atlas")}, "usage": usage})
     _write_json(os.path.join(out, "texture_stats.json"), d, strict=True)
     S = opt.texture_size
     print(f"texture {S}×{S}: {d['faces_textured']} of {d['faces']} faces textured from "

@@ -39,7 +39,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..options import check, check_positive, enum_option, is_int, is_real, options_error, param_default
-from ..progress import report, scaled
+from ..progress import StageMeter, report, scaled
 from ..surface.dense import DenseOptions
 from ..surface.dsm import CellStat, GroundFilterOptions, dsm_from_cloud, dtm_from_dsm
 from ..surface.mesh import MeshOptions
@@ -267,9 +267,13 @@ class SurfaceResult:
     texture: object = None    #: engine.surface.texture.TextureResult
     files: dict = field(default_factory=dict)    #: {format: [paths]} written by the export
     seconds: dict = field(default_factory=dict)  #: wall time per stage [s]
+    #: per stage: {"seconds", "cpu_seconds", "peak_rss_mb", "peak_is_stage_peak", "peak_source"}
+    #: (:class:`engine.progress.StageMeter`)
+    usage: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        d = {"options": self.options.to_dict(), "seconds": dict(self.seconds), "files": dict(self.files)}
+        d = {"options": self.options.to_dict(), "seconds": dict(self.seconds), "files": dict(self.files),
+             "usage": {k: dict(v) for k, v in self.usage.items()}}
         if self.dense is not None:
             d["dense"] = {"points": int(len(self.dense.cloud)),
                           "pairs": int(sum(1 for p in self.dense.pairs if p.selected)),
@@ -291,26 +295,32 @@ def _options(options) -> SurfaceOptions:
     return opt
 
 
-def dense_stage(project, photos: Photos, options: SurfaceOptions | None = None, progress=None):
+def dense_stage(project, photos: Photos, options: SurfaceOptions | None = None, progress=None, *,
+                usage: dict | None = None):
     """Dense cloud of the oriented photos (:func:`engine.surface.dense.dense_reconstruct`).
 
     The photos are read at full size (the matcher downscales them itself, geometry exact).
-    Returns the :class:`~engine.surface.dense.DenseResult`.
+    Returns the :class:`~engine.surface.dense.DenseResult`.  ``usage`` (every stage function
+    has it): a dict that receives the stage's time and peak memory
+    (:meth:`engine.progress.StageMeter.to_dict`).
     """
     from ..surface.dense import dense_reconstruct
     opt = _options(options)
     opt.dense.check_size(project.camera_of(i) for i, im in project.images.items() if im.oriented)
     full = photos.scaled(None) if photos.max_side else photos
-    return dense_reconstruct(project, full.rgb, opt.dense, progress=progress)
+    with StageMeter(usage):
+        return dense_reconstruct(project, full.rgb, opt.dense, progress=progress)
 
 
-def mesh_stage(cloud, options: SurfaceOptions | None = None, progress=None):
+def mesh_stage(cloud, options: SurfaceOptions | None = None, progress=None, *, usage: dict | None = None):
     """Poisson mesh of a dense cloud (:func:`engine.surface.mesh.mesh_from_cloud`)."""
     from ..surface.mesh import mesh_from_cloud
-    return mesh_from_cloud(cloud, _options(options).mesh, progress=progress)
+    opt = _options(options)
+    with StageMeter(usage):
+        return mesh_from_cloud(cloud, opt.mesh, progress=progress)
 
 
-def uv_stage(mesh, options: SurfaceOptions | None = None, progress=None):
+def uv_stage(mesh, options: SurfaceOptions | None = None, progress=None, *, usage: dict | None = None):
     """UV atlas of a mesh at the texture size (:func:`engine.surface.texture.uv_atlas`).
 
     Returns ``(mesh_uv, vmapping)``: the new mesh (vertices split along seams) and the original
@@ -319,12 +329,13 @@ def uv_stage(mesh, options: SurfaceOptions | None = None, progress=None):
     from ..surface.texture import uv_atlas
     opt = _options(options)
     S = int(opt.texture_size)
-    return uv_atlas(mesh, resolution=S, padding=opt.uv.chart_padding(S), max_chart_faces=opt.uv.max_chart_faces,
-                    progress=progress)
+    with StageMeter(usage):
+        return uv_atlas(mesh, resolution=S, padding=opt.uv.chart_padding(S),
+                        max_chart_faces=opt.uv.max_chart_faces, progress=progress)
 
 
 def texture_stage(mesh_uv, project, photos: Photos, options: SurfaceOptions | None = None, progress=None,
-                  image_ids=None):
+                  image_ids=None, *, usage: dict | None = None):
     """Texture of a UV-mapped mesh from the oriented photos (:func:`engine.surface.texture.bake_texture`).
 
     ``image_ids``: the photos to bake from (default every oriented image); they are read at
@@ -337,15 +348,17 @@ def texture_stage(mesh_uv, project, photos: Photos, options: SurfaceOptions | No
     if not ids:
         raise InputError(os.path.join(project.path or "<project>", "images.csv"), None, "images",
                          "no oriented image to texture from")
-    images = {}
-    for k, iid in enumerate(ids):
-        report(progress, 0.1 * k / len(ids), f"reading photo {iid}")
-        images[iid] = src.rgb(iid)
-    return bake_texture(mesh_uv, project, images, size=int(opt.texture_size), options=opt.texture,
-                        progress=scaled(progress, 0.1, 1.0))
+    with StageMeter(usage):
+        images = {}
+        for k, iid in enumerate(ids):
+            report(progress, 0.1 * k / len(ids), f"reading photo {iid}")
+            images[iid] = src.rgb(iid)
+        return bake_texture(mesh_uv, project, images, size=int(opt.texture_size), options=opt.texture,
+                            progress=scaled(progress, 0.1, 1.0))
 
 
-def export_stage(out, mesh_uv, texture, options: SurfaceOptions | None = None, cloud=None) -> dict:
+def export_stage(out, mesh_uv, texture, options: SurfaceOptions | None = None, cloud=None, *,
+                 usage: dict | None = None) -> dict:
     """Write the textured model into folder ``out`` (:mod:`engine.io.mesh_export`).
 
     Each model file ``<name>.<format>`` comes with its own origin side-car
@@ -358,12 +371,13 @@ def export_stage(out, mesh_uv, texture, options: SurfaceOptions | None = None, c
     from ..io.mesh_export import export_model
     ex = _options(options).export
     files = {}
-    for fmt in ex.formats:
-        files.update(export_model(out, mesh_uv, texture, formats=(str(fmt),), name=ex.name,
-                                  origin=ex.origin_for(fmt, mesh_uv.vertices)))
-    if ex.dense_cloud and cloud is not None:
-        from ..io.ply import write_ply
-        files["dense_cloud"] = [write_ply(os.path.join(os.fspath(out), "dense_cloud.ply"), cloud)]
+    with StageMeter(usage):
+        for fmt in ex.formats:
+            files.update(export_model(out, mesh_uv, texture, formats=(str(fmt),), name=ex.name,
+                                      origin=ex.origin_for(fmt, mesh_uv.vertices)))
+        if ex.dense_cloud and cloud is not None:
+            from ..io.ply import write_ply
+            files["dense_cloud"] = [write_ply(os.path.join(os.fspath(out), "dense_cloud.ply"), cloud)]
     return files
 
 
@@ -442,11 +456,14 @@ class DSMResult:
     dsm_path: str | None = None   #: the DSM GeoTIFF (None: not written)
     dtm_path: str | None = None   #: the DTM GeoTIFF (None: not written)
     files: list = field(default_factory=list)  #: paths written (GeoTIFFs with world files, .prj)
+    #: time and peak memory of :func:`dsm_stage` (:meth:`engine.progress.StageMeter.to_dict`)
+    usage: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         d = self.dsm
         out = {"dsm": {"path": self.dsm_path, "shape": list(d.z.shape), "gsd": self.options.gsd_m,
-                       "x_min": d.x_min, "y_max": d.y_max, "valid_fraction": float(np.isfinite(d.z).mean())}}
+                       "x_min": d.x_min, "y_max": d.y_max, "valid_fraction": float(np.isfinite(d.z).mean())},
+               "usage": {"dsm": dict(self.usage)}}
         if self.dtm is not None:
             out["dtm"] = {"path": self.dtm_path, **self.dtm.to_dict()}
         return out
@@ -478,19 +495,21 @@ def dsm_stage(cloud, options: DSMOptions, dsm_path=None, dtm_path=None, *, dtm: 
     from ..io.raster import write_geotiff
     opt = options.validate()
     opt.check_size(cloud)
-    report(progress, 0.0, "DSM")
-    dsm = dsm_from_cloud(cloud, opt.gsd_m, stat=opt.stat, fill_max_cells=opt.fill_max_cells)
-    res = DSMResult(options=opt, dsm=dsm, dsm_path=None if dsm_path is None else os.fspath(dsm_path),
-                    dtm_path=None if dtm_path is None else os.fspath(dtm_path))
-    if dtm or dtm_path is not None:
-        report(progress, 0.4, "DTM (ground filter)")
-        res.dtm = dtm_from_dsm(dsm, opt.ground)
-    report(progress, 0.8, "writing")
-    for path, model in ((res.dsm_path, dsm), (res.dtm_path, None if res.dtm is None else res.dtm.dtm)):
-        if path is not None:
-            res.files += write_geotiff(path, model.z.astype(np.float32), model.x_min, model.y_max, model.dx,
-                                       model.dy, epsg=opt.epsg, nodata=float("nan"))
-    report(progress, 1.0, "DSM done")
+    usage = {}
+    with StageMeter(usage):
+        report(progress, 0.0, "DSM")
+        dsm = dsm_from_cloud(cloud, opt.gsd_m, stat=opt.stat, fill_max_cells=opt.fill_max_cells)
+        res = DSMResult(options=opt, dsm=dsm, dsm_path=None if dsm_path is None else os.fspath(dsm_path),
+                        dtm_path=None if dtm_path is None else os.fspath(dtm_path), usage=usage)
+        if dtm or dtm_path is not None:
+            report(progress, 0.4, "DTM (ground filter)")
+            res.dtm = dtm_from_dsm(dsm, opt.ground)
+        report(progress, 0.8, "writing")
+        for path, model in ((res.dsm_path, dsm), (res.dtm_path, None if res.dtm is None else res.dtm.dtm)):
+            if path is not None:
+                res.files += write_geotiff(path, model.z.astype(np.float32), model.x_min, model.y_max, model.dx,
+                                           model.dy, epsg=opt.epsg, nodata=float("nan"))
+        report(progress, 1.0, "DSM done")
     return res
 
 
@@ -543,17 +562,18 @@ def build_surface(project, options: SurfaceOptions | None = None, out=None, prog
     for name in stages:
         t0 = time.perf_counter()
         p = stage_progress(name)
+        u = res.usage.setdefault(name, {})
         if name == "dense":
-            res.dense = dense_stage(project, photos, opt, p)
+            res.dense = dense_stage(project, photos, opt, p, usage=u)
         elif name == "mesh":
-            res.mesh = mesh_stage(res.dense.cloud, opt, p)
+            res.mesh = mesh_stage(res.dense.cloud, opt, p, usage=u)
         elif name == "uv":
-            res.mesh_uv, _ = uv_stage(res.mesh.mesh, opt, p)
+            res.mesh_uv, _ = uv_stage(res.mesh.mesh, opt, p, usage=u)
         elif name == "texture":
-            res.texture = texture_stage(res.mesh_uv, project, photos, opt, p, image_ids=texture_images)
+            res.texture = texture_stage(res.mesh_uv, project, photos, opt, p, image_ids=texture_images, usage=u)
         else:
             report(p, 0.0, f"writing {', '.join(map(str, opt.export.formats))}")
-            res.files = export_stage(out, res.mesh_uv, res.texture.texture, opt, cloud=res.dense.cloud)
+            res.files = export_stage(out, res.mesh_uv, res.texture.texture, opt, cloud=res.dense.cloud, usage=u)
         res.seconds[name] = time.perf_counter() - t0
         done += _WEIGHTS[name]
     report(progress, 1.0, "surface done")
