@@ -59,7 +59,7 @@ def test_stage_meter_nested_peaks():
     outer_u = {}
     with StageMeter(outer_u) as outer:
         a = np.ones(50_000_000)  # 400 MB, touched
-        a = None
+        del a
         with StageMeter() as inner:
             b = np.ones(1_000_000)
             b = float(b.sum())
@@ -171,7 +171,9 @@ def test_cli_chain_without_image_dir(scene, tmp_path, capsys):
     plane.write_text(json.dumps({"origin": ORIGIN.tolist(), "e1": [1, 0, 0], "e2": [0, 0, 1]}))
     assert main(["ortho", str(P), "--plane", str(plane), "--gsd", "0.01", "--mosaic", "--out",
                  str(tmp_path / "ortho"), "--json", str(tmp_path / "o.json")]) == 0, capsys.readouterr().err
-    o = json.loads((tmp_path / "o.json").read_text())["outputs"][0]
+    oj = json.loads((tmp_path / "o.json").read_text())
+    _check_usage(oj["usage"], {"ortho"})
+    o = oj["outputs"][0]
     assert o["coverage"] > 0.6
     img = np.asarray(PILImage.open(tmp_path / "ortho" / "mosaic.png"))
     g = o["grid"]

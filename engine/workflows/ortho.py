@@ -50,7 +50,7 @@ from ..options import is_real, options_error
 from ..geometry.collinearity import DEM
 from ..io.jsonio import read_json
 from ..ortho.orthophoto import OrthoOptions, OrthoPlane, OrthoResult, OrthoView
-from ..progress import report, scaled
+from ..progress import StageMeter, report, scaled
 
 __all__ = ["OrthoSurface", "OrthoOutput", "OrthophotoResult", "PhotoplanResult", "oriented_image_ids",
            "ortho_views", "plane_from_points", "read_plane_file", "load_surface", "ortho_gsd",
@@ -391,11 +391,14 @@ class OrthophotoResult:
     mosaic: bool                  #: one mosaic (True) or one orthophoto per image
     outputs: list = field(default_factory=list)  #: OrthoOutput per raster written
     seconds: float = 0.0          #: wall time [s]
+    #: time and peak memory of :func:`orthophotos` (:meth:`engine.progress.StageMeter.to_dict`)
+    usage: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {"gsd_m": self.gsd_m, "resampling": str(self.options.resampling), "mosaic": self.mosaic,
                 "options": self.options.to_dict(), "surface": self.surface.to_dict(),
-                "outputs": [o.to_dict() for o in self.outputs], "seconds": self.seconds}
+                "outputs": [o.to_dict() for o in self.outputs], "seconds": self.seconds,
+                "usage": {"ortho": dict(self.usage)}}
 
 
 def orthophotos(project, photos, surface: OrthoSurface, gsd_m: float, out, options: OrthoOptions | None = None, *,
@@ -437,39 +440,42 @@ def orthophotos(project, photos, surface: OrthoSurface, gsd_m: float, out, optio
     from ..io.names import output_path, safe_name, safe_names
     from ..ortho.orthophoto import orthomosaic, planned_grid, write_orthophoto
     t0 = time.perf_counter()
-    opt = options if options is not None else OrthoOptions()
-    opt.validate()
-    gsd = ortho_gsd(gsd_m)
-    ids = oriented_image_ids(project, image_ids)
-    out = os.fspath(out)
-    # before the long work: safe unique file names, every photo found, every raster's size
-    names = {None: output_path(out, safe_name(name, "name") + ".tif")} if mosaic else \
-        {iid: output_path(out, f"{n}_ortho.tif") for iid, n in safe_names(ids, "image").items()}
-    photos.paths(ids)
-    cams = [_view(project, iid) for iid in ids]
-    for group in ([cams] if mosaic else [[v] for v in cams]):
-        planned_grid(group, surface.surface, gsd, bounds, relief=surface.relief, max_pixels=opt.max_pixels)
-    os.makedirs(out, exist_ok=True)
-    res = OrthophotoResult(gsd_m=gsd, options=opt, surface=surface, mosaic=bool(mosaic))
-    kw = {"relief": surface.relief, "dsm": surface.dsm, "bounds": bounds}
-    if mosaic:
-        views = ortho_views(project, photos, ids)
-        m = orthomosaic(views, surface.surface, gsd, progress=scaled(progress, 0.0, 0.95), **kw,
-                        **opt.kwargs(mosaic=True))
-        report(progress, 0.95, f"writing {name}.tif")
-        files = write_ortho_raster(names[None], m, surface.georef,
-                                   preview_max_size=preview_max_size)
-        res.outputs.append(OrthoOutput(None, m, files))
-    else:
-        for k, iid in enumerate(ids):
-            p = scaled(progress, k / len(ids), (k + 1) / len(ids), f"{iid}: ")
-            report(p, 0.0, "reading the photo")
-            v = _view(project, iid, photos.pixels(iid))
-            r = write_orthophoto(names[iid], v.image, v.camera, v.R, v.X0, surface.surface,
-                                 gsd, georef=surface.georef, progress=p, **kw, **opt.kwargs())
-            res.outputs.append(OrthoOutput(iid, r, list(r.files)))
-    report(progress, 1.0, "orthophotos done")
+    meter = StageMeter()
+    with meter:
+        opt = options if options is not None else OrthoOptions()
+        opt.validate()
+        gsd = ortho_gsd(gsd_m)
+        ids = oriented_image_ids(project, image_ids)
+        out = os.fspath(out)
+        # before the long work: safe unique file names, every photo found, every raster's size
+        names = {None: output_path(out, safe_name(name, "name") + ".tif")} if mosaic else \
+            {iid: output_path(out, f"{n}_ortho.tif") for iid, n in safe_names(ids, "image").items()}
+        photos.paths(ids)
+        cams = [_view(project, iid) for iid in ids]
+        for group in ([cams] if mosaic else [[v] for v in cams]):
+            planned_grid(group, surface.surface, gsd, bounds, relief=surface.relief, max_pixels=opt.max_pixels)
+        os.makedirs(out, exist_ok=True)
+        res = OrthophotoResult(gsd_m=gsd, options=opt, surface=surface, mosaic=bool(mosaic))
+        kw = {"relief": surface.relief, "dsm": surface.dsm, "bounds": bounds}
+        if mosaic:
+            views = ortho_views(project, photos, ids)
+            m = orthomosaic(views, surface.surface, gsd, progress=scaled(progress, 0.0, 0.95), **kw,
+                            **opt.kwargs(mosaic=True))
+            report(progress, 0.95, f"writing {name}.tif")
+            files = write_ortho_raster(names[None], m, surface.georef,
+                                       preview_max_size=preview_max_size)
+            res.outputs.append(OrthoOutput(None, m, files))
+        else:
+            for k, iid in enumerate(ids):
+                p = scaled(progress, k / len(ids), (k + 1) / len(ids), f"{iid}: ")
+                report(p, 0.0, "reading the photo")
+                v = _view(project, iid, photos.pixels(iid))
+                r = write_orthophoto(names[iid], v.image, v.camera, v.R, v.X0, surface.surface,
+                                     gsd, georef=surface.georef, progress=p, **kw, **opt.kwargs())
+                res.outputs.append(OrthoOutput(iid, r, list(r.files)))
+        report(progress, 1.0, "orthophotos done")
     res.seconds = time.perf_counter() - t0
+    res.usage = meter.to_dict()
     return res
 
 
