@@ -74,10 +74,10 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
-from _common import peak_rss_mb, proc_status_mb  # noqa: E402
 from engine.adjustment.bal_adjust import solve_bal  # noqa: E402
 from engine.adjustment.bundle import BundleOptions, build_problem, solve  # noqa: E402
 from engine.errors import Cancelled  # noqa: E402
+from engine.progress import peak_rss_mb, rss_mb  # noqa: E402
 from engine.io.bal import BALProblem, bal_cost, bal_points_in_front, nominal_image_sizes, read_bal  # noqa: E402
 
 BAL_FILE = "/work/shared/data/bal_problems/ladybug/problem-49-7776-pre.txt"
@@ -85,11 +85,6 @@ _FLIP = np.diag([1.0, -1.0, -1.0])  # BAL / engine photo frame ↔ COLMAP camera
 
 
 # ====================================================================== helpers
-def rss_mb() -> float:
-    """Current resident set size (MB) from /proc (Linux)."""
-    return proc_status_mb("VmRSS")
-
-
 def best(runs: list) -> dict:
     """The run with the least wall time, with ``cpu_min`` (least process time of all runs) and
     ``runs_s`` (all wall times): on a shared machine the minimum is the least disturbed run."""

@@ -46,7 +46,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
-from _common import proc_status_mb, sceaux_images  # noqa: E402
+from _common import sceaux_images  # noqa: E402
 from engine.surface.quality import colour_agreement, sparse_to_dense  # noqa: E402
 from engine.workflows.surface import DEFAULT_PROFILE, PROFILES  # noqa: E402
 
@@ -73,41 +73,27 @@ class ChainOptions:
 
 
 class _Stage:
-    """Wall, CPU and peak RSS of one stage."""
+    """Wall, CPU and peak RSS of one stage (:class:`engine.progress.StageMeter`)."""
 
     def __init__(self, name, table, log):
         self.name, self.table, self.log = name, table, log
 
-    @staticmethod
-    def _reset_hwm() -> bool:
-        try:
-            with open("/proc/self/clear_refs", "w") as fh:
-                fh.write("5")
-            return True
-        except OSError:
-            return False
-
-    @staticmethod
-    def _hwm_mb():
-        return proc_status_mb("VmHWM")
-
     def __enter__(self):
-        self.reset = self._reset_hwm()
-        ru = resource.getrusage(resource.RUSAGE_SELF)
-        self.cpu0 = ru.ru_utime + ru.ru_stime
-        self.t0 = time.perf_counter()
+        from engine.progress import StageMeter
         if self.log:
             self.log(f"[{self.name}] start")
+        self.meter = StageMeter().__enter__()
         return self
 
     def __exit__(self, *exc):
-        wall = time.perf_counter() - self.t0
-        ru = resource.getrusage(resource.RUSAGE_SELF)
-        row = {"wall_s": wall, "cpu_s": ru.ru_utime + ru.ru_stime - self.cpu0,
-               "peak_rss_mb": self._hwm_mb(), "peak_rss_is_stage_peak": self.reset}
+        m = self.meter
+        m.__exit__(*exc)
+        row = {"wall_s": m.seconds, "cpu_s": m.cpu_seconds, "peak_rss_mb": m.peak_rss_mb,
+               "peak_rss_is_stage_peak": m.peak_is_stage_peak}
         self.table[self.name] = row
         if self.log and exc[0] is None:
-            self.log(f"[{self.name}] {wall:.1f} s wall, {row['cpu_s']:.1f} s CPU, peak RSS {row['peak_rss_mb']:.0f} MB")
+            self.log(f"[{self.name}] {m.seconds:.1f} s wall, {m.cpu_seconds:.1f} s CPU, "
+                     f"peak RSS {m.peak_rss_mb:.0f} MB")
         return False
 
 
@@ -265,7 +251,9 @@ def run_chain(paths, options: ChainOptions | None = None, out_dir=None, log=prin
                                                            n=opt.colour_samples, seed=opt.seed)
     rep["total_wall_s"] = time.perf_counter() - t_all
     rep["load_avg_end"] = list(os.getloadavg())
-    rep["peak_rss_mb_process"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    # the stages reset the kernel's high-water mark, which ru_maxrss follows: the largest of both
+    rep["peak_rss_mb_process"] = max([resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0]
+                                     + [r["peak_rss_mb"] for r in stages.values()])
     return rep, art
 
 
