@@ -38,10 +38,7 @@ def write_files_atomically(files: dict, compress_by_suffix: bool = False) -> lis
             os.makedirs(folder, exist_ok=True)
             tmp = os.path.join(folder, f".{name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
             temps[target] = tmp
-            with open(tmp, "xb") as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
+            _write_synced(tmp, data)
         written = []
         for target in list(temps):
             os.replace(temps[target], target)
@@ -98,6 +95,7 @@ def _fsync_dir(folder: str) -> None:
 
 
 def _write_synced(path: str, data: bytes) -> None:
+    """Create ``path`` (it must not exist), write ``data`` and fsync it."""
     with open(path, "xb") as fh:
         fh.write(data)
         fh.flush()
@@ -150,7 +148,6 @@ def write_folder_transaction(folder, files: dict) -> list[str]:
         The paths written, in the order of ``files``.
     """
     import json
-    import secrets
 
     folder = os.path.abspath(os.fspath(folder))
     for name in files:
