@@ -47,7 +47,8 @@ from bpy.types import Operator
 from . import scene_origin
 from .guard import UserError
 from .jobs import JobOperator
-from .ops_section import (_typed, _unit, axis_points, helper_collection, mesh_world, output_files, point_xyz,
+from .ops_scale import _typed
+from .ops_section import (_unit, axis_points, helper_collection, mesh_world, output_files, point_xyz,
                           remove_files, section_mesh_object)
 
 __all__ = ["PGLAB_OT_render_development", "DEVELOPMENT_COLLECTION", "development_cylinder", "development_size",
@@ -243,6 +244,7 @@ class PGLAB_OT_render_development(JobOperator, Operator):
         ids = oriented_image_ids(project)
         photos = scene_photos(context.scene, project)
         photos.paths(ids)  # every photo found before the long work
+        from .ops_export import _scaled
         self._plan = dict(cylinder=cyl, how=how, gsd=gsd, size=(W, H), image=paths[ext], view=self.view,
                           scaled=_scaled(context), n_photos=len(ids))
         view, use = self.view, mesh if self.use_mesh else None
@@ -281,8 +283,3 @@ class PGLAB_OT_render_development(JobOperator, Operator):
         return (f"Development {plan['view']}: {W} × {H} px at {plan['gsd'] * 1000:.3f} mm ({plan['how']}"
                 f"{note}), {100 * sheet['valid_fraction']:.0f} % covered by {plan['n_photos']} photos → "
                 + ", ".join(os.path.basename(p) for p in written))
-
-
-def _scaled(context) -> bool:
-    from .ops_section import _scaled as scaled
-    return scaled(context)

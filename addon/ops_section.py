@@ -36,6 +36,7 @@ from bpy.types import Operator
 
 from . import scene_origin
 from .guard import UserError, guarded
+from .ops_scale import _typed
 
 __all__ = ["PGLAB_OT_section", "SECTION_COLLECTION", "section_mesh_object", "mesh_world", "point_xyz",
            "axis_points", "output_files", "remove_files", "helper_collection", "link_section", "PLANES"]
@@ -149,16 +150,6 @@ def _unit(scaled: bool) -> str:
     """The unit of the lengths reported: metres, or "unscaled" (a block without scale)."""
     from .ops_scale import UNSCALED
     return "m" if scaled else UNSCALED
-
-
-def _typed(v) -> float:
-    from .properties import _typed_float
-    return _typed_float(v)
-
-
-def _scaled(context) -> bool:
-    from .ops_export import _scaled as scaled
-    return scaled(context)
 
 
 # =============================================================================== the plane
@@ -294,6 +285,7 @@ class PGLAB_OT_section(Operator):
         files = {paths[e]: texts[e]() for e in paths}
         written = write_files_atomically(files)
         try:
+            from .ops_export import _scaled
             scaled = _scaled(context)
             lines3d = [plane.to_world(q) for q in lines2d]
             tag = {"plane": self.plane, "frame": plane.to_dict(), "scale": scale, "mesh": obj.name,
