@@ -36,7 +36,8 @@ from ..errors import IllConditionedError, InputError
 __all__ = ["SIGMA_MIN", "MAX_COORD", "MAX_CONDITION", "FRAME_MARGIN", "F_RANGE", "PP_RANGE",
            "MAX_DISTORTION", "check_sigma", "check_finite", "check_coordinates", "camera_problem",
            "check_camera", "check_pixels", "check_normal_matrix", "weak_parameters", "check_result",
-           "safe_inv", "LazyNames", "nonfinite_path", "check_nonfinite", "paired_points", "coordinate_weights"]
+           "safe_inv", "LazyNames", "nonfinite_path", "check_nonfinite", "paired_points", "coordinate_weights",
+           "input_vector3"]
 
 #: smallest standard deviation a solver accepts (any unit); 1/σ² stays ≤ 1e24
 SIGMA_MIN = 1e-12
@@ -326,3 +327,12 @@ def coordinate_weights(weights, n: int, dim: int) -> np.ndarray:
     if not np.all(np.isfinite(W)) or np.any(W < 0):
         raise InputError("<input>", None, "weights", "weights must be finite and >= 0")
     return W.copy()
+
+
+def input_vector3(p, name: str, what: str = "numbers") -> np.ndarray:
+    """``p`` as a ``(3,)`` float64 array of finite values, else ``InputError("<input>", None,
+    name, "expected 3 finite <what>, got …")`` (a point or direction given by a caller)."""
+    a = np.asarray(p, dtype=float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise InputError("<input>", None, name, f"expected 3 finite {what}, got {p!r}")
+    return a

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import CollinearPointsError, DegenerateGeometryError, InputError
+from .guards import input_vector3
 from .rotation import matrix_from_opk, opk_from_matrix
 from .transform3d import Transform3D
 
@@ -38,10 +39,7 @@ _SIM_NAMES = ("X0", "Y0", "Z0", "m", "omega", "phi", "kappa")
 
 
 def _point(p, name: str) -> np.ndarray:
-    a = np.asarray(p, dtype=float)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise InputError("<input>", None, name, f"expected 3 finite coordinates [m], got {p!r}")
-    return a
+    return input_vector3(p, name, "coordinates [m]")
 
 
 def similarity(R, t, m: float = 1.0, method: str = "") -> Transform3D:

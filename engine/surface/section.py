@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import DegenerateGeometryError, InputError
+from ..geometry.guards import input_vector3
 
 __all__ = ["SectionPlane", "horizontal_plane", "vertical_plane", "view_plane", "section_mesh", "is_closed",
            "polyline_length", "section_2d"]
@@ -77,10 +78,7 @@ class SectionPlane:
 
 
 def _vec(p, name: str) -> np.ndarray:
-    a = np.asarray(p, float)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise InputError("<input>", None, name, f"expected 3 finite numbers, got {p!r}")
-    return a
+    return input_vector3(p, name)
 
 
 def horizontal_plane(z: float, origin=(0.0, 0.0)) -> SectionPlane:
