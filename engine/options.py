@@ -85,6 +85,33 @@ def check_positive(value, owner: str, field: str, prefix: str = "") -> None:
           f"{prefix}expected a finite number > 0, got {value!r}")
 
 
+def _range_text(lo, hi, lo_open: bool, hi_open: bool) -> str:
+    parts = ([] if lo is None else [f"{'>' if lo_open else '≥'} {lo}"]) + \
+        ([] if hi is None else [f"{'<' if hi_open else '≤'} {hi}"])
+    return " and ".join(parts)
+
+
+def check_int(obj, owner: str, name: str, lo: int, hi: int | None = None, none: bool = False) -> None:
+    """The field ``name`` of ``obj`` is an integer in ``[lo, hi]`` (or None when ``none``), else
+    the :func:`options_error` of ``name``."""
+    v = getattr(obj, name)
+    ok = (none and v is None) or (is_int(v) and v >= lo and (hi is None or v <= hi))
+    check(ok, owner, name, f"{v!r}: must be an integer {_range_text(lo, hi, False, False)}"
+                           f"{' (or None)' if none else ''}")
+
+
+def check_real(obj, owner: str, name: str, lo=None, hi=None, lo_open: bool = False, hi_open: bool = False,
+               none: bool = False) -> None:
+    """The field ``name`` of ``obj`` is a finite real number within the bounds (open or closed;
+    None = unbounded), or None when ``none``; else the :func:`options_error` of ``name``."""
+    v = getattr(obj, name)
+    ok = (none and v is None) or (is_real(v) and math.isfinite(v)
+                                  and (lo is None or (v > lo if lo_open else v >= lo))
+                                  and (hi is None or (v < hi if hi_open else v <= hi)))
+    rng = _range_text(lo, hi, lo_open, hi_open)
+    check(ok, owner, name, f"{v!r}: must be a finite number{' ' + rng if rng else ''}{' (or None)' if none else ''}")
+
+
 def param_default(func, name: str):
     """The default of keyword parameter ``name`` of ``func`` (front ends of a stage function
     without an options dataclass take their defaults from here).

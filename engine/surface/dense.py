@@ -39,7 +39,6 @@ of the pixel centred at ``(c + 0.5, r + 0.5)`` of that camera, NaN where unknown
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field, asdict, replace
 from enum import StrEnum
@@ -51,7 +50,7 @@ from ..progress import report as report_progress
 from ..geometry.camera import Camera
 from ..geometry.collinearity import project_with_depth, rays_from_pixels
 from ..errors import DegenerateGeometryError, TooFewPointsError
-from ..options import check as _check, enum_option, is_int, is_real
+from ..options import check as _check, check_int, check_real, enum_option, is_int
 from ..pointcloud import PointCloud
 
 if TYPE_CHECKING:  # the epipolar module (scipy) is imported where it is used: light option imports
@@ -160,23 +159,10 @@ class DenseOptions:
         o = "dense options"
 
         def integer(name, lo, hi=None, none=False):
-            v = getattr(self, name)
-            ok = (none and v is None) or (is_int(v) and v >= lo and (hi is None or v <= hi))
-            _check(ok, o, name, f"{v!r}: must be an integer ≥ {lo}{'' if hi is None else f' and ≤ {hi}'}"
-                                f"{' (or None)' if none else ''}")
+            check_int(self, o, name, lo, hi, none)
 
         def real(name, lo=None, lo_open=False, hi=None, hi_open=False, none=False):
-            v = getattr(self, name)
-            ok = (none and v is None) or (is_real(v) and math.isfinite(v)
-                                          and (lo is None or (v > lo if lo_open else v >= lo))
-                                          and (hi is None or (v < hi if hi_open else v <= hi)))
-            rng = []
-            if lo is not None:
-                rng.append(f"{'>' if lo_open else '≥'} {lo}")
-            if hi is not None:
-                rng.append(f"{'<' if hi_open else '≤'} {hi}")
-            rng = " and ".join(rng)
-            _check(ok, o, name, f"{v!r}: must be a finite number {rng}{' (or None)' if none else ''}")
+            check_real(self, o, name, lo, hi, lo_open, hi_open, none)
 
         integer("max_image_size", 32, none=True)
         integer("pairs_per_image", 1)

@@ -46,7 +46,7 @@ import numpy as np
 
 from ..progress import report as report_progress
 from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
-from ..options import check as _check, is_int, is_real
+from ..options import check as _check, check_real, is_int, is_real
 from ..pointcloud import PointCloud
 
 __all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_from_dem", "EmptyMeshError", "MAX_FACES",
@@ -122,9 +122,7 @@ class MeshOptions:
             _check(cond, "mesh options", name, problem)
 
         def real(name, lo, lo_open=True):
-            v = getattr(self, name)
-            check(is_real(v) and math.isfinite(v) and (v > lo if lo_open else v >= lo), name,
-                  f"{v!r}: must be a finite number {'>' if lo_open else '≥'} {lo}")
+            check_real(self, "mesh options", name, lo, lo_open=lo_open)
 
         check(is_int(self.max_faces) and self.max_faces >= 1, "max_faces",
               f"{self.max_faces!r}: must be an integer ≥ 1")

@@ -66,7 +66,7 @@ import numpy as np
 from ..progress import report as report_progress
 from ..geometry.collinearity import project
 from ..errors import DegenerateGeometryError, InputError
-from ..options import check as _check, enum_option, is_int, is_real
+from ..options import check as _check, check_int, check_real, enum_option, is_int
 
 __all__ = ["uv_atlas", "UVOptions", "GainAnchor", "TextureOptions", "TextureResult", "bake_texture", "rasterize_triangles",
            "NoTextureViewsError", "mesh_uv"]
@@ -278,16 +278,10 @@ class TextureOptions:
         o = "texture options"
 
         def real(name, lo, hi=None, lo_open=False, hi_open=False):
-            v = getattr(self, name)
-            ok = is_real(v) and math.isfinite(v) and (v > lo if lo_open else v >= lo) and \
-                (hi is None or (v < hi if hi_open else v <= hi))
-            rng = f"{'(' if lo_open else '['}{lo}, {'∞)' if hi is None else str(hi) + (')' if hi_open else ']')}"
-            _check(ok, o, name, f"{v!r}: must be a finite number in {rng}")
+            check_real(self, o, name, lo, hi, lo_open, hi_open)
 
         def integer(name, lo, hi=None):
-            v = getattr(self, name)
-            _check(is_int(v) and v >= lo and (hi is None or v <= hi), o, name,
-                   f"{v!r}: must be an integer ≥ {lo}{'' if hi is None else f' and ≤ {hi}'}")
+            check_int(self, o, name, lo, hi)
 
         real("min_cos", -1.0, 1.0)
         real("angle_weight", 0.0)
