@@ -19,7 +19,7 @@ import numbers
 from .errors import InputError
 
 __all__ = ["option_default", "param_default", "choices", "options_error", "check", "enum_option", "is_real", "is_int",
-           "check_positive"]
+           "check_positive", "check_int", "check_real", "range_text"]
 
 
 def option_default(cls, name: str):
@@ -85,9 +85,10 @@ def check_positive(value, owner: str, field: str, prefix: str = "") -> None:
           f"{prefix}expected a finite number > 0, got {value!r}")
 
 
-def _range_text(lo, hi, lo_open: bool, hi_open: bool) -> str:
-    parts = ([] if lo is None else [f"{'>' if lo_open else '≥'} {lo}"]) + \
-        ([] if hi is None else [f"{'<' if hi_open else '≤'} {hi}"])
+def range_text(lo, hi, lo_open: bool = False, hi_open: bool = False) -> str:
+    """``"≥ lo and < hi"`` (None: that end unbounded): the bounds of a value in messages."""
+    parts = ([] if lo is None else [f"{'>' if lo_open else '≥'} {lo:g}"]) + \
+        ([] if hi is None else [f"{'<' if hi_open else '≤'} {hi:g}"])
     return " and ".join(parts)
 
 
@@ -96,7 +97,7 @@ def check_int(obj, owner: str, name: str, lo: int, hi: int | None = None, none: 
     the :func:`options_error` of ``name``."""
     v = getattr(obj, name)
     ok = (none and v is None) or (is_int(v) and v >= lo and (hi is None or v <= hi))
-    check(ok, owner, name, f"{v!r}: must be an integer {_range_text(lo, hi, False, False)}"
+    check(ok, owner, name, f"{v!r}: must be an integer {range_text(lo, hi, False, False)}"
                            f"{' (or None)' if none else ''}")
 
 
@@ -108,7 +109,7 @@ def check_real(obj, owner: str, name: str, lo=None, hi=None, lo_open: bool = Fal
     ok = (none and v is None) or (is_real(v) and math.isfinite(v)
                                   and (lo is None or (v > lo if lo_open else v >= lo))
                                   and (hi is None or (v < hi if hi_open else v <= hi)))
-    rng = _range_text(lo, hi, lo_open, hi_open)
+    rng = range_text(lo, hi, lo_open, hi_open)
     check(ok, owner, name, f"{v!r}: must be a finite number{' ' + rng if rng else ''}{' (or None)' if none else ''}")
 
 

@@ -7,6 +7,7 @@ import os
 import sys
 
 from ..errors import InputError
+from ..options import range_text
 from ..io.jsonio import json_default, write_json  # noqa: F401  (the one JSON converter / writer)
 from ..report.text import table  # noqa: F401  (re-exported for the command modules and scripts)
 
@@ -23,19 +24,10 @@ def arg_error(option: str, problem: str) -> InputError:
     return InputError("<command line>", None, option, problem)
 
 
-def _range_text(lo, hi, lo_open, hi_open) -> str:
-    parts = []
-    if lo is not None:
-        parts.append(f"{'>' if lo_open else '≥'} {lo:g}")
-    if hi is not None:
-        parts.append(f"{'<' if hi_open else '≤'} {hi:g}")
-    return " and ".join(parts)
-
-
 def real(lo=None, hi=None, *, lo_open: bool = False, hi_open: bool = False):
     """An argparse ``type=``: a finite number (never NaN or ±inf) in ``[lo, hi]`` (open ends with
     ``lo_open`` / ``hi_open``); a bad value is the one-line argparse error naming the option."""
-    rng = _range_text(lo, hi, lo_open, hi_open)
+    rng = range_text(lo, hi, lo_open, hi_open)
 
     def parse(value: str) -> float:
         try:
@@ -53,7 +45,7 @@ def real(lo=None, hi=None, *, lo_open: bool = False, hi_open: bool = False):
 
 def integer(lo=None, hi=None):
     """An argparse ``type=``: an integer in ``[lo, hi]``."""
-    rng = _range_text(lo, hi, False, False)
+    rng = range_text(lo, hi, False, False)
 
     def parse(value: str) -> int:
         try:
