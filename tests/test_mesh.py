@@ -47,7 +47,7 @@ def test_poisson_mesh_matches_the_true_surface(relief, relief_mesh):
     assert np.percentile(d, 95) < 0.003, np.percentile(d, 95)
     s = res.stats
     assert s["depth"] == 7 and s["points"] == 30000
-    assert s["faces_trimmed_far"] > 0           # the closed Poisson balloon was cut away
+    assert s["faces_removed_far"] > 0           # the closed Poisson balloon was cut away
     # normals point towards the cameras (−Y for the relief)
     assert res.mesh.face_normals[:, 1].mean() < -0.9
     # vertex colours from the cloud
@@ -82,7 +82,7 @@ def test_small_components_removed_and_large_coordinates(relief):
     res = mesh_from_cloud(c2, MeshOptions(depth=6, min_component_faces=50, min_component_fraction=0.02, num_threads=1))
     V = res.vertices - off
     assert not np.any(np.linalg.norm(V - [0.5, -0.5, 0.7], axis=1) < 0.1)   # blob gone
-    assert res.stats["faces_small_components"] > 0
+    assert res.stats["faces_removed_components"] > 0
     assert np.median(np.abs(relief.distance(V))) < 0.002       # float64 kept through the local origin
 
 

@@ -4,12 +4,15 @@ The SfM/IBMR workflow of the course (seed 1501-1513) goes sparse cloud → orien
 cloud → *mesh (TIN)* → texture → DSM/orthophoto.  This module is the mesh step:
 
 :func:`mesh_from_cloud`
-    1. **Poisson surface reconstruction** (Kazhdan's screened Poisson, through
+    1. **Region of interest** (``roi``, a world box; :func:`engine.surface.mesh_clean.roi_from_points`
+       makes one from the control points or the sparse cloud): the cloud is cropped to it.
+       **Poisson surface reconstruction** (Kazhdan's screened Poisson, through
        ``pycolmap.poisson_meshing``) of the oriented points.  The cloud is shifted to a local
        origin and written as a float32 PLY, so survey coordinates keep their precision; the
        mesh is shifted back (float64).  The octree depth is chosen from the point spacing
        unless given.
-    2. **Density trim**: Poisson returns a *closed* surface that balloons far away from the
+    2. **ROI crop** of the mesh: faces with a vertex outside the box are removed (not clipped).
+    3. **Distance trim**: Poisson returns a *closed* surface that balloons far away from the
        data where there are no points (behind a facade, around the borders of a terrain
        patch).  Every face with a vertex or its centroid farther than
        ``trim_factor · max(spacing, cell / 2)`` from its ``trim_neighbours``-th nearest input
@@ -18,15 +21,33 @@ cloud → *mesh (TIN)* → texture → DSM/orthophoto.  This module is the mesh 
        ``spacing`` is the mean point spacing, estimated from the distance ``r_k`` to the
        ``k = 8``-th neighbour: ``spacing = r_k · sqrt(π / k)`` (for points on a surface
        ``k ≈ π r_k² / spacing²``).
-    3. **Small components**: connected pieces with fewer than
-       ``max(min_component_faces, min_component_fraction · F)`` faces are removed (floating
-       blobs around outliers).
-    4. **Normals**: consistent winding, then each component is flipped if the majority of its
+    4. **Density trim**: the support of a face is the number of points within
+       ``r = density_radius_factor · max(spacing, cell / 2)`` of its centroid (≈ π r² / spacing²
+       ≈ 12 on a sampled surface, half that on its border); faces with a support below
+       ``min_density_fraction`` × the median support are removed — the membranes Poisson
+       stretches over gaps in the data, close to *some* points but with few around them.
+    5. **Flaps**: faces with an edge longer than ``max_edge_factor`` × the median edge length
+       (coarse octree cells where there were no points, bridges across silhouettes), then up
+       to ``strip_iterations`` rounds of removing one-face-wide strips (faces whose three
+       vertices are on the open boundary) that such a cut leaves.
+    6. **Small components**: connected pieces (faces sharing a vertex) with fewer than
+       ``max(min_component_faces, min_component_fraction · F, min_component_of_largest ·
+       largest)`` faces are removed (floating blobs around outliers, islands left by the
+       trims); the largest is always kept.
+    7. **Normals**: consistent winding, then each component is flipped if the majority of its
        face normals disagree with the normals of the nearest input points (which point
        towards the cameras).
-    5. **Decimation** to ``target_faces`` by quadric edge collapse (``fast_simplification``
+    8. **Holes**: boundary loops of at most ``max_hole_edges`` edges are filled (a fan around
+       the loop centroid, wound like the faces around it); a loop whose fill would cover more
+       than 10 % of its component is an outer border and stays open
+       (:func:`engine.surface.mesh_clean.fill_holes`).
+    9. **Decimation** to ``target_faces`` by quadric edge collapse (``fast_simplification``
        through :meth:`trimesh.Trimesh.simplify_quadric_decimation`).
-    6. **Colours**: per-vertex mean colour of the 4 nearest input points.
+    10. **Colours**: per-vertex mean colour of the 4 nearest input points.
+    11. **Quality numbers** (``MeshResult.stats``): components, floating components, open
+        boundary edges and length, area (:func:`engine.surface.quality.mesh_report`), the
+        distances mesh → cloud and cloud → mesh (p50 / p90 / p95) and the share of the cloud
+        within 2 spacings of the mesh (:func:`engine.surface.quality.mesh_cloud_distances`).
 
 :func:`mesh_from_dem`
     A 2.5D TIN from a north-up height grid (:class:`engine.geometry.collinearity.DEM`): one vertex per
@@ -46,8 +67,10 @@ import numpy as np
 
 from ..progress import report as report_progress
 from ..errors import DegenerateGeometryError, InputError, TooFewPointsError
-from ..options import check as _check, check_real, is_int, is_real
+from ..options import check as _check, check_int, check_real, is_int, is_real
 from ..pointcloud import PointCloud
+from .mesh_clean import points_in_box, roi_box
+from .quality import face_components, mesh_cloud_distances, mesh_report
 
 __all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_from_dem", "EmptyMeshError", "MAX_FACES",
            "poisson_faces_estimate",
@@ -86,14 +109,32 @@ class MeshOptions:
     trim_neighbours : int
     min_component_faces : int
     min_component_fraction : float
-        Components smaller than ``max(min_component_faces, min_component_fraction · F)``
-        faces are removed.
+        Components smaller than ``max(min_component_faces, min_component_fraction · F,
+        min_component_of_largest · largest)`` faces are removed.
     target_faces : int or None
         Decimate to this face count (None = keep Poisson's resolution).
     colors : bool
         Transfer vertex colours from the cloud (when it has ``rgb``).
     num_threads : int
         Threads for Poisson (-1 = all).
+    roi : ((xmin, ymin, zmin), (xmax, ymax, zmax)) or None
+        Region of interest, a world box (float64): the cloud is cropped to it before Poisson
+        and faces with a vertex outside are removed after.
+    density_radius_factor, min_density_fraction : float
+        Density trim (step 4): faces with fewer points within ``density_radius_factor ·
+        max(spacing, cell / 2)`` than ``min_density_fraction`` × the median are removed (0 = off).
+    max_edge_factor : float or None
+        Flaps (step 5): faces with an edge longer than this × the median edge length are
+        removed (None = off; then no strip removal either).
+    strip_iterations : int
+        Flaps: rounds of removing one-face-wide strips after the long-edge cut.
+    min_component_of_largest : float
+        Components below this fraction of the largest one are removed (step 6); also the
+        limit of ``floating_components`` in the report.
+    max_hole_edges : int
+        Holes of at most this many boundary edges are filled (step 8; 0 = none).
+    quality_samples : int
+        Points sampled on the mesh / cloud points measured for the quality numbers (0 = skip).
     """
 
     depth: int | None = None          #: Poisson octree depth (None = from the point spacing)
@@ -111,9 +152,30 @@ class MeshOptions:
     num_threads: int = -1             #: Poisson threads (-1 = all)
     voxel_size: float | None = None   #: voxel down-sampling of the cloud before meshing [object units] (None = off)
     max_faces: int = MAX_FACES        #: largest mesh allowed [faces] (target, Poisson estimate, 2.5D mesh)
+    #: region of interest, world box ((xmin, ymin, zmin), (xmax, ymax, zmax)) float64 [object units]:
+    #: the cloud is cropped to it before Poisson, faces with a vertex outside are removed after
+    #: (None = no crop; :func:`engine.surface.mesh_clean.roi_from_points` makes one)
+    roi: tuple | None = None
+    #: density trim: support radius = this × max(spacing, cell / 2) (points counted around each face)
+    density_radius_factor: float = 2.0
+    #: density trim: faces with fewer points than this × the median support are removed (0 = off)
+    min_density_fraction: float = 0.1
+    #: flaps: faces with an edge longer than this × the median edge length are removed (None = off)
+    max_edge_factor: float | None = 5.0
+    #: flaps: rounds of removing one-face-wide strips (faces with three boundary vertices) after the cut
+    strip_iterations: int = 3
+    #: components smaller than this fraction of the largest component are removed (floating pieces)
+    min_component_of_largest: float = 0.05
+    #: holes whose boundary loop has at most this many edges are filled (0 = none); outer borders never
+    max_hole_edges: int = 50
+    #: quality numbers: points sampled on the mesh and cloud points measured (0 = no quality numbers)
+    quality_samples: int = 20000
 
     def to_dict(self) -> dict:
-        return dict(self.__dict__)
+        d = dict(self.__dict__)
+        if self.roi is not None:
+            d["roi"] = np.asarray(self.roi, float).tolist()
+        return d
 
     def validate(self) -> None:
         """Raise ``InputError("<mesh options>", None, field, problem)`` for a bad value (wrong
@@ -154,6 +216,14 @@ class MeshOptions:
         check(self.voxel_size is None or (is_real(self.voxel_size) and math.isfinite(self.voxel_size)
                                           and self.voxel_size > 0), "voxel_size",
               f"{self.voxel_size}: must be > 0 (or None for no down-sampling)")
+        roi_box(self.roi)
+        real("density_radius_factor", 0)
+        check_real(self, "mesh options", "min_density_fraction", 0, 1)
+        check_real(self, "mesh options", "max_edge_factor", 1, lo_open=True, none=True)
+        check_int(self, "mesh options", "strip_iterations", 0, 100)
+        check_real(self, "mesh options", "min_component_of_largest", 0, 1)
+        check_int(self, "mesh options", "max_hole_edges", 0)
+        check_int(self, "mesh options", "quality_samples", 0)
 
 
 def poisson_faces_estimate(depth: int) -> float:
@@ -250,66 +320,110 @@ def _run_poisson(xyz_local, normals, depth, opt: MeshOptions):
     return m.vertices, m.faces
 
 
-def clean_mesh(vertices, faces, points, point_normals, max_dist: float, min_component_faces: int = 50,
-               min_component_fraction: float = 0.01, tree=None, k: int = 4):
-    """Distance trim, small-component removal and normal orientation (steps 2-4 above).
+def clean_mesh(vertices, faces, points, point_normals, max_dist: float, options: MeshOptions | None = None,
+               tree=None, roi=None):
+    """The cleaning steps 2-8 of the module docstring on a Poisson mesh.
 
-    Returns ``(trimesh.Trimesh, stats dict)``.
+    Parameters
+    ----------
+    vertices : (M, 3) float
+    faces : (K, 3) int
+    points : (N, 3) float
+        The cloud the mesh was made from (same frame).
+    point_normals : (N, 3) float or None
+        Its unit normals (towards the cameras), for the orientation of the components.
+    max_dist : float
+        Distance trim: faces farther than this from their ``trim_neighbours``-th nearest point go
+        (the support radius of the density trim is ``density_radius_factor / trim_factor`` of it).
+    options : MeshOptions
+    tree : scipy.spatial.cKDTree of ``points``, optional
+    roi : (2, 3) float or None
+        World box; faces with a vertex outside are removed.
+
+    Returns
+    -------
+    mesh : trimesh.Trimesh
+    stats : dict
+        ``faces_poisson`` and ``faces_removed_<step>`` of every step (``roi``, ``far``,
+        ``density``, ``long_edges``, ``strips``, ``components``), ``components_removed``,
+        ``components_flipped``, ``holes_filled``, ``holes_left``, ``faces_added_holes``.
     """
     import trimesh
+    from scipy.spatial import cKDTree
 
+    from . import mesh_clean as mc
+
+    opt = options or MeshOptions()
     V = np.asarray(vertices, float)
     F = np.asarray(faces, np.int64)
-    from scipy.spatial import cKDTree
     tree = tree if tree is not None else cKDTree(points)
     stats = {"faces_poisson": int(len(F))}
-    # 2. distance trim
-    k = int(min(max(k, 1), len(points)))
+
+    def apply(keep, name):
+        nonlocal F
+        stats[f"faces_removed_{name}"] = int((~keep).sum())
+        F = F[keep]
+
+    # 2. region of interest
+    box = mc.roi_box(roi)
+    apply(mc.faces_in_box(V, F, box) if box is not None else np.ones(len(F), bool), "roi")
+    # 3. distance trim
+    k = int(min(max(opt.trim_neighbours, 1), len(points)))
 
     def kth(Q):
         d, _ = tree.query(Q, k=[k], distance_upper_bound=max_dist * 1.0001)
         return d[:, 0]
 
-    dv = kth(V)
-    far_v = ~np.isfinite(dv) | (dv > max_dist)
     if len(F):
+        dv = kth(V)
+        far_v = ~np.isfinite(dv) | (dv > max_dist)
         dc = kth(V[F].mean(axis=1))
-        keep = ~far_v[F].any(axis=1) & np.isfinite(dc) & (dc <= max_dist)
+        apply(~far_v[F].any(axis=1) & np.isfinite(dc) & (dc <= max_dist), "far")
     else:
-        keep = np.zeros(0, bool)
+        stats["faces_removed_far"] = 0
+    if len(F) == 0:
+        raise EmptyMeshError(f"no face of the Poisson surface lies within {max_dist:.4g} of the points"
+                             + (" and inside the region of interest" if box is not None else ""))
+    # 4. density trim
+    radius = max_dist * opt.density_radius_factor / opt.trim_factor
+    keep, support = mc.support_keep(V, F, tree, radius, opt.min_density_fraction)
+    stats["density_radius_m"] = float(radius)
+    stats["density_median_support"] = float(np.median(support))
+    apply(keep, "density")
+    # 5. flaps: long edges, then one-face-wide strips
+    keep, counts = mc.flap_keep(V, F, opt.max_edge_factor or 0.0, opt.strip_iterations if opt.max_edge_factor else 0)
+    stats["faces_removed_long_edges"] = counts["long_edges"]
+    stats["faces_removed_strips"] = counts["strips"]
     F = F[keep]
-    stats["faces_trimmed_far"] = int((~keep).sum())
+    # 6. small components (after every removal: the cuts leave islands)
+    keep, n_removed = mc.component_keep(F, opt.min_component_faces, opt.min_component_fraction,
+                                        opt.min_component_of_largest, len(V))
+    apply(keep, "components")
+    stats["components_removed"] = n_removed
+    if len(F) == 0:
+        raise EmptyMeshError("cleaning removed every face of the Poisson surface")
     mesh = trimesh.Trimesh(V, F, process=True, validate=False)
     mesh.remove_unreferenced_vertices()
-    if len(mesh.faces) == 0:
-        raise EmptyMeshError(f"no face of the Poisson surface lies within {max_dist:.4g} of the points")
-    # 3. small components
-    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, node_count=len(mesh.faces))
-    sizes = np.bincount(labels)
-    min_size = max(int(min_component_faces), int(min_component_fraction * len(mesh.faces)))
-    keep = sizes[labels] >= min_size
-    if not keep.any():
-        keep = labels == int(np.argmax(sizes))
-    stats["faces_small_components"] = int((~keep).sum())
-    stats["components_removed"] = int(((sizes < min_size) & (sizes > 0)).sum()) if keep.sum() < len(keep) else 0
-    mesh.update_faces(keep)
-    mesh.remove_unreferenced_vertices()
-    labels = labels[keep]
-    # 4. normals: consistent winding per component, then towards the cloud's normals
+    # 7. normals: consistent winding per component, then towards the cloud's normals
     trimesh.repair.fix_winding(mesh)
+    labels = face_components(mesh.faces, len(mesh.vertices))
     flipped = 0
+    F = np.asarray(mesh.faces).copy()
     if point_normals is not None:
         _, nn = tree.query(mesh.triangles_center, k=1)
         agree = np.einsum("ij,ij->i", mesh.face_normals, point_normals[nn]) >= 0
-        F = mesh.faces.copy()
         for lab in np.unique(labels):
             sel = labels == lab
             if agree[sel].mean() < 0.5:
                 F[sel] = F[sel][:, ::-1]
                 flipped += 1
-        mesh = trimesh.Trimesh(mesh.vertices, F, process=False)
     stats["components_flipped"] = flipped
-    stats["components"] = int(len(np.unique(labels)))
+    # 8. small holes
+    V2, F2, counts = mc.fill_holes(np.asarray(mesh.vertices), F, opt.max_hole_edges)
+    stats.update(holes_filled=counts["holes_filled"], holes_left=counts["holes_left"],
+                 faces_added_holes=counts["faces_added"])
+    mesh = trimesh.Trimesh(V2, F2, process=False)
+    stats["components"] = int(labels.max() + 1) if len(labels) else 0
     return mesh, stats
 
 
@@ -336,7 +450,7 @@ def _transfer_colors(mesh, tree, rgb, k=4):
 
 
 def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
-                    progress: Callable[[float, str], bool | None] | None = None) -> MeshResult:
+                    progress: Callable[[float, str], bool | None] | None = None, roi=None) -> MeshResult:
     """Poisson mesh of an oriented point cloud, cleaned and decimated (see the module docstring).
 
     Parameters
@@ -346,17 +460,33 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     options : MeshOptions
     progress : callable(fraction, message) → bool or None
         Returning False cancels (:class:`engine.errors.Cancelled`).
+    roi : ((xmin, ymin, zmin), (xmax, ymax, zmax)) or None
+        Region of interest (world box); given, it replaces ``options.roi``.
+
+    Returns
+    -------
+    MeshResult
+        ``stats``: the counts of every cleaning step (:func:`clean_mesh`), the mesh report of
+        the result (:func:`engine.surface.quality.mesh_report`: ``components``,
+        ``floating_components``, ``open_boundary_edges``, ``open_boundary_length_m``,
+        ``area_m2`` …) and the quality against the cloud
+        (:func:`engine.surface.quality.mesh_cloud_distances`: ``mesh_to_cloud_m``,
+        ``cloud_to_mesh_m`` {p50, p90, p95}, ``cloud_within_2_spacing``).
 
     Raises
     ------
     InputError
-        The cloud has no normals.
+        The cloud has no normals; a bad option or ``roi``.
     TooFewPointsError, EmptyMeshError
     """
     opt = options or MeshOptions()
     opt.validate()
+    box = roi_box(roi if roi is not None else opt.roi, "mesh options" if roi is None else "roi", "roi")
     t0 = time.perf_counter()
     n_cloud = len(cloud.xyz)
+    if box is not None:
+        cloud = cloud.subset(points_in_box(cloud.xyz, box))
+    n_roi = len(cloud.xyz)
     if opt.voxel_size:
         from .dense import voxel_downsample
         cloud = voxel_downsample(cloud, opt.voxel_size)
@@ -364,7 +494,8 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     if cloud.normals is None:
         raise InputError("<cloud>", None, "normals", "Poisson meshing needs oriented point normals")
     if len(xyz) < 20:
-        raise TooFewPointsError(f"{len(xyz)} points: Poisson meshing needs at least 20")
+        raise TooFewPointsError(f"{len(xyz)} points{' inside the region of interest' if box is not None else ''}: "
+                                f"Poisson meshing needs at least 20")
     nrm = np.asarray(cloud.normals, float)
     ok = np.all(np.isfinite(xyz), axis=1) & np.all(np.isfinite(nrm), axis=1) & (np.linalg.norm(nrm, axis=1) > 0)
     xyz, nrm = xyz[ok], nrm[ok]
@@ -388,8 +519,7 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     from scipy.spatial import cKDTree
     tree = cKDTree(xyz)
     max_dist = opt.trim_factor * max(spacing, 0.5 * cell)
-    mesh, stats = clean_mesh(V, F, xyz, nrm, max_dist, opt.min_component_faces, opt.min_component_fraction, tree,
-                             opt.trim_neighbours)
+    mesh, stats = clean_mesh(V, F, xyz, nrm, max_dist, opt, tree, box)
     t_clean = time.perf_counter() - t1
     stats["faces_cleaned"] = int(len(mesh.faces))
     t1 = time.perf_counter()
@@ -399,11 +529,23 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     t_dec = time.perf_counter() - t1
     if opt.colors and rgb is not None:
         _transfer_colors(mesh, tree, rgb)
-    stats.update({"cloud_points": int(n_cloud), "points": int(len(xyz)), "points_dropped_invalid": int((~ok).sum()), "spacing_m": spacing,
+    t1 = time.perf_counter()
+    Vm, Fm = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    stats.update({k: v for k, v in mesh_report(Vm, Fm, opt.min_component_of_largest).items()
+                  if k not in ("vertices", "faces")})
+    if opt.quality_samples:
+        report_progress(progress, 0.9, "quality: mesh against the cloud")
+        q = mesh_cloud_distances(Vm, Fm, xyz, n=opt.quality_samples, tol=2.0 * spacing)
+        stats.update(mesh_to_cloud_m=q["mesh_to_cloud_m"], cloud_to_mesh_m=q["cloud_to_mesh_m"],
+                     cloud_within_2_spacing=q["cloud_within_tol"], quality_samples=q["samples"])
+    stats.update({"cloud_points": int(n_cloud), "points_in_roi": int(n_roi), "points": int(len(xyz)),
+                  "points_dropped_invalid": int((~ok).sum()), "spacing_m": spacing,
                   "depth": depth, "cell_m": cell, "trim_distance_m": max_dist, "origin": origin.tolist(),
+                  "roi": None if box is None else box.tolist(),
                   "time_poisson_s": t_poisson, "time_clean_s": t_clean, "time_decimate_s": t_dec,
-                  "time_total_s": time.perf_counter() - t0})
-    report_progress(progress, 1.0, f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
+                  "time_quality_s": time.perf_counter() - t1, "time_total_s": time.perf_counter() - t0})
+    report_progress(progress, 1.0, f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces, "
+                                   f"{stats['components']} component(s), {stats['holes_filled']} hole(s) filled")
     return MeshResult(mesh=mesh, stats=stats)
 
 
