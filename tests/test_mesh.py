@@ -157,3 +157,55 @@ def test_terrain_cloud_mesh_automatic_depth():
     d = np.abs(t.distance(res.vertices))
     assert np.median(d) < 0.1 and np.percentile(d, 95) < 0.4, (np.median(d), np.percentile(d, 95))
     assert (res.mesh.face_normals[:, 2] > 0).mean() > 0.99            # up, towards the cameras
+
+
+def test_cli_mesh_cleaning_flags_and_quality_numbers(tmp_path, capsys):
+    import json
+
+    from engine.cli import main
+    from engine.io.ply import read_mesh_ply, write_ply
+
+    rng = np.random.default_rng(7)
+    n = 8000
+    P = np.column_stack([rng.uniform(0, 1, n), rng.uniform(0, 1, n), rng.normal(0, 0.0005, n)]) + [500000.0, 0, 10]
+    write_ply(str(tmp_path / "cloud.ply"), PointCloud(P, None, np.tile([0.0, 0, 1], (n, 1))))
+    argv = ["mesh", str(tmp_path / "proj"), "--cloud", str(tmp_path / "cloud.ply"), "--depth", "6", "--faces", "0",
+            "--threads", "1", "--roi", "500000.1,0.1,9,500000.9,0.9,11", "--max-hole-edges", "30",
+            "--density-fraction", "0.05", "--out", str(tmp_path / "m")]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "open boundary edges" in out and "mesh → cloud" in out and "faces removed" in out
+    d = json.loads((tmp_path / "m" / "mesh_stats.json").read_text())
+    assert d["options"]["max_hole_edges"] == 30 and d["options"]["min_density_fraction"] == 0.05
+    assert d["options"]["roi"] == [[500000.1, 0.1, 9.0], [500000.9, 0.9, 11.0]]
+    assert d["components"] == 1 and d["floating_components"] == 0
+    assert d["area_m2"] == pytest.approx(0.64, rel=0.06)
+    assert d["cloud_to_mesh_m"]["p90"] < 0.002
+    m = read_mesh_ply(tmp_path / "m" / "mesh.ply")
+    assert m.vertices[:, 0].min() >= 500000.1 - 1e-9 and m.vertices[:, 1].max() <= 0.9 + 1e-9
+    # a bad value names the flag; --roi and --roi-from exclude each other
+    assert main(argv[:-2] + ["--max-edge-factor", "0.5", "--out", str(tmp_path / "m2")]) == 2
+    assert "--max-edge-factor" in capsys.readouterr().err
+    assert main(argv[:-2] + ["--roi-from", "control", "--out", str(tmp_path / "m3")]) == 2
+    assert "--roi-from" in capsys.readouterr().err
+
+
+def test_roi_from_project_control_and_sparse():
+    from engine.project import ObjectPoint, Project
+    from engine.surface.mesh_clean import roi_from_project
+
+    rng = np.random.default_rng(8)
+    pr = Project()
+    for i, xyz in enumerate([(0, 0, 0), (2, 0, 0), (2, 1, 0.5), (0, 1, 0.2)]):
+        pr.points[f"G{i}"] = ObjectPoint(f"G{i}", np.array(xyz, float), role="control" if i < 3 else "check")
+    for i, xyz in enumerate(rng.uniform(0, 1, (500, 3))):
+        pr.points[f"t{i}"] = ObjectPoint(f"t{i}", xyz, role="tie")
+    pr.points["far"] = ObjectPoint("far", np.array([100.0, 100, 100]), role="tie")
+    lo, hi = roi_from_project(pr, "control", 0.1)
+    assert np.allclose(lo, [-0.1, -0.1, -0.1]) and np.allclose(hi, [2.1, 1.1, 0.6])
+    lo, hi = roi_from_project(pr, "control")                 # default margin: 10 % of the largest side (2 m)
+    assert np.allclose(lo, [-0.2, -0.2, -0.2])
+    lo, hi = roi_from_project(pr, "sparse", 0.0)              # the far tie point is ignored
+    assert np.all(np.array(hi) < 1.0) and np.all(np.array(lo) > 0.0)
+    with pytest.raises(InputError, match="source"):
+        roi_from_project(pr, "everything")

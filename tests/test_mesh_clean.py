@@ -109,7 +109,8 @@ def test_flap_and_strip_removal_on_a_patch():
     Vb = np.vstack([V, col_v])
     right = idx[:, -1]
     far = len(V) + np.arange(21)
-    bridge = np.concatenate([np.stack([right[:-1], far[:-1], far[1:]], 1), np.stack([right[:-1], far[1:], right[1:]], 1)])
+    bridge = np.concatenate([np.stack([right[:-1], far[:-1], far[1:]], 1),
+                             np.stack([right[:-1], far[1:], right[1:]], 1)])
     # a one-face-wide tongue of short triangles hanging from one edge of the top border (y = 1)
     x0, x1 = V[idx[-1, 5], 0], V[idx[-1, 6], 0]
     ys = 1.0 + 0.05 * np.arange(1, 9)
@@ -117,7 +118,8 @@ def test_flap_and_strip_removal_on_a_patch():
     rght = np.concatenate([[idx[-1, 6]], len(Vb) + 8 + np.arange(8)])
     Vb = np.vstack([Vb, np.column_stack([np.full(8, x0), ys, np.zeros(8)]),
                     np.column_stack([np.full(8, x1), ys, np.zeros(8)])])
-    ribbon = np.concatenate([np.stack([left[:-1], rght[:-1], rght[1:]], 1), np.stack([left[:-1], rght[1:], left[1:]], 1)])
+    ribbon = np.concatenate([np.stack([left[:-1], rght[:-1], rght[1:]], 1),
+                             np.stack([left[:-1], rght[1:], left[1:]], 1)])
     Fb = np.vstack([F, bridge, ribbon])
     keep, counts = mc.flap_keep(Vb, Fb, factor=5.0, strip_iterations=3)
     assert counts["long_edges"] == len(bridge)

@@ -1,8 +1,12 @@
 """``pglab mesh`` and ``pglab texture``: dense cloud → mesh → UV atlas → texture → OBJ/GLB/PLY.
 
-``pglab mesh PROJECT [--cloud PROJECT/dense/fused.ply] [--profile standard] [--faces N] [--out PROJECT/mesh]``
+``pglab mesh PROJECT [--cloud PROJECT/dense/fused.ply] [--profile standard] [--faces N] [--out PROJECT/mesh]
+[--roi X0,Y0,Z0,X1,Y1,Z1 | --roi-from control|sparse [--roi-margin M]] [--density-fraction F]
+[--max-edge-factor F] [--min-component F] [--max-hole-edges N]``
     Poisson mesh of the fused cloud, cleaned and decimated (:func:`engine.surface.mesh.mesh_from_cloud`);
-    writes ``OUT/mesh.ply`` (double coordinates, vertex colours) and ``OUT/mesh_stats.json``.
+    writes ``OUT/mesh.ply`` (double coordinates, vertex colours) and ``OUT/mesh_stats.json``
+    (faces removed by every cleaning step, components, open boundary, area, holes filled and
+    the distances mesh ↔ cloud), and prints those numbers.
     With ``--dsm DSM.tif [--dsm-step K]`` the 2.5D mesh of a height grid instead
     (:func:`engine.surface.mesh.mesh_from_dem`).
 
@@ -12,7 +16,8 @@
     ``images.csv`` says, :mod:`engine.workflows.photos`; ``--image-dir`` only to override)
     (:func:`engine.surface.texture.bake_texture`) and exports (:mod:`engine.io.mesh_export`);
     writes ``OUT/model.{obj,mtl,png,glb,ply}``, one origin side-car per model file
-    ``OUT/model.<format>.json`` (:mod:`engine.io.sidecar`) and ``OUT/texture_stats.json``.
+    ``OUT/model.<format>.json`` (:mod:`engine.io.sidecar`) and ``OUT/texture_stats.json``
+    (with the mesh report of the textured mesh, :func:`engine.surface.quality.mesh_report`).
 
 The work is :mod:`engine.workflows.surface` (stage functions, profiles); this module parses
 and prints.  Progress lines go to stderr (``[mesh] 42% message``) unless ``--quiet``.
@@ -25,10 +30,10 @@ import sys
 
 from ..errors import InputError
 from ..progress import StageMeter
-from ._common import (POSITIVE, POSITIVE_INT, add_in_place_argument, guard_outputs, guard_photo_folders, integer,
-                      stage_error, write_json as _write_json)
+from ._common import (FRACTION, NONNEGATIVE, POSITIVE, POSITIVE_INT, add_in_place_argument, arg_error, guard_outputs,
+                      guard_photo_folders, integer, real, real_list, stage_error, write_json as _write_json)
 
-__all__ = ["add_commands", "cmd_mesh", "cmd_texture", "mesh_options", "texture_options"]
+__all__ = ["add_commands", "cmd_mesh", "cmd_texture", "mesh_options", "mesh_summary", "texture_options"]
 
 
 def _progress(tag, quiet):
@@ -83,6 +88,14 @@ def mesh_options(a):
         if a.faces == 0:
             opt.mesh.target_faces = None
         opt.mesh.trim_factor, opt.mesh.num_threads, opt.mesh.max_faces = a.trim, a.threads, a.max_faces
+        for flag, name in _CLEAN_FLAGS.items():   # None = the engine's default
+            v = getattr(a, flag, None)
+            if v is not None:
+                setattr(opt.mesh, name, v)
+        if getattr(a, "max_edge_factor", None) == 0:
+            opt.mesh.max_edge_factor = None
+        if getattr(a, "roi", None) is not None:
+            opt.mesh.roi = (tuple(a.roi[:3]), tuple(a.roi[3:]))
         opt.validate()
     except InputError as e:
         raise stage_error(e, _MESH_FLAGS) from None
@@ -92,7 +105,13 @@ def mesh_options(a):
 #: MeshOptions / SurfaceOptions field → the ``pglab mesh`` option that sets it (for error messages)
 _MESH_FLAGS = {"target_faces": "--faces", "depth": "--depth", "octree_depth": "--depth", "voxel_size": "--voxel",
                "mesh_voxel": "--voxel", "trim_factor": "--trim", "num_threads": "--threads", "max_faces": "--max-faces",
-               "step": "--dsm-step", "profile": "--profile"}
+               "step": "--dsm-step", "profile": "--profile", "roi": "--roi", "source": "--roi-from",
+               "margin": "--roi-margin", "density_fraction": "--density-fraction",
+               "min_density_fraction": "--density-fraction", "max_edge_factor": "--max-edge-factor",
+               "min_component_of_largest": "--min-component", "max_hole_edges": "--max-hole-edges"}
+#: ``pglab mesh`` argument → the MeshOptions field it sets (None: the engine's default)
+_CLEAN_FLAGS = {"density_fraction": "min_density_fraction", "max_edge_factor": "max_edge_factor",
+                "min_component": "min_component_of_largest", "max_hole_edges": "max_hole_edges"}
 
 
 def cmd_mesh(a):
@@ -106,6 +125,15 @@ def cmd_mesh(a):
         raise InputError(cloud_path, None, "cloud", "point cloud not found (run pglab dense first or give --cloud)")
     out = a.out or os.path.join(a.project, "mesh")
     opt = mesh_options(a)
+    if a.roi_from:
+        if a.roi is not None:
+            raise arg_error("--roi-from", "give either --roi or --roi-from")
+        from ..io.project_csv import read_project
+        from ..surface.mesh_clean import roi_from_project
+        try:
+            opt.mesh.roi = roi_from_project(read_project(a.project), a.roi_from, a.roi_margin)
+        except InputError as e:
+            raise stage_error(e, _MESH_FLAGS) from None
     guard_outputs(a, folders=[(out, "--out")], files=[(os.path.join(out, "mesh.ply"), "--out")],
                   inputs=[a.project, cloud_path])
     prog = _progress("mesh", a.quiet)
@@ -122,8 +150,28 @@ def cmd_mesh(a):
     _write_json(os.path.join(out, "mesh_stats.json"), d, strict=True)
     print(f"mesh: {d['vertices']} vertices, {d['faces']} faces (Poisson depth {d['depth']}, "
           f"{d['faces_poisson']} faces before cleaning) in {d['time_total_s']:.1f} s")
+    for line in mesh_summary(d):
+        print(line)
     print(f"wrote {mesh_path}")
     return d
+
+
+def mesh_summary(d: dict) -> list[str]:
+    """The cleaning and quality lines of ``pglab mesh`` from the mesh stats ``d``
+    (:attr:`engine.surface.mesh.MeshResult.stats`)."""
+    steps = ", ".join(f"{k[len('faces_removed_'):].replace('_', ' ')} {d[k]}" for k in d
+                      if k.startswith("faces_removed_"))
+    L = [f"  cleaning: faces removed: {steps}; {d.get('holes_filled', 0)} hole(s) filled "
+         f"({d.get('holes_left', 0)} loop(s) left open)",
+         f"  {d['components']} component(s) ({d['floating_components']} floating), "
+         f"{d['open_boundary_edges']} open boundary edges ({d['open_boundary_length_m']:.4g} m), "
+         f"area {d['area_m2']:.5g} m²"]
+    if d.get("mesh_to_cloud_m"):
+        mc, cm = d["mesh_to_cloud_m"], d["cloud_to_mesh_m"]
+        L.append(f"  mesh → cloud [m]: p50 {mc['p50']:.3g}, p90 {mc['p90']:.3g}, p95 {mc['p95']:.3g}; "
+                 f"cloud → mesh: p50 {cm['p50']:.3g}, p90 {cm['p90']:.3g}, p95 {cm['p95']:.3g}; "
+                 f"{100 * d['cloud_within_2_spacing']:.1f} % of the cloud within 2 spacings")
+    return L
 
 
 #: SurfaceOptions field → the ``pglab texture`` option that sets it (for error messages)
@@ -181,12 +229,18 @@ def cmd_texture(a):
     res = texture_stage(mesh_uv, project, photos, opt, progress=prog, image_ids=views, usage=usage["texture"])
     files = export_stage(out, mesh_uv, res.texture, opt, usage=usage["export"])
     d = res.to_dict()
+    from ..surface.quality import mesh_report
     d.update({"mesh": mesh_path, "files": files, "atlas": {k: v for k, v in mesh_uv.metadata.items()
-                                                            if k.startswith("atlas")}, "usage": usage})
+                                                            if k.startswith("atlas")}, "usage": usage,
+              "mesh_report": mesh_report(pm.vertices, pm.faces)})
     _write_json(os.path.join(out, "texture_stats.json"), d, strict=True)
     S = opt.texture_size
     print(f"texture {S}×{S}: {d['faces_textured']} of {d['faces']} faces textured from "
           f"{len(views)} images, {d['seam_edges']} seam edges, {d['time_total_s']:.1f} s")
+    r = d["mesh_report"]
+    print(f"  mesh: {r['components']} component(s) ({r['floating_components']} floating), "
+          f"{r['open_boundary_edges']} open boundary edges ({r['open_boundary_length_m']:.4g} m), "
+          f"area {r['area_m2']:.5g} m²")
     for fmt, paths in files.items():
         print(f"wrote {', '.join(paths)}")
         print(_origin_line(paths, fmt))
@@ -208,8 +262,9 @@ def _origin_line(paths, fmt) -> str:
 
 
 def add_commands(add):
-    from ..options import param_default
+    from ..options import choices, param_default
     from ..surface.mesh import MeshOptions, mesh_from_dem
+    from ..surface.mesh_clean import ROI_MARGIN_FRACTION, SPARSE_PERCENTILES, RoiSource
     from ..surface.texture import TextureOptions
     from ..workflows.surface import MAX_TEXTURE_PIXELS, ExportFormat, ExportOptions, OriginMode
     from .dense import add_profile_argument, profile_help
@@ -229,6 +284,24 @@ def add_commands(add):
     p.add_argument("--max-faces", type=POSITIVE_INT, default=m.max_faces,
                    help=f"largest mesh [faces]: --faces, the Poisson estimate 2·4^depth and the 2.5D mesh are "
                         f"checked before meshing (default {m.max_faces})")
+    p.add_argument("--roi", type=real_list(6), default=None, metavar="X0,Y0,Z0,X1,Y1,Z1",
+                   help="region of interest, a world box: the cloud is cropped to it, faces outside removed")
+    p.add_argument("--roi-from", choices=choices(RoiSource), default=None,
+                   help="region of interest = the extent of the project's control + check points, or the robust "
+                        f"extent ({SPARSE_PERCENTILES[0]:g}-{SPARSE_PERCENTILES[1]:g} %%) of its sparse points")
+    p.add_argument("--roi-margin", type=NONNEGATIVE, default=None,
+                   help=f"margin of --roi-from [object units] (default {ROI_MARGIN_FRACTION:g} × the largest side)")
+    p.add_argument("--density-fraction", type=real(0, 1), default=None,
+                   help="density trim: remove faces with fewer points around them than this × the median "
+                        f"(0 = off; default {m.min_density_fraction:g})")
+    p.add_argument("--max-edge-factor", type=real(0), default=None,
+                   help=f"flaps: remove faces with an edge longer than this × the median edge (0 = off; default "
+                        f"{m.max_edge_factor:g})")
+    p.add_argument("--min-component", type=FRACTION, default=None,
+                   help=f"remove components smaller than this fraction of the largest (default "
+                        f"{m.min_component_of_largest:g})")
+    p.add_argument("--max-hole-edges", type=integer(0), default=None,
+                   help=f"fill holes of at most this many boundary edges (0 = none; default {m.max_hole_edges})")
     p.add_argument("--dsm", help="instead of the cloud: 2.5D mesh of this DSM/DEM GeoTIFF")
     p.add_argument("--dsm-step", type=POSITIVE_INT, default=param_default(mesh_from_dem, "step"),
                    help="DSM cells per mesh vertex step")

@@ -36,18 +36,31 @@ georeferenced project).
 from __future__ import annotations
 
 import math
+from enum import StrEnum
 
 import numpy as np
 
 from ..errors import InputError
 from .quality import boundary_edges, face_components
 
-__all__ = ["roi_box", "roi_from_points", "points_in_box", "faces_in_box", "support_keep", "edge_lengths",
+__all__ = ["roi_box", "roi_from_points", "roi_from_project", "RoiSource", "SPARSE_PERCENTILES", "ROI_MARGIN_FRACTION",
+           "points_in_box", "faces_in_box", "support_keep", "edge_lengths",
            "flap_keep", "component_keep", "boundary_loops", "fill_holes", "HOLE_AREA_FRACTION"]
 
 #: a boundary loop whose fan would cover more than this share of its component's area is an
 #: outer border (not a hole) and is never filled
 HOLE_AREA_FRACTION = 0.1
+#: the robust extent of a sparse cloud (:func:`roi_from_project`): these percentiles of every axis
+SPARSE_PERCENTILES = (2.0, 98.0)
+#: default margin of a region of interest: this share of the largest side of the points' extent
+ROI_MARGIN_FRACTION = 0.1
+
+
+class RoiSource(StrEnum):
+    """The points a region of interest is taken from (:func:`roi_from_project`)."""
+
+    CONTROL = "control"   #: the control and check points (their exact extent)
+    SPARSE = "sparse"     #: the sparse (tie) points (robust extent, :data:`SPARSE_PERCENTILES`)
 
 
 def roi_box(roi, owner: str = "mesh options", field: str = "roi") -> np.ndarray | None:
@@ -72,7 +85,7 @@ def roi_box(roi, owner: str = "mesh options", field: str = "roi") -> np.ndarray 
     return b
 
 
-def roi_from_points(xyz, margin: float, percentiles: tuple[float, float] | None = None) -> tuple:
+def roi_from_points(xyz, margin: float | None = None, percentiles: tuple[float, float] | None = None) -> tuple:
     """The box of points plus a margin: the region of interest of a survey.
 
     Parameters
@@ -80,8 +93,9 @@ def roi_from_points(xyz, margin: float, percentiles: tuple[float, float] | None 
     xyz : (N, 3) float
         Control / check points (``percentiles=None``: their exact extent) or the sparse cloud
         (e.g. ``percentiles=(2, 98)``: the robust extent, a few far outliers ignored).
-    margin : float
-        Added on every side [units of ``xyz``], ≥ 0.
+    margin : float or None
+        Added on every side [units of ``xyz``], ≥ 0; None = :data:`ROI_MARGIN_FRACTION` × the
+        largest side of the extent.
     percentiles : (lo, hi) or None
         Percentiles of every axis taken as the extent (0 ≤ lo < hi ≤ 100).
 
@@ -94,7 +108,7 @@ def roi_from_points(xyz, margin: float, percentiles: tuple[float, float] | None 
     P = P[np.all(np.isfinite(P), axis=1)]
     if len(P) == 0:
         raise InputError("<roi>", None, "points", "no finite point to take the region of interest from")
-    if not (math.isfinite(margin) and margin >= 0):
+    if margin is not None and not (math.isfinite(margin) and margin >= 0):
         raise InputError("<roi>", None, "margin", f"{margin!r}: must be a finite number ≥ 0")
     if percentiles is None:
         lo, hi = P.min(0), P.max(0)
@@ -103,8 +117,37 @@ def roi_from_points(xyz, margin: float, percentiles: tuple[float, float] | None 
         if not (0 <= a < b <= 100):
             raise InputError("<roi>", None, "percentiles", f"{percentiles!r}: need 0 ≤ lo < hi ≤ 100")
         lo, hi = np.percentile(P, a, axis=0), np.percentile(P, b, axis=0)
+    if margin is None:
+        margin = ROI_MARGIN_FRACTION * float(np.max(hi - lo))
     m = max(float(margin), 1e-9 * max(1.0, float(np.abs(P).max())))   # a flat set of points still gives a box
     return tuple(map(float, lo - m)), tuple(map(float, hi + m))
+
+
+def roi_from_project(project, source=RoiSource.CONTROL, margin: float | None = None) -> tuple:
+    """The region of interest of a project: the extent of its control and check points
+    (``source="control"``) or the robust extent of its sparse points (``"sparse"``), plus
+    ``margin`` (None = :data:`ROI_MARGIN_FRACTION` × the largest side) — for
+    :attr:`engine.surface.mesh.MeshOptions.roi`.
+
+    Raises
+    ------
+    InputError
+        Unknown source; fewer than 2 (control) or 20 (sparse) points with coordinates.
+    """
+    try:
+        src = RoiSource(source)
+    except ValueError:
+        raise InputError("<roi>", None, "source", f"unknown value {source!r} (expected one of "
+                                                  f"{', '.join(m.value for m in RoiSource)})") from None
+    roles = ("control", "check") if src == RoiSource.CONTROL else ("tie",)
+    P = np.array([p.XYZ for p in project.points.values() if p.role in roles and p.XYZ is not None], float)
+    P = P.reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    need = 2 if src == RoiSource.CONTROL else 20
+    if len(P) < need:
+        raise InputError("<roi>", None, "source", f"{len(P)} {src.value} points with coordinates: "
+                                                  f"at least {need} are needed for a region of interest")
+    return roi_from_points(P, margin, None if src == RoiSource.CONTROL else SPARSE_PERCENTILES)
 
 
 def points_in_box(xyz, box) -> np.ndarray:
@@ -146,7 +189,8 @@ def edge_lengths(V, F) -> np.ndarray:
     return np.linalg.norm(T[:, [1, 2, 0]] - T, axis=2)
 
 
-def flap_keep(V, F, factor: float, strip_iterations: int = 3, ref_length: float | None = None) -> tuple[np.ndarray, dict]:
+def flap_keep(V, F, factor: float, strip_iterations: int = 3,
+              ref_length: float | None = None) -> tuple[np.ndarray, dict]:
     """Keep mask ``(K,)`` of the flap removal, and counts ``{"long_edges", "strips"}``.
 
     Faces with an edge longer than ``factor · ref_length`` (default the median edge length)
