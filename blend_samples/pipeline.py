@@ -594,6 +594,24 @@ def accuracy(ds: Dataset, project, bundle, mesh, georeferenced: bool):
             key = "face_distance_m" if "face_distance_m" in acc else "mesh_distance_m"
             acc["mesh_distance_p90_m"] = acc[key]["p90"]
             acc["mesh_distance_bound_on"] = "relief face" if key == "face_distance_m" else "whole mesh"
+            # the mesh itself: components, floating pieces, open boundary, area
+            from engine.surface.quality import completeness, mesh_report, sample_mesh
+            Vm, Fm = np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64)
+            rep = mesh_report(Vm, Fm)
+            acc["mesh_report"] = {k: rep[k] for k in ("components", "floating_components", "open_boundary_edges",
+                                                      "open_boundary_length_m", "area_m2")}
+            # completeness: the share of the TRUE relief face within 2 GSD of the mesh; GSD = 1.2 mm, the
+            # object pixel of the sample at full resolution (issue 15's goal: ≥ 98 % within 2.4 mm)
+            t = ds.truth
+            if roi and t.get("generator") == "blend_samples/generate_sample.py":
+                from engine.synthetic.relief_sample import slab_triangles
+                Vt, Ft = slab_triangles(float(t.get("reference_mesh", {}).get("relief_step_m", 0.0025)))
+                Vt = Vt + np.asarray(t.get("origin", (0.0, 0.0, 0.0)), float)
+                Pt = sample_mesh(Vt, Ft, 200000, seed=2)
+                Pt = Pt[np.all((Pt >= lo_f) & (Pt <= hi_f), axis=1)][:40000]
+                gsd = 0.0012
+                acc["completeness_relief_face"] = {"tolerance_m": 2 * gsd, "gsd_m": gsd, "truth_samples": int(len(Pt)),
+                                                   "share": completeness(Pt, Vm, Fm, 2 * gsd)}
     return acc
 
 
@@ -902,6 +920,15 @@ def summary_text(s) -> str:
             m = acc[key]
             L.append(f"mesh-to-truth distance, {what} [mm]: 50 % {1000 * m['p50']:.2f}, 90 % {1000 * m['p90']:.2f}, "
                      f"95 % {1000 * m['p95']:.2f}")
+    if "mesh_report" in acc:
+        r = acc["mesh_report"]
+        L.append(f"mesh: {r['components']} component(s), floating components {r['floating_components']}, "
+                 f"{r['open_boundary_edges']} open boundary edges ({r['open_boundary_length_m']:.3f} m), "
+                 f"area {r['area_m2']:.4f} m²")
+    if "completeness_relief_face" in acc:
+        c = acc["completeness_relief_face"]
+        L.append(f"completeness, relief face: {100 * c['share']:.2f} % of the true surface within "
+                 f"{1000 * c['tolerance_m']:.2f} mm (2 GSD) of the mesh")
     for k, v in (s.get("bounds") or {}).items():
         L.append(f"  {'OK  ' if v['ok'] else 'FAIL'} {k} = {v['value']:.6g} (bound {v['bound']:.6g})")
     L.append(f"{'OK' if s['ok'] else 'FAILED'} — outputs in {s['out']}"
