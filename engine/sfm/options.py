@@ -12,9 +12,10 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from ..adjustment.bundle.options import RobustLoss, check_io_names
+from ..io.masks import MaskMode
 from ..options import check, enum_option, is_int, is_real, option_default
 
-__all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "PrincipalPoint", "ROBUST_LOSSES", "option_default",
+__all__ = ["SfMOptions", "Matcher", "CameraModel", "SfMDatum", "PrincipalPoint", "ROBUST_LOSSES", "MaskMode", "option_default",
            "PP_SIGMA_REL", "PP_MAX_CORRELATION"]
 
 #: ``principal_point="auto"``: cx, cy are estimated when their σ in a trial adjustment is at most
@@ -117,6 +118,16 @@ class SfMOptions:
     mapping_attempts : int
         Incremental mapping is repeated unseeded (up to this many runs in all) while the largest
         model holds less than half of the images; the largest model is kept.
+    masks : MaskMode
+        Masks of the feature extraction (no SIFT features in the background): ``none``;
+        ``files`` (default): the user's mask beside each photo (``<photo>.mask.png`` or ODM's
+        ``<stem>_mask.<ext>``, :func:`engine.io.masks.find_mask`) where one exists; ``auto``: that
+        file, else ``auto_masker(photo path)``.  The masks are written as COLMAP mask PNGs into
+        ``<work_dir>/masks`` (never beside the photos).
+    auto_masker : callable or None
+        ``auto_masker(photo path) -> (H, W) bool`` automatic mask, required by ``masks="auto"``
+        (front ends pass :func:`engine.workflows.photos.auto_masker` of their
+        :class:`engine.surface.masks.MaskOptions`).
     progress : callable or None
         ``progress(fraction, message) -> bool``; ``False`` cancels (raises
         :class:`engine.errors.Cancelled`).
@@ -147,6 +158,8 @@ class SfMOptions:
     seed: int = 0                           # COLMAP random seed (reproducible runs)
     mapping_attempts: int = 8               # unseeded mapping retries while < half the photos register
     min_ray_angle_deg: float = 0.5          # deg, tie points with a smaller ray spread are dropped
+    masks: MaskMode = MaskMode.FILES        # feature masks: none | files (<photo>.mask.png) | auto
+    auto_masker: object = None              # photo path -> (H, W) bool, the automatic masks of masks="auto"
     progress: object = None                 # progress(fraction, message) -> bool; False cancels
     work_dir: str | None = None             # COLMAP work folder (default: a temporary one, removed)
     output_dir: str | None = None           # write the final project here (atomically, on success)
@@ -189,6 +202,11 @@ class SfMOptions:
               f"must be a positive integer, got {self.mapping_attempts!r}")
         check(is_real(self.min_ray_angle_deg) and self.min_ray_angle_deg >= 0, o, "min_ray_angle_deg",
               f"must be ≥ 0 degrees, got {self.min_ray_angle_deg!r}")
+        self.masks = enum_option(MaskMode, self.masks, o, "masks")
+        check(self.auto_masker is None or callable(self.auto_masker), o, "auto_masker",
+              "must be a callable auto_masker(photo path) -> (H, W) bool or None")
+        check(self.masks != MaskMode.AUTO or self.auto_masker is not None, o, "auto_masker",
+              "masks='auto' needs an auto_masker (engine.workflows.photos.auto_masker(MaskOptions(...)))")
         check(self.progress is None or callable(self.progress), o, "progress",
               "must be a callable progress(fraction, message) or None")
         return self

@@ -6,7 +6,11 @@ Stages of :func:`run_sfm`
 1. **features** – ``pycolmap.extract_features`` (SIFT on the CPU).  Images are downscaled so
    that their larger side is at most ``SfMOptions.max_image_size``; COLMAP scales the keypoints
    back, so every coordinate in the database and in the reconstruction is in **full-resolution
-   pixels** (and the camera has the full-resolution width, height, f, cx, cy).
+   pixels** (and the camera has the full-resolution width, height, f, cx, cy).  With masks
+   (``SfMOptions.masks``: the user's ``<photo>.mask.png`` files by default, or automatic masks)
+   no feature is kept in the background: the masks are written as COLMAP mask PNGs
+   (``<work>/masks/<image name>.png``, 0 = background) and given as
+   ``ImageReaderOptions.mask_path``.  A folder listing leaves the mask files out.
 2. **matching** – ``pycolmap.match_exhaustive`` or ``pycolmap.match_sequential`` with
    geometric verification (two-view geometry, RANSAC).
 3. **mapping** – ``pycolmap.incremental_mapping``; the reconstruction with the most
@@ -134,15 +138,18 @@ class _Reporter:
 
 
 def _list_images(image_dir_or_paths) -> tuple[str, list[str]]:
-    """Root folder and image names relative to it (posix separators, sorted)."""
+    """Root folder and image names relative to it (posix separators, sorted); in a folder, the
+    masks of its photos (:func:`engine.io.masks.is_mask_file`) are not images."""
+    from ..io.masks import is_mask_file
     if isinstance(image_dir_or_paths, (str, os.PathLike)):
         root = os.path.abspath(os.fspath(image_dir_or_paths))
         if not os.path.isdir(root):
             raise InputError(root, None, "images", "is not a folder")
         names = []
         for dirpath, _dirs, files in os.walk(root):
-            for fn in files:
-                if fn.lower().endswith(IMAGE_EXTENSIONS):
+            photos = [fn for fn in files if fn.lower().endswith(IMAGE_EXTENSIONS)]
+            for fn in photos:
+                if not is_mask_file(fn, photos):
                     rel = os.path.relpath(os.path.join(dirpath, fn), root)
                     names.append(rel.replace(os.sep, "/"))
         names.sort()
@@ -190,6 +197,51 @@ def _exif_prior_params(path: str, model: str):
     params = {"SIMPLE_PINHOLE": [f, cx, cy], "PINHOLE": [f, f, cx, cy], "SIMPLE_RADIAL": [f, cx, cy, 0.0],
               "RADIAL": [f, cx, cy, 0.0, 0.0], "OPENCV": [f, f, cx, cy, 0.0, 0.0, 0.0, 0.0]}.get(model)
     return None if params is None else (params, f, source)
+
+
+def _write_masks(opt: SfMOptions, root: str, names: list[str], work: str, report=None) -> tuple[str | None, dict]:
+    """The COLMAP mask folder of the photos (``<work>/masks``), or None when no photo has a mask.
+
+    Each photo gets ``<work>/masks/<image name>.png`` (8-bit, 0 = background) once one photo has
+    a mask: COLMAP drops a photo whose mask file is missing ("MASK_ERROR"), so a photo without
+    a mask gets an all-object one.
+
+    Returns
+    -------
+    folder : str or None
+    stats : dict
+        ``{"mode", "files", "auto", "object_fraction": {image name: share of object pixels}}``.
+    """
+    from ..io.masks import find_mask, photo_shape, read_mask, write_mask
+    st: dict = {"mode": str(opt.masks), "files": 0, "auto": 0, "object_fraction": {}}
+    if opt.masks == "none":
+        return None, st
+    folder = os.path.join(work, "masks")
+    unmasked = []
+    for i, n in enumerate(names):
+        if report is not None:
+            report.check("features", 0.0, f"masks {i + 1}/{len(names)}")
+        photo = os.path.join(root, *n.split("/"))
+        found = find_mask(photo)
+        if found is None and opt.masks != "auto":
+            unmasked.append((n, photo))
+            continue
+        if found is not None:
+            m = read_mask(found, shape=photo_shape(photo))
+            st["files"] += 1
+        else:
+            m = np.asarray(opt.auto_masker(photo), dtype=bool)
+            if m.shape != photo_shape(photo):
+                raise InputError(photo, None, "size", f"automatic mask of shape {m.shape}, the photo is "
+                                                      f"{photo_shape(photo)} (H, W)")
+            st["auto"] += 1
+        write_mask(os.path.join(folder, *n.split("/")) + ".png", m)
+        st["object_fraction"][n] = float(m.mean())
+    if not st["files"] + st["auto"]:
+        return None, st
+    for n, photo in unmasked:
+        write_mask(os.path.join(folder, *n.split("/")) + ".png", np.ones(photo_shape(photo), dtype=bool))
+    return folder, st
 
 
 def _elapsed_poll(t0: float, tau: float, what: str):
@@ -435,6 +487,9 @@ def run_sfm(image_dir_or_paths, options: SfMOptions | None = None) -> SfMResult:
                              num_threads=int(opt.num_threads), sift__max_num_features=int(opt.max_num_features))
         ro = pycolmap.ImageReaderOptions()
         ro.camera_model = str(opt.camera_model)
+        mask_dir, stats["masks"] = _write_masks(opt, root, names, work, report)
+        if mask_dir is not None:
+            ro.mask_path = mask_dir
         mode = pycolmap.CameraMode.SINGLE if single else pycolmap.CameraMode.PER_IMAGE
         if single:
             prior = _exif_prior_params(os.path.join(root, names[0]), str(opt.camera_model))

@@ -31,6 +31,16 @@ the stored raster, no EXIF rotation: the engine's pixel frame) and gives
 
 :func:`observation_colours` samples the colour of observed points (a sparse cloud's colours).
 
+Masks
+-----
+:meth:`Photos.mask` gives the background mask of a photo, ``(H, W)`` bool at full resolution
+(True = object), by :class:`engine.surface.masks.MaskOptions` ``mode``: ``none`` → None;
+``files`` → the user's mask file beside the photo (``<photo>.mask.png`` or ODM's
+``<stem>_mask.<ext>``, :func:`engine.io.masks.find_mask`; it must have the photo's size) or None
+when there is none; ``auto`` → that file, else :func:`engine.surface.masks.auto_mask` of the
+photo.  Masks are cached with the photos.  :func:`photo_mask` is the same rule for a photo file
+(the SfM's ``auto_masker``, :func:`auto_masker`).
+
 With ``max_side`` the photos are downscaled (Pillow bilinear) to that longest side.  Arrays
 are cached in a least-recently-used cache bounded in bytes and are read-only.  An unreadable
 file (empty, truncated, not an image, not a regular file, larger than
@@ -50,7 +60,7 @@ from ..errors import InputError
 from ..io.exif import IMAGE_EXTENSIONS
 
 __all__ = ["IMAGE_EXTENSIONS", "GREY_WEIGHTS", "DEFAULT_CACHE_BYTES", "photo_candidates", "photo_path",
-           "grey_from_rgb", "rgb8", "Photos", "observation_colours"]
+           "grey_from_rgb", "rgb8", "Photos", "observation_colours", "photo_mask", "auto_masker"]
 
 #: photo file name endings tried after ``<id>`` (each also in upper case)
 #: weights of R, G, B in the one grey scale (0–255)
@@ -310,9 +320,87 @@ class Photos:
         """Same as :meth:`rgb` (a loader ``image id → array`` for the engine's stage functions)."""
         return self.rgb(image_id)
 
+    def mask(self, image_id: str, options=None) -> np.ndarray | None:
+        """The background mask of the photo at full resolution (module docstring, "Masks").
+
+        Parameters
+        ----------
+        image_id : str
+        options : engine.surface.masks.MaskOptions, optional
+            ``mode`` and the :func:`~engine.surface.masks.auto_mask` parameters (default
+            ``MaskOptions()``: the user's mask files).
+
+        Returns
+        -------
+        numpy.ndarray or None
+            ``(H, W)`` bool (read-only, cached), True = object; None = no mask for that photo
+            (mode ``none``, or no mask file in mode ``files``).
+
+        Raises
+        ------
+        InputError
+            Bad options; an unreadable mask file or one of another size than the photo
+            (``<mask>: size: …``); the photo's own errors.
+        """
+        from ..surface.masks import MaskOptions
+        opt = options if options is not None else MaskOptions()
+        key = ("mask", image_id, opt.key())
+        if str(opt.mode) == "none":
+            return None
+        hit = self._cache.get(key)
+        if hit is not None:
+            return None if hit.ndim == 0 else hit
+        full = self.scaled(None)
+        m = photo_mask(self.path(image_id), opt, rgb=lambda: full.rgb(image_id))
+        self._cache.put(key, np.asarray(False) if m is None else m)  # a 0-d entry remembers "no mask"
+        return m
+
     def drop(self) -> None:
         """Empty the cache."""
         self._cache.clear()
+
+
+def photo_mask(path, options, rgb=None) -> np.ndarray | None:
+    """The background mask of the photo file ``path`` by ``options.mode`` (module docstring).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The photo.
+    options : engine.surface.masks.MaskOptions
+    rgb : callable, optional
+        ``rgb() -> (H, W, 3) uint8`` of the photo at full size (default: read ``path``).
+
+    Returns
+    -------
+    numpy.ndarray or None
+        ``(H, W)`` bool, or None (mode ``none``; mode ``files`` without a mask file).
+    """
+    from ..io.masks import find_mask, photo_shape, read_mask
+    from ..surface.masks import auto_mask
+    opt = options.validate()
+    if str(opt.mode) == "none":
+        return None
+    path = os.fspath(path)
+    load = rgb if rgb is not None else (lambda: rgb8(_read(path)))
+    found = find_mask(path)
+    if found is not None:
+        return read_mask(found, shape=photo_shape(path))
+    if str(opt.mode) == "files":
+        return None
+    return auto_mask(load(), opt)
+
+
+def auto_masker(options):
+    """``photo path -> (H, W) bool`` automatic mask (:func:`engine.surface.masks.auto_mask` of the
+    photo, the user's file not looked at): the ``auto_masker`` of
+    :class:`engine.sfm.options.SfMOptions` in mask mode ``auto``."""
+    from ..surface.masks import auto_mask
+    opt = options.validate()
+
+    def masker(path):
+        return auto_mask(rgb8(_read(os.fspath(path))), opt)
+    return masker
 
 
 def observation_colours(project, photos: Photos, point_ids=None) -> dict[str, np.ndarray]:
