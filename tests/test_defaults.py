@@ -69,6 +69,7 @@ def _cli_engine_defaults() -> dict:
          ("bal", "max_iterations"): _bundle("max_iterations"),
          ("sfm", "gcp_sigma"): _orient("control_sigma_m"), ("sfm", "max_size"): _sfm("max_image_size"),
          ("sfm", "matcher"): _sfm("matcher"), ("sfm", "self_calibrate"): _joined(_sfm("self_calibrate")),
+         ("sfm", "masks"): _sfm("masks"),
          ("dense", "profile"): DEFAULT_PROFILE, ("dense", "min_views"): DenseOptions().min_views,
          ("dense", "depth_tolerance"): DenseOptions().depth_tolerance,
          ("dense", "block_size"): DenseOptions().block_size, ("dense", "mode"): DenseOptions().sgbm_mode,

@@ -335,3 +335,15 @@ def test_sfm_mask_options_validate():
         SfMOptions(masks="maybe").validate()
     assert e.value.field == "masks"
     assert SfMOptions().validate().masks is MaskMode.FILES
+
+
+def test_cli_sfm_masks_flag():
+    from engine.cli import sfm
+    from engine.cli.app import build_parser
+    ap = build_parser()
+    o = sfm.orient_options(ap.parse_args(["sfm", "IMAGES", "--out", "O"])).validate()
+    assert o.sfm.masks is MaskMode.FILES and o.sfm.auto_masker is None
+    o = sfm.orient_options(ap.parse_args(["sfm", "IMAGES", "--out", "O", "--masks", "auto"])).validate()
+    assert o.sfm.masks is MaskMode.AUTO and callable(o.sfm.auto_masker)
+    with pytest.raises(SystemExit):
+        ap.parse_args(["sfm", "IMAGES", "--out", "O", "--masks", "some"])

@@ -27,7 +27,13 @@ def orient_options(a):
     from ..sfm.options import SfMOptions
     from ..workflows.orient import OrientOptions
     calib = parse_selfcal(a.self_calibrate)
-    return OrientOptions(sfm=SfMOptions(max_image_size=a.max_size, matcher=a.matcher, self_calibrate=calib),
+    masker = None
+    if a.masks == "auto":
+        from ..surface.masks import MaskOptions
+        from ..workflows.photos import auto_masker
+        masker = auto_masker(MaskOptions(mode=a.masks))
+    return OrientOptions(sfm=SfMOptions(max_image_size=a.max_size, matcher=a.matcher, self_calibrate=calib,
+                                        masks=a.masks, auto_masker=masker),
                          bundle=BundleOptions(self_calibrate=calib), georeference=_policy(a), gcp_file=a.gcp,
                          geo_file=a.geo, check_ids=tuple(a.check or ()),
                          control_sigma_m=a.gcp_sigma)
@@ -81,7 +87,7 @@ def cmd_sfm(a):
 
 def add_commands(add) -> None:
     from ..options import choices, option_default
-    from ..sfm.options import Matcher, SfMOptions
+    from ..sfm.options import MaskMode, Matcher, SfMOptions
     from ..workflows.orient import OrientOptions
     p = add("sfm", cmd_sfm, "structure from motion (pycolmap) + bundle adjustment [+ georeferencing to GCPs]")
     p.add_argument("images", help="folder of photos")
@@ -98,4 +104,7 @@ def add_commands(add) -> None:
     p.add_argument("--matcher", default=str(option_default(SfMOptions, "matcher")), choices=choices(Matcher))
     p.add_argument("--self-calibrate", default=",".join(option_default(SfMOptions, "self_calibrate")), type=str,
                    help="IO parameters estimated by our bundle")
+    p.add_argument("--masks", default=str(option_default(SfMOptions, "masks")), choices=choices(MaskMode),
+                   help="no SIFT features in the background: none, files (the photos' <photo>.mask.png), "
+                        "auto (those files, else automatic masks of a uniform or dark background)")
     p.add_argument("--verbose", action="store_true", help="show COLMAP's log lines")
