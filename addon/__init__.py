@@ -28,7 +28,7 @@ from . import engine_access
 engine_access.install(__name__, os.path.dirname(os.path.abspath(__file__)))  # <addon>.engine
 
 from . import (ops_camera, ops_development, ops_export, ops_frame, ops_import, ops_inspect,  # noqa: E402
-               ops_measure, ops_orient, ops_render, ops_scale, ops_section, ops_surface, operators, photo_links,
+               ops_masks, ops_measure, ops_orient, ops_render, ops_scale, ops_section, ops_surface, operators, photo_links,
                properties, ui)
 
 __all__ = ["CLASSES", "POINTERS", "register", "unregister"]
@@ -49,7 +49,7 @@ CLASSES = (
     # operators, in workflow order
     *_named(operators, "OT", "import_project export_project clear"),
     *_named(ops_import, "OT", "import_images import_control_points import_observations"),
-    photo_links.PGLAB_OT_pack_photos,
+    photo_links.PGLAB_OT_pack_photos, ops_masks.PGLAB_OT_preview_mask,
     ops_camera.PGLAB_OT_edit_camera, ops_measure.PGLAB_OT_measure_point,
     *_named(ops_scale, "OT", "add_scale_bar remove_scale_bar"), ops_orient.PGLAB_OT_orient,
     *_named(ops_frame, "OT", "set_local_frame undo_local_frame"),

@@ -30,7 +30,7 @@ import os
 import bpy
 
 __all__ = ["OperatorError", "enable", "new_scene", "call", "import_project", "export_project", "clear",
-           "import_images", "pack_photos", "import_control_points", "import_observations", "edit_camera", "measure_point",
+           "import_images", "pack_photos", "preview_mask", "import_control_points", "import_observations", "edit_camera", "measure_point",
            "add_scale_bar", "remove_scale_bar", "orient", "set_local_frame", "undo_local_frame",
            "measure_distance", "remove_measurement",
            "show_rays", "show_residuals", "show_ellipsoids", "show_sparse_cloud", "clear_inspect", "build_mesh",
@@ -135,6 +135,14 @@ def import_images(directory, **props) -> None:
 def pack_photos() -> None:
     """Pack the project's photos into the .blend (:mod:`addon.photo_links`)."""
     call("pglab.pack_photos")
+
+
+def preview_mask(image: str = ""):
+    """Show the mask of a photo (default the active one) in the scene's mask mode
+    (``scene.pglab.settings.mask_mode``) as an image datablock; returns that ``bpy.types.Image``."""
+    call("pglab.preview_mask", image=image)
+    iid = image or bpy.context.scene.pglab.images[bpy.context.scene.pglab.active_image_index].name
+    return next(i for i in bpy.data.images if i.get("pglab_mask") == iid)
 
 
 def import_control_points(filepath, **props) -> None:

@@ -97,14 +97,16 @@ class _FileInput:
 # ============================================================================ images
 def folder_photos(folder: str) -> list:
     """The photos of ``folder``: every file whose name ends with one of the engine's photo
-    extensions (:data:`engine.workflows.photos.IMAGE_EXTENSIONS`, any case), sorted by name."""
+    extensions (:data:`engine.workflows.photos.IMAGE_EXTENSIONS`, any case), sorted by name; the
+    masks of the photos (``<photo>.mask.png``, :func:`engine.io.masks.without_masks`) are not photos."""
+    from .engine.io.masks import without_masks
     from .engine.workflows.photos import IMAGE_EXTENSIONS
     if not os.path.isdir(folder):
         if os.path.isfile(folder):
             return [folder]
         raise UserError(f"{folder}: the photo folder does not exist: choose the folder of the photos")
-    names = sorted(n for n in os.listdir(folder)
-                   if n.lower().endswith(IMAGE_EXTENSIONS) and os.path.isfile(os.path.join(folder, n)))
+    names = without_masks(sorted(n for n in os.listdir(folder) if n.lower().endswith(IMAGE_EXTENSIONS)
+                                 and os.path.isfile(os.path.join(folder, n))))
     if not names:
         raise UserError(f"{folder}: no photos ({' '.join(IMAGE_EXTENSIONS)}, any case) in the folder: "
                         "choose the folder of the photos")

@@ -30,6 +30,7 @@ from .engine.sfm.options import ROBUST_LOSSES, Matcher, SfMOptions
 from .engine.workflows.orient import METHOD_DESCRIPTIONS, OrientMethod, OrientOptions, option_default
 from .guard import UserError
 from .jobs import JobOperator
+from .ops_masks import MASK_ITEMS
 
 __all__ = ["PGLAB_OT_orient", "METHOD_ITEMS", "ROBUST_ITEMS", "DATUM_ITEMS", "MATCHER_ITEMS", "LONG_METHODS",
            "scale_source", "resolve_datum", "camera_calibration"]
@@ -140,6 +141,8 @@ class PGLAB_OT_orient(JobOperator, Operator):
     max_num_features: IntProperty(name="SfM Features", default=option_default(SfMOptions, "max_num_features"),
                                   min=16, description="SIFT features per photo at most")
     matcher: EnumProperty(name="SfM Matcher", items=MATCHER_ITEMS, default=str(option_default(SfMOptions, "matcher")))
+    masks: EnumProperty(name="SfM Masks", items=MASK_ITEMS, default=str(option_default(SfMOptions, "masks")),
+                        description="No SfM features in the background (the photos' mask files, or automatic)")
     datum: EnumProperty(name="Datum", items=DATUM_ITEMS, default=str(option_default(BundleOptions, "datum")),
                         description="How position, attitude and scale of the block are defined (bundle)")
 
@@ -155,8 +158,14 @@ class PGLAB_OT_orient(JobOperator, Operator):
         bundle = BundleOptions(self_calibrate=camera_calibration(context.scene, calib), robust=self.robust,
                                snoop=self.snoop or self.remove_blunders, datum=datum,
                                remove_blunders=self.remove_blunders, image_sigma_px=self.image_sigma_px)
+        masker = None
+        if self.masks == "auto":
+            from .engine.surface.masks import MaskOptions
+            from .engine.workflows.photos import auto_masker
+            masker = auto_masker(MaskOptions(mode=self.masks))
         sfm = SfMOptions(max_image_size=int(self.max_image_size), max_num_features=int(self.max_num_features),
-                         matcher=self.matcher, self_calibrate=calib or option_default(SfMOptions, "self_calibrate"))
+                         matcher=self.matcher, self_calibrate=calib or option_default(SfMOptions, "self_calibrate"),
+                         masks=self.masks, auto_masker=masker)
         opts = OrientOptions(images=tuple(s.strip() for s in self.images.split(",") if s.strip()),
                              left=self.left, right=self.right, bundle=bundle, sfm=sfm)
         photos = None

@@ -259,6 +259,7 @@ from .ops_measure import METHOD_DEFAULT as _MEASURE_DEFAULT, METHOD_ITEMS as _ME
 from .ops_orient import (DATUM_ITEMS as _DATUM_ITEMS, MATCHER_ITEMS as _MATCHER_ITEMS,  # noqa: E402
                          METHOD_ITEMS as _METHOD_ITEMS, ROBUST_ITEMS as _ROBUST_ITEMS)
 from .engine.sfm.options import SfMOptions  # noqa: E402
+from .ops_masks import MASK_DEFAULT as _MASK_DEFAULT, MASK_ITEMS as _MASK_ITEMS  # noqa: E402
 from .ops_scale import scale_bar_props as _scale_bar_props  # noqa: E402
 
 
@@ -293,6 +294,8 @@ class PGLAB_PG_settings(PropertyGroup):
     sfm_matcher: EnumProperty(name="Matcher", items=_MATCHER_ITEMS, default=str(option_default(SfMOptions, "matcher")))
     sfm_max_features: IntProperty(name="Features", default=option_default(SfMOptions, "max_num_features"), min=16,
                                   description="SIFT features per photo at most")
+    mask_mode: EnumProperty(name="Masks", items=_MASK_ITEMS, default=_MASK_DEFAULT,
+                            description="Background masks of the photos (SfM features; Preview Mask)")
     active_camera: StringProperty(name="Camera", description="The camera shown in the camera editor")
     # + point_a, point_b, bar_distance, bar_sigma: the scale bar to add / the distance to measure
     # local frame

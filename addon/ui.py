@@ -180,7 +180,7 @@ def _active_point_role(layout, context):
 _ORIENT_COPIED = ("robust", "snoop", "remove_blunders", "image_sigma_px", "datum")
 #: the orient operator's SfM properties ← the panel settings
 _SFM_COPIED = (("max_image_size", "sfm_max_image_size"), ("matcher", "sfm_matcher"),
-               ("max_num_features", "sfm_max_features"))
+               ("max_num_features", "sfm_max_features"), ("masks", "mask_mode"))
 
 
 def _camera_editor(layout, context):
@@ -394,6 +394,8 @@ PGLAB_PT_images = _section(
     _ops(("pglab.import_images", 'IMAGE_DATA'), ("pglab.pack_photos", 'PACKAGE'), align="row"),
     _props(_SETTINGS, "image_planes"),
     _list("PGLAB_UL_images", "images", "active_image_index"),
+    _props(_SETTINGS, "mask_mode"),
+    _ops(("pglab.preview_mask", 'MOD_MASK')),
     _camera_editor)
 
 PGLAB_PT_control = _section(

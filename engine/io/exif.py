@@ -652,7 +652,8 @@ def _list_images(folder_or_paths) -> list[str]:
             if os.path.isfile(folder):
                 return [folder]
             raise InputError(folder, None, "file", "folder of images is missing")
-        names = sorted(n for n in os.listdir(folder) if n.lower().endswith(IMAGE_EXTENSIONS))
+        from .masks import without_masks
+        names = without_masks(sorted(n for n in os.listdir(folder) if n.lower().endswith(IMAGE_EXTENSIONS)))
         if not names:
             raise InputError(folder, None, "file", f"no photos ({' '.join(IMAGE_EXTENSIONS)}, any case) in the folder")
         return [os.path.join(folder, n) for n in names]

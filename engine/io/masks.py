@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["MaskMode", "MASK_SUFFIX", "mask_candidates", "find_mask", "is_mask_file", "photo_shape", "read_mask",
+__all__ = ["MaskMode", "MASK_SUFFIX", "mask_candidates", "find_mask", "is_mask_file", "without_masks", "photo_shape", "read_mask",
            "write_mask"]
 
 #: suffix of the COLMAP-style mask beside a photo: ``<photo>.mask.png``
@@ -101,6 +101,13 @@ def photo_shape(photo_path) -> tuple[int, int]:
             return int(im.size[1]), int(im.size[0])
     except Exception:  # noqa: BLE001 - let the photo reader decide (and name the problem)
         return tuple(int(s) for s in np.asarray(read_image(path)).shape[:2])
+
+
+def without_masks(names) -> list:
+    """``names`` (file names of one folder) without the masks of the photos among them
+    (:func:`is_mask_file`), order kept: the photos of a folder listing."""
+    names = list(names)
+    return [n for n in names if not is_mask_file(n, names)]
 
 
 def read_mask(path, shape=None) -> np.ndarray:

@@ -140,18 +140,16 @@ class _Reporter:
 def _list_images(image_dir_or_paths) -> tuple[str, list[str]]:
     """Root folder and image names relative to it (posix separators, sorted); in a folder, the
     masks of its photos (:func:`engine.io.masks.is_mask_file`) are not images."""
-    from ..io.masks import is_mask_file
+    from ..io.masks import without_masks
     if isinstance(image_dir_or_paths, (str, os.PathLike)):
         root = os.path.abspath(os.fspath(image_dir_or_paths))
         if not os.path.isdir(root):
             raise InputError(root, None, "images", "is not a folder")
         names = []
         for dirpath, _dirs, files in os.walk(root):
-            photos = [fn for fn in files if fn.lower().endswith(IMAGE_EXTENSIONS)]
-            for fn in photos:
-                if not is_mask_file(fn, photos):
-                    rel = os.path.relpath(os.path.join(dirpath, fn), root)
-                    names.append(rel.replace(os.sep, "/"))
+            for fn in without_masks(fn for fn in files if fn.lower().endswith(IMAGE_EXTENSIONS)):
+                rel = os.path.relpath(os.path.join(dirpath, fn), root)
+                names.append(rel.replace(os.sep, "/"))
         names.sort()
     else:
         paths = [os.path.abspath(os.fspath(p)) for p in image_dir_or_paths]
