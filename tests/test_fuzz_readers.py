@@ -2,7 +2,7 @@
 
 Each reader starts from a small valid input written here (a project folder, a BAL problem, a
 Bundler file, a COLMAP model, ODM control files, point lists, PLY clouds and meshes, a GeoTIFF
-DEM, photos with EXIF, side-cars and JSON) and, when ../shared/data is present, from a few of
+DEM, photos with EXIF, masks, side-cars and JSON) and, when ../shared/data is present, from a few of
 its real files (:data:`DATA_SEEDS`; skipped when absent).  Every case applies one to three seeded mutations
 (byte flips, truncation, inserted bytes, extreme numbers such as ``1e308``, ``-0``,
 ``1e-100000000``, 5000-digit integers, ``nan``, ``inf``, huge and negative counts, non-ASCII
@@ -153,7 +153,7 @@ def check_result(name, result):
                 bad = bad or _nonfinite([item.x_min, item.y_max, item.dx, item.dy])
             elif hasattr(item, "dx"):  # GeoRef: the no-data value may be NaN
                 bad = _nonfinite([item.x_min, item.y_max, item.dx, item.dy, item.transform])
-        elif name in ("photo", "image"):
+        elif name in ("photo", "image", "mask_grey", "mask_rgba"):
             bad = None  # pixel values are data (float rasters checked by the loader)
         else:
             bad = _nonfinite(item)
@@ -389,6 +389,13 @@ def _binary_readers(tmp):
 
     readers["photo"] = (_file_reader(png, photo, "photo.png"), False, 0.7)
 
+    from engine.io.masks import read_mask
+    for name, arr in (("mask_grey", np.where(img[..., 0] > 120, 255, 0).astype(np.uint8)),
+                      ("mask_rgba", np.dstack([img, np.full(img.shape[:2], 200, np.uint8)]))):
+        PILImage.fromarray(arr).save(os.path.join(tmp, f"{name}.png"))
+        readers[name] = (_file_reader(open(os.path.join(tmp, f"{name}.png"), "rb").read(),
+                                      lambda q: read_mask(q, shape=(12, 16)), "IMG.JPG.mask.png"), False, 0.5)
+
     model = os.path.join(tmp, "m.obj")
     write_origin_sidecar(model, [500000.0, 4100000.0, 300.0], files=["m.mtl"], extra={"note": "x"})
     side = open(model + ".json", "rb").read()
@@ -438,7 +445,7 @@ def readers(tmp_path_factory):
 READER_NAMES = ["project", "point_list", "point_list_2d", "observations", "bal", "bal_bz2", "bundler",
                 "colmap_text", "gcp_list", "gcp_list_wgs84", "geo_txt", "point_csv", "control_gcp", "opk_csv", "opk_csv_spaces",
                 "ply_cloud_ascii", "ply_cloud_binary", "ply_mesh_ascii", "ply_mesh_binary", "geotiff_strips",
-                "geotiff_tiles", "geotiff_dem", "exif", "image", "photo", "sidecar", "json",
+                "geotiff_tiles", "geotiff_dem", "exif", "image", "photo", "mask_grey", "mask_rgba", "sidecar", "json",
                 *(pytest.param(n, marks=pytest.mark.data) for n in DATA_SEEDS)]
 
 

@@ -51,7 +51,7 @@ MAX_BYTES = {
     "bundle": 2048 * _MiB,    # BAL, Bundler, COLMAP text (decompressed)
     "ply": 4096 * _MiB,       # point clouds and meshes
     "tiff": 4096 * _MiB,      # GeoTIFF DEMs and orthophotos (the file)
-    "photo": 1024 * _MiB,     # one photo file
+    "photo": 1024 * _MiB,     # one photo file (or its mask, engine.io.masks)
     "json": 64 * _MiB,        # side-cars and other JSON
     "world": 1 * _MiB,        # world files, .prj
 }
