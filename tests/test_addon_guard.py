@@ -296,6 +296,17 @@ def _pack_photos(tmp, mp):
     return lambda: bpy.ops.pglab.pack_photos()
 
 
+def _auto_masks(*_args):
+    bpy.context.scene.pglab.settings.mask_mode = "auto"  # the photos have no mask files
+
+
+def _preview_mask(tmp, mp):
+    import addon.ops_masks as M
+    _auto_masks()
+    _fail_once_after(mp, M, "_show")  # the mask image is made and packed, then the failure
+    return lambda: bpy.ops.pglab.preview_mask(image="IMG_1")
+
+
 def _export_report(tmp, mp):
     import engine.report.html as html
     mp.setattr(html, "write_html_report", _raise(MemoryError("injected failure")))
@@ -393,7 +404,7 @@ CASES = {
                                                   edge_bottom="G03", edge_top="G04"),
     "undo_local_frame": _local_frame_case(_with_local_frame, "undo_local_frame"),
     "measure_distance": _measure_distance, "remove_measurement": _remove_measurement,
-    "section": _section, "render_development": _render_development,
+    "section": _section, "render_development": _render_development, "preview_mask": _preview_mask,
 }
 
 
@@ -613,6 +624,10 @@ ENGINE_CASES = {
     "section_late": ("addon.ops_export._scaled", _section_plan, None),  # the files are written
     "render_development": ("engine.ortho.development.development", _development, None),
     "render_development_late": ("engine.io.jsonio.write_json", _development, None),  # the image written
+    "preview_mask": ("engine.surface.masks.auto_mask", lambda t: lambda: bpy.ops.pglab.preview_mask(image="IMG_1"),
+                     _auto_masks),
+    "preview_mask_late": ("addon.ops_masks._show",  # the mask image is made and packed
+                          lambda t: lambda: bpy.ops.pglab.preview_mask(image="IMG_1"), _auto_masks),
 }
 
 
