@@ -144,6 +144,8 @@ class DenseOptions:
     normal_smoothing_px: int = 2        #: half size of the depth smoothing before the normals [px]
     sigma_disparity_px: float = 0.3     #: a-priori disparity precision for the point σ [px]
     max_pixels: int = 100_000_000       #: largest depth map [pixels]; a larger one is refused before matching
+    bias_correction: bool = True        #: correct each pair's disparities by a smooth field fitted to the tie points
+    bias_min_points: int = 30           #: tie points a pair needs for that correction (fewer: none)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -195,6 +197,9 @@ class DenseOptions:
         integer("normal_smoothing_px", 0, 64)
         real("sigma_disparity_px", 0, lo_open=True)
         integer("max_pixels", 1)
+        _check(isinstance(self.bias_correction, (bool, np.bool_)), o, "bias_correction",
+               f"{self.bias_correction!r}: expected True/False")
+        integer("bias_min_points", 3)
         if self.depth_range is not None:
             try:
                 ok = len(self.depth_range) == 2 and all(0 < float(v) < float("inf") for v in self.depth_range)
@@ -709,11 +714,127 @@ def match_pair(cam1: Camera, R1, X01, image1, cam2: Camera, R2, X02, image2, spa
     dR = np.where(okR, dR + off, np.nan).astype(np.float32)
     dL[~(dL > 0)] = np.nan
     dR[~(dR > 0)] = np.nan
+    bias = {"applied": False}
+    if opt.bias_correction and len(sparse_xyz):
+        bias = _correct_disparity_bias(rect, dL, dR, float(L0), float(R0), float(v0),
+                                       np.asarray(sparse_xyz, float).reshape(-1, 3), opt.bias_min_points)
     stats = {"window": [Ww, Hh], "disparity_range_px": [float(dmin), float(dmax)], "num_disparities": num_d,
              "sparse_points": n_sparse, "valid_raw": n_raw, "valid_left": int(np.isfinite(dL).sum()),
-             "valid_right": int(np.isfinite(dR).sum()), "baseline": rect.baseline}
+             "valid_right": int(np.isfinite(dR).sum()), "baseline": rect.baseline, "bias_correction": bias}
     return PairMatch(rect=rect, u0_left=float(L0), u0_right=float(R0), v0=float(v0), disp_left=dL,
                      disp_right=np.ascontiguousarray(dR), stats=stats)
+
+
+def _bias_terms(x, y, W, H, degree):
+    """Polynomial terms ``(N, k)`` of window positions scaled to [−1, 1] (degree 0, 1 or 2)."""
+    a = 2.0 * np.asarray(x, float) / max(W, 1) - 1.0
+    b = 2.0 * np.asarray(y, float) / max(H, 1) - 1.0
+    cols = [np.ones_like(a)]
+    if degree >= 1:
+        cols += [a, b]
+    if degree >= 2:
+        cols += [a * a, a * b, b * b]
+    return np.stack(cols, axis=-1)
+
+
+def _correct_disparity_bias(rect, dL, dR, L0, R0, v0, XYZ, min_points: int) -> dict:
+    """Remove a pair's systematic disparity error, fitted to the bundle's tie points (in place).
+
+    The tie points are triangulated from all their rays by the bundle adjustment; a single
+    pair's dense disparities carry what the pair alone gets wrong: residual image deformation
+    that the camera model leaves (systematic residuals of a few tenths of a pixel), the
+    orientation error of the two images, and the matcher's own small bias (OpenCV's SGBM
+    rounds its 1/16-px parabola upwards, ≈ +0.02 px).  Each tie point seen in the window
+    gives ``r = d_SGBM(u1, v) − (u1 − u2)`` (``u1, u2, v`` its exact normal-case position);
+    a polynomial ``δ(x, y)`` of the window position (constant below 60 points, affine below
+    300, quadratic above) is fitted by least squares with two rounds dropping residuals
+    beyond ``max(3·1.4826·MAD, 0.1 px)``; ``δ`` is subtracted from the left disparities at
+    their own position and from the right ones at the left position they point to.
+
+    Returns the statistics (points used, median residual before/after [px], the field's
+    mean and range over the window [px]); nothing is changed below ``min_points`` points.
+    """
+    H, W = dL.shape
+    q1 = (XYZ - rect.X01) @ rect.R
+    q2 = (XYZ - rect.X02) @ rect.R
+    ok = (q1[:, 2] < 0) & (q2[:, 2] < 0)
+    q1, q2 = q1[ok], q2[ok]
+    u1 = rect.cx - rect.f * q1[:, 0] / q1[:, 2]
+    u2 = rect.cx - rect.f * q2[:, 0] / q2[:, 2]
+    v = rect.cy + rect.f * q1[:, 1] / q1[:, 2]
+    x, y = u1 - L0 - 0.5, v - v0 - 0.5
+    inside = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
+    x, y, dt = x[inside], y[inside], (u1 - u2)[inside]
+    out = {"applied": False, "points": int(len(x))}
+    if len(x) < min_points:
+        return out
+    ds = _sample_disparity(dL, x.astype(np.float32)[:, None], y.astype(np.float32)[:, None]).ravel()
+    r = ds - dt
+    good = np.isfinite(r) & (np.abs(r) < 2.0)
+    x, y, r = x[good], y[good], r[good]
+    out["points"] = int(len(r))
+    if len(r) < min_points:
+        return out
+    degree = 0 if len(r) < 60 else 1 if len(r) < 300 else 2
+    A = _bias_terms(x, y, W, H, degree)
+    use = np.ones(len(r), bool)
+    for _ in range(3):
+        coef, *_ = np.linalg.lstsq(A[use], r[use], rcond=None)
+        res = r - A @ coef
+        mad = 1.4826 * np.median(np.abs(res[use] - np.median(res[use])))
+        use = np.abs(res) <= max(3.0 * mad, 0.1)
+        if use.sum() < max(min_points, A.shape[1] * 3):
+            return out
+    yy, xx = np.mgrid[0:H, 0:W]
+    field = (_bias_terms(xx, yy, W, H, degree) @ coef).astype(np.float32)
+    field += _local_bias(x[use], y[use], res[use], W, H)
+    dL -= field
+    # a right-window pixel x_R with disparity d points to the left-window position x_R + d − (L0 − R0)
+    xl = np.clip(np.rint(xx + np.nan_to_num(dR, nan=0.0) - (L0 - R0)), 0, W - 1).astype(np.int64)
+    dR -= field[yy, xl]
+    out.update({"applied": True, "degree": degree, "points_used": int(use.sum()),
+                "median_before_px": float(np.median(r[use])), "median_after_px": float(np.median(res[use])),
+                "field_mean_px": float(field.mean()), "field_min_px": float(field.min()),
+                "field_max_px": float(field.max())})
+    return out
+
+
+#: cell of the local part of the disparity-bias field [window px]
+_BIAS_CELL = 16
+#: tie points the Gaussian kernel of the local part should hold (its σ grows where they are sparse)
+_BIAS_KERNEL_POINTS = 100
+#: tie points' worth of zero residual added everywhere (shrinks thinly supported places towards 0)
+_BIAS_PRIOR = 10.0
+
+
+def _local_bias(x, y, r, W, H) -> np.ndarray:
+    """Smooth local part ``(H, W)`` [px] of the bias field: a Gaussian-weighted mean of the
+    residuals ``r`` at ``(x, y)``, shrunk towards 0 where few tie points are near.
+
+    The kernel's σ is chosen so that it holds about ``_BIAS_KERNEL_POINTS`` tie points at their
+    mean density (at least 3 cells of ``_BIAS_CELL`` px): the local mean of residuals with a
+    scatter of ~0.2 px is then good to ~0.02 px, well below what it corrects.
+    """
+    import cv2
+
+    gw, gh = W // _BIAS_CELL + 1, H // _BIAS_CELL + 1
+    density = len(r) / float(max(W * H, 1))   # points per px²
+    sigma_px = np.sqrt(_BIAS_KERNEL_POINTS / (2 * np.pi * max(density, 1e-12)))
+    sigma = float(np.clip(sigma_px / _BIAS_CELL, 3.0, max(gw, gh)))
+    ci = np.clip((x / _BIAS_CELL).astype(np.int64), 0, gw - 1)
+    ri = np.clip((y / _BIAS_CELL).astype(np.int64), 0, gh - 1)
+    s = np.zeros((gh, gw), np.float64)
+    n = np.zeros((gh, gw), np.float64)
+    np.add.at(s, (ri, ci), r)
+    np.add.at(n, (ri, ci), 1.0)
+    k = int(2 * np.ceil(3 * sigma) + 1)
+    sb = cv2.GaussianBlur(s, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
+    nb = cv2.GaussianBlur(n, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
+    g = 2 * np.pi * sigma ** 2   # the blur's weights sum to 1: bring the sums back to points
+    cell = (sb * g / (nb * g + _BIAS_PRIOR)).astype(np.float32)
+    # cell centres at (c + 0.5)·cell: resize with the pixel-centre convention, then crop
+    big = cv2.resize(cell, (gw * _BIAS_CELL, gh * _BIAS_CELL), interpolation=cv2.INTER_LINEAR)
+    return big[:H, :W]
 
 
 def _sample_disparity(disp, x, y):
