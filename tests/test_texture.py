@@ -133,7 +133,7 @@ def test_gain_levelling_removes_an_exposure_difference(scene):
     imgs = dict(images)
     imgs["S01"] = np.clip(images["S01"].astype(float) * 0.8, 0, 255).astype(np.uint8)
     pix, fi, ref = texel_truth(surf, mesh_uv)
-    raw = bake_texture(mesh_uv, proj, imgs, size=S, options=TextureOptions(level_gains=False, blend_seams=False))
+    raw = bake_texture(mesh_uv, proj, imgs, size=S, options=TextureOptions(levelling="none", blend_seams=False))
     lab = raw.face_view[fi]
     k = raw.view_ids.index("S01")
     assert mae(raw, pix, ref)[lab == k].mean() > 15.0          # the dark patch
@@ -169,7 +169,7 @@ def test_occluded_faces_do_not_take_colour_from_a_view_that_cannot_see_them():
     red[:] = (200, 30, 30)
     green = np.zeros((240, 320, 3), np.uint8)
     green[:] = (30, 200, 30)
-    opts = TextureOptions(level_gains=False, blend_seams=False)
+    opts = TextureOptions(levelling="none", blend_seams=False)
     res = bake_texture(mesh_uv, proj, {"A": red, "B": green}, size=512, options=opts)
     # which back-wall faces does the panel hide from A (x, z ∈ [0.265, 0.735]) but not from B (x < 0.294)?
     # match the atlas faces back to the original faces by their centroids
@@ -190,7 +190,7 @@ def test_occluded_faces_do_not_take_colour_from_a_view_that_cannot_see_them():
     col = res.texture.reshape(-1, 3)[pix[hidden_a[fi]]].astype(int)
     assert np.all(np.abs(col - (30, 200, 30)).max(axis=1) <= 1)
     # with seam blending on, the hidden faces still never use A
-    res2 = bake_texture(mesh_uv, proj, {"A": red, "B": green}, size=512, options=TextureOptions(level_gains=False))
+    res2 = bake_texture(mesh_uv, proj, {"A": red, "B": green}, size=512, options=TextureOptions(levelling="none"))
     col2 = res2.texture.reshape(-1, 3)[pix[hidden_a[fi]]].astype(int)
     assert np.all(col2[:, 0] < 60)
 
@@ -337,7 +337,7 @@ def test_real_ngi_frames_texture_a_dem_mesh():
     proj = Project(cameras={"dmc": cam}, images=pimgs, points={}, observations=[])
     mesh = mesh_from_dem(dem, step=4).mesh                         # 96 m vertex spacing, 20 k faces
     mesh_uv, _ = uv_atlas(mesh, resolution=512, padding=2)
-    opts = TextureOptions(level_gains=False, blend_seams=False, smooth_iterations=0, padding=0)
+    opts = TextureOptions(levelling="none", blend_seams=False, smooth_iterations=0, padding=0)
     ids = sorted(imgs)
     full = bake_texture(mesh_uv, proj, imgs, size=512)
     assert full.stats["faces_textured"] > 0.6 * len(mesh_uv.faces)

@@ -68,7 +68,7 @@ from ..geometry.collinearity import project
 from ..errors import DegenerateGeometryError, InputError
 from ..options import check as _check, check_int, check_real, enum_option, is_int
 
-__all__ = ["uv_atlas", "UVOptions", "GainAnchor", "TextureOptions", "TextureResult", "bake_texture", "rasterize_triangles",
+__all__ = ["uv_atlas", "UVOptions", "Levelling", "GainAnchor", "TextureOptions", "TextureResult", "bake_texture", "rasterize_triangles",
            "NoTextureViewsError", "mesh_uv"]
 
 
@@ -218,6 +218,14 @@ def rasterize_triangles(tri, shape, max_cells: int = 2_000_000, eps: float = 1e-
 
 
 # ----------------------------------------------------------------------------- options/result
+class Levelling(StrEnum):
+    """How the views' colours are levelled at the seams (:attr:`TextureOptions.levelling`)."""
+
+    NONE = "none"        #: the photos' colours as they are
+    GAIN = "gain"        #: per-view, per-channel gains (log least squares)
+    COLOUR = "colour"    #: per-view 3 × 3 colour matrix + offset, solved jointly over all seams
+
+
 class GainAnchor(StrEnum):
     """How the common factor of the seam-levelling gains is fixed."""
 
@@ -260,22 +268,39 @@ class TextureOptions:
     smooth_iterations: int = 3          #: rounds of view-label smoothing (Potts ICM)
     smooth_weight: float = 0.5          #: weight of agreeing neighbours in the smoothing
     keep_ratio: float = 0.3             #: views scoring below this fraction of the best are not used
-    level_gains: bool = True            #: per-view colour gains levelling the seams
-    gain_reg: float = 0.01              #: regularisation of log g towards 0
-    gain_anchor: GainAnchor = GainAnchor.MEAN  #: how the common gain factor is fixed
-    gain_limit: float = 2.0             #: gains clipped to [1/limit, limit]
-    blend_seams: bool = True            #: cross-fade the views across one ring of faces at seams
+    levelling: Levelling = Levelling.COLOUR  #: seam levelling of the views' colours (none, gain, colour)
+    gain_reg: float = 0.01              #: regularisation of log g towards 0 (levelling "gain")
+    colour_reg: float = 0.01            #: regularisation of the colour transforms towards identity ("colour")
+    gain_anchor: GainAnchor = GainAnchor.MEAN  #: how the common gain / colour transform is fixed
+    gain_limit: float = 2.0             #: gains (colour-matrix diagonals) clipped to [1/limit, limit]
+    colour_offset_limit: float = 64.0   #: colour offsets clipped to ± this [grey levels]
+    blend_seams: bool = True            #: cross-fade the views across the seams
+    blend_rings: int = 1                #: width of the cross-fade on either side of a seam [rings of faces]
+    edge_margin_px: float = 2.0         #: no samples this close to a depth edge / silhouette / mask border [px] (0 = off)
+    edge_depth_rel: float = 0.02        #: relative depth jump between z-buffer pixels that makes a depth edge
+    edge_penalty: float = 0.9           #: face score × (1 − penalty × share of its points near an edge)
     padding: int = 4                    #: rounds of chart dilation [texels]
     fill_color: tuple = (128, 128, 128)  #: RGB of texels of unseen faces
+    level_gains: bool | None = None     #: deprecated: True = levelling "gain", False = "none" (None = unused)
 
     def to_dict(self) -> dict:
         return {k: (list(v) if isinstance(v, tuple) else str(v) if isinstance(v, StrEnum) else v)
-                for k, v in self.__dict__.items()}
+                for k, v in self.__dict__.items() if not (k == "level_gains" and v is None)}
 
     def validate(self) -> None:
         """Raise ``InputError("<texture options>", None, field, problem)`` for a bad value (wrong
-        type, NaN, ±inf, out of range); the choice becomes its enum."""
+        type, NaN, ±inf, out of range); the choice becomes its enum.  The deprecated
+        ``level_gains`` (bool) is translated into ``levelling`` (with a DeprecationWarning)."""
         o = "texture options"
+        if self.level_gains is not None:
+            import warnings
+
+            _check(isinstance(self.level_gains, (bool, np.bool_)), o, "level_gains",
+                   f"{self.level_gains!r}: expected True, False or None")
+            warnings.warn("TextureOptions.level_gains is deprecated: use levelling='gain' / 'none' / 'colour'",
+                          DeprecationWarning, stacklevel=2)
+            self.levelling = Levelling.GAIN if self.level_gains else Levelling.NONE
+            self.level_gains = None
 
         def real(name, lo, hi=None, lo_open=False, hi_open=False):
             check_real(self, o, name, lo, hi, lo_open, hi_open)
@@ -292,9 +317,17 @@ class TextureOptions:
         integer("smooth_iterations", 0, 1000)
         real("smooth_weight", 0.0)
         real("keep_ratio", 0.0, 1.0, lo_open=True)
+        self.levelling = enum_option(Levelling, self.levelling, o, "levelling")
         real("gain_reg", 0.0)
+        real("colour_reg", 0.0)
         self.gain_anchor = enum_option(GainAnchor, self.gain_anchor, o, "gain_anchor")
         real("gain_limit", 1.0)
+        real("colour_offset_limit", 0.0, 255.0)
+        _check(isinstance(self.blend_seams, (bool, np.bool_)), o, "blend_seams", f"{self.blend_seams!r}: expected True or False")
+        integer("blend_rings", 1, 64)
+        real("edge_margin_px", 0.0, 255.0)
+        real("edge_depth_rel", 0.0, lo_open=True)
+        real("edge_penalty", 0.0, 1.0)
         integer("padding", 0, 4096)
         try:
             ok = len(self.fill_color) == 3 and all(0 <= float(c) <= 255 for c in self.fill_color)
@@ -309,7 +342,10 @@ class TextureResult:
 
     ``texture`` (S, S, 3) uint8 (row 0 = top = v 1); ``face_view`` (F,) index into ``view_ids``
     of the view chosen per face (−1 = seen by no image); ``coverage`` (S, S) bool texels that
-    belong to a face; ``gains`` {view: [gR, gG, gB]}; ``stats`` counts and timings.
+    belong to a face; ``gains`` {view: [gR, gG, gB]} (the diagonal of the colour matrix with
+    levelling "colour"); ``colour_transforms`` {view: {"matrix": 3 × 3, "offset": [3] grey
+    levels}}: a photo colour ``c`` (RGB row, 0–255) of that view enters the texture as
+    ``matrix @ c + offset`` (:meth:`level`); ``stats`` counts, texel shares and timings.
     """
 
     texture: np.ndarray = field(repr=False)
@@ -318,14 +354,27 @@ class TextureResult:
     coverage: np.ndarray = field(repr=False)
     gains: dict = field(default_factory=dict)
     stats: dict = field(default_factory=dict)
+    colour_transforms: dict = field(default_factory=dict)
 
     def face_view_ids(self) -> list:
         """Chosen image id per face (None for unseen faces)."""
         return [self.view_ids[i] if i >= 0 else None for i in self.face_view]
 
+    def level(self, view_id: str, rgb) -> np.ndarray:
+        """Photo colours ``(N, 3)`` (0–255) of ``view_id`` as the seam levelling put them into the
+        texture (``matrix @ c + offset``, not clipped); identity for a view without a transform."""
+        c = np.asarray(rgb, float)
+        t = self.colour_transforms.get(view_id)
+        if t is None:
+            return c.copy()
+        return c @ np.asarray(t["matrix"], float).T + np.asarray(t["offset"], float)
+
     def to_dict(self) -> dict:
         d = {"size": int(self.texture.shape[0]), "views": list(self.view_ids),
-             "gains": {k: [float(x) for x in v] for k, v in self.gains.items()}}
+             "gains": {k: [float(x) for x in v] for k, v in self.gains.items()},
+             "colour_transforms": {k: {"matrix": [[float(x) for x in r] for r in v["matrix"]],
+                                       "offset": [float(x) for x in v["offset"]]}
+                                   for k, v in self.colour_transforms.items()}}
         d.update(self.stats)
         return d
 
@@ -373,6 +422,7 @@ class _View:
     image: np.ndarray       # (H, W, 3) uint8 or float32
     sx: float               # image px per camera px
     sy: float
+    mask: np.ndarray | None = None   # (H, W) bool at the image array's size (True = object), or None
 
     r_max: float = 0.0      # largest ideal normalised radius that is projected (see pixels)
 
@@ -397,7 +447,24 @@ class _View:
         return uv[:, 0] * self.sx, uv[:, 1] * self.sy, depth
 
 
-def _collect_views(project, images):
+def _scaled_mask(mask, shape, iid) -> np.ndarray | None:
+    """A mask (any 2-D size, normally the camera's) scaled by nearest neighbour to ``shape``
+    (H, W) of the image array; None when it keeps every pixel."""
+    if mask is None:
+        return None
+    m = np.asarray(mask)
+    if m.ndim != 2 or m.size == 0:
+        raise InputError("<masks>", None, "mask", f"mask of image '{iid}': expected a 2-D (H, W) array, got shape {m.shape}")
+    m = m.astype(bool, copy=False)
+    H, W = int(shape[0]), int(shape[1])
+    if m.shape != (H, W):
+        rows = np.minimum(((np.arange(H) + 0.5) * (m.shape[0] / H)).astype(np.int64), m.shape[0] - 1)
+        cols = np.minimum(((np.arange(W) + 0.5) * (m.shape[1] / W)).astype(np.int64), m.shape[1] - 1)
+        m = m[rows[:, None], cols[None, :]]
+    return None if m.all() else np.ascontiguousarray(m)
+
+
+def _collect_views(project, images, masks=None):
     views = []
     for iid in sorted(images):
         if iid not in project.images:
@@ -409,7 +476,10 @@ def _collect_views(project, images):
         arr = _as_rgb(images[iid])
         sx = arr.shape[1] / float(cam.width)
         sy = arr.shape[0] / float(cam.height)
-        views.append(_View(iid, cam, im.R(), np.asarray(im.X0, float), arr, sx, sy))
+        m = None
+        if masks is not None:
+            m = masks(iid) if callable(masks) else masks.get(iid)
+        views.append(_View(iid, cam, im.R(), np.asarray(im.X0, float), arr, sx, sy, _scaled_mask(m, arr.shape[:2], iid)))
     if not views:
         raise NoTextureViewsError("no oriented image to texture from")
     return views
@@ -434,8 +504,78 @@ def _zbuffer(view: _View, V, F, max_side: int):
     return zbuf.reshape(Hb, Wb), (Wb / W, Hb / H), f_buf
 
 
+@dataclass
+class _Edges:
+    """Where a view must not be sampled.  ``dist_buf`` (Hb, Wb) uint8: distance [buffer px,
+    clipped at 255] to the nearest depth-edge pixel of the z-buffer (None: no edge, or
+    ``edge_margin_px`` = 0); ``kx, ky`` buffer px per image px; ``mask_dist`` (H, W) uint8:
+    distance [image px, clipped] of an object pixel to the nearest background pixel of the mask
+    (0 on the background; None without a mask)."""
+
+    kx: float
+    ky: float
+    dist_buf: np.ndarray | None = None
+    mask_dist: np.ndarray | None = None
+
+
+def _edge_maps(view: _View, zbuf, scale, opt: TextureOptions) -> _Edges:
+    """Depth edges of the z-buffer ``zbuf`` (inf = empty) and the mask border of ``view``.
+
+    A buffer pixel is a depth-edge pixel when it shows the mesh and a 4-neighbour is empty
+    (silhouette against nothing) or lies deeper / nearer by more than ``edge_depth_rel`` of the
+    nearer depth (occlusion boundary; both sides are marked).
+    """
+    import cv2
+
+    e = _Edges(float(scale[0]), float(scale[1]))
+    if opt.edge_margin_px > 0:
+        fin = np.isfinite(zbuf)
+        edge = np.zeros(zbuf.shape, bool)
+        thr = opt.edge_depth_rel
+        with np.errstate(invalid="ignore"):
+            for za, zb, fa, fb, ea, eb in ((zbuf[:, :-1], zbuf[:, 1:], fin[:, :-1], fin[:, 1:], edge[:, :-1], edge[:, 1:]),
+                                           (zbuf[:-1], zbuf[1:], fin[:-1], fin[1:], edge[:-1], edge[1:])):
+                jump = (fa != fb) | (fa & fb & (np.abs(za - zb) > thr * np.minimum(za, zb)))
+                ea |= jump & fa
+                eb |= jump & fb
+        if edge.any():
+            d = cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, 3)
+            e.dist_buf = np.minimum(d, 255).astype(np.uint8)
+    if view.mask is not None:
+        d = cv2.distanceTransform(view.mask.astype(np.uint8), cv2.DIST_L2, 3)
+        e.mask_dist = np.minimum(d, 255).astype(np.uint8)
+    return e
+
+
+def _edge_state(e: _Edges, u, v, margin: float):
+    """``(hard, near)`` (N,) bool for image points ``u, v`` (N,) [px, corner origin]: ``hard`` =
+    a tap of the bilinear sample may be a background pixel of the mask (never sampled);
+    ``near`` = within about ``margin`` px of a depth edge, silhouette or mask border (sampled
+    only when no view is clean)."""
+    n = len(u)
+    hard = np.zeros(n, bool)
+    near = np.zeros(n, bool)
+    if e.mask_dist is None and (e.dist_buf is None or margin <= 0):
+        return hard, near
+    uu = np.nan_to_num(np.asarray(u, float), nan=-1.0)
+    vv = np.nan_to_num(np.asarray(v, float), nan=-1.0)
+    if e.mask_dist is not None:
+        H, W = e.mask_dist.shape
+        d = e.mask_dist[np.clip(vv.astype(np.int64), 0, H - 1), np.clip(uu.astype(np.int64), 0, W - 1)]
+        hard = d < 2                    # the 2 × 2 taps lie within √2 px of the nearest pixel
+        if margin > 0:
+            near = d < margin + 2
+    if e.dist_buf is not None and margin > 0:
+        Hb, Wb = e.dist_buf.shape
+        d = e.dist_buf[np.clip((vv * e.ky).astype(np.int64), 0, Hb - 1), np.clip((uu * e.kx).astype(np.int64), 0, Wb - 1)]
+        near |= d < margin * e.kx + 1.0   # + one buffer pixel: the edge lies between pixel centres
+    return hard, near
+
+
 def _face_scores(view: _View, V, F, fn, opt: TextureOptions):
-    """Score (F,) (0 = not a candidate) and visibility (F,) bool of every face in ``view``."""
+    """Score (F,) (0 = not a candidate), visibility (F,) bool of every face in ``view`` and the
+    view's :class:`_Edges`.  Faces whose sample points lie near an edge are penalised; faces
+    mostly on the mask's background are neither candidates nor visible."""
     H, W = view.image.shape[:2]
     u, v, d = view.pixels(V)
     m = opt.frame_margin_px
@@ -451,9 +591,11 @@ def _face_scores(view: _View, V, F, fn, opt: TextureOptions):
     area = np.nan_to_num(area)
     # depth test
     zbuf, (kx, ky), f_buf = _zbuffer(view, V, F, opt.zbuffer_max_side)
+    edges = _edge_maps(view, zbuf, (kx, ky), opt)
     Hb, Wb = zbuf.shape
     ci = np.nonzero(cand)[0]
     vis = np.zeros(len(F), bool)
+    penalty = np.ones(len(F))
     if ci.size:
         P = V[F[ci]]                                       # (n, 3, 3)
         c = P.mean(axis=1, keepdims=True)
@@ -465,9 +607,14 @@ def _face_scores(view: _View, V, F, fn, opt: TextureOptions):
         tol = sd * (opt.depth_tol_rel + 1.5 / f_buf)
         ok = (sd <= zb + tol).reshape(-1, 4)
         vis[ci] = ok.mean(axis=1) >= opt.min_visible_fraction - 1e-9
+        hard, near = _edge_state(edges, su, sv, opt.edge_margin_px)
+        hc, nc = _edge_state(edges, uf[ci].ravel(), vf[ci].ravel(), opt.edge_margin_px)
+        vis[ci] &= hard.reshape(-1, 4).mean(axis=1) <= 0.5
+        frac = (near.reshape(-1, 4).sum(axis=1) + (nc | hc).reshape(-1, 3).sum(axis=1)) / 7.0
+        penalty[ci] = 1.0 - opt.edge_penalty * frac
     cand &= vis
-    score = np.where(cand, area * np.clip(cosang, 0, 1) ** opt.angle_weight, 0.0)
-    return score, vis & inframe[F].all(axis=1)
+    score = np.where(cand, area * np.clip(cosang, 0, 1) ** opt.angle_weight * penalty, 0.0)
+    return score, vis & inframe[F].all(axis=1), edges
 
 
 def _face_adjacency(F):
@@ -506,66 +653,158 @@ def _select_views(scores, adj, opt: TextureOptions):
     return label
 
 
-def _level_gains(views, V, F, label, opt: TextureOptions):
-    """Per-view RGB gains from colour differences at vertices shared by different views."""
+def _seam_samples(views, edges, V, F, label, opt: TextureOptions, sigma: float = 1.5):
+    """Colours of the views at vertices shared by faces of different views.
+
+    Every (vertex, view) incidence of the labelled faces at a seam vertex is sampled on a
+    slightly blurred copy of the view (σ = 1.5 px); samples near an edge (``edge_margin_px``
+    + 4 px for the blur) or on the mask's background and saturated samples (a channel ≥ 250)
+    are dropped, and so are vertices left with fewer than two views.  Returns ``(vert, view,
+    col)``: seam-vertex number (n,) (0 … vertices − 1, sorted), view index (n,) and colour
+    (n, 3) [0–255] of every kept sample.
+    """
     import cv2
 
-    nv = len(views)
-    gains = np.ones((nv, 3))
     seen = label >= 0
-    if nv < 2 or not seen.any():
-        return gains
-    # (vertex, view) incidences
+    empty = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3)))
+    if len(views) < 2 or not seen.any():
+        return empty
     vv = np.stack([F[seen].ravel(), np.repeat(label[seen], 3)], axis=1)
-    vv = np.unique(vv, axis=0)
+    vv = np.unique(vv, axis=0)                          # sorted by vertex, then view
     counts = np.bincount(vv[:, 0], minlength=len(V))
-    seam = counts[vv[:, 0]] > 1
-    vv = vv[seam]
+    vv = vv[counts[vv[:, 0]] > 1]
     if len(vv) == 0:
-        return gains
+        return empty
     col = np.full((len(vv), 3), np.nan)
     for k, view in enumerate(views):
         m = vv[:, 1] == k
         if not m.any():
             continue
-        blur = cv2.GaussianBlur(view.image.astype(np.float32), (0, 0), 1.5)
+        blur = cv2.GaussianBlur(view.image.astype(np.float32), (0, 0), sigma)
         u, v, _ = view.pixels(V[vv[m, 0]])
         c, ok = _bilinear(blur, u, v)
-        c[~ok] = np.nan
+        hard, near = _edge_state(edges[k], u, v, opt.edge_margin_px + 2.5 * sigma if opt.edge_margin_px > 0 else 0.0)
+        c[~ok | hard | near | (c >= 250).any(axis=1)] = np.nan
         col[m] = c
-    # pairs (consecutive entries of the same vertex with the first one of that vertex)
-    order = np.lexsort((vv[:, 1], vv[:, 0]))
-    vv, col = vv[order], col[order]
-    first = np.r_[True, vv[1:, 0] != vv[:-1, 0]]
-    head = np.maximum.accumulate(np.where(first, np.arange(len(vv)), 0))
-    pi = head[~first]
-    pj = np.nonzero(~first)[0]
-    ok = np.all(np.isfinite(col[pi]), axis=1) & np.all(np.isfinite(col[pj]), axis=1)
-    pi, pj = pi[ok], pj[ok]
-    if len(pi) == 0:
+    ok = np.isfinite(col).all(axis=1)
+    vv, col = vv[ok], col[ok]
+    counts = np.bincount(vv[:, 0], minlength=len(V)) if len(vv) else np.zeros(len(V), np.int64)
+    keep = counts[vv[:, 0]] > 1
+    vv, col = vv[keep], col[keep]
+    _, vert = np.unique(vv[:, 0], return_inverse=True)
+    return np.asarray(vert).reshape(-1), vv[:, 1], col
+
+
+def _level_gains(samples, n_faces, opt: TextureOptions):
+    """Per-view RGB gains (nv, 3) from the seam samples (levelling "gain"): ``log g_a − log g_b
+    = log c_b − log c_a`` for every later view of a vertex against its first one."""
+    vert, view, col = samples
+    nv = len(n_faces)
+    gains = np.ones((nv, 3))
+    if len(vert) == 0:
         return gains
-    lc = np.log(np.clip(col, 2.0, None))
-    A = np.zeros((len(pi) + nv, nv))
-    A[np.arange(len(pi)), vv[pi, 1]] = 1.0
-    A[np.arange(len(pi)), vv[pj, 1]] = -1.0
-    A[len(pi) + np.arange(nv), np.arange(nv)] = opt.gain_reg * math.sqrt(max(len(pi), 1) / nv)
+    first = np.r_[True, vert[1:] != vert[:-1]]
+    head = np.maximum.accumulate(np.where(first, np.arange(len(vert)), 0))
+    pi, pj = head[~first], np.nonzero(~first)[0]
+    a, b = view[pi], view[pj]
+    la, lb = np.log(np.clip(col[pi], 2.0, None)), np.log(np.clip(col[pj], 2.0, None))
+    A = np.zeros((len(a) + nv, nv))
+    A[np.arange(len(a)), a] = 1.0
+    A[np.arange(len(a)), b] = -1.0
+    A[len(a) + np.arange(nv), np.arange(nv)] = opt.gain_reg * math.sqrt(max(len(a), 1) / nv)
     for ch in range(3):
-        rhs = np.r_[lc[pj, ch] - lc[pi, ch], np.zeros(nv)]
+        rhs = np.r_[lb[:, ch] - la[:, ch], np.zeros(nv)]
         # robust: two passes, the second without the worst 10 % residuals
         w = np.ones(len(rhs))
         for _ in range(2):
             sol, *_ = np.linalg.lstsq(A * w[:, None], rhs * w, rcond=None)
-            r = np.abs(A @ sol - rhs)[:len(pi)]
+            r = np.abs(A @ sol - rhs)[:len(a)]
             if len(r) > 10:
-                w[:len(pi)] = (r <= np.quantile(r, 0.9)).astype(float)
+                w[:len(a)] = (r <= np.quantile(r, 0.9)).astype(float)
         gains[:, ch] = np.exp(sol)
     # gauge: a common factor is not observable from the seams
-    n = np.bincount(label[seen], minlength=nv).astype(float)
     if opt.gain_anchor == GainAnchor.LARGEST:
-        gains /= gains[int(np.argmax(n))]
+        gains /= gains[int(np.argmax(n_faces))]
     else:  # GainAnchor.MEAN (TextureOptions.validate checked the choice)
-        gains /= np.exp((n[:, None] * np.log(gains)).sum(0) / n.sum())
+        gains /= np.exp((n_faces[:, None] * np.log(gains)).sum(0) / n_faces.sum())
     return np.clip(gains, 1.0 / opt.gain_limit, opt.gain_limit)
+
+
+def _level_colour(samples, n_faces, opt: TextureOptions, iterations: int = 10):
+    """Per-view colour transforms ``c' = M c + o`` from the seam samples (levelling "colour").
+
+    Model (colours in units of full scale, c / 255): every seam vertex ``v`` has one unknown
+    colour ``y_v``; view ``k`` observes it as ``c_vk = A_k y_v + b_k`` (+ noise), so the noise
+    sits in the observations only and the slopes are not diluted as in a regression of one
+    noisy view on another.  Alternating least squares, ``iterations`` rounds: the views'
+    ``(A_k, b_k)`` (ridge towards ``(I, 0)``: rows of weight ``colour_reg · √(samples / views)``;
+    the view with most faces is held at the identity: a common transform of all views is not
+    observable), then every ``y_v``; robust from the second round on with the Cauchy weight
+    ``1 / (1 + (r / 2.5 s)²)`` of the residual norm ``r`` of a sample (s = 1.4826 · median r).
+    The transform into the texture is the inverse ``M = A⁻¹, o = −A⁻¹ b``.  Gauge
+    (``gain_anchor``): "largest" keeps that view at the identity, "mean" composes every
+    transform with the inverse of the face-count-weighted mean transform.  Limits: diagonals
+    to ``[1/gain_limit, gain_limit]``, off-diagonals to ``± (1 − 1/gain_limit)``, offsets to
+    ``± colour_offset_limit``.
+
+    Returns ``M`` (nv, 3, 3) and ``o`` (nv, 3) [grey levels].
+    """
+    vert, view, col = samples
+    nv = len(n_faces)
+    M = np.tile(np.eye(3), (nv, 1, 1))
+    o = np.zeros((nv, 3))
+    if len(vert) == 0 or nv < 2:
+        return M, o
+    ref = int(np.argmax(n_faces))
+    c = col / 255.0
+    n, nvert = len(vert), int(vert.max()) + 1
+    A = np.tile(np.eye(3), (nv, 1, 1))
+    b = np.zeros((nv, 3))
+    w = np.ones(n)
+    lam = opt.colour_reg ** 2 * n / nv                 # as the rows colour_reg · √(samples / views)
+    prior = np.vstack([np.eye(3), np.zeros((1, 3))])   # θ = [Aᵀ; bᵀ] (4, 3) of the identity
+    free = np.arange(nv) != ref
+
+    def solve_y():
+        Ak, ck = A[view], c - b[view]
+        G = np.zeros((nvert, 3, 3))
+        h = np.zeros((nvert, 3))
+        np.add.at(G, vert, w[:, None, None] * np.einsum("nji,njk->nik", Ak, Ak))
+        np.add.at(h, vert, w[:, None] * np.einsum("nji,nj->ni", Ak, ck))
+        G += 1e-9 * np.eye(3)
+        return np.linalg.solve(G, h[..., None])[..., 0]
+
+    y = solve_y()
+    for it in range(iterations):
+        Z = np.c_[y[vert], np.ones(n)]                  # (n, 4)
+        N = np.zeros((nv, 4, 4))
+        Rh = np.zeros((nv, 4, 3))
+        np.add.at(N, view, w[:, None, None] * Z[:, :, None] * Z[:, None, :])
+        np.add.at(Rh, view, w[:, None, None] * Z[:, :, None] * c[:, None, :])
+        theta = np.linalg.solve(N + lam * np.eye(4), Rh + lam * prior)   # (nv, 4, 3)
+        A[free] = np.transpose(theta[free, :3], (0, 2, 1))
+        b[free] = theta[free, 3]
+        y = solve_y()
+        r = np.linalg.norm(c - np.einsum("nij,nj->ni", A[view], y[vert]) - b[view], axis=1)
+        sc = max(1.4826 * float(np.median(r)), 0.5 / 255.0)
+        w = 1.0 / (1.0 + (r / (2.5 * sc)) ** 2)
+    for k in range(nv):
+        if np.linalg.cond(A[k]) < 1e6:
+            M[k] = np.linalg.inv(A[k])
+            o[k] = -M[k] @ b[k]
+    if opt.gain_anchor != GainAnchor.LARGEST:           # "mean": the weighted mean transform → identity
+        wf = n_faces / n_faces.sum()
+        Mm = np.einsum("k,kij->ij", wf, M)
+        om = wf @ o
+        if np.linalg.cond(Mm) < 1e6:
+            Gi = np.linalg.inv(Mm)
+            M = np.einsum("ij,kjl->kil", Gi, M)
+            o = (o - om) @ Gi.T
+    diag = np.eye(3, dtype=bool)
+    lim = opt.gain_limit
+    M = np.where(diag, np.clip(M, 1.0 / lim, lim), np.clip(M, -(1.0 - 1.0 / lim), 1.0 - 1.0 / lim))
+    o = np.clip(o * 255.0, -opt.colour_offset_limit, opt.colour_offset_limit)
+    return M, o
 
 
 def _dilate(tex, mask, iterations):
@@ -598,7 +837,7 @@ def _dilate(tex, mask, iterations):
 
 # ----------------------------------------------------------------------------- baking
 def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options: TextureOptions | None = None,
-                 progress: Callable[[float, str], bool | None] | None = None) -> TextureResult:
+                 progress: Callable[[float, str], bool | None] | None = None, masks=None) -> TextureResult:
     """Bake a texture for a UV-mapped mesh from the project's oriented photos.
 
     Parameters
@@ -615,6 +854,10 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
         Texture side S in texels.
     options : TextureOptions
     progress : callable(fraction, message) → bool or None
+    masks : mapping or callable, optional
+        ``image id → (H, W) bool or None`` (True = object pixel), normally at the camera's full
+        resolution; scaled by nearest neighbour to the image array.  Background pixels are
+        never sampled (no bilinear tap touches one); None = no mask for that photo.
 
     Returns
     -------
@@ -636,22 +879,24 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     UV = mesh_uv(mesh_with_uv)
     if len(F) == 0:
         raise DegenerateGeometryError("the mesh has no faces")
-    views = _collect_views(project, images)
+    views = _collect_views(project, images, masks)
     nv = len(views)
     fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     fnl = np.linalg.norm(fn, axis=1, keepdims=True)
     fn = np.where(fnl > 0, fn / np.where(fnl > 0, fnl, 1.0), 0.0)
-    # 1. scores and visibility
+    # 1. scores, visibility, edges
     scores = np.zeros((len(F), nv))
     visible = np.zeros((len(F), nv), bool)
+    edges = []
     for k, view in enumerate(views):
         report_progress(progress, 0.4 * k / nv, f"visibility in {view.id}")
-        scores[:, k], visible[:, k] = _face_scores(view, V, F, fn, opt)
+        scores[:, k], visible[:, k], e = _face_scores(view, V, F, fn, opt)
+        edges.append(e)
     t_vis = time.perf_counter() - t0
     if not (scores > 0).any():
         raise NoTextureViewsError("no image sees any face of the mesh (check orientation and normals)")
     # 2. view selection.  The atlas splits vertices along chart cuts; neighbourhood (label
-    # smoothing, gain levelling, seam blending) must see across them: use welded vertices.
+    # smoothing, levelling, seam blending) must see across them: use welded vertices.
     Vw, weld = np.unique(V, axis=0, return_inverse=True)
     Fw = np.asarray(weld).reshape(-1)[F]
     adj = _face_adjacency(Fw)
@@ -676,27 +921,60 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
         sl = slice(s0, s0 + 1_000_000)
         X[sl] = np.einsum("ij,ijk->ik", bary[sl].astype(np.float64), Vl[F[fi[sl]]]) + c0
     t_raster = time.perf_counter() - t1
-    # 5. gains
+    # 5. levelling: per view c' = M c + o
     t1 = time.perf_counter()
-    gains = _level_gains(views, Vw, Fw, label, opt) if opt.level_gains else np.ones((nv, 3))
-    # 6. per-vertex view weights (fraction of incident faces per view)
     seen = label >= 0
+    n_faces = np.bincount(label[seen], minlength=nv).astype(float)
+    Mc = np.tile(np.eye(3), (nv, 1, 1))
+    oc = np.zeros((nv, 3))
+    if opt.levelling != Levelling.NONE and nv > 1:
+        samples = _seam_samples(views, edges, Vw, Fw, label, opt)
+        if opt.levelling == Levelling.GAIN:
+            Mc = np.eye(3)[None] * _level_gains(samples, n_faces, opt)[:, None, :]
+        else:  # Levelling.COLOUR (validated)
+            Mc, oc = _level_colour(samples, n_faces, opt)
+        n_samples = int(len(samples[0]))
+    else:
+        n_samples = 0
+    identity = [bool(np.allclose(Mc[k], np.eye(3)) and np.allclose(oc[k], 0.0)) for k in range(nv)]
+    Mt32 = [Mc[k].T.astype(np.float32) for k in range(nv)]
+    o32 = [oc[k].astype(np.float32) for k in range(nv)]
+
+    def levelled(k, c):
+        return c if identity[k] else c @ Mt32[k] + o32[k]
+    t_level = time.perf_counter() - t1
+    # 6. per-vertex view weights (fraction of incident faces per view, widened by blend_rings)
+    t1 = time.perf_counter()
     if opt.blend_seams:
         from scipy import sparse
         rows = Fw[seen].ravel()
         cols = np.repeat(label[seen], 3)
         Wv = sparse.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(len(Vw), nv))
+        if opt.blend_rings > 1:
+            e = np.concatenate([Fw[:, [0, 1]], Fw[:, [1, 2]], Fw[:, [2, 0]]])
+            Av = sparse.csr_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                                   shape=(len(Vw), len(Vw)))
+            Av.data[:] = 1.0
+            Av = Av + sparse.identity(len(Vw), format="csr")
+            Av = sparse.diags(1.0 / np.asarray(Av.sum(axis=1)).ravel()) @ Av
+            rs = np.asarray(Wv.sum(axis=1)).ravel()
+            Wv = sparse.diags(1.0 / np.where(rs > 0, rs, 1.0)) @ Wv
+            for _ in range(opt.blend_rings - 1):
+                Wv = Av @ Wv
         rs = np.asarray(Wv.sum(axis=1)).ravel()
         Wv = sparse.diags(1.0 / np.where(rs > 0, rs, 1.0)) @ Wv
         Wv = Wv.tocsc()
     t_prep = time.perf_counter() - t1
-    # 4. sampling
+    # 4. sampling: the blend of the views, each sample only where clean (no edge, no mask)
     t1 = time.perf_counter()
+    margin = opt.edge_margin_px
     acc = np.zeros((len(pix), 3), np.float32)
     wsum = np.zeros(len(pix), np.float32)
+    best_ok = np.zeros(len(pix), bool)
     tlab = label[fi]
+    CH = 1_000_000
     for k, view in enumerate(views):
-        report_progress(progress, 0.5 + 0.45 * k / nv, f"sampling {view.id}")
+        report_progress(progress, 0.5 + 0.4 * k / nv, f"sampling {view.id}")
         if opt.blend_seams:
             col = np.asarray(Wv[:, k].todense()).ravel()
             face_k = (col[Fw] > 0).any(axis=1) & visible[:, k] & seen
@@ -709,38 +987,85 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
             wk = np.ones(len(sel))
         if sel.size == 0:
             continue
-        for s0 in range(0, sel.size, 1_000_000):
-            ss = sel[s0:s0 + 1_000_000]
+        for s0 in range(0, sel.size, CH):
+            ss = sel[s0:s0 + CH]
             u, v, _ = view.pixels(X[ss])
             c, ok = _bilinear(view.image, u, v)
-            w = (wk[s0:s0 + 1_000_000] * ok).astype(np.float32)
-            acc[ss] += w[:, None] * c * gains[k].astype(np.float32)
+            hard, near = _edge_state(edges[k], u, v, margin)
+            ok &= ~(hard | near)
+            w = (wk[s0:s0 + CH] * ok).astype(np.float32)
+            acc[ss] += w[:, None] * levelled(k, c)
             wsum[ss] += w
+            best_ok[ss] |= ok & (tlab[ss] == k)
+    # fallback: texels no blended view could sample cleanly take the next views of their face
+    # by score; texels no view samples cleanly take their chosen view anyway ("forced")
+    rem = np.nonzero((wsum <= 0) & (tlab >= 0))[0]
+    n_ranks = min(nv, 4)
+    if rem.size and nv > 1:
+        order = np.argsort(-scores, axis=1, kind="stable")[:, :n_ranks]
+        for r in range(n_ranks):
+            if rem.size == 0:
+                break
+            vk = order[fi[rem], r]
+            okv = (scores[fi[rem], vk] > 0) & (vk != tlab[rem])
+            for k in np.unique(vk[okv]):
+                idx = rem[okv & (vk == k)]
+                u, v, _ = views[k].pixels(X[idx])
+                c, ok = _bilinear(views[k].image, u, v)
+                hard, near = _edge_state(edges[k], u, v, margin)
+                ok &= ~(hard | near)
+                acc[idx[ok]] = levelled(k, c[ok])
+                wsum[idx[ok]] = 1.0
+            rem = rem[wsum[rem] <= 0]
+    forced = np.zeros(len(pix), bool)
+    for k in np.unique(tlab[rem]) if rem.size else ():
+        idx = rem[tlab[rem] == k]
+        u, v, _ = views[k].pixels(X[idx])
+        c, ok = _bilinear(views[k].image, u, v)
+        hard, _ = _edge_state(edges[k], u, v, 0.0)
+        ok &= ~hard
+        acc[idx[ok]] = levelled(k, c[ok])
+        wsum[idx[ok]] = 1.0
+        forced[idx[ok]] = True
     t_sample = time.perf_counter() - t1
+    good = wsum > 0
     tex = np.zeros((S * S, 3), np.float32)
     tex[:] = np.asarray(opt.fill_color, np.float32)
-    good = wsum > 0
     tex[pix[good]] = acc[good] / wsum[good, None]
     coverage = np.zeros(S * S, bool)
     coverage[pix] = True
+    # the padding grows from the sampled texels (and those of unseen faces, fill colour) into the
+    # unsampled texels of seen faces and around the charts
     filled = np.zeros(S * S, bool)
-    filled[pix] = True
+    filled[pix[good | (tlab < 0)]] = True
     tex = tex.reshape(S, S, 3)
     t1 = time.perf_counter()
     tex, grown = _dilate(tex, filled.reshape(S, S), opt.padding)
     t_pad = time.perf_counter() - t1
-    tex[~grown] = 0.0
+    tex[~grown & ~coverage.reshape(S, S)] = 0.0
     texture = np.clip(np.round(tex), 0, 255).astype(np.uint8)
-    counts = np.bincount(label[seen], minlength=nv)
     seam_edges = int(np.sum((label[adj[:, 0]] != label[adj[:, 1]]))) if len(adj) else 0
+    n_tex = max(len(pix), 1)
+    n_best = int(best_ok.sum())
+    n_forced = int(forced.sum())
+    n_unsampled = int((~good).sum())
+    n_fallback = len(pix) - n_best - n_forced - n_unsampled
     stats = {"faces": int(len(F)), "faces_textured": int(seen.sum()), "faces_unseen": int((~seen).sum()),
-             "faces_per_view": {views[k].id: int(counts[k]) for k in range(nv)},
+             "faces_per_view": {views[k].id: int(n_faces[k]) for k in range(nv)},
              "seam_edges": seam_edges, "edges": int(len(adj)),
              "texels_covered": int(len(pix)), "coverage": float(len(pix)) / (S * S),
-             "texels_unsampled": int((~good).sum()),
-             "time_visibility_s": t_vis, "time_raster_s": t_raster, "time_levelling_s": t_prep,
-             "time_sampling_s": t_sample, "time_padding_s": t_pad, "time_total_s": time.perf_counter() - t0}
+             "texels_unsampled": n_unsampled, "texels_best": n_best, "texels_fallback": n_fallback,
+             "texels_forced": n_forced,
+             "texels_best_share": n_best / n_tex, "texels_fallback_share": n_fallback / n_tex,
+             "texels_forced_share": n_forced / n_tex, "texels_unsampled_share": n_unsampled / n_tex,
+             "levelling": str(opt.levelling), "levelling_samples": n_samples,
+             "views_masked": int(sum(v.mask is not None for v in views)),
+             "time_visibility_s": t_vis, "time_raster_s": t_raster, "time_levelling_s": t_level,
+             "time_blend_weights_s": t_prep, "time_sampling_s": t_sample, "time_padding_s": t_pad,
+             "time_total_s": time.perf_counter() - t0}
     report_progress(progress, 1.0, f"texture {S}×{S}: {seen.sum()} of {len(F)} faces textured")
+    transforms = {views[k].id: {"matrix": Mc[k].tolist(), "offset": oc[k].tolist()} for k in range(nv)}
     return TextureResult(texture=texture, face_view=label.astype(np.int64), view_ids=[v.id for v in views],
-                         coverage=coverage.reshape(S, S), gains={views[k].id: gains[k].tolist() for k in range(nv)},
-                         stats=stats)
+                         coverage=coverage.reshape(S, S),
+                         gains={views[k].id: np.diag(Mc[k]).tolist() for k in range(nv)},
+                         stats=stats, colour_transforms=transforms)
