@@ -510,15 +510,19 @@ class _Edges:
     clipped at 255] to the nearest depth-edge pixel of the z-buffer (None: no edge, or
     ``edge_margin_px`` = 0); ``kx, ky`` buffer px per image px; ``mask_dist`` (H, W) uint8:
     distance [image px, clipped] of an object pixel to the nearest background pixel of the mask
-    (0 on the background; None without a mask)."""
+    (0 on the background; None without a mask); ``zbuf`` the depth buffer (float16, relative
+    to ``zscale``: ~5e-4 relative precision) for the depth test of every sample."""
 
     kx: float
     ky: float
     dist_buf: np.ndarray | None = None
     mask_dist: np.ndarray | None = None
+    zbuf: np.ndarray | None = None      # (Hb, Wb) float16 depth / zscale (inf = empty)
+    zscale: float = 1.0
+    ztol: float = 0.0                   # relative depth tolerance of the per-sample depth test
 
 
-def _edge_maps(view: _View, zbuf, scale, opt: TextureOptions) -> _Edges:
+def _edge_maps(view: _View, zbuf, scale, f_buf, opt: TextureOptions) -> _Edges:
     """Depth edges of the z-buffer ``zbuf`` (inf = empty) and the mask border of ``view``.
 
     A buffer pixel is a depth-edge pixel when it shows the mesh and a 4-neighbour is empty
@@ -528,6 +532,11 @@ def _edge_maps(view: _View, zbuf, scale, opt: TextureOptions) -> _Edges:
     import cv2
 
     e = _Edges(float(scale[0]), float(scale[1]))
+    fz = zbuf[np.isfinite(zbuf)]
+    if fz.size:
+        e.zscale = float(fz.max())
+        e.zbuf = (zbuf / e.zscale).astype(np.float16)
+        e.ztol = opt.depth_tol_rel + 1.5 / f_buf + 1e-3      # + the float16 rounding
     if opt.edge_margin_px > 0:
         fin = np.isfinite(zbuf)
         edge = np.zeros(zbuf.shape, bool)
@@ -547,35 +556,38 @@ def _edge_maps(view: _View, zbuf, scale, opt: TextureOptions) -> _Edges:
     return e
 
 
-def _edge_state(e: _Edges, u, v, margin: float):
+def _edge_state(e: _Edges, u, v, margin: float, depth=None):
     """``(hard, near)`` (N,) bool for image points ``u, v`` (N,) [px, corner origin]: ``hard`` =
-    a tap of the bilinear sample may be a background pixel of the mask (never sampled);
+    a tap of the bilinear sample may be a background pixel of the mask, or (with ``depth``
+    (N,) of the points) the point lies behind the z-buffer (occluded; never sampled);
     ``near`` = within about ``margin`` px of a depth edge, silhouette or mask border (sampled
     only when no view is clean)."""
     n = len(u)
     hard = np.zeros(n, bool)
     near = np.zeros(n, bool)
-    if e.mask_dist is None and (e.dist_buf is None or margin <= 0):
-        return hard, near
-    uu = np.nan_to_num(np.asarray(u, float), nan=-1.0)
-    vv = np.nan_to_num(np.asarray(v, float), nan=-1.0)
-    if e.mask_dist is not None:
-        H, W = e.mask_dist.shape
-        d = e.mask_dist[np.clip(vv.astype(np.int64), 0, H - 1), np.clip(uu.astype(np.int64), 0, W - 1)]
-        hard = d < 2                    # the 2 × 2 taps lie within √2 px of the nearest pixel
-        if margin > 0:
-            near = d < margin + 2
-    if e.dist_buf is not None and margin > 0:
-        Hb, Wb = e.dist_buf.shape
-        d = e.dist_buf[np.clip((vv * e.ky).astype(np.int64), 0, Hb - 1), np.clip((uu * e.kx).astype(np.int64), 0, Wb - 1)]
-        near |= d < margin * e.kx + 1.0   # + one buffer pixel: the edge lies between pixel centres
+    with np.errstate(invalid="ignore"):             # NaN (not projected) → any index; such samples are invalid
+        if depth is not None and e.zbuf is not None:
+            Hb, Wb = e.zbuf.shape
+            zb = e.zbuf[np.clip((v * e.ky).astype(np.int64), 0, Hb - 1), np.clip((u * e.kx).astype(np.int64), 0, Wb - 1)]
+            hard = np.asarray(depth) > zb.astype(np.float32) * (e.zscale * (1.0 + e.ztol))
+        if e.mask_dist is not None:
+            H, W = e.mask_dist.shape
+            d = e.mask_dist[np.clip(np.asarray(v).astype(np.int64), 0, H - 1), np.clip(np.asarray(u).astype(np.int64), 0, W - 1)]
+            hard |= d < 2                   # the 2 × 2 taps lie within √2 px of the nearest pixel
+            if margin > 0:
+                near = d < margin + 2
+        if e.dist_buf is not None and margin > 0:
+            Hb, Wb = e.dist_buf.shape
+            d = e.dist_buf[np.clip((v * e.ky).astype(np.int64), 0, Hb - 1), np.clip((u * e.kx).astype(np.int64), 0, Wb - 1)]
+            near |= d < margin * e.kx + 1.0   # + one buffer pixel: the edge lies between pixel centres
     return hard, near
 
 
 def _face_scores(view: _View, V, F, fn, opt: TextureOptions):
-    """Score (F,) (0 = not a candidate), visibility (F,) bool of every face in ``view`` and the
-    view's :class:`_Edges`.  Faces whose sample points lie near an edge are penalised; faces
-    mostly on the mask's background are neither candidates nor visible."""
+    """Score (F,) (0 = not a candidate), visibility (F,) bool of every face in ``view``, the
+    view's :class:`_Edges` and (F,) bool: all seven sample points of the face (corners,
+    centroid, half-way points) lie near an edge.  Faces whose sample points lie near an edge
+    are penalised; faces mostly on the mask's background are neither candidates nor visible."""
     H, W = view.image.shape[:2]
     u, v, d = view.pixels(V)
     m = opt.frame_margin_px
@@ -591,11 +603,12 @@ def _face_scores(view: _View, V, F, fn, opt: TextureOptions):
     area = np.nan_to_num(area)
     # depth test
     zbuf, (kx, ky), f_buf = _zbuffer(view, V, F, opt.zbuffer_max_side)
-    edges = _edge_maps(view, zbuf, (kx, ky), opt)
+    edges = _edge_maps(view, zbuf, (kx, ky), f_buf, opt)
     Hb, Wb = zbuf.shape
     ci = np.nonzero(cand)[0]
     vis = np.zeros(len(F), bool)
     penalty = np.ones(len(F))
+    all_near = np.zeros(len(F), bool)
     if ci.size:
         P = V[F[ci]]                                       # (n, 3, 3)
         c = P.mean(axis=1, keepdims=True)
@@ -612,9 +625,10 @@ def _face_scores(view: _View, V, F, fn, opt: TextureOptions):
         vis[ci] &= hard.reshape(-1, 4).mean(axis=1) <= 0.5
         frac = (near.reshape(-1, 4).sum(axis=1) + (nc | hc).reshape(-1, 3).sum(axis=1)) / 7.0
         penalty[ci] = 1.0 - opt.edge_penalty * frac
+        all_near[ci] = frac >= 1.0
     cand &= vis
     score = np.where(cand, area * np.clip(cosang, 0, 1) ** opt.angle_weight * penalty, 0.0)
-    return score, vis & inframe[F].all(axis=1), edges
+    return score, vis & inframe[F].all(axis=1), edges, all_near
 
 
 def _face_adjacency(F):
@@ -681,9 +695,10 @@ def _seam_samples(views, edges, V, F, label, opt: TextureOptions, sigma: float =
         if not m.any():
             continue
         blur = cv2.GaussianBlur(view.image.astype(np.float32), (0, 0), sigma)
-        u, v, _ = view.pixels(V[vv[m, 0]])
+        u, v, dep = view.pixels(V[vv[m, 0]])
         c, ok = _bilinear(blur, u, v)
-        hard, near = _edge_state(edges[k], u, v, opt.edge_margin_px + 2.5 * sigma if opt.edge_margin_px > 0 else 0.0)
+        hard, near = _edge_state(edges[k], u, v, opt.edge_margin_px + 2.5 * sigma if opt.edge_margin_px > 0 else 0.0,
+                                 dep)
         c[~ok | hard | near | (c >= 250).any(axis=1)] = np.nan
         col[m] = c
     ok = np.isfinite(col).all(axis=1)
@@ -887,10 +902,11 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     # 1. scores, visibility, edges
     scores = np.zeros((len(F), nv))
     visible = np.zeros((len(F), nv), bool)
+    all_near = np.zeros((len(F), nv), bool)
     edges = []
     for k, view in enumerate(views):
         report_progress(progress, 0.4 * k / nv, f"visibility in {view.id}")
-        scores[:, k], visible[:, k], e = _face_scores(view, V, F, fn, opt)
+        scores[:, k], visible[:, k], e, all_near[:, k] = _face_scores(view, V, F, fn, opt)
         edges.append(e)
     t_vis = time.perf_counter() - t0
     if not (scores > 0).any():
@@ -971,6 +987,7 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     acc = np.zeros((len(pix), 3), np.float32)
     wsum = np.zeros(len(pix), np.float32)
     best_ok = np.zeros(len(pix), bool)
+    forced_idx, forced_col = [], []                 # the chosen view's samples that are only near an edge
     tlab = label[fi]
     CH = 1_000_000
     for k, view in enumerate(views):
@@ -989,16 +1006,23 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
             continue
         for s0 in range(0, sel.size, CH):
             ss = sel[s0:s0 + CH]
-            u, v, _ = view.pixels(X[ss])
+            u, v, dep = view.pixels(X[ss])
             c, ok = _bilinear(view.image, u, v)
-            hard, near = _edge_state(edges[k], u, v, margin)
+            hard, near = _edge_state(edges[k], u, v, margin, dep)
+            own = tlab[ss] == k
+            fm = ok & near & ~hard & own
             ok &= ~(hard | near)
+            c = levelled(k, c)
             w = (wk[s0:s0 + CH] * ok).astype(np.float32)
-            acc[ss] += w[:, None] * levelled(k, c)
+            acc[ss] += w[:, None] * c
             wsum[ss] += w
-            best_ok[ss] |= ok & (tlab[ss] == k)
+            best_ok[ss] |= ok & own
+            if fm.any():
+                forced_idx.append(ss[fm])
+                forced_col.append(c[fm])
     # fallback: texels no blended view could sample cleanly take the next views of their face
-    # by score; texels no view samples cleanly take their chosen view anyway ("forced")
+    # by score (up to 4 ranks; views where all the face's sample points are near an edge are
+    # skipped); texels no view samples cleanly take their chosen view anyway ("forced")
     rem = np.nonzero((wsum <= 0) & (tlab >= 0))[0]
     n_ranks = min(nv, 4)
     if rem.size and nv > 1:
@@ -1007,26 +1031,26 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
             if rem.size == 0:
                 break
             vk = order[fi[rem], r]
-            okv = (scores[fi[rem], vk] > 0) & (vk != tlab[rem])
+            okv = (scores[fi[rem], vk] > 0) & (vk != tlab[rem]) & ~all_near[fi[rem], vk]
             for k in np.unique(vk[okv]):
                 idx = rem[okv & (vk == k)]
-                u, v, _ = views[k].pixels(X[idx])
+                u, v, dep = views[k].pixels(X[idx])
                 c, ok = _bilinear(views[k].image, u, v)
-                hard, near = _edge_state(edges[k], u, v, margin)
+                hard, near = _edge_state(edges[k], u, v, margin, dep)
                 ok &= ~(hard | near)
                 acc[idx[ok]] = levelled(k, c[ok])
                 wsum[idx[ok]] = 1.0
             rem = rem[wsum[rem] <= 0]
     forced = np.zeros(len(pix), bool)
-    for k in np.unique(tlab[rem]) if rem.size else ():
-        idx = rem[tlab[rem] == k]
-        u, v, _ = views[k].pixels(X[idx])
-        c, ok = _bilinear(views[k].image, u, v)
-        hard, _ = _edge_state(edges[k], u, v, 0.0)
-        ok &= ~hard
-        acc[idx[ok]] = levelled(k, c[ok])
-        wsum[idx[ok]] = 1.0
-        forced[idx[ok]] = True
+    if forced_idx:
+        fidx = np.concatenate(forced_idx)
+        fcol = np.concatenate(forced_col)
+        m = wsum[fidx] <= 0
+        fidx, fcol = fidx[m], fcol[m]
+        acc[fidx] = fcol
+        wsum[fidx] = 1.0
+        forced[fidx] = True
+    del forced_idx, forced_col
     t_sample = time.perf_counter() - t1
     good = wsum > 0
     tex = np.zeros((S * S, 3), np.float32)
