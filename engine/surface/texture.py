@@ -19,7 +19,10 @@
        half-way to the corners) must not be behind the buffer by more than
        ``depth · (depth_tol_rel + 1.5 / f_buffer)`` (relative tolerance plus the depth change
        of one and a half buffer pixels on a steep face).  Score = projected area in px² ×
-       ``cos θ ^ angle_weight`` (resolution and viewing angle).
+       ``cos θ ^ angle_weight`` (resolution and viewing angle) × ``(1 − edge_penalty ×
+       share of the face's seven points — corners, centroid, half-way points — near an edge)``
+       (see 4), so that a view that sees the face away from its edges is chosen.  Faces with
+       more than half their sample points on a mask's background are not candidates.
     2. **View selection**: the best-scoring view per face, then ``smooth_iterations`` rounds
        of iterated conditional modes on a Potts model: each face takes, among the views that
        score at least ``keep_ratio`` of its best, the one maximising
@@ -29,25 +32,44 @@
        barycentric coordinates); the texel's object point is the barycentric combination of
        the face's corners (float64).
     4. **Sampling**: the texel point is projected into its view (distortion included, so the
-       texture is undistorted through the camera model) and sampled bilinearly.
-    5. **Seam levelling (colour gains)**: at every vertex shared by faces of different views
-       the colours of those views (sampled on a slightly blurred copy, σ = 1.5 px) should
-       agree; per-view, per-channel gains ``g`` solve the least-squares problem
-       ``log g_a − log g_b = log c_b − log c_a`` over all such vertex pairs, regularised by
-       ``gain_reg · log g = 0`` (two passes, the worst 10 % of the pairs dropped in the
-       second).  Only ratios of gains are observable; the common factor is fixed by
-       ``gain_anchor``: ``"mean"`` (the face-count-weighted mean of ``log g`` is 0: overall
-       brightness kept) or ``"largest"`` (the view used by most faces keeps ``g = 1``).  An
-       exposure / white-balance difference between photos is removed; one photo keeps ``g = 1``;
-       gains are clipped to ``[1/gain_limit, gain_limit]``.
+       texture is undistorted through the camera model) and sampled bilinearly — only where
+       the sample is *clean*: not behind the z-buffer (per-sample depth test), no bilinear tap
+       on a background pixel of the mask (``masks``; a mask at camera resolution is scaled by
+       nearest neighbour to the image array), and not within ``edge_margin_px`` of a **depth
+       edge** (z-buffer neighbours differing by more than ``edge_depth_rel`` of the depth, or
+       mesh against empty buffer: the silhouette) or of the mask border.  Such pixels mix the
+       object with what lies behind it (dark fringes along silhouettes).  A texel that its
+       views cannot sample cleanly takes the next views of its face by score (**fallback**,
+       up to four ranks); a texel that no view samples cleanly takes its chosen view anyway
+       when that sample is only near an edge (**forced**); otherwise it is **unsampled** and
+       filled from its sampled neighbours by the padding (or ``fill_color``).  The shares of
+       texels from the chosen view, fallback views, forced and unsampled are in the stats
+       (``texels_*_share``, summing to 1).
+    5. **Seam levelling** (``levelling``): at every vertex shared by faces of different views
+       the views' colours are sampled on a slightly blurred copy (σ = 1.5 px; samples near
+       edges, on masks' background or saturated are dropped).  ``"colour"`` (default): per
+       view a colour transform ``c' = M c + o`` (3 × 3 matrix, offset), solved jointly over
+       all seam vertices (each vertex one unknown colour seen through every view's inverse
+       transform; alternating least squares, robust Cauchy weights, ridge towards the
+       identity ``colour_reg``): exposure, white balance, haze / black-level offsets and
+       colour casts are removed.  ``"gain"``: per-view, per-channel gains ``g`` solve
+       ``log g_a − log g_b = log c_b − log c_a`` (regularised by ``gain_reg · log g = 0``, two
+       passes, the worst 10 % of the pairs dropped in the second).  Only relative transforms
+       are observable; the common one is fixed by ``gain_anchor``: ``"mean"`` (the
+       face-count-weighted mean transform / mean of ``log g`` is the identity: overall colour
+       kept) or ``"largest"`` (the view used by most faces keeps the identity).  Limits:
+       gains / diagonals in ``[1/gain_limit, gain_limit]``, off-diagonals ``± (1 −
+       1/gain_limit)``, offsets ``± colour_offset_limit``.  ``"none"``: photos as they are.
     6. **Seam blending**: each vertex gets view weights = the fraction of its incident faces
-       that use each view; a texel's weight for view ``l`` is the barycentric interpolation of
-       its face's corner weights (views that cannot see the face are dropped).  Inside a patch
-       this is the face's own view; across one ring of faces on either side of a seam the two
-       views are cross-faded linearly, and both sides meet at the same colour on the seam.
+       that use each view, widened by ``blend_rings − 1`` rounds of averaging over the
+       vertex neighbours; a texel's weight for view ``l`` is the barycentric interpolation of
+       its face's corner weights (views that cannot see the face, and unclean samples, are
+       dropped).  Inside a patch this is the face's own view; across ``blend_rings`` rings of
+       faces on either side of a seam the views are cross-faded, and both sides meet at the
+       same colour on the seam.
     7. **Padding**: ``padding`` rounds of dilation (mean of the covered 8-neighbours) grow
-       every chart so that bilinear filtering and mip-mapping in viewers do not bleed the
-       background into the model.
+       every chart from its sampled texels (into unsampled texels too) so that bilinear
+       filtering and mip-mapping in viewers do not bleed the background into the model.
 
 Speed: the rasteriser is vectorised over texels: triangles are grouped by the size of their
 texel bounding box and every group is processed as one ``(faces × box cells)`` array
