@@ -79,10 +79,10 @@ def test_colour_levelling_removes_a_colour_cast(cast_scene):
         if lv == Levelling.COLOUR:
             colour = res
     print("seam jump", jumps, "texel MAE", maes)
-    # measured: none 18.9, gain 3.8, colour 0.9 grey levels
+    # measured: none 18.8, gain 2.6, colour 1.2 grey levels
     assert jumps["none"] > 12.0
     assert jumps["colour"] < 1.6, jumps
-    assert jumps["colour"] < 0.5 * jumps["gain"], jumps
+    assert jumps["colour"] < 0.6 * jumps["gain"], jumps
     # S00 has more faces and keeps the identity ("largest"); S01's transform undoes the cast
     t = colour.colour_transforms
     big, small = (("S00", "S01") if colour.stats["faces_per_view"]["S00"] >= colour.stats["faces_per_view"]["S01"]
@@ -198,14 +198,14 @@ def test_silhouettes_and_depth_edges_leave_no_dark_fringe(bar_scene):
           {k: round(st[k], 4) for k in SHARES})
     assert n_bar > 5000
     # without the edge margin the front view's samples along the bar's outline mix in the dark
-    # wall: measured 658 texels darker than the darkest albedo (140) − 5, the darkest 111 (the
+    # wall: measured 654 texels darker than the darkest albedo (140) − 5, the darkest 111 (the
     # code before the margin: 825, 113)
     assert lo_old < darkest - 20 and n_dark_old > 100
     # measured: bar ≥ 140 (darkest albedo 140.25), wall ≤ 18 (brightest albedo 17.85)
     assert lo >= darkest - 5.0, (lo, darkest)
     assert hi <= brightest_wall + 5.0, (hi, brightest_wall)
-    # measured shares: best 0.613, fallback 0.0022 (texels the chosen view saw only near an edge),
-    # forced 0.0031, unsampled 0.382 (the wall behind the bar, faces at the frame borders)
+    # measured shares: best 0.615, fallback 0.0013 (texels the chosen view saw only near an edge),
+    # forced 0.0025, unsampled 0.382 (the wall behind the bar, faces at the frame borders)
     assert st["texels_fallback_share"] > 0.001 and st["texels_best_share"] > 0.5
     assert st["texels_forced_share"] < 0.01
 
@@ -236,9 +236,16 @@ def test_masked_background_is_never_sampled(bar_scene):
         assert red.max() <= 3, red.max()
         # faces mostly on a view's background are not candidates there (another view is chosen);
         # texels near the mask borders come from other views (measured shares at full size:
-        # best 0.526, fallback 0.0034, forced 0.007, unsampled 0.463 against 0.382 without masks)
+        # best 0.530, fallback 0.0022, forced 0.0053, unsampled 0.463 against 0.382 without masks)
         assert st["views_masked"] == 2 and st["texels_fallback_share"] > 0.001
         assert st["texels_unsampled_share"] > 0.42
+    # the mask alone (no edge margin, no score penalty: views are used right up to the mask
+    # border) still keeps every bilinear tap off the background; measured 192 when only the
+    # background pixel itself is excluded
+    res = bake_texture(mesh_uv, proj, painted, size=S, masks=masks,
+                       options=TextureOptions(edge_margin_px=0.0, edge_penalty=0.0))
+    t = res.texture.reshape(-1, 3).astype(int)
+    assert (t[:, 0] - np.maximum(t[:, 1], t[:, 2])).max() <= 3
     # a callable works the same; without masks the red paint shows
     res2 = bake_texture(mesh_uv, proj, painted, size=S, masks=lambda iid: masks[iid])
     assert np.array_equal(res2.texture, bake_texture(mesh_uv, proj, painted, size=S, masks=masks).texture)

@@ -48,18 +48,17 @@
     5. **Seam levelling** (``levelling``): at every vertex shared by faces of different views
        the views' colours are sampled on a slightly blurred copy (σ = 1.5 px; samples near
        edges, on masks' background or saturated are dropped).  ``"colour"`` (default): per
-       view a colour transform ``c' = M c + o`` (3 × 3 matrix, offset), solved jointly over
-       all seam vertices (each vertex one unknown colour seen through every view's inverse
-       transform; alternating least squares, robust Cauchy weights, ridge towards the
-       identity ``colour_reg``): exposure, white balance, haze / black-level offsets and
-       colour casts are removed.  ``"gain"``: per-view, per-channel gains ``g`` solve
+       view and channel a gain and an offset, ``c' = g c + o``, solved jointly over all seam
+       vertices (each vertex one unknown colour seen through every view's inverse transform;
+       alternating least squares, robust Cauchy weights, ridge towards the identity
+       ``colour_reg``): exposure, white balance, haze / black-level offsets are removed.  ``"gain"``: per-view, per-channel gains ``g`` solve
        ``log g_a − log g_b = log c_b − log c_a`` (regularised by ``gain_reg · log g = 0``, two
        passes, the worst 10 % of the pairs dropped in the second).  Only relative transforms
        are observable; the common one is fixed by ``gain_anchor``: ``"mean"`` (the
        face-count-weighted mean transform / mean of ``log g`` is the identity: overall colour
        kept) or ``"largest"`` (the view used by most faces keeps the identity).  Limits:
-       gains / diagonals in ``[1/gain_limit, gain_limit]``, off-diagonals ``± (1 −
-       1/gain_limit)``, offsets ``± colour_offset_limit``.  ``"none"``: photos as they are.
+       gains in ``[1/gain_limit, gain_limit]``, offsets ``± colour_offset_limit``.
+       ``"none"``: photos as they are.
     6. **Seam blending**: each vertex gets view weights = the fraction of its incident faces
        that use each view, widened by ``blend_rings − 1`` rounds of averaging over the
        vertex neighbours; a texel's weight for view ``l`` is the barycentric interpolation of
@@ -245,7 +244,7 @@ class Levelling(StrEnum):
 
     NONE = "none"        #: the photos' colours as they are
     GAIN = "gain"        #: per-view, per-channel gains (log least squares)
-    COLOUR = "colour"    #: per-view 3 × 3 colour matrix + offset, solved jointly over all seams
+    COLOUR = "colour"    #: per-view, per-channel gain and offset, solved jointly over all seams
 
 
 class GainAnchor(StrEnum):
@@ -294,7 +293,7 @@ class TextureOptions:
     gain_reg: float = 0.01              #: regularisation of log g towards 0 (levelling "gain")
     colour_reg: float = 0.01            #: regularisation of the colour transforms towards identity ("colour")
     gain_anchor: GainAnchor = GainAnchor.MEAN  #: how the common gain / colour transform is fixed
-    gain_limit: float = 2.0             #: gains (colour-matrix diagonals) clipped to [1/limit, limit]
+    gain_limit: float = 2.0             #: gains clipped to [1/limit, limit]
     colour_offset_limit: float = 64.0   #: colour offsets clipped to ± this [grey levels]
     blend_seams: bool = True            #: cross-fade the views across the seams
     blend_rings: int = 1                #: width of the cross-fade on either side of a seam [rings of faces]
@@ -365,7 +364,7 @@ class TextureResult:
     ``texture`` (S, S, 3) uint8 (row 0 = top = v 1); ``face_view`` (F,) index into ``view_ids``
     of the view chosen per face (−1 = seen by no image); ``coverage`` (S, S) bool texels that
     belong to a face; ``gains`` {view: [gR, gG, gB]} (the diagonal of the colour matrix with
-    levelling "colour"); ``colour_transforms`` {view: {"matrix": 3 × 3, "offset": [3] grey
+    levelling "colour"); ``colour_transforms`` {view: {"matrix": 3 × 3 (diagonal), "offset": [3] grey
     levels}}: a photo colour ``c`` (RGB row, 0–255) of that view enters the texture as
     ``matrix @ c + offset`` (:meth:`level`); ``stats`` counts, texel shares and timings.
     """
@@ -529,7 +528,7 @@ def _zbuffer(view: _View, V, F, max_side: int):
 @dataclass
 class _Edges:
     """Where a view must not be sampled.  ``dist_buf`` (Hb, Wb) uint8: distance [buffer px,
-    clipped at 255] to the nearest depth-edge pixel of the z-buffer (None: no edge, or
+    rounded, clipped at 255; 5 × 5 chamfer L2] to the nearest depth-edge pixel of the z-buffer (None: no edge, or
     ``edge_margin_px`` = 0); ``kx, ky`` buffer px per image px; ``mask_dist`` (H, W) uint8:
     distance [image px, clipped] of an object pixel to the nearest background pixel of the mask
     (0 on the background; None without a mask); ``zbuf`` the depth buffer (float16, relative
@@ -570,11 +569,11 @@ def _edge_maps(view: _View, zbuf, scale, f_buf, opt: TextureOptions) -> _Edges:
                 ea |= jump & fa
                 eb |= jump & fb
         if edge.any():
-            d = cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, 3)
-            e.dist_buf = np.minimum(d, 255).astype(np.uint8)
+            d = cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
+            e.dist_buf = np.minimum(np.round(d), 255).astype(np.uint8)
     if view.mask is not None:
-        d = cv2.distanceTransform(view.mask.astype(np.uint8), cv2.DIST_L2, 3)
-        e.mask_dist = np.minimum(d, 255).astype(np.uint8)
+        d = cv2.distanceTransform(view.mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_5)
+        e.mask_dist = np.minimum(np.round(d), 255).astype(np.uint8)
     return e
 
 
@@ -768,23 +767,26 @@ def _level_gains(samples, n_faces, opt: TextureOptions):
 
 
 def _level_colour(samples, n_faces, opt: TextureOptions, iterations: int = 10):
-    """Per-view colour transforms ``c' = M c + o`` from the seam samples (levelling "colour").
+    """Per-view colour transforms ``c' = M c + o`` (``M`` diagonal: a gain and an offset per
+    channel) from the seam samples (levelling "colour").
 
-    Model (colours in units of full scale, c / 255): every seam vertex ``v`` has one unknown
-    colour ``y_v``; view ``k`` observes it as ``c_vk = A_k y_v + b_k`` (+ noise), so the noise
-    sits in the observations only and the slopes are not diluted as in a regression of one
-    noisy view on another.  Alternating least squares, ``iterations`` rounds: the views'
-    ``(A_k, b_k)`` (ridge towards ``(I, 0)``: rows of weight ``colour_reg · √(samples / views)``;
-    the view with most faces is held at the identity: a common transform of all views is not
-    observable), then every ``y_v``; robust from the second round on with the Cauchy weight
-    ``1 / (1 + (r / 2.5 s)²)`` of the residual norm ``r`` of a sample (s = 1.4826 · median r).
-    The transform into the texture is the inverse ``M = A⁻¹, o = −A⁻¹ b``.  Gauge
-    (``gain_anchor``): "largest" keeps that view at the identity, "mean" composes every
-    transform with the inverse of the face-count-weighted mean transform.  Limits: diagonals
-    to ``[1/gain_limit, gain_limit]``, off-diagonals to ``± (1 − 1/gain_limit)``, offsets to
+    Model (colours in units of full scale, c / 255, every channel on its own): every seam
+    vertex ``v`` has one unknown colour ``y_v``; view ``k`` observes it as ``c_vk = a_k y_v +
+    b_k`` (+ noise), so the noise sits in the observations only and the slopes are not diluted
+    as in a regression of one noisy view on another.  Alternating least squares, ``iterations``
+    rounds: the views' ``(a_k, b_k)`` (ridge towards ``(1, 0)``: rows of weight ``colour_reg ·
+    √(samples / views)``; the view with most faces is held at the identity: a common transform
+    of all views is not observable), then every ``y_v``; robust from the second round on with
+    the Cauchy weight ``1 / (1 + (r / 2.5 s)²)`` of the residual norm ``r`` of a sample over
+    the channels (s = 1.4826 · median r).  The transform into the texture is the inverse
+    ``gain = 1 / a``, ``offset = −b / a``.  (A full 3 × 3 colour matrix is not identifiable on
+    real photos, whose channels are strongly correlated: its cross terms ran to the limits on
+    the Sceaux castle.)  Gauge (``gain_anchor``): "largest" keeps that view at the identity,
+    "mean" composes every transform with the inverse of the face-count-weighted mean
+    transform.  Limits: gains to ``[1/gain_limit, gain_limit]``, offsets to
     ``± colour_offset_limit``.
 
-    Returns ``M`` (nv, 3, 3) and ``o`` (nv, 3) [grey levels].
+    Returns ``M`` (nv, 3, 3) (diagonal) and ``o`` (nv, 3) [grey levels].
     """
     vert, view, col = samples
     nv = len(n_faces)
@@ -795,52 +797,53 @@ def _level_colour(samples, n_faces, opt: TextureOptions, iterations: int = 10):
     ref = int(np.argmax(n_faces))
     c = col / 255.0
     n, nvert = len(vert), int(vert.max()) + 1
-    A = np.tile(np.eye(3), (nv, 1, 1))
-    b = np.zeros((nv, 3))
+    A = np.ones((nv, 3))
+    B = np.zeros((nv, 3))
     w = np.ones(n)
     lam = opt.colour_reg ** 2 * n / nv                 # as the rows colour_reg · √(samples / views)
-    prior = np.vstack([np.eye(3), np.zeros((1, 3))])   # θ = [Aᵀ; bᵀ] (4, 3) of the identity
     free = np.arange(nv) != ref
 
+    def bsum(idx, x, m):
+        return np.bincount(idx, weights=x, minlength=m)
+
     def solve_y():
-        Ak, ck = A[view], c - b[view]
-        G = np.zeros((nvert, 3, 3))
-        h = np.zeros((nvert, 3))
-        np.add.at(G, vert, w[:, None, None] * np.einsum("nji,njk->nik", Ak, Ak))
-        np.add.at(h, vert, w[:, None] * np.einsum("nji,nj->ni", Ak, ck))
-        G += 1e-9 * np.eye(3)
-        return np.linalg.solve(G, h[..., None])[..., 0]
+        a = A[view]
+        y = np.empty((nvert, 3))
+        for ch in range(3):
+            num = bsum(vert, w * a[:, ch] * (c[:, ch] - B[view, ch]), nvert)
+            den = bsum(vert, w * a[:, ch] ** 2, nvert)
+            y[:, ch] = num / np.maximum(den, 1e-12)
+        return y
 
     y = solve_y()
     for it in range(iterations):
-        Z = np.c_[y[vert], np.ones(n)]                  # (n, 4)
-        N = np.zeros((nv, 4, 4))
-        Rh = np.zeros((nv, 4, 3))
-        np.add.at(N, view, w[:, None, None] * Z[:, :, None] * Z[:, None, :])
-        np.add.at(Rh, view, w[:, None, None] * Z[:, :, None] * c[:, None, :])
-        theta = np.linalg.solve(N + lam * np.eye(4), Rh + lam * prior)   # (nv, 4, 3)
-        A[free] = np.transpose(theta[free, :3], (0, 2, 1))
-        b[free] = theta[free, 3]
+        s1 = bsum(view, w, nv) + lam
+        for ch in range(3):
+            z = y[vert, ch]
+            szz = bsum(view, w * z * z, nv) + lam
+            sz = bsum(view, w * z, nv)
+            szc = bsum(view, w * z * c[:, ch], nv) + lam          # prior a = 1
+            sc = bsum(view, w * c[:, ch], nv)                     # prior b = 0
+            det = szz * s1 - sz * sz
+            ok = free & (det > 1e-12)
+            A[ok, ch] = (szc * s1 - sz * sc)[ok] / det[ok]
+            B[ok, ch] = (szz * sc - sz * szc)[ok] / det[ok]
         y = solve_y()
-        r = np.linalg.norm(c - np.einsum("nij,nj->ni", A[view], y[vert]) - b[view], axis=1)
-        sc = max(1.4826 * float(np.median(r)), 0.5 / 255.0)
-        w = 1.0 / (1.0 + (r / (2.5 * sc)) ** 2)
-    for k in range(nv):
-        if np.linalg.cond(A[k]) < 1e6:
-            M[k] = np.linalg.inv(A[k])
-            o[k] = -M[k] @ b[k]
+        r = np.linalg.norm(c - A[view] * y[vert] - B[view], axis=1)
+        sc_ = max(1.4826 * float(np.median(r)), 0.5 / 255.0)
+        w = 1.0 / (1.0 + (r / (2.5 * sc_)) ** 2)
+    good = (A > 1e-6).all(axis=1)
+    g = np.where(good[:, None], 1.0 / np.where(A > 1e-6, A, 1.0), 1.0)
+    off = np.where(good[:, None], -B * g, 0.0)
     if opt.gain_anchor != GainAnchor.LARGEST:           # "mean": the weighted mean transform → identity
         wf = n_faces / n_faces.sum()
-        Mm = np.einsum("k,kij->ij", wf, M)
-        om = wf @ o
-        if np.linalg.cond(Mm) < 1e6:
-            Gi = np.linalg.inv(Mm)
-            M = np.einsum("ij,kjl->kil", Gi, M)
-            o = (o - om) @ Gi.T
-    diag = np.eye(3, dtype=bool)
-    lim = opt.gain_limit
-    M = np.where(diag, np.clip(M, 1.0 / lim, lim), np.clip(M, -(1.0 - 1.0 / lim), 1.0 - 1.0 / lim))
-    o = np.clip(o * 255.0, -opt.colour_offset_limit, opt.colour_offset_limit)
+        gm = wf @ g
+        om = wf @ off
+        g = g / gm
+        off = (off - om) / gm
+    g = np.clip(g, 1.0 / opt.gain_limit, opt.gain_limit)
+    o = np.clip(off * 255.0, -opt.colour_offset_limit, opt.colour_offset_limit)
+    M = np.eye(3)[None] * g[:, None, :]
     return M, o
 
 
