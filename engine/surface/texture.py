@@ -586,20 +586,23 @@ def _edge_state(e: _Edges, u, v, margin: float, depth=None):
     n = len(u)
     hard = np.zeros(n, bool)
     near = np.zeros(n, bool)
+    use_z = depth is not None and e.zbuf is not None
+    use_e = e.dist_buf is not None and margin > 0
     with np.errstate(invalid="ignore"):             # NaN (not projected) → any index; such samples are invalid
-        if depth is not None and e.zbuf is not None:
-            Hb, Wb = e.zbuf.shape
-            zb = e.zbuf[np.clip((v * e.ky).astype(np.int64), 0, Hb - 1), np.clip((u * e.kx).astype(np.int64), 0, Wb - 1)]
-            hard = np.asarray(depth) > zb.astype(np.float32) * (e.zscale * (1.0 + e.ztol))
+        if use_z or use_e:
+            Hb, Wb = (e.zbuf if use_z else e.dist_buf).shape
+            flat = np.clip((v * e.ky).astype(np.int64), 0, Hb - 1) * Wb + np.clip((u * e.kx).astype(np.int64), 0, Wb - 1)
+        if use_z:
+            zb = e.zbuf.reshape(-1)[flat]
+            hard = np.asarray(depth) > zb.astype(np.float32) * np.float32(e.zscale * (1.0 + e.ztol))
         if e.mask_dist is not None:
             H, W = e.mask_dist.shape
             d = e.mask_dist[np.clip(np.asarray(v).astype(np.int64), 0, H - 1), np.clip(np.asarray(u).astype(np.int64), 0, W - 1)]
             hard |= d < 2                   # the 2 × 2 taps lie within √2 px of the nearest pixel
             if margin > 0:
                 near = d < margin + 2
-        if e.dist_buf is not None and margin > 0:
-            Hb, Wb = e.dist_buf.shape
-            d = e.dist_buf[np.clip((v * e.ky).astype(np.int64), 0, Hb - 1), np.clip((u * e.kx).astype(np.int64), 0, Wb - 1)]
+        if use_e:
+            d = e.dist_buf.reshape(-1)[flat]
             near |= d < margin * e.kx + 1.0   # + one buffer pixel: the edge lies between pixel centres
     return hard, near
 
@@ -978,11 +981,15 @@ def bake_texture(mesh_with_uv, project, images: dict, size: int = 2048, options:
     else:
         n_samples = 0
     identity = [bool(np.allclose(Mc[k], np.eye(3)) and np.allclose(oc[k], 0.0)) for k in range(nv)]
-    Mt32 = [Mc[k].T.astype(np.float32) for k in range(nv)]
+    g32 = [np.diag(Mc[k]).astype(np.float32) for k in range(nv)]      # the transforms are diagonal
     o32 = [oc[k].astype(np.float32) for k in range(nv)]
 
     def levelled(k, c):
-        return c if identity[k] else c @ Mt32[k] + o32[k]
+        if identity[k]:
+            return c
+        c *= g32[k]
+        c += o32[k]
+        return c
     t_level = time.perf_counter() - t1
     # 6. per-vertex view weights (fraction of incident faces per view, widened by blend_rings)
     t1 = time.perf_counter()
