@@ -12,6 +12,9 @@ Modules (each imported on first use; ``import engine.synthetic`` loads none of t
 * :mod:`~engine.synthetic.relief_scene` — the relief slab of the surface tests at UTM-sized
   coordinates, photographed exactly by 4 small cameras (tests of the surface workflow and of
   the add-on's Surface section);
+* :mod:`~engine.synthetic.object_scene` — a small monument on a dark background, photographed
+  unlit by 16 photos from two rings, with its true mesh and albedo bounds, and the measures of
+  a reconstruction against it (the acceptance scene of issue 15, tests/test_surface_object.py);
 * :mod:`~engine.synthetic.mesh_distance` — distance of points to a (true) triangle mesh;
 * :mod:`~engine.synthetic.compare` — generated files against committed ones, number by number
   within stated tolerances (never float text).

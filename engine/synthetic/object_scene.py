@@ -26,8 +26,8 @@ Albedo
     shading, no noise on the object, so every pixel entirely on the object lies within
     ``[a_min, a_max]`` and only the mixed silhouette pixels are darker.
 Background
-    Dark grey, per pixel ``5 + 10·U(0, 1)`` in every channel, plus ±1 of colour noise (the same
-    photo seed always gives the same noise); never pure black.
+    Dark grey: a smooth field of 5–15 grey levels (a dark, unevenly lit cloth) plus N(0, 1)
+    noise per pixel and channel, different in every photo (seeded); never pure black.
 Photos
     ``n_photos`` (16, or 24, …) pinhole photos ``width × height`` (640 × 480) from two rings at
     elevations 10° and 30° around the object, 1.1 m from its centre, the second ring turned by
@@ -59,11 +59,11 @@ from .mesh_distance import point_mesh_distance
 from .scenes import look_at, synthetic_project
 
 __all__ = ["A_MIN", "A_MAX", "EXTENT", "SolidNoise", "monument_mesh", "render_object", "ObjectScene",
-           "object_scene", "object_metrics", "mesh_topology"]
+           "object_scene", "object_metrics", "mesh_topology", "texture_metrics", "background"]
 
 #: darkest / brightest albedo of every channel [0–255]
 A_MIN, A_MAX = 90, 230
-#: background grey levels: 5 + 10·U(0, 1) (plus ±1 colour noise)
+#: range of the background's smooth grey field (plus pixel noise, :func:`background`)
 BACKGROUND = (5.0, 15.0)
 #: largest side of the object's bounding box [m]
 EXTENT = 0.40
@@ -225,7 +225,21 @@ def _zbuffer_hits(V, F, camera: Camera, R, X0, scale: int):
     return pix, X, depth
 
 
-def render_object(V, F, albedo, camera: Camera, R, X0, *, supersample: int = 2, seed: int = 0, points=None):
+def background(H: int, W: int, seed: int, noise: float = 1.0) -> np.ndarray:
+    """Dark background ``(H·W, 3)`` float grey levels: a smooth field within :data:`BACKGROUND`
+    (bilinear over a random 4 × 3 grid: a dark cloth, unevenly lit) plus N(0, ``noise``) per
+    pixel and channel (sensor noise)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = BACKGROUND
+    grid = lo + (hi - lo) * rng.random((3, 4))
+    r, c = np.mgrid[0:H, 0:W]
+    field_ = ndimage.map_coordinates(grid, [r.ravel() * 2.0 / max(H - 1, 1), c.ravel() * 3.0 / max(W - 1, 1)],
+                                     order=1, mode="nearest")
+    return field_[:, None] + rng.normal(0.0, noise, (H * W, 3))
+
+
+def render_object(V, F, albedo, camera: Camera, R, X0, *, supersample: int = 2, seed: int = 0, points=None,
+                  noise: float = 1.0):
     """Unlit photo of the mesh ``(V, F)`` with colour ``albedo(X)`` on the dark background.
 
     Parameters
@@ -236,9 +250,11 @@ def render_object(V, F, albedo, camera: Camera, R, X0, *, supersample: int = 2, 
     supersample : int
         Sub-pixels per pixel side (box filter; 2 = 2 × 2).
     seed : int
-        Seed of the background noise.
+        Seed of the background (:func:`background`).
     points : (P, 3) array, optional
         Points whose visibility is wanted (depth within 0.1 % + 0.5 mm of the z-buffer's).
+    noise : float
+        σ of the background's pixel noise [grey levels].
 
     Returns
     -------
@@ -256,9 +272,7 @@ def render_object(V, F, albedo, camera: Camera, R, X0, *, supersample: int = 2, 
     col = albedo(X)
     acc = np.stack([np.bincount(big, col[:, k], minlength=H * W) for k in range(3)], -1)
     n = np.bincount(big, minlength=H * W).astype(float)
-    rng = np.random.default_rng(seed)
-    lo, hi = BACKGROUND
-    bg = lo + (hi - lo) * rng.random((H * W, 1)) + rng.uniform(-1.0, 1.0, (H * W, 3))
+    bg = background(H, W, seed, noise)
     img = (acc + (s * s - n)[:, None] * bg) / (s * s)
     image = np.clip(np.round(img), 0, 255).astype(np.uint8).reshape(H, W, 3)
     visible = np.zeros(0, bool)
@@ -273,7 +287,8 @@ def render_object(V, F, albedo, camera: Camera, R, X0, *, supersample: int = 2, 
         inside = (dp > 0) & (cc >= 0) & (cc < W * s) & (rr >= 0) & (rr < H * s)
         visible = np.zeros(len(P), bool)
         k = np.nonzero(inside)[0]
-        visible[k] = dp[k] <= zb[rr[k] * W * s + cc[k]] + 1e-3 * dp[k] + 5e-4
+        zk = zb[rr[k] * W * s + cc[k]]
+        visible[k] = np.isfinite(zk) & (dp[k] <= zk + 1e-3 * dp[k] + 5e-4)
     return image, (n / (s * s)).reshape(H, W), visible
 
 
@@ -346,7 +361,7 @@ def _sample_surface(V, F, part, n: int, rng):
 def object_scene(n_photos: int = 16, width: int = 640, height: int = 480, *, seed: int = 0,
                  elevations_deg=(10.0, 30.0), distance: float = 1.1, f: float | None = None,
                  supersample: int = 2, n_points: int = 400, n_samples: int = 20000,
-                 step: float = 0.008) -> ObjectScene:
+                 step: float = 0.008, noise: float = 1.0) -> ObjectScene:
     """The monument photographed from two rings (module docstring).
 
     Parameters
@@ -372,6 +387,8 @@ def object_scene(n_photos: int = 16, width: int = 640, height: int = 480, *, see
         Random true surface points (:attr:`ObjectScene.samples`) whose visibility is counted.
     step : float
         Face grid of the true mesh [m].
+    noise : float
+        σ of the background's pixel noise [grey levels] (:func:`background`).
     """
     rng = np.random.default_rng(seed)
     V, F, part = monument_mesh(step)
@@ -395,7 +412,7 @@ def object_scene(n_photos: int = 16, width: int = 640, height: int = 480, *, see
     photos, alpha = {}, {}
     for k, (iid, (R, X0)) in enumerate(zip(proj.images, poses)):
         photos[iid], alpha[iid], views[k] = render_object(V, F, albedo, cam, R, X0, supersample=supersample,
-                                                          seed=seed * 1000 + k, points=samples)
+                                                          seed=seed * 1000 + k, points=samples, noise=noise)
     seen = np.nonzero(views.sum(axis=0) >= 2)[0]
     chosen = rng.choice(seen, size=min(n_points, len(seen)), replace=False)
     uv = [project_pixels(cam, R, X0, samples) for R, X0 in poses]
@@ -417,8 +434,9 @@ def mesh_topology(V, F, tol: float = 0.0) -> dict:
     ----------
     V : (N, 3), F : (M, 3)
     tol : float
-        A component is *floating* when none of its vertices lies within ``tol`` of the largest
-        component's surface (0: every component but the largest).
+        A component is *floating* when it does not touch the largest component, directly or
+        through other components (touching: one of its vertices lies within ``tol`` of the
+        other's surface); 0: every component but the largest is floating.
 
     Returns
     -------
@@ -442,16 +460,22 @@ def mesh_topology(V, F, tol: float = 0.0) -> dict:
     _, flab = np.unique(flab, return_inverse=True)
     sizes = np.bincount(flab)
     big = int(np.argmax(sizes)) if len(sizes) else -1
-    floating = 0
-    for lab in range(len(sizes)):
-        if lab == big:
-            continue
-        if tol <= 0:
-            floating += 1
-            continue
-        vi = np.unique(F[flab == lab])
-        d = point_mesh_distance(V[vi], V, F[flab == big])
-        floating += int(d.min() > tol)
+    # components touching (within tol) the largest, directly or through others, are attached
+    attached = {big}
+    if tol > 0 and len(sizes) > 1:
+        verts = [np.unique(F[flab == k]) for k in range(len(sizes))]
+        lo = np.array([V[v].min(axis=0) for v in verts]) - tol
+        hi = np.array([V[v].max(axis=0) + tol for v in verts])
+        todo = [big]
+        while todo:
+            j = todo.pop()
+            for k in range(len(sizes)):
+                if k in attached or np.any(lo[k] > hi[j]) or np.any(hi[k] < lo[j]):
+                    continue
+                if point_mesh_distance(V[verts[k]], V, F[flab == j]).min() <= tol:
+                    attached.add(k)
+                    todo.append(k)
+    floating = int(len(sizes) - len(attached)) if len(sizes) else 0
     return {"components": int(len(sizes)), "floating_components": floating,
             "largest_component_faces": int(sizes[big]) if len(sizes) else 0,
             "faces_outside_largest": int(len(F) - (sizes[big] if len(sizes) else 0)),
@@ -536,8 +560,8 @@ def object_metrics(scene: ObjectScene, V, F, mesh_uv=None, texture=None, *, tol_
     dict
         ``vertices``, ``faces``, ``tol_m``; ``vertices_within_tol`` (share of the mesh vertices
         within ``tol`` of the true surface), ``vertex_distance_m`` {p50, p95, p99, max};
-        :func:`mesh_topology` (``components``, ``floating_components`` — components with no vertex
-        within ``tol`` of the largest —, ``open_boundary_edges``, …); ``completeness`` (share
+        :func:`mesh_topology` (``components``, ``floating_components`` — components not touching
+        the largest within ``tol`` —, ``open_boundary_edges``, …); ``completeness`` (share
         of the true samples seen in ≥ 2 photos within ``tol`` of the mesh) and per part
         (``completeness_roof``, …).  With ``texture``, the texture rule:
 
