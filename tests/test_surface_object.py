@@ -90,7 +90,7 @@ def test_projections_of_the_truth(small):
 
 def test_metrics_of_the_truth(small):
     m = object_metrics(small, small.V, small.F)
-    assert m["vertices_within_tol"] == 1.0 and m["completeness"] == 1.0
+    assert m["vertices_within_tol"] == 1.0 and m["completeness"] == 1.0 and m["vertices_outside_hull"] == 0.0
     assert m["tol_m"] == pytest.approx(0.004)
     # 5 shells + 4 tubes, all touching (shells sharing a vertex position are welded into one)
     assert 1 <= m["components"] <= 9 and m["floating_components"] == 0
@@ -103,6 +103,7 @@ def test_metrics_of_the_truth(small):
     m2 = object_metrics(small, V2, F2)
     assert m2["components"] == m["components"] + 1 and m2["floating_components"] == 1
     assert m2["vertices_within_tol"] == pytest.approx(len(small.V) / len(V2))
+    assert m2["vertices_outside_hull"] == pytest.approx(8 / len(V2))  # seen against the background
     assert m2["open_boundary_edges"] == m["open_boundary_edges"]   # the box is closed
 
 

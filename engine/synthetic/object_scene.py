@@ -59,7 +59,7 @@ from .mesh_distance import point_mesh_distance
 from .scenes import look_at, synthetic_project
 
 __all__ = ["A_MIN", "A_MAX", "EXTENT", "SolidNoise", "monument_mesh", "render_object", "ObjectScene",
-           "object_scene", "object_metrics", "mesh_topology", "texture_metrics", "background"]
+           "object_scene", "object_metrics", "mesh_topology", "texture_metrics", "outside_hull", "background"]
 
 #: darkest / brightest albedo of every channel [0–255]
 A_MIN, A_MAX = 90, 230
@@ -536,6 +536,25 @@ def texture_metrics(scene: ObjectScene, mesh_uv, texture, band_px: float = 2.0, 
             "a_min": float(scene.a_min), "band_px": float(band_px), "tol_levels": float(tol_levels)}
 
 
+def outside_hull(scene: ObjectScene, X, margin_px: float = 2.0) -> np.ndarray:
+    """``(N,)`` bool: points ``(N, 3)`` outside the visual hull of the object — projected farther
+    than ``margin_px`` from every pixel the object touches (``alpha > 0``) in at least one photo
+    (such a point cannot be on the object: flaps, fringes, background; the margin covers the
+    thin tips of sharp silhouette corners that no sub-pixel sample hits)."""
+    X = np.asarray(X, float).reshape(-1, 3)
+    out = np.zeros(len(X), bool)
+    for iid, im in scene.project.images.items():
+        m = scene.alpha[iid] > 0
+        far = ndimage.distance_transform_edt(~m) > margin_px
+        H, W = m.shape
+        uv = project_pixels(scene.camera, im.R(), im.X0, X)
+        c = np.floor(uv[:, 0]).astype(np.int64)
+        r = np.floor(uv[:, 1]).astype(np.int64)
+        ok = (c >= 0) & (c < W) & (r >= 0) & (r < H)
+        out[ok] |= far[r[ok], c[ok]]
+    return out
+
+
 def object_metrics(scene: ObjectScene, V, F, mesh_uv=None, texture=None, *, tol_fraction: float = 0.01,
                    band_px: float = 2.0, tol_levels: float = 2.0) -> dict:
     """A reconstruction of the object against its truth (the numbers of issue 15's done-when).
@@ -560,6 +579,8 @@ def object_metrics(scene: ObjectScene, V, F, mesh_uv=None, texture=None, *, tol_
     dict
         ``vertices``, ``faces``, ``tol_m``; ``vertices_within_tol`` (share of the mesh vertices
         within ``tol`` of the true surface), ``vertex_distance_m`` {p50, p95, p99, max};
+        ``vertices_outside_hull`` (share of the vertices outside the true masks' visual hull,
+        :func:`outside_hull`);
         :func:`mesh_topology` (``components``, ``floating_components`` — components not touching
         the largest within ``tol`` —, ``open_boundary_edges``, …); ``completeness`` (share
         of the true samples seen in ≥ 2 photos within ``tol`` of the mesh) and per part
@@ -583,6 +604,7 @@ def object_metrics(scene: ObjectScene, V, F, mesh_uv=None, texture=None, *, tol_
     out = {"vertices": int(len(V)), "faces": int(len(F)), "tol_m": tol, "extent_m": scene.extent,
            "vertices_within_tol": float((d <= tol).mean()),
            "vertex_distance_m": {f"p{q}": float(np.percentile(d, q)) for q in (50, 95, 99)} | {"max": float(d.max())}}
+    out["vertices_outside_hull"] = float(outside_hull(scene, V).mean())
     topo = mesh_topology(V, F, tol)
     topo.pop("labels")
     out.update(topo)
