@@ -14,7 +14,9 @@ class PointCloud:
 
     ``rgb`` (N, 3) uint8 colours, ``normals`` (N, 3) unit normals pointing towards the cameras
     that saw the point, ``n_views`` (N,) number of depth maps that agreed on the point,
-    ``sigma`` (N,) an a-priori precision estimate in metres; all optional (None).
+    ``sigma`` (N,) an a-priori precision estimate in metres, ``confidence`` (N,) a score in
+    [0, 1] of the dense fusion (engine.surface.dense.fuse_depth_maps: views, depth agreement,
+    photometric agreement); all optional (None).
     """
 
     xyz: np.ndarray
@@ -22,6 +24,7 @@ class PointCloud:
     normals: np.ndarray | None = None
     n_views: np.ndarray | None = None
     sigma: np.ndarray | None = field(default=None)
+    confidence: np.ndarray | None = field(default=None)
 
     def __post_init__(self):
         self.xyz = np.asarray(self.xyz, dtype=np.float64).reshape(-1, 3)
@@ -34,6 +37,8 @@ class PointCloud:
             self.n_views = np.asarray(self.n_views).reshape(n).astype(np.int32)
         if self.sigma is not None:
             self.sigma = np.asarray(self.sigma, dtype=np.float64).reshape(n)
+        if self.confidence is not None:
+            self.confidence = np.asarray(self.confidence, dtype=np.float64).reshape(n)
 
     def __len__(self) -> int:
         return len(self.xyz)
@@ -41,7 +46,8 @@ class PointCloud:
     def subset(self, mask) -> "PointCloud":
         """The points selected by a boolean mask or index array."""
         pick = lambda a: None if a is None else a[mask]  # noqa: E731
-        return PointCloud(self.xyz[mask], pick(self.rgb), pick(self.normals), pick(self.n_views), pick(self.sigma))
+        return PointCloud(self.xyz[mask], pick(self.rgb), pick(self.normals), pick(self.n_views), pick(self.sigma),
+                          pick(self.confidence))
 
     def to_dict(self) -> dict:
         """Summary for JSON (not the points): count, bounds, which attributes are present."""

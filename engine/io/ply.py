@@ -3,8 +3,8 @@
 Formats: ``ascii 1.0``, ``binary_little_endian 1.0`` (written by default) and, for reading,
 ``binary_big_endian 1.0``.  The ``vertex`` element carries ``x y z`` and optionally
 ``nx ny nz``, ``red green blue`` (uchar; float colours in 0..1 are scaled on reading) and the
-extra properties of :class:`engine.pointcloud.PointCloud`: ``n_views`` and ``sigma`` (metres),
-both written as float because COLMAP's reader accepts only float, double and uchar properties.  A ``face`` element with a ``vertex_indices`` (or ``vertex_index``) list makes
+extra properties of :class:`engine.pointcloud.PointCloud`: ``n_views``, ``sigma`` (metres) and
+``confidence`` (0..1), all written as float because COLMAP's reader accepts only float, double and uchar properties.  A ``face`` element with a ``vertex_indices`` (or ``vertex_index``) list makes
 the file a mesh; polygons with more than three corners are triangulated as fans on reading.
 
 Compatibility: files written by COLMAP / pycolmap (``fused.ply``: float ``x y z nx ny nz``,
@@ -395,11 +395,16 @@ def _vertex_arrays(path, els):
     sigma = np.asarray(v["sigma"], np.float64) if "sigma" in v else None
     if sigma is not None:
         _finite(path, "vertex.sigma", sigma)
-    return xyz, normals, rgb, n_views, sigma
+    confidence = np.asarray(v["confidence"], np.float64) if "confidence" in v else None
+    if confidence is not None:
+        _finite(path, "vertex.confidence", confidence)
+        if confidence.size and not (confidence.min() >= 0 and confidence.max() <= 1):
+            raise InputError(path, None, "vertex.confidence", "confidences must lie in 0..1")
+    return xyz, normals, rgb, n_views, sigma, confidence
 
 
 _VERTEX_SCALARS = ("x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "r", "g", "b",
-                   "diffuse_red", "diffuse_green", "diffuse_blue", "n_views", "sigma")
+                   "diffuse_red", "diffuse_green", "diffuse_blue", "n_views", "sigma", "confidence")
 
 
 def _finite(path, field, a) -> None:
@@ -413,8 +418,8 @@ def _finite(path, field, a) -> None:
 def read_ply(path) -> PointCloud:
     """Read the ``vertex`` element of a PLY file as a :class:`PointCloud` (faces are ignored)."""
     path = os.fspath(path)
-    xyz, normals, rgb, n_views, sigma = _vertex_arrays(path, read_ply_elements(path))
-    return PointCloud(xyz, rgb, normals, n_views, sigma)
+    xyz, normals, rgb, n_views, sigma, confidence = _vertex_arrays(path, read_ply_elements(path))
+    return PointCloud(xyz, rgb, normals, n_views, sigma, confidence)
 
 
 def _check_indices(path, key, idx, V) -> None:
@@ -429,7 +434,7 @@ def read_mesh_ply(path) -> PlyMesh:
     """Read a triangle mesh (polygons are fan-triangulated); raises if there is no face element."""
     path = os.fspath(path)
     els = read_ply_elements(path)
-    xyz, normals, rgb, _, _ = _vertex_arrays(path, els)
+    xyz, normals, rgb = _vertex_arrays(path, els)[:3]
     if "face" not in els:
         raise InputError(path, None, "face", "no 'face' element (a point cloud, not a mesh)")
     fe = els["face"]
@@ -480,7 +485,7 @@ _PLY_NAME = {"f8": "double", "f4": "float", "u1": "uchar", "i4": "int", "u4": "u
              "i2": "short", "u2": "ushort"}
 
 
-def _vertex_columns(xyz, normals, rgb, n_views, sigma, coord_dtype):
+def _vertex_columns(xyz, normals, rgb, n_views, sigma, coord_dtype, confidence=None):
     cd = np.dtype(coord_dtype).str[1:]
     cols = [("x", cd, xyz[:, 0]), ("y", cd, xyz[:, 1]), ("z", cd, xyz[:, 2])]
     if normals is not None:
@@ -491,6 +496,8 @@ def _vertex_columns(xyz, normals, rgb, n_views, sigma, coord_dtype):
         cols.append(("n_views", "f4", n_views))   # float: COLMAP's reader accepts only float/double/uchar
     if sigma is not None:
         cols.append(("sigma", "f4", sigma))
+    if confidence is not None:
+        cols.append(("confidence", "f4", confidence))
     return cols
 
 
@@ -529,11 +536,13 @@ def write_ply(path, cloud: PointCloud, binary: bool = True, coord_dtype="float64
 
     Properties: ``x y z`` (``coord_dtype``, double by default), ``nx ny nz`` (float),
     ``red green blue`` (uchar), ``n_views`` (float, exact for counts < 2²⁴: COLMAP's PLY reader
-    accepts only float, double and uchar properties), ``sigma`` (float) — each only when present.
+    accepts only float, double and uchar properties), ``sigma`` (float), ``confidence`` (float) — each
+    only when present.
     """
     path = os.fspath(path)
     n = len(cloud)
-    cols = _vertex_columns(cloud.xyz, cloud.normals, cloud.rgb, cloud.n_views, cloud.sigma, coord_dtype)
+    cols = _vertex_columns(cloud.xyz, cloud.normals, cloud.rgb, cloud.n_views, cloud.sigma, coord_dtype,
+                           cloud.confidence)
     head = _header("binary_little_endian" if binary else "ascii",
                    ["written by Photogrammetry Lab (engine.io.ply)", *comments],
                    [("vertex", n, [f"{_PLY_NAME[t]} {name}" for name, t, _ in cols])])
