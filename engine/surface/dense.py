@@ -26,10 +26,20 @@ Pipeline (:func:`dense_reconstruct`), details and numbers in docs/dense.md
    that pass the left–right consistency check, optionally refines them by an NCC parabola and
    turns them into a depth map of *each* image of the pair (depth along its own viewing axis,
    in its own — downscaled, distorted — pixel geometry).
-3. :func:`fuse_depth_maps` re-projects every depth pixel into the other depth maps, keeps it
-   when ≥ ``min_views`` maps agree within a relative depth tolerance, averages the agreeing
-   depths along the ray, colours it from the photos and gives it a normal from the depth-map
-   gradient (oriented towards the camera).
+3. :func:`filter_depth_map` removes, per depth map, the pixels near depth discontinuities
+   (relative depth range in a small window) and near the border of large invalid regions
+   (silhouettes against an empty background, mask borders), where SGM leaves "fattened"
+   foreground depths with background colours.
+4. :func:`fuse_depth_maps` re-projects every depth pixel into the other depth maps, keeps it
+   when ≥ N maps agree both geometrically (relative depth tolerance) and photometrically (NCC of
+   a small window warped into the other photo); N = ``min_views`` where the block allows it
+   (per image ``min(min_views, max(2, 1 + neighbour depth maps))``); averages the agreeing
+   depths along the ray, colours it from the photos, gives it a normal from the depth-map
+   gradient (oriented towards the camera) and a confidence in [0, 1].
+
+Masks (``dense_reconstruct(..., masks=...)``, True = object pixel at the photo's full
+resolution): masked pixels are invalid for matching (set invalid in the rectified windows before
+SGBM) and get no depth, so they never enter the fusion.
 
 Depth-map geometry: for image ``i`` with a camera of ``W × H`` px and ``s = min(1,
 max_image_size / max(W, H))`` the depth map is ``round(s·W) × round(s·H)`` and belongs to the
@@ -57,7 +67,8 @@ if TYPE_CHECKING:  # the epipolar module (scipy) is imported where it is used: l
     from ..orientation.epipolar import Rectification
 
 __all__ = ["DenseOptions", "SGBMMode", "Refine", "PairCandidate", "select_pairs", "scaled_camera", "downscale_image",
-           "PairMatch", "match_pair", "DepthMap", "fuse_depth_maps", "voxel_downsample",
+           "PairMatch", "match_pair", "DepthMap", "filter_depth_map", "effective_min_views", "fuse_depth_maps",
+           "voxel_downsample",
            "DenseResult", "dense_reconstruct", "sparse_visibility", "NoStereoPairsError"]
 
 
@@ -106,9 +117,23 @@ class DenseOptions:
         ``max_disparities``: cap on the disparity search range (px) — beyond it the range is
         taken from the 5th–95th percentile of the sparse disparities and then centred on their
         median (SGM time and memory grow linearly with the range).
+    Depth-map filter (:func:`filter_depth_map`)
+        ``edge_filter_px`` and ``edge_depth_rel``: a pixel is dropped when the depths in its
+        ``(2·edge_filter_px + 1)²`` window span more than ``edge_depth_rel`` relative
+        (``D_max / D_min − 1``); ``silhouette_erode_px``: pixels within that distance of an
+        invalid region at least ``(2·silhouette_erode_px + 1)`` px wide (empty background, mask)
+        are dropped.  0 switches a filter off.
     Fusion (:func:`fuse_depth_maps`)
-        ``min_views``: depth maps that must agree (the reference included);
+        ``min_views``: depth maps that must agree (the reference included); per reference image
+        the fusion requires ``N = min(min_views, max(2, 1 + n))`` with ``n`` its neighbour depth
+        maps (so 3 falls back to 2 on a two-image block; ``min_views = 1`` keeps single-view
+        depths);
         ``depth_tolerance``: relative depth agreement ``|D − D'| ≤ tol·D``;
+        ``photo_ncc_min``: a geometrically agreeing view also has to agree photometrically: the
+        NCC of the grey ``3 × 3`` window (samples ``photo_step_px`` apart) of the reference
+        pixel and of the same window warped into the other photo must reach it (None = no
+        photometric check); ``photo_flat_std``: grey-level std that regularises the NCC
+        denominator, so that flat (textureless, e.g. background) windows score ≈ 0;
         ``voxel_size``: optional voxel down-sampling of the fused cloud;
         ``normal_smoothing_px``: half size of the depth smoothing before the normals;
         ``sigma_disparity_px``: a-priori disparity precision for the point σ.
@@ -138,8 +163,14 @@ class DenseOptions:
     ncc_half_size: int = 3              #: half window of the NCC refinement [px]
     max_rectified_size: int = 4096      #: cap on the rectified window side [px]
     max_disparities: int = 256          #: cap on the disparity search range [px]
-    min_views: int = 2                  #: depth maps that must agree on a fused point
+    min_views: int = 3                  #: depth maps that must agree on a fused point (≥ 2 kept where fewer exist)
     depth_tolerance: float = 0.01       #: relative depth agreement in the fusion
+    photo_ncc_min: float | None = 0.5   #: smallest NCC of a view agreeing photometrically (None = no check)
+    photo_step_px: int = 1              #: spacing of the 3 × 3 NCC samples [depth-map px]
+    photo_flat_std: float = 1.0         #: grey std regularising the NCC (flat windows score ≈ 0) [0–255]
+    edge_filter_px: int = 1             #: half window of the depth-discontinuity filter [px] (0 = off)
+    edge_depth_rel: float = 0.02        #: relative depth range in that window above which a pixel is dropped
+    silhouette_erode_px: int = 2        #: depths this close to a wide invalid region / mask border dropped [px]
     voxel_size: float | None = None     #: voxel down-sampling of the fused cloud [object units] (None = off)
     normal_smoothing_px: int = 2        #: half size of the depth smoothing before the normals [px]
     sigma_disparity_px: float = 0.3     #: a-priori disparity precision for the point σ [px]
@@ -191,6 +222,12 @@ class DenseOptions:
         integer("max_disparities", 16, 4096)
         integer("min_views", 1)
         real("depth_tolerance", 0, lo_open=True)
+        real("photo_ncc_min", -1, hi=1, none=True)
+        integer("photo_step_px", 1, 16)
+        real("photo_flat_std", 0)
+        integer("edge_filter_px", 0, 64)
+        real("edge_depth_rel", 0, lo_open=True)
+        integer("silhouette_erode_px", 0, 64)
         real("voxel_size", 0, lo_open=True, none=True)
         integer("normal_smoothing_px", 0, 64)
         real("sigma_disparity_px", 0, lo_open=True)
@@ -607,7 +644,7 @@ def _refine_ncc(L, Rimg, d, half):
 
 
 def match_pair(cam1: Camera, R1, X01, image1, cam2: Camera, R2, X02, image2, sparse_xyz,
-               options: DenseOptions | None = None) -> PairMatch:
+               options: DenseOptions | None = None, mask1=None, mask2=None) -> PairMatch:
     """Dense disparity of one pair in the normal case (SGBM + left–right check + subpixel).
 
     Parameters
@@ -618,6 +655,10 @@ def match_pair(cam1: Camera, R1, X01, image1, cam2: Camera, R2, X02, image2, spa
     image1, image2 : (H, W) or (H, W, 3) arrays (distorted photos, any numeric dtype 0..255).
     sparse_xyz : (N, 3) sparse points used for the disparity range (may be empty if
         ``options.depth_range`` is set).
+    mask1, mask2 : optional (H, W) masks of the images *as given* (bool, or a float keep
+        fraction in [0, 1]; True / ≥ 0.5 = object pixel): rectified pixels that fall on the
+        background are invalid for SGBM (like pixels outside the photo), so no disparity of
+        them or into them is produced.
 
     Steps: :func:`engine.orientation.epipolar.normal_case_rectification`; the rows common to both
     rectified images and, per image, the columns that can have a partner in the disparity
@@ -660,9 +701,17 @@ def match_pair(cam1: Camera, R1, X01, image1, cam2: Camera, R2, X02, image2, spa
     Ww = int(max(L1 - L0, R1_ - R0))
     if Hh < 16 or L1 - L0 < 16 or R1_ - R0 < 16:
         raise DegenerateGeometryError("the normal-case images of the pair do not overlap")
-    g1, g2 = _gray(image1), _gray(image2)
-    Limg, Lok = _sample_rectified(g1, rect, 1, L0, v0, Ww, Hh)
-    Rimg, Rok = _sample_rectified(g2, rect, 2, R0, v0, Ww, Hh)
+    sampled = []
+    for img, m, which, u0 in ((image1, mask1, 1, L0), (image2, mask2, 2, R0)):
+        g = _gray(img)
+        if m is not None:  # the mask as a 2nd channel: one remap, the same geometry
+            g = np.dstack([g, np.asarray(m, np.float32)])
+        gi, ok = _sample_rectified(g, rect, which, u0, v0, Ww, Hh)
+        if m is not None:
+            gi, keep = np.ascontiguousarray(gi[..., 0]), gi[..., 1] >= 0.5
+            ok &= keep
+        sampled.append((gi, ok))
+    (Limg, Lok), (Rimg, Rok) = sampled
     Lok[:, int(L1 - L0):] = False
     Rok[:, int(R1_ - R0):] = False
     # window disparity dc = d − (L0 − R0)
@@ -865,44 +914,197 @@ def _point_normals(dm: DepthMap, half: int) -> np.ndarray:
     return n
 
 
+def filter_depth_map(depth: np.ndarray, options: DenseOptions | None = None) -> tuple[np.ndarray, dict]:
+    """Remove the depths near depth discontinuities and near silhouettes (a filtered copy).
+
+    * Discontinuities: with ``e = edge_filter_px``, ``D_max`` and ``D_min`` the largest and
+      smallest valid depth in the ``(2e + 1)²`` window of a pixel, the pixel is dropped when
+      ``D_max > (1 + edge_depth_rel) · D_min`` — both sides of a depth jump lose ``e`` px, where
+      SGM's block aggregation "fattens" the foreground and the depth interpolation leaves
+      depths between the two surfaces.
+    * Silhouettes: with ``r = silhouette_erode_px``, the invalid regions that contain a
+      ``(2r + 1)²`` square (morphological opening of the invalid mask: empty background, a
+      mask, an occluded strip — not a failed pixel or a thin crack inside the surface) are
+      grown by ``r`` px (Chebyshev distance) and the valid pixels they cover are dropped.
+      The frame border does not count as invalid.
+
+    Parameters
+    ----------
+    depth : (H, W) depth map (NaN = unknown).
+    options : DenseOptions (``edge_filter_px``, ``edge_depth_rel``, ``silhouette_erode_px``;
+        0 switches a filter off).
+
+    Returns
+    -------
+    depth : (H, W) float32 copy with the dropped pixels NaN.
+    stats : ``{"edge": n, "silhouette": n}`` dropped pixels (a pixel counts once, as edge first).
+    """
+    import cv2
+
+    opt = options or DenseOptions()
+    D = np.asarray(depth, np.float32)
+    valid = np.isfinite(D)
+    drop_edge = np.zeros_like(valid)
+    drop_sil = np.zeros_like(valid)
+    if opt.edge_filter_px > 0 and valid.any():
+        k = np.ones((2 * opt.edge_filter_px + 1,) * 2, np.uint8)
+        hi = cv2.dilate(np.where(valid, D, 0).astype(np.float32), k)        # invalid never the max
+        lo = cv2.erode(np.where(valid, D, np.inf).astype(np.float32), k)    # ... nor the min
+        with np.errstate(over="ignore", invalid="ignore"):
+            drop_edge = valid & (hi > lo * np.float32(1.0 + opt.edge_depth_rel))
+    if opt.silhouette_erode_px > 0 and valid.any() and not valid.all():
+        k = np.ones((2 * opt.silhouette_erode_px + 1,) * 2, np.uint8)
+        wide = cv2.morphologyEx((~valid).astype(np.uint8), cv2.MORPH_OPEN, k)
+        near = cv2.dilate(wide, k, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+        drop_sil = valid & near & ~drop_edge
+    out = D.copy()
+    out[drop_edge | drop_sil] = np.nan
+    return out, {"edge": int(drop_edge.sum()), "silhouette": int(drop_sil.sum())}
+
+
+#: 3 × 3 sample offsets (du, dv) of the photometric window, in units of ``photo_step_px``
+_WINDOW = np.array([(du, dv) for dv in (-1, 0, 1) for du in (-1, 0, 1)], float)
+
+
+def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``img`` at pixel positions ``(x, y)`` (pixel-centre = integer convention of OpenCV),
+    bilinear, replicated border; any shape (cv2.remap's size limit handled by blocks)."""
+    import cv2
+
+    shape = x.shape
+    x = np.ascontiguousarray(x, np.float32).ravel()
+    y = np.ascontiguousarray(y, np.float32).ravel()
+    out = np.empty(x.size, np.float32)
+    cols, rows = 4096, 4096
+    block = cols * rows
+    for s0 in range(0, x.size, block):
+        xs, ys = x[s0:s0 + block], y[s0:s0 + block]
+        n = xs.size
+        pad = (-n) % cols
+        mx = np.concatenate([xs, np.zeros(pad, np.float32)]).reshape(-1, cols)
+        my = np.concatenate([ys, np.zeros(pad, np.float32)]).reshape(-1, cols)
+        out[s0:s0 + n] = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()[:n]
+    return out.reshape(shape)
+
+
+def _window_ncc(gray_i: np.ndarray, pix_i: np.ndarray, depth_i: np.ndarray, dm_i: DepthMap, gray_j: np.ndarray,
+                dm_j: DepthMap, X: np.ndarray, uv_j: np.ndarray, opt: DenseOptions) -> np.ndarray:
+    """NCC ``(M,)`` of the grey 3 × 3 windows of reference pixels and of their warps into ``j``.
+
+    The reference window of pixel ``p`` of image ``i`` has its samples at the pixel centres
+    ``p + s·(du, dv)``, ``du, dv ∈ {−1, 0, 1}``, ``s = photo_step_px``.  Its image in ``j``:
+    the same pixel steps at the reference depth ``D`` (the object displacements
+    ``s·D/f_i · R_i[:, 0]`` and ``−s·D/f_i · R_i[:, 1]`` of a fronto-parallel patch of ``i``)
+    are projected into ``j`` and give the local affine map; ``j`` is sampled bilinearly.
+    ``NCC = Σ a·b / √((Σ a² + 9 σ²)(Σ b² + 9 σ²))`` over the mean-free samples, with
+    ``σ = photo_flat_std`` (a flat window scores ≈ 0, a perfectly matching window of grey std
+    ``σ_w`` scores ``σ_w² / (σ_w² + σ²)``).
+    """
+    Hi, Wi = gray_i.shape
+    st = opt.photo_step_px
+    r, c = np.divmod(pix_i, Wi)
+    off = (st * _WINDOW).astype(np.int64)
+    cc = np.clip(c[:, None] + off[None, :, 0], 0, Wi - 1)
+    rr = np.clip(r[:, None] + off[None, :, 1], 0, Hi - 1)
+    a = gray_i.ravel()[rr * Wi + cc]
+    step = (st * depth_i / dm_i.camera.f)[:, None]
+    uu, _ = _project(dm_j.camera, dm_j.R, dm_j.X0, X + step * dm_i.R[:, 0])
+    vv, _ = _project(dm_j.camera, dm_j.R, dm_j.X0, X - step * dm_i.R[:, 1])
+    wu, wv = _WINDOW[None, :, 0].astype(np.float32), _WINDOW[None, :, 1].astype(np.float32)
+    pos = []
+    for ax in (0, 1):  # pixel-centre convention → OpenCV's integer centres: −0.5
+        q = uv_j[:, ax:ax + 1]
+        p = (q - 0.5).astype(np.float32) + wu * (uu[:, ax:ax + 1] - q).astype(np.float32) \
+            + wv * (vv[:, ax:ax + 1] - q).astype(np.float32)
+        p[~np.isfinite(p)] = -10.0
+        pos.append(p)
+    b = _bilinear(gray_j, pos[0], pos[1])
+    a -= a.mean(axis=1, keepdims=True)
+    b -= b.mean(axis=1, keepdims=True)
+    eps = np.float32(len(_WINDOW) * opt.photo_flat_std ** 2)
+    return np.einsum("ij,ij->i", a, b) / np.sqrt((np.einsum("ij,ij->i", a, a) + eps) *
+                                                 (np.einsum("ij,ij->i", b, b) + eps))
+
+
+def effective_min_views(min_views: int, n_neighbours: int) -> int:
+    """Views that must agree on a point of an image with ``n_neighbours`` neighbour depth maps:
+    ``min(min_views, max(2, 1 + n_neighbours))`` — ``min_views`` where the block allows it,
+    never fewer than 2 (unless ``min_views`` itself is 1)."""
+    return int(min(min_views, max(2, 1 + n_neighbours)))
+
+
 def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.ndarray] | None = None,
                     options: DenseOptions | None = None, progress=None,
                     neighbours: Mapping[str, set] | None = None) -> tuple[PointCloud, dict]:
-    """Fuse depth maps into one cloud, keeping only points on which ≥ ``min_views`` maps agree.
+    """Fuse depth maps into one cloud, keeping only points on which ≥ N views agree.
 
+    Every depth map is first filtered (:func:`filter_depth_map`: depth discontinuities,
+    silhouettes); the filtered maps are used as references *and* as the views that confirm.
     For every valid pixel of image ``i`` (in the order given) not yet consumed, the object point
-    ``X = X0i + D·ray`` is projected into every other depth map ``j`` (camera model with
-    distortion); the view *agrees* if the depth stored at the nearest pixel ``D_j`` equals the
-    depth of ``X`` in ``j`` within ``|D_j − D_j(X)| ≤ depth_tolerance · D_j(X)``.  With
-    ``n = 1 + #agreeing ≥ min_views`` the point is kept and placed on the ray of ``i`` at the
-    mean of the depths implied by the agreeing views (for view ``j`` the ray parameter at which
-    its depth equals ``D_j``); the agreeing pixels of ``j`` are consumed (not emitted again).
-    Colour = mean of the photo colours of the agreeing views; normal = from the gradient of the
-    (smoothed) depth map of ``i``, oriented towards camera ``i``; ``n_views`` = n; ``sigma`` =
-    a-priori σ of the depth of ``i`` divided by √n.
+    ``X = X0i + D·ray`` is projected into every neighbour depth map ``j`` (camera model with
+    distortion; maps facing away skipped); the view *agrees*
+
+    * geometrically, if the depth stored at the nearest pixel ``D_j`` equals the depth of ``X``
+      in ``j`` within ``ρ_j = |D_j − D_j(X)| / (depth_tolerance · D_j(X)) ≤ 1``, and
+    * photometrically (``photo_ncc_min`` not None and photos of both images given), if the
+      NCC ``c_j`` of the reference pixel's 3 × 3 grey window and its warp into photo ``j``
+      (:func:`_window_ncc`) is ≥ ``photo_ncc_min`` (views without a photo: ``c_j = 1``).
+
+    With ``n = 1 + #agreeing ≥ N_i``, ``N_i = min(min_views, max(2, 1 + n_i))`` for the ``n_i``
+    neighbour depth maps of ``i`` (:func:`effective_min_views`), the point is kept and placed on
+    the ray of ``i`` at the mean of the depths implied by the agreeing views (for view ``j`` the
+    ray parameter at which its depth equals ``D_j``); the agreeing pixels of ``j`` are consumed
+    (not emitted again).  Colour = mean of the photo colours of the agreeing views; normal =
+    from the gradient of the (smoothed) depth map of ``i``, oriented towards camera ``i``;
+    ``n_views`` = n; ``sigma`` = a-priori σ of the depth of ``i`` divided by √n; ::
+
+        confidence = (1 − 2^−(n−1)) · (1 − ρ̄ / 2) · (1 + c̄) / 2
+
+    with ``ρ̄`` and ``c̄`` the means over the agreeing views (0 for ``n = 1``: a single view
+    confirms nothing; 0.5, 0.75, 0.875 … × the agreement terms for 2, 3, 4 … views; each
+    factor in [0, 1], so the confidence is in [0, 1]).
 
     Parameters
     ----------
     depth_maps : image id → DepthMap
-    colors : image id → (H, W, 3) uint8 photo in the depth map's geometry (optional)
+    colors : image id → (H, W, 3) uint8 photo in the depth map's geometry (optional; colours
+        and the photometric check)
     neighbours : image id → set of image ids whose depth maps are checked (optional; default
         all others).  :func:`dense_reconstruct` passes the images sharing sparse points, so
         the fusion cost grows with the overlap graph, not with the square of the image count.
 
     Returns
     -------
-    cloud : PointCloud
-    stats : dict (candidates, kept, rejected, per-image counts)
+    cloud : PointCloud (with ``confidence``)
+    stats : dict (candidates, kept, rejected, per-image counts, per-image effective N
+        ``min_views_effective``, pixels dropped by the filters ``filtered``, geometric
+        agreements rejected by the photometric check ``photo_rejected``)
     """
     opt = options or DenseOptions()
     ids = list(depth_maps)
-    consumed = {k: np.zeros(depth_maps[k].depth.size, bool) for k in ids}
-    out_X, out_rgb, out_n, out_nv, out_sig = [], [], [], [], []
-    per_image = {}
-    n_cand = 0
+    filtered = {"edge": 0, "silhouette": 0}
+    maps = {}
+    for i in ids:
+        D, st = filter_depth_map(depth_maps[i].depth, opt)
+        maps[i] = replace(depth_maps[i], depth=D)
+        for k in filtered:
+            filtered[k] += st[k]
+    grays = {}
+    if opt.photo_ncc_min is not None and colors:
+        for i in ids:
+            col = colors.get(i)
+            if col is not None and np.shape(col)[:2] == maps[i].depth.shape:
+                grays[i] = _gray(col)
+    consumed = {k: np.zeros(maps[k].depth.size, bool) for k in ids}
+    out_X, out_rgb, out_n, out_nv, out_sig, out_conf = [], [], [], [], [], []
+    per_image, n_eff = {}, {}
+    n_cand = n_photo_rej = 0
     for step_i, i in enumerate(ids):
         report_progress(progress, step_i / max(len(ids), 1), f"fusing depth map of {i}")
-        dm = depth_maps[i]
+        dm = maps[i]
+        views = [j for j in ids if j != i and (neighbours is None or j in neighbours.get(i, ()))
+                 and maps[j].R[:, 2] @ dm.R[:, 2] >= 0]  # facing each other: no common surface side
+        n_eff[i] = need = effective_min_views(opt.min_views, len(views))
         X, idx = dm.points()
         fresh = ~consumed[i][idx]
         X, idx = X[fresh], idx[fresh]
@@ -910,18 +1112,17 @@ def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.
         if not len(idx):
             per_image[i] = 0
             continue
+        Dref = dm.depth.ravel()[idx].astype(float)
         v = X - dm.X0
         t_sum = np.ones(len(idx))
+        rho_sum = np.zeros(len(idx))
+        ncc_sum = np.zeros(len(idx))
         n = np.ones(len(idx), np.int32)
         col = colors.get(i) if colors else None
         rgb_sum = col.reshape(-1, col.shape[-1])[idx, :3].astype(float) if col is not None else None
         agree_list = []
-        for j in ids:
-            if j == i or (neighbours is not None and j not in neighbours.get(i, ())):
-                continue
-            dj = depth_maps[j]
-            if dj.R[:, 2] @ dm.R[:, 2] < 0:  # facing each other: no common surface side
-                continue
+        for j in views:
+            dj = maps[j]
             uv, Dp = _project(dj.camera, dj.R, dj.X0, X)
             H, W = dj.depth.shape
             c = np.floor(uv[:, 0])
@@ -930,14 +1131,27 @@ def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.
             k = np.flatnonzero(ins)
             flat = (r[k] * W + c[k]).astype(np.int64)
             Ds = dj.depth.ravel()[flat]
-            ag = np.isfinite(Ds) & (np.abs(Ds - Dp[k]) <= opt.depth_tolerance * Dp[k])
-            k, flat, Ds = k[ag], flat[ag], Ds[ag].astype(float)
+            with np.errstate(invalid="ignore"):
+                rho = np.abs(Ds - Dp[k]) / (opt.depth_tolerance * Dp[k])
+            ag = np.isfinite(Ds) & (rho <= 1.0)
+            k, flat, Ds, rho = k[ag], flat[ag], Ds[ag].astype(float), rho[ag]
             if not len(k):
                 continue
+            if i in grays and j in grays:
+                ncc = _window_ncc(grays[i], idx[k], Dref[k], dm, grays[j], dj, X[k], uv[k], opt)
+                ok = ncc >= opt.photo_ncc_min
+                n_photo_rej += int((~ok).sum())
+                k, flat, Ds, rho, ncc = k[ok], flat[ok], Ds[ok], rho[ok], ncc[ok]
+                if not len(k):
+                    continue
+            else:
+                ncc = 1.0
             vz = -(v[k] @ dj.R[:, 2])  # dD_j/dt along the ray of i
             good = np.abs(vz) > 0.3 * np.linalg.norm(v[k], axis=1)
             t = np.where(good, 1.0 + (Ds - Dp[k]) / np.where(good, vz, 1.0), 1.0)
             t_sum[k] += t
+            rho_sum[k] += rho
+            ncc_sum[k] += ncc
             n[k] += 1
             if rgb_sum is not None:
                 cj = colors.get(j)
@@ -947,33 +1161,40 @@ def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.
                 else:
                     rgb_sum[k] += rgb_sum[k] / (n[k, None] - 1)
             agree_list.append((j, k, flat))
-        keep = n >= opt.min_views
+        keep = n >= need
         for j, k, flat in agree_list:
             consumed[j][flat[keep[k]]] = True
         consumed[i][idx] = True
         if not keep.any():
             per_image[i] = 0
             continue
-        Xf = dm.X0 + (t_sum[keep] / n[keep])[:, None] * v[keep]
+        nk = n[keep]
+        Xf = dm.X0 + (t_sum[keep] / nk)[:, None] * v[keep]
         normals = _point_normals(dm, opt.normal_smoothing_px)[idx[keep]]
+        m = np.maximum(nk - 1, 1)
+        conf = (1.0 - 0.5 ** (nk - 1)) * (1.0 - 0.5 * rho_sum[keep] / m) * 0.5 * (1.0 + ncc_sum[keep] / m)
         out_X.append(Xf)
         out_n.append(normals)
-        out_nv.append(n[keep])
+        out_nv.append(nk)
+        out_conf.append(np.clip(conf, 0.0, 1.0))
         if rgb_sum is not None:
-            out_rgb.append(np.clip(np.round(rgb_sum[keep] / n[keep, None]), 0, 255).astype(np.uint8))
+            out_rgb.append(np.clip(np.round(rgb_sum[keep] / nk[:, None]), 0, 255).astype(np.uint8))
         if dm.sigma is not None:
-            out_sig.append(dm.sigma.ravel()[idx[keep]].astype(float) / np.sqrt(n[keep]))
+            out_sig.append(dm.sigma.ravel()[idx[keep]].astype(float) / np.sqrt(nk))
         per_image[i] = int(keep.sum())
     report_progress(progress, 1.0, "fusion done")
     if out_X:
         xyz = np.concatenate(out_X)
         rgb = np.concatenate(out_rgb) if len(out_rgb) == len(out_X) else None
         sig = np.concatenate(out_sig) if len(out_sig) == len(out_X) else None
-        cloud = PointCloud(xyz, rgb, np.concatenate(out_n), np.concatenate(out_nv), sig)
+        cloud = PointCloud(xyz, rgb, np.concatenate(out_n), np.concatenate(out_nv), sig, np.concatenate(out_conf))
     else:
-        cloud = PointCloud(np.zeros((0, 3)), None, np.zeros((0, 3)), np.zeros(0, np.int32), None)
+        cloud = PointCloud(np.zeros((0, 3)), None, np.zeros((0, 3)), np.zeros(0, np.int32), None, np.zeros(0))
     stats = {"candidates": int(n_cand), "kept": len(cloud), "rejected": int(n_cand - len(cloud)),
-             "per_image": per_image}
+             "per_image": per_image, "min_views_effective": n_eff, "filtered": filtered,
+             "photo_rejected": int(n_photo_rej), "photometric": bool(grays)}
+    if len(cloud):
+        stats["confidence_median"] = float(np.median(cloud.confidence))
     if opt.voxel_size:
         cloud = voxel_downsample(cloud, opt.voxel_size)
         stats["after_voxel"] = len(cloud)
@@ -982,7 +1203,7 @@ def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.
 
 def voxel_downsample(cloud: PointCloud, voxel: float) -> PointCloud:
     """One point per occupied voxel of edge ``voxel``: mean position, colour, σ (divided by
-    √count); renormalised mean normal; the largest ``n_views`` of the merged points."""
+    √count) and confidence; renormalised mean normal; the largest ``n_views`` of the merged points."""
     if not voxel > 0:
         raise ValueError("voxel size must be > 0")
     if len(cloud) == 0:
@@ -1008,7 +1229,8 @@ def voxel_downsample(cloud: PointCloud, voxel: float) -> PointCloud:
         nv = np.zeros(m, np.int64)
         np.maximum.at(nv, inv, cloud.n_views)
     sig = None if cloud.sigma is None else mean(cloud.sigma) / np.sqrt(cnt)
-    return PointCloud(xyz, rgb, nrm, nv, sig)
+    conf = None if cloud.confidence is None else mean(cloud.confidence)
+    return PointCloud(xyz, rgb, nrm, nv, sig, conf)
 
 
 # ================================================================================= pipeline
@@ -1030,7 +1252,7 @@ class DenseResult:
 
 
 def dense_reconstruct(project, images, options: DenseOptions | None = None, progress=None,
-                      pairs: list | None = None) -> DenseResult:
+                      pairs: list | None = None, masks=None) -> DenseResult:
     """Oriented project + photos → fused dense point cloud (see the module docstring).
 
     Parameters
@@ -1044,11 +1266,19 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
     progress : callable ``(fraction, message) → bool | None``; False cancels
         (raises :class:`engine.errors.Cancelled`).
     pairs : optional list of ``(left, right)`` image ids overriding :func:`select_pairs`.
+    masks : optional mapping or callable ``image id → bool (H, W) | None`` at the camera's full
+        resolution (True = object pixel, False = background; None / missing = no mask).  A mask
+        is downscaled with the photo (:func:`downscale_image`; a depth-map pixel is background
+        when less than half of it is object); background pixels are invalid for the matching
+        (:func:`match_pair` ``mask1``/``mask2``) and get no depth, so they never enter the
+        fusion.
 
     Raises
     ------
     NoStereoPairsError
         No pair passes the selection.
+    DegenerateGeometryError
+        A photo or a mask does not have the camera's size.
     """
     opt = options or DenseOptions()
     opt.validate()
@@ -1073,8 +1303,9 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
     seconds["pairs"] = time.perf_counter() - t0
     XYZ, seen = sparse_visibility(project)
     load = images if callable(images) else (lambda k: images[k])
+    load_mask = (masks if callable(masks) else (lambda k: masks.get(k))) if masks is not None else (lambda k: None)
 
-    cache_gray, cache_rgb, cams, ideal = {}, {}, {}, {}
+    cache_gray, cache_rgb, cache_mask, cams, ideal = {}, {}, {}, {}, {}
 
     def get(iid):
         if iid not in cache_gray:
@@ -1092,6 +1323,15 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
             rgb = small if small.ndim == 3 else np.repeat(small[..., None], 3, axis=2)
             cache_rgb[iid] = np.ascontiguousarray(rgb[..., :3])
             cache_gray[iid] = _gray(small)
+            m = load_mask(iid)
+            if m is not None:
+                m = np.asarray(m)
+                if m.shape != (cam.height, cam.width):
+                    raise DegenerateGeometryError(
+                        f"image {iid}: mask is {m.shape[1] if m.ndim > 1 else '?'}×{m.shape[0]} px, camera "
+                        f"{cam.id} says {cam.width}×{cam.height}")
+                m = m.astype(np.float32)
+                cache_mask[iid] = downscale_image(m, s, (cs.width, cs.height)) if s != 1.0 else m
             cams[iid] = (cs, s)
             ideal[iid] = cs.undistort_pixels(_pixel_grid(cs))
         return cache_gray[iid]
@@ -1106,7 +1346,8 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
         ca, cb = cams[a][0], cams[b][0]
         common = np.intersect1d(seen.get(a, []), seen.get(b, []))
         try:
-            pm = match_pair(ca, Ia.R(), Ia.X0, ga, cb, Ib.R(), Ib.X0, gb, XYZ[common], opt)
+            pm = match_pair(ca, Ia.R(), Ia.X0, ga, cb, Ib.R(), Ib.X0, gb, XYZ[common], opt,
+                            cache_mask.get(a), cache_mask.get(b))
         except DegenerateGeometryError as e:
             pair_stats.append({"left": a, "right": b, "error": str(e)})
             continue
@@ -1114,6 +1355,9 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
             cs = cams[iid][0]
             D, S = _depth_from_match(pm, which, ideal[iid], (cs.height, cs.width), im.R(), np.asarray(im.X0, float),
                                      opt.sigma_disparity_px)
+            if iid in cache_mask:  # background pixels get no depth (bilinear sampling reaches over the border)
+                D[cache_mask[iid] < 0.5] = np.nan
+                S[cache_mask[iid] < 0.5] = np.nan
             depth_lists.setdefault(iid, []).append((D, S, partner))
         pair_stats.append({"left": a, "right": b, **pm.stats})
     seconds["matching"] = time.perf_counter() - t1
@@ -1143,5 +1387,5 @@ def dense_reconstruct(project, images, options: DenseOptions | None = None, prog
     seconds["total"] = time.perf_counter() - t0
     report_progress(progress, 1.0, f"dense cloud: {len(cloud)} points")
     stats = {"seconds": seconds, "pairs": pair_stats, "fusion": fstats, "points": len(cloud),
-             "options": opt.to_dict()}
+             "masked_images": sorted(cache_mask), "options": opt.to_dict()}
     return DenseResult(cloud=cloud, depth_maps=dms, pairs=cands, stats=stats)
