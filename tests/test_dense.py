@@ -221,13 +221,17 @@ def test_dense_relief_fused_cloud_accuracy_and_coverage(relief, relief_result):
     cloud = relief_result.cloud
     d = surf.distance(cloud.xyz)
     assert len(cloud) > 80_000
-    assert np.median(np.abs(d)) < 1.0e-3  # measured 0.69 mm (GSD 3.5 mm, σ_D ≈ 4.5 mm per pair)
-    assert np.percentile(np.abs(d), 90) < 2.5e-3  # measured 1.74 mm
-    assert np.percentile(np.abs(d), 99) < 5e-3  # measured 3.2 mm
+    assert np.median(np.abs(d)) < 1.0e-3  # measured 0.68 mm (GSD 3.5 mm, σ_D ≈ 4.5 mm per pair)
+    assert np.percentile(np.abs(d), 90) < 2.5e-3  # measured 1.69 mm (1.74 before issue 15)
+    assert np.percentile(np.abs(d), 99) < 4e-3  # measured 2.73 mm (3.2 before issue 15)
     abc = surf.local(cloud.xyz)
+    beyond = (abc[:, 0] < -0.005) | (abc[:, 0] > 1.005) | (abc[:, 1] < -0.005) | (abc[:, 1] > 1.405)
+    assert beyond.sum() < 50  # fringes beyond the slab's silhouette: measured 2 (3240 before issue 15)
     H, _, _ = np.histogram2d(abc[:, 0], abc[:, 1], bins=[50, 70], range=[[0, 1.0], [0, 1.4]])
     assert np.mean(H > 0) > 0.97  # 2 cm cells of the slab with points
-    assert cloud.n_views.min() >= 2 and np.median(cloud.n_views) >= 4
+    assert cloud.n_views.min() >= 3 and np.median(cloud.n_views) >= 4  # min_views 3 on this 5-image block
+    assert set(relief_result.stats["fusion"]["min_views_effective"].values()) == {3}
+    assert cloud.confidence.min() >= 0 and cloud.confidence.max() <= 1 and np.median(cloud.confidence) > 0.8
     # normals: from the depth-map gradient, towards the cameras (−Y side)
     nt = _true_normals(surf, cloud.xyz)
     ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", cloud.normals, nt), -1, 1)))
