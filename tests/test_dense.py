@@ -43,17 +43,22 @@ def _add_sparse(proj, surf, renders, cam, n=300, seed=0):
     return proj
 
 
+def _strip_scene(surf, cam, target, xs, y, z, dz):
+    """Photos of ``surf`` from a strip of cameras at ``(x, y, z ± dz)`` (alternating) looking at
+    ``target``, rendered (supersample=1), with 300 tie points: (project, renders, poses)."""
+    poses = []
+    for k, x in enumerate(xs):
+        X0 = np.array([x, y, z + dz * (-1) ** k])
+        poses.append((look_at(X0, target, up=(0, 0, 1)), X0))
+    renders = [render(surf, cam, R, X0, supersample=1) for R, X0 in poses]
+    return _add_sparse(synthetic_project(cam, poses), surf, renders, cam), renders, poses
+
+
 @pytest.fixture(scope="module")
 def relief():
     surf = relief_surface()
     cam = Camera("C", 640, 480, 620.0, 322.0, 238.0, k1=-0.04)
-    target = np.array([0.5, 0.0, 0.7])
-    poses = []
-    for k, x in enumerate(np.linspace(-0.35, 1.35, 5)):
-        X0 = np.array([x, -2.2, 0.7 + 0.15 * (-1) ** k])
-        poses.append((look_at(X0, target, up=(0, 0, 1)), X0))
-    renders = [render(surf, cam, R, X0, supersample=1) for R, X0 in poses]
-    proj = _add_sparse(synthetic_project(cam, poses), surf, renders, cam)
+    proj, renders, _ = _strip_scene(surf, cam, np.array([0.5, 0.0, 0.7]), np.linspace(-0.35, 1.35, 5), -2.2, 0.7, 0.15)
     images = {iid: r.image for iid, r in zip(proj.images, renders)}
     return {"surf": surf, "cam": cam, "proj": proj, "renders": dict(zip(proj.images, renders)), "images": images}
 

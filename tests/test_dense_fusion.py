@@ -16,13 +16,12 @@ import pytest
 
 from engine.errors import InputError
 from engine.geometry.camera import Camera
-from engine.geometry.collinearity import project_pixels
 from engine.pointcloud import PointCloud
-from engine.project import Observation, ObjectPoint
 from engine.surface.dense import (DenseOptions, DepthMap, dense_reconstruct, effective_min_views, filter_depth_map,
                                   fuse_depth_maps, voxel_downsample)
-from engine.synthetic import look_at, render, synthetic_project
+from engine.synthetic import synthetic_project
 from engine.synthetic.scenes import HeightSurface, noise_texture
+from test_dense import _add_sparse, _strip_scene  # the scene helpers of the dense tests
 
 EXT = (0.0, 1.2, 0.0, 1.0)      # plane extent (a0, a1, b0, b1) [m]
 BOX = (0.4, 0.8, 0.3, 0.7)      # box footprint [m]
@@ -61,36 +60,11 @@ def _true_distance(surf, X) -> np.ndarray:
     return np.minimum.reduce([d_plane, d_top, d_wall])
 
 
-def _add_sparse(proj, renders, cam, n=300, seed=0):
-    """Tie points: random rendered surface points of the first photo, observed where visible."""
-    rng = np.random.default_rng(seed)
-    xyz = renders[0].xyz.reshape(-1, 3)
-    P = xyz[rng.choice(np.flatnonzero(np.isfinite(xyz).all(axis=1)), n, replace=False)]
-    for k, X in enumerate(P):
-        proj.points[f"P{k}"] = ObjectPoint(f"P{k}", X, None, "tie")
-    for (iid, im), rr in zip(proj.images.items(), renders):
-        uv = project_pixels(cam, im.R(), im.X0, P)
-        D = -(P - im.X0) @ im.R()[:, 2]
-        for k in range(n):
-            u, v = uv[k]
-            if 0 <= u < cam.width and 0 <= v < cam.height:
-                dr = rr.depth[int(v), int(u)]
-                if np.isfinite(dr) and abs(dr - D[k]) < 0.01 * D[k]:
-                    proj.observations.append(Observation(iid, f"P{k}", uv[k]))
-    return proj
-
-
 @pytest.fixture(scope="module")
 def box():
     surf = _box_surface()
     cam = Camera("B", 320, 240, 300.0, 161.0, 119.0)
-    target = np.array([0.6, 0.0, 0.5])
-    poses = []
-    for k, x in enumerate(np.linspace(-0.4, 1.6, 5)):
-        X0 = np.array([x, -2.0, 0.5 + 0.1 * (-1) ** k])
-        poses.append((look_at(X0, target, up=(0, 0, 1)), X0))
-    renders = [render(surf, cam, R, X0, supersample=1) for R, X0 in poses]
-    proj = _add_sparse(synthetic_project(cam, poses), renders, cam)
+    proj, renders, poses = _strip_scene(surf, cam, np.array([0.6, 0.0, 0.5]), np.linspace(-0.4, 1.6, 5), -2.0, 0.5, 0.1)
     return {"surf": surf, "cam": cam, "proj": proj, "poses": poses, "renders": dict(zip(proj.images, renders)),
             "images": {iid: r.image for iid, r in zip(proj.images, renders)}}
 
@@ -273,7 +247,8 @@ def test_confidence_in_unit_range_grows_with_views_and_is_stored(box, box_result
 def test_min_views_three_falls_back_to_two_on_a_two_image_block(box):
     cam = box["cam"]
     poses = box["poses"][1:3]
-    proj = _add_sparse(synthetic_project(cam, poses), [box["renders"]["S01"], box["renders"]["S02"]], cam, seed=1)
+    proj = _add_sparse(synthetic_project(cam, poses), box["surf"], [box["renders"]["S01"], box["renders"]["S02"]],
+                       cam, seed=1)
     imgs = {"S00": box["images"]["S01"], "S01": box["images"]["S02"]}
     res = dense_reconstruct(proj, imgs, DenseOptions())
     assert DenseOptions().min_views == 3
