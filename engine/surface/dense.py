@@ -877,8 +877,9 @@ def _merge_depths(stack: list[np.ndarray], sig: list[np.ndarray], tol: float):
 
 
 # ==================================================================================== fusion
-def _point_normals(dm: DepthMap, half: int) -> np.ndarray:
-    """Unit normals (H·W, 3) from the (smoothed) depth-map gradient, towards the camera."""
+def _point_normals(dm: DepthMap, half: int, rays: np.ndarray | None = None) -> np.ndarray:
+    """Unit normals (H·W, 3) from the (smoothed) depth-map gradient, towards the camera
+    (``rays``: the (H·W, 3) rays of the pixel centres when already known)."""
     import cv2
 
     H, W = dm.depth.shape
@@ -892,8 +893,9 @@ def _point_normals(dm: DepthMap, half: int) -> np.ndarray:
             Ds = np.where(valid, num / den, np.nan)
     else:
         Ds = np.where(valid, Dz, np.nan)
-    uv = _pixel_grid(dm.camera)
-    P = (dm.X0 + Ds.ravel()[:, None] * rays_from_pixels(dm.camera, dm.R, uv)).reshape(H, W, 3)
+    if rays is None:
+        rays = rays_from_pixels(dm.camera, dm.R, _pixel_grid(dm.camera))
+    P = (dm.X0 + Ds.ravel()[:, None] * rays).reshape(H, W, 3)
     step = max(1, half)
     du = np.full_like(P, np.nan)
     dv = np.full_like(P, np.nan)
@@ -995,27 +997,41 @@ def _window_ncc(gray_i: np.ndarray, pix_i: np.ndarray, depth_i: np.ndarray, dm_i
     ``p + s·(du, dv)``, ``du, dv ∈ {−1, 0, 1}``, ``s = photo_step_px``.  Its image in ``j``:
     the same pixel steps at the reference depth ``D`` (the object displacements
     ``s·D/f_i · R_i[:, 0]`` and ``−s·D/f_i · R_i[:, 1]`` of a fronto-parallel patch of ``i``)
-    are projected into ``j`` and give the local affine map; ``j`` is sampled bilinearly.
+    mapped by the derivative of the pinhole projection into ``j`` (distortion neglected over a
+    few pixels) give the local affine map; ``j`` is sampled bilinearly around the exact
+    projection ``uv_j``.
     ``NCC = Σ a·b / √((Σ a² + 9 σ²)(Σ b² + 9 σ²))`` over the mean-free samples, with
     ``σ = photo_flat_std`` (a flat window scores ≈ 0, a perfectly matching window of grey std
     ``σ_w`` scores ``σ_w² / (σ_w² + σ²)``).
     """
     Hi, Wi = gray_i.shape
     st = opt.photo_step_px
-    r, c = np.divmod(pix_i, Wi)
     off = (st * _WINDOW).astype(np.int64)
-    cc = np.clip(c[:, None] + off[None, :, 0], 0, Wi - 1)
-    rr = np.clip(r[:, None] + off[None, :, 1], 0, Hi - 1)
-    a = gray_i.ravel()[rr * Wi + cc]
-    step = (st * depth_i / dm_i.camera.f)[:, None]
-    uu, _ = _project(dm_j.camera, dm_j.R, dm_j.X0, X + step * dm_i.R[:, 0])
-    vv, _ = _project(dm_j.camera, dm_j.R, dm_j.X0, X - step * dm_i.R[:, 1])
+    r, c = np.divmod(pix_i, Wi)
+    inner = (c >= st) & (c < Wi - st) & (r >= st) & (r < Hi - st)
+    flat = pix_i[:, None] + (off[:, 1] * Wi + off[:, 0])[None, :]  # one add in the interior ...
+    if not inner.all():  # ... and the frame border clamped
+        o = ~inner
+        flat[o] = (np.clip(r[o, None] + off[None, :, 1], 0, Hi - 1) * Wi
+                   + np.clip(c[o, None] + off[None, :, 0], 0, Wi - 1))
+    a = gray_i.ravel()[flat]
+    # local affine map i → j: the pinhole derivative of the projection into j (distortion
+    # neglected over a few pixels) applied to the object steps of one pixel of i
+    q = (X - dm_j.X0) @ dm_j.R
+    step = st * depth_i / dm_i.camera.f
+    fj = dm_j.camera.f
+    with np.errstate(divide="ignore", invalid="ignore"):
+        jac = []
+        for e in (dm_j.R.T @ dm_i.R[:, 0], -(dm_j.R.T @ dm_i.R[:, 1])):
+            dq = step[:, None] * e[None, :]
+            du = -fj * (dq[:, 0] * q[:, 2] - q[:, 0] * dq[:, 2]) / q[:, 2] ** 2
+            dv = fj * (dq[:, 1] * q[:, 2] - q[:, 1] * dq[:, 2]) / q[:, 2] ** 2
+            jac.append((du, dv))
     wu, wv = _WINDOW[None, :, 0].astype(np.float32), _WINDOW[None, :, 1].astype(np.float32)
     pos = []
     for ax in (0, 1):  # pixel-centre convention → OpenCV's integer centres: −0.5
-        q = uv_j[:, ax:ax + 1]
-        p = (q - 0.5).astype(np.float32) + wu * (uu[:, ax:ax + 1] - q).astype(np.float32) \
-            + wv * (vv[:, ax:ax + 1] - q).astype(np.float32)
+        p = (uv_j[:, ax:ax + 1] - 0.5).astype(np.float32) + wu * jac[0][ax][:, None].astype(np.float32) \
+            + wv * jac[1][ax][:, None].astype(np.float32)
         p[~np.isfinite(p)] = -10.0
         pos.append(p)
     b = _bilinear(gray_j, pos[0], pos[1])
@@ -1105,13 +1121,13 @@ def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.
         views = [j for j in ids if j != i and (neighbours is None or j in neighbours.get(i, ()))
                  and maps[j].R[:, 2] @ dm.R[:, 2] >= 0]  # facing each other: no common surface side
         n_eff[i] = need = effective_min_views(opt.min_views, len(views))
-        X, idx = dm.points()
-        fresh = ~consumed[i][idx]
-        X, idx = X[fresh], idx[fresh]
+        idx = np.flatnonzero(np.isfinite(dm.depth.ravel()) & ~consumed[i])
         n_cand += len(idx)
         if not len(idx):
             per_image[i] = 0
             continue
+        rays = rays_from_pixels(dm.camera, dm.R, _pixel_grid(dm.camera))  # once: points and normals
+        X = dm.X0 + dm.depth.ravel()[idx, None].astype(float) * rays[idx]
         Dref = dm.depth.ravel()[idx].astype(float)
         v = X - dm.X0
         t_sum = np.ones(len(idx))
@@ -1170,7 +1186,7 @@ def fuse_depth_maps(depth_maps: Mapping[str, DepthMap], colors: Mapping[str, np.
             continue
         nk = n[keep]
         Xf = dm.X0 + (t_sum[keep] / nk)[:, None] * v[keep]
-        normals = _point_normals(dm, opt.normal_smoothing_px)[idx[keep]]
+        normals = _point_normals(dm, opt.normal_smoothing_px, rays)[idx[keep]]
         m = np.maximum(nk - 1, 1)
         conf = (1.0 - 0.5 ** (nk - 1)) * (1.0 - 0.5 * rho_sum[keep] / m) * 0.5 * (1.0 + ncc_sum[keep] / m)
         out_X.append(Xf)
