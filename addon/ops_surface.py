@@ -187,6 +187,14 @@ def surface_options(values: dict):
     return opt
 
 
+def _scene_masks(context, opt):
+    """``opt`` with the scene's mask mode (``scene.pglab.settings.mask_mode``, 1 Images: one mode
+    for SfM, dense matching and texturing)."""
+    opt.masks.mode = context.scene.pglab.settings.mask_mode
+    opt.validate()
+    return opt
+
+
 def _surface_props(keys=None):
     from .engine.workflows.surface import DEFAULT_PROFILE, Profile
     dv = _defaults()
@@ -248,7 +256,7 @@ class PGLAB_OT_build_mesh(JobOperator, Operator):
         from .engine.workflows.surface import build_surface
         o = _use_scene(self, context, self._KEYS)
         self._opts = o
-        opt = surface_options(o)
+        opt = _scene_masks(context, surface_options(o))
         project = _oriented_project(scene_project(context))
         photos, _ = photo_loader(context, project)
 
@@ -360,7 +368,7 @@ class PGLAB_OT_texture(JobOperator, Operator):
     def prepare(self, context):
         from .engine.workflows.surface import texture_stage
         o = _use_scene(self, context, ("texture_size",))
-        opt = surface_options(o)
+        opt = _scene_masks(context, surface_options(o))
         obj = _active_mesh(context)
         if obj.mode != 'OBJECT':
             raise UserError("switch to Object Mode first")

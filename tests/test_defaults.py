@@ -58,6 +58,7 @@ def _cli_engine_defaults() -> dict:
     from engine.surface.dsm import GroundFilterOptions, dsm_from_cloud
     from engine.surface.mesh import mesh_from_dem
     from engine.planning.flight_plan import plan_flight
+    from engine.surface.masks import MaskOptions
     from engine.workflows.surface import DSMOptions
 
     bundle = {"self_calibrate": _joined(_bundle("self_calibrate")), "robust": _bundle("robust"),
@@ -70,6 +71,7 @@ def _cli_engine_defaults() -> dict:
          ("sfm", "gcp_sigma"): _orient("control_sigma_m"), ("sfm", "max_size"): _sfm("max_image_size"),
          ("sfm", "matcher"): _sfm("matcher"), ("sfm", "self_calibrate"): _joined(_sfm("self_calibrate")),
          ("sfm", "masks"): _sfm("masks"),
+         ("dense", "masks"): MaskOptions().mode, ("texture", "masks"): MaskOptions().mode,
          ("dense", "profile"): DEFAULT_PROFILE, ("dense", "min_views"): DenseOptions().min_views,
          ("dense", "depth_tolerance"): DenseOptions().depth_tolerance,
          ("dense", "block_size"): DenseOptions().block_size, ("dense", "mode"): DenseOptions().sgbm_mode,

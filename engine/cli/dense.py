@@ -36,6 +36,16 @@ def add_profile_argument(p) -> None:
                    help="quality profile of the settings not given (docs/mesh_texture.md)")
 
 
+def add_masks_argument(p) -> None:
+    """``--masks none|files|auto`` of ``pglab dense`` and ``pglab texture`` (SurfaceOptions.masks)."""
+    from ..io.masks import MaskMode
+    from ..options import choices, option_default
+    from ..surface.masks import MaskOptions
+    p.add_argument("--masks", default=str(option_default(MaskOptions, "mode")), choices=choices(MaskMode),
+                   help="background masks: none, files (the photos' <photo>.mask.png where present), "
+                        "auto (those files, else automatic masks of a uniform or dark background)")
+
+
 def profile_help(name: str, unit: str = "") -> str:
     from ..workflows.surface import PROFILES, SETTINGS
     vals = ", ".join(f"{k} {v[name]}{unit}" for k, v in PROFILES.items() if name in v)
@@ -55,6 +65,7 @@ def add_commands(add) -> None:
     p.add_argument("--out", help="output folder (default PROJECT/dense; a non-empty one needs --overwrite)")
     add_in_place_argument(p)
     add_profile_argument(p)
+    add_masks_argument(p)
     p.add_argument("--max-size", type=integer(32, 100_000), default=None,
                    help=profile_help("dense_image_size", " px"))
     p.add_argument("--pairs-per-image", type=integer(1, 100), default=None, help=profile_help("pairs_per_image"))
@@ -93,7 +104,7 @@ _FLAGS = {"max_image_size": "--max-size", "dense_image_size": "--max-size", "pai
           "min_views": "--min-views", "depth_tolerance": "--depth-tolerance", "depth_range": "--depth-range",
           "block_size": "--block-size", "sgbm_mode": "--mode", "refine": "--refine", "voxel_size": "--voxel",
           "max_pixels": "--max-pixels", "gsd_m": "--gsd", "stat": "--dsm-stat", "max_window_m": "--max-window",
-          "epsg": "--epsg", "max_cells": "--max-cells", "profile": "--profile"}
+          "epsg": "--epsg", "max_cells": "--max-cells", "profile": "--profile", "mode": "--masks"}
 
 
 def surface_options(a):
@@ -107,6 +118,7 @@ def surface_options(a):
             a.min_views, a.depth_tolerance, a.depth_range, a.block_size
         d.sgbm_mode, d.refine, d.lr_check, d.voxel_size = a.mode, a.refine, not a.no_lr_check, a.voxel
         d.max_pixels = a.max_pixels
+        opt.masks.mode = a.masks
         opt.validate()
     except InputError as e:
         raise stage_error(e, _FLAGS) from None

@@ -177,7 +177,7 @@ def mesh_summary(d: dict) -> list[str]:
 #: SurfaceOptions field → the ``pglab texture`` option that sets it (for error messages)
 _TEXTURE_FLAGS = {"texture_size": "--size", "formats": "--formats", "origin": "--origin", "padding": "--padding",
                   "texture_photo_max_side": "--max-image-side", "max_texture_pixels": "--max-pixels",
-                  "uv_padding": "--uv-padding", "profile": "--profile"}
+                  "uv_padding": "--uv-padding", "profile": "--profile", "mode": "--masks"}
 
 
 def texture_options(a):
@@ -191,6 +191,7 @@ def texture_options(a):
         opt.export.formats = tuple(f.strip().lower() for f in a.formats.split(",") if f.strip())
         opt.export.origin = a.origin
         opt.max_texture_pixels = a.max_pixels
+        opt.masks.mode = a.masks
         opt.validate()
     except InputError as e:  # name the command-line option
         raise stage_error(e, _TEXTURE_FLAGS) from None
@@ -267,7 +268,7 @@ def add_commands(add):
     from ..surface.mesh_clean import ROI_MARGIN_FRACTION, SPARSE_PERCENTILES, RoiSource
     from ..surface.texture import TextureOptions
     from ..workflows.surface import MAX_TEXTURE_PIXELS, ExportFormat, ExportOptions, OriginMode
-    from .dense import add_profile_argument, profile_help
+    from .dense import add_masks_argument, add_profile_argument, profile_help
     m, t, e = MeshOptions(), TextureOptions(), ExportOptions()
     p = add("mesh", cmd_mesh, "Poisson mesh of the dense cloud, cleaned and decimated")
     p.add_argument("project")
@@ -312,6 +313,7 @@ def add_commands(add):
     p.add_argument("project")
     p.add_argument("--mesh", help="mesh PLY (default PROJECT/mesh/mesh.ply)")
     add_profile_argument(p)
+    add_masks_argument(p)
     p.add_argument("--size", type=integer(8, 65536), default=None, help=profile_help("texture_size"))
     p.add_argument("--max-pixels", type=POSITIVE_INT, default=MAX_TEXTURE_PIXELS,
                    help=f"largest texture [texels, side²]; a larger --size is refused before the atlas is made "

@@ -108,6 +108,10 @@ class MaskOptions:
               f"must be True or False, got {self.fill_holes!r}")
         return self
 
+    def to_dict(self) -> dict:
+        """The fields for JSON (``mode`` as its string)."""
+        return {k: (str(v) if k == "mode" else v) for k, v in self.__dict__.items()}
+
     def key(self) -> tuple:
         """The validated values as a hashable tuple (a cache key)."""
         v = self.validate()

@@ -43,6 +43,7 @@ from ..progress import StageMeter, report, scaled
 from ..surface.dense import DenseOptions
 from ..surface.dsm import CellStat, GroundFilterOptions, dsm_from_cloud, dtm_from_dsm
 from ..surface.mesh import MeshOptions
+from ..surface.masks import MaskOptions
 from ..surface.texture import TextureOptions, UVOptions
 from .photos import Photos
 
@@ -97,6 +98,8 @@ SETTINGS = {
     "uv_padding": ("uv", "padding", "texels between UV charts (None = max(2, size // 1024 + 1))"),
     "texture_photo_max_side": ("", "texture_photo_max_side",
                                "photos downscaled to this longest side for texturing [px] (None = full size)"),
+    "masks": ("masks", "mode", "background masks of dense matching and texturing: none, files (the user's "
+                               "<photo>.mask.png where present), auto (files, else automatic)"),
 }
 
 #: the one table of the profiles: setting name → value (settings not named keep their default)
@@ -183,6 +186,9 @@ class SurfaceOptions:
     texture: TextureOptions = field(default_factory=lambda: TextureOptions(**_profile_fields("texture")))
     #: model files (:class:`ExportOptions`)
     export: ExportOptions = field(default_factory=ExportOptions)
+    #: background masks honoured by dense matching, fusion and texturing
+    #: (:class:`engine.surface.masks.MaskOptions`; default: the user's mask files where present)
+    masks: MaskOptions = field(default_factory=MaskOptions)
     #: texture and UV atlas side [texels]
     texture_size: int = PROFILES[DEFAULT_PROFILE]["texture_size"]
     #: photos downscaled to this longest side for texturing [px] (None = full size)
@@ -236,6 +242,7 @@ class SurfaceOptions:
         self.uv.validate()
         self.texture.validate()
         self.export.validate()
+        self.masks.validate()
         check(is_int(self.max_texture_pixels) and self.max_texture_pixels >= 64, "surface options",
               "max_texture_pixels", f"{self.max_texture_pixels!r}: must be an integer ≥ 64 texels")
         if not (is_int(self.texture_size) and 8 <= self.texture_size <= 65536):
@@ -253,7 +260,7 @@ class SurfaceOptions:
         return {"profile": str(self.profile), "texture_size": int(self.texture_size),
                 "texture_photo_max_side": self.texture_photo_max_side, "dense": self.dense.to_dict(),
                 "mesh": self.mesh.to_dict(), "uv": self.uv.to_dict(), "texture": self.texture.to_dict(),
-                "export": self.export.to_dict()}
+                "export": self.export.to_dict(), "masks": self.masks.to_dict()}
 
 
 @dataclass
@@ -295,6 +302,13 @@ def _options(options) -> SurfaceOptions:
     return opt
 
 
+def _masks(photos: Photos, opt: SurfaceOptions):
+    """``image id -> (H, W) bool | None`` of :meth:`Photos.mask` (None: masks switched off)."""
+    if str(opt.masks.mode) == "none":
+        return None
+    return lambda iid: photos.mask(iid, opt.masks)
+
+
 def dense_stage(project, photos: Photos, options: SurfaceOptions | None = None, progress=None, *,
                 usage: dict | None = None):
     """Dense cloud of the oriented photos (:func:`engine.surface.dense.dense_reconstruct`).
@@ -309,7 +323,7 @@ def dense_stage(project, photos: Photos, options: SurfaceOptions | None = None, 
     opt.dense.check_size(project.camera_of(i) for i, im in project.images.items() if im.oriented)
     full = photos.scaled(None) if photos.max_side else photos
     with StageMeter(usage):
-        return dense_reconstruct(project, full.rgb, opt.dense, progress=progress)
+        return dense_reconstruct(project, full.rgb, opt.dense, progress=progress, masks=_masks(full, opt))
 
 
 def mesh_stage(cloud, options: SurfaceOptions | None = None, progress=None, *, usage: dict | None = None):
@@ -353,8 +367,10 @@ def texture_stage(mesh_uv, project, photos: Photos, options: SurfaceOptions | No
         for k, iid in enumerate(ids):
             report(progress, 0.1 * k / len(ids), f"reading photo {iid}")
             images[iid] = src.rgb(iid)
+        masks = _masks(photos, opt)
+        masks = None if masks is None else {iid: masks(iid) for iid in ids}
         return bake_texture(mesh_uv, project, images, size=int(opt.texture_size), options=opt.texture,
-                            progress=scaled(progress, 0.1, 1.0))
+                            progress=scaled(progress, 0.1, 1.0), masks=masks)
 
 
 def export_stage(out, mesh_uv, texture, options: SurfaceOptions | None = None, cloud=None, *,
