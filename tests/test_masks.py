@@ -56,13 +56,17 @@ def _iou(a, b) -> float:
 @pytest.mark.parametrize("bg", [(12, 10, 8), (225, 228, 230)], ids=["dark", "light"])
 def test_auto_mask_ellipse_with_hole(bg):
     rgb, truth, hole = _ellipse_scene(bg, seed=7)
-    m = auto_mask(rgb)
+    m = auto_mask(rgb, MaskOptions(max_hole_fraction=None))
     assert m.shape == truth.shape and m.dtype == bool
     assert _iou(m, truth) >= 0.98
     assert m[hole].all()  # the background-coloured part inside is filled
     # pure thresholding of the same image would punch the hole: the filling matters
     no_fill = auto_mask(rgb, MaskOptions(fill_holes=False))
     assert no_fill[hole].mean() < 0.2
+    # by default a hole of more than 0.1 % of the image (here 0.9 %) is a see-through gap
+    # (between columns, an arm and the body) and stays background; a small one is filled
+    assert auto_mask(rgb)[hole].mean() < 0.2
+    assert auto_mask(rgb, MaskOptions(max_hole_fraction=0.01))[hole].all()
 
 
 def test_auto_mask_polygon_dark_speckles():
@@ -74,9 +78,9 @@ def test_auto_mask_polygon_dark_speckles():
 
 def test_auto_mask_fixed_threshold_and_margin():
     rgb, truth, _ = _ellipse_scene((12, 10, 8), seed=11)
-    m = auto_mask(rgb, MaskOptions(threshold=40.0))
+    m = auto_mask(rgb, MaskOptions(threshold=40.0, max_hole_fraction=None))
     assert _iou(m, truth) >= 0.98
-    grown = auto_mask(rgb, MaskOptions(threshold=40.0, margin_px=5.0))
+    grown = auto_mask(rgb, MaskOptions(threshold=40.0, margin_px=5.0, max_hole_fraction=None))
     assert grown[m].all()  # the margin only adds
     from scipy import ndimage
     ring = ndimage.distance_transform_edt(~m)
@@ -235,9 +239,9 @@ def test_photos_mask_modes(tmp_path):
     ph = Photos(prj, max_side=100)
     assert ph.mask("I1") is None  # default mode files, no file
     assert ph.mask("I1", MaskOptions(mode="none")) is None
-    auto = ph.mask("I1", MaskOptions(mode="auto"))
+    auto = ph.mask("I1", MaskOptions(mode="auto", max_hole_fraction=None))
     assert auto.shape == truth.shape and _iou(auto, truth) >= 0.98  # full resolution despite max_side
-    assert ph.mask("I1", MaskOptions(mode="auto")) is auto  # cached
+    assert ph.mask("I1", MaskOptions(mode="auto", max_hole_fraction=None)) is auto  # cached
     assert not auto.flags.writeable
     user = np.zeros(truth.shape, dtype=bool)
     user[:, :50] = True

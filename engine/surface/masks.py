@@ -22,7 +22,9 @@ For an object photographed in front of a uniform (turntable, studio sweep) or da
    image (a component touching the border is kept too when it is that large: an object cut by
    the frame); smaller ones are background;
 6. **holes** (background regions enclosed by the object, e.g. its dark or background-coloured
-   parts that pure thresholding punches out) are filled (``fill_holes``);
+   parts that pure thresholding punches out) are filled (``fill_holes``) up to
+   ``max_hole_fraction`` of the image: a larger enclosed region is what one sees *through*
+   the object (between columns, between an arm and the body) and stays background;
 7. a safety **margin** of ``margin_px`` grows the mask outwards.
 
 Rule for a photo without an object: when no component reaches ``min_object_fraction``, the
@@ -72,6 +74,9 @@ class MaskOptions:
         Radii of the morphological opening and closing [px], ≥ 0 (0 = none).
     fill_holes : bool
         Fill the background regions enclosed by the object.
+    max_hole_fraction : float or None
+        Largest filled hole, as a fraction of the image's pixels, in (0, 1]; larger enclosed
+        regions are see-through gaps and stay background (None = fill every hole).
     margin_px : float
         Outward safety margin added to the mask [px], ≥ 0.
     """
@@ -84,7 +89,8 @@ class MaskOptions:
     min_object_fraction: float = 0.005  # smallest kept component (fraction of the image's pixels)
     open_px: float = 2.0                # px, radius of the opening (removes specks; 0 = none)
     close_px: float = 2.0               # px, radius of the closing (bridges gaps; 0 = none)
-    fill_holes: bool = True             # fill background regions enclosed by the object
+    fill_holes: bool = True             # fill background regions enclosed by the object ...
+    max_hole_fraction: float | None = 0.001  # ... up to this fraction of the image (larger: see-through gaps)
     margin_px: float = 0.0              # px, outward safety margin
 
     def validate(self) -> "MaskOptions":
@@ -106,6 +112,7 @@ class MaskOptions:
             check_real(self, o, name, 0.0, 1e4)
         check(isinstance(self.fill_holes, (bool, np.bool_)), o, "fill_holes",
               f"must be True or False, got {self.fill_holes!r}")
+        check_real(self, o, "max_hole_fraction", 0.0, 1.0, lo_open=True, none=True)
         return self
 
     def to_dict(self) -> dict:
@@ -118,6 +125,7 @@ class MaskOptions:
         return (str(v.mode), float(v.border_fraction), float(v.smooth_px),
                 None if v.threshold is None else float(v.threshold), float(v.noise_factor),
                 float(v.min_object_fraction), float(v.open_px), float(v.close_px), bool(v.fill_holes),
+                None if v.max_hole_fraction is None else float(v.max_hole_fraction),
                 float(v.margin_px))
 
 
@@ -222,5 +230,12 @@ def auto_mask(rgb, options: MaskOptions | None = None) -> np.ndarray:
         return np.zeros((H, W), dtype=bool)
     mask = keep[labels]
     if opt.fill_holes:
-        mask = ndimage.binary_fill_holes(mask)
+        holes = ndimage.binary_fill_holes(mask) & ~mask
+        if opt.max_hole_fraction is not None and holes.any():
+            hl, nh = ndimage.label(holes)
+            hs = np.bincount(hl.ravel(), minlength=nh + 1)
+            small = hs <= opt.max_hole_fraction * H * W
+            small[0] = False
+            holes = small[hl]
+        mask = mask | holes
     return _dilate(mask, opt.margin_px)
