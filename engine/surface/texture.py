@@ -579,10 +579,11 @@ def _edge_maps(view: _View, zbuf, scale, f_buf, opt: TextureOptions) -> _Edges:
 
 def _edge_state(e: _Edges, u, v, margin: float, depth=None):
     """``(hard, near)`` (N,) bool for image points ``u, v`` (N,) [px, corner origin]: ``hard`` =
-    a tap of the bilinear sample may be a background pixel of the mask, or (with ``depth``
-    (N,) of the points) the point lies behind the z-buffer (occluded; never sampled);
-    ``near`` = within about ``margin`` px of a depth edge, silhouette or mask border (sampled
-    only when no view is clean)."""
+    a tap of the bilinear sample may be a background pixel of the mask or lies within about
+    ``margin`` px of the mask border, or (with ``depth`` (N,) of the points) the point lies
+    behind the z-buffer (occluded; never sampled); ``near`` = within about ``margin`` px of a
+    depth edge or silhouette of the mesh (sampled only when no view is clean: without a mask
+    the open border of a facade is such a silhouette, and its photo is not background)."""
     n = len(u)
     hard = np.zeros(n, bool)
     near = np.zeros(n, bool)
@@ -598,9 +599,9 @@ def _edge_state(e: _Edges, u, v, margin: float, depth=None):
         if e.mask_dist is not None:
             H, W = e.mask_dist.shape
             d = e.mask_dist[np.clip(np.asarray(v).astype(np.int64), 0, H - 1), np.clip(np.asarray(u).astype(np.int64), 0, W - 1)]
-            hard |= d < 2                   # the 2 × 2 taps lie within √2 px of the nearest pixel
-            if margin > 0:
-                near = d < margin + 2
+            # the 2 × 2 taps lie within √2 px of the nearest pixel; within the margin of the mask
+            # border the photo mixes the object with the background (never sampled, not even forced)
+            hard |= d < 2 + (margin if margin > 0 else 0)
         if use_e:
             d = e.dist_buf.reshape(-1)[flat]
             near |= d < margin * e.kx + 1.0   # + one buffer pixel: the edge lies between pixel centres
