@@ -231,6 +231,8 @@ def point_mesh_distance(points, V, F, k_vertices: int = 8, k_faces: int = 16) ->
     F = np.asarray(F, np.int64).reshape(-1, 3)
     if len(F) == 0:
         return np.full(len(P), np.inf)
+    if len(P) == 0:
+        return np.zeros(0)
     c0 = V.mean(axis=0)          # work relative to the centre: survey coordinates are large
     P, V = P - c0, V - c0
     # vertex → incident faces (CSR)
