@@ -33,7 +33,7 @@ from ..progress import StageMeter
 from ._common import (FRACTION, NONNEGATIVE, POSITIVE, POSITIVE_INT, add_in_place_argument, arg_error, guard_outputs,
                       guard_photo_folders, integer, real, real_list, stage_error, write_json as _write_json)
 
-__all__ = ["add_commands", "cmd_mesh", "cmd_texture", "mesh_options", "mesh_summary", "texture_options"]
+__all__ = ["add_commands", "cmd_mesh", "cmd_texture", "mesh_options", "texture_options"]
 
 
 def _progress(tag, quiet):
@@ -116,6 +116,7 @@ _CLEAN_FLAGS = {"density_fraction": "min_density_fraction", "max_edge_factor": "
 
 def cmd_mesh(a):
     from ..io.ply import read_ply, write_mesh_ply
+    from ..surface.mesh import mesh_summary
     from ..workflows.surface import mesh_stage
 
     if a.dsm:
@@ -154,24 +155,6 @@ def cmd_mesh(a):
         print(line)
     print(f"wrote {mesh_path}")
     return d
-
-
-def mesh_summary(d: dict) -> list[str]:
-    """The cleaning and quality lines of ``pglab mesh`` from the mesh stats ``d``
-    (:attr:`engine.surface.mesh.MeshResult.stats`)."""
-    steps = ", ".join(f"{k[len('faces_removed_'):].replace('_', ' ')} {d[k]}" for k in d
-                      if k.startswith("faces_removed_"))
-    L = [f"  cleaning: faces removed: {steps}; {d.get('holes_filled', 0)} hole(s) filled "
-         f"({d.get('holes_left', 0)} loop(s) left open)",
-         f"  {d['components']} component(s) ({d['floating_components']} floating), "
-         f"{d['open_boundary_edges']} open boundary edges ({d['open_boundary_length_m']:.4g} m), "
-         f"area {d['area_m2']:.5g} m²"]
-    if d.get("mesh_to_cloud_m"):
-        mc, cm = d["mesh_to_cloud_m"], d["cloud_to_mesh_m"]
-        L.append(f"  mesh → cloud [m]: p50 {mc['p50']:.3g}, p90 {mc['p90']:.3g}, p95 {mc['p95']:.3g}; "
-                 f"cloud → mesh: p50 {cm['p50']:.3g}, p90 {cm['p90']:.3g}, p95 {cm['p95']:.3g}; "
-                 f"{100 * d['cloud_within_2_spacing']:.1f} % of the cloud within 2 spacings")
-    return L
 
 
 #: SurfaceOptions field → the ``pglab texture`` option that sets it (for error messages)

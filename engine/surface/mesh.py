@@ -72,7 +72,7 @@ from ..pointcloud import PointCloud
 from .mesh_clean import points_in_box, roi_box
 from .quality import face_components, mesh_cloud_distances, mesh_report
 
-__all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_from_dem", "EmptyMeshError", "MAX_FACES",
+__all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_summary", "mesh_from_dem", "EmptyMeshError", "MAX_FACES",
            "poisson_faces_estimate",
            "point_spacing", "clean_mesh", "decimate"]
 
@@ -547,6 +547,24 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     report_progress(progress, 1.0, f"mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces, "
                                    f"{stats['components']} component(s), {stats['holes_filled']} hole(s) filled")
     return MeshResult(mesh=mesh, stats=stats)
+
+
+def mesh_summary(d: dict) -> list[str]:
+    """The cleaning and quality lines of a mesh from its stats ``d`` (:attr:`MeshResult.stats`):
+    what ``pglab mesh`` prints and the add-on reports."""
+    steps = ", ".join(f"{k[len('faces_removed_'):].replace('_', ' ')} {d[k]}" for k in d
+                      if k.startswith("faces_removed_"))
+    L = [f"  cleaning: faces removed: {steps}; {d.get('holes_filled', 0)} hole(s) filled "
+         f"({d.get('holes_left', 0)} loop(s) left open)",
+         f"  {d['components']} component(s) ({d['floating_components']} floating), "
+         f"{d['open_boundary_edges']} open boundary edges ({d['open_boundary_length_m']:.4g} m), "
+         f"area {d['area_m2']:.5g} m²"]
+    if d.get("mesh_to_cloud_m"):
+        mc, cm = d["mesh_to_cloud_m"], d["cloud_to_mesh_m"]
+        L.append(f"  mesh → cloud [m]: p50 {mc['p50']:.3g}, p90 {mc['p90']:.3g}, p95 {mc['p95']:.3g}; "
+                 f"cloud → mesh: p50 {cm['p50']:.3g}, p90 {cm['p90']:.3g}, p95 {cm['p95']:.3g}; "
+                 f"{100 * d['cloud_within_2_spacing']:.1f} % of the cloud within 2 spacings")
+    return L
 
 
 def mesh_from_dem(dem, step: int = 1, colors=None, max_faces: int = MAX_FACES) -> MeshResult:
