@@ -281,8 +281,10 @@ class PGLAB_OT_build_mesh(JobOperator, Operator):
                 col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
             _link_surface(context, "dense_cloud", "PGLab Dense Cloud", cm, cc)
         _set_active(context, obj)
+        from .engine.surface.mesh import mesh_summary
+        quality = "; ".join(line.strip() for line in mesh_summary(res.stats)[1:])
         return (f"Mesh: {len(res.faces)} faces, {len(res.vertices)} vertices from {len(dense.cloud)} dense points "
-                f"({len(dense.pairs)} pairs)")
+                f"({len(dense.pairs)} pairs); {quality}")
 
 
 def _active_mesh(context):
