@@ -21,10 +21,9 @@ import numpy as np
 import pytest
 
 from engine.geometry.camera import Camera
-from engine.geometry.collinearity import project_pixels
-from engine.project import Observation, ObjectPoint
 from engine.surface.dense import DenseOptions, dense_reconstruct
 from engine.synthetic import look_at, relief_surface, render, synthetic_project
+from test_dense import _add_sparse
 
 pytestmark = pytest.mark.slow
 
@@ -39,31 +38,18 @@ def scene():
         X0 = np.array([x, -2.2, 0.7 + 0.15 * (-1) ** k])
         poses.append((look_at(X0, target, up=(0, 0, 1)), X0))
     renders = [render(surf, cam, R, X0, supersample=2) for R, X0 in poses]
-    rng = np.random.default_rng(5)
-    a0, a1, b0, b1 = surf.extent
-    P = surf.point(rng.uniform(a0, a1, 600), rng.uniform(b0, b1, 600))
-    return {"surf": surf, "cam": cam, "poses": poses, "renders": renders, "P": P}
+    return {"surf": surf, "cam": cam, "poses": poses, "renders": renders}
 
 
 def _project(scene, shift=0.0):
+    """The project of the scene (the second projection centre moved by ``shift`` along X) with
+    the tie points (true coordinates) of test_dense's helper."""
     poses = list(scene["poses"])
     if shift:
         R, X0 = poses[1]
         poses[1] = (R, X0 + np.array([shift, 0.0, 0.0]))
-    proj = synthetic_project(scene["cam"], poses)
-    cam, P = scene["cam"], scene["P"]
-    for k, X in enumerate(P):
-        proj.points[f"P{k}"] = ObjectPoint(f"P{k}", X, None, "tie")
-    for (iid, im), (R, X0), rr in zip(proj.images.items(), scene["poses"], scene["renders"]):
-        uv = project_pixels(cam, R, X0, P)
-        D = -(P - X0) @ R[:, 2]
-        for k in range(len(P)):
-            u, v = uv[k]
-            if 0 <= u < cam.width and 0 <= v < cam.height:
-                dr = rr.depth[int(v), int(u)]
-                if np.isfinite(dr) and abs(dr - D[k]) < 0.01 * D[k]:
-                    proj.observations.append(Observation(iid, f"P{k}", uv[k]))
-    return proj
+    return _add_sparse(synthetic_project(scene["cam"], poses), scene["surf"], scene["renders"], scene["cam"],
+                       n=600, seed=5)
 
 
 def _depth_errors(scene, proj, **kw):
