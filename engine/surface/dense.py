@@ -549,14 +549,23 @@ def _sample_rectified(image: np.ndarray, rect: Rectification, which: int, u0: fl
     return out, ok.reshape(height, width)
 
 
+def _normal_case_positions(rect: Rectification, XYZ: np.ndarray):
+    """Normal-case pixels of object points ``(N, 3)`` in front of both cameras: ``u1, u2, v``
+    (M,) — columns in the left and right rectified image, the common row."""
+    q1 = (XYZ - rect.X01) @ rect.R
+    q2 = (XYZ - rect.X02) @ rect.R
+    ok = (q1[:, 2] < 0) & (q2[:, 2] < 0)
+    q1, q2 = q1[ok], q2[ok]
+    return (rect.cx - rect.f * q1[:, 0] / q1[:, 2], rect.cx - rect.f * q2[:, 0] / q2[:, 2],
+            rect.cy + rect.f * q1[:, 1] / q1[:, 2])
+
+
 def _disparity_range(rect: Rectification, XYZ: np.ndarray, opt: DenseOptions):
     """``(d_min, d_max)`` of the sparse points in the normal case, widened by the margins."""
     d = np.empty(0)
     if len(XYZ):
-        q1 = (XYZ - rect.X01) @ rect.R
-        q2 = (XYZ - rect.X02) @ rect.R
-        ok = (q1[:, 2] < 0) & (q2[:, 2] < 0)
-        d = (rect.cx - rect.f * q1[ok, 0] / q1[ok, 2]) - (rect.cx - rect.f * q2[ok, 0] / q2[ok, 2])
+        u1, u2, _ = _normal_case_positions(rect, XYZ)
+        d = u1 - u2
         d = d[np.isfinite(d) & (d > 0)]
     if opt.depth_range is not None:
         Dmin, Dmax = sorted(float(v) for v in opt.depth_range)
@@ -804,13 +813,7 @@ def _correct_disparity_bias(rect, dL, dR, L0, R0, v0, XYZ, min_points: int) -> d
     mean and range over the window [px]); nothing is changed below ``min_points`` points.
     """
     H, W = dL.shape
-    q1 = (XYZ - rect.X01) @ rect.R
-    q2 = (XYZ - rect.X02) @ rect.R
-    ok = (q1[:, 2] < 0) & (q2[:, 2] < 0)
-    q1, q2 = q1[ok], q2[ok]
-    u1 = rect.cx - rect.f * q1[:, 0] / q1[:, 2]
-    u2 = rect.cx - rect.f * q2[:, 0] / q2[:, 2]
-    v = rect.cy + rect.f * q1[:, 1] / q1[:, 2]
+    u1, u2, v = _normal_case_positions(rect, XYZ)
     x, y = u1 - L0 - 0.5, v - v0 - 0.5
     inside = (x >= 0) & (x <= W - 1) & (y >= 0) & (y <= H - 1)
     x, y, dt = x[inside], y[inside], (u1 - u2)[inside]
