@@ -367,10 +367,8 @@ def texture_stage(mesh_uv, project, photos: Photos, options: SurfaceOptions | No
         for k, iid in enumerate(ids):
             report(progress, 0.1 * k / len(ids), f"reading photo {iid}")
             images[iid] = src.rgb(iid)
-        masks = _masks(photos, opt)
-        masks = None if masks is None else {iid: masks(iid) for iid in ids}
         return bake_texture(mesh_uv, project, images, size=int(opt.texture_size), options=opt.texture,
-                            progress=scaled(progress, 0.1, 1.0), masks=masks)
+                            progress=scaled(progress, 0.1, 1.0), masks=_masks(photos, opt))
 
 
 def export_stage(out, mesh_uv, texture, options: SurfaceOptions | None = None, cloud=None, *,
