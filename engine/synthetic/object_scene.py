@@ -445,19 +445,14 @@ def mesh_topology(V, F, tol: float = 0.0) -> dict:
         ``faces_outside_largest``, ``open_boundary_edges`` (edges of one face),
         ``nonmanifold_edges`` (edges of more than two faces), ``labels`` (M,) component per face.
     """
-    from scipy import sparse
-    from scipy.sparse.csgraph import connected_components
+    from ..surface.quality import face_components
     V = np.asarray(V, float)
     F = np.asarray(F, np.int64)
     _, weld = np.unique(V, axis=0, return_inverse=True)
     Fw = np.asarray(weld).reshape(-1)[F]
     e = np.sort(np.concatenate([Fw[:, [0, 1]], Fw[:, [1, 2]], Fw[:, [2, 0]]]), axis=1)
     _, counts = np.unique(e, axis=0, return_counts=True)
-    nv = int(Fw.max()) + 1 if len(Fw) else 0
-    g = sparse.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(nv, nv))
-    _, vlab = connected_components(g, directed=False)
-    flab = vlab[Fw[:, 0]] if len(Fw) else np.zeros(0, np.int64)
-    _, flab = np.unique(flab, return_inverse=True)
+    flab = face_components(Fw)
     sizes = np.bincount(flab)
     big = int(np.argmax(sizes)) if len(sizes) else -1
     # components touching (within tol) the largest, directly or through others, are attached
