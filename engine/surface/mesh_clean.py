@@ -41,7 +41,7 @@ from enum import StrEnum
 import numpy as np
 
 from ..errors import InputError
-from .quality import boundary_edges, face_components
+from .quality import boundary_edges, face_components, triangle_areas
 
 __all__ = ["roi_box", "roi_from_points", "roi_from_project", "RoiSource", "SPARSE_PERCENTILES", "ROI_MARGIN_FRACTION",
            "points_in_box", "faces_in_box", "support_keep", "edge_lengths",
@@ -267,10 +267,6 @@ def boundary_loops(F) -> list[np.ndarray]:
     return loops
 
 
-def _area(T) -> np.ndarray:
-    return 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1)
-
-
 def fill_holes(V, F, max_edges: int, area_fraction: float = HOLE_AREA_FRACTION):
     """Fill the holes of at most ``max_edges`` boundary edges.
 
@@ -298,12 +294,12 @@ def fill_holes(V, F, max_edges: int, area_fraction: float = HOLE_AREA_FRACTION):
     V = np.asarray(V, float)
     F = np.asarray(F, np.int64).reshape(-1, 3)
     counts = {"holes_filled": 0, "holes_left": 0, "faces_added": 0}
-    loops = boundary_loops(F) if len(F) and max_edges >= 3 else []
-    if not loops:
-        counts["holes_left"] = len(boundary_loops(F)) if len(F) else 0
+    loops = boundary_loops(F) if len(F) else []
+    if max_edges < 3 or not loops:
+        counts["holes_left"] = len(loops)
         return V, F, counts
     lab = face_components(F, len(V))
-    comp_area = np.bincount(lab, weights=_area(V[F]))
+    comp_area = np.bincount(lab, weights=triangle_areas(V[F]))
     vlab = np.full(len(V), -1, np.int64)
     vlab[F.ravel()] = np.repeat(lab, 3)
     newV, newF = [], []
@@ -316,12 +312,12 @@ def fill_holes(V, F, max_edges: int, area_fraction: float = HOLE_AREA_FRACTION):
         P = V[loop]
         if n == 3:
             tri = np.array([[loop[2], loop[1], loop[0]]])
-            fan_area = float(_area(P[None])[0])
+            fan_area = float(triangle_areas(P[None])[0])
             c = None
         else:
             c = P.mean(axis=0)
             nxt = np.roll(np.arange(n), -1)
-            fan_area = float(_area(np.stack([np.broadcast_to(c, P.shape), P, P[nxt]], axis=1)).sum())
+            fan_area = float(triangle_areas(np.stack([np.broadcast_to(c, P.shape), P, P[nxt]], axis=1)).sum())
             tri = np.stack([np.full(n, nv), loop[nxt], loop], axis=1)
         if fan_area > area_fraction * comp_area[vlab[loop[0]]]:
             counts["holes_left"] += 1

@@ -15,7 +15,7 @@ from ..geometry.collinearity import project_pixels
 
 __all__ = ["object_distance", "sparse_to_dense", "depth_visible", "colour_agreement", "point_mesh_distance",
            "closest_on_triangles", "completeness", "mesh_cloud_distances", "mesh_report", "boundary_edges",
-           "face_components", "sample_mesh"]
+           "face_components", "sample_mesh", "triangle_areas"]
 
 #: percentiles of the distance summaries (``{"p50", "p90", "p95"}``)
 PERCENTILES = (50, 90, 95)
@@ -272,6 +272,11 @@ def _percentiles(d) -> dict:
     return {f"p{q}": float(np.percentile(d, q)) for q in PERCENTILES}
 
 
+def triangle_areas(T) -> np.ndarray:
+    """Areas ``(K,)`` of triangles ``T (K, 3, 3)`` (corners on the second axis)."""
+    return 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1)
+
+
 def sample_mesh(V, F, n: int, seed: int = 0) -> np.ndarray:
     """``n`` random points ``(n, 3)`` on the mesh surface, uniform by area (fixed ``seed``)."""
     V = np.asarray(V, float)
@@ -279,7 +284,7 @@ def sample_mesh(V, F, n: int, seed: int = 0) -> np.ndarray:
     if len(F) == 0 or n <= 0:
         return np.zeros((0, 3))
     T = V[F]
-    a = 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1)
+    a = triangle_areas(T)
     rng = np.random.default_rng(seed)
     tot = a.sum()
     fi = rng.choice(len(F), size=int(n), p=a / tot) if tot > 0 else rng.integers(0, len(F), int(n))
@@ -389,11 +394,10 @@ def mesh_report(V, F, floating_fraction: float = 0.05) -> dict:
     be = boundary_edges(F)
     e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
     _, cnt = np.unique(e, axis=0, return_counts=True)
-    T = V[F]
     out.update(components=int(len(sizes)), largest_component_faces=int(sizes.max()),
                floating_components=int((sizes < floating_fraction * sizes.max()).sum()),
                open_boundary_edges=int(len(be)),
                open_boundary_length_m=float(np.linalg.norm(V[be[:, 1]] - V[be[:, 0]], axis=1).sum()),
                non_manifold_edges=int((cnt > 2).sum()),
-               area_m2=float(0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1).sum()))
+               area_m2=float(triangle_areas(V[F]).sum()))
     return out
