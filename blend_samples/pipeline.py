@@ -819,9 +819,10 @@ def run(a) -> dict:
     cloud = dense.cloud if dense is not None else None
     if cloud is not None and georef and "roi_margin_m" in ds.hints:
         # region of interest = bounding box of the control and check points + margin
+        from engine.surface.mesh_clean import points_in_box, roi_from_points
         P = np.array([p["XYZ"] for p in ds.points.values()])
         m = float(ds.hints["roi_margin_m"])
-        inside = np.all((cloud.xyz >= P.min(0) - m) & (cloud.xyz <= P.max(0) + m), axis=1)
+        inside = points_in_box(cloud.xyz, roi_from_points(P, m))
         log(f"  region of interest (control ± {m} m): {int(inside.sum())} of {len(cloud)} dense points")
         cloud = cloud.subset(inside)
     for name in ("mesh", "uv", "texture"):
