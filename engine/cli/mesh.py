@@ -213,6 +213,7 @@ def cmd_texture(a):
     res = texture_stage(mesh_uv, project, photos, opt, progress=prog, image_ids=views, usage=usage["texture"])
     files = export_stage(out, mesh_uv, res.texture, opt, usage=usage["export"])
     d = res.to_dict()
+    from ..surface.mesh import mesh_report_line
     from ..surface.quality import mesh_report
     d.update({"mesh": mesh_path, "files": files, "atlas": {k: v for k, v in mesh_uv.metadata.items()
                                                             if k.startswith("atlas")}, "usage": usage,
@@ -221,10 +222,7 @@ def cmd_texture(a):
     S = opt.texture_size
     print(f"texture {S}×{S}: {d['faces_textured']} of {d['faces']} faces textured from "
           f"{len(views)} images, {d['seam_edges']} seam edges, {d['time_total_s']:.1f} s")
-    r = d["mesh_report"]
-    print(f"  mesh: {r['components']} component(s) ({r['floating_components']} floating), "
-          f"{r['open_boundary_edges']} open boundary edges ({r['open_boundary_length_m']:.4g} m), "
-          f"area {r['area_m2']:.5g} m²")
+    print(f"  mesh: {mesh_report_line(d['mesh_report'])}")
     for fmt, paths in files.items():
         print(f"wrote {', '.join(paths)}")
         print(_origin_line(paths, fmt))

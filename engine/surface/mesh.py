@@ -72,7 +72,7 @@ from ..pointcloud import PointCloud
 from .mesh_clean import points_in_box, roi_box
 from .quality import face_components, mesh_cloud_distances, mesh_report
 
-__all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_summary", "mesh_from_dem", "EmptyMeshError", "MAX_FACES",
+__all__ = ["MeshOptions", "MeshResult", "mesh_from_cloud", "mesh_summary", "mesh_report_line", "mesh_from_dem", "EmptyMeshError", "MAX_FACES",
            "poisson_faces_estimate",
            "point_spacing", "clean_mesh", "decimate"]
 
@@ -549,6 +549,14 @@ def mesh_from_cloud(cloud: PointCloud, options: MeshOptions | None = None,
     return MeshResult(mesh=mesh, stats=stats)
 
 
+def mesh_report_line(r: dict) -> str:
+    """One line of a mesh report ``r`` (:func:`engine.surface.quality.mesh_report`, or the mesh
+    stats that contain it): components, floating pieces, open boundary, area."""
+    return (f"{r['components']} component(s) ({r['floating_components']} floating), "
+            f"{r['open_boundary_edges']} open boundary edges ({r['open_boundary_length_m']:.4g} m), "
+            f"area {r['area_m2']:.5g} m²")
+
+
 def mesh_summary(d: dict) -> list[str]:
     """The cleaning and quality lines of a mesh from its stats ``d`` (:attr:`MeshResult.stats`):
     what ``pglab mesh`` prints and the add-on reports."""
@@ -556,9 +564,7 @@ def mesh_summary(d: dict) -> list[str]:
                       if k.startswith("faces_removed_"))
     L = [f"  cleaning: faces removed: {steps}; {d.get('holes_filled', 0)} hole(s) filled "
          f"({d.get('holes_left', 0)} loop(s) left open)",
-         f"  {d['components']} component(s) ({d['floating_components']} floating), "
-         f"{d['open_boundary_edges']} open boundary edges ({d['open_boundary_length_m']:.4g} m), "
-         f"area {d['area_m2']:.5g} m²"]
+         "  " + mesh_report_line(d)]
     if d.get("mesh_to_cloud_m"):
         mc, cm = d["mesh_to_cloud_m"], d["cloud_to_mesh_m"]
         L.append(f"  mesh → cloud [m]: p50 {mc['p50']:.3g}, p90 {mc['p90']:.3g}, p95 {mc['p95']:.3g}; "
